@@ -1,0 +1,125 @@
+//! The crate's one error type.
+//!
+//! Every variant names where the problem is (file and line, npz key, sequence and step), because
+//! the data comes from users and "invalid input" alone does not help them fix it.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong when building, loading or slicing a dataset.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum DataError {
+    /// A buffer does not have the length its declared shape implies.
+    #[error("{what}: expected {expected} values, got {got}")]
+    Shape {
+        /// Which buffer or array.
+        what: String,
+        /// Length implied by the declared shape.
+        expected: usize,
+        /// Actual length.
+        got: usize,
+    },
+    /// A NaN or infinite value in user data.
+    #[error("{what}: non-finite value {value} at {location}")]
+    NonFinite {
+        /// Which buffer, file or key.
+        what: String,
+        /// Human-readable position (sequence/step/channel or line/column).
+        location: String,
+        /// The offending value.
+        value: f64,
+    },
+    /// A parameter outside its valid range (hyperparameter structs, constructor arguments).
+    #[error("invalid parameter `{name}`: {reason}")]
+    InvalidParam {
+        /// Parameter name.
+        name: &'static str,
+        /// Why it is invalid.
+        reason: String,
+    },
+    /// A sequence or trajectory too short for what was asked of it.
+    #[error("{what}: {len} steps is shorter than the required {required}")]
+    TooShort {
+        /// Which trajectory or dataset.
+        what: String,
+        /// Its length.
+        len: usize,
+        /// The length required.
+        required: usize,
+    },
+    /// Observations and actions (or states and inputs) of one trajectory disagree in length.
+    #[error(
+        "{what}: {obs} observation rows but {act} action rows (expected {expected} action rows)"
+    )]
+    LengthMismatch {
+        /// Which trajectory or file pair.
+        what: String,
+        /// Number of observation (state) rows.
+        obs: usize,
+        /// Number of action rows.
+        act: usize,
+        /// Number of action rows that would be consistent.
+        expected: usize,
+    },
+    /// A split (train, validation or test) or a dataset ended up with nothing in it.
+    #[error("empty {what}")]
+    Empty {
+        /// What is empty.
+        what: String,
+    },
+    /// Reading or writing a file failed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A CSV file is malformed: a ragged row, a wrong column count or an unparsable number.
+    #[error("{}:{line}: {reason}", path.display())]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line number.
+        line: u64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// An `.npy` / `.npz` file is malformed or lacks a key, or a key has the wrong shape or dtype.
+    #[error("{}: key `{key}`: {reason}", path.display())]
+    Npy {
+        /// The file.
+        path: PathBuf,
+        /// The array name inside the archive (empty for a lone `.npy`).
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A JSON file (split description, metadata) is malformed.
+    #[error("{}: {reason}", path.display())]
+    Json {
+        /// The file (or `<memory>`).
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// No dataset path was given by flag nor by environment variable.
+    #[error("no dataset path: pass {flag} or set the environment variable {env}")]
+    NoPath {
+        /// The command-line flag that could have given it.
+        flag: String,
+        /// The environment variable that could have given it.
+        env: String,
+    },
+}
+
+/// `Result` with [`DataError`].
+pub type Result<T, E = DataError> = std::result::Result<T, E>;
+
+pub(crate) fn invalid(name: &'static str, reason: impl Into<String>) -> DataError {
+    DataError::InvalidParam {
+        name,
+        reason: reason.into(),
+    }
+}

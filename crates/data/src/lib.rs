@@ -1,0 +1,30 @@
+//! # mts3-data
+//!
+//! Trajectory datasets for MTS3 (Shaj et al., NeurIPS 2023): the [`Dataset`] type every model and
+//! simulator crate exchanges, variable-length [`TrajectorySet`]s and their windowing.
+//!
+//! ```
+//! use mts3_data::{Channel, Dataset, Metadata};
+//!
+//! // Two sequences of three steps, one observation and one action channel.
+//! let meta = Metadata::new(
+//!     vec![Channel::new("x", "m")],
+//!     vec![Channel::new("u", "N")],
+//!     100.0,
+//!     "doc example",
+//! );
+//! let obs = vec![0.0, 1.0, 2.0, 10.0, 11.0, 12.0];
+//! let targets = vec![1.0, 2.0, 3.0, 11.0, 12.0, 13.0];
+//! let act = vec![0.5; 6];
+//! let data = Dataset::new(2, 3, obs, act, targets, meta)?;
+//! assert_eq!(data.sequence_obs(1), &[10.0, 11.0, 12.0]);
+//! # Ok::<(), mts3_data::DataError>(())
+//! ```
+
+pub mod dataset;
+pub mod error;
+pub mod trajectory;
+
+pub use dataset::{Channel, Dataset, Metadata};
+pub use error::{DataError, Result};
+pub use trajectory::{Trajectory, TrajectorySet, WindowOrigin};
