@@ -19,6 +19,7 @@
 //! # Ok::<(), mts3_sim::SimError>(())
 //! ```
 
+mod arm;
 mod error;
 mod lds;
 mod maze2d;
@@ -26,10 +27,13 @@ pub mod signals;
 mod simulator;
 mod spec;
 mod trajectories;
+mod two_link;
 
+pub use arm::{PayloadArm, PayloadArmParams};
 pub use error::{Result, SimError};
 pub use lds::{SwitchingLds, SwitchingLdsParams};
 pub use maze2d::{BALL_RADIUS, MEDIUM_MAZE, Maze, Maze2d, Maze2dParams};
 pub use simulator::{Simulator, trajectory_rng};
 pub use spec::{Channel, Spec};
 pub use trajectories::{Trajectories, TrajectoryMut};
+pub use two_link::{GRAVITY, TwoLink};
