@@ -21,10 +21,18 @@
 //! # Ok::<(), mts3_data::DataError>(())
 //! ```
 
+pub mod batch;
 pub mod dataset;
 pub mod error;
+pub mod mask;
+pub mod normalize;
+pub mod split;
 pub mod trajectory;
 
+pub use batch::{Batch, BatchSampler};
 pub use dataset::{Channel, Dataset, Metadata};
 pub use error::{DataError, Result};
+pub use mask::{Curriculum, Mask, MaskSampler, TrainMaskConfig, TrainMaskParams, eval_mask};
+pub use normalize::{ChannelStats, Normalizer};
+pub use split::{Split, SplitFractions, split_indices};
 pub use trajectory::{Trajectory, TrajectorySet, WindowOrigin};
