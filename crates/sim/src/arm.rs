@@ -11,8 +11,8 @@
 //! the payload: it is a PD law with gravity compensation of the *empty* arm,
 //! `τ = g₀(q) + Kp (q* − q) − Kd q̇`, clipped to the torque limits, so a heavier payload makes the
 //! arm sag and lag its reference — the effect a slow time scale has to infer. The reference
-//! `q*` jumps to a random target within the joint range every 0.5–2 s and is smoothed by a
-//! first-order filter (time constant 0.25 s); small Gaussian torque noise excites the dynamics.
+//! `q*` jumps to a random target within the joint range every 0.5–2 s and is smoothed by two cascaded
+//! first-order filters (time constant 0.3 s each); small Gaussian torque noise excites the dynamics.
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -43,9 +43,10 @@ pub struct PayloadArmParams {
     pub episode_max: usize,
     /// Joint-angle range of the reference, rad, per joint `[lo, hi]`.
     pub joint_range: [[f64; 2]; 2],
-    /// PD stiffness, N·m/rad. Default 60, 40.
+    /// PD stiffness, N·m/rad. Default 40, 15.
     pub kp: [f64; 2],
-    /// PD damping, N·m·s/rad. Default 8, 5.
+    /// PD damping, N·m·s/rad. Default 4, 1 (the loop is closed at the 100 Hz output rate,
+    /// which bounds the damping gain the light forearm tolerates).
     pub kd: [f64; 2],
     /// Torque limits, N·m. Default 60, 30.
     pub torque_limit: [f64; 2],
@@ -66,9 +67,9 @@ impl Default for PayloadArmParams {
             payloads: vec![0.0, 0.5, 1.0, 1.5, 2.0, 2.5],
             episode_min: 400,
             episode_max: 800,
-            joint_range: [[-0.5, 1.5], [-2.0, 2.0]],
-            kp: [60.0, 40.0],
-            kd: [8.0, 5.0],
+            joint_range: [[-0.5, 1.5], [-1.5, 1.5]],
+            kp: [40.0, 15.0],
+            kd: [4.0, 1.0],
             torque_limit: [60.0, 30.0],
             torque_noise: 0.5,
         }
@@ -163,9 +164,10 @@ impl Simulator for PayloadArm {
         let mut q = draw_target(rng);
         let mut qd = [0.0, 0.0];
         let mut reference = q;
+        let mut smoothed = q;
         let mut target = draw_target(rng);
         let mut hold = rng.random_range(50..=200usize);
-        let filter = 1.0 - (-dt / 0.25f64).exp();
+        let filter = 1.0 - (-dt / 0.3f64).exp();
         let draw_payload = |rng: &mut ChaCha8Rng| s.payloads[rng.random_range(0..s.payloads.len())];
         let mut payload = draw_payload(rng);
         let mut episode = rng.random_range(s.episode_min..=s.episode_max);
@@ -190,7 +192,8 @@ impl Simulator for PayloadArm {
                 hold = rng.random_range(50..=200);
             }
             for i in 0..2 {
-                reference[i] += filter * (target[i] - reference[i]);
+                smoothed[i] += filter * (target[i] - smoothed[i]);
+                reference[i] += filter * (smoothed[i] - reference[i]);
             }
             let g0 = s.arm.gravity(q, 0.0);
             let mut tau = [0.0; 2];

@@ -21,6 +21,7 @@
 
 mod arm;
 mod error;
+mod hydraulic;
 mod lds;
 mod maze2d;
 pub mod signals;
@@ -28,12 +29,15 @@ mod simulator;
 mod spec;
 mod trajectories;
 mod two_link;
+mod valve;
 
 pub use arm::{PayloadArm, PayloadArmParams};
 pub use error::{Result, SimError};
+pub use hydraulic::{HydraulicArm, HydraulicArmParams};
 pub use lds::{SwitchingLds, SwitchingLdsParams};
 pub use maze2d::{BALL_RADIUS, MEDIUM_MAZE, Maze, Maze2d, Maze2dParams};
 pub use simulator::{Simulator, trajectory_rng};
 pub use spec::{Channel, Spec};
 pub use trajectories::{Trajectories, TrajectoryMut};
 pub use two_link::{GRAVITY, TwoLink};
+pub use valve::Valve;

@@ -76,6 +76,31 @@ impl TwoLink {
         [(d * r0 - b * r1) / det, (a * r1 - b * r0) / det]
     }
 
+    /// Joint accelerations with some joints held by their end stops: a locked joint has
+    /// `q̈ = 0`, its stop supplies whatever constraint torque that takes, and the free joint
+    /// moves under its own row of the equations of motion, `M_ii q̈_i = r_i`.
+    pub fn acceleration_locked(
+        &self,
+        q: [f64; 2],
+        qd: [f64; 2],
+        tau: [f64; 2],
+        payload: f64,
+        locked: [bool; 2],
+    ) -> [f64; 2] {
+        match locked {
+            [false, false] => self.acceleration(q, qd, tau, payload),
+            [true, true] => [0.0, 0.0],
+            _ => {
+                let [a, _, d] = self.mass_matrix(q[1], payload);
+                let bias = self.bias(q, qd, payload);
+                let i = if locked[0] { 1 } else { 0 };
+                let mut acc = [0.0; 2];
+                acc[i] = (tau[i] - self.damping[i] * qd[i] - bias[i]) / if i == 0 { a } else { d };
+                acc
+            }
+        }
+    }
+
     /// Kinetic plus potential energy (potential zero with both links horizontal at the base height).
     pub fn energy(&self, q: [f64; 2], qd: [f64; 2], payload: f64) -> f64 {
         let [a, b, d] = self.mass_matrix(q[1], payload);
