@@ -26,6 +26,7 @@ pub mod dataset;
 pub mod error;
 pub mod mask;
 pub mod normalize;
+pub mod npy;
 pub mod split;
 pub mod trajectory;
 
@@ -34,5 +35,9 @@ pub use dataset::{Channel, Dataset, Metadata};
 pub use error::{DataError, Result};
 pub use mask::{Curriculum, Mask, MaskSampler, TrainMaskConfig, TrainMaskParams, eval_mask};
 pub use normalize::{ChannelStats, Normalizer};
+pub use npy::{
+    Array, Mts3Npz, Npz, read_dataset_npz, read_mts3_npz, read_npy, write_dataset_npz,
+    write_mts3_npz, write_npy, write_npz,
+};
 pub use split::{Split, SplitFractions, split_indices};
 pub use trajectory::{Trajectory, TrajectorySet, WindowOrigin};
