@@ -22,15 +22,19 @@
 //! ```
 
 pub mod batch;
+pub mod csv_folder;
 pub mod dataset;
 pub mod error;
 pub mod mask;
 pub mod normalize;
 pub mod npy;
+pub mod paths;
+pub mod schunk;
 pub mod split;
 pub mod trajectory;
 
 pub use batch::{Batch, BatchSampler};
+pub use csv_folder::{CsvLayout, load_csv_folder, read_csv_matrix};
 pub use dataset::{Channel, Dataset, Metadata};
 pub use error::{DataError, Result};
 pub use mask::{Curriculum, Mask, MaskSampler, TrainMaskConfig, TrainMaskParams, eval_mask};
@@ -39,5 +43,7 @@ pub use npy::{
     Array, Mts3Npz, Npz, read_dataset_npz, read_mts3_npz, read_npy, write_dataset_npz,
     write_mts3_npz, write_npy, write_npz,
 };
+pub use paths::{resolve_path, schunk_dir, schunk_dir_for_test, schunk_split_file};
+pub use schunk::{SchunkSplit, SchunkSplitFile, load_schunk, load_schunk_split};
 pub use split::{Split, SplitFractions, split_indices};
 pub use trajectory::{Trajectory, TrajectorySet, WindowOrigin};
