@@ -37,6 +37,15 @@ pub enum SimError {
         /// Output step at which the state was first non-finite.
         step: usize,
     },
+    /// Building a `mts3_data` dataset from the trajectories failed.
+    #[error("{simulator}: {source}")]
+    Data {
+        /// Simulator whose output was converted.
+        simulator: &'static str,
+        /// The data crate's error.
+        #[source]
+        source: mts3_data::DataError,
+    },
     /// `by_name` got a name that is not a built-in simulator.
     #[error("unknown simulator `{name}`; available: {}", available.join(", "))]
     UnknownSimulator {

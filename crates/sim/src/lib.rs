@@ -20,6 +20,7 @@
 //! ```
 
 mod arm;
+mod dataset;
 mod error;
 mod hydraulic;
 mod lds;

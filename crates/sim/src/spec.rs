@@ -1,23 +1,6 @@
 //! What a simulator produces: its rate and the meaning of every channel.
 
-/// One named channel of an observation, action or hidden-condition vector.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Channel {
-    /// Short machine-friendly name, e.g. `"pos_x"`.
-    pub name: String,
-    /// SI unit (or `"1"` for dimensionless), e.g. `"m/s"`.
-    pub unit: String,
-}
-
-impl Channel {
-    /// A channel from a name and a unit.
-    pub fn new(name: impl Into<String>, unit: impl Into<String>) -> Self {
-        Self {
-            name: name.into(),
-            unit: unit.into(),
-        }
-    }
-}
+pub use mts3_data::Channel;
 
 /// Static description of a simulator's output.
 #[derive(Debug, Clone, PartialEq)]
