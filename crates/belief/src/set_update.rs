@@ -1,0 +1,227 @@
+//! The task update: a factorized belief conditioned on a *set* of observations of its upper half
+//! (SPEC §2 rule 3; paper §4.2 and appendix B, the slow time scale's "observation update").
+//!
+//! The paper writes it in precision form: invert the prior (rule 1), add `Σ_n 1/ν_n` to the
+//! upper precision, invert back, and move the mean by `Σ⁺ Hᵀ Σ_n (β_n − μu)/ν_n`. With
+//! `S = Σ_n 1/ν_n` and `v = Σ_n (β_n − μu)/ν_n` (per latent dimension) this equals, exactly,
+//!
+//! ```text
+//! g   = 1/(1 + σu S)
+//! μu⁺ = μu + σu g v        σu⁺ = σu g
+//! μl⁺ = μl + σs g v        σs⁺ = σs g
+//!                          σl⁺ = σl − σs² S g = (σl + d S) g,   d = σu σl − σs²
+//! ```
+//!
+//! (docs/math.md §3 derives it). [`set_update`] runs this gain form: it needs no inversion of a
+//! near-singular precision in `f32`, an empty or fully masked set gives `S = 0` and returns the
+//! prior bit for bit, and `σl⁺` has no cancellation. [`set_update_precision_form`] runs the
+//! paper's steps literally, as a reference and for parity with the public code.
+//!
+//! Layout: `obs` and `obs_var` are `B × N × m` (row `b`, set element `n`), `mask` is `B × N`.
+
+use crate::Real;
+use crate::belief::{BeliefMut, BeliefRef};
+use crate::error::{BeliefError, Result, check_len};
+
+/// Infers the set size `N` from `obs` and checks every shape; returns `N`.
+fn check_args<T: Real>(
+    prior: &BeliefRef<'_, T>,
+    obs: &[T],
+    obs_var: &[T],
+    mask: Option<&[bool]>,
+) -> Result<usize> {
+    let s = prior.shape();
+    let row = s.batch * s.m;
+    if obs.len() % row != 0 {
+        return Err(BeliefError::Ragged {
+            what: "set observations (B × N × m)",
+            len: obs.len(),
+            row,
+        });
+    }
+    let n = obs.len() / row;
+    check_len("set observation variances", obs_var.len(), obs.len())?;
+    if let Some(mask) = mask {
+        check_len("set mask (B × N)", mask.len(), s.batch * n)?;
+    }
+    Ok(n)
+}
+
+/// Sums of the set, per latent dimension: `S = Σ k_n/ν_n` and `P = Σ k_n β_n/ν_n`.
+#[inline(always)]
+fn set_sums<T: Real>(
+    obs: &[T],
+    obs_var: &[T],
+    mask: Option<&[bool]>,
+    (b, n, m, i): (usize, usize, usize, usize),
+) -> (T, T) {
+    let mut s = T::zero();
+    let mut p = T::zero();
+    for j in 0..n {
+        if mask.is_some_and(|k| !k[b * n + j]) {
+            continue;
+        }
+        let idx = (b * n + j) * m + i;
+        let inv = T::one() / obs_var[idx];
+        s += inv;
+        p += obs[idx] * inv;
+    }
+    (s, p)
+}
+
+/// Writes the posterior of `prior` given the set `obs` (`B × N × m`) with variances `obs_var`
+/// into `post`; `mask[b·N + n] == false` leaves element `n` of row `b` out. No allocation.
+pub fn set_update<T: Real>(
+    prior: BeliefRef<'_, T>,
+    obs: &[T],
+    obs_var: &[T],
+    mask: Option<&[bool]>,
+    post: BeliefMut<'_, T>,
+) -> Result<()> {
+    let n = check_args(&prior, obs, obs_var, mask)?;
+    check_len("posterior mean", post.mean.len(), prior.mean.len())?;
+    check_len("posterior covariance", post.cov.len(), prior.cov.len())?;
+    let s = prior.shape();
+    let m = s.m;
+    for b in 0..s.batch {
+        let pm = &prior.mean[b * 2 * m..(b + 1) * 2 * m];
+        let pc = &prior.cov[b * 3 * m..(b + 1) * 3 * m];
+        let qm = &mut post.mean[b * 2 * m..(b + 1) * 2 * m];
+        let qc = &mut post.cov[b * 3 * m..(b + 1) * 3 * m];
+        for i in 0..m {
+            let (ssum, psum) = set_sums(obs, obs_var, mask, (b, n, m, i));
+            let (mu, ml) = (pm[i], pm[m + i]);
+            let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
+            let v = psum - mu * ssum;
+            let g = T::one() / (T::one() + su * ssum);
+            qm[i] = mu + su * g * v;
+            qm[m + i] = ml + ss * g * v;
+            qc[i] = su * g;
+            qc[m + i] = (sl + (su * sl - ss * ss) * ssum) * g;
+            qc[2 * m + i] = ss * g;
+        }
+    }
+    Ok(())
+}
+
+/// The paper's precision-form task update, step by step (forward only): prior covariance →
+/// precision (rule 1), `λu += Σ 1/ν_n`, precision → covariance (rule 1), then the mean.
+///
+/// Mathematically identical to [`set_update`]; kept as a reference and for parity with the
+/// public code, which computes it this way.
+pub fn set_update_precision_form<T: Real>(
+    prior: BeliefRef<'_, T>,
+    obs: &[T],
+    obs_var: &[T],
+    mask: Option<&[bool]>,
+    post: BeliefMut<'_, T>,
+) -> Result<()> {
+    let n = check_args(&prior, obs, obs_var, mask)?;
+    check_len("posterior mean", post.mean.len(), prior.mean.len())?;
+    check_len("posterior covariance", post.cov.len(), prior.cov.len())?;
+    let s = prior.shape();
+    let m = s.m;
+    for b in 0..s.batch {
+        let pm = &prior.mean[b * 2 * m..(b + 1) * 2 * m];
+        let pc = &prior.cov[b * 3 * m..(b + 1) * 3 * m];
+        let qm = &mut post.mean[b * 2 * m..(b + 1) * 2 * m];
+        let qc = &mut post.cov[b * 3 * m..(b + 1) * 3 * m];
+        for i in 0..m {
+            let (ssum, psum) = set_sums(obs, obs_var, mask, (b, n, m, i));
+            let (mu, ml) = (pm[i], pm[m + i]);
+            let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
+            // Rule 1: covariance -> precision.
+            let inv_d = T::one() / (su * sl - ss * ss);
+            let (lu, ll, ls) = (sl * inv_d, su * inv_d, -ss * inv_d);
+            let lu = lu + ssum;
+            // Rule 1: precision -> covariance.
+            let inv_dp = T::one() / (lu * ll - ls * ls);
+            let (cu, cl, cs) = (ll * inv_dp, lu * inv_dp, -ls * inv_dp);
+            let v = psum - mu * ssum;
+            qm[i] = mu + cu * v;
+            qm[m + i] = ml + cs * v;
+            qc[i] = cu;
+            qc[m + i] = cl;
+            qc[2 * m + i] = cs;
+        }
+    }
+    Ok(())
+}
+
+/// Vector–Jacobian product of [`set_update`]: **adds** the gradients with respect to the prior,
+/// the set's observations and their variances to `grad_prior`, `grad_obs`, `grad_obs_var`
+/// (docs/math.md §3). Masked elements receive no gradient.
+pub fn set_update_backward<T: Real>(
+    prior: BeliefRef<'_, T>,
+    obs: &[T],
+    obs_var: &[T],
+    mask: Option<&[bool]>,
+    grad_post: BeliefRef<'_, T>,
+    grad_prior: BeliefMut<'_, T>,
+    grad_obs: &mut [T],
+    grad_obs_var: &mut [T],
+) -> Result<()> {
+    let n = check_args(&prior, obs, obs_var, mask)?;
+    check_len(
+        "posterior gradient (mean)",
+        grad_post.mean.len(),
+        prior.mean.len(),
+    )?;
+    check_len(
+        "posterior gradient (cov)",
+        grad_post.cov.len(),
+        prior.cov.len(),
+    )?;
+    check_len(
+        "prior gradient (mean)",
+        grad_prior.mean.len(),
+        prior.mean.len(),
+    )?;
+    check_len(
+        "prior gradient (cov)",
+        grad_prior.cov.len(),
+        prior.cov.len(),
+    )?;
+    check_len("set observation gradient", grad_obs.len(), obs.len())?;
+    check_len("set variance gradient", grad_obs_var.len(), obs.len())?;
+    let s = prior.shape();
+    let m = s.m;
+    let two = T::one() + T::one();
+    for b in 0..s.batch {
+        let pm = &prior.mean[b * 2 * m..(b + 1) * 2 * m];
+        let pc = &prior.cov[b * 3 * m..(b + 1) * 3 * m];
+        let gm = &grad_post.mean[b * 2 * m..(b + 1) * 2 * m];
+        let gc = &grad_post.cov[b * 3 * m..(b + 1) * 3 * m];
+        let hm = &mut grad_prior.mean[b * 2 * m..(b + 1) * 2 * m];
+        let hc = &mut grad_prior.cov[b * 3 * m..(b + 1) * 3 * m];
+        for i in 0..m {
+            let (ssum, psum) = set_sums(obs, obs_var, mask, (b, n, m, i));
+            let mu = pm[i];
+            let (su, ss) = (pc[i], pc[2 * m + i]);
+            let (gmu, gml) = (gm[i], gm[m + i]);
+            let (gsu, gsl, gss) = (gc[i], gc[m + i], gc[2 * m + i]);
+            let v = psum - mu * ssum;
+            let g = T::one() / (T::one() + su * ssum);
+            let gv = (gmu * su + gml * ss) * g;
+            let gg = (gmu * su + gml * ss) * v + gsu * su + gss * ss - gsl * ss * ss * ssum;
+            let gs = -gsl * ss * ss * g - gg * su * g * g - gv * mu;
+            hm[i] += gmu - gv * ssum;
+            hm[m + i] += gml;
+            hc[i] += (gmu * v + gsu) * g - gg * ssum * g * g;
+            hc[m + i] += gsl;
+            hc[2 * m + i] += (gml * v + gss) * g - two * gsl * ss * ssum * g;
+            // P = Σ β/ν and S = Σ 1/ν feed back to every observed element of the set.
+            let gp = gv;
+            for j in 0..n {
+                if mask.is_some_and(|k| !k[b * n + j]) {
+                    continue;
+                }
+                let idx = (b * n + j) * m + i;
+                let inv = T::one() / obs_var[idx];
+                grad_obs[idx] += gp * inv;
+                grad_obs_var[idx] -= (gp * obs[idx] + gs) * inv * inv;
+            }
+        }
+    }
+    Ok(())
+}

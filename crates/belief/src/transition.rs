@@ -1,0 +1,368 @@
+//! A linear transition `z ↦ M z` on factorized beliefs: the mean product and the factorized
+//! propagation `fact(M, Σ)` (SPEC §2 rule 5; paper appendix A).
+//!
+//! `M` is `2m × 2m` in four dense `m × m` blocks `[[M11, M12], [M21, M22]]`. The propagated
+//! covariance `M Σ Mᵀ` is dense; MTS3 and RKN keep only its three block diagonals
+//! (∘ is the element-wise product):
+//!
+//! ```text
+//! u = (M11∘M11) σu + 2 (M11∘M12) σs + (M12∘M12) σl
+//! l = (M21∘M21) σu + 2 (M21∘M22) σs + (M22∘M22) σl
+//! s = (M21∘M11) σu + (M22∘M11 + M21∘M12) σs + (M22∘M12) σl
+//! ```
+//!
+//! Stacking a batch's covariance rows `[σu | σl | σs]` into a `B × 3m` matrix, all nine terms
+//! are one product `cov · W` with a `3m × 3m` matrix `W` built from `M`. `W` depends only on `M`,
+//! which is fixed for a whole sequence, so [`FactorizedTransition::set_matrix`] builds it once
+//! and each time step costs one `(B × 3m)·(3m × 3m)` and one `(B × 2m)·(2m × 2m)` product.
+//! Likewise the backward pass accumulates `∂L/∂W` over all steps in a [`TransitionGrad`] and
+//! folds it into `∂L/∂M` once ([`TransitionGrad::finish`]).
+
+use faer::Accum;
+
+use crate::Real;
+use crate::error::{Result, check_len, check_positive};
+use crate::gemm::gemm;
+
+/// The transition matrix `M` (row-major `2m × 2m`) and its propagation matrix `W` (`3m × 3m`).
+#[derive(Debug, Clone)]
+pub struct FactorizedTransition<T> {
+    m: usize,
+    matrix: Vec<T>,
+    w: Vec<T>,
+}
+
+/// Accumulated gradients of a [`FactorizedTransition`]: `∂L/∂M` from the mean products and
+/// `∂L/∂W` from the covariance products, until [`TransitionGrad::finish`] folds the latter in.
+#[derive(Debug, Clone)]
+pub struct TransitionGrad<T> {
+    m: usize,
+    matrix: Vec<T>,
+    w: Vec<T>,
+}
+
+/// Block indices of the covariance row `[σu | σl | σs]`.
+const U: usize = 0;
+const L: usize = 1;
+const S: usize = 2;
+
+impl<T: Real> FactorizedTransition<T> {
+    /// A transition of latent size `m` set to `M = I`.
+    pub fn identity(m: usize) -> Result<Self> {
+        check_positive("latent size m", m)?;
+        let mut matrix = vec![T::zero(); 4 * m * m];
+        for i in 0..2 * m {
+            matrix[i * 2 * m + i] = T::one();
+        }
+        Self::new(&matrix, m)
+    }
+
+    /// A transition with matrix `matrix` (row-major `2m × 2m`).
+    pub fn new(matrix: &[T], m: usize) -> Result<Self> {
+        check_positive("latent size m", m)?;
+        let mut t = Self {
+            m,
+            matrix: vec![T::zero(); 4 * m * m],
+            w: vec![T::zero(); 9 * m * m],
+        };
+        t.set_matrix(matrix)?;
+        Ok(t)
+    }
+
+    /// Latent size `m`.
+    pub fn m(&self) -> usize {
+        self.m
+    }
+
+    /// The matrix `M`, row-major `2m × 2m`.
+    pub fn matrix(&self) -> &[T] {
+        &self.matrix
+    }
+
+    /// The propagation matrix `W` (`3m × 3m`, row-major) with `fact(M, Σ) = cov · W`.
+    pub fn propagation_matrix(&self) -> &[T] {
+        &self.w
+    }
+
+    /// Replaces `M` (e.g. after an optimizer step) and rebuilds `W`. No allocation.
+    pub fn set_matrix(&mut self, matrix: &[T]) -> Result<()> {
+        let m = self.m;
+        check_len("transition matrix (2m × 2m)", matrix.len(), 4 * m * m)?;
+        crate::belief::check_finite("transition matrix", matrix)?;
+        self.matrix.copy_from_slice(matrix);
+        let two = T::one() + T::one();
+        let n3 = 3 * m;
+        for i in 0..m {
+            for j in 0..m {
+                let a = matrix[i * 2 * m + j];
+                let b = matrix[i * 2 * m + m + j];
+                let c = matrix[(m + i) * 2 * m + j];
+                let d = matrix[(m + i) * 2 * m + m + j];
+                // W[in block · m + j, out block · m + i] is the coefficient of σ_in[j] in out[i].
+                let w = &mut self.w;
+                let at = |bi: usize, bo: usize| (bi * m + j) * n3 + bo * m + i;
+                w[at(U, U)] = a * a;
+                w[at(U, L)] = c * c;
+                w[at(U, S)] = c * a;
+                w[at(L, U)] = b * b;
+                w[at(L, L)] = d * d;
+                w[at(L, S)] = d * b;
+                w[at(S, U)] = two * a * b;
+                w[at(S, L)] = two * c * d;
+                w[at(S, S)] = d * a + c * b;
+            }
+        }
+        Ok(())
+    }
+
+    fn rows(&self, what: &'static str, len: usize, width: usize) -> Result<usize> {
+        if len % width != 0 {
+            return Err(crate::BeliefError::Ragged {
+                what,
+                len,
+                row: width,
+            });
+        }
+        Ok(len / width)
+    }
+
+    /// `out (B × 2m) [+]= mean · Mᵀ`: each row's mean mapped through `M`.
+    pub fn forward_mean(&self, mean: &[T], out: &mut [T], accum: Accum) -> Result<()> {
+        let n2 = 2 * self.m;
+        let rows = self.rows("transition input mean", mean.len(), n2)?;
+        check_len("transition output mean", out.len(), mean.len())?;
+        gemm(
+            out,
+            (rows, n2, n2),
+            accum,
+            mean,
+            false,
+            &self.matrix,
+            true,
+            T::one(),
+        );
+        Ok(())
+    }
+
+    /// `out (B × 3m) [+]= fact(M, Σ)` for covariance rows `cov` (`B × 3m`, `[σu | σl | σs]`).
+    pub fn forward_cov(&self, cov: &[T], out: &mut [T], accum: Accum) -> Result<()> {
+        let n3 = 3 * self.m;
+        let rows = self.rows("transition input covariance", cov.len(), n3)?;
+        check_len("transition output covariance", out.len(), cov.len())?;
+        gemm(
+            out,
+            (rows, n3, n3),
+            accum,
+            cov,
+            false,
+            &self.w,
+            false,
+            T::one(),
+        );
+        Ok(())
+    }
+
+    /// `out (B × 3m) [+]= fact(M, diag var)` for a diagonal covariance `var` (`B × 2m`,
+    /// `[var_u | var_l]`), i.e. `σs = 0`: the abstract action's covariance.
+    pub fn forward_diag_cov(&self, var: &[T], out: &mut [T], accum: Accum) -> Result<()> {
+        let (n2, n3) = (2 * self.m, 3 * self.m);
+        let rows = self.rows("transition input variance", var.len(), n2)?;
+        check_len("transition output covariance", out.len(), rows * n3)?;
+        gemm(
+            out,
+            (rows, n2, n3),
+            accum,
+            var,
+            false,
+            &self.w[..n2 * n3],
+            false,
+            T::one(),
+        );
+        Ok(())
+    }
+
+    /// Backward of [`Self::forward_mean`]: `grad_mean += grad_out · M`, `∂L/∂M += grad_outᵀ · mean`.
+    pub fn backward_mean(
+        &self,
+        mean: &[T],
+        grad_out: &[T],
+        grad_mean: &mut [T],
+        grad: &mut TransitionGrad<T>,
+    ) -> Result<()> {
+        let n2 = 2 * self.m;
+        let rows = self.rows("transition input mean", mean.len(), n2)?;
+        check_len("transition output gradient", grad_out.len(), mean.len())?;
+        check_len("transition input gradient", grad_mean.len(), mean.len())?;
+        grad.check(self)?;
+        gemm(
+            grad_mean,
+            (rows, n2, n2),
+            Accum::Add,
+            grad_out,
+            false,
+            &self.matrix,
+            false,
+            T::one(),
+        );
+        gemm(
+            &mut grad.matrix,
+            (n2, rows, n2),
+            Accum::Add,
+            grad_out,
+            true,
+            mean,
+            false,
+            T::one(),
+        );
+        Ok(())
+    }
+
+    /// Backward of [`Self::forward_cov`]: `grad_cov += grad_out · Wᵀ`, `∂L/∂W += covᵀ · grad_out`.
+    pub fn backward_cov(
+        &self,
+        cov: &[T],
+        grad_out: &[T],
+        grad_cov: &mut [T],
+        grad: &mut TransitionGrad<T>,
+    ) -> Result<()> {
+        let n3 = 3 * self.m;
+        let rows = self.rows("transition input covariance", cov.len(), n3)?;
+        check_len("transition output gradient", grad_out.len(), cov.len())?;
+        check_len("transition input gradient", grad_cov.len(), cov.len())?;
+        grad.check(self)?;
+        gemm(
+            grad_cov,
+            (rows, n3, n3),
+            Accum::Add,
+            grad_out,
+            false,
+            &self.w,
+            true,
+            T::one(),
+        );
+        gemm(
+            &mut grad.w,
+            (n3, rows, n3),
+            Accum::Add,
+            cov,
+            true,
+            grad_out,
+            false,
+            T::one(),
+        );
+        Ok(())
+    }
+
+    /// Backward of [`Self::forward_diag_cov`].
+    pub fn backward_diag_cov(
+        &self,
+        var: &[T],
+        grad_out: &[T],
+        grad_var: &mut [T],
+        grad: &mut TransitionGrad<T>,
+    ) -> Result<()> {
+        let (n2, n3) = (2 * self.m, 3 * self.m);
+        let rows = self.rows("transition input variance", var.len(), n2)?;
+        check_len("transition output gradient", grad_out.len(), rows * n3)?;
+        check_len("transition input gradient", grad_var.len(), var.len())?;
+        grad.check(self)?;
+        let w = &self.w[..n2 * n3];
+        gemm(
+            grad_var,
+            (rows, n3, n2),
+            Accum::Add,
+            grad_out,
+            false,
+            w,
+            true,
+            T::one(),
+        );
+        let gw = &mut grad.w[..n2 * n3];
+        gemm(
+            gw,
+            (n2, rows, n3),
+            Accum::Add,
+            var,
+            true,
+            grad_out,
+            false,
+            T::one(),
+        );
+        Ok(())
+    }
+}
+
+impl<T: Real> TransitionGrad<T> {
+    /// A zero gradient for transitions of latent size `m`.
+    pub fn zeros(m: usize) -> Self {
+        Self {
+            m,
+            matrix: vec![T::zero(); 4 * m * m],
+            w: vec![T::zero(); 9 * m * m],
+        }
+    }
+
+    fn check(&self, t: &FactorizedTransition<T>) -> Result<()> {
+        check_len("transition gradient (latent size)", self.m, t.m)
+    }
+
+    /// Sets the gradient to zero (start of a training step).
+    pub fn reset(&mut self) {
+        self.matrix.fill(T::zero());
+        self.w.fill(T::zero());
+    }
+
+    /// Folds the accumulated `∂L/∂W` into `∂L/∂M` through `W = W(M)` (docs/math.md §5), clears
+    /// `∂L/∂W`, and returns `∂L/∂M` (row-major `2m × 2m`). Call once after the last backward.
+    pub fn finish(&mut self, t: &FactorizedTransition<T>) -> Result<&[T]> {
+        self.check(t)?;
+        let m = self.m;
+        let n3 = 3 * m;
+        let two = T::one() + T::one();
+        let mat = &t.matrix;
+        for i in 0..m {
+            for j in 0..m {
+                let at = |bi: usize, bo: usize| (bi * m + j) * n3 + bo * m + i;
+                let g = |bi, bo| self.w[at(bi, bo)];
+                let a = mat[i * 2 * m + j];
+                let b = mat[i * 2 * m + m + j];
+                let c = mat[(m + i) * 2 * m + j];
+                let d = mat[(m + i) * 2 * m + m + j];
+                let ga = two * a * g(U, U) + c * g(U, S) + two * b * g(S, U) + d * g(S, S);
+                let gb = two * b * g(L, U) + d * g(L, S) + two * a * g(S, U) + c * g(S, S);
+                let gc = two * c * g(U, L) + a * g(U, S) + two * d * g(S, L) + b * g(S, S);
+                let gd = two * d * g(L, L) + b * g(L, S) + two * c * g(S, L) + a * g(S, S);
+                self.matrix[i * 2 * m + j] += ga;
+                self.matrix[i * 2 * m + m + j] += gb;
+                self.matrix[(m + i) * 2 * m + j] += gc;
+                self.matrix[(m + i) * 2 * m + m + j] += gd;
+            }
+        }
+        self.w.fill(T::zero());
+        Ok(&self.matrix)
+    }
+
+    /// `∂L/∂M` accumulated so far (complete only after [`Self::finish`]).
+    pub fn matrix(&self) -> &[T] {
+        &self.matrix
+    }
+}
+
+impl<T: Real> FactorizedTransition<T> {
+    /// `M = [[d11 I, d12 I], [d21 I, d22 I]]`: every block a multiple of the identity.
+    ///
+    /// The paper's initialisation (after RKN) is `block_scaled(m, [1, 0.2, −0.2, 1])`; the public
+    /// code's (compat) is `block_scaled(m, [0, 0.2, −0.2, 0])`.
+    pub fn block_scaled(m: usize, [d11, d12, d21, d22]: [T; 4]) -> Result<Self> {
+        check_positive("latent size m", m)?;
+        let n2 = 2 * m;
+        let mut matrix = vec![T::zero(); n2 * n2];
+        for i in 0..m {
+            matrix[i * n2 + i] = d11;
+            matrix[i * n2 + m + i] = d12;
+            matrix[(m + i) * n2 + i] = d21;
+            matrix[(m + i) * n2 + m + i] = d22;
+        }
+        Self::new(&matrix, m)
+    }
+}

@@ -1,0 +1,164 @@
+//! Shared test support: a seeded generator of valid beliefs and sets, dense `faer` references,
+//! and a central finite-difference checker.
+
+#![allow(dead_code)]
+
+use faer::Mat;
+use faer::linalg::solvers::DenseSolveCore;
+
+/// SplitMix64: tiny, seeded, good enough to draw test inputs.
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Self {
+        Self(seed ^ 0x9E37_79B9_7F4A_7C15)
+    }
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `[0, 1)`.
+    pub fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.unit()
+    }
+    /// Log-uniform in `[lo, hi]`: variances spread over orders of magnitude.
+    pub fn log_uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        (lo.ln() + (hi.ln() - lo.ln()) * self.unit()).exp()
+    }
+    pub fn normal(&mut self) -> f64 {
+        let u1 = self.unit().max(1e-300);
+        let u2 = self.unit();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+    pub fn normals(&mut self, n: usize, scale: f64) -> Vec<f64> {
+        (0..n).map(|_| scale * self.normal()).collect()
+    }
+    pub fn variances(&mut self, n: usize, lo: f64, hi: f64) -> Vec<f64> {
+        (0..n).map(|_| self.log_uniform(lo, hi)).collect()
+    }
+    pub fn bools(&mut self, n: usize, p_true: f64) -> Vec<bool> {
+        (0..n).map(|_| self.unit() < p_true).collect()
+    }
+}
+
+/// A random valid batch of beliefs: variances log-uniform in [0.05, 10], correlation of the two
+/// halves in (−0.9, 0.9). Returns `(mean B×2m, cov B×3m)`.
+pub fn random_belief(rng: &mut Rng, batch: usize, m: usize) -> (Vec<f64>, Vec<f64>) {
+    let mean = rng.normals(batch * 2 * m, 1.0);
+    let mut cov = vec![0.0; batch * 3 * m];
+    for b in 0..batch {
+        for i in 0..m {
+            let su = rng.log_uniform(0.05, 10.0);
+            let sl = rng.log_uniform(0.05, 10.0);
+            let rho = rng.uniform(-0.9, 0.9);
+            cov[b * 3 * m + i] = su;
+            cov[b * 3 * m + m + i] = sl;
+            cov[b * 3 * m + 2 * m + i] = rho * (su * sl).sqrt();
+        }
+    }
+    (mean, cov)
+}
+
+/// Dense `2m × 2m` covariance of row `b` of a factorized belief.
+pub fn dense_cov(cov: &[f64], m: usize, b: usize) -> Mat<f64> {
+    let row = &cov[b * 3 * m..(b + 1) * 3 * m];
+    Mat::from_fn(2 * m, 2 * m, |i, j| {
+        if i == j {
+            row[i]
+        } else if i + m == j {
+            row[2 * m + i]
+        } else if j + m == i {
+            row[2 * m + j]
+        } else {
+            0.0
+        }
+    })
+}
+
+pub fn dense_inverse(a: &Mat<f64>) -> Mat<f64> {
+    a.as_ref().partial_piv_lu().inverse()
+}
+
+/// Reads the factorized diagonals back out of a dense covariance and returns the largest
+/// magnitude of any entry outside those three diagonals (which must be zero for the factorized
+/// representation to be exact).
+pub fn factor_dense(c: &Mat<f64>, m: usize) -> (Vec<f64>, f64) {
+    let mut row = vec![0.0; 3 * m];
+    let mut off = 0.0f64;
+    for i in 0..2 * m {
+        for j in 0..2 * m {
+            let v = c[(i, j)];
+            if i == j {
+                row[i] = v;
+            } else if i + m == j {
+                row[2 * m + i] = v;
+            } else if j + m == i {
+                // Symmetry partner of σs.
+                off = off.max((v - c[(j, i)]).abs());
+            } else {
+                off = off.max(v.abs());
+            }
+        }
+    }
+    (row, off)
+}
+
+/// Largest absolute difference, relative to `max(1, max |b|)`.
+pub fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(1.0f64, |s, x| s.max(x.abs()));
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |d, (x, y)| d.max((x - y).abs()))
+        / scale
+}
+
+/// Norm-wise relative error `‖a − b‖ / max(‖a‖, ‖b‖, 1e-12)`.
+pub fn rel_err(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let d: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
+    d / na.max(nb).max(1e-12)
+}
+
+/// Central finite differences of a scalar function of several flat inputs: returns, for each
+/// input, the numerical gradient (step `h` relative to the entry's size).
+pub fn finite_diff(
+    inputs: &[Vec<f64>],
+    f: &mut dyn FnMut(&[Vec<f64>]) -> f64,
+    h: f64,
+) -> Vec<Vec<f64>> {
+    let mut x: Vec<Vec<f64>> = inputs.to_vec();
+    let mut grads = Vec::with_capacity(inputs.len());
+    for k in 0..inputs.len() {
+        let mut g = vec![0.0; inputs[k].len()];
+        for i in 0..inputs[k].len() {
+            let x0 = x[k][i];
+            let step = h * x0.abs().max(1.0);
+            x[k][i] = x0 + step;
+            let fp = f(&x);
+            x[k][i] = x0 - step;
+            let fm = f(&x);
+            x[k][i] = x0;
+            g[i] = (fp - fm) / (2.0 * step);
+        }
+        grads.push(g);
+    }
+    grads
+}
+
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
