@@ -323,7 +323,6 @@ mod tests {
     #[test]
     fn climbing_is_slower_than_descending() {
         let sim = WheeledRobotParams::default().check().unwrap();
-        let terrain = sim.draw_terrain(&mut trajectory_rng(1, 0));
         let tr = sim.simulate(4, 6000, 1).unwrap();
         // Speed vs pitch over all trajectories: uphill steps (pitch > 0.1) are slower on
         // average than downhill ones (pitch < −0.1) for a slope-unaware controller.
@@ -349,7 +348,6 @@ mod tests {
             up / nu as f64,
             down / nd as f64
         );
-        let _ = terrain;
     }
 
     #[test]
