@@ -1,0 +1,87 @@
+//! The crate's one error type.
+
+/// Everything that can go wrong in `mts3-nn`: bad shapes, non-finite numbers, misuse of the tape,
+/// bad hyperparameters and file problems. Nothing in the crate panics on bad input.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum NnError {
+    /// Operand shapes do not fit the operation.
+    #[error("shape mismatch in {op}: {detail}")]
+    Shape {
+        /// Operation that rejected its operands.
+        op: &'static str,
+        /// Human-readable description of the shapes involved.
+        detail: String,
+    },
+    /// A value that must be finite is NaN or infinite.
+    #[error("non-finite value in {what}")]
+    NonFinite {
+        /// Where the value was found.
+        what: &'static str,
+    },
+    /// A tensor was built from a buffer whose length is not `rows * cols`.
+    #[error("buffer of length {len} cannot hold a {rows}x{cols} tensor")]
+    BufferLength {
+        /// Rows requested.
+        rows: usize,
+        /// Columns requested.
+        cols: usize,
+        /// Buffer length given.
+        len: usize,
+    },
+    /// A [`crate::Var`] from an earlier recording (before [`crate::Tape::reset`]) or another tape.
+    #[error("variable {id} does not belong to the current recording of this tape")]
+    StaleVar {
+        /// Index of the offending variable.
+        id: u32,
+    },
+    /// `backward` was called on something that is not a 1x1 loss.
+    #[error("backward needs a 1x1 loss, got {rows}x{cols}")]
+    NotScalar {
+        /// Rows of the value.
+        rows: usize,
+        /// Columns of the value.
+        cols: usize,
+    },
+    /// An empty input (no rows, no time steps, no parameters) where one is required.
+    #[error("empty input: {what}")]
+    Empty {
+        /// What was empty.
+        what: &'static str,
+    },
+    /// A parameter handle or name that the store does not know.
+    #[error("unknown parameter {0}")]
+    UnknownParam(String),
+    /// A parameter name used twice.
+    #[error("duplicate parameter name {0}")]
+    DuplicateParam(String),
+    /// A hyperparameter outside its valid range.
+    #[error("invalid hyperparameter {name}: {reason}")]
+    InvalidHyper {
+        /// Name of the hyperparameter.
+        name: &'static str,
+        /// Why it was rejected.
+        reason: String,
+    },
+    /// A custom operation reported a failure.
+    #[error("custom operation {op}: {detail}")]
+    CustomOp {
+        /// Name of the operation.
+        op: &'static str,
+        /// What went wrong.
+        detail: String,
+    },
+    /// Reading or writing a safetensors file failed.
+    #[error("safetensors: {0}")]
+    Safetensors(String),
+    /// File-system error.
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+}
+
+/// `Result` with [`NnError`].
+pub type Result<T, E = NnError> = std::result::Result<T, E>;
+
+pub(crate) fn shape_err(op: &'static str, detail: String) -> NnError {
+    NnError::Shape { op, detail }
+}

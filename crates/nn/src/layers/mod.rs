@@ -1,0 +1,31 @@
+//! Layers: plain structs holding [`crate::ParamId`] handles into a [`crate::ParamStore`], each
+//! with a `forward` that records onto a [`crate::Tape`] (the backward is the tape's).
+
+mod activation;
+mod gru;
+mod layer_norm;
+mod linear;
+mod lstm;
+mod mlp;
+
+pub use activation::Activation;
+pub use gru::{Gru, GruCell, GruCellOp};
+pub use layer_norm::LayerNorm;
+pub use linear::Linear;
+pub use lstm::{Lstm, LstmCell, LstmCellOp};
+pub use mlp::Mlp;
+
+use crate::float::Float;
+use crate::tensor::Tensor;
+use rand::Rng;
+
+/// U(−bound, bound) initialisation, PyTorch's default for Linear (bound = 1/√fan_in) and the
+/// recurrent cells (bound = 1/√hidden).
+pub fn uniform_init<T: Float>(
+    rows: usize,
+    cols: usize,
+    bound: f64,
+    rng: &mut impl Rng,
+) -> Tensor<T> {
+    Tensor::from_fn(rows, cols, |_, _| T::of(rng.random_range(-bound..=bound)))
+}

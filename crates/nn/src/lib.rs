@@ -1,0 +1,67 @@
+//! # mts3-nn
+//!
+//! Neural building blocks for MTS3 with our own small reverse-mode autodiff over faer.
+//!
+//! Training MTS3 is backpropagation through hundreds to thousands of small recurrent steps, so
+//! the gradient machinery works at the level of whole layers: a [`Tape`] records layer-level
+//! operations on row-major, batch-major 2-D [`Tensor`]s (`B × features`), each with a
+//! hand-written backward; buffers are recycled through a [`Pool`] so a warmed-up training step
+//! allocates nothing per operation. Anything with its own fused backward (a GRU cell, the belief
+//! crate's Gaussian updates) enters the graph through the [`CustomOp`] trait.
+//!
+//! ```
+//! use mts3_nn::{Activation, Adam, AdamConfig, Mlp, ParamStore, Tape, Tensor};
+//! use rand::SeedableRng;
+//!
+//! let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+//! let mut store = ParamStore::<f32>::new();
+//! let mlp = Mlp::new(&mut store, "mlp", &[1, 16, 1], Activation::Tanh, &mut rng)?;
+//! let mut adam = Adam::new(AdamConfig { lr: 1e-2, ..AdamConfig::default() }.check()?);
+//! let x = Tensor::from_fn(32, 1, |i, _| i as f32 / 16.0 - 1.0);
+//! let y = Tensor::from_fn(32, 1, |i, _| (3.0 * (i as f32 / 16.0 - 1.0)).sin());
+//! let mut tape = Tape::new();
+//! let mut first = None;
+//! let mut last = 0.0;
+//! for _ in 0..200 {
+//!     tape.reset();
+//!     let xv = tape.input(&x)?;
+//!     let yv = tape.input(&y)?;
+//!     let pred = mlp.forward(&mut tape, &store, xv)?;
+//!     let loss = tape.mse(pred, yv)?;
+//!     last = tape.value(loss)?.as_slice()[0];
+//!     first.get_or_insert(last);
+//!     tape.backward(loss)?;
+//!     store.zero_grad();
+//!     tape.accumulate_param_grads(&mut store)?;
+//!     adam.step(&mut store)?;
+//! }
+//! assert!(last < 0.2 * first.unwrap());
+//! # Ok::<(), mts3_nn::NnError>(())
+//! ```
+
+mod custom;
+mod error;
+pub mod fastmath;
+mod float;
+mod gemm;
+pub mod gradcheck;
+pub mod layers;
+pub mod ops;
+pub mod optim;
+mod params;
+mod pool;
+mod tape;
+mod tensor;
+
+pub use layers::{Activation, Gru, GruCell, LayerNorm, Linear, Lstm, LstmCell, Mlp};
+pub use optim::{Adam, AdamConfig, Sgd, SgdConfig, clip_grad_norm};
+
+pub use custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
+pub use error::{NnError, Result};
+pub use float::Float;
+pub use gemm::{Trans, gemm};
+
+pub use params::{ParamId, ParamStore};
+pub use pool::Pool;
+pub use tape::{OutVars, Tape, Var};
+pub use tensor::{Tensor, TensorRef};

@@ -1,0 +1,329 @@
+//! Elementwise operations: activations (ReLU, ELU+1, softplus+ε, sigmoid, tanh, exp, ln, square,
+//! affine maps), binary add/sub/mul/div, and row-vector broadcasts.
+
+use super::Builtin;
+use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
+use crate::error::{Result, shape_err};
+use crate::float::Float;
+use crate::tape::{Tape, Var};
+
+/// One-input elementwise functions.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Unary {
+    /// max(x, 0).
+    Relu,
+    /// ELU(x) + 1: x + 1 for x > 0, e^x otherwise; a positive output (RKN/MTS3 variance head).
+    Elu1,
+    /// softplus(x) + ε, a strictly positive output.
+    Softplus {
+        /// Added constant ε.
+        eps: f64,
+    },
+    /// 1/(1 + e^{−x}).
+    Sigmoid,
+    /// tanh x.
+    Tanh,
+    /// e^x.
+    Exp,
+    /// ln x (inputs must be positive).
+    Ln,
+    /// x².
+    Square,
+    /// a·x + b.
+    Affine {
+        /// Scale a.
+        a: f64,
+        /// Offset b.
+        b: f64,
+    },
+}
+
+impl Unary {
+    pub(crate) fn name(&self) -> &'static str {
+        match self {
+            Unary::Relu => "relu",
+            Unary::Elu1 => "elu_plus_one",
+            Unary::Softplus { .. } => "softplus",
+            Unary::Sigmoid => "sigmoid",
+            Unary::Tanh => "tanh",
+            Unary::Exp => "exp",
+            Unary::Ln => "ln",
+            Unary::Square => "square",
+            Unary::Affine { .. } => "affine",
+        }
+    }
+}
+
+// Monomorphised per function so each loop is a straight-line, vectorisable kernel.
+#[inline(always)]
+fn map<T: Float>(x: &[T], y: &mut [T], f: impl Fn(T) -> T) {
+    for (y, &x) in y.iter_mut().zip(x) {
+        *y = f(x);
+    }
+}
+
+pub(super) fn unary_forward<T: Float>(
+    u: Unary,
+    ins: &Inputs<'_, T>,
+    out: &mut Outputs<'_, T>,
+) -> Result<()> {
+    let x = ins.get(0);
+    let o = out.alloc_uninit(x.rows(), x.cols());
+    let (outs, _) = out.buffers();
+    let y = outs[o].as_mut_slice();
+    let x = x.as_slice();
+    let zero = T::ZERO;
+    let one = T::ONE;
+    match u {
+        Unary::Relu => map(x, y, |v| v.max(zero)),
+        Unary::Elu1 => map(x, y, |v| if v > zero { v + one } else { v.exp() }),
+        Unary::Softplus { eps } => {
+            let e = T::of(eps);
+            map(x, y, |v| v.softplus() + e)
+        }
+        Unary::Sigmoid => map(x, y, |v| v.sigmoid()),
+        Unary::Tanh => map(x, y, |v| v.tanh()),
+        Unary::Exp => map(x, y, |v| v.exp()),
+        Unary::Ln => map(x, y, |v| v.ln()),
+        Unary::Square => map(x, y, |v| v * v),
+        Unary::Affine { a, b } => {
+            let (a, b) = (T::of(a), T::of(b));
+            map(x, y, |v| a * v + b)
+        }
+    }
+    Ok(())
+}
+
+pub(super) fn unary_backward<T: Float>(u: Unary, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+    let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
+        return;
+    };
+    let x = ctx.input(0);
+    let y = ctx.output(0);
+    let (dy, x, y) = (dy.as_slice(), x.as_slice(), y.as_slice());
+    let zero = T::ZERO;
+    let one = T::ONE;
+    let two = T::of(2.0);
+    // dx += dy · f'(x), with f' written in terms of y where that is cheaper.
+    let n = dx.len();
+    match u {
+        Unary::Relu => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { zero }),
+        Unary::Elu1 => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { dy[i] * y[i] }),
+        Unary::Softplus { .. } => (0..n).for_each(|i| dx[i] += dy[i] * x[i].sigmoid()),
+        Unary::Sigmoid => (0..n).for_each(|i| dx[i] += dy[i] * y[i] * (one - y[i])),
+        Unary::Tanh => (0..n).for_each(|i| dx[i] += dy[i] * (one - y[i] * y[i])),
+        Unary::Exp => (0..n).for_each(|i| dx[i] += dy[i] * y[i]),
+        Unary::Ln => (0..n).for_each(|i| dx[i] += dy[i] / x[i]),
+        Unary::Square => (0..n).for_each(|i| dx[i] += two * x[i] * dy[i]),
+        Unary::Affine { a, .. } => {
+            let a = T::of(a);
+            (0..n).for_each(|i| dx[i] += a * dy[i])
+        }
+    }
+}
+
+/// Two same-shape inputs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Binary {
+    Add,
+    Sub,
+    Mul,
+    Div,
+}
+
+impl Binary {
+    pub(crate) fn name(&self) -> &'static str {
+        match self {
+            Binary::Add => "add",
+            Binary::Sub => "sub",
+            Binary::Mul => "mul",
+            Binary::Div => "div",
+        }
+    }
+}
+
+pub(super) fn binary_forward<T: Float>(
+    b: Binary,
+    ins: &Inputs<'_, T>,
+    out: &mut Outputs<'_, T>,
+) -> Result<()> {
+    let (x, z) = (ins.get(0), ins.get(1));
+    if x.shape() != z.shape() {
+        return Err(shape_err(
+            b.name(),
+            format!("{:?} vs {:?}", x.shape(), z.shape()),
+        ));
+    }
+    let o = out.alloc_uninit(x.rows(), x.cols());
+    let (outs, _) = out.buffers();
+    let y = outs[o].as_mut_slice();
+    let (x, z) = (x.as_slice(), z.as_slice());
+    let n = y.len();
+    match b {
+        Binary::Add => (0..n).for_each(|i| y[i] = x[i] + z[i]),
+        Binary::Sub => (0..n).for_each(|i| y[i] = x[i] - z[i]),
+        Binary::Mul => (0..n).for_each(|i| y[i] = x[i] * z[i]),
+        Binary::Div => (0..n).for_each(|i| y[i] = x[i] / z[i]),
+    }
+    Ok(())
+}
+
+pub(super) fn binary_backward<T: Float>(
+    b: Binary,
+    ctx: &BackwardCtx<'_, T>,
+    g: &mut InGrads<'_, T>,
+) {
+    let Some(dy) = ctx.out_grad(0) else { return };
+    let dy = dy.as_slice();
+    let (x, z) = (ctx.input(0).as_slice(), ctx.input(1).as_slice());
+    let n = dy.len();
+    if let Some(dx) = g.get_mut(0) {
+        match b {
+            Binary::Add | Binary::Sub => (0..n).for_each(|i| dx[i] += dy[i]),
+            Binary::Mul => (0..n).for_each(|i| dx[i] += dy[i] * z[i]),
+            Binary::Div => (0..n).for_each(|i| dx[i] += dy[i] / z[i]),
+        }
+    }
+    if let Some(dz) = g.get_mut(1) {
+        match b {
+            Binary::Add => (0..n).for_each(|i| dz[i] += dy[i]),
+            Binary::Sub => (0..n).for_each(|i| dz[i] -= dy[i]),
+            Binary::Mul => (0..n).for_each(|i| dz[i] += dy[i] * x[i]),
+            Binary::Div => (0..n).for_each(|i| dz[i] -= dy[i] * x[i] / (z[i] * z[i])),
+        }
+    }
+}
+
+/// A `B × n` input combined with a `1 × n` row vector repeated over the rows.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum RowOp {
+    Add,
+    Mul,
+}
+
+pub(super) fn row_forward<T: Float>(
+    r: RowOp,
+    ins: &Inputs<'_, T>,
+    out: &mut Outputs<'_, T>,
+) -> Result<()> {
+    let (x, v) = (ins.get(0), ins.get(1));
+    if v.rows() != 1 || v.cols() != x.cols() {
+        return Err(shape_err(
+            "row_broadcast",
+            format!("row vector {:?} for {:?}", v.shape(), x.shape()),
+        ));
+    }
+    let o = out.alloc_uninit(x.rows(), x.cols());
+    let (outs, _) = out.buffers();
+    let c = x.cols();
+    let v = v.as_slice();
+    for (yr, xr) in outs[o]
+        .as_mut_slice()
+        .chunks_exact_mut(c.max(1))
+        .zip(x.as_slice().chunks_exact(c.max(1)))
+    {
+        match r {
+            RowOp::Add => (0..c).for_each(|j| yr[j] = xr[j] + v[j]),
+            RowOp::Mul => (0..c).for_each(|j| yr[j] = xr[j] * v[j]),
+        }
+    }
+    Ok(())
+}
+
+pub(super) fn row_backward<T: Float>(r: RowOp, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+    let Some(dy) = ctx.out_grad(0) else { return };
+    let (x, v) = (ctx.input(0), ctx.input(1));
+    let c = x.cols().max(1);
+    let v = v.as_slice();
+    if let Some(dx) = g.get_mut(0) {
+        for (dxr, dyr) in dx.chunks_exact_mut(c).zip(dy.as_slice().chunks_exact(c)) {
+            match r {
+                RowOp::Add => (0..c).for_each(|j| dxr[j] += dyr[j]),
+                RowOp::Mul => (0..c).for_each(|j| dxr[j] += dyr[j] * v[j]),
+            }
+        }
+    }
+    if let Some(dv) = g.get_mut(1) {
+        for (xr, dyr) in x
+            .as_slice()
+            .chunks_exact(c)
+            .zip(dy.as_slice().chunks_exact(c))
+        {
+            match r {
+                RowOp::Add => (0..c).for_each(|j| dv[j] += dyr[j]),
+                RowOp::Mul => (0..c).for_each(|j| dv[j] += dyr[j] * xr[j]),
+            }
+        }
+    }
+}
+
+impl<T: Float> Tape<T> {
+    /// Elementwise function `u` of `x`.
+    pub fn unary(&mut self, u: Unary, x: Var) -> Result<Var> {
+        self.apply(Builtin::Unary(u), &[x])
+    }
+    /// max(x, 0).
+    pub fn relu(&mut self, x: Var) -> Result<Var> {
+        self.unary(Unary::Relu, x)
+    }
+    /// ELU(x) + 1 (positive).
+    pub fn elu1(&mut self, x: Var) -> Result<Var> {
+        self.unary(Unary::Elu1, x)
+    }
+    /// softplus(x) + ε (positive).
+    pub fn softplus(&mut self, x: Var, eps: f64) -> Result<Var> {
+        self.unary(Unary::Softplus { eps }, x)
+    }
+    /// Logistic sigmoid.
+    pub fn sigmoid(&mut self, x: Var) -> Result<Var> {
+        self.unary(Unary::Sigmoid, x)
+    }
+    /// tanh.
+    pub fn tanh(&mut self, x: Var) -> Result<Var> {
+        self.unary(Unary::Tanh, x)
+    }
+    /// e^x.
+    pub fn exp(&mut self, x: Var) -> Result<Var> {
+        self.unary(Unary::Exp, x)
+    }
+    /// ln x; a non-positive element makes the recording fail (non-finite output).
+    pub fn ln(&mut self, x: Var) -> Result<Var> {
+        self.unary(Unary::Ln, x)
+    }
+    /// x².
+    pub fn square(&mut self, x: Var) -> Result<Var> {
+        self.unary(Unary::Square, x)
+    }
+    /// a·x + b with scalars a, b.
+    pub fn affine(&mut self, x: Var, a: f64, b: f64) -> Result<Var> {
+        self.unary(Unary::Affine { a, b }, x)
+    }
+    /// c·x.
+    pub fn scale(&mut self, x: Var, c: f64) -> Result<Var> {
+        self.affine(x, c, 0.0)
+    }
+    /// x + z (same shape).
+    pub fn add(&mut self, x: Var, z: Var) -> Result<Var> {
+        self.apply(Builtin::Binary(Binary::Add), &[x, z])
+    }
+    /// x − z (same shape).
+    pub fn sub(&mut self, x: Var, z: Var) -> Result<Var> {
+        self.apply(Builtin::Binary(Binary::Sub), &[x, z])
+    }
+    /// x ⊙ z (same shape).
+    pub fn mul(&mut self, x: Var, z: Var) -> Result<Var> {
+        self.apply(Builtin::Binary(Binary::Mul), &[x, z])
+    }
+    /// x ⊘ z (same shape); a zero divisor makes the recording fail (non-finite output).
+    pub fn div(&mut self, x: Var, z: Var) -> Result<Var> {
+        self.apply(Builtin::Binary(Binary::Div), &[x, z])
+    }
+    /// x + v with the `1 × n` row `v` added to every row of `x`.
+    pub fn add_row(&mut self, x: Var, v: Var) -> Result<Var> {
+        self.apply(Builtin::RowBroadcast(RowOp::Add), &[x, v])
+    }
+    /// x ⊙ v with the `1 × n` row `v` multiplied into every row of `x`.
+    pub fn mul_row(&mut self, x: Var, v: Var) -> Result<Var> {
+        self.apply(Builtin::RowBroadcast(RowOp::Mul), &[x, v])
+    }
+}

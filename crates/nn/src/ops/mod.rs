@@ -1,0 +1,89 @@
+//! Built-in operations of the tape. Each file holds one family, with its forward, its backward
+//! and the `Tape` method that records it.
+
+mod concat;
+mod elementwise;
+mod layer_norm;
+mod matmul;
+mod reduce;
+mod softmax;
+
+pub use elementwise::Unary;
+
+use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
+use crate::error::Result;
+use crate::float::Float;
+use crate::gemm::Trans;
+use crate::pool::Pool;
+
+/// The built-in operations: a small `Copy` enum, so recording one allocates nothing.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Builtin {
+    Unary(Unary),
+    Binary(elementwise::Binary),
+    RowBroadcast(elementwise::RowOp),
+    MatMul { ta: Trans, tb: Trans },
+    Linear { bias: bool },
+    LayerNorm { eps: f64 },
+    Softmax,
+    Concat,
+    SliceCols { start: usize, len: usize },
+    Reduce(reduce::Reduce),
+}
+
+impl Builtin {
+    pub(crate) fn name(&self) -> &'static str {
+        match self {
+            Builtin::Unary(u) => u.name(),
+            Builtin::Binary(b) => b.name(),
+            Builtin::RowBroadcast(_) => "row_broadcast",
+            Builtin::MatMul { .. } => "matmul",
+            Builtin::Linear { .. } => "linear",
+            Builtin::LayerNorm { .. } => "layer_norm",
+            Builtin::Softmax => "softmax",
+            Builtin::Concat => "concat",
+            Builtin::SliceCols { .. } => "slice_cols",
+            Builtin::Reduce(r) => r.name(),
+        }
+    }
+
+    pub(crate) fn forward<T: Float>(
+        &self,
+        ins: &Inputs<'_, T>,
+        out: &mut Outputs<'_, T>,
+    ) -> Result<()> {
+        match *self {
+            Builtin::Unary(u) => elementwise::unary_forward(u, ins, out),
+            Builtin::Binary(b) => elementwise::binary_forward(b, ins, out),
+            Builtin::RowBroadcast(r) => elementwise::row_forward(r, ins, out),
+            Builtin::MatMul { ta, tb } => matmul::matmul_forward(ta, tb, ins, out),
+            Builtin::Linear { bias } => matmul::linear_forward(bias, ins, out),
+            Builtin::LayerNorm { eps } => layer_norm::forward(eps, ins, out),
+            Builtin::Softmax => softmax::forward(ins, out),
+            Builtin::Concat => concat::concat_forward(ins, out),
+            Builtin::SliceCols { start, len } => concat::slice_forward(start, len, ins, out),
+            Builtin::Reduce(r) => reduce::forward(r, ins, out),
+        }
+    }
+
+    pub(crate) fn backward<T: Float>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        g: &mut InGrads<'_, T>,
+        ws: &mut Pool<T>,
+    ) -> Result<()> {
+        match *self {
+            Builtin::Unary(u) => elementwise::unary_backward(u, ctx, g),
+            Builtin::Binary(b) => elementwise::binary_backward(b, ctx, g),
+            Builtin::RowBroadcast(r) => elementwise::row_backward(r, ctx, g),
+            Builtin::MatMul { ta, tb } => matmul::matmul_backward(ta, tb, ctx, g),
+            Builtin::Linear { bias } => matmul::linear_backward(bias, ctx, g),
+            Builtin::LayerNorm { .. } => layer_norm::backward(ctx, g, ws),
+            Builtin::Softmax => softmax::backward(ctx, g),
+            Builtin::Concat => concat::concat_backward(ctx, g),
+            Builtin::SliceCols { start, len } => concat::slice_backward(start, len, ctx, g),
+            Builtin::Reduce(r) => reduce::backward(r, ctx, g),
+        }
+        Ok(())
+    }
+}
