@@ -11,7 +11,8 @@
 //! 2. every window except the first of every sequence is masked whole with probability `p` —
 //!    the first window is never masked, so the slow scale always starts from real data;
 //! 3. every step of a window that is not masked is observed with probability `step_observed`
-//!    (paper: 0.85), independently.
+//!    (paper: 0.85), independently — optionally except the first window's steps, which
+//!    [`TrainMaskConfig::first_window_fully_observed`] keeps all.
 //!
 //! `p_task` follows the [`Curriculum`]: 0.05, raised by 0.1 every 10 epochs, capped at 0.75.
 //!
@@ -102,6 +103,9 @@ pub struct TrainMaskConfig {
     pub step_observed: f64,
     /// Window length `H` of the slow time scale.
     pub window_len: usize,
+    /// Also exempt the first window's steps from per-step masking, so that every step of it is
+    /// observed. Default (`false`): the first window is only exempt from whole-window masking.
+    pub first_window_fully_observed: bool,
 }
 
 impl TrainMaskConfig {
@@ -110,6 +114,7 @@ impl TrainMaskConfig {
         Self {
             step_observed: 0.85,
             window_len,
+            first_window_fully_observed: false,
         }
     }
 
@@ -251,8 +256,9 @@ impl MaskSampler {
             let w = t / h;
             for i in 0..b {
                 let u: f64 = self.rng.random();
+                let keep = w == 0 && self.params.first_window_fully_observed;
                 mask.observed[t * b + i] =
-                    mask.window_observed[w * b + i] && u < self.params.step_observed;
+                    mask.window_observed[w * b + i] && (keep || u < self.params.step_observed);
             }
         }
         Ok(())
@@ -332,7 +338,7 @@ mod tests {
         assert!(
             TrainMaskConfig {
                 step_observed: 1.5,
-                window_len: 3
+                ..TrainMaskConfig::paper(3)
             }
             .check()
             .is_err()

@@ -38,6 +38,10 @@ fn good_folder_with_column_selection() {
     // An inputs file with as many rows as states drops its last row.
     assert_eq!(set.trajectories()[0].actions(), [1.0, 2.0]);
     assert!((set.metadata().rate_hz - 100.0).abs() < 1e-3);
+    match mts3_data::load_path(&dir, &CsvLayout::default(), None).unwrap() {
+        mts3_data::Loaded::Trajectories(t) => assert_eq!(t, set),
+        other => panic!("a folder must load as trajectories, got {other:?}"),
+    }
     let layout = CsvLayout {
         state_columns: Some(vec![2, 0]),
         state_channels: Some(vec![

@@ -107,3 +107,25 @@ fn last_window_may_be_partial() {
     assert_eq!(m.n_windows(), 3);
     assert_eq!(m.window_observed().len(), 6);
 }
+
+#[test]
+fn first_window_fully_observed_option() {
+    let cfg = TrainMaskConfig {
+        first_window_fully_observed: true,
+        ..TrainMaskConfig::paper(5)
+    };
+    let mut s = MaskSampler::new(cfg.check().unwrap(), 4);
+    let (b, t) = (16, 30);
+    let mut later = 0usize;
+    for _ in 0..50 {
+        let m = s.sample(b, t, 0.75).unwrap();
+        for i in 0..b {
+            assert!((0..5).all(|st| m.is_observed(i, st)));
+        }
+        later += (5..t)
+            .flat_map(|st| m.step(st).iter())
+            .filter(|&&o| !o)
+            .count();
+    }
+    assert!(later > 0, "later windows are still masked");
+}

@@ -198,3 +198,40 @@ fn bad_npz_input_names_file_and_key() {
         "{e}"
     );
 }
+
+#[test]
+fn load_path_tells_the_layouts_apart() {
+    use mts3_data::{CsvLayout, Loaded, load_path};
+    let layout = CsvLayout::default();
+    assert!(matches!(
+        load_path(fixture("ours_small.npz"), &layout, None).unwrap(),
+        Loaded::Dataset(_)
+    ));
+    assert!(matches!(
+        load_path(fixture("mts3_small.npz"), &layout, Some(50.0)).unwrap(),
+        Loaded::Mts3(_)
+    ));
+    let e = load_path(fixture("mts3_small.npz"), &layout, None).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            DataError::InvalidParam {
+                name: "rate_hz",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    let p = tmp("other.npz");
+    let a = Array {
+        shape: vec![2],
+        data: vec![1.0, 2.0],
+    };
+    write_npz(&p, &[("weights", &a)]).unwrap();
+    let e = load_path(&p, &layout, None).unwrap_err().to_string();
+    assert!(e.contains("weights"), "{e}");
+    assert!(matches!(
+        load_path(tmp("absent.npz"), &layout, None),
+        Err(DataError::Io { .. })
+    ));
+}
