@@ -38,7 +38,7 @@ pub enum DataError {
         reason: String,
     },
     /// A sequence or trajectory too short for what was asked of it.
-    #[error("{what}: {len} steps is shorter than the required {required}")]
+    #[error("{what}: length {len} is shorter than the required {required}")]
     TooShort {
         /// Which trajectory or dataset.
         what: String,

@@ -309,8 +309,9 @@ impl TrajectorySet {
             let longest = self.trajectories.iter().map(|t| t.len).max().unwrap_or(0);
             return Err(DataError::TooShort {
                 what: format!(
-                    "every trajectory of {} (longest, in states)",
-                    self.meta.provenance
+                    "every trajectory of {} is too short for windows of {} states; the longest (in states)",
+                    self.meta.provenance,
+                    seq_len + 1
                 ),
                 len: longest,
                 required: seq_len + 1,
