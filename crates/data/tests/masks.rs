@@ -129,3 +129,47 @@ fn first_window_fully_observed_option() {
     }
     assert!(later > 0, "later windows are still masked");
 }
+
+mod invariants {
+    use mts3_data::{MaskSampler, TrainMaskConfig, eval_mask};
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn training_mask_structure(
+            b in 1usize..6, t in 1usize..40, h in 1usize..9, p_task in 0.0f64..=1.0,
+            step in 0.0f64..=1.0, seed in any::<u64>(),
+        ) {
+            let cfg = TrainMaskConfig { step_observed: step, ..TrainMaskConfig::paper(h) };
+            let mut s = MaskSampler::new(cfg.check().unwrap(), seed);
+            let m = s.sample(b, t, p_task).unwrap();
+            prop_assert_eq!(m.observed().len(), b * t);
+            prop_assert_eq!(m.window_observed().len(), b * t.div_ceil(h));
+            for i in 0..b {
+                prop_assert!(m.window_observed()[i], "first window never masked");
+                for st in 0..t {
+                    if !m.window_observed()[(st / h) * b + i] {
+                        prop_assert!(!m.is_observed(i, st));
+                    }
+                }
+            }
+            if step == 1.0 && p_task == 0.0 {
+                prop_assert!(m.observed().iter().all(|&o| o));
+            }
+            // Same seed, same mask.
+            let mut again = MaskSampler::new(cfg.check().unwrap(), seed);
+            prop_assert_eq!(again.sample(b, t, p_task).unwrap(), m);
+        }
+
+        #[test]
+        fn eval_mask_is_a_prefix(b in 1usize..5, h in 1usize..8, k in 1usize..5, extra in 0usize..20) {
+            let t = k * h + extra;
+            let m = eval_mask(b, t, h, k).unwrap();
+            for i in 0..b {
+                for st in 0..t {
+                    prop_assert_eq!(m.is_observed(i, st), st < k * h);
+                }
+            }
+        }
+    }
+}
