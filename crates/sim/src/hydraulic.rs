@@ -13,8 +13,8 @@
 //! The oil stiffness `D²/C_h` and the link inertia make a lightly damped hydraulic resonance at a
 //! few Hz, so the joystick-to-angle response is oscillatory as well as delayed.
 //!
-//! Hidden condition: the oil temperature `T` (°C), an Ornstein–Uhlenbeck drift (mean 45 °C,
-//! std 10 °C, correlation time 30 s). It sets the viscosity ratio `ν = exp(−0.03 (T − 45))`:
+//! Hidden condition: the oil temperature `T` (°C), a smoothed Ornstein–Uhlenbeck drift
+//! ([`crate::signals::SmoothDrift`]: mean 45 °C, std 10 °C, correlation time 30 s). It sets the viscosity ratio `ν = exp(−0.03 (T − 45))`:
 //! cold oil flows less through the valve (`K_v ∝ ν^{−1/2}`) and adds friction (`b ∝ ν`).
 //!
 //! Excitation: each trajectory draws, with equal probability, a multisine (15 tones in
@@ -31,7 +31,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Result, SimError, check_positive, check_range, invalid};
-use crate::signals::{Aprbs, Multisine, OrnsteinUhlenbeck, normal};
+use crate::signals::{Aprbs, Multisine, SmoothDrift, normal};
 use crate::simulator::Simulator;
 use crate::spec::{Spec, channels};
 use crate::trajectories::{TrajectoryMut, write_row};
@@ -291,7 +291,7 @@ impl Simulator for HydraulicArm {
                 Joystick::Aprbs(Aprbs::new(-1.0, 1.0, 30, 200))
             }
         });
-        let mut temp = OrnsteinUhlenbeck::new(
+        let mut temp = SmoothDrift::new(
             c.temp_mean + c.temp_std * normal(rng),
             c.temp_mean,
             c.temp_std,

@@ -17,8 +17,9 @@
 //! Coordinates follow D4RL: cell `(i, j)` (row `i`, column `j`) is the unit square centred at
 //! `(x, y) = (i, j)`. The ball is a disc of radius 0.1 m and mass 1 kg; the action `a ∈ [−1, 1]²`
 //! is a force `f_max · a` (default `f_max` = 10 N). The floor resists with viscous friction
-//! `−c v`, and `c` is the hidden, slowly changing condition: `log c` drifts as an
-//! Ornstein–Uhlenbeck process (correlation time 5 s), as if the ball rolled over patches of
+//! `−c v`, and `c` is the hidden, slowly changing condition: `log c` follows a smoothed
+//! Ornstein–Uhlenbeck drift ([`crate::signals::SmoothDrift`], correlation time 5 s), as if the
+//! ball rolled over patches of
 //! different floor. The goal the planner currently steers to is logged as a hidden condition too.
 //!
 //! Integration: 1 kHz (10 substeps per 100 Hz output step), semi-implicit Euler with the
@@ -38,7 +39,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{Result, SimError, check_positive, check_range};
-use crate::signals::{OrnsteinUhlenbeck, normal};
+use crate::signals::{SmoothDrift, normal};
 use crate::simulator::Simulator;
 use crate::spec::{Spec, channels};
 use crate::trajectories::{TrajectoryMut, write_row};
@@ -347,7 +348,7 @@ impl Simulator for Maze2d {
         let mut v = [0.0, 0.0];
         let mut goal = pick(rng);
         let dt = 1.0 / s.rate_hz;
-        let mut log_c = OrnsteinUhlenbeck::new(
+        let mut log_c = SmoothDrift::new(
             s.friction.ln() + s.friction_log_std * normal(rng),
             s.friction.ln(),
             s.friction_log_std,
@@ -479,18 +480,32 @@ mod tests {
     #[test]
     fn friction_drifts_slowly_and_stays_positive() {
         let sim = Maze2dParams::default().check().unwrap();
-        let tr = sim.simulate(2, 2000, 1).unwrap();
-        for i in 0..2 {
-            let c: Vec<f32> = (0..=2000).map(|t| tr.condition(i, t)[0]).collect();
+        let tr = sim.simulate(3, 4000, 1).unwrap();
+        let two_var = 2.0 * 0.4f32.powi(2);
+        let msd = |c: &[f32], lag: usize| {
+            let d: Vec<f32> = c
+                .windows(lag + 1)
+                .map(|w| (w[lag] / w[0]).ln().powi(2))
+                .collect();
+            d.iter().sum::<f32>() / d.len() as f32
+        };
+        let (mut short, mut long) = (0.0, 0.0);
+        for i in 0..3 {
+            let c: Vec<f32> = (0..=4000).map(|t| tr.condition(i, t)[0]).collect();
             assert!(c.iter().all(|&x| x > 0.0));
-            // Over one 0.3 s window (the paper's H·Δt) log-friction moves far less than its
-            // stationary spread: E[Δ²] = 2σ²(1 − e^{−0.3/5}) ≈ 0.058 · 2σ².
-            let d2: Vec<f32> = c.windows(31).map(|w| (w[30] / w[0]).ln().powi(2)).collect();
-            let msd = d2.iter().sum::<f32>() / d2.len() as f32;
-            let two_var = 2.0 * 0.4f32.powi(2);
-            assert!(msd < 0.12 * two_var, "msd {msd} vs 2σ² {two_var}");
-            assert!(msd > 0.02 * two_var, "friction does not drift: msd {msd}");
+            short += msd(&c, 30) / 3.0;
+            long += msd(&c, 1000) / 3.0;
         }
+        // Over one 0.3 s window (the paper's H·Δt) log-friction barely moves; over 10 s it
+        // moves by a good part of its stationary spread (E[Δ²] → 2σ² at long lags).
+        assert!(
+            short < 0.05 * two_var,
+            "short-lag msd {short} vs 2σ² {two_var}"
+        );
+        assert!(
+            long > 0.2 * two_var,
+            "friction does not drift: long-lag msd {long}"
+        );
     }
 
     #[test]

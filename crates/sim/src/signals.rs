@@ -124,6 +124,39 @@ impl OrnsteinUhlenbeck {
     }
 }
 
+/// A smooth slow drift: an [`OrnsteinUhlenbeck`] process passed through a first-order low-pass
+/// of time constant `τ_f = τ/5`, so the path has no white-noise roughness at the fast time scale
+/// (oil warms, floors change: continuously). The OU's std is raised by `√((τ + τ_f)/τ)`, which
+/// keeps the stationary std of the output at `std`.
+#[derive(Debug, Clone)]
+pub struct SmoothDrift {
+    ou: OrnsteinUhlenbeck,
+    gain: f64,
+    /// Current value.
+    pub value: f64,
+}
+
+impl SmoothDrift {
+    /// A drift started at `value` (both stages), stationary mean `mean` and std `std`,
+    /// correlation time `tau` s, sampled every `dt` s.
+    pub fn new(value: f64, mean: f64, std: f64, tau: f64, dt: f64) -> Self {
+        let tau_f = tau / 5.0;
+        let ou = OrnsteinUhlenbeck::new(value, mean, std * ((tau + tau_f) / tau).sqrt(), tau, dt);
+        Self {
+            ou,
+            gain: 1.0 - (-dt / tau_f).exp(),
+            value,
+        }
+    }
+
+    /// Advances one step and returns the new value.
+    pub fn next<R: Rng + ?Sized>(&mut self, rng: &mut R) -> f64 {
+        let x = self.ou.next(rng);
+        self.value += self.gain * (x - self.value);
+        self.value
+    }
+}
+
 /// A standard normal draw.
 pub(crate) fn normal<R: Rng + ?Sized>(rng: &mut R) -> f64 {
     rng.sample(StandardNormal)
@@ -165,6 +198,27 @@ mod tests {
         assert!((rms - 0.3).abs() < 0.06, "rms {rms}");
         let c = Multisine::new(&mut rng, 5, 0.1, 2.0, 5.0, 1.0);
         assert!((0..1000).all(|i| c.at(i as f64 * 0.01).abs() <= 1.0));
+    }
+
+    #[test]
+    fn smooth_drift_keeps_its_std_and_is_smoother_than_ou() {
+        let mut rng = trajectory_rng(4, 0);
+        let (tau, dt) = (1.0, 0.01);
+        let mut p = SmoothDrift::new(0.0, 0.0, 0.5, tau, dt);
+        let xs: Vec<f64> = (0..400_000).map(|_| p.next(&mut rng)).collect();
+        let mean = xs.iter().sum::<f64>() / xs.len() as f64;
+        let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / xs.len() as f64).sqrt();
+        assert!(
+            mean.abs() < 0.05 && (sd - 0.5).abs() < 0.05,
+            "mean {mean} sd {sd}"
+        );
+        // One-step increments are far smaller than an OU's of the same std: OU gives
+        // E[Δ²] = 2σ²(1 − e^{−dt/τ}) ≈ 0.005.
+        let msd = xs.windows(2).map(|w| (w[1] - w[0]).powi(2)).sum::<f64>() / xs.len() as f64;
+        assert!(
+            msd < 0.1 * 2.0 * 0.25 * (1.0 - (-dt / tau).exp()),
+            "msd {msd}"
+        );
     }
 
     #[test]
