@@ -87,7 +87,7 @@ pub enum DataError {
         reason: String,
     },
     /// An `.npy` / `.npz` file is malformed or lacks a key, or a key has the wrong shape or dtype.
-    #[error("{}: key `{key}`: {reason}", path.display())]
+    #[error("{}: {}{reason}", path.display(), if key.is_empty() { String::new() } else { format!("key `{key}`: ") })]
     Npy {
         /// The file.
         path: PathBuf,
