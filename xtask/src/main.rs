@@ -6,7 +6,12 @@ use std::path::{Path, PathBuf};
 
 use xshell::{Shell, cmd};
 
+mod data;
+mod plot;
+
 mod flags {
+    use std::path::PathBuf;
+
     xflags::xflags! {
         /// Project tasks for mts3-rs.
         cmd xtask {
@@ -18,6 +23,24 @@ mod flags {
                 optional -p, --package package: String
                 /// Criterion filter: only benchmarks whose name contains this.
                 optional filter: String
+            }
+            /// Generate a built-in simulator's dataset as `.npz` (mts3-data layout: `obs`, `act`,
+            /// `targets`, `metadata_json`) plus `<name>.conditions.npy` with the hidden condition.
+            cmd data {
+                /// Simulator name; `--list` prints them.
+                optional simulator: String
+                /// Output file (default: `target/data/<simulator>.npz`).
+                optional -o, --out out: PathBuf
+                /// Print the simulators' names, one a line.
+                optional --list
+                /// Seed of the random streams (default 0).
+                optional --seed seed: u64
+                /// Number of trajectories (default: the simulator's preset).
+                optional -n, --trajectories trajectories: usize
+                /// Steps per trajectory (default: the simulator's preset).
+                optional --steps steps: usize
+                /// Also plot trajectory 0 to this PNG file.
+                optional --plot plot: PathBuf
             }
         }
     }
@@ -48,6 +71,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             };
             let filter: Vec<String> = b.filter.into_iter().collect();
             cmd!(sh, "cargo bench {pkg...} -- {filter...}").run()?;
+        }
+        flags::XtaskCmd::Data(d) => {
+            if let Err(e) = data::run(&project_root(), d) {
+                // Errors of the data command are user-facing: print the message, not its Debug.
+                eprintln!("error: {e}");
+                std::process::exit(1);
+            }
         }
     }
     Ok(())
