@@ -52,27 +52,34 @@ fn check_args<T: Real>(
     Ok((n, width))
 }
 
-/// Sums over the set for row `b`, entry `i`: `(Σ k/ρ, Σ k (α − μ0)/ρ)`.
+use crate::set_update::LANES;
+
+/// Sums over the set for row `b`, entries `i0 .. i0 + w`: `T = Σ k/ρ` and `P = Σ k (α − μ0)/ρ`,
+/// lanes innermost (see [`LANES`]).
 #[inline(always)]
 fn sums<T: Real>(
     elems: &[T],
     elem_var: &[T],
     mask: Option<&[bool]>,
-    mu0: T,
-    (b, n, width, i): (usize, usize, usize, usize),
-) -> (T, T) {
-    let mut s = T::zero();
-    let mut p = T::zero();
+    mu0: &[T],
+    (b, n, width, i0, w): (usize, usize, usize, usize, usize),
+    s: &mut [T; LANES],
+    p: &mut [T; LANES],
+) {
+    s.fill(T::zero());
+    p.fill(T::zero());
     for j in 0..n {
         if mask.is_some_and(|k| !k[b * n + j]) {
             continue;
         }
-        let idx = (b * n + j) * width + i;
-        let inv = T::one() / elem_var[idx];
-        s += inv;
-        p += (elems[idx] - mu0) * inv;
+        let base = (b * n + j) * width + i0;
+        let (a, r) = (&elems[base..base + w], &elem_var[base..base + w]);
+        for l in 0..w {
+            let inv = T::one() / r[l];
+            s[l] += inv;
+            p[l] += (a[l] - mu0[l]) * inv;
+        }
     }
-    (s, p)
 }
 
 /// Writes the aggregated Gaussian of `batch` sets into `out` (`B × n`). No allocation.
@@ -91,14 +98,27 @@ pub fn bayesian_aggregation<T: Real>(
         out.var.len(),
         prior.mean.len(),
     )?;
+    let (mut sv, mut pv) = ([T::zero(); LANES], [T::zero(); LANES]);
     for b in 0..batch {
-        for i in 0..width {
-            let k = b * width + i;
-            let (mu0, s0) = (prior.mean[k], prior.var[k]);
-            let (s, p) = sums(elems, elem_var, mask, mu0, (b, n, width, i));
-            let var = T::one() / (T::one() / s0 + s);
-            out.var[k] = var;
-            out.mean[k] = mu0 + var * p;
+        for i0 in (0..width).step_by(LANES) {
+            let w = LANES.min(width - i0);
+            let k0 = b * width + i0;
+            let mu0 = &prior.mean[k0..k0 + w];
+            sums(
+                elems,
+                elem_var,
+                mask,
+                mu0,
+                (b, n, width, i0, w),
+                &mut sv,
+                &mut pv,
+            );
+            for l in 0..w {
+                let k = k0 + l;
+                let var = T::one() / (T::one() / prior.var[k] + sv[l]);
+                out.var[k] = var;
+                out.mean[k] = mu0[l] + var * pv[l];
+            }
         }
     }
     Ok(())
@@ -148,27 +168,48 @@ pub fn bayesian_aggregation_backward<T: Real>(
         grad_elem_var.len(),
         elems.len(),
     )?;
+    let (mut sv, mut pv) = ([T::zero(); LANES], [T::zero(); LANES]);
+    let (mut gpv, mut gtv) = ([T::zero(); LANES], [T::zero(); LANES]);
     for b in 0..batch {
-        for i in 0..width {
-            let k = b * width + i;
-            let (mu0, s0) = (prior.mean[k], prior.var[k]);
-            let (s, p) = sums(elems, elem_var, mask, mu0, (b, n, width, i));
-            let total = T::one() / s0 + s;
-            let var = T::one() / total;
-            // μα = μ0 + P/total, σα = 1/total.
-            let (gmu, gvar) = (grad_out.mean[k], grad_out.var[k]);
-            let gp = gmu * var;
-            let gtotal = -(gmu * p + gvar) * var * var;
-            grad_prior.mean[k] += gmu - gp * s;
-            grad_prior.var[k] -= gtotal / (s0 * s0);
+        for i0 in (0..width).step_by(LANES) {
+            let w = LANES.min(width - i0);
+            let k0 = b * width + i0;
+            let mu0 = &prior.mean[k0..k0 + w];
+            sums(
+                elems,
+                elem_var,
+                mask,
+                mu0,
+                (b, n, width, i0, w),
+                &mut sv,
+                &mut pv,
+            );
+            for l in 0..w {
+                let k = k0 + l;
+                let (s, p, s0) = (sv[l], pv[l], prior.var[k]);
+                let var = T::one() / (T::one() / s0 + s);
+                // μα = μ0 + P·σα, σα = 1/T with T = 1/σ0 + S.
+                let (gmu, gvar) = (grad_out.mean[k], grad_out.var[k]);
+                gpv[l] = gmu * var;
+                gtv[l] = -(gmu * p + gvar) * var * var;
+                grad_prior.mean[k] += gmu - gpv[l] * s;
+                grad_prior.var[k] -= gtv[l] / (s0 * s0);
+            }
             for j in 0..n {
                 if mask.is_some_and(|m| !m[b * n + j]) {
                     continue;
                 }
-                let idx = (b * n + j) * width + i;
-                let inv = T::one() / elem_var[idx];
-                grad_elems[idx] += gp * inv;
-                grad_elem_var[idx] -= (gp * (elems[idx] - mu0) + gtotal) * inv * inv;
+                let base = (b * n + j) * width + i0;
+                let (a, r) = (&elems[base..base + w], &elem_var[base..base + w]);
+                let ge = &mut grad_elems[base..base + w];
+                for l in 0..w {
+                    ge[l] += gpv[l] / r[l];
+                }
+                let gr = &mut grad_elem_var[base..base + w];
+                for l in 0..w {
+                    let inv = T::one() / r[l];
+                    gr[l] -= (gpv[l] * (a[l] - mu0[l]) + gtv[l]) * inv * inv;
+                }
             }
         }
     }

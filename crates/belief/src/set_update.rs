@@ -47,26 +47,34 @@ fn check_args<T: Real>(
     Ok(n)
 }
 
-/// Sums of the set, per latent dimension: `S = Σ k_n/ν_n` and `P = Σ k_n β_n/ν_n`.
+/// Latent dimensions processed together: the set sums run over `N` with the lanes innermost
+/// (contiguous in memory, so they vectorize) and live on the stack.
+pub(crate) const LANES: usize = 16;
+
+/// Sums of the set for row `b`, dimensions `i0 .. i0 + w`: `S = Σ k_n/ν_n`, `P = Σ k_n β_n/ν_n`.
 #[inline(always)]
 fn set_sums<T: Real>(
     obs: &[T],
     obs_var: &[T],
     mask: Option<&[bool]>,
-    (b, n, m, i): (usize, usize, usize, usize),
-) -> (T, T) {
-    let mut s = T::zero();
-    let mut p = T::zero();
+    (b, n, m, i0, w): (usize, usize, usize, usize, usize),
+    s: &mut [T; LANES],
+    p: &mut [T; LANES],
+) {
+    s.fill(T::zero());
+    p.fill(T::zero());
     for j in 0..n {
         if mask.is_some_and(|k| !k[b * n + j]) {
             continue;
         }
-        let idx = (b * n + j) * m + i;
-        let inv = T::one() / obs_var[idx];
-        s += inv;
-        p += obs[idx] * inv;
+        let base = (b * n + j) * m + i0;
+        let (o, v) = (&obs[base..base + w], &obs_var[base..base + w]);
+        for l in 0..w {
+            let inv = T::one() / v[l];
+            s[l] += inv;
+            p[l] += o[l] * inv;
+        }
     }
-    (s, p)
 }
 
 /// Writes the posterior of `prior` given the set `obs` (`B × N × m`) with variances `obs_var`
@@ -88,17 +96,23 @@ pub fn set_update<T: Real>(
         let pc = &prior.cov[b * 3 * m..(b + 1) * 3 * m];
         let qm = &mut post.mean[b * 2 * m..(b + 1) * 2 * m];
         let qc = &mut post.cov[b * 3 * m..(b + 1) * 3 * m];
-        for i in 0..m {
-            let (ssum, psum) = set_sums(obs, obs_var, mask, (b, n, m, i));
-            let (mu, ml) = (pm[i], pm[m + i]);
-            let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
-            let v = psum - mu * ssum;
-            let g = T::one() / (T::one() + su * ssum);
-            qm[i] = mu + su * g * v;
-            qm[m + i] = ml + ss * g * v;
-            qc[i] = su * g;
-            qc[m + i] = (sl + (su * sl - ss * ss) * ssum) * g;
-            qc[2 * m + i] = ss * g;
+        let (mut sv, mut pv) = ([T::zero(); LANES], [T::zero(); LANES]);
+        for i0 in (0..m).step_by(LANES) {
+            let w = LANES.min(m - i0);
+            set_sums(obs, obs_var, mask, (b, n, m, i0, w), &mut sv, &mut pv);
+            for l in 0..w {
+                let i = i0 + l;
+                let (ssum, psum) = (sv[l], pv[l]);
+                let (mu, ml) = (pm[i], pm[m + i]);
+                let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
+                let v = psum - mu * ssum;
+                let g = T::one() / (T::one() + su * ssum);
+                qm[i] = mu + su * g * v;
+                qm[m + i] = ml + ss * g * v;
+                qc[i] = su * g;
+                qc[m + i] = (sl + (su * sl - ss * ss) * ssum) * g;
+                qc[2 * m + i] = ss * g;
+            }
         }
     }
     Ok(())
@@ -126,23 +140,29 @@ pub fn set_update_precision_form<T: Real>(
         let pc = &prior.cov[b * 3 * m..(b + 1) * 3 * m];
         let qm = &mut post.mean[b * 2 * m..(b + 1) * 2 * m];
         let qc = &mut post.cov[b * 3 * m..(b + 1) * 3 * m];
-        for i in 0..m {
-            let (ssum, psum) = set_sums(obs, obs_var, mask, (b, n, m, i));
-            let (mu, ml) = (pm[i], pm[m + i]);
-            let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
-            // Rule 1: covariance -> precision.
-            let inv_d = T::one() / (su * sl - ss * ss);
-            let (lu, ll, ls) = (sl * inv_d, su * inv_d, -ss * inv_d);
-            let lu = lu + ssum;
-            // Rule 1: precision -> covariance.
-            let inv_dp = T::one() / (lu * ll - ls * ls);
-            let (cu, cl, cs) = (ll * inv_dp, lu * inv_dp, -ls * inv_dp);
-            let v = psum - mu * ssum;
-            qm[i] = mu + cu * v;
-            qm[m + i] = ml + cs * v;
-            qc[i] = cu;
-            qc[m + i] = cl;
-            qc[2 * m + i] = cs;
+        let (mut sv, mut pv) = ([T::zero(); LANES], [T::zero(); LANES]);
+        for i0 in (0..m).step_by(LANES) {
+            let w = LANES.min(m - i0);
+            set_sums(obs, obs_var, mask, (b, n, m, i0, w), &mut sv, &mut pv);
+            for l in 0..w {
+                let i = i0 + l;
+                let (ssum, psum) = (sv[l], pv[l]);
+                let (mu, ml) = (pm[i], pm[m + i]);
+                let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
+                // Rule 1: covariance -> precision.
+                let inv_d = T::one() / (su * sl - ss * ss);
+                let (lu, ll, ls) = (sl * inv_d, su * inv_d, -ss * inv_d);
+                let lu = lu + ssum;
+                // Rule 1: precision -> covariance.
+                let inv_dp = T::one() / (lu * ll - ls * ls);
+                let (cu, cl, cs) = (ll * inv_dp, lu * inv_dp, -ls * inv_dp);
+                let v = psum - mu * ssum;
+                qm[i] = mu + cu * v;
+                qm[m + i] = ml + cs * v;
+                qc[i] = cu;
+                qc[m + i] = cl;
+                qc[2 * m + i] = cs;
+            }
         }
     }
     Ok(())
@@ -194,32 +214,47 @@ pub fn set_update_backward<T: Real>(
         let gc = &grad_post.cov[b * 3 * m..(b + 1) * 3 * m];
         let hm = &mut grad_prior.mean[b * 2 * m..(b + 1) * 2 * m];
         let hc = &mut grad_prior.cov[b * 3 * m..(b + 1) * 3 * m];
-        for i in 0..m {
-            let (ssum, psum) = set_sums(obs, obs_var, mask, (b, n, m, i));
-            let mu = pm[i];
-            let (su, ss) = (pc[i], pc[2 * m + i]);
-            let (gmu, gml) = (gm[i], gm[m + i]);
-            let (gsu, gsl, gss) = (gc[i], gc[m + i], gc[2 * m + i]);
-            let v = psum - mu * ssum;
-            let g = T::one() / (T::one() + su * ssum);
-            let gv = (gmu * su + gml * ss) * g;
-            let gg = (gmu * su + gml * ss) * v + gsu * su + gss * ss - gsl * ss * ss * ssum;
-            let gs = -gsl * ss * ss * g - gg * su * g * g - gv * mu;
-            hm[i] += gmu - gv * ssum;
-            hm[m + i] += gml;
-            hc[i] += (gmu * v + gsu) * g - gg * ssum * g * g;
-            hc[m + i] += gsl;
-            hc[2 * m + i] += (gml * v + gss) * g - two * gsl * ss * ssum * g;
+        let (mut sv, mut pv) = ([T::zero(); LANES], [T::zero(); LANES]);
+        let (mut gpv, mut gsv) = ([T::zero(); LANES], [T::zero(); LANES]);
+        for i0 in (0..m).step_by(LANES) {
+            let w = LANES.min(m - i0);
+            set_sums(obs, obs_var, mask, (b, n, m, i0, w), &mut sv, &mut pv);
+            for l in 0..w {
+                let i = i0 + l;
+                let (ssum, psum) = (sv[l], pv[l]);
+                let mu = pm[i];
+                let (su, ss) = (pc[i], pc[2 * m + i]);
+                let (gmu, gml) = (gm[i], gm[m + i]);
+                let (gsu, gsl, gss) = (gc[i], gc[m + i], gc[2 * m + i]);
+                let v = psum - mu * ssum;
+                let g = T::one() / (T::one() + su * ssum);
+                let gv = (gmu * su + gml * ss) * g;
+                let gg = (gmu * su + gml * ss) * v + gsu * su + gss * ss - gsl * ss * ss * ssum;
+                gsv[l] = -gsl * ss * ss * g - gg * su * g * g - gv * mu;
+                gpv[l] = gv;
+                hm[i] += gmu - gv * ssum;
+                hm[m + i] += gml;
+                hc[i] += (gmu * v + gsu) * g - gg * ssum * g * g;
+                hc[m + i] += gsl;
+                hc[2 * m + i] += (gml * v + gss) * g - two * gsl * ss * ssum * g;
+            }
             // P = Σ β/ν and S = Σ 1/ν feed back to every observed element of the set.
-            let gp = gv;
             for j in 0..n {
                 if mask.is_some_and(|k| !k[b * n + j]) {
                     continue;
                 }
-                let idx = (b * n + j) * m + i;
-                let inv = T::one() / obs_var[idx];
-                grad_obs[idx] += gp * inv;
-                grad_obs_var[idx] -= (gp * obs[idx] + gs) * inv * inv;
+                let base = (b * n + j) * m + i0;
+                let (o, v) = (&obs[base..base + w], &obs_var[base..base + w]);
+                let go = &mut grad_obs[base..base + w];
+                for l in 0..w {
+                    let inv = T::one() / v[l];
+                    go[l] += gpv[l] * inv;
+                }
+                let gvar = &mut grad_obs_var[base..base + w];
+                for l in 0..w {
+                    let inv = T::one() / v[l];
+                    gvar[l] -= (gpv[l] * o[l] + gsv[l]) * inv * inv;
+                }
             }
         }
     }

@@ -83,7 +83,7 @@ proptest! {
     }
 
     #[test]
-    fn set_update_gradient(seed: u64, batch in 1usize..3, m in 1usize..4, n in 1usize..12) {
+    fn set_update_gradient(seed: u64, batch in 1usize..3, m in prop::sample::select(vec![1usize, 2, 3, 17]), n in 1usize..12) {
         let mut rng = Rng::new(seed);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let obs = rng.normals(batch * n * m, 1.5);
@@ -109,7 +109,7 @@ proptest! {
     }
 
     #[test]
-    fn aggregation_gradient(seed: u64, batch in 1usize..3, width in 1usize..5, n in 1usize..12) {
+    fn aggregation_gradient(seed: u64, batch in 1usize..3, width in prop::sample::select(vec![1usize, 2, 4, 17]), n in 1usize..12) {
         let mut rng = Rng::new(seed);
         let mu0 = rng.normals(batch * width, 1.0);
         let s0 = rng.variances(batch * width, 0.1, 5.0);

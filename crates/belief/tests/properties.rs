@@ -11,6 +11,11 @@ use faer::Mat;
 use mts3_belief::*;
 use proptest::prelude::*;
 
+/// Latent sizes: small ones, and 17 and 20, which cross the kernels' 16-lane blocking.
+fn latent() -> impl Strategy<Value = usize> {
+    prop::sample::select(vec![1usize, 2, 3, 5, 17, 20])
+}
+
 fn config() -> ProptestConfig {
     ProptestConfig {
         cases: 64,
@@ -102,7 +107,7 @@ proptest! {
 
     /// (a) The set update does not depend on the order of the set.
     #[test]
-    fn set_update_is_permutation_invariant(seed: u64, batch in 1usize..4, m in 1usize..6, n in 1usize..=100) {
+    fn set_update_is_permutation_invariant(seed: u64, batch in 1usize..4, m in latent(), n in 1usize..=100) {
         let mut rng = Rng::new(seed);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let (obs, var) = random_set(&mut rng, batch, n, m);
@@ -130,7 +135,7 @@ proptest! {
     /// (b) With one observation the set update is the RKN observation update, and (c) with N it
     /// equals N sequential observation updates.
     #[test]
-    fn set_update_equals_sequential_rkn_updates(seed: u64, batch in 1usize..4, m in 1usize..6, n in 1usize..=100) {
+    fn set_update_equals_sequential_rkn_updates(seed: u64, batch in 1usize..4, m in latent(), n in 1usize..=100) {
         let mut rng = Rng::new(seed);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let (obs, var) = random_set(&mut rng, batch, n, m);
@@ -154,7 +159,7 @@ proptest! {
     /// (d) The set update, its precision form, and the sequential RKN updates all equal the dense
     /// Kalman posterior on the full 2m × 2m covariance, whose off-block-diagonal entries stay zero.
     #[test]
-    fn set_update_equals_dense_kalman_posterior(seed: u64, batch in 1usize..3, m in 1usize..5, n in 1usize..=100) {
+    fn set_update_equals_dense_kalman_posterior(seed: u64, batch in 1usize..3, m in latent(), n in 1usize..=100) {
         let mut rng = Rng::new(seed);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let (obs, var) = random_set(&mut rng, batch, n, m);
@@ -200,7 +205,7 @@ proptest! {
     /// (f) fact(M, Σ) equals the three block diagonals of the dense M Σ Mᵀ, and the mean product
     /// equals M μ; the diagonal-input variant equals fact(M, Σ) with σs = 0.
     #[test]
-    fn fact_equals_dense_propagation(seed: u64, batch in 1usize..4, m in 1usize..6) {
+    fn fact_equals_dense_propagation(seed: u64, batch in 1usize..4, m in latent()) {
         let mut rng = Rng::new(seed);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let mat = random_transition(&mut rng, m);
@@ -238,7 +243,7 @@ proptest! {
     /// (g) Bayesian aggregation equals the dense Gaussian posterior of a latent vector observed
     /// N times, computed in gain form with a dense (N·n) × (N·n) inverse.
     #[test]
-    fn aggregation_equals_dense_posterior(seed: u64, batch in 1usize..3, width in 1usize..5, n in 1usize..=25) {
+    fn aggregation_equals_dense_posterior(seed: u64, batch in 1usize..3, width in latent(), n in 1usize..=25) {
         let mut rng = Rng::new(seed);
         let mu0 = rng.normals(batch * width, 1.0);
         let s0 = rng.variances(batch * width, 0.1, 5.0);
@@ -281,7 +286,7 @@ proptest! {
     /// (h) A masked observation leaves the belief unchanged bit for bit; masked set elements are
     /// the same as absent ones; a fully masked set (and aggregation) returns the prior exactly.
     #[test]
-    fn masks_leave_beliefs_unchanged(seed: u64, batch in 1usize..4, m in 1usize..6, n in 1usize..=100) {
+    fn masks_leave_beliefs_unchanged(seed: u64, batch in 1usize..4, m in latent(), n in 1usize..=100) {
         let mut rng = Rng::new(seed);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let w = rng.normals(batch * m, 1.0);
