@@ -117,7 +117,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut mu = Mat::<f64>::zeros(n, 1);
     let mut sigma = Mat::<f64>::from_fn(n, n, |i, j| if i == j { 10.0 } else { 0.0 });
     let mut max_gap = 0.0f64;
+    // Squared position errors: filter on observed steps, raw observations, filter in the gap.
     let (mut se_filter, mut se_obs, mut n_obs) = (0.0, 0.0, 0usize);
+    let (mut se_gap, mut n_gap) = (0.0, 0usize);
     for t in 0..STEPS {
         if observed[t] {
             let y = Mat::<f64>::from_fn(M, 1, |i, _| obs[t][i]);
@@ -130,22 +132,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             max_gap = max_gap.max((mu[(i, 0)] - f64::from(fact_means[t][i])).abs());
         }
         for i in 0..M {
-            se_filter += (f64::from(fact_means[t][i]) - truth[t][i]).powi(2);
+            let err = (f64::from(fact_means[t][i]) - truth[t][i]).powi(2);
             if observed[t] {
+                se_filter += err;
                 se_obs += (obs[t][i] - truth[t][i]).powi(2);
                 n_obs += 1;
+            } else if (1000..1200).contains(&t) {
+                se_gap += err;
+                n_gap += 1;
             }
         }
         mu = &a_d * &mu;
         sigma = &a_d * &sigma * a_d.transpose() + &q_d;
     }
-    let rmse_filter = (se_filter / (STEPS * M) as f64).sqrt();
+    let rmse_filter = (se_filter / n_obs as f64).sqrt();
     let rmse_obs = (se_obs / n_obs as f64).sqrt();
+    let rmse_gap = (se_gap / n_gap as f64).sqrt();
     println!(
         "constant-velocity system, {M} axes, {STEPS} steps, 40 % + 200 consecutive steps missing"
     );
-    println!("  position RMSE of the raw observations (observed steps): {rmse_obs:.4}");
-    println!("  position RMSE of the factorized filter (all steps):     {rmse_filter:.4}");
+    println!(
+        "  position RMSE on observed steps: raw observations {rmse_obs:.4}, filter {rmse_filter:.4}"
+    );
+    println!(
+        "  position RMSE of the filter's open-loop prediction over the 200-step gap: {rmse_gap:.4}"
+    );
     println!("  largest |factorized − dense Kalman| mean difference:    {max_gap:.2e}");
     println!(
         "  factorized filter: {:.0} ns per step (update + predict, f32)",
