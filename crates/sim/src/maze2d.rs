@@ -142,10 +142,13 @@ impl Maze2dParams {
                           controller, drifting floor friction"
                 .into(),
         };
+        let maze = Maze::new(&MEDIUM_MAZE);
+        let next_hop = maze.next_hops();
         Ok(Maze2d {
             params: p,
             spec,
-            maze: Maze::new(&MEDIUM_MAZE),
+            maze,
+            next_hop,
         })
     }
 }
@@ -242,6 +245,25 @@ impl Maze {
         None
     }
 
+    /// For every (cell, goal) pair of open cells, the next cell on a shortest path (the goal
+    /// itself when the cell is the goal): a `rows·cols × rows·cols` table, computed once so the
+    /// planner allocates nothing per step. Unreachable pairs map to the goal.
+    pub fn next_hops(&self) -> Vec<(isize, isize)> {
+        let n = self.rows * self.cols;
+        let cell = |k: usize| ((k / self.cols) as isize, (k % self.cols) as isize);
+        let mut table = vec![(0, 0); n * n];
+        for from in 0..n {
+            for to in 0..n {
+                let hop = self
+                    .path(cell(from), cell(to))
+                    .and_then(|p| p.get(1).copied())
+                    .unwrap_or(cell(to));
+                table[from * n + to] = hop;
+            }
+        }
+        table
+    }
+
     /// Pushes a disc of `radius` at `p` out of every wall square it overlaps and removes the
     /// velocity component into the wall (scaled by `1 + restitution`).
     fn resolve_contacts(&self, p: &mut [f64; 2], v: &mut [f64; 2], radius: f64, restitution: f64) {
@@ -300,6 +322,8 @@ pub struct Maze2d {
     params: Maze2dParams,
     spec: Spec,
     maze: Maze,
+    /// [`Maze::next_hops`] of `maze`.
+    next_hop: Vec<(isize, isize)>,
 }
 
 impl Maze2d {
@@ -381,8 +405,9 @@ impl Simulator for Maze2d {
             }
             // Aim at the cell after the current one on the shortest path (or at the goal itself
             // once inside its cell); the ball is always in an open cell, so a path exists.
-            let path = self.maze.path(here, goal).unwrap_or_else(|| vec![goal]);
-            let w = path.get(1).copied().unwrap_or(goal);
+            let idx = |c: (isize, isize)| c.0 as usize * self.maze.cols + c.1 as usize;
+            let n = self.maze.rows * self.maze.cols;
+            let w = self.next_hop[idx(here) * n + idx(goal)];
             let mut a = [0.0; 2];
             for k in 0..2 {
                 let target = if k == 0 { w.0 } else { w.1 } as f64;
@@ -415,6 +440,25 @@ mod tests {
             for w in p.windows(2) {
                 assert_eq!((w[0].0 - w[1].0).abs() + (w[0].1 - w[1].1).abs(), 1);
                 assert!(!m.is_wall(w[1].0, w[1].1));
+            }
+        }
+    }
+
+    #[test]
+    fn next_hop_table_follows_shortest_paths() {
+        let m = Maze::new(&MEDIUM_MAZE);
+        let table = m.next_hops();
+        let n = 64;
+        for &(a0, a1) in &m.open_cells() {
+            for &(b0, b1) in &m.open_cells() {
+                let (a, b) = ((a0 as isize, a1 as isize), (b0 as isize, b1 as isize));
+                // Following the table from a reaches b in exactly the BFS path length.
+                let steps = m.path(a, b).unwrap().len() - 1;
+                let mut c = a;
+                for _ in 0..steps {
+                    c = table[(c.0 * 8 + c.1) as usize * n + (b.0 * 8 + b.1) as usize];
+                }
+                assert_eq!(c, b);
             }
         }
     }
