@@ -46,6 +46,8 @@ pub trait Float:
     fn min(self, o: Self) -> Self;
     /// Neither NaN nor infinite.
     fn is_finite(self) -> bool;
+    /// Every element finite; a branch-free bit test the compiler vectorises.
+    fn all_finite(s: &[Self]) -> bool;
     /// Zero.
     const ZERO: Self;
     /// One.
@@ -103,6 +105,13 @@ impl Float for f32 {
     #[inline(always)]
     fn is_finite(self) -> bool {
         f32::is_finite(self)
+    }
+    #[inline]
+    fn all_finite(s: &[Self]) -> bool {
+        // Exponent all ones means inf or NaN.
+        s.iter().fold(0u32, |acc, v| {
+            acc | u32::from(v.to_bits() & 0x7f80_0000 == 0x7f80_0000)
+        }) == 0
     }
 }
 
@@ -163,5 +172,12 @@ impl Float for f64 {
     #[inline(always)]
     fn is_finite(self) -> bool {
         f64::is_finite(self)
+    }
+    #[inline]
+    fn all_finite(s: &[Self]) -> bool {
+        const EXP: u64 = 0x7ff0_0000_0000_0000;
+        s.iter()
+            .fold(0u64, |acc, v| acc | u64::from(v.to_bits() & EXP == EXP))
+            == 0
     }
 }

@@ -50,6 +50,7 @@ pub mod ops;
 pub mod optim;
 mod params;
 mod pool;
+mod simd;
 mod tape;
 mod tensor;
 

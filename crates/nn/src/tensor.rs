@@ -114,7 +114,7 @@ impl<T: Float> Tensor<T> {
     }
     /// `true` when every element is finite.
     pub fn is_finite(&self) -> bool {
-        self.data.iter().all(|v| v.is_finite())
+        T::all_finite(&self.data)
     }
     /// The value as a single scalar when the tensor is 1×1.
     pub fn item(&self) -> Option<T> {

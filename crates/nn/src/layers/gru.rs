@@ -21,6 +21,7 @@ use crate::float::Float;
 use crate::gemm::{Trans, gemm};
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
+use crate::simd::multiversion;
 use crate::tape::{Tape, Var};
 
 /// The fused GRU step as a [`CustomOp`]. Inputs: `x (B×I), h (B×H), W_ih (3H×I), W_hh (3H×H),
@@ -45,7 +46,8 @@ impl<T: Float> CustomOp<T> for GruCellOp {
         let (b, i_dim) = x.shape();
         let hd = h.cols();
         let g3 = 3 * hd;
-        if h.rows() != b
+        if hd == 0
+            || h.rows() != b
             || wih.shape() != (g3, i_dim)
             || whh.shape() != (g3, hd)
             || bih.shape() != (1, g3)
@@ -107,30 +109,14 @@ impl<T: Float> CustomOp<T> for GruCellOp {
         );
         {
             let (outs, saved) = out.buffers();
-            let hn = outs[o].as_mut_slice();
-            let sv = saved[s].as_mut_slice();
-            let one = T::ONE;
-            for row in 0..b {
-                let gir = &gi[row * g3..(row + 1) * g3];
-                let ghr = &gh[row * g3..(row + 1) * g3];
-                let hr = &h.as_slice()[row * hd..(row + 1) * hd];
-                let svr = &mut sv[row * 4 * hd..(row + 1) * 4 * hd];
-                let (rz, rest) = svr.split_at_mut(2 * hd);
-                let (r_, z_) = rz.split_at_mut(hd);
-                let (n_, ghn_) = rest.split_at_mut(hd);
-                let outr = &mut hn[row * hd..(row + 1) * hd];
-                for j in 0..hd {
-                    let r = (gir[j] + ghr[j]).sigmoid();
-                    let z = (gir[hd + j] + ghr[hd + j]).sigmoid();
-                    let ghn = ghr[2 * hd + j];
-                    let n = (gir[2 * hd + j] + r * ghn).tanh();
-                    r_[j] = r;
-                    z_[j] = z;
-                    n_[j] = n;
-                    ghn_[j] = ghn;
-                    outr[j] = (one - z) * n + z * hr[j];
-                }
-            }
+            gru_forward_kernel(
+                &gi,
+                &gh,
+                h.as_slice(),
+                saved[s].as_mut_slice(),
+                outs[o].as_mut_slice(),
+                hd,
+            );
         }
         let pool = out.pool();
         pool.give(gi);
@@ -156,35 +142,15 @@ impl<T: Float> CustomOp<T> for GruCellOp {
         let mut dgh = ws.take(b * g3);
         let one = T::ONE;
         let need_h = g.needs(1);
-        {
-            let mut dh_buf = g.get_mut(1);
-            for row in 0..b {
-                let svr = &sv[row * 4 * hd..(row + 1) * 4 * hd];
-                let dyr = &dy.as_slice()[row * hd..(row + 1) * hd];
-                let hr = &h.as_slice()[row * hd..(row + 1) * hd];
-                let dgir = &mut dgi[row * g3..(row + 1) * g3];
-                let dghr = &mut dgh[row * g3..(row + 1) * g3];
-                for j in 0..hd {
-                    let (r, z, n, ghn) = (svr[j], svr[hd + j], svr[2 * hd + j], svr[3 * hd + j]);
-                    let d = dyr[j];
-                    let dan = d * (one - z) * (one - n * n);
-                    let daz = d * (hr[j] - n) * z * (one - z);
-                    let dar = dan * ghn * r * (one - r);
-                    dgir[j] = dar;
-                    dgir[hd + j] = daz;
-                    dgir[2 * hd + j] = dan;
-                    dghr[j] = dar;
-                    dghr[hd + j] = daz;
-                    dghr[2 * hd + j] = dan * r;
-                }
-                if let Some(dh) = dh_buf.as_deref_mut() {
-                    let dhr = &mut dh[row * hd..(row + 1) * hd];
-                    for j in 0..hd {
-                        dhr[j] += dyr[j] * svr[hd + j];
-                    }
-                }
-            }
-        }
+        gru_backward_kernel(
+            sv,
+            dy.as_slice(),
+            h.as_slice(),
+            &mut dgi,
+            &mut dgh,
+            g.get_mut(1),
+            hd,
+        );
         if let Some(dx) = g.get_mut(0) {
             gemm(
                 dx,
@@ -265,6 +231,85 @@ impl<T: Float> CustomOp<T> for GruCellOp {
         ws.give(dgi);
         ws.give(dgh);
         Ok(())
+    }
+}
+
+multiversion! {
+    /// Gates and new state from the pre-activations `gi = x W_ihᵀ + b_ih`, `gh = h W_hhᵀ + b_hh`;
+    /// writes `[r | z | n | gh_n]` into `sv` and h' into `out`, row by row.
+    fn gru_forward_kernel<T: Float>(gi: &[T], gh: &[T], h: &[T], sv: &mut [T], out: &mut [T], hd: usize) {
+        let one = T::ONE;
+        let rows = gi.chunks_exact(3 * hd).zip(gh.chunks_exact(3 * hd));
+        let rows = rows.zip(h.chunks_exact(hd).zip(out.chunks_exact_mut(hd))).zip(sv.chunks_exact_mut(4 * hd));
+        for (((gir, ghr), (hr, outr)), svr) in rows {
+            // Exact-length slices let the compiler drop every bounds check and vectorise.
+            let (ir, iz, in_) = (&gir[..hd], &gir[hd..2 * hd], &gir[2 * hd..3 * hd]);
+            let (hr_, hz, hn) = (&ghr[..hd], &ghr[hd..2 * hd], &ghr[2 * hd..3 * hd]);
+            let (hprev, outr) = (&hr[..hd], &mut outr[..hd]);
+            let (r_, rest) = svr.split_at_mut(hd);
+            let (z_, rest) = rest.split_at_mut(hd);
+            let (n_, ghn_) = rest.split_at_mut(hd);
+            let ghn_ = &mut ghn_[..hd];
+            for j in 0..hd {
+                let r = (ir[j] + hr_[j]).sigmoid();
+                let z = (iz[j] + hz[j]).sigmoid();
+                let n = (in_[j] + r * hn[j]).tanh();
+                r_[j] = r;
+                z_[j] = z;
+                n_[j] = n;
+                ghn_[j] = hn[j];
+                outr[j] = (one - z) * n + z * hprev[j];
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Pre-activation gradients `dgi = [da_r | da_z | da_n]`, `dgh = [da_r | da_z | da_n ⊙ r]`,
+    /// and the direct part z ⊙ dh' of dh, from the saved gates.
+    fn gru_backward_kernel<T: Float>(
+        sv: &[T],
+        dy: &[T],
+        h: &[T],
+        dgi: &mut [T],
+        dgh: &mut [T],
+        dh: Option<&mut [T]>,
+        hd: usize,
+    ) {
+        let one = T::ONE;
+        let rows = sv.chunks_exact(4 * hd).zip(dy.chunks_exact(hd)).zip(h.chunks_exact(hd));
+        let rows = rows.zip(dgi.chunks_exact_mut(3 * hd).zip(dgh.chunks_exact_mut(3 * hd)));
+        for (((svr, dyr), hr), (dgir, dghr)) in rows {
+            let (r_, z_, n_, ghn_) = (&svr[..hd], &svr[hd..2 * hd], &svr[2 * hd..3 * hd], &svr[3 * hd..4 * hd]);
+            let (dyr, hr) = (&dyr[..hd], &hr[..hd]);
+            let (gr, rest) = dgir.split_at_mut(hd);
+            let (gz, gn) = rest.split_at_mut(hd);
+            let gn = &mut gn[..hd];
+            let (hr2, rest) = dghr.split_at_mut(hd);
+            let (hz2, hn2) = rest.split_at_mut(hd);
+            let hn2 = &mut hn2[..hd];
+            for j in 0..hd {
+                let (r, z, n) = (r_[j], z_[j], n_[j]);
+                let d = dyr[j];
+                let dan = d * (one - z) * (one - n * n);
+                let daz = d * (hr[j] - n) * z * (one - z);
+                let dar = dan * ghn_[j] * r * (one - r);
+                gr[j] = dar;
+                gz[j] = daz;
+                gn[j] = dan;
+                hr2[j] = dar;
+                hz2[j] = daz;
+                hn2[j] = dan * r;
+            }
+        }
+        if let Some(dh) = dh {
+            for ((dhr, svr), dyr) in dh.chunks_exact_mut(hd).zip(sv.chunks_exact(4 * hd)).zip(dy.chunks_exact(hd)) {
+                let (dhr, z_, dyr) = (&mut dhr[..hd], &svr[hd..2 * hd], &dyr[..hd]);
+                for j in 0..hd {
+                    dhr[j] += dyr[j] * z_[j];
+                }
+            }
+        }
     }
 }
 
