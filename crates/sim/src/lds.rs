@@ -367,6 +367,59 @@ mod tests {
         }
     }
 
+    /// Dense reference: each `A_k` is `exp(F_k dt)` of the continuous-time modal matrix, by a
+    /// long Taylor series (f64). `F_k` is recovered per block from `A_k` itself via
+    /// `ζ = −ln(g)/dt`, `ω = atan2(s, c)/dt`; the test checks the block structure and that
+    /// exponentiating gives `A_k` back, and the frequency and decay ranges.
+    #[test]
+    fn transitions_are_exact_discretisations_of_damped_oscillators() {
+        let sys = quiet();
+        let dt = 0.01;
+        let n = 4;
+        for k in 0..3 {
+            let a = sys.transition(k);
+            let mut f = vec![0.0; n * n];
+            for j in 0..n / 2 {
+                let (r0, r1) = (2 * j, 2 * j + 1);
+                let (c, s) = (a[r0 * n + r0], a[r1 * n + r0]);
+                assert!((a[r1 * n + r1] - c).abs() < 1e-15 && (a[r0 * n + r1] + s).abs() < 1e-15);
+                let g = c.hypot(s);
+                let (zeta, omega) = (-g.ln() / dt, s.atan2(c) / dt);
+                let hz = omega / std::f64::consts::TAU;
+                assert!(
+                    (0.3..=2.0).contains(&hz) && (0.1..=1.0).contains(&zeta),
+                    "{hz} Hz, {zeta}"
+                );
+                f[r0 * n + r0] = -zeta;
+                f[r0 * n + r1] = -omega;
+                f[r1 * n + r0] = omega;
+                f[r1 * n + r1] = -zeta;
+            }
+            // exp(F dt) = Σ (F dt)^m / m!
+            let mut term: Vec<f64> = (0..n * n)
+                .map(|i| if i % (n + 1) == 0 { 1.0 } else { 0.0 })
+                .collect();
+            let mut sum = term.clone();
+            for m in 1..30 {
+                let prev = term.clone();
+                for r in 0..n {
+                    for c in 0..n {
+                        term[r * n + c] = (0..n)
+                            .map(|l| prev[r * n + l] * f[l * n + c] * dt)
+                            .sum::<f64>()
+                            / m as f64;
+                    }
+                }
+                for (s, t) in sum.iter_mut().zip(&term) {
+                    *s += t;
+                }
+            }
+            for (x, y) in sum.iter().zip(a) {
+                assert!((x - y).abs() < 1e-14, "{x} vs {y}");
+            }
+        }
+    }
+
     #[test]
     fn partial_observation_picks_first_oscillator_coordinates() {
         let sys = SwitchingLdsParams {

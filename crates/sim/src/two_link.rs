@@ -196,6 +196,77 @@ mod tests {
         }
     }
 
+    /// Dense reference: `M = Σ_i m_i J_iᵀ J_i + I_i J_ωᵀ J_ω` from the centre-of-mass Jacobians
+    /// of the links and the payload.
+    fn mass_matrix_from_jacobians(a: &TwoLink, q: [f64; 2], payload: f64) -> [f64; 3] {
+        let ([m1, m2], [l1, l2]) = (a.mass, a.length);
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        // Jacobian columns (d/dq1, d/dq2) of a point at distance r along link 2.
+        let j2 = |r: f64| [[-l1 * s1 - r * s12, -r * s12], [l1 * c1 + r * c12, r * c12]];
+        let mut m = [[0.0; 2]; 2];
+        let mut add = |mass: f64, j: [[f64; 2]; 2]| {
+            for r in 0..2 {
+                for c in 0..2 {
+                    m[r][c] += mass * (j[0][r] * j[0][c] + j[1][r] * j[1][c]);
+                }
+            }
+        };
+        add(m1, [[-0.5 * l1 * s1, 0.0], [0.5 * l1 * c1, 0.0]]);
+        add(m2, j2(0.5 * l2));
+        add(payload, j2(l2));
+        // Rotational inertia: link 1 turns with q1, link 2 with q1 + q2.
+        let (i1, i2) = (m1 * l1 * l1 / 12.0, m2 * l2 * l2 / 12.0);
+        [m[0][0] + i1 + i2, m[0][1] + i2, m[1][1] + i2]
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn mass_matrix_matches_the_jacobian_reference(
+            q1 in -3.2f64..3.2, q2 in -3.2f64..3.2, payload in 0.0f64..5.0,
+        ) {
+            let a = arm(0.0);
+            let got = a.mass_matrix(q2, payload);
+            let want = mass_matrix_from_jacobians(&a, [q1, q2], payload);
+            for k in 0..3 {
+                proptest::prop_assert!((got[k] - want[k]).abs() < 1e-12, "{got:?} vs {want:?}");
+            }
+        }
+
+        /// Coriolis/centrifugal torques equal `Σ_jk Γ_ijk q̇_j q̇_k` with the Christoffel symbols
+        /// `Γ_ijk = ½ (∂M_ij/∂q_k + ∂M_ik/∂q_j − ∂M_jk/∂q_i)` from central differences of `M`.
+        #[test]
+        fn coriolis_matches_christoffel_symbols(
+            q1 in -3.2f64..3.2, q2 in -3.2f64..3.2, v1 in -5.0f64..5.0, v2 in -5.0f64..5.0,
+            payload in 0.0f64..5.0,
+        ) {
+            let a = arm(0.0);
+            let full = |q2: f64| {
+                let [m11, m12, m22] = a.mass_matrix(q2, payload);
+                [[m11, m12], [m12, m22]]
+            };
+            let eps = 1e-6;
+            // M depends on q2 only: ∂M/∂q1 = 0.
+            let (mp, mm) = (full(q2 + eps), full(q2 - eps));
+            let dm = |i: usize, j: usize, k: usize| {
+                if k == 1 { (mp[i][j] - mm[i][j]) / (2.0 * eps) } else { 0.0 }
+            };
+            let v = [v1, v2];
+            let c = a.bias([q1, q2], v, payload);
+            let g = a.gravity([q1, q2], payload);
+            for i in 0..2 {
+                let mut want = 0.0;
+                for j in 0..2 {
+                    for k in 0..2 {
+                        want += 0.5 * (dm(i, j, k) + dm(i, k, j) - dm(j, k, i)) * v[j] * v[k];
+                    }
+                }
+                let got = c[i] - g[i];
+                proptest::prop_assert!((got - want).abs() < 1e-6 * (1.0 + want.abs()), "{got} vs {want}");
+            }
+        }
+    }
+
     #[test]
     fn mass_matrix_is_positive_definite() {
         let a = arm(0.0);

@@ -101,3 +101,109 @@ fn presets_and_unknown_names() {
         other => panic!("expected UnknownSimulator, got {other:?}"),
     }
 }
+
+#[test]
+fn non_finite_or_out_of_range_parameters_are_typed_errors() {
+    use mts3_sim::{
+        HydraulicArmParams, Maze2dParams, PayloadArmParams, SwitchingLdsParams, WheeledRobotParams,
+    };
+    let is_invalid = |r: Result<(), SimError>, field: &str| match r {
+        Err(SimError::InvalidParameter { name, .. }) => assert_eq!(name, field),
+        other => panic!("expected InvalidParameter({field}), got {other:?}"),
+    };
+    let nan = f64::NAN;
+    is_invalid(
+        SwitchingLdsParams {
+            process_std: nan,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "process_std",
+    );
+    is_invalid(
+        Maze2dParams {
+            mass: nan,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "mass",
+    );
+    is_invalid(
+        Maze2dParams {
+            restitution: 1.5,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "restitution",
+    );
+    is_invalid(
+        WheeledRobotParams {
+            slope: nan,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "slope",
+    );
+    is_invalid(
+        WheeledRobotParams {
+            substeps: 0,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "substeps",
+    );
+    is_invalid(
+        HydraulicArmParams {
+            relief: -1.0,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "relief",
+    );
+    is_invalid(
+        HydraulicArmParams {
+            dead_zone: 1.0,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "dead_zone",
+    );
+    // A step too coarse for the hydraulic resonance is refused rather than diverging.
+    is_invalid(
+        HydraulicArmParams {
+            substeps: 1,
+            rate_hz: 20.0,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "substeps",
+    );
+    is_invalid(
+        PayloadArmParams {
+            torque_noise: nan,
+            ..Default::default()
+        }
+        .check()
+        .map(drop),
+        "torque_noise",
+    );
+    for name in SIMULATORS {
+        let sim = by_name(name).unwrap();
+        assert!(matches!(
+            sim.simulate(0, 10, 0),
+            Err(SimError::EmptyRequest { .. })
+        ));
+        assert!(matches!(
+            sim.simulate(2, 0, 0),
+            Err(SimError::EmptyRequest { .. })
+        ));
+    }
+}
