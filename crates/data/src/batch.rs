@@ -118,7 +118,8 @@ impl Batch {
                 return;
             }
             // Output-ordered, with an element loop: a row is a few floats, where a `memcpy` call
-            // per row costs more than the copy (benches/data.rs: 1.0 ms → 0.54 ms per batch).
+            // per row costs more than the copy (benches/data.rs, 2 busy shared cores: 0.93–1.07 ms with
+            // `copy_from_slice` per row, 0.49–0.80 ms like this).
             for (step, out) in dst.chunks_exact_mut(b * d).enumerate() {
                 for (o, &i) in out.chunks_exact_mut(d).zip(indices) {
                     let at = (i * t + step) * d;
