@@ -6,6 +6,20 @@
 //! scale matters — the setting of Shaj et al., "Multi Time Scale World Models", NeurIPS 2023.
 //! The hidden condition is logged as ground truth next to the observations.
 //!
+//! | name ([`SIMULATORS`]) | type | rate / internal | hidden condition |
+//! |---|---|---|---|
+//! | `switching-lds` | [`SwitchingLds`] | 100 Hz, exact | mode of `A_k` (switches every 200–400 steps) |
+//! | `maze2d` | [`Maze2d`] | 100 Hz / 1 kHz | floor friction (and the planner's goal) |
+//! | `wheeled-terrain` | [`WheeledRobot`] | 100 Hz / 1 kHz | terrain steepness under the robot |
+//! | `hydraulic-arm` | [`HydraulicArm`] | 100 Hz / 1 kHz | oil temperature |
+//! | `payload-arm` | [`PayloadArm`] | 100 Hz / 1 kHz | payload mass (changes between episodes) |
+//!
+//! Each is configured by a `*Params` struct with documented defaults, validated once by
+//! `check()`; [`preset`] / [`by_name`] give the defaults by name. [`Simulator::simulate`] returns
+//! plain [`Trajectories`] (batch-major `f32` buffers), which convert into the `mts3-data` types
+//! with [`Trajectories::to_dataset`] and [`Trajectories::to_trajectory_set`]. Physics, controllers
+//! and tests of each simulator: the module docs of its type and `docs/datasets.md`.
+//!
 //! Same seed, same numbers: trajectory `i` of a dataset is drawn from its own ChaCha8 stream
 //! of the seed ([`trajectory_rng`]), independent of how many trajectories are drawn.
 //!

@@ -142,7 +142,7 @@ impl Maze2dParams {
                           controller, drifting floor friction"
                 .into(),
         };
-        let maze = Maze::new(&MEDIUM_MAZE);
+        let maze = Maze::new(&MEDIUM_MAZE)?;
         let next_hop = maze.next_hops();
         Ok(Maze2d {
             params: p,
@@ -162,22 +162,38 @@ pub struct Maze {
 }
 
 impl Maze {
-    /// Parses rows of `#` (wall) and anything else (open). Rows must have equal length.
+    /// Parses rows of `#` (wall) and anything else (open).
     ///
-    /// # Panics
-    /// On ragged rows (the layouts are compile-time constants).
-    pub fn new(layout: &[&str]) -> Self {
-        let cols = layout[0].len();
-        assert!(layout.iter().all(|r| r.len() == cols), "ragged maze layout");
-        let wall = layout
+    /// # Errors
+    /// [`SimError::InvalidParameter`] for no rows, empty or ragged rows, or no open cell.
+    pub fn new(layout: &[&str]) -> Result<Self> {
+        let cols = layout.first().map_or(0, |r| r.len());
+        if cols == 0 {
+            return Err(crate::error::invalid(
+                NAME,
+                "layout",
+                "needs at least one non-empty row",
+            ));
+        }
+        if let Some(i) = layout.iter().position(|r| r.len() != cols) {
+            return Err(crate::error::invalid(
+                NAME,
+                "layout",
+                format!("row {i} has {} cells, row 0 has {cols}", layout[i].len()),
+            ));
+        }
+        let wall: Vec<bool> = layout
             .iter()
             .flat_map(|r| r.bytes().map(|b| b == b'#'))
             .collect();
-        Self {
+        if wall.iter().all(|&w| w) {
+            return Err(crate::error::invalid(NAME, "layout", "has no open cell"));
+        }
+        Ok(Self {
             rows: layout.len(),
             cols,
             wall,
-        }
+        })
     }
 
     /// Whether cell `(i, j)` is a wall; outside the grid counts as wall.
@@ -428,7 +444,7 @@ mod tests {
 
     #[test]
     fn layout_is_d4rl_medium() {
-        let m = Maze::new(&MEDIUM_MAZE);
+        let m = Maze::new(&MEDIUM_MAZE).unwrap();
         assert_eq!(m.open_cells().len(), 26);
         assert!(m.is_wall(0, 0) && !m.is_wall(1, 1) && m.is_wall(3, 0) && !m.is_wall(6, 6));
         // Every open cell reaches every other (the maze is connected).
@@ -446,7 +462,7 @@ mod tests {
 
     #[test]
     fn next_hop_table_follows_shortest_paths() {
-        let m = Maze::new(&MEDIUM_MAZE);
+        let m = Maze::new(&MEDIUM_MAZE).unwrap();
         let table = m.next_hops();
         let n = 64;
         for &(a0, a1) in &m.open_cells() {
@@ -550,6 +566,16 @@ mod tests {
             long > 0.2 * two_var,
             "friction does not drift: long-lag msd {long}"
         );
+    }
+
+    #[test]
+    fn bad_layouts_are_typed_errors() {
+        for bad in [&[][..], &["###", "##"][..], &["###", "###"][..], &[""][..]] {
+            assert!(matches!(
+                Maze::new(bad),
+                Err(SimError::InvalidParameter { name: "layout", .. })
+            ));
+        }
     }
 
     #[test]
