@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use xshell::{Shell, cmd};
 
 mod data;
+mod perf;
 mod plot;
 
 mod flags {
@@ -23,6 +24,14 @@ mod flags {
                 optional -p, --package package: String
                 /// Criterion filter: only benchmarks whose name contains this.
                 optional filter: String
+            }
+            /// Print criterion results (median, GFLOP/s, fraction of the f32 matmul peak) as the
+            /// markdown table of docs/PERFORMANCE.md.
+            cmd perf-table {
+                /// Only benchmarks whose id starts with this, e.g. `belief/`.
+                optional prefix: String
+                /// Cargo target directory holding `criterion/` (default: $CARGO_TARGET_DIR or target).
+                optional --target-dir target_dir: PathBuf
             }
             /// Generate a built-in simulator's dataset as `.npz` (mts3-data layout: `obs`, `act`,
             /// `targets`, `metadata_json`) plus `<name>.conditions.npy` with the hidden condition.
@@ -71,6 +80,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             };
             let filter: Vec<String> = b.filter.into_iter().collect();
             cmd!(sh, "cargo bench {pkg...} -- {filter...}").run()?;
+        }
+        flags::XtaskCmd::PerfTable(p) => {
+            let target = p
+                .target_dir
+                .or_else(|| std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from))
+                .unwrap_or_else(|| project_root().join("target"));
+            perf::run(&target, p.prefix.as_deref().unwrap_or(""))?;
         }
         flags::XtaskCmd::Data(d) => {
             if let Err(e) = data::run(&project_root(), d) {

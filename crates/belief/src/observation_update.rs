@@ -65,16 +65,21 @@ pub fn observation_update<T: Real>(
         }
         let w = &obs[b * m..(b + 1) * m];
         let r = &obs_var[b * m..(b + 1) * m];
+        // Equal-length slices let the compiler drop bounds checks and vectorize the loop.
+        let (mu, ml) = pm.split_at(m);
+        let (su, rest) = pc.split_at(m);
+        let (sl, ss) = rest.split_at(m);
+        let (qmu, qml) = qm.split_at_mut(m);
+        let (qsu, rest) = qc.split_at_mut(m);
+        let (qsl, qss) = rest.split_at_mut(m);
         for i in 0..m {
-            let (mu, ml) = (pm[i], pm[m + i]);
-            let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
-            let inv = T::one() / (su + r[i]);
-            let e = w[i] - mu;
-            qm[i] = mu + su * e * inv;
-            qm[m + i] = ml + ss * e * inv;
-            qc[i] = su * r[i] * inv;
-            qc[m + i] = (su * sl - ss * ss + sl * r[i]) * inv;
-            qc[2 * m + i] = ss * r[i] * inv;
+            let inv = T::one() / (su[i] + r[i]);
+            let e = w[i] - mu[i];
+            qmu[i] = mu[i] + su[i] * e * inv;
+            qml[i] = ml[i] + ss[i] * e * inv;
+            qsu[i] = su[i] * r[i] * inv;
+            qsl[i] = (su[i] * sl[i] - ss[i] * ss[i] + sl[i] * r[i]) * inv;
+            qss[i] = ss[i] * r[i] * inv;
         }
     }
     Ok(())
@@ -151,24 +156,28 @@ pub fn observation_update_backward<T: Real>(
         let r = &obs_var[b * m..(b + 1) * m];
         let gw = &mut grad_obs[b * m..(b + 1) * m];
         let gr = &mut grad_obs_var[b * m..(b + 1) * m];
+        let (mu, su, ss) = (&pm[..m], &pc[..m], &pc[2 * m..3 * m]);
+        let (gmu, gml) = gm.split_at(m);
+        let (gsu, rest) = gc.split_at(m);
+        let (gsl, gss) = rest.split_at(m);
+        let (hmu, hml) = hm.split_at_mut(m);
+        let (hsu, rest) = hc.split_at_mut(m);
+        let (hsl, hss) = rest.split_at_mut(m);
         for i in 0..m {
-            let mu = pm[i];
-            let (su, ss) = (pc[i], pc[2 * m + i]);
-            let (gmu, gml) = (gm[i], gm[m + i]);
-            let (gsu, gsl, gss) = (gc[i], gc[m + i], gc[2 * m + i]);
             let ri = r[i];
-            let inv = T::one() / (su + ri);
-            let e = w[i] - mu;
-            let ge = (gmu * su + gml * ss) * inv;
-            let ginv = (gmu * su + gml * ss) * e + (gsu * su + gss * ss) * ri - gsl * ss * ss;
-            let ginv2 = ginv * inv * inv;
-            hm[i] += gmu - ge;
-            hm[m + i] += gml;
+            let inv = T::one() / (su[i] + ri);
+            let e = w[i] - mu[i];
+            let gk = gmu[i] * su[i] + gml[i] * ss[i];
+            let gq = gsu[i] * su[i] + gss[i] * ss[i];
+            let ge = gk * inv;
+            let ginv2 = (gk * e + gq * ri - gsl[i] * ss[i] * ss[i]) * inv * inv;
+            hmu[i] += gmu[i] - ge;
+            hml[i] += gml[i];
             gw[i] += ge;
-            hc[i] += gmu * e * inv + gsu * ri * inv - ginv2;
-            hc[m + i] += gsl;
-            hc[2 * m + i] += gml * e * inv + gss * ri * inv - two * gsl * ss * inv;
-            gr[i] += (gsu * su + gss * ss) * inv - ginv2;
+            hsu[i] += gmu[i] * e * inv + gsu[i] * ri * inv - ginv2;
+            hsl[i] += gsl[i];
+            hss[i] += gml[i] * e * inv + gss[i] * ri * inv - two * gsl[i] * ss[i] * inv;
+            gr[i] += gq * inv - ginv2;
         }
     }
     Ok(())
