@@ -3,8 +3,8 @@
 //!
 //! Per step `t` (the order of SPEC §3): update with `y_t`, then predict with `A_{k(t)}` and `u_t`;
 //! the predicted observation `N(C m⁻_{t+1}, C P⁻_{t+1} Cᵀ + r² I)` is the forecast of target `t`
-//! (`= y_{t+1}`). The prior before `y_0` is the simulator's `x_0 ~ N(0, I)`. Computed in f64,
-//! allocating only per call (the filter runs on tiny matrices).
+//! (`= y_{t+1}`). The prior before `y_0` is the simulator's `x_0 ~ N(0, I)`. Computed in f64;
+//! buffers are allocated once per call, except the Cholesky factor (one small `d × d` per step).
 
 use crate::error::{Result, invalid};
 use crate::lds::SwitchingLds;
@@ -109,6 +109,11 @@ impl SwitchingLds {
             .map(|k| if k % (n + 1) == 0 { 1.0 } else { 0.0 })
             .collect();
         let (mut pct, mut s, mut tmp) = (vec![0.0; n * d], vec![0.0; d * d], vec![0.0; n * n]);
+        let (mut innov, mut raw, mut v) = (vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+        let mut am = vec![0.0; n];
+        let a_t: Vec<Vec<f64>> = (0..p.modes)
+            .map(|k| transpose(self.transition(k), n, n))
+            .collect();
         let mut out = OracleForecast {
             mean: Vec::new(),
             var: Vec::new(),
@@ -122,12 +127,10 @@ impl SwitchingLds {
             for k in 0..d {
                 s[k * d + k] += r2;
             }
-            let mut innov: Vec<f64> = (0..d)
-                .map(|k| {
-                    tr.observation(i, t)[k] as f64
-                        - (0..n).map(|j| c[k * n + j] * mean[j]).sum::<f64>()
-                })
-                .collect();
+            for k in 0..d {
+                let cm: f64 = (0..n).map(|j| c[k * n + j] * mean[j]).sum();
+                innov[k] = tr.observation(i, t)[k] as f64 - cm;
+            }
             if t > 0 {
                 for k in 0..d {
                     out.mean.push(tr.observation(i, t)[k] as f64 - innov[k]);
@@ -136,7 +139,7 @@ impl SwitchingLds {
             }
             let l = cholesky(&s, d)
                 .ok_or_else(|| invalid(name, "obs_std", "predictive covariance is singular"))?;
-            let raw = innov.clone();
+            raw.copy_from_slice(&innov);
             chol_solve(&l, d, &mut innov); // innov ← S⁻¹ e
             if t > 0 {
                 let logdet: f64 = (0..d).map(|k| 2.0 * l[k * d + k].ln()).sum();
@@ -152,7 +155,9 @@ impl SwitchingLds {
             }
             for col in 0..n {
                 // Column `col` of C P is row `col` of P Cᵀ (P symmetric).
-                let mut v: Vec<f64> = (0..d).map(|k| pct[col * d + k]).collect();
+                for k in 0..d {
+                    v[k] = pct[col * d + k];
+                }
                 chol_solve(&l, d, &mut v);
                 for row in 0..n {
                     cov[row * n + col] -= (0..d).map(|k| pct[row * d + k] * v[k]).sum::<f64>();
@@ -170,16 +175,13 @@ impl SwitchingLds {
             let a = self.transition(mode as usize);
             let b = self.control();
             let u = tr.action(i, t);
-            let am: Vec<f64> = (0..n)
-                .map(|r| {
-                    (0..n).map(|j| a[r * n + j] * mean[j]).sum::<f64>()
-                        + (0..m).map(|j| b[r * m + j] * u[j] as f64).sum::<f64>()
-                })
-                .collect();
+            for r in 0..n {
+                am[r] = (0..n).map(|j| a[r * n + j] * mean[j]).sum::<f64>()
+                    + (0..m).map(|j| b[r * m + j] * u[j] as f64).sum::<f64>();
+            }
             mean.copy_from_slice(&am);
             matmul(a, &cov, n, n, n, &mut tmp);
-            let at = transpose(a, n, n);
-            matmul(&tmp, &at, n, n, n, &mut cov);
+            matmul(&tmp, &a_t[mode as usize], n, n, n, &mut cov);
             for k in 0..n {
                 cov[k * n + k] += q2;
             }
