@@ -1,0 +1,3 @@
+//! The trainable N-level MTS3 world model.
+
+pub mod metrics;

@@ -1,0 +1,1 @@
+//! Evaluation metrics of probabilistic multi-step predictions (SPEC §7).
