@@ -71,8 +71,14 @@ fn linear(c: &mut Criterion) {
     });
 }
 
-/// GRU and LSTM, batch 64, width 64, 1000 steps, forward + backward (loss = sum of the last h).
+/// GRU and LSTM, batch 64, width 64, 1000 steps, forward + backward; the loss is the sum of all
+/// hidden states, so every step receives an O(1) gradient (a loss on the last state only lets the
+/// gradient decay into subnormal floats, which are ~100× slower on x86).
 fn recurrent(c: &mut Criterion) {
+    // `MTS3_NN_FTZ=1` flushes subnormals to zero (see `mts3_nn::flush_denormals`).
+    if std::env::var("MTS3_NN_FTZ").is_ok_and(|v| v == "1") {
+        mts3_nn::flush_denormals();
+    }
     let mut g = rng();
     let xs: Vec<Tensor<f32>> = (0..steps()).map(|_| rand_t(&mut g, B, W)).collect();
     let h0 = Tensor::<f32>::zeros(B, W);
@@ -92,7 +98,32 @@ fn recurrent(c: &mut Criterion) {
                 }
                 let h = tape.input(&h0).unwrap();
                 gru.forward_seq(&mut tape, &store, &xv, h, &mut hs).unwrap();
-                let s = tape.sum(*hs.last().unwrap()).unwrap();
+                let all = tape.concat(&hs).unwrap();
+                let s = tape.sum(all).unwrap();
+                tape.backward(s).unwrap();
+                store.zero_grad();
+                tape.accumulate_param_grads(&mut store).unwrap();
+            })
+        });
+    }
+    {
+        // The same GRU as one fused sequence operation (GruSeqOp).
+        let mut store = ParamStore::<f32>::new();
+        let gru = Gru::new(&mut store, "gru", W, W, &mut g).unwrap();
+        let t_len = xs.len();
+        let mut flat = Vec::with_capacity(t_len * B * W);
+        for x in &xs {
+            flat.extend_from_slice(x.as_slice());
+        }
+        let x_seq = Tensor::new(t_len * B, W, flat).unwrap();
+        let mut tape = Tape::new();
+        group.bench_function("gru_fused_sequence", |b| {
+            b.iter(|| {
+                tape.reset();
+                let xv = tape.input(&x_seq).unwrap();
+                let h = tape.input(&h0).unwrap();
+                let hs = gru.cell.forward_fused(&mut tape, &store, xv, h).unwrap();
+                let s = tape.sum(hs).unwrap();
                 tape.backward(s).unwrap();
                 store.zero_grad();
                 tape.accumulate_param_grads(&mut store).unwrap();
@@ -144,6 +175,9 @@ fn matmul_peak(c: &mut Criterion) {
         (64, 64, 192, Trans::No, Trans::No, "dx_dG_W"),
         (192, 64, 64, Trans::Yes, Trans::No, "dW_dGt_x"),
         (512, 512, 512, Trans::No, Trans::Yes, "square_512"),
+        (64_000, 192, 64, Trans::No, Trans::Yes, "seq_gates_X_Wt"),
+        (64_000, 64, 192, Trans::No, Trans::No, "seq_dX_dG_W"),
+        (192, 64, 64_000, Trans::Yes, Trans::No, "seq_dW_dGt_X"),
     ];
     for (m, n, k, ta, tb, name) in shapes {
         let a = rand_t(&mut g, m, k);

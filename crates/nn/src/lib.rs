@@ -64,5 +64,6 @@ pub use gemm::{Trans, gemm};
 
 pub use params::{ParamId, ParamStore};
 pub use pool::Pool;
+pub use simd::flush_denormals;
 pub use tape::{OutVars, Tape, Var};
 pub use tensor::{Tensor, TensorRef};

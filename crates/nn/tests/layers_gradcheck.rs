@@ -257,3 +257,115 @@ fn f32_fused_gru_close_to_f64() {
         .max_abs_diff(&t32.value(y32).unwrap().to_tensor().cast());
     assert!(d < 1e-5, "f32 vs f64 GRU differ by {d}");
 }
+
+#[test]
+fn gru_sequence_op_gradcheck_and_matches_cells() {
+    let mut g = rng(16);
+    let mut store = ParamStore::new();
+    let cell = GruCell::new(&mut store, "gru", 3, 4, &mut g).unwrap();
+    let (b, steps) = (2, 4);
+    let xs = rand_t(&mut g, steps * b, 3);
+    let h0 = rand_t(&mut g, b, 4);
+    assert_gradients(
+        &mut store,
+        &[xs.clone(), h0.clone()],
+        |t, s, v| {
+            let hs = cell.forward_fused(t, s, v[0], v[1])?;
+            wsum(t, hs)
+        },
+        GradCheckConfig::default(),
+    )
+    .unwrap();
+    // Same loss through per-step cells on row slices: values and every gradient to 1e-10.
+    let run = |store: &mut ParamStore<f64>, fused: bool| {
+        let mut t = Tape::new();
+        let (xv, hv) = (t.leaf(&xs, true).unwrap(), t.leaf(&h0, true).unwrap());
+        let hs = if fused {
+            cell.forward_fused(&mut t, store, xv, hv).unwrap()
+        } else {
+            let mut h = hv;
+            let mut all = Vec::new();
+            for k in 0..steps {
+                let x = t.slice_rows(xv, k * b, b).unwrap();
+                h = cell.forward(&mut t, store, x, h).unwrap();
+                all.push(h);
+            }
+            // B × (T·H): the same elements as the fused T·B × H output, laid out by columns.
+            t.concat(&all).unwrap()
+        };
+        let loss = if fused {
+            // Rearrange the fused output to the B × (T·H) layout with row slices + concat.
+            let parts: Vec<Var> = (0..steps)
+                .map(|k| t.slice_rows(hs, k * b, b).unwrap())
+                .collect();
+            let wide = t.concat(&parts).unwrap();
+            wsum(&mut t, wide).unwrap()
+        } else {
+            wsum(&mut t, hs).unwrap()
+        };
+        t.backward(loss).unwrap();
+        store.zero_grad();
+        t.accumulate_param_grads(store).unwrap();
+        let mut grads = vec![
+            t.grad(xv).unwrap().to_tensor(),
+            t.grad(hv).unwrap().to_tensor(),
+        ];
+        grads.extend(store.ids().map(|id| store.grad(id).unwrap().clone()));
+        (t.value(loss).unwrap().as_slice()[0], grads)
+    };
+    let (lf, gf) = run(&mut store, true);
+    let (lc, gc) = run(&mut store, false);
+    assert!((lf - lc).abs() < 1e-10);
+    for (a, c) in gf.iter().zip(&gc) {
+        assert!(a.max_abs_diff(c) < 1e-10);
+    }
+    // The chunked schedule (1, 2, 3 and all steps per chunk) gives the same numbers.
+    for chunk_rows in [b, 2 * b, 3 * b, 100] {
+        let op: std::sync::Arc<dyn mts3_nn::CustomOp<f64>> =
+            std::sync::Arc::new(mts3_nn::layers::GruSeqOp { chunk_rows });
+        let mut t = Tape::new();
+        let (xv, hv) = (t.leaf(&xs, true).unwrap(), t.leaf(&h0, true).unwrap());
+        let ps: Vec<Var> = [cell.weight_ih, cell.weight_hh, cell.bias_ih, cell.bias_hh]
+            .iter()
+            .map(|&p| t.param(&store, p).unwrap())
+            .collect();
+        let hs = t
+            .custom(&op, &[xv, hv, ps[0], ps[1], ps[2], ps[3]])
+            .unwrap()
+            .get(0);
+        let parts: Vec<Var> = (0..steps)
+            .map(|k| t.slice_rows(hs, k * b, b).unwrap())
+            .collect();
+        let wide = t.concat(&parts).unwrap();
+        let loss = wsum(&mut t, wide).unwrap();
+        t.backward(loss).unwrap();
+        store.zero_grad();
+        t.accumulate_param_grads(&mut store).unwrap();
+        let mut grads = vec![
+            t.grad(xv).unwrap().to_tensor(),
+            t.grad(hv).unwrap().to_tensor(),
+        ];
+        grads.extend(store.ids().map(|id| store.grad(id).unwrap().clone()));
+        assert!((t.value(loss).unwrap().as_slice()[0] - lc).abs() < 1e-10);
+        for (a, c) in grads.iter().zip(&gc) {
+            assert!(a.max_abs_diff(c) < 1e-10, "chunk_rows {chunk_rows}");
+        }
+    }
+}
+
+#[test]
+fn slice_rows_gradcheck() {
+    let mut g = rng(17);
+    let x = rand_t(&mut g, 5, 3);
+    let mut store = ParamStore::new();
+    assert_gradients(
+        &mut store,
+        &[x],
+        |t, _, v| {
+            let y = t.slice_rows(v[0], 1, 3)?;
+            wsum(t, y)
+        },
+        GradCheckConfig::default(),
+    )
+    .unwrap();
+}

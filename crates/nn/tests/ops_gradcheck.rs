@@ -325,3 +325,17 @@ fn gradcheck_detects_a_wrong_backward() {
     .unwrap();
     assert!(!r.passed && r.max_err > 0.01, "{r:?}");
 }
+
+#[test]
+fn flush_denormals_flushes_on_this_thread() {
+    // Run in a fresh thread: the mode is per thread and must not leak into other tests.
+    std::thread::spawn(|| {
+        let tiny = std::hint::black_box(1e-30_f32);
+        assert!(tiny * 1e-10 > 0.0, "subnormal result expected before");
+        if mts3_nn::flush_denormals() {
+            assert_eq!(std::hint::black_box(tiny) * 1e-10, 0.0);
+        }
+    })
+    .join()
+    .unwrap();
+}

@@ -237,7 +237,7 @@ impl<T: Float> CustomOp<T> for GruCellOp {
 multiversion! {
     /// Gates and new state from the pre-activations `gi = x W_ihᵀ + b_ih`, `gh = h W_hhᵀ + b_hh`;
     /// writes `[r | z | n | gh_n]` into `sv` and h' into `out`, row by row.
-    fn gru_forward_kernel<T: Float>(gi: &[T], gh: &[T], h: &[T], sv: &mut [T], out: &mut [T], hd: usize) {
+    pub(crate) fn gru_forward_kernel<T: Float>(gi: &[T], gh: &[T], h: &[T], sv: &mut [T], out: &mut [T], hd: usize) {
         let one = T::ONE;
         let rows = gi.chunks_exact(3 * hd).zip(gh.chunks_exact(3 * hd));
         let rows = rows.zip(h.chunks_exact(hd).zip(out.chunks_exact_mut(hd))).zip(sv.chunks_exact_mut(4 * hd));
@@ -267,7 +267,7 @@ multiversion! {
 multiversion! {
     /// Pre-activation gradients `dgi = [da_r | da_z | da_n]`, `dgh = [da_r | da_z | da_n ⊙ r]`,
     /// and the direct part z ⊙ dh' of dh, from the saved gates.
-    fn gru_backward_kernel<T: Float>(
+    pub(crate) fn gru_backward_kernel<T: Float>(
         sv: &[T],
         dy: &[T],
         h: &[T],
@@ -330,6 +330,7 @@ pub struct GruCell<T: Float> {
     /// Hidden width H.
     pub hidden: usize,
     op: Arc<dyn CustomOp<T>>,
+    seq_op: Arc<dyn CustomOp<T>>,
 }
 
 impl<T: Float> std::fmt::Debug for GruCell<T> {
@@ -381,7 +382,22 @@ impl<T: Float> GruCell<T> {
             input,
             hidden,
             op: Arc::new(GruCellOp),
+            seq_op: Arc::new(super::GruSeqOp::default()),
         })
+    }
+
+    /// The whole recurrence as one fused operation ([`super::GruSeqOp`]): `xs` is `T·B × I`
+    /// time-major (rows `t·B..(t+1)·B` are step t), `h0` is `B × H`; returns all hidden states,
+    /// `T·B × H`. Same numbers as T calls of [`GruCell::forward`], faster for long sequences.
+    pub fn forward_fused(
+        &self,
+        tape: &mut Tape<T>,
+        store: &ParamStore<T>,
+        xs: Var,
+        h0: Var,
+    ) -> Result<Var> {
+        let [wi, wh, bi, bh] = self.params(tape, store)?;
+        Ok(tape.custom(&self.seq_op, &[xs, h0, wi, wh, bi, bh])?.get(0))
     }
 
     fn params(&self, tape: &mut Tape<T>, store: &ParamStore<T>) -> Result<[Var; 4]> {

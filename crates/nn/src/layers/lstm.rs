@@ -17,6 +17,7 @@ use crate::float::Float;
 use crate::gemm::{Trans, gemm};
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
+use crate::simd::multiversion;
 use crate::tape::{Tape, Var};
 
 /// The fused LSTM step as a [`CustomOp`]. Inputs: `x (B×I), h (B×H), c (B×H), W_ih (4H×I),
@@ -43,7 +44,8 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
         let (b, i_dim) = x.shape();
         let hd = h.cols();
         let g4 = 4 * hd;
-        if h.rows() != b
+        if hd == 0
+            || h.rows() != b
             || c.shape() != (b, hd)
             || wih.shape() != (g4, i_dim)
             || whh.shape() != (g4, hd)
@@ -108,27 +110,7 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
             let (outs, saved) = out.buffers();
             let (ho, co) = outs.split_at_mut(oc);
             let (ho, co) = (ho[oh].as_mut_slice(), co[0].as_mut_slice());
-            let sv = saved[s].as_mut_slice();
-            for row in 0..b {
-                let gar = &ga[row * g4..(row + 1) * g4];
-                let cr = &c.as_slice()[row * hd..(row + 1) * hd];
-                let svr = &mut sv[row * 5 * hd..(row + 1) * 5 * hd];
-                for j in 0..hd {
-                    let i = gar[j].sigmoid();
-                    let f = gar[hd + j].sigmoid();
-                    let gg = gar[2 * hd + j].tanh();
-                    let o = gar[3 * hd + j].sigmoid();
-                    let cn = f * cr[j] + i * gg;
-                    let tc = cn.tanh();
-                    svr[j] = i;
-                    svr[hd + j] = f;
-                    svr[2 * hd + j] = gg;
-                    svr[3 * hd + j] = o;
-                    svr[4 * hd + j] = tc;
-                    co[row * hd + j] = cn;
-                    ho[row * hd + j] = o * tc;
-                }
-            }
+            lstm_forward_kernel(&ga, c.as_slice(), saved[s].as_mut_slice(), ho, co, hd);
         }
         out.pool().give(ga);
         Ok(())
@@ -157,32 +139,20 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
         let sv = ctx.saved(0).as_slice();
         let one = T::ONE;
         let mut da = ws.take(b * g4);
+        // An absent output gradient is zero: lend a zero buffer so the kernel has no branches.
+        let zeros = if dh_out.is_none() || dc_out.is_none() {
+            Some(ws.take_zeroed(b * hd))
+        } else {
+            None
+        };
         {
-            let mut dc_prev = g.get_mut(2);
-            for row in 0..b {
-                let svr = &sv[row * 5 * hd..(row + 1) * 5 * hd];
-                let cr = &c.as_slice()[row * hd..(row + 1) * hd];
-                let dar = &mut da[row * g4..(row + 1) * g4];
-                for j in 0..hd {
-                    let (i, f, gg, o, tc) = (
-                        svr[j],
-                        svr[hd + j],
-                        svr[2 * hd + j],
-                        svr[3 * hd + j],
-                        svr[4 * hd + j],
-                    );
-                    let dh = dh_out.map_or(T::ZERO, |d| d.as_slice()[row * hd + j]);
-                    let dcn = dc_out.map_or(T::ZERO, |d| d.as_slice()[row * hd + j])
-                        + dh * o * (one - tc * tc);
-                    dar[j] = dcn * gg * i * (one - i);
-                    dar[hd + j] = dcn * cr[j] * f * (one - f);
-                    dar[2 * hd + j] = dcn * i * (one - gg * gg);
-                    dar[3 * hd + j] = dh * tc * o * (one - o);
-                    if let Some(dcp) = dc_prev.as_deref_mut() {
-                        dcp[row * hd + j] += dcn * f;
-                    }
-                }
-            }
+            let z: &[T] = zeros.as_deref().unwrap_or(&[]);
+            let dh = dh_out.map_or(z, |d| d.as_slice());
+            let dc = dc_out.map_or(z, |d| d.as_slice());
+            lstm_backward_kernel(sv, c.as_slice(), dh, dc, &mut da, g.get_mut(2), hd);
+        }
+        if let Some(z) = zeros {
+            ws.give(z);
         }
         if let Some(dx) = g.get_mut(0) {
             gemm(
@@ -263,6 +233,84 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
         }
         ws.give(da);
         Ok(())
+    }
+}
+
+multiversion! {
+    /// Gates from the pre-activations `ga` (B×4H, order i, f, g, o); writes h', c' and the saved
+    /// `[i | f | g | o | tanh c']`.
+    fn lstm_forward_kernel<T: Float>(ga: &[T], c: &[T], sv: &mut [T], ho: &mut [T], co: &mut [T], hd: usize) {
+        let rows = ga.chunks_exact(4 * hd).zip(c.chunks_exact(hd)).zip(sv.chunks_exact_mut(5 * hd));
+        let rows = rows.zip(ho.chunks_exact_mut(hd).zip(co.chunks_exact_mut(hd)));
+        for (((gar, cr), svr), (hor, cor)) in rows {
+            let (ai, af, ag, ao) = (&gar[..hd], &gar[hd..2 * hd], &gar[2 * hd..3 * hd], &gar[3 * hd..4 * hd]);
+            let (cr, hor, cor) = (&cr[..hd], &mut hor[..hd], &mut cor[..hd]);
+            let (si, rest) = svr.split_at_mut(hd);
+            let (sf, rest) = rest.split_at_mut(hd);
+            let (sg, rest) = rest.split_at_mut(hd);
+            let (so, stc) = rest.split_at_mut(hd);
+            let stc = &mut stc[..hd];
+            for j in 0..hd {
+                let i = ai[j].sigmoid();
+                let f = af[j].sigmoid();
+                let gg = ag[j].tanh();
+                let o = ao[j].sigmoid();
+                let cn = f * cr[j] + i * gg;
+                let tc = cn.tanh();
+                si[j] = i;
+                sf[j] = f;
+                sg[j] = gg;
+                so[j] = o;
+                stc[j] = tc;
+                cor[j] = cn;
+                hor[j] = o * tc;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// Pre-activation gradients `da` (B×4H) from dh', dc' and the saved gates; adds f ⊙ dc_total
+    /// into the gradient of c when wanted.
+    fn lstm_backward_kernel<T: Float>(
+        sv: &[T],
+        c: &[T],
+        dh: &[T],
+        dc: &[T],
+        da: &mut [T],
+        dc_prev: Option<&mut [T]>,
+        hd: usize,
+    ) {
+        let one = T::ONE;
+        let rows = sv.chunks_exact(5 * hd).zip(c.chunks_exact(hd)).zip(dh.chunks_exact(hd).zip(dc.chunks_exact(hd)));
+        for (((svr, cr), (dhr, dcr)), dar) in rows.zip(da.chunks_exact_mut(4 * hd)) {
+            let (si, sf, sg, so, stc) =
+                (&svr[..hd], &svr[hd..2 * hd], &svr[2 * hd..3 * hd], &svr[3 * hd..4 * hd], &svr[4 * hd..5 * hd]);
+            let (cr, dhr, dcr) = (&cr[..hd], &dhr[..hd], &dcr[..hd]);
+            let (di, rest) = dar.split_at_mut(hd);
+            let (df, rest) = rest.split_at_mut(hd);
+            let (dg, do_) = rest.split_at_mut(hd);
+            let do_ = &mut do_[..hd];
+            for j in 0..hd {
+                let (i, f, gg, o, tc) = (si[j], sf[j], sg[j], so[j], stc[j]);
+                let dcn = dcr[j] + dhr[j] * o * (one - tc * tc);
+                di[j] = dcn * gg * i * (one - i);
+                df[j] = dcn * cr[j] * f * (one - f);
+                dg[j] = dcn * i * (one - gg * gg);
+                do_[j] = dhr[j] * tc * o * (one - o);
+            }
+        }
+        if let Some(dcp) = dc_prev {
+            let rows = dcp.chunks_exact_mut(hd).zip(sv.chunks_exact(5 * hd)).zip(dh.chunks_exact(hd).zip(dc.chunks_exact(hd)));
+            for ((dcpr, svr), (dhr, dcr)) in rows {
+                let (dcpr, sf, so, stc) = (&mut dcpr[..hd], &svr[hd..2 * hd], &svr[3 * hd..4 * hd], &svr[4 * hd..5 * hd]);
+                let (dhr, dcr) = (&dhr[..hd], &dcr[..hd]);
+                for j in 0..hd {
+                    let dcn = dcr[j] + dhr[j] * so[j] * (one - stc[j] * stc[j]);
+                    dcpr[j] += dcn * sf[j];
+                }
+            }
+        }
     }
 }
 

@@ -3,6 +3,7 @@
 
 mod activation;
 mod gru;
+mod gru_seq;
 mod layer_norm;
 mod linear;
 mod lstm;
@@ -10,6 +11,7 @@ mod mlp;
 
 pub use activation::Activation;
 pub use gru::{Gru, GruCell, GruCellOp};
+pub use gru_seq::GruSeqOp;
 pub use layer_norm::LayerNorm;
 pub use linear::Linear;
 pub use lstm::{Lstm, LstmCell, LstmCellOp};

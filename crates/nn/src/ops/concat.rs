@@ -132,3 +132,46 @@ impl<T: Float> Tape<T> {
         Ok(out)
     }
 }
+
+pub(super) fn slice_rows_forward<T: Float>(
+    start: usize,
+    len: usize,
+    ins: &Inputs<'_, T>,
+    out: &mut Outputs<'_, T>,
+) -> Result<()> {
+    let x = ins.get(0);
+    let (rows, cols) = x.shape();
+    if start + len > rows {
+        return Err(shape_err(
+            "slice_rows",
+            format!("rows {start}..{} of {rows}", start + len),
+        ));
+    }
+    let o = out.alloc_uninit(len, cols);
+    let (outs, _) = out.buffers();
+    outs[o]
+        .as_mut_slice()
+        .copy_from_slice(&x.as_slice()[start * cols..(start + len) * cols]);
+    Ok(())
+}
+
+pub(super) fn slice_rows_backward<T: Float>(
+    start: usize,
+    ctx: &BackwardCtx<'_, T>,
+    g: &mut InGrads<'_, T>,
+) {
+    let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
+        return;
+    };
+    let cols = dy.cols();
+    for (d, s) in dx[start * cols..].iter_mut().zip(dy.as_slice()) {
+        *d += *s;
+    }
+}
+
+impl<T: Float> Tape<T> {
+    /// Rows `start..start+len` of `x` (e.g. one time step of a time-major sequence).
+    pub fn slice_rows(&mut self, x: Var, start: usize, len: usize) -> Result<Var> {
+        self.apply(Builtin::SliceRows { start, len }, &[x])
+    }
+}

@@ -28,6 +28,7 @@ pub(crate) enum Builtin {
     Softmax,
     Concat,
     SliceCols { start: usize, len: usize },
+    SliceRows { start: usize, len: usize },
     Reduce(reduce::Reduce),
 }
 
@@ -43,6 +44,7 @@ impl Builtin {
             Builtin::Softmax => "softmax",
             Builtin::Concat => "concat",
             Builtin::SliceCols { .. } => "slice_cols",
+            Builtin::SliceRows { .. } => "slice_rows",
             Builtin::Reduce(r) => r.name(),
         }
     }
@@ -62,6 +64,7 @@ impl Builtin {
             Builtin::Softmax => softmax::forward(ins, out),
             Builtin::Concat => concat::concat_forward(ins, out),
             Builtin::SliceCols { start, len } => concat::slice_forward(start, len, ins, out),
+            Builtin::SliceRows { start, len } => concat::slice_rows_forward(start, len, ins, out),
             Builtin::Reduce(r) => reduce::forward(r, ins, out),
         }
     }
@@ -82,6 +85,7 @@ impl Builtin {
             Builtin::Softmax => softmax::backward(ctx, g),
             Builtin::Concat => concat::concat_backward(ctx, g),
             Builtin::SliceCols { start, len } => concat::slice_backward(start, len, ctx, g),
+            Builtin::SliceRows { start, .. } => concat::slice_rows_backward(start, ctx, g),
             Builtin::Reduce(r) => reduce::backward(r, ctx, g),
         }
         Ok(())
