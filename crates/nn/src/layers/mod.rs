@@ -2,20 +2,24 @@
 //! with a `forward` that records onto a [`crate::Tape`] (the backward is the tape's).
 
 mod activation;
+mod attention;
 mod gru;
 mod gru_seq;
 mod layer_norm;
 mod linear;
 mod lstm;
 mod mlp;
+mod transformer;
 
 pub use activation::Activation;
+pub use attention::{AttentionOp, MultiHeadAttention};
 pub use gru::{Gru, GruCell, GruCellOp};
 pub use gru_seq::GruSeqOp;
 pub use layer_norm::LayerNorm;
 pub use linear::Linear;
 pub use lstm::{Lstm, LstmCell, LstmCellOp};
 pub use mlp::Mlp;
+pub use transformer::{TransformerDecoderBlock, TransformerEncoderBlock, sinusoidal_encoding};
 
 use crate::float::Float;
 use crate::tensor::Tensor;

@@ -54,3 +54,62 @@ impl<T: Float> Tape<T> {
         self.apply(Builtin::Softmax, &[x])
     }
 }
+
+pub(super) fn log_forward<T: Float>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
+    let x = ins.get(0);
+    let (b, n) = x.shape();
+    if n == 0 {
+        return Err(shape_err("log_softmax", "no columns".into()));
+    }
+    let o = out.alloc_uninit(b, n);
+    let (outs, _) = out.buffers();
+    for (yr, xr) in outs[o]
+        .as_mut_slice()
+        .chunks_exact_mut(n)
+        .zip(x.as_slice().chunks_exact(n))
+    {
+        let m = xr.iter().copied().fold(xr[0], T::max);
+        let lse = m + xr.iter().map(|&v| (v - m).exp()).sum::<T>().ln();
+        for j in 0..n {
+            yr[j] = xr[j] - lse;
+        }
+    }
+    Ok(())
+}
+
+pub(super) fn log_backward<T: Float>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+    let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
+        return;
+    };
+    let n = dy.cols();
+    let y = ctx.output(0);
+    // dx = dy − softmax(x) · Σ dy, with softmax(x) = e^y.
+    for ((dxr, dyr), yr) in dx
+        .chunks_exact_mut(n)
+        .zip(dy.as_slice().chunks_exact(n))
+        .zip(y.as_slice().chunks_exact(n))
+    {
+        let s = dyr.iter().copied().sum::<T>();
+        for j in 0..n {
+            dxr[j] += dyr[j] - yr[j].exp() * s;
+        }
+    }
+}
+
+impl<T: Float> Tape<T> {
+    /// log softmax of each row, computed stably as x − max − ln Σ e^{x − max}.
+    pub fn log_softmax(&mut self, x: Var) -> Result<Var> {
+        self.apply(Builtin::LogSoftmax, &[x])
+    }
+
+    /// Mean cross-entropy −(1/B) Σ_b Σ_j target_bj · log softmax(logits)_bj (targets are
+    /// one-hot or probability rows, `B × V`).
+    pub fn cross_entropy(&mut self, logits: Var, targets: Var) -> Result<Var> {
+        let v = self.shape(logits)?.1;
+        let lp = self.log_softmax(logits)?;
+        let prod = self.mul(lp, targets)?;
+        let m = self.mean(prod)?;
+        // `mean` divides by B·V; the loss is per row, so multiply V back.
+        self.scale(m, -(v as f64))
+    }
+}
