@@ -5,11 +5,15 @@
 //! displacement `D` (m³/rad): torque `D p` from the load pressure `p`, and the pressure obeys the
 //! compressibility equation
 //!
-//! `C_h ṗ = K_v(T) x − D q̇ − L p`,  `C_h = V/β`,
+//! `C_h ṗ = Q − D q̇ − L p`,  `C_h = V/β`,
 //!
-//! where `x ∈ [−1, 1]` is the valve spool (a [`Valve`]: transport delay, hysteresis, dead zone,
-//! spool lag), `K_v` the full-opening flow, `L` the leakage coefficient. A relief valve limits
-//! `|p|` to `relief` Pa, and the joints stop inelastically at their end stops.
+//! with the load flow of a critically lapped four-way valve (Merritt, *Hydraulic Control
+//! Systems*, §5.2), `Q = K_v(T) x √(max(0, 1 − sign(x) p / p_s))`: the flow drops as the load
+//! pressure approaches the supply pressure `p_s`, so heavy loads move slower. `x ∈ [−1, 1]` is
+//! the valve spool (a [`Valve`]: transport delay, hysteresis, dead zone, spool lag), `K_v` the
+//! no-load full-opening flow, `L` the leakage coefficient. A relief valve limits `|p|` to
+//! `relief` Pa (the end stops and the links' inertia can push the pressure past `p_s`), and the
+//! joints stop inelastically at their end stops.
 //! The oil stiffness `D²/C_h` and the link inertia make a lightly damped hydraulic resonance at a
 //! few Hz, so the joystick-to-angle response is oscillatory as well as delayed.
 //!
@@ -53,8 +57,10 @@ pub struct HydraulicArmParams {
     pub displacement: [f64; 2],
     /// Hydraulic compliance `C_h = V/β` per joint, m³/Pa.
     pub compliance: [f64; 2],
-    /// Full-opening flow `K_v` at 45 °C per joint, m³/s.
+    /// No-load full-opening flow `K_v` at 45 °C per joint, m³/s.
     pub max_flow: [f64; 2],
+    /// Supply pressure `p_s`, Pa. Default 7 MPa.
+    pub supply: f64,
     /// Leakage coefficient `L`, m³/(s·Pa).
     pub leakage: f64,
     /// Relief-valve pressure, Pa. Default 8 MPa (about 4× the pressure that holds the boom).
@@ -90,6 +96,7 @@ impl Default for HydraulicArmParams {
             displacement: [2e-5, 5e-6],
             compliance: [4e-13, 2e-13],
             max_flow: [1.6e-5, 4e-6],
+            supply: 7e6,
             leakage: 2e-14,
             relief: 8e6,
             joint_limits: [[-0.6, 1.0], [-2.6, -0.5]],
@@ -129,7 +136,8 @@ impl HydraulicArmParams {
             }
         }
         check_range(NAME, "leakage", p.leakage, 0.0, f64::MAX)?;
-        check_positive(NAME, "relief", p.relief)?;
+        check_positive(NAME, "supply", p.supply)?;
+        check_range(NAME, "relief", p.relief, p.supply, f64::MAX)?;
         check_range(NAME, "delay", p.delay, 0.0, 10.0)?;
         check_range(NAME, "play", p.play, 0.0, 0.5)?;
         check_range(NAME, "dead_zone", p.dead_zone, 0.0, 0.9)?;
@@ -214,7 +222,8 @@ impl HydraulicArm {
         let mut arm = c.arm;
         for i in 0..2 {
             arm.damping[i] *= nu;
-            let flow = c.max_flow[i] / nu.sqrt() * x[i];
+            let drop = (1.0 - x[i].signum() * s.p[i] / c.supply).max(0.0);
+            let flow = c.max_flow[i] / nu.sqrt() * x[i] * drop.sqrt();
             let dp = (flow - c.displacement[i] * s.qd[i] - c.leakage * s.p[i]) / c.compliance[i];
             s.p[i] = (s.p[i] + h * dp).clamp(-c.relief, c.relief);
         }
@@ -414,6 +423,31 @@ mod tests {
             sim.substep(&mut s, [x, 0.0], 45.0, 1e-3);
         }
         assert!(s.qd[0] > 0.05, "boom does not rise: {}", s.qd[0]);
+    }
+
+    #[test]
+    fn valve_flow_vanishes_at_the_supply_pressure() {
+        let sim = HydraulicArmParams::default().check().unwrap();
+        let c = sim.params();
+        // Arm locked on its upper stops, valve fully open upwards: the pressure rises towards
+        // p_s and stops there (no flow without pressure drop), below the relief pressure.
+        let q = [c.joint_limits[0][1], c.joint_limits[1][1]];
+        let mut s = State {
+            q,
+            qd: [0.0; 2],
+            p: sim.holding_pressure(q),
+        };
+        for _ in 0..2000 {
+            sim.substep(&mut s, [1.0, 1.0], 45.0, 1e-3);
+        }
+        for i in 0..2 {
+            assert!(
+                s.p[i] <= c.supply * (1.0 + 1e-9),
+                "joint {i}: {} Pa",
+                s.p[i]
+            );
+            assert!(s.p[i] > 0.95 * c.supply, "joint {i}: {} Pa", s.p[i]);
+        }
     }
 
     #[test]
