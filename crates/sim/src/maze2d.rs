@@ -537,6 +537,30 @@ mod tests {
         assert!(e < 1e-3 * e0);
     }
 
+    /// The hidden friction shapes the motion: from rest under a constant force `f` the speed
+    /// follows `v(t) = (f/c)(1 − e^{−c t/m})`, different for every friction `c`.
+    #[test]
+    fn speed_under_constant_force_follows_the_friction() {
+        let sim = Maze2dParams::default().check().unwrap();
+        let mut speeds = Vec::new();
+        for c in [1.5, 3.0, 6.0] {
+            // In the open cell (6, 1), pushing along +y for 0.3 s (about 0.1 m, no contact).
+            let (mut p, mut v) = ([6.0, 1.0], [0.0, 0.0]);
+            for _ in 0..30 {
+                sim.step(&mut p, &mut v, [0.0, 0.3], c);
+            }
+            let want = 3.0 / c * (1.0 - (-c * 0.3f64).exp());
+            assert!(
+                (v[1] - want).abs() < 0.01 * want,
+                "c {c}: {} vs {want}",
+                v[1]
+            );
+            assert_eq!(v[0], 0.0);
+            speeds.push(v[1]);
+        }
+        assert!(speeds[0] > speeds[1] && speeds[1] > speeds[2]);
+    }
+
     #[test]
     fn friction_drifts_slowly_and_stays_positive() {
         let sim = Maze2dParams::default().check().unwrap();

@@ -2,7 +2,8 @@
 //! sin/cos of roll, pitch and yaw (the paper's 9-dimensional mobile-robot observation).
 //!
 //! Dynamics (speed `v` along the ground, yaw rate `ω`, heading `ψ`, pitch `θ = atan(∇h · d)` with
-//! `d = (cos ψ, sin ψ)`, roll `φ = atan(∇h · n)` with `n = (−sin ψ, cos ψ)` the robot's left):
+//! `d = (cos ψ, sin ψ)`, positive nose-up when climbing, roll `φ = atan(∇h · n)` with
+//! `n = (−sin ψ, cos ψ)` the robot's left, positive with the left side up):
 //!
 //! `m v̇ = (τ_l + τ_r)/r − m g sin θ − c_v v`,  `I ω̇ = (τ_r − τ_l) b / (2 r) − c_ω ω`,
 //! `ẋ = v cos θ cos ψ`, `ẏ = v cos θ sin ψ`, `ψ̇ = ω`, `z = h(x, y)`.
