@@ -5,6 +5,7 @@ use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
 use crate::float::Float;
+use crate::simd::multiversion;
 use crate::tape::{Tape, Var};
 
 /// One-input elementwise functions.
@@ -70,54 +71,68 @@ pub(super) fn unary_forward<T: Float>(
     let x = ins.get(0);
     let o = out.alloc_uninit(x.rows(), x.cols());
     let (outs, _) = out.buffers();
-    let y = outs[o].as_mut_slice();
-    let x = x.as_slice();
-    let zero = T::ZERO;
-    let one = T::ONE;
-    match u {
-        Unary::Relu => map(x, y, |v| v.max(zero)),
-        Unary::Elu1 => map(x, y, |v| if v > zero { v + one } else { v.exp() }),
-        Unary::Softplus { eps } => {
-            let e = T::of(eps);
-            map(x, y, |v| v.softplus() + e)
-        }
-        Unary::Sigmoid => map(x, y, |v| v.sigmoid()),
-        Unary::Tanh => map(x, y, |v| v.tanh()),
-        Unary::Exp => map(x, y, |v| v.exp()),
-        Unary::Ln => map(x, y, |v| v.ln()),
-        Unary::Square => map(x, y, |v| v * v),
-        Unary::Affine { a, b } => {
-            let (a, b) = (T::of(a), T::of(b));
-            map(x, y, |v| a * v + b)
+    unary_forward_kernel(u, x.as_slice(), outs[o].as_mut_slice());
+    Ok(())
+}
+
+multiversion! {
+    fn unary_forward_kernel<T: Float>(u: Unary, x: &[T], y: &mut [T]) {
+        let zero = T::ZERO;
+        let one = T::ONE;
+        match u {
+            Unary::Relu => map(x, y, |v| v.max(zero)),
+            Unary::Elu1 => map(x, y, |v| if v > zero { v + one } else { v.exp() }),
+            Unary::Softplus { eps } => {
+                let e = T::of(eps);
+                map(x, y, |v| v.softplus() + e)
+            }
+            Unary::Sigmoid => map(x, y, |v| v.sigmoid()),
+            Unary::Tanh => map(x, y, |v| v.tanh()),
+            Unary::Exp => map(x, y, |v| v.exp()),
+            Unary::Ln => map(x, y, |v| v.ln()),
+            Unary::Square => map(x, y, |v| v * v),
+            Unary::Affine { a, b } => {
+                let (a, b) = (T::of(a), T::of(b));
+                map(x, y, |v| a * v + b)
+            }
         }
     }
-    Ok(())
 }
 
 pub(super) fn unary_backward<T: Float>(u: Unary, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
     let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
         return;
     };
-    let x = ctx.input(0);
-    let y = ctx.output(0);
-    let (dy, x, y) = (dy.as_slice(), x.as_slice(), y.as_slice());
-    let zero = T::ZERO;
-    let one = T::ONE;
-    let two = T::of(2.0);
-    // dx += dy · f'(x), with f' written in terms of y where that is cheaper.
-    let n = dx.len();
-    match u {
-        Unary::Relu => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { zero }),
-        Unary::Elu1 => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { dy[i] * y[i] }),
-        Unary::Softplus { .. } => (0..n).for_each(|i| dx[i] += dy[i] * x[i].sigmoid()),
-        Unary::Sigmoid => (0..n).for_each(|i| dx[i] += dy[i] * y[i] * (one - y[i])),
-        Unary::Tanh => (0..n).for_each(|i| dx[i] += dy[i] * (one - y[i] * y[i])),
-        Unary::Exp => (0..n).for_each(|i| dx[i] += dy[i] * y[i]),
-        Unary::Ln => (0..n).for_each(|i| dx[i] += dy[i] / x[i]),
-        Unary::Square => (0..n).for_each(|i| dx[i] += two * x[i] * dy[i]),
-        Unary::Affine { a, .. } => {
-            let a = T::of(a);
-            (0..n).for_each(|i| dx[i] += a * dy[i])
+    unary_backward_kernel(
+        u,
+        ctx.input(0).as_slice(),
+        ctx.output(0).as_slice(),
+        dy.as_slice(),
+        dx,
+    );
+}
+
+multiversion! {
+    /// dx += dy · f'(x), with f' written in terms of y where that is cheaper.
+    fn unary_backward_kernel<T: Float>(u: Unary, x: &[T], y: &[T], dy: &[T], dx: &mut [T]) {
+        let n = dx.len();
+        let (x, y, dy) = (&x[..n], &y[..n], &dy[..n]);
+        let zero = T::ZERO;
+        let one = T::ONE;
+        let two = T::of(2.0);
+        match u {
+            Unary::Relu => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { zero }),
+            Unary::Elu1 => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { dy[i] * y[i] }),
+            Unary::Softplus { .. } => (0..n).for_each(|i| dx[i] += dy[i] * x[i].sigmoid()),
+            Unary::Sigmoid => (0..n).for_each(|i| dx[i] += dy[i] * y[i] * (one - y[i])),
+            Unary::Tanh => (0..n).for_each(|i| dx[i] += dy[i] * (one - y[i] * y[i])),
+            Unary::Exp => (0..n).for_each(|i| dx[i] += dy[i] * y[i]),
+            Unary::Ln => (0..n).for_each(|i| dx[i] += dy[i] / x[i]),
+            Unary::Square => (0..n).for_each(|i| dx[i] += two * x[i] * dy[i]),
+            Unary::Affine { a, .. } => {
+                let a = T::of(a);
+                (0..n).for_each(|i| dx[i] += a * dy[i])
+            }
         }
     }
 }
