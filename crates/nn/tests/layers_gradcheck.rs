@@ -369,3 +369,55 @@ fn slice_rows_gradcheck() {
     )
     .unwrap();
 }
+
+/// A graph of the size MTS3 trains on: 450 steps at batch 64, ~15 generic operations per step
+/// (≈ 7 000 recorded operations), agrees with the fused sequence operation to 1e-10 in f64.
+#[test]
+fn long_recurrence_generic_tape_matches_fused_sequence() {
+    let mut g = rng(18);
+    let (b, i_dim, h, steps) = (64, 3, 8, 450);
+    let mut store = ParamStore::new();
+    let cell = GruCell::new(&mut store, "gru", i_dim, h, &mut g).unwrap();
+    let xs = rand_t(&mut g, steps * b, i_dim);
+    let h0 = rand_t(&mut g, b, h);
+    let run = |store: &mut ParamStore<f64>, fused: bool| {
+        let mut t = Tape::new();
+        let (xv, hv) = (t.leaf(&xs, true).unwrap(), t.leaf(&h0, true).unwrap());
+        let loss = if fused {
+            let hs = cell.forward_fused(&mut t, store, xv, hv).unwrap();
+            t.sum(hs).unwrap()
+        } else {
+            let mut hcur = hv;
+            let mut all = Vec::with_capacity(steps);
+            for k in 0..steps {
+                let x = t.slice_rows(xv, k * b, b).unwrap();
+                hcur = cell.forward_reference(&mut t, store, x, hcur).unwrap();
+                all.push(hcur);
+            }
+            let wide = t.concat(&all).unwrap();
+            t.sum(wide).unwrap()
+        };
+        assert!(!fused || t.len() < 20);
+        t.backward(loss).unwrap();
+        store.zero_grad();
+        t.accumulate_param_grads(store).unwrap();
+        let mut grads = vec![
+            t.grad(xv).unwrap().to_tensor(),
+            t.grad(hv).unwrap().to_tensor(),
+        ];
+        grads.extend(store.ids().map(|id| store.grad(id).unwrap().clone()));
+        (t.value(loss).unwrap().as_slice()[0], grads, t.len())
+    };
+    let (lf, gf, _) = run(&mut store, true);
+    let (lr, gr, nvars) = run(&mut store, false);
+    assert!(nvars > 6000, "only {nvars} values recorded");
+    assert!((lf - lr).abs() <= 1e-10 * lr.abs().max(1.0), "{lf} vs {lr}");
+    for (a, c) in gf.iter().zip(&gr) {
+        let scale = c.as_slice().iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        assert!(
+            a.max_abs_diff(c) <= 1e-10 * scale,
+            "differs by {}",
+            a.max_abs_diff(c)
+        );
+    }
+}
