@@ -115,6 +115,12 @@ impl<T: Float> Outputs<'_, T> {
         self.saved.push(Tensor::from_parts_unchecked(rows, cols, v));
         self.saved.len() - 1 - self.saved_start
     }
+    /// A saved tensor with stale contents; the operation must overwrite all of it.
+    pub(crate) fn save_uninit(&mut self, rows: usize, cols: usize) -> usize {
+        let v = self.pool.take(rows * cols);
+        self.saved.push(Tensor::from_parts_unchecked(rows, cols, v));
+        self.saved.len() - 1 - self.saved_start
+    }
     /// Mutable access to the outputs and saved tensors allocated so far.
     pub fn buffers(&mut self) -> (&mut [Tensor<T>], &mut [Tensor<T>]) {
         (

@@ -421,3 +421,48 @@ fn long_recurrence_generic_tape_matches_fused_sequence() {
         );
     }
 }
+
+/// Buffers recycled through the pool hold stale numbers: a recording on a reused tape must give
+/// exactly the numbers of a fresh tape.
+#[test]
+fn reused_tape_gives_identical_results() {
+    let mut g = rng(19);
+    let mut store = ParamStore::new();
+    let gru = GruCell::new(&mut store, "gru", 3, 4, &mut g).unwrap();
+    let lstm = LstmCell::new(&mut store, "lstm", 4, 4, &mut g).unwrap();
+    let x = rand_t(&mut g, 2, 3);
+    let h = rand_t(&mut g, 2, 4);
+    let run = |t: &mut Tape<f64>, store: &mut ParamStore<f64>| {
+        let (xv, hv) = (t.leaf(&x, true).unwrap(), t.leaf(&h, true).unwrap());
+        let h1 = gru.forward(t, store, xv, hv).unwrap();
+        let (h2, c2) = lstm.forward(t, store, h1, hv, h1).unwrap();
+        let s = t.concat(&[h2, c2]).unwrap();
+        let l = wsum(t, s).unwrap();
+        t.backward(l).unwrap();
+        store.zero_grad();
+        t.accumulate_param_grads(store).unwrap();
+        let mut out = vec![
+            t.value(l).unwrap().to_tensor(),
+            t.grad(xv).unwrap().to_tensor(),
+            t.grad(hv).unwrap().to_tensor(),
+        ];
+        out.extend(store.ids().map(|id| store.grad(id).unwrap().clone()));
+        out
+    };
+    let fresh = run(&mut Tape::new(), &mut store);
+    let mut tape = Tape::new();
+    // Fill the pool with unrelated, large numbers first.
+    let junk = Tensor::from_fn(2, 16, |i, j| 1e6 + (i * 16 + j) as f64);
+    for _ in 0..3 {
+        let a = tape.leaf(&junk, true).unwrap();
+        let b = tape.square(a).unwrap();
+        let s = tape.sum(b).unwrap();
+        tape.backward(s).unwrap();
+    }
+    tape.reset();
+    let first = run(&mut tape, &mut store);
+    tape.reset();
+    let second = run(&mut tape, &mut store);
+    assert_eq!(fresh, first);
+    assert_eq!(fresh, second);
+}

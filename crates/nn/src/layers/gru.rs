@@ -66,8 +66,8 @@ impl<T: Float> CustomOp<T> for GruCellOp {
                 ),
             ));
         }
-        let o = out.alloc(b, hd);
-        let s = out.save(b, 4 * hd);
+        let o = out.alloc_uninit(b, hd);
+        let s = out.save_uninit(b, 4 * hd);
         let pool = out.pool();
         let mut gi = pool.take(b * g3);
         let mut gh = pool.take(b * g3);

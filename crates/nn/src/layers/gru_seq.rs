@@ -94,7 +94,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
             ));
         }
         let o = out.alloc_uninit(tb, hd);
-        let s = out.save(tb, 4 * hd);
+        let s = out.save_uninit(tb, 4 * hd);
         let ch = self.chunk_steps(b);
         let pool = out.pool();
         let mut gi = pool.take(ch.min(t_len) * b * g3);

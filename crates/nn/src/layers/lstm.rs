@@ -66,9 +66,9 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
                 ),
             ));
         }
-        let oh = out.alloc(b, hd);
-        let oc = out.alloc(b, hd);
-        let s = out.save(b, 5 * hd);
+        let oh = out.alloc_uninit(b, hd);
+        let oc = out.alloc_uninit(b, hd);
+        let s = out.save_uninit(b, 5 * hd);
         let pool = out.pool();
         let mut ga = pool.take(b * g4);
         for row in ga.chunks_exact_mut(g4) {
