@@ -1,0 +1,229 @@
+//! Model hyperparameters, validated once (`ModelConfig` → [`ModelConfig::check`] →
+//! [`CheckedModelConfig`]); defaults are the paper's (SPEC §3–5, §8).
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, SsmError};
+
+/// How the task-coupling matrices `C` (fast scale) and the abstract-action matrices `Y` (slow
+/// scale) start. The paper is silent (SPEC §4); we follow the public code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum CouplingInit {
+    /// The same block form and values as the transition `A` (the public code's choice; default).
+    #[default]
+    SameAsTransition,
+    /// All zeros: the task and the abstract action enter only as training makes them.
+    Zero,
+}
+
+/// Behaviours of the authors' public PyTorch code that differ from the paper (SPEC §9). Every
+/// field defaults to `false` (= the paper); [`Compat::public_code`] turns all on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Compat {
+    /// 1. The fast scale of window k conditions on the task *posterior* of window k (which has
+    ///    seen that window's later observations) instead of the task prior.
+    pub task_posterior: bool,
+    /// 2. The task predict drops `fact(Y, Σα)`: the abstract action's covariance is lost.
+    pub drop_action_covariance: bool,
+    /// 3. Transitions initialised `[[0, 0.2I], [−0.2I, 0]]` (no identity) instead of
+    ///    `[[I, 0.2I], [−0.2I, I]]`.
+    pub transition_init: bool,
+    /// 4. Initial beliefs with `σs = 1` instead of 0.
+    pub initial_cov_ul_one: bool,
+    /// 5. Training observation masks drop each step with a fixed rate 0.15; the curriculum acts
+    ///    on whole windows only.
+    pub fixed_obs_mask_rate: bool,
+    /// 6. NLL epsilon 1e-12 in training and 1e-8 in evaluation (paper: none).
+    pub epsilons: bool,
+    /// The public code's LayerNorm between the control model's hidden and output layers.
+    pub control_layer_norm: bool,
+}
+
+impl Compat {
+    /// Every public-code behaviour on: the settings of `shared/parity/`.
+    pub fn public_code() -> Self {
+        Self {
+            task_posterior: true,
+            drop_action_covariance: true,
+            transition_init: true,
+            initial_cov_ul_one: true,
+            fixed_obs_mask_rate: true,
+            epsilons: true,
+            control_layer_norm: true,
+        }
+    }
+    /// NLL epsilon in training.
+    pub fn train_nll_eps(&self) -> f64 {
+        if self.epsilons { 1e-12 } else { 0.0 }
+    }
+    /// NLL epsilon in evaluation.
+    pub fn eval_nll_eps(&self) -> f64 {
+        if self.epsilons { 1e-8 } else { 0.0 }
+    }
+}
+
+/// The model's shape and hyperparameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    /// Observation channels `D`.
+    pub obs_dim: usize,
+    /// Action channels.
+    pub act_dim: usize,
+    /// Latent observation size `m` ("lod"); states are `2m`.
+    pub latent: usize,
+    /// Window lengths of the slow levels in base steps, increasing, each a multiple of the one
+    /// before: `[75]` is the paper's two-level model, `[]` the one-level action-conditional RKN,
+    /// `[15, 75]` three levels (SPEC §5).
+    pub strides: Vec<usize>,
+    /// Hidden width of the observation encoder (paper 120).
+    pub encoder_hidden: usize,
+    /// Hidden width of the control model `b(a)` (paper 120).
+    pub control_hidden: usize,
+    /// Hidden width of the abstract-observation and abstract-action encoders (paper 240).
+    pub abstract_hidden: usize,
+    /// Hidden width of the decoders (paper 240).
+    pub decoder_hidden: usize,
+    /// Initial variances `σu = σl` of every level's first belief (paper 10).
+    pub initial_variance: f64,
+    /// Initial process noise `Q = S` after `elu + 1` (paper 0.1).
+    pub noise_init: f64,
+    /// Initialisation of `C` and `Y`.
+    pub coupling_init: CouplingInit,
+    /// Truncation window of back-propagation for a one-level model (steps; 0 = whole sequence).
+    /// With slow levels the window is the first level's stride.
+    pub tbptt: usize,
+    /// Public-code behaviours.
+    pub compat: Compat,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            obs_dim: 0,
+            act_dim: 0,
+            latent: 30,
+            strides: vec![75],
+            encoder_hidden: 120,
+            control_hidden: 120,
+            abstract_hidden: 240,
+            decoder_hidden: 240,
+            initial_variance: 10.0,
+            noise_init: 0.1,
+            coupling_init: CouplingInit::SameAsTransition,
+            tbptt: 0,
+            compat: Compat::default(),
+        }
+    }
+}
+
+/// A [`ModelConfig`] whose values have been checked.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedModelConfig(ModelConfig);
+
+impl std::ops::Deref for CheckedModelConfig {
+    type Target = ModelConfig;
+    fn deref(&self) -> &ModelConfig {
+        &self.0
+    }
+}
+
+fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
+    SsmError::Config {
+        field,
+        reason: reason.into(),
+    }
+}
+
+impl ModelConfig {
+    /// Validates every field once.
+    pub fn check(self) -> Result<CheckedModelConfig> {
+        for (field, v) in [
+            ("obs_dim", self.obs_dim),
+            ("act_dim", self.act_dim),
+            ("latent", self.latent),
+            ("encoder_hidden", self.encoder_hidden),
+            ("control_hidden", self.control_hidden),
+            ("abstract_hidden", self.abstract_hidden),
+            ("decoder_hidden", self.decoder_hidden),
+        ] {
+            if v == 0 {
+                return Err(bad(field, "must be positive"));
+            }
+        }
+        let mut below = 1;
+        for &h in &self.strides {
+            if h < 2 || h % below != 0 || h <= below {
+                return Err(bad(
+                    "strides",
+                    format!(
+                        "{:?}: each stride must exceed and be a multiple of the one below (≥ 2)",
+                        self.strides
+                    ),
+                ));
+            }
+            below = h;
+        }
+        if !(self.initial_variance.is_finite() && self.initial_variance > 0.0) {
+            return Err(bad("initial_variance", "must be finite and positive"));
+        }
+        if !(self.noise_init.is_finite() && self.noise_init > 0.0) {
+            return Err(bad("noise_init", "must be finite and positive"));
+        }
+        if self.compat.initial_cov_ul_one && self.initial_variance <= 1.0 {
+            return Err(bad(
+                "initial_variance",
+                "must exceed 1 with compat.initial_cov_ul_one (σu·σl > σs² = 1)",
+            ));
+        }
+        Ok(CheckedModelConfig(self))
+    }
+}
+
+impl CheckedModelConfig {
+    /// Number of levels (1 + slow levels).
+    pub fn levels(&self) -> usize {
+        1 + self.strides.len()
+    }
+    /// The sequence length must be a multiple of the top stride.
+    pub fn check_steps(&self, steps: usize) -> Result<()> {
+        if steps == 0 {
+            return Err(SsmError::Shape {
+                what: "sequence",
+                detail: "no time steps".into(),
+            });
+        }
+        if let Some(&top) = self.strides.last()
+            && steps % top != 0
+        {
+            return Err(SsmError::Shape {
+                what: "sequence length",
+                detail: format!("T = {steps} is not a multiple of the top stride {top}"),
+            });
+        }
+        Ok(())
+    }
+    /// Initial belief `(σu = σl, σs)`.
+    pub fn initial_belief(&self) -> (f64, f64) {
+        let s = if self.compat.initial_cov_ul_one {
+            1.0
+        } else {
+            0.0
+        };
+        (self.initial_variance, s)
+    }
+    /// Blocks `[d11, d12, d21, d22]` of the transition initialisation.
+    pub fn transition_blocks(&self) -> [f64; 4] {
+        if self.compat.transition_init {
+            [0.0, 0.2, -0.2, 0.0]
+        } else {
+            [1.0, 0.2, -0.2, 1.0]
+        }
+    }
+    /// The unchecked config (e.g. to save it).
+    pub fn as_config(&self) -> &ModelConfig {
+        &self.0
+    }
+}

@@ -1,0 +1,96 @@
+//! The training objective: Gaussian negative log-likelihood of the next observations (SPEC §6).
+
+use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool};
+
+use crate::scalar::{Scalar, c};
+
+/// `L = (1/N) Σ_rows Σ_d ½[ln(v + ε) + ln 2π + (y − μ)²/(v + ε)]` for `N × D` means `μ`,
+/// variances `v` and targets `y`: the mean over batch and steps of the per-step NLL.
+///
+/// `ε = 0` is the paper's loss; the public code adds `1e-12` in training and `1e-8` in
+/// evaluation (compat option 6). Inputs: `μ`, `v`, `y`; output: `1 × 1`.
+#[derive(Debug, Clone, Copy)]
+pub struct GaussianNll {
+    /// Variance epsilon `ε`.
+    pub eps: f64,
+}
+
+impl<T: Scalar> CustomOp<T> for GaussianNll {
+    fn name(&self) -> &'static str {
+        "gaussian nll"
+    }
+
+    fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
+        let (mu, var, y) = (ins.get(0), ins.get(1), ins.get(2));
+        if ins.len() != 3 || mu.shape() != var.shape() || mu.shape() != y.shape() || mu.rows() == 0
+        {
+            return Err(NnError::Shape {
+                op: "gaussian nll",
+                detail: format!(
+                    "mean {:?}, var {:?}, target {:?}",
+                    mu.shape(),
+                    var.shape(),
+                    y.shape()
+                ),
+            });
+        }
+        let ln2pi = (2.0 * std::f64::consts::PI).ln();
+        let mut total = 0.0f64;
+        for ((&m, &v), &t) in mu.as_slice().iter().zip(var.as_slice()).zip(y.as_slice()) {
+            let v = <T as mts3_nn::Float>::to_f64(v) + self.eps;
+            let e = <T as mts3_nn::Float>::to_f64(t) - <T as mts3_nn::Float>::to_f64(m);
+            total += 0.5 * (v.ln() + ln2pi + e * e / v);
+        }
+        let o = out.alloc(1, 1);
+        let (outs, _) = out.buffers();
+        outs[o].as_mut_slice()[0] = c(total / mu.rows() as f64);
+        Ok(())
+    }
+
+    fn backward(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        grads: &mut InGrads<'_, T>,
+        _ws: &mut Pool<T>,
+    ) -> mts3_nn::Result<()> {
+        let Some(g) = ctx.out_grad(0) else {
+            return Ok(());
+        };
+        let (mu, var, y) = (ctx.input(0), ctx.input(1), ctx.input(2));
+        let scale = g.as_slice()[0] / c::<T>(mu.rows() as f64);
+        let (eps, half) = (c::<T>(self.eps), c::<T>(0.5));
+        if let Some(gm) = grads.get_mut(0) {
+            for (((d, &m), &v), &t) in gm
+                .iter_mut()
+                .zip(mu.as_slice())
+                .zip(var.as_slice())
+                .zip(y.as_slice())
+            {
+                *d -= scale * (t - m) / (v + eps);
+            }
+        }
+        if let Some(gv) = grads.get_mut(1) {
+            for (((d, &m), &v), &t) in gv
+                .iter_mut()
+                .zip(mu.as_slice())
+                .zip(var.as_slice())
+                .zip(y.as_slice())
+            {
+                let inv = T::one() / (v + eps);
+                let e = t - m;
+                *d += scale * half * (inv - e * e * inv * inv);
+            }
+        }
+        if let Some(gy) = grads.get_mut(2) {
+            for (((d, &m), &v), &t) in gy
+                .iter_mut()
+                .zip(mu.as_slice())
+                .zip(var.as_slice())
+                .zip(y.as_slice())
+            {
+                *d += scale * (t - m) / (v + eps);
+            }
+        }
+        Ok(())
+    }
+}

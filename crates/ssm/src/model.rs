@@ -1,0 +1,494 @@
+//! The N-level MTS3 model: parameters, and the forward pass recorded on a tape (SPEC §3–5).
+
+use std::sync::Arc;
+
+use mts3_nn::{CustomOp, LayerNorm, Linear, ParamId, ParamStore, Tape, Tensor, Var};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::{CheckedModelConfig, CouplingInit};
+use crate::error::{Result, SsmError};
+use crate::filter::{FastFilter, SlowFilter};
+use crate::loss::GaussianNll;
+use crate::scalar::Scalar;
+
+/// Softplus floor of every variance head (SPEC §1).
+const VAR_FLOOR: f64 = 1e-4;
+
+/// Linear → ReLU → two heads: a mean and a variance (`softplus + 1e-4`).
+#[derive(Debug, Clone)]
+pub struct GaussianEncoder {
+    /// Hidden layer.
+    pub hidden: Linear,
+    /// Mean head.
+    pub mean: Linear,
+    /// Variance head (before softplus).
+    pub var: Linear,
+}
+
+impl GaussianEncoder {
+    fn new<T: Scalar>(
+        store: &mut ParamStore<T>,
+        name: &str,
+        (input, hidden, out): (usize, usize, usize),
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
+        Ok(Self {
+            hidden: Linear::new(store, &format!("{name}.hidden"), input, hidden, true, rng)?,
+            mean: Linear::new(store, &format!("{name}.mean"), hidden, out, true, rng)?,
+            var: Linear::new(store, &format!("{name}.var"), hidden, out, true, rng)?,
+        })
+    }
+
+    /// `(mean, variance)` of `x` (`N × input`).
+    pub fn forward<T: Scalar>(
+        &self,
+        tape: &mut Tape<T>,
+        store: &ParamStore<T>,
+        x: Var,
+    ) -> Result<(Var, Var)> {
+        let h = self.hidden.forward(tape, store, x)?;
+        let h = tape.relu(h)?;
+        let mean = self.mean.forward(tape, store, h)?;
+        let v = self.var.forward(tape, store, h)?;
+        let var = tape.softplus(v, VAR_FLOOR)?;
+        Ok((mean, var))
+    }
+}
+
+/// The control model `b(a)`: Linear → ReLU (→ LayerNorm, public code) → Linear, deterministic.
+#[derive(Debug, Clone)]
+pub struct ControlModel {
+    /// Hidden layer.
+    pub hidden: Linear,
+    /// Optional LayerNorm after the ReLU (compat).
+    pub norm: Option<LayerNorm>,
+    /// Output layer (`2m`).
+    pub out: Linear,
+}
+
+/// Decoder of the prior: mean MLP on `μ⁻` and variance MLP on `[σu, σl, σs]⁻` (SPEC §3).
+#[derive(Debug, Clone)]
+pub struct Decoder {
+    /// Mean hidden layer (`2m → hidden`).
+    pub mean_hidden: Linear,
+    /// Mean output (`hidden → D`).
+    pub mean_out: Linear,
+    /// Variance hidden layer (`3m → hidden`).
+    pub var_hidden: Linear,
+    /// Variance output (`hidden → D`, softplus + 1e-4).
+    pub var_out: Linear,
+}
+
+/// The fast time scale (level 0).
+#[derive(Debug, Clone)]
+pub struct FastLevel {
+    /// Observation encoder `(w, r) = enc(o)`.
+    pub encoder: GaussianEncoder,
+    /// Control model.
+    pub control: ControlModel,
+    /// Transition `A` (`2m × 2m`).
+    pub a: ParamId,
+    /// Task coupling `C` (absent in a one-level model).
+    pub c: Option<ParamId>,
+    /// Process noise parameter θ (`1 × 2m`), `Q = elu(θ) + 1`.
+    pub noise: ParamId,
+    /// Decoder.
+    pub decoder: Decoder,
+}
+
+/// A slow level `i ≥ 1` with window `stride`.
+#[derive(Debug, Clone)]
+pub struct SlowLevel {
+    /// Window length in base steps.
+    pub stride: usize,
+    /// Abstract-observation encoder on `[o, τ]`.
+    pub obs_encoder: GaussianEncoder,
+    /// Abstract-action encoder on `[a, τ]`.
+    pub act_encoder: GaussianEncoder,
+    /// Task transition `X`.
+    pub x: ParamId,
+    /// Abstract-action matrix `Y`.
+    pub y: ParamId,
+    /// Coupling to the level above (absent at the top).
+    pub c: Option<ParamId>,
+    /// Process noise parameter θ_s (`1 × 2m`).
+    pub noise: ParamId,
+}
+
+/// A batch of sequences in the model's layout: time-major, row `t·B + b`.
+#[derive(Debug, Clone)]
+pub struct SeqBatch<T> {
+    /// Batch size `B`.
+    pub batch: usize,
+    /// Steps `T`.
+    pub steps: usize,
+    /// Observations, `T·B × D` (normalized).
+    pub obs: Tensor<T>,
+    /// Actions, `T·B × A` (normalized); `a_t` is applied after `o_t`.
+    pub act: Tensor<T>,
+    /// Observation flags, `T·B`.
+    pub observed: Vec<bool>,
+}
+
+impl<T: Scalar> SeqBatch<T> {
+    /// Checks shapes and values against a model configuration.
+    pub fn check(&self, cfg: &CheckedModelConfig) -> Result<()> {
+        cfg.check_steps(self.steps)?;
+        let tb = self.batch * self.steps;
+        if self.batch == 0 {
+            return Err(SsmError::Shape {
+                what: "batch",
+                detail: "no sequences".into(),
+            });
+        }
+        if self.obs.shape() != (tb, cfg.obs_dim) {
+            return Err(SsmError::Shape {
+                what: "observations",
+                detail: format!("expected {tb}×{}, got {:?}", cfg.obs_dim, self.obs.shape()),
+            });
+        }
+        if self.act.shape() != (tb, cfg.act_dim) {
+            return Err(SsmError::Shape {
+                what: "actions",
+                detail: format!("expected {tb}×{}, got {:?}", cfg.act_dim, self.act.shape()),
+            });
+        }
+        if self.observed.len() != tb {
+            return Err(SsmError::Shape {
+                what: "observation flags",
+                detail: format!("expected {tb}, got {}", self.observed.len()),
+            });
+        }
+        for (what, t) in [("observations", &self.obs), ("actions", &self.act)] {
+            if let Some(index) = t
+                .as_slice()
+                .iter()
+                .position(|v| !mts3_nn::Float::is_finite(*v))
+            {
+                return Err(SsmError::NonFinite { what, index });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The tape variables of one slow level's forward pass.
+#[derive(Debug, Clone, Copy)]
+pub struct SlowTrace {
+    /// Abstract observations `β`, `ν` (`T·B × m`).
+    pub beta: (Var, Var),
+    /// Abstract-action elements `α`, `ρ` (`T·B × 2m`).
+    pub alpha: (Var, Var),
+    /// Task priors per window (mean `K·B × 2m`, cov `K·B × 3m`).
+    pub prior: (Var, Var),
+    /// Task posteriors per window.
+    pub post: (Var, Var),
+    /// Abstract actions per window (row `k` drives the transition into window `k`).
+    pub action: (Var, Var),
+}
+
+/// The tape variables of a forward pass, for the loss and for inspection.
+#[derive(Debug, Clone)]
+pub struct Trace {
+    /// Observation encoder `w`, `r` (`T·B × m`).
+    pub enc: (Var, Var),
+    /// Control term `b(a_t)` (`T·B × 2m`).
+    pub control: Var,
+    /// Fast priors (the predictions into step `t+1`): mean `T·B × 2m`, cov `T·B × 3m`.
+    pub prior: (Var, Var),
+    /// Fast posteriors after step `t`'s update.
+    pub post: (Var, Var),
+    /// Decoded prediction of `o_{t+1}`: mean and variance (`T·B × D`).
+    pub pred: (Var, Var),
+    /// Slow levels, level 1 first.
+    pub slow: Vec<SlowTrace>,
+}
+
+/// The MTS3 model with its parameters.
+#[derive(Debug)]
+pub struct Mts3<T: Scalar> {
+    config: CheckedModelConfig,
+    /// Parameters, by name.
+    pub store: ParamStore<T>,
+    /// Level 0.
+    pub fast: FastLevel,
+    /// Levels 1.. (bottom to top).
+    pub slow: Vec<SlowLevel>,
+}
+
+fn transition<T: Scalar>(
+    store: &mut ParamStore<T>,
+    name: &str,
+    m: usize,
+    blocks: [f64; 4],
+) -> Result<ParamId> {
+    let n = 2 * m;
+    let t = Tensor::from_fn(n, n, |i, j| {
+        let (bi, bj) = (i / m, j / m);
+        if i % m == j % m {
+            T::of(blocks[bi * 2 + bj])
+        } else {
+            T::zero()
+        }
+    });
+    Ok(store.add(name, t)?)
+}
+
+fn noise_param<T: Scalar>(
+    store: &mut ParamStore<T>,
+    name: &str,
+    m: usize,
+    q: f64,
+) -> Result<ParamId> {
+    // elu(θ) + 1 = q: θ = ln q for q ≤ 1, else q − 1.
+    let theta = if q <= 1.0 { q.ln() } else { q - 1.0 };
+    Ok(store.add(name, Tensor::from_fn(1, 2 * m, |_, _| T::of(theta)))?)
+}
+
+impl<T: Scalar> Mts3<T> {
+    /// Builds the model with freshly initialised parameters drawn from `seed`.
+    pub fn new(config: CheckedModelConfig, seed: u64) -> Result<Self> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut store = ParamStore::new();
+        let (d, a, m) = (config.obs_dim, config.act_dim, config.latent);
+        let blocks = config.transition_blocks();
+        let coupling = match config.coupling_init {
+            CouplingInit::SameAsTransition => blocks,
+            CouplingInit::Zero => [0.0; 4],
+        };
+        let s = &mut store;
+        let encoder = GaussianEncoder::new(
+            s,
+            "fast.obs_encoder",
+            (d, config.encoder_hidden, m),
+            &mut rng,
+        )?;
+        let control = ControlModel {
+            hidden: Linear::new(
+                s,
+                "fast.control.hidden",
+                a,
+                config.control_hidden,
+                true,
+                &mut rng,
+            )?,
+            norm: if config.compat.control_layer_norm {
+                Some(LayerNorm::new(
+                    s,
+                    "fast.control.norm",
+                    config.control_hidden,
+                    1e-5,
+                )?)
+            } else {
+                None
+            },
+            out: Linear::new(
+                s,
+                "fast.control.out",
+                config.control_hidden,
+                2 * m,
+                true,
+                &mut rng,
+            )?,
+        };
+        let dh = config.decoder_hidden;
+        let decoder = Decoder {
+            mean_hidden: Linear::new(s, "fast.decoder.mean_hidden", 2 * m, dh, true, &mut rng)?,
+            mean_out: Linear::new(s, "fast.decoder.mean_out", dh, d, true, &mut rng)?,
+            var_hidden: Linear::new(s, "fast.decoder.var_hidden", 3 * m, dh, true, &mut rng)?,
+            var_out: Linear::new(s, "fast.decoder.var_out", dh, d, true, &mut rng)?,
+        };
+        let fast_a = transition(s, "fast.A", m, blocks)?;
+        let fast_c = if config.strides.is_empty() {
+            None
+        } else {
+            Some(transition(s, "fast.C", m, coupling)?)
+        };
+        let fast_noise = noise_param(s, "fast.noise", m, config.noise_init)?;
+        let mut slow = Vec::new();
+        for (i, &stride) in config.strides.iter().enumerate() {
+            let name = format!("level{}", i + 1);
+            let ah = config.abstract_hidden;
+            let obs_encoder =
+                GaussianEncoder::new(s, &format!("{name}.obs_encoder"), (d + 1, ah, m), &mut rng)?;
+            let act_encoder = GaussianEncoder::new(
+                s,
+                &format!("{name}.act_encoder"),
+                (a + 1, ah, 2 * m),
+                &mut rng,
+            )?;
+            let x = transition(s, &format!("{name}.X"), m, blocks)?;
+            let y = transition(s, &format!("{name}.Y"), m, coupling)?;
+            let c = if i + 1 < config.strides.len() {
+                Some(transition(s, &format!("{name}.C"), m, coupling)?)
+            } else {
+                None
+            };
+            let noise = noise_param(s, &format!("{name}.noise"), m, config.noise_init)?;
+            slow.push(SlowLevel {
+                stride,
+                obs_encoder,
+                act_encoder,
+                x,
+                y,
+                c,
+                noise,
+            });
+        }
+        Ok(Self {
+            config,
+            store,
+            fast: FastLevel {
+                encoder,
+                control,
+                a: fast_a,
+                c: fast_c,
+                noise: fast_noise,
+                decoder,
+            },
+            slow,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &CheckedModelConfig {
+        &self.config
+    }
+
+    /// Records the forward pass of `batch` on `tape` (SPEC §3–5) and returns its variables.
+    pub fn forward(&self, tape: &mut Tape<T>, batch: &SeqBatch<T>) -> Result<Trace> {
+        batch.check(&self.config)?;
+        let cfg = &self.config;
+        let (b, steps, m) = (batch.batch, batch.steps, cfg.latent);
+        let store = &self.store;
+        let obs = tape.input(&batch.obs)?;
+        let act = tape.input(&batch.act)?;
+        let init = cfg.initial_belief();
+
+        // Slow levels, top first: each conditions on the one above.
+        let mut slow: Vec<Option<SlowTrace>> = vec![None; self.slow.len()];
+        for i in (0..self.slow.len()).rev() {
+            let level = &self.slow[i];
+            let h = level.stride;
+            let tau = Tensor::from_fn(steps * b, 1, |row, _| {
+                T::of(((row / b) % h) as f64 / h as f64)
+            });
+            let tau = tape.input(&tau)?;
+            let obs_tau = tape.concat(&[obs, tau])?;
+            let act_tau = tape.concat(&[act, tau])?;
+            let (beta, nu) = level.obs_encoder.forward(tape, store, obs_tau)?;
+            let (alpha, rho) = level.act_encoder.forward(tape, store, act_tau)?;
+            let x = tape.param(store, level.x)?;
+            let y = tape.param(store, level.y)?;
+            let theta = tape.param(store, level.noise)?;
+            let s_noise = tape.elu1(theta)?;
+            let mut inputs = vec![beta, nu, alpha, rho, x, y, s_noise];
+            let upper_window =
+                if let (Some(c), Some(up)) = (level.c, slow.get(i + 1).copied().flatten()) {
+                    let task = if cfg.compat.task_posterior {
+                        up.post
+                    } else {
+                        up.prior
+                    };
+                    inputs.extend([task.0, task.1, tape.param(store, c)?]);
+                    Some(self.slow[i + 1].stride)
+                } else {
+                    None
+                };
+            let op: Arc<dyn CustomOp<T>> = Arc::new(SlowFilter {
+                batch: b,
+                steps,
+                m,
+                window: h,
+                upper_window,
+                observed: batch.observed.clone(),
+                init,
+                drop_action_covariance: cfg.compat.drop_action_covariance,
+            });
+            let outs = tape.custom(&op, &inputs)?;
+            slow[i] = Some(SlowTrace {
+                beta: (beta, nu),
+                alpha: (alpha, rho),
+                prior: (outs.get(0), outs.get(1)),
+                post: (outs.get(2), outs.get(3)),
+                action: (outs.get(4), outs.get(5)),
+            });
+        }
+        let slow: Vec<SlowTrace> = slow.into_iter().flatten().collect();
+
+        // Fast level.
+        let f = &self.fast;
+        let (w, r) = f.encoder.forward(tape, store, obs)?;
+        let h = f.control.hidden.forward(tape, store, act)?;
+        let mut h = tape.relu(h)?;
+        if let Some(norm) = &f.control.norm {
+            h = norm.forward(tape, store, h)?;
+        }
+        let control = f.control.out.forward(tape, store, h)?;
+        let a = tape.param(store, f.a)?;
+        let theta = tape.param(store, f.noise)?;
+        let q = tape.elu1(theta)?;
+        let mut inputs = vec![w, r, control, a, q];
+        let window = match (slow.first(), f.c) {
+            (Some(level1), Some(c)) => {
+                let task = if cfg.compat.task_posterior {
+                    level1.post
+                } else {
+                    level1.prior
+                };
+                inputs.extend([task.0, task.1, tape.param(store, c)?]);
+                self.slow[0].stride
+            }
+            _ => {
+                if cfg.tbptt == 0 {
+                    steps
+                } else {
+                    cfg.tbptt
+                }
+            }
+        };
+        let op: Arc<dyn CustomOp<T>> = Arc::new(FastFilter {
+            batch: b,
+            steps,
+            m,
+            window,
+            observed: batch.observed.clone(),
+            init,
+            has_task: !slow.is_empty(),
+        });
+        let outs = tape.custom(&op, &inputs)?;
+        let prior = (outs.get(0), outs.get(1));
+        let post = (outs.get(2), outs.get(3));
+        let dec = &f.decoder;
+        let hm = dec.mean_hidden.forward(tape, store, prior.0)?;
+        let hm = tape.relu(hm)?;
+        let pred_mean = dec.mean_out.forward(tape, store, hm)?;
+        let hv = dec.var_hidden.forward(tape, store, prior.1)?;
+        let hv = tape.relu(hv)?;
+        let pv = dec.var_out.forward(tape, store, hv)?;
+        let pred_var = tape.softplus(pv, VAR_FLOOR)?;
+        Ok(Trace {
+            enc: (w, r),
+            control,
+            prior,
+            post,
+            pred: (pred_mean, pred_var),
+            slow,
+        })
+    }
+
+    /// Records the Gaussian NLL of the predictions against `targets` (`T·B × D`, the next
+    /// observations) with variance epsilon `eps`.
+    pub fn nll(
+        &self,
+        tape: &mut Tape<T>,
+        trace: &Trace,
+        targets: &Tensor<T>,
+        eps: f64,
+    ) -> Result<Var> {
+        let y = tape.input(targets)?;
+        let op: Arc<dyn CustomOp<T>> = Arc::new(GaussianNll { eps });
+        Ok(tape.custom(&op, &[trace.pred.0, trace.pred.1, y])?.get(0))
+    }
+}

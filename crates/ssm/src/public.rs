@@ -1,0 +1,160 @@
+//! Weights of the authors' public PyTorch code (ALRhub/MTS3): its `state_dict` names, mapped onto
+//! ours, so that a model trained there can be run here (with [`crate::Compat::public_code`]).
+//!
+//! The public code keeps each transition as four `m × m` blocks (`.0` = M11, `.1` = M12,
+//! `.2` = M21, `.3` = M22, row index = output); we keep one `2m × 2m` matrix. Its LayerNorms
+//! `_ln_pre`, `_ln_post`, `_ln_mean`, `_ln_var` are unused by its forward pass and are ignored.
+
+use safetensors::{Dtype, SafeTensors};
+
+use crate::error::{Result, SsmError};
+use crate::model::Mts3;
+use crate::scalar::Scalar;
+
+/// Reads a tensor of a safetensors file as f64 values (F32, F64, U8 or I64), with its shape.
+pub fn read_tensor(st: &SafeTensors<'_>, name: &str) -> Result<(Vec<f64>, Vec<usize>)> {
+    let t = st
+        .tensor(name)
+        .map_err(|e| SsmError::Weights(format!("tensor `{name}`: {e}")))?;
+    let d = t.data();
+    let vals: Vec<f64> = match t.dtype() {
+        Dtype::F32 => d
+            .chunks_exact(4)
+            .map(|c| f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
+            .collect(),
+        Dtype::F64 => d
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")))
+            .collect(),
+        Dtype::U8 => d.iter().map(|&v| f64::from(v)).collect(),
+        Dtype::I64 => d
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().expect("chunks of 8")) as f64)
+            .collect(),
+        other => {
+            return Err(SsmError::Weights(format!(
+                "tensor `{name}`: unsupported dtype {other:?}"
+            )));
+        }
+    };
+    Ok((vals, t.shape().to_vec()))
+}
+
+/// The public code's names of a Linear layer and ours.
+const LINEARS: &[(&str, &str)] = &[
+    ("_obsEnc._hidden_layers.0", "fast.obs_encoder.hidden"),
+    ("_obsEnc._mean_layer", "fast.obs_encoder.mean"),
+    ("_obsEnc._log_var_layer", "fast.obs_encoder.var"),
+    ("_absObsEnc._hidden_layers.0", "level1.obs_encoder.hidden"),
+    ("_absObsEnc._mean_layer", "level1.obs_encoder.mean"),
+    ("_absObsEnc._log_var_layer", "level1.obs_encoder.var"),
+    ("_absActEnc._hidden_layers.0", "level1.act_encoder.hidden"),
+    ("_absActEnc._mean_layer", "level1.act_encoder.mean"),
+    ("_absActEnc._log_var_layer", "level1.act_encoder.var"),
+    ("_obsDec._hidden_layers_mean.0", "fast.decoder.mean_hidden"),
+    ("_obsDec._out_layer_mean", "fast.decoder.mean_out"),
+    ("_obsDec._hidden_layers_var.0", "fast.decoder.var_hidden"),
+    ("_obsDec._out_layer_var", "fast.decoder.var_out"),
+    ("_state_predict._b._control.0", "fast.control.hidden"),
+    ("_state_predict._b._control.3", "fast.control.out"),
+];
+
+/// Block-structured transitions: public prefix, our name.
+const TRANSITIONS: &[(&str, &str)] = &[
+    ("_state_predict._A", "fast.A"),
+    ("_state_predict._C", "fast.C"),
+    ("_task_predict._A", "level1.X"),
+    ("_task_predict._B", "level1.Y"),
+];
+
+/// Vectors stored as-is (biases and LayerNorm parameters are `1 × n` here).
+const VECTORS: &[(&str, &str)] = &[
+    (
+        "_state_predict._b._control.2.weight",
+        "fast.control.norm.weight",
+    ),
+    (
+        "_state_predict._b._control.2.bias",
+        "fast.control.norm.bias",
+    ),
+    (
+        "_state_predict._log_process_noise._log_process_noise",
+        "fast.noise",
+    ),
+    (
+        "_task_predict._log_process_noise._log_process_noise",
+        "level1.noise",
+    ),
+];
+
+impl<T: Scalar> Mts3<T> {
+    /// Overwrites every parameter with the public code's `state_dict` in `bytes` (safetensors).
+    ///
+    /// The model must be the public code's architecture: two levels and
+    /// `compat.control_layer_norm`; every parameter of ours must be found with the right shape.
+    pub fn load_public_state_dict(&mut self, bytes: &[u8]) -> Result<()> {
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|e| SsmError::Weights(format!("not a safetensors file: {e}")))?;
+        if self.slow.len() != 1 || self.fast.control.norm.is_none() {
+            return Err(SsmError::Weights(
+                "the public code's model has two levels and a control LayerNorm".into(),
+            ));
+        }
+        let mut assigned = 0usize;
+        for &(theirs, ours) in LINEARS {
+            for part in ["weight", "bias"] {
+                let (v, _) = read_tensor(&st, &format!("{theirs}.{part}"))?;
+                self.assign(&format!("{ours}.{part}"), &v)?;
+                assigned += 1;
+            }
+        }
+        for &(theirs, ours) in VECTORS {
+            let (v, _) = read_tensor(&st, theirs)?;
+            self.assign(ours, &v)?;
+            assigned += 1;
+        }
+        let m = self.config().latent;
+        for &(theirs, ours) in TRANSITIONS {
+            let mut full = vec![0.0; 4 * m * m];
+            for blk in 0..4 {
+                let (v, shape) = read_tensor(&st, &format!("{theirs}.{blk}"))?;
+                if shape != [m, m] {
+                    return Err(SsmError::Weights(format!(
+                        "`{theirs}.{blk}` has shape {shape:?}, expected [{m}, {m}]"
+                    )));
+                }
+                let (bi, bj) = (blk / 2, blk % 2);
+                for i in 0..m {
+                    for j in 0..m {
+                        full[(bi * m + i) * 2 * m + bj * m + j] = v[i * m + j];
+                    }
+                }
+            }
+            self.assign(ours, &full)?;
+            assigned += 1;
+        }
+        if assigned != self.store.len() {
+            return Err(SsmError::Weights(format!(
+                "assigned {assigned} of the model's {} parameters",
+                self.store.len()
+            )));
+        }
+        Ok(())
+    }
+
+    fn assign(&mut self, name: &str, values: &[f64]) -> Result<()> {
+        let id = self.store.id(name)?;
+        let t = self.store.value_mut(id)?;
+        if t.as_slice().len() != values.len() {
+            return Err(SsmError::Weights(format!(
+                "`{name}` has {} values here, {} in the file",
+                t.as_slice().len(),
+                values.len()
+            )));
+        }
+        for (d, &v) in t.as_mut_slice().iter_mut().zip(values) {
+            *d = T::of(v);
+        }
+        Ok(())
+    }
+}
