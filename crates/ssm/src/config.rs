@@ -92,8 +92,11 @@ pub struct ModelConfig {
     pub noise_init: f64,
     /// Initialisation of `C` and `Y`.
     pub coupling_init: CouplingInit,
-    /// Truncation window of back-propagation for a one-level model (steps; 0 = whole sequence).
-    /// With slow levels the window is the first level's stride.
+    /// Truncated back-propagation (SPEC §3): the fast state's gradient is cut at window
+    /// boundaries (the first slow level's stride; for a one-level model, every `tbptt` steps).
+    /// `false` back-propagates through the whole sequence (used by the gradient checks).
+    pub truncate_gradients: bool,
+    /// Truncation window of a one-level model in steps (0 = whole sequence).
     pub tbptt: usize,
     /// Public-code behaviours.
     pub compat: Compat,
@@ -113,6 +116,7 @@ impl Default for ModelConfig {
             initial_variance: 10.0,
             noise_init: 0.1,
             coupling_init: CouplingInit::SameAsTransition,
+            truncate_gradients: true,
             tbptt: 0,
             compat: Compat::default(),
         }

@@ -124,8 +124,10 @@ pub struct FastFilter {
     pub steps: usize,
     /// Latent size `m`.
     pub m: usize,
-    /// Window length `H`: the task index of step `t` is `t / H`, and gradients are cut there.
+    /// Window length `H`: the task index of step `t` is `t / H`.
     pub window: usize,
+    /// Gradients of the state are cut every `truncate` steps (0 = never).
+    pub truncate: usize,
     /// `T·B` observation flags (time-major); `false` = missing.
     pub observed: Vec<bool>,
     /// Initial belief `N(0, [[v, s], [s, v]])`: `(v, s)`.
@@ -293,7 +295,7 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         for t in (0..steps).rev() {
             // ∂L/∂prior_t: from the decoder, plus from step t+1's update unless t+1 starts a
             // window (truncated back-propagation).
-            let cut = t + 1 == steps || (t + 1) % self.window == 0;
+            let cut = t + 1 == steps || (self.truncate > 0 && (t + 1) % self.truncate == 0);
             if cut {
                 tot_m.fill(T::zero());
                 tot_c.fill(T::zero());

@@ -440,19 +440,19 @@ impl<T: Scalar> Mts3<T> {
                 inputs.extend([task.0, task.1, tape.param(store, c)?]);
                 self.slow[0].stride
             }
-            _ => {
-                if cfg.tbptt == 0 {
-                    steps
-                } else {
-                    cfg.tbptt
-                }
-            }
+            _ => steps,
+        };
+        let truncate = match (cfg.truncate_gradients, self.slow.first()) {
+            (false, _) => 0,
+            (true, Some(level1)) => level1.stride,
+            (true, None) => cfg.tbptt,
         };
         let op: Arc<dyn CustomOp<T>> = Arc::new(FastFilter {
             batch: b,
             steps,
             m,
             window,
+            truncate,
             observed: batch.observed.clone(),
             init,
             has_task: !slow.is_empty(),
