@@ -9,6 +9,21 @@
 //! allocates nothing per operation. Anything with its own fused backward (a GRU cell, the belief
 //! crate's Gaussian updates) enters the graph through the [`CustomOp`] trait.
 //!
+//! - Tensors: [`Tensor`], [`TensorRef`]; products through [`gemm`] (faer, sequential).
+//! - Tape: [`Tape`] records operations on [`Var`]s; [`Tape::backward`] from a 1×1 loss;
+//!   [`Tape::detach`] is the stop-gradient for truncated backpropagation through time.
+//! - Operations: elementwise ([`Tape::tanh`], [`Tape::softplus`], [`Tape::elu1`], …),
+//!   [`Tape::linear`], [`Tape::matmul_t`], [`Tape::layer_norm`], [`Tape::softmax`],
+//!   [`Tape::log_softmax`], [`Tape::concat`], [`Tape::split_cols`], [`Tape::slice_rows`],
+//!   losses [`Tape::mse`], [`Tape::cross_entropy`]; custom ones via [`Tape::custom`].
+//! - Layers ([`layers`]): [`Linear`], [`Mlp`], [`LayerNorm`], [`GruCell`] / [`Gru`],
+//!   [`LstmCell`] / [`Lstm`] with hand-fused backwards, [`layers::MultiHeadAttention`],
+//!   Transformer encoder / decoder blocks, [`layers::sinusoidal_encoding`].
+//! - Training: [`ParamStore`] (named, safetensors), [`Adam`], [`Sgd`], [`clip_grad_norm`].
+//! - Checks: [`gradcheck::check_gradients`] compares any backward with central differences.
+//! - Speed: f32 [`fastmath`] with stated error bounds, AVX2 kernels chosen at run time,
+//!   [`flush_denormals`]. Measured numbers: `docs/PERFORMANCE.md`.
+//!
 //! ```
 //! use mts3_nn::{Activation, Adam, AdamConfig, Mlp, ParamStore, Tape, Tensor};
 //! use rand::SeedableRng;

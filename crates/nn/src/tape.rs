@@ -59,6 +59,14 @@ struct Record<T> {
 
 const NONE: u32 = u32::MAX;
 
+/// Recording identifiers are drawn from one process-wide counter, so a `Var` is rejected both
+/// after a reset and on a different tape.
+static NEXT_EPOCH: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(1);
+
+fn next_epoch() -> u32 {
+    NEXT_EPOCH.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+}
+
 /// Records operations on 2-D tensors and differentiates a scalar loss with respect to every leaf
 /// that requires a gradient (inputs made with [`Tape::leaf`] and parameters from [`Tape::param`]).
 ///
@@ -106,7 +114,7 @@ impl<T: Float> Tape<T> {
     /// An empty tape.
     pub fn new() -> Self {
         Self {
-            epoch: 0,
+            epoch: next_epoch(),
             vals: Vec::new(),
             requires: Vec::new(),
             grads: Vec::new(),
@@ -127,7 +135,7 @@ impl<T: Float> Tape<T> {
 
     /// Forgets the recording and returns every buffer to the pool. Vars from before are stale.
     pub fn reset(&mut self) {
-        self.epoch = self.epoch.wrapping_add(1);
+        self.epoch = next_epoch();
         for t in self.vals.drain(..) {
             self.pool.give(t.into_data());
         }

@@ -339,3 +339,13 @@ fn flush_denormals_flushes_on_this_thread() {
     .join()
     .unwrap();
 }
+
+#[test]
+fn var_from_another_tape_is_rejected() {
+    let mut a = Tape::<f64>::new();
+    let mut b = Tape::<f64>::new();
+    let x = a.input(&Tensor::zeros(1, 1)).unwrap();
+    let _y = b.input(&Tensor::zeros(1, 1)).unwrap();
+    assert!(matches!(b.relu(x), Err(mts3_nn::NnError::StaleVar { .. })));
+    assert!(a.relu(x).is_ok());
+}
