@@ -43,6 +43,9 @@ pub enum NnError {
         /// Columns of the value.
         cols: usize,
     },
+    /// `backward` was called a second time on the same recording.
+    #[error("backward was already run on this recording; reset the tape and record again")]
+    BackwardTwice,
     /// An empty input (no rows, no time steps, no parameters) where one is required.
     #[error("empty input: {what}")]
     Empty {

@@ -87,6 +87,7 @@ pub struct Tape<T: Float> {
     /// param index → var id, `NONE` when not on the tape yet.
     param_var: Vec<u32>,
     store_id: Option<u64>,
+    backward_done: bool,
     pool: Pool<T>,
     staging: Vec<Tensor<T>>,
     scratch: Vec<Tensor<T>>,
@@ -125,6 +126,7 @@ impl<T: Float> Tape<T> {
             param_leaves: Vec::new(),
             param_var: Vec::new(),
             store_id: None,
+            backward_done: false,
             pool: Pool::new(),
             staging: Vec::new(),
             scratch: Vec::new(),
@@ -153,6 +155,7 @@ impl<T: Float> Tape<T> {
         self.param_leaves.clear();
         self.param_var.iter_mut().for_each(|v| *v = NONE);
         self.store_id = None;
+        self.backward_done = false;
     }
 
     /// Number of values recorded.
@@ -425,6 +428,10 @@ impl<T: Float> Tape<T> {
                 what: "backward seed",
             });
         }
+        if self.backward_done {
+            return Err(NnError::BackwardTwice);
+        }
+        self.backward_done = true;
         if !self.requires[i] {
             return Ok(());
         }

@@ -454,6 +454,7 @@ fn reused_tape_gives_identical_results() {
     // Fill the pool with unrelated, large numbers first.
     let junk = Tensor::from_fn(2, 16, |i, j| 1e6 + (i * 16 + j) as f64);
     for _ in 0..3 {
+        tape.reset();
         let a = tape.leaf(&junk, true).unwrap();
         let b = tape.square(a).unwrap();
         let s = tape.sum(b).unwrap();

@@ -349,3 +349,25 @@ fn var_from_another_tape_is_rejected() {
     assert!(matches!(b.relu(x), Err(mts3_nn::NnError::StaleVar { .. })));
     assert!(a.relu(x).is_ok());
 }
+
+#[test]
+fn second_backward_is_an_error() {
+    let mut t = Tape::<f64>::new();
+    let x = t
+        .leaf(&Tensor::from_slice(1, 1, &[2.0]).unwrap(), true)
+        .unwrap();
+    let y = t.square(x).unwrap();
+    t.backward(y).unwrap();
+    assert!(matches!(
+        t.backward(y),
+        Err(mts3_nn::NnError::BackwardTwice)
+    ));
+    assert_eq!(t.grad(x).unwrap().as_slice(), &[4.0]);
+    t.reset();
+    let x = t
+        .leaf(&Tensor::from_slice(1, 1, &[3.0]).unwrap(), true)
+        .unwrap();
+    let y = t.square(x).unwrap();
+    t.backward(y).unwrap();
+    assert_eq!(t.grad(x).unwrap().as_slice(), &[6.0]);
+}
