@@ -6,15 +6,22 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Result, SsmError};
 
 /// How the task-coupling matrices `C` (fast scale) and the abstract-action matrices `Y` (slow
-/// scale) start. The paper is silent (SPEC §4); we follow the public code.
+/// scale) start. The paper is silent (SPEC §4).
+///
+/// We start them at zero (default): with the public code's choice (the same near-identity
+/// blocks as `A`), every fast step adds the task mean to the state, so an unobserved horizon
+/// integrates it and open-loop predictions drift far in the first epochs (measured with
+/// `cargo run --release -p mts3-ssm --example switching_lds`: validation NLL above 10⁶ at
+/// epoch 5 with `SameAsTransition`). At zero the gradients of `C` and `Y` are still non-zero,
+/// so the coupling is learned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum CouplingInit {
-    /// The same block form and values as the transition `A` (the public code's choice; default).
+    /// All zeros: the task and the abstract action enter only as training makes them (default).
     #[default]
-    SameAsTransition,
-    /// All zeros: the task and the abstract action enter only as training makes them.
     Zero,
+    /// The same block form and values as the transition `A` (the public code's choice).
+    SameAsTransition,
 }
 
 /// Behaviours of the authors' public PyTorch code that differ from the paper (SPEC §9). Every
@@ -115,7 +122,7 @@ impl Default for ModelConfig {
             decoder_hidden: 240,
             initial_variance: 10.0,
             noise_init: 0.1,
-            coupling_init: CouplingInit::SameAsTransition,
+            coupling_init: CouplingInit::Zero,
             truncate_gradients: true,
             tbptt: 0,
             compat: Compat::default(),

@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod model;
 pub mod public;
 pub mod scalar;
+pub mod train;
 
 pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
 pub use error::{Result, SsmError};
@@ -24,3 +25,4 @@ pub use filter::{FastFilter, SlowFilter};
 pub use loss::GaussianNll;
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
 pub use scalar::Scalar;
+pub use train::{EpochLog, Prediction, TrainConfig, TrainReport, evaluate_nll, predict, train};

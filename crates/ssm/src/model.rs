@@ -358,10 +358,27 @@ impl<T: Scalar> Mts3<T> {
 
     /// Records the forward pass of `batch` on `tape` (SPEC §3–5) and returns its variables.
     pub fn forward(&self, tape: &mut Tape<T>, batch: &SeqBatch<T>) -> Result<Trace> {
+        self.forward_with(&self.store, tape, batch)
+    }
+
+    /// [`Self::forward`] with the parameter values of `store`, a clone of this model's store
+    /// (one per worker thread in training).
+    pub fn forward_with(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+    ) -> Result<Trace> {
         batch.check(&self.config)?;
+        if store.len() != self.store.len() {
+            return Err(SsmError::Weights(format!(
+                "parameter store with {} entries for a model of {}",
+                store.len(),
+                self.store.len()
+            )));
+        }
         let cfg = &self.config;
         let (b, steps, m) = (batch.batch, batch.steps, cfg.latent);
-        let store = &self.store;
         let obs = tape.input(&batch.obs)?;
         let act = tape.input(&batch.act)?;
         let init = cfg.initial_belief();
