@@ -5,16 +5,17 @@
 //! are straight-line arithmetic (range reduction + polynomial, selects instead of branches) so the
 //! compiler vectorises the slice loops.
 //!
-//! Maximum errors, measured against `f64` on a dense grid by the tests in this file
-//! (`cargo test -p mts3-nn fastmath`):
+//! Error bounds (asserted by the tests in this file, `cargo test -p mts3-nn fastmath`, against
+//! `f64` on grids of 2·10⁶ points) and the maxima measured on those grids:
 //!
-//! | function | domain | max relative error | max absolute error |
-//! |---|---|---|---|
-//! | [`exp_f32`] | [−87, 88] | ≤ 3e-7 | — |
-//! | [`tanh_f32`] | all of `f32` | ≤ 1e-6 | ≤ 2e-7 |
-//! | [`sigmoid_f32`] | [−80, 80] | ≤ 1e-6 | ≤ 2e-7 |
-//! | [`softplus_f32`] | [−80, 80] | ≤ 1e-6 | — |
+//! | function | domain | bound: relative | bound: absolute | measured max relative / absolute |
+//! |---|---|---|---|---|
+//! | [`exp_f32`] | [−87, 88] | 3e-7 | — | 8.1e-8 / — |
+//! | [`tanh_f32`] | [−20, 20] and [−1e-3, 1e-3] | 1e-6 | 2e-7 | 3.0e-7 / 8.2e-8 |
+//! | [`sigmoid_f32`] | [−80, 80] | 1e-6 | 2e-7 | 1.5e-7 / 8.9e-8 |
+//! | [`softplus_f32`] | [−80, 80] | 1e-6 | — | 2.4e-7 / 4.8e-7 (at x ≈ 80) |
 //!
+//! Beyond ±20, tanh is ±1 to within f32 rounding.
 //! Outside the `exp` domain the result saturates: below −87.3 it is about 1.2e-38 instead of a
 //! subnormal or zero, above 88.37 it is about 2.4e38 instead of infinity. NaN propagates.
 
