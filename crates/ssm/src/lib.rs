@@ -25,4 +25,6 @@ pub use filter::{FastFilter, SlowFilter};
 pub use loss::GaussianNll;
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
 pub use scalar::Scalar;
-pub use train::{EpochLog, Prediction, TrainConfig, TrainReport, evaluate_nll, predict, train};
+pub use train::{
+    EpochLog, Prediction, TrainConfig, TrainReport, Trainer, evaluate_nll, predict, train,
+};

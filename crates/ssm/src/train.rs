@@ -150,6 +150,134 @@ struct Worker {
     loss: f64,
 }
 
+/// One optimisation step at a time: the workers, their tapes and parameter copies, and Adam's
+/// state, reused from step to step (no allocation per time step; a warmed-up step reuses every
+/// buffer of the tapes).
+pub struct Trainer {
+    cfg: TrainConfig,
+    adam: Adam<f32>,
+    workers: Vec<Worker>,
+    eps: f64,
+}
+
+impl std::fmt::Debug for Trainer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Trainer")
+            .field("cfg", &self.cfg)
+            .field("workers", &self.workers.len())
+            .finish()
+    }
+}
+
+impl Trainer {
+    /// Prepares `cfg.threads` workers for `model`.
+    pub fn new(model: &Mts3<f32>, cfg: &TrainConfig) -> Result<Self> {
+        if cfg.threads == 0 || cfg.batch_size == 0 {
+            return Err(SsmError::Config {
+                field: "threads / batch_size",
+                reason: "must be positive".into(),
+            });
+        }
+        let mask_cfg = TrainMaskConfig {
+            step_observed: cfg.step_observed,
+            ..TrainMaskConfig::paper(mask_window(model, usize::MAX))
+        }
+        .check()?;
+        let adam = Adam::new(
+            AdamConfig {
+                lr: cfg.lr,
+                ..AdamConfig::default()
+            }
+            .check()?,
+        );
+        let workers = (0..cfg.threads)
+            .map(|w| Worker {
+                store: model.store.clone(),
+                tape: Tape::new(),
+                batch: Batch::default(),
+                masks: MaskSampler::new(mask_cfg, cfg.seed.wrapping_add(1 + w as u64)),
+                loss: 0.0,
+            })
+            .collect();
+        Ok(Self {
+            cfg: cfg.clone(),
+            adam,
+            workers,
+            eps: model.config().compat.train_nll_eps(),
+        })
+    }
+
+    /// One step on the sequences `indices` of `data` (normalized) with window-mask rate
+    /// `p_task`: forward and backward split across the workers, gradient clip, Adam. Returns the
+    /// batch's mean training loss.
+    pub fn step(
+        &mut self,
+        model: &mut Mts3<f32>,
+        data: &Dataset,
+        indices: &[usize],
+        p_task: f64,
+    ) -> Result<f64> {
+        let total = indices.len();
+        if total == 0 {
+            return Err(SsmError::Shape {
+                what: "batch",
+                detail: "no sequences".into(),
+            });
+        }
+        let steps = data.seq_len();
+        let per = total.div_ceil(self.workers.len());
+        let eps = self.eps;
+        let model_ref: &Mts3<f32> = model;
+        let results: Vec<Result<()>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .workers
+                .iter_mut()
+                .zip(indices.chunks(per))
+                .map(|(wk, chunk)| {
+                    scope.spawn(move || -> Result<()> {
+                        copy_values(&mut wk.store, &model_ref.store)?;
+                        wk.batch.gather_into(data, chunk)?;
+                        let mask = wk.masks.sample(chunk.len(), steps, p_task)?;
+                        let seq = to_seq(&wk.batch, mask.observed())?;
+                        let targets = Tensor::from_slice(
+                            steps * chunk.len(),
+                            wk.batch.obs_dim(),
+                            wk.batch.targets(),
+                        )?;
+                        wk.tape.reset();
+                        let trace = model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
+                        let loss = model_ref.nll(&mut wk.tape, &trace, &targets, eps)?;
+                        wk.loss = f64::from(wk.tape.value(loss)?.as_slice()[0]);
+                        let weight = chunk.len() as f32 / total as f32;
+                        wk.tape.backward_with(loss, &[weight])?;
+                        wk.store.zero_grad();
+                        wk.tape.accumulate_param_grads(&mut wk.store)?;
+                        Ok(())
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("worker panicked"))
+                .collect()
+        });
+        for r in results {
+            r?;
+        }
+        model.store.zero_grad();
+        let mut loss = 0.0;
+        for (wk, chunk) in self.workers.iter().zip(indices.chunks(per)) {
+            add_grads(&mut model.store, &wk.store)?;
+            loss += wk.loss * chunk.len() as f64 / total as f64;
+        }
+        if loss.is_finite() {
+            clip_grad_norm(&mut model.store, self.cfg.clip_norm)?;
+            self.adam.step(&mut model.store)?;
+        }
+        Ok(loss)
+    }
+}
+
 /// Trains `model` on `train`, selecting the parameters with the best validation NLL; both
 /// datasets must be normalized. `on_epoch` is called after every epoch (progress, logging).
 pub fn train(
@@ -167,7 +295,6 @@ pub fn train(
     }
     let steps = train.seq_len();
     model.config().check_steps(steps)?;
-    let h = mask_window(model, steps);
     let curriculum = Curriculum {
         start: cfg.curriculum_start,
         increment: cfg.curriculum_increment,
@@ -175,29 +302,8 @@ pub fn train(
         max: cfg.curriculum_max,
     }
     .check()?;
-    let mask_cfg = TrainMaskConfig {
-        step_observed: cfg.step_observed,
-        ..TrainMaskConfig::paper(h)
-    }
-    .check()?;
-    let mut adam = Adam::new(
-        AdamConfig {
-            lr: cfg.lr,
-            ..AdamConfig::default()
-        }
-        .check()?,
-    );
+    let mut trainer = Trainer::new(model, cfg)?;
     let mut sampler = BatchSampler::new(train.n_sequences(), cfg.batch_size, true, cfg.seed)?;
-    let mut workers: Vec<Worker> = (0..cfg.threads)
-        .map(|w| Worker {
-            store: model.store.clone(),
-            tape: Tape::new(),
-            batch: Batch::default(),
-            masks: MaskSampler::new(mask_cfg, cfg.seed.wrapping_add(1 + w as u64)),
-            loss: 0.0,
-        })
-        .collect();
-    let eps = model.config().compat.train_nll_eps();
     let start = Instant::now();
     let mut report = TrainReport {
         epochs: Vec::new(),
@@ -213,57 +319,10 @@ pub fn train(
         let batches: Vec<Vec<usize>> = sampler.epoch().map(|c| c.to_vec()).collect();
         let (mut loss_sum, mut n_batches) = (0.0, 0usize);
         for indices in &batches {
-            let total = indices.len();
-            let per = total.div_ceil(cfg.threads);
-            let model_ref: &Mts3<f32> = model;
-            let results: Vec<Result<()>> = std::thread::scope(|scope| {
-                let handles: Vec<_> = workers
-                    .iter_mut()
-                    .zip(indices.chunks(per))
-                    .map(|(wk, chunk)| {
-                        scope.spawn(move || -> Result<()> {
-                            copy_values(&mut wk.store, &model_ref.store)?;
-                            wk.batch.gather_into(train, chunk)?;
-                            let mask = wk.masks.sample(chunk.len(), steps, p_task)?;
-                            let seq = to_seq(&wk.batch, mask.observed())?;
-                            let targets = Tensor::from_slice(
-                                steps * chunk.len(),
-                                wk.batch.obs_dim(),
-                                wk.batch.targets(),
-                            )?;
-                            wk.tape.reset();
-                            let trace = model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
-                            let loss = model_ref.nll(&mut wk.tape, &trace, &targets, eps)?;
-                            wk.loss = f64::from(wk.tape.value(loss)?.as_slice()[0]);
-                            let weight = chunk.len() as f32 / total as f32;
-                            wk.tape.backward_with(loss, &[weight])?;
-                            wk.store.zero_grad();
-                            wk.tape.accumulate_param_grads(&mut wk.store)?;
-                            Ok(())
-                        })
-                    })
-                    .collect();
-                handles
-                    .into_iter()
-                    .map(|h| h.join().expect("worker panicked"))
-                    .collect()
-            });
-            for r in results {
-                r?;
-            }
-            let used = indices.chunks(per).count();
-            model.store.zero_grad();
-            let mut loss = 0.0;
-            for (wk, chunk) in workers.iter().zip(indices.chunks(per)) {
-                add_grads(&mut model.store, &wk.store)?;
-                loss += wk.loss * chunk.len() as f64 / total as f64;
-            }
-            debug_assert!(used <= workers.len());
+            let loss = trainer.step(model, train, indices, p_task)?;
             if !loss.is_finite() {
                 return Err(SsmError::Diverged(format!("loss {loss} at epoch {epoch}")));
             }
-            clip_grad_norm(&mut model.store, cfg.clip_norm)?;
-            adam.step(&mut model.store)?;
             loss_sum += loss;
             n_batches += 1;
             report.steps += 1;
