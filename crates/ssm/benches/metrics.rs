@@ -1,15 +1,11 @@
 //! Speed of `mts3_ssm::metrics` on a HalfCheetah-sized evaluation (SPEC §8: T = 360 steps,
 //! context 60, horizon 300) of 64 sequences × 17 channels, scored in bins of 50 horizon steps.
 //!
-//! Needs `[[bench]] name = "metrics"` with `harness = false` in the crate's Cargo.toml; quick run:
-//! `cargo bench -p mts3-ssm --bench metrics -- --warm-up-time 1 --measurement-time 2`.
-//! Under the default libtest harness (no entry) the target builds, runs nothing, and `main` is
-//! unused — hence the `dead_code` allowance, which keeps `clippy --all-targets` clean either way.
-#![allow(dead_code)]
+//! Quick run: `cargo bench -p mts3-ssm --bench metrics -- --warm-up-time 1 --measurement-time 2`.
 
 use std::hint::black_box;
 
-use criterion::{Criterion, criterion_group};
+use criterion::{Criterion, criterion_group, criterion_main};
 use mts3_ssm::metrics::{
     Bin, Layout, MetricsParams, Prediction, Scored, evaluate, hold_last_observation,
 };
@@ -68,8 +64,4 @@ fn bench_metrics(c: &mut Criterion) {
 }
 
 criterion_group!(benches, bench_metrics);
-
-fn main() {
-    benches();
-    Criterion::default().configure_from_args().final_summary();
-}
+criterion_main!(benches);
