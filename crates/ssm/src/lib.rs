@@ -15,6 +15,7 @@ pub mod filter;
 pub mod loss;
 pub mod metrics;
 pub mod model;
+pub mod presets;
 pub mod public;
 pub mod scalar;
 pub mod train;
@@ -24,6 +25,7 @@ pub use error::{Result, SsmError};
 pub use filter::{FastFilter, SlowFilter};
 pub use loss::GaussianNll;
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
+pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
 pub use train::{
     EpochLog, Prediction, TrainConfig, TrainReport, Trainer, evaluate_nll, predict, train,

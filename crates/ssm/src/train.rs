@@ -430,6 +430,16 @@ pub fn predict(
     });
     for r in results {
         let (s, m, v) = r?;
+        // An unstable (e.g. untrained) transition can overflow over a long open-loop horizon:
+        // say so instead of returning infinities.
+        if let Some(i) = m.iter().chain(&v).position(|x| !x.is_finite()) {
+            let b = m.len() / (steps * dim);
+            let t = (i % m.len()) / (b * dim);
+            return Err(SsmError::Diverged(format!(
+                "prediction overflowed at step {t} of {steps} (sequences from {s}): the model's \
+                 open-loop dynamics are unstable over this horizon"
+            )));
+        }
         let b = m.len() / (steps * dim);
         for t in 0..steps {
             for j in 0..b {
