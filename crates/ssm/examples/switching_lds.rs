@@ -13,7 +13,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|s| s.parse())
         .transpose()?
         .unwrap_or(30);
-    let (steps, h) = (150, 30);
+    let steps: usize = std::env::args()
+        .nth(2)
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(300);
+    let h = 30;
     let p = preset("switching-lds")?;
     let traj = p.simulator.simulate(60, 1000, 7)?.to_trajectory_set()?;
     let split = traj.split_random(

@@ -6,8 +6,41 @@
 //! * [`FastFilter`], [`SlowFilter`]: each level's whole recurrence as one fused tape operation
 //!   with a hand-written backward built from `mts3-belief`'s adjoints.
 //! * [`ModelConfig`] / [`Compat`]: hyperparameters (defaults = the paper) and the public code's
-//!   behaviours as named options.
-//! * [`metrics`]: RMSE, NLL, calibration and CRPS of multi-step predictions.
+//!   behaviours as named options; [`preset`]: per-dataset settings (SPEC §8).
+//! * [`train`], [`Trainer`], [`predict`]: training with imputation masks and validation model
+//!   selection, and the long-horizon protocol; [`metrics`]: RMSE, NLL, calibration, CRPS.
+//!
+//! `docs/model.md` describes the design and its checks.
+//!
+//! # Example: train briefly, then predict an unobserved horizon
+//!
+//! ```
+//! use mts3_data::Normalizer;
+//! use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let sim = mts3_sim::preset("switching-lds")?.simulator;
+//! let data = sim.simulate(8, 60, 0)?.to_dataset()?;      // 8 sequences of 60 steps
+//! let data = Normalizer::fit(&data)?.normalize(&data)?;
+//! let cfg = ModelConfig {
+//!     obs_dim: data.obs_dim(),
+//!     act_dim: data.act_dim(),
+//!     latent: 4,
+//!     strides: vec![15],                                   // two levels, H = 15
+//!     encoder_hidden: 16, control_hidden: 16, abstract_hidden: 16, decoder_hidden: 16,
+//!     ..ModelConfig::default()
+//! }
+//! .check()?;
+//! let mut model = Mts3::<f32>::new(cfg, 0)?;
+//! let tc = TrainConfig { epochs: 2, batch_size: 4, ..TrainConfig::default() };
+//! let report = train(&mut model, &data, &data, &tc, |e| println!("epoch {}: {:.3}", e.epoch, e.val_nll))?;
+//! assert_eq!(report.epochs.len(), 2);
+//! // Observe two windows (30 steps), predict the other 30 under the logged actions.
+//! let p = predict(&model, &data, 2, 1)?;
+//! assert!(p.var.iter().all(|v| *v > 0.0));
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod config;
 pub mod error;
