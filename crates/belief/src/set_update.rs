@@ -77,14 +77,18 @@ fn set_sums<T: Real>(
     }
 }
 
-/// Writes the posterior of `prior` given the set `obs` (`B × N × m`) with variances `obs_var`
-/// into `post`; `mask[b·N + n] == false` leaves element `n` of row `b` out. No allocation.
-pub fn set_update<T: Real>(
+/// Per-element posterior of a set update: `(S, P, μu, μl, σu, σl, σs) ↦ (μu, μl, σu, σl, σs)`.
+type Element<T> = [T; 5];
+
+/// Runs `kernel` on every latent dimension of every row, with the set sums `S = Σ k/ν` and
+/// `P = Σ k β/ν`, writing its result into `post`. Shared by both forms of the update.
+fn update_rows<T: Real>(
     prior: BeliefRef<'_, T>,
     obs: &[T],
     obs_var: &[T],
     mask: Option<&[bool]>,
     post: BeliefMut<'_, T>,
+    kernel: impl Fn(T, T, Element<T>) -> Element<T>,
 ) -> Result<()> {
     let n = check_args(&prior, obs, obs_var, mask)?;
     check_len("posterior mean", post.mean.len(), prior.mean.len())?;
@@ -102,20 +106,43 @@ pub fn set_update<T: Real>(
             set_sums(obs, obs_var, mask, (b, n, m, i0, w), &mut sv, &mut pv);
             for l in 0..w {
                 let i = i0 + l;
-                let (ssum, psum) = (sv[l], pv[l]);
-                let (mu, ml) = (pm[i], pm[m + i]);
-                let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
-                let v = psum - mu * ssum;
-                let g = T::one() / (T::one() + su * ssum);
-                qm[i] = mu + su * g * v;
-                qm[m + i] = ml + ss * g * v;
-                qc[i] = su * g;
-                qc[m + i] = (sl + (su * sl - ss * ss) * ssum) * g;
-                qc[2 * m + i] = ss * g;
+                let prior_i = [pm[i], pm[m + i], pc[i], pc[m + i], pc[2 * m + i]];
+                let [mu, ml, su, sl, ss] = kernel(sv[l], pv[l], prior_i);
+                (qm[i], qm[m + i]) = (mu, ml);
+                (qc[i], qc[m + i], qc[2 * m + i]) = (su, sl, ss);
             }
         }
     }
     Ok(())
+}
+
+/// Writes the posterior of `prior` given the set `obs` (`B × N × m`) with variances `obs_var`
+/// into `post`; `mask[b·N + n] == false` leaves element `n` of row `b` out. No allocation.
+pub fn set_update<T: Real>(
+    prior: BeliefRef<'_, T>,
+    obs: &[T],
+    obs_var: &[T],
+    mask: Option<&[bool]>,
+    post: BeliefMut<'_, T>,
+) -> Result<()> {
+    update_rows(
+        prior,
+        obs,
+        obs_var,
+        mask,
+        post,
+        |ssum, psum, [mu, ml, su, sl, ss]| {
+            let v = psum - mu * ssum;
+            let g = T::one() / (T::one() + su * ssum);
+            [
+                mu + su * g * v,
+                ml + ss * g * v,
+                su * g,
+                (sl + (su * sl - ss * ss) * ssum) * g,
+                ss * g,
+            ]
+        },
+    )
 }
 
 /// The paper's precision-form task update, step by step (forward only): prior covariance →
@@ -130,42 +157,23 @@ pub fn set_update_precision_form<T: Real>(
     mask: Option<&[bool]>,
     post: BeliefMut<'_, T>,
 ) -> Result<()> {
-    let n = check_args(&prior, obs, obs_var, mask)?;
-    check_len("posterior mean", post.mean.len(), prior.mean.len())?;
-    check_len("posterior covariance", post.cov.len(), prior.cov.len())?;
-    let s = prior.shape();
-    let m = s.m;
-    for b in 0..s.batch {
-        let pm = &prior.mean[b * 2 * m..(b + 1) * 2 * m];
-        let pc = &prior.cov[b * 3 * m..(b + 1) * 3 * m];
-        let qm = &mut post.mean[b * 2 * m..(b + 1) * 2 * m];
-        let qc = &mut post.cov[b * 3 * m..(b + 1) * 3 * m];
-        let (mut sv, mut pv) = ([T::zero(); LANES], [T::zero(); LANES]);
-        for i0 in (0..m).step_by(LANES) {
-            let w = LANES.min(m - i0);
-            set_sums(obs, obs_var, mask, (b, n, m, i0, w), &mut sv, &mut pv);
-            for l in 0..w {
-                let i = i0 + l;
-                let (ssum, psum) = (sv[l], pv[l]);
-                let (mu, ml) = (pm[i], pm[m + i]);
-                let (su, sl, ss) = (pc[i], pc[m + i], pc[2 * m + i]);
-                // Rule 1: covariance -> precision.
-                let inv_d = T::one() / (su * sl - ss * ss);
-                let (lu, ll, ls) = (sl * inv_d, su * inv_d, -ss * inv_d);
-                let lu = lu + ssum;
-                // Rule 1: precision -> covariance.
-                let inv_dp = T::one() / (lu * ll - ls * ls);
-                let (cu, cl, cs) = (ll * inv_dp, lu * inv_dp, -ls * inv_dp);
-                let v = psum - mu * ssum;
-                qm[i] = mu + cu * v;
-                qm[m + i] = ml + cs * v;
-                qc[i] = cu;
-                qc[m + i] = cl;
-                qc[2 * m + i] = cs;
-            }
-        }
-    }
-    Ok(())
+    update_rows(
+        prior,
+        obs,
+        obs_var,
+        mask,
+        post,
+        |ssum, psum, [mu, ml, su, sl, ss]| {
+            // Rule 1: covariance -> precision.
+            let inv_d = T::one() / (su * sl - ss * ss);
+            let (lu, ll, ls) = (sl * inv_d + ssum, su * inv_d, -ss * inv_d);
+            // Rule 1: precision -> covariance.
+            let inv_dp = T::one() / (lu * ll - ls * ls);
+            let (cu, cl, cs) = (ll * inv_dp, lu * inv_dp, -ls * inv_dp);
+            let v = psum - mu * ssum;
+            [mu + cu * v, ml + cs * v, cu, cl, cs]
+        },
+    )
 }
 
 /// Vector–Jacobian product of [`set_update`]: **adds** the gradients with respect to the prior,
