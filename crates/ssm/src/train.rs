@@ -366,8 +366,10 @@ pub struct Prediction {
     pub steps: usize,
     /// Channels `D`.
     pub dim: usize,
-    /// First predicted (unobserved) target step: targets `t ≥ context` were never observed
-    /// (target `t` is `o_{t+1}`, so `context = context_windows·H − 1`).
+    /// First scored target step of the long-horizon protocol, `context_windows·H`: steps
+    /// `0..context` are observed, and targets `context..T` (`T − context` steps, SPEC §7's
+    /// horizon) are scored. (Target `context − 1`, i.e. `o_context`, is unobserved too but is
+    /// the one-step prediction from the last observation, so the protocol does not score it.)
     pub context: usize,
     /// Predicted means, time-major `T × N × D` (row `t·N + n`), normalized.
     pub mean: Vec<f32>,
@@ -454,7 +456,7 @@ pub fn predict(
         n,
         steps,
         dim,
-        context: context.saturating_sub(1),
+        context,
         mean,
         var,
     })
