@@ -35,6 +35,16 @@ fn add_into<T: Scalar>(dst: &mut [T], src: &[T]) {
     }
 }
 
+/// Adds each accumulated gradient into the tape's buffer of the input it belongs to, where that
+/// input needs one.
+fn add_input_grads<T: Scalar>(grads: &mut InGrads<'_, T>, pairs: &[(usize, &[T])]) {
+    for &(i, g) in pairs {
+        if let Some(dst) = grads.get_mut(i) {
+            add_into(dst, g);
+        }
+    }
+}
+
 fn check_shape<T: Scalar>(
     op: &'static str,
     what: &str,
@@ -386,24 +396,19 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             .map_err(&err)?;
         }
         let ga = ga.finish(&a).map_err(&err)?;
-        for (i, g) in [
-            (0, &gw[..]),
-            (1, &gr[..]),
-            (2, &gctl[..]),
-            (3, ga),
-            (4, &gq[..]),
-        ] {
-            if let Some(dst) = grads.get_mut(i) {
-                add_into(dst, g);
-            }
-        }
+        add_input_grads(
+            grads,
+            &[
+                (0, &gw[..]),
+                (1, &gr[..]),
+                (2, &gctl[..]),
+                (3, ga),
+                (4, &gq[..]),
+            ],
+        );
         if let Some(cm) = &cm {
             let gcm = gc.finish(cm).map_err(&err)?;
-            for (i, g) in [(5, &gtm[..]), (6, &gtc[..]), (7, gcm)] {
-                if let Some(dst) = grads.get_mut(i) {
-                    add_into(dst, g);
-                }
-            }
+            add_input_grads(grads, &[(5, &gtm[..]), (6, &gtc[..]), (7, gcm)]);
         }
         Ok(())
     }
@@ -815,26 +820,21 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         }
         let gx = gx.finish(&x).map_err(&err)?.to_vec();
         let gy = gy.finish(&y).map_err(&err)?.to_vec();
-        for (i, g) in [
-            (0, &g_beta[..]),
-            (1, &g_nu[..]),
-            (2, &g_alpha[..]),
-            (3, &g_rho[..]),
-            (4, &gx[..]),
-            (5, &gy[..]),
-            (6, &g_s[..]),
-        ] {
-            if let Some(dst) = grads.get_mut(i) {
-                add_into(dst, g);
-            }
-        }
+        add_input_grads(
+            grads,
+            &[
+                (0, &g_beta[..]),
+                (1, &g_nu[..]),
+                (2, &g_alpha[..]),
+                (3, &g_rho[..]),
+                (4, &gx[..]),
+                (5, &gy[..]),
+                (6, &g_s[..]),
+            ],
+        );
         if let Some(cm) = &cm {
             let gcm = gc.finish(cm).map_err(&err)?;
-            for (i, g) in [(7, &g_up_m[..]), (8, &g_up_c[..]), (9, gcm)] {
-                if let Some(dst) = grads.get_mut(i) {
-                    add_into(dst, g);
-                }
-            }
+            add_input_grads(grads, &[(7, &g_up_m[..]), (8, &g_up_c[..]), (9, gcm)]);
         }
         Ok(())
     }
