@@ -1,0 +1,70 @@
+//! The facade's error type: every lower crate's error, plus files, configs and checkpoints.
+
+use std::path::PathBuf;
+
+/// Why an `mts3` operation failed. Every variant's message names the file, key or value at fault,
+/// so the command-line program can print it as one line.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// An error of the model, its training or evaluation.
+    #[error(transparent)]
+    Ssm(#[from] mts3_ssm::SsmError),
+    /// An error of the data pipeline (loading, shapes, NaN in data).
+    #[error(transparent)]
+    Data(#[from] mts3_data::DataError),
+    /// An error of the neural building blocks.
+    #[error(transparent)]
+    Nn(#[from] mts3_nn::NnError),
+    /// An error of a built-in simulator.
+    #[error(transparent)]
+    Sim(#[from] mts3_sim::SimError),
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The system's reason.
+        source: std::io::Error,
+    },
+    /// A run configuration that cannot be used.
+    #[error("config {}: {reason}", path.display())]
+    Config {
+        /// The config file (empty for a config built in code).
+        path: PathBuf,
+        /// What is wrong, naming the key.
+        reason: String,
+    },
+    /// A checkpoint that cannot be used: corrupt, of another format version, or of another model.
+    #[error("checkpoint {}: {reason}", path.display())]
+    Checkpoint {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A plot could not be drawn or written.
+    #[error("plot {}: {reason}", path.display())]
+    Plot {
+        /// The image file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Arguments that do not fit together (e.g. neither a config nor a preset).
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// Result alias of this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// An [`Error::Io`] for `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}

@@ -1,0 +1,15 @@
+//! MTS3, the Multi Time Scale State Space world model (Shaj et al., NeurIPS 2023), in Rust.
+//!
+//! This crate is the one dependency a user adds: it re-exports the workspace's crates and adds
+//! run configurations, checkpoints, a streaming filter, plots and the `mts3` program.
+
+pub mod atomic;
+pub mod error;
+
+pub use error::{Error, Result};
+
+pub use mts3_belief as belief;
+pub use mts3_data as data;
+pub use mts3_nn as nn;
+pub use mts3_sim as sim;
+pub use mts3_ssm as ssm;
