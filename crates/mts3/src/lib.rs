@@ -5,6 +5,7 @@
 
 pub mod atomic;
 pub mod error;
+pub mod plot;
 
 pub use error::{Error, Result};
 
