@@ -51,6 +51,7 @@ pub mod model;
 pub mod presets;
 pub mod public;
 pub mod scalar;
+pub mod stream;
 pub mod train;
 
 pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
@@ -60,6 +61,7 @@ pub use loss::GaussianNll;
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
 pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
+pub use stream::{BeliefView, Filter, StepCost, StepPrediction};
 pub use train::{
     EpochLog, Prediction, TrainConfig, TrainReport, Trainer, evaluate_nll, predict, train,
 };
