@@ -10,6 +10,9 @@ pub enum Error {
     /// An error of the model, its training or evaluation.
     #[error(transparent)]
     Ssm(#[from] mts3_ssm::SsmError),
+    /// An error of the scoring of predictions.
+    #[error(transparent)]
+    Metrics(#[from] mts3_ssm::metrics::MetricsError),
     /// An error of the data pipeline (loading, shapes, NaN in data).
     #[error(transparent)]
     Data(#[from] mts3_data::DataError),

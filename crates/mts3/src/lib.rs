@@ -4,9 +4,13 @@
 //! run configurations, checkpoints, a streaming filter, plots and the `mts3` program.
 
 pub mod atomic;
+pub mod config;
 pub mod error;
+pub mod eval;
 pub mod plot;
+pub mod splits;
 
+pub use config::RunConfig;
 pub use error::{Error, Result};
 
 pub use mts3_belief as belief;

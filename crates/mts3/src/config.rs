@@ -1,0 +1,338 @@
+//! Run configurations in TOML: where the data comes from, the model, training and evaluation.
+//!
+//! Every section and key is optional except `[data]`'s source; a missing key takes the paper's
+//! value (SPEC §3–8), and an unknown key is an error naming it. A run folder keeps the config it
+//! was started with (`config.toml`), so `mts3 resume` and readers of the results know exactly
+//! what ran.
+//!
+//! ```toml
+//! name = "my-robot"
+//!
+//! [data]
+//! path = "logs/"            # a folder of CSV trajectories, or an .npz (ours or the MTS3 layout)
+//! seq_len = 300             # training windows of T steps, cut every `window_stride` steps
+//! rate_hz = 100.0           # needed when the CSV folders have no time.csv
+//!
+//! [model]                   # mts3_ssm::ModelConfig; obs_dim / act_dim come from the data
+//! latent = 30
+//! strides = [30]            # H: two levels; [] = one level; [15, 75] = three levels
+//!
+//! [train]                   # mts3_ssm::TrainConfig
+//! epochs = 200
+//! time_budget_s = 600.0
+//! ```
+//!
+//! Fields of `[model]` and `[train]` are documented on [`ModelConfig`] and [`TrainConfig`].
+
+use std::path::{Path, PathBuf};
+
+use mts3_ssm::{ModelConfig, TrainConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// A whole run: data, model, training, evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    /// Name of the run, used in titles of plots and tables (default: the data source's name).
+    #[serde(default)]
+    pub name: String,
+    /// Where the data comes from and how it is cut and split.
+    pub data: DataConfig,
+    /// The model (`obs_dim` and `act_dim` may be left out: they come from the data).
+    #[serde(default)]
+    pub model: ModelConfig,
+    /// Training.
+    #[serde(default)]
+    pub train: TrainConfig,
+    /// Evaluation of the long-horizon predictions.
+    #[serde(default)]
+    pub eval: EvalConfig,
+}
+
+/// The `[data]` section. Exactly one of `simulator` and `path` is given.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DataConfig {
+    /// A built-in simulator of `mts3-sim`: `switching-lds`, `maze2d`, `wheeled-terrain`,
+    /// `hydraulic-arm`, `payload-arm`.
+    pub simulator: Option<String>,
+    /// A folder of CSV trajectories, or an `.npz` file (our layout or the original MTS3 one).
+    /// Relative paths are relative to the config file's folder.
+    pub path: Option<PathBuf>,
+    /// Simulator: trajectories to draw (default 60).
+    pub trajectories: usize,
+    /// Simulator: steps per trajectory (default 1000).
+    pub trajectory_steps: usize,
+    /// Simulator: seed of the drawn trajectories.
+    pub seed: u64,
+    /// Length `T` of the training / evaluation windows in steps; must be a multiple of the top
+    /// stride. 0 = the whole sequence of an `.npz` dataset (required for trajectories).
+    pub seq_len: usize,
+    /// Steps between the starts of consecutive windows cut from a trajectory (0 = `seq_len / 2`).
+    pub window_stride: usize,
+    /// Fraction of trajectories (or sequences) held out for validation (model selection).
+    pub validation: f64,
+    /// Fraction held out for the final test.
+    pub test: f64,
+    /// Seed of the split.
+    pub split_seed: u64,
+    /// Sampling rate in Hz, for CSV folders without time files and `.npz` files in the MTS3
+    /// layout.
+    pub rate_hz: Option<f64>,
+    /// The Schunk arm's split file (`shared/data/schunk-split.json`): with `path` the Schunk
+    /// folder, the run uses exactly that file's trajectories, windows and normalization.
+    pub schunk_split: Option<PathBuf>,
+    /// Layout of CSV trajectory folders.
+    pub csv: CsvConfig,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        Self {
+            simulator: None,
+            path: None,
+            trajectories: 60,
+            trajectory_steps: 1000,
+            seed: 0,
+            seq_len: 0,
+            window_stride: 0,
+            validation: 0.15,
+            test: 0.15,
+            split_seed: 0,
+            rate_hz: None,
+            schunk_split: None,
+            csv: CsvConfig::default(),
+        }
+    }
+}
+
+/// The `[data.csv]` section: one subfolder per trajectory (see [`mts3_data::load_csv_folder`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CsvConfig {
+    /// File of observations in each subfolder, `L` rows.
+    pub states_file: String,
+    /// File of actions in each subfolder, `L − 1` (or `L`) rows; empty for none.
+    pub inputs_file: String,
+    /// File of time stamps in seconds, `L` rows; empty to use `rate_hz`.
+    pub time_file: String,
+    /// Whether every file starts with a header row.
+    pub has_headers: bool,
+    /// Observation columns to keep (default all).
+    pub state_columns: Option<Vec<usize>>,
+    /// Action columns to keep (default all).
+    pub input_columns: Option<Vec<usize>>,
+}
+
+impl Default for CsvConfig {
+    fn default() -> Self {
+        Self {
+            states_file: "trajectory.csv".into(),
+            inputs_file: "input.csv".into(),
+            time_file: "time.csv".into(),
+            has_headers: false,
+            state_columns: None,
+            input_columns: None,
+        }
+    }
+}
+
+/// The `[eval]` section: how long-horizon predictions are scored (SPEC §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// Width of the horizon bins of the tables, in steps (paper figures: 50).
+    pub bin_width: usize,
+    /// Central-interval levels whose coverage is reported.
+    pub coverage_levels: Vec<f64>,
+    /// Sequences drawn in the prediction plot.
+    pub plot_sequences: usize,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            bin_width: 50,
+            coverage_levels: vec![0.5, 0.9, 0.95],
+            plot_sequences: 1,
+        }
+    }
+}
+
+fn bad(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Config {
+        path: path.to_owned(),
+        reason: reason.into(),
+    }
+}
+
+impl RunConfig {
+    /// Parses a TOML config; `path` names it in errors and anchors relative data paths.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
+        let mut cfg: RunConfig = toml::from_str(text).map_err(|e| {
+            // toml's message spans several lines with a source excerpt; keep its first line
+            // and the key it names.
+            let msg = e.message().trim().to_string();
+            let at = e
+                .span()
+                .map(|s| {
+                    let line = text[..s.start.min(text.len())].lines().count().max(1);
+                    format!(" (line {line})")
+                })
+                .unwrap_or_default();
+            bad(path, format!("{msg}{at}"))
+        })?;
+        if let Some(dir) = path.parent()
+            && !dir.as_os_str().is_empty()
+        {
+            for p in [&mut cfg.data.path, &mut cfg.data.schunk_split]
+                .into_iter()
+                .flatten()
+            {
+                if p.is_relative() {
+                    *p = dir.join(&*p);
+                }
+            }
+        }
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// Reads and parses the TOML file at `path`.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_toml(&text, path)
+    }
+
+    /// The config as TOML (what a run folder keeps).
+    pub fn to_toml(&self) -> Result<String> {
+        toml::to_string_pretty(self).map_err(|e| bad(Path::new(""), e.to_string()))
+    }
+
+    /// A run of the named preset (SPEC §8, [`mts3_ssm::PRESETS`]) on `data` (a path), or, for a
+    /// simulator preset without a path, on that simulator.
+    pub fn from_preset(name: &str, data: Option<PathBuf>) -> Result<Self> {
+        let p = mts3_ssm::preset(name)?;
+        let simulator = match &data {
+            Some(_) => None,
+            None if mts3_sim::SIMULATORS.contains(&name) => Some(name.to_string()),
+            None => {
+                return Err(Error::Usage(format!(
+                    "preset `{name}` is not a built-in simulator: give the data with --data PATH"
+                )));
+            }
+        };
+        let cfg = RunConfig {
+            name: name.to_string(),
+            data: DataConfig {
+                simulator,
+                path: data,
+                seq_len: p.seq_len,
+                rate_hz: Some(p.rate_hz),
+                ..DataConfig::default()
+            },
+            model: p.model_config(0, 0),
+            train: p.train_config(),
+            eval: EvalConfig::default(),
+        };
+        cfg.validate(Path::new(""))?;
+        Ok(cfg)
+    }
+
+    /// Checks what can be checked before the data is read.
+    pub fn validate(&self, path: &Path) -> Result<()> {
+        let d = &self.data;
+        match (&d.simulator, &d.path) {
+            (Some(_), Some(_)) => {
+                return Err(bad(path, "[data]: give `simulator` or `path`, not both"));
+            }
+            (None, None) => {
+                return Err(bad(
+                    path,
+                    "[data]: missing `simulator` (a built-in simulator) or `path` (your data)",
+                ));
+            }
+            (Some(s), None) if !mts3_sim::SIMULATORS.contains(&s.as_str()) => {
+                return Err(bad(
+                    path,
+                    format!(
+                        "[data] simulator = \"{s}\": unknown; built-in: {}",
+                        mts3_sim::SIMULATORS.join(", ")
+                    ),
+                ));
+            }
+            _ => {}
+        }
+        if d.schunk_split.is_some() && d.path.is_none() {
+            return Err(bad(
+                path,
+                "[data] schunk_split needs `path`, the Schunk arm folder",
+            ));
+        }
+        if d.simulator.is_some() && (d.trajectories == 0 || d.trajectory_steps == 0) {
+            return Err(bad(
+                path,
+                "[data] trajectories and trajectory_steps must be positive",
+            ));
+        }
+        for (key, f) in [("validation", d.validation), ("test", d.test)] {
+            if !(f.is_finite() && (0.0..1.0).contains(&f)) {
+                return Err(bad(path, format!("[data] {key} = {f}: must be in [0, 1)")));
+            }
+        }
+        if let Some(r) = d.rate_hz
+            && !(r.is_finite() && r > 0.0)
+        {
+            return Err(bad(path, format!("[data] rate_hz = {r}: must be positive")));
+        }
+        if let Some(&top) = self.model.strides.last()
+            && d.seq_len > 0
+            && d.seq_len % top != 0
+        {
+            return Err(bad(
+                path,
+                format!(
+                    "[data] seq_len = {} is not a multiple of the top stride {top} of [model] strides",
+                    d.seq_len
+                ),
+            ));
+        }
+        let e = &self.eval;
+        if e.bin_width == 0 {
+            return Err(bad(path, "[eval] bin_width must be positive"));
+        }
+        if let Some(l) = e
+            .coverage_levels
+            .iter()
+            .find(|l| !(l.is_finite() && **l > 0.0 && **l < 1.0))
+        {
+            return Err(bad(
+                path,
+                format!("[eval] coverage_levels: {l} is not in (0, 1)"),
+            ));
+        }
+        // The model's own ranges, with placeholder sizes where they come from the data.
+        let mut m = self.model.clone();
+        m.obs_dim = m.obs_dim.max(1);
+        m.act_dim = m.act_dim.max(1);
+        m.check().map_err(|e| bad(path, format!("[model] {e}")))?;
+        Ok(())
+    }
+
+    /// The title used in plots and tables.
+    pub fn title(&self) -> String {
+        if !self.name.is_empty() {
+            return self.name.clone();
+        }
+        match (&self.data.simulator, &self.data.path) {
+            (Some(s), _) => s.clone(),
+            (_, Some(p)) => p
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default(),
+            _ => String::from("mts3"),
+        }
+    }
+}
