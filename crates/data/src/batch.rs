@@ -8,6 +8,7 @@
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 
 use crate::dataset::Dataset;
 use crate::error::{DataError, Result, invalid};
@@ -56,6 +57,75 @@ impl BatchSampler {
             self.order.shuffle(&mut self.rng);
         }
         self.order.chunks(self.batch_size)
+    }
+
+    /// The current order of the sequence indices: each epoch shuffles the previous epoch's
+    /// order, so together with [`rng_state`](Self::rng_state) it fixes every later epoch.
+    pub fn order(&self) -> &[usize] {
+        &self.order
+    }
+
+    /// The position of the shuffling stream, to continue it later with
+    /// [`restore`](Self::restore).
+    pub fn rng_state(&self) -> RngState {
+        RngState::of(&self.rng)
+    }
+
+    /// Continues a sampler from a saved [`order`](Self::order) and
+    /// [`rng_state`](Self::rng_state): the following epochs are those the saved sampler would
+    /// have drawn.
+    ///
+    /// # Errors
+    /// [`DataError::InvalidParam`] when `order` is not a permutation of this sampler's
+    /// `0..n` (a state taken on another dataset).
+    pub fn restore(&mut self, order: &[usize], rng: &RngState) -> Result<()> {
+        let n = self.order.len();
+        let mut seen = vec![false; n];
+        if order.len() != n
+            || !order
+                .iter()
+                .all(|&i| i < n && !std::mem::replace(&mut seen[i], true))
+        {
+            return Err(invalid(
+                "order",
+                format!(
+                    "a saved order of {} indices is not a permutation of the {n} sequences",
+                    order.len()
+                ),
+            ));
+        }
+        self.order.copy_from_slice(order);
+        self.rng = rng.to_rng();
+        Ok(())
+    }
+}
+
+/// The exact position of a ChaCha8 stream (seed, stream, word position), serialisable, so a
+/// sampler can be continued in another process with the same numbers.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RngState {
+    /// The 32-byte key.
+    pub seed: [u8; 32],
+    /// The stream (nonce).
+    pub stream: u64,
+    /// Words (32 bits) of the stream consumed so far.
+    pub word_pos: u128,
+}
+
+impl RngState {
+    pub(crate) fn of(rng: &ChaCha8Rng) -> Self {
+        Self {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos(),
+        }
+    }
+
+    pub(crate) fn to_rng(&self) -> ChaCha8Rng {
+        let mut rng = ChaCha8Rng::from_seed(self.seed);
+        rng.set_stream(self.stream);
+        rng.set_word_pos(self.word_pos);
+        rng
     }
 }
 
@@ -274,5 +344,28 @@ mod tests {
         );
         assert!(BatchSampler::new(0, 2, true, 0).is_err());
         assert!(BatchSampler::new(3, 0, true, 0).is_err());
+    }
+
+    #[test]
+    fn a_restored_sampler_continues_the_same_epochs() {
+        let mut a = BatchSampler::new(23, 4, true, 9).unwrap();
+        let _ = a.epoch().count();
+        let (order, rng) = (a.order().to_vec(), a.rng_state());
+        // Through JSON, as a training state travels.
+        let rng: RngState = serde_json::from_str(&serde_json::to_string(&rng).unwrap()).unwrap();
+        let mut b = BatchSampler::new(23, 4, true, 0).unwrap();
+        b.restore(&order, &rng).unwrap();
+        for _ in 0..3 {
+            let ea: Vec<usize> = a.epoch().flatten().copied().collect();
+            let eb: Vec<usize> = b.epoch().flatten().copied().collect();
+            assert_eq!(ea, eb);
+        }
+        assert!(b.restore(&order[1..], &rng).is_err());
+        let mut dup = order.clone();
+        dup[0] = dup[1];
+        assert!(b.restore(&dup, &rng).is_err());
+        let mut out = order.clone();
+        out[0] = 23;
+        assert!(b.restore(&out, &rng).is_err());
     }
 }

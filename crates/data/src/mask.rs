@@ -22,6 +22,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::batch::RngState;
 use crate::error::{Result, invalid};
 
 /// Which steps of a batch are observed (`true`) or must be imputed (`false`).
@@ -215,6 +216,18 @@ impl MaskSampler {
         }
     }
 
+    /// The position of the sampler's random stream, to continue it later with
+    /// [`set_rng_state`](Self::set_rng_state).
+    pub fn rng_state(&self) -> RngState {
+        RngState::of(&self.rng)
+    }
+
+    /// Continues the random stream from a saved [`rng_state`](Self::rng_state): the following
+    /// masks are those the saved sampler would have drawn.
+    pub fn set_rng_state(&mut self, state: &RngState) {
+        self.rng = state.to_rng();
+    }
+
     /// A fresh mask for `batch` sequences of `seq_len` steps with window cap `p_task`.
     ///
     /// # Errors
@@ -347,5 +360,18 @@ mod tests {
         let mut s = MaskSampler::new(TrainMaskConfig::paper(3).check().unwrap(), 0);
         assert!(s.sample(2, 6, 1.1).is_err());
         assert!(s.sample(0, 6, 0.1).is_err());
+    }
+
+    #[test]
+    fn a_restored_sampler_continues_the_same_masks() {
+        let params = TrainMaskConfig::paper(3).check().unwrap();
+        let mut a = MaskSampler::new(params, 4);
+        let _ = a.sample(5, 12, 0.5).unwrap();
+        let mut b = MaskSampler::new(params, 99);
+        b.set_rng_state(&a.rng_state());
+        for _ in 0..3 {
+            assert_eq!(a.sample(5, 12, 0.5).unwrap(), b.sample(5, 12, 0.5).unwrap());
+        }
+        assert_eq!(a.rng_state(), b.rng_state());
     }
 }

@@ -99,6 +99,75 @@ impl<T: Float> Adam<T> {
         self.t
     }
 
+    /// First moments `m`, one buffer per parameter in the store's order (empty before the first
+    /// step).
+    pub fn first_moments(&self) -> &[Vec<T>] {
+        &self.m
+    }
+
+    /// Second moments `v`, like [`first_moments`](Self::first_moments).
+    pub fn second_moments(&self) -> &[Vec<T>] {
+        &self.v
+    }
+
+    /// Replaces the state with saved moments and step count (to continue a stopped run with the
+    /// same numbers). The moments must fit `store` (one buffer per parameter, of its size), or
+    /// be empty with `steps == 0`; they must be finite and `v ≥ 0`. On error nothing changes.
+    pub fn set_state(
+        &mut self,
+        store: &ParamStore<T>,
+        m: Vec<Vec<T>>,
+        v: Vec<Vec<T>>,
+        steps: u64,
+    ) -> Result<()> {
+        let bad = |reason: String| {
+            Err(NnError::InvalidHyper {
+                name: "adam state",
+                reason,
+            })
+        };
+        if m.is_empty() && v.is_empty() {
+            if steps != 0 {
+                return bad(format!("{steps} steps taken but no moments"));
+            }
+        } else {
+            if steps == 0 {
+                return bad("moments given for 0 steps".into());
+            }
+            if m.len() != store.len() || v.len() != store.len() {
+                return bad(format!(
+                    "{} first and {} second moments for {} parameters",
+                    m.len(),
+                    v.len(),
+                    store.len()
+                ));
+            }
+            for (k, id) in store.ids().enumerate() {
+                let n = store.value(id)?.as_slice().len();
+                if m[k].len() != n || v[k].len() != n {
+                    return bad(format!(
+                        "moments of `{}` have {} and {} values, the parameter {n}",
+                        store.name(id)?,
+                        m[k].len(),
+                        v[k].len()
+                    ));
+                }
+                if m[k].iter().any(|x| !x.is_finite())
+                    || v[k].iter().any(|x| !x.is_finite() || *x < T::ZERO)
+                {
+                    return bad(format!(
+                        "moments of `{}` are not finite (or v < 0)",
+                        store.name(id)?
+                    ));
+                }
+            }
+        }
+        self.m = m;
+        self.v = v;
+        self.t = steps;
+        Ok(())
+    }
+
     /// One update of every parameter from its accumulated gradient:
     /// m ← β₁m + (1−β₁)g, v ← β₂v + (1−β₂)g², θ ← θ − lr·m̂/(√v̂ + ε) with bias-corrected m̂, v̂.
     /// A non-finite gradient is an error and leaves every parameter unchanged.
@@ -151,5 +220,96 @@ impl<T: Float> Adam<T> {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensor::Tensor;
+
+    fn store() -> ParamStore<f32> {
+        let mut s = ParamStore::new();
+        s.add(
+            "a",
+            Tensor::from_slice(2, 2, &[1.0, -2.0, 0.5, 3.0]).unwrap(),
+        )
+        .unwrap();
+        s.add("b", Tensor::from_slice(1, 3, &[0.1, 0.2, -0.3]).unwrap())
+            .unwrap();
+        s
+    }
+
+    fn set_grads(s: &mut ParamStore<f32>, t: usize) {
+        for id in s.ids().collect::<Vec<_>>() {
+            for (k, g) in s
+                .grad_mut(id)
+                .unwrap()
+                .as_mut_slice()
+                .iter_mut()
+                .enumerate()
+            {
+                *g = ((t * 7 + k) as f32).sin();
+            }
+        }
+    }
+
+    #[test]
+    fn a_restored_state_continues_bit_identically() {
+        let cfg = AdamConfig::default().check().unwrap();
+        let (mut a, mut sa) = (Adam::new(cfg), store());
+        for t in 0..5 {
+            set_grads(&mut sa, t);
+            a.step(&mut sa).unwrap();
+        }
+        // A fresh optimizer and a copy of the parameters, given the saved moments.
+        let mut b = Adam::new(cfg);
+        let mut sb = sa.clone();
+        b.set_state(
+            &sb,
+            a.first_moments().to_vec(),
+            a.second_moments().to_vec(),
+            a.steps(),
+        )
+        .unwrap();
+        for t in 5..10 {
+            set_grads(&mut sa, t);
+            set_grads(&mut sb, t);
+            a.step(&mut sa).unwrap();
+            b.step(&mut sb).unwrap();
+        }
+        for id in sa.ids() {
+            let (x, y) = (
+                sa.value(id).unwrap().as_slice(),
+                sb.value(id).unwrap().as_slice(),
+            );
+            assert_eq!(
+                x.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                y.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            );
+        }
+        assert_eq!(a.steps(), b.steps());
+    }
+
+    #[test]
+    fn a_state_that_does_not_fit_is_rejected_and_changes_nothing() {
+        let cfg = AdamConfig::default().check().unwrap();
+        let s = store();
+        let mut a = Adam::<f32>::new(cfg);
+        let good = vec![vec![0.0; 4], vec![0.0; 3]];
+        for (m, v, t) in [
+            (vec![], vec![], 3),
+            (good.clone(), good.clone(), 0),
+            (vec![vec![0.0; 4]], vec![vec![0.0; 4]], 1),
+            (vec![vec![0.0; 4], vec![0.0; 2]], good.clone(), 1),
+            (good.clone(), vec![vec![0.0; 4], vec![-1.0; 3]], 1),
+            (vec![vec![f32::NAN; 4], vec![0.0; 3]], good.clone(), 1),
+        ] {
+            assert!(a.set_state(&s, m, v, t).is_err());
+            assert_eq!(a.steps(), 0);
+            assert!(a.first_moments().is_empty());
+        }
+        a.set_state(&s, good.clone(), good, 2).unwrap();
+        assert_eq!(a.steps(), 2);
     }
 }
