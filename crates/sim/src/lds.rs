@@ -84,6 +84,27 @@ impl Default for SwitchingLdsParams {
 }
 
 impl SwitchingLdsParams {
+    /// The `switching-lds-rare` preset: the default system (same oscillators, modes and noise,
+    /// the same ground truth from `system_seed` 0) with modes that stay 600–1000 steps instead
+    /// of 200–400.
+    ///
+    /// Why: the slow time scale of MTS3 infers the current mode from the observed context and
+    /// carries it over the unobserved horizon. That is only a fair test when a sequence (150–300
+    /// steps) usually lies inside one mode, so that the mode seen in the context is the mode of
+    /// the horizon; with switches every 200–400 steps about half of all 150-step windows hold
+    /// a switch, which no model can foresee. With 600–1000 steps about a fifth do.
+    /// `crates/ssm/tests/two_levels.rs` measures the two-level model against the one-level
+    /// model on this preset.
+    pub fn rare_switches() -> Self {
+        Self {
+            switch_min: 600,
+            switch_max: 1000,
+            ..Self::default()
+        }
+    }
+}
+
+impl SwitchingLdsParams {
     /// Validates the parameters and draws the ground-truth matrices.
     pub fn check(self) -> Result<SwitchingLds> {
         let p = self;
@@ -433,6 +454,33 @@ mod tests {
             sys.observation_matrix(),
             &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
         );
+    }
+
+    #[test]
+    fn rare_switches_preset_keeps_the_default_system_and_stays_600_to_1000_steps() {
+        let sys = SwitchingLdsParams::rare_switches().check().unwrap();
+        let default = SwitchingLdsParams::default().check().unwrap();
+        for k in 0..3 {
+            assert_eq!(sys.transition(k), default.transition(k));
+        }
+        assert_eq!(sys.control(), default.control());
+        let tr = sys.simulate(3, 4000, 2).unwrap();
+        let mut stays = 0;
+        for i in 0..3 {
+            let changes: Vec<usize> = (1..=4000)
+                .filter(|&t| tr.condition(i, t)[0] != tr.condition(i, t - 1)[0])
+                .collect();
+            assert!(changes.len() >= 4000 / 1000 - 1, "{changes:?}");
+            for w in changes.windows(2) {
+                assert!(
+                    (600..=1000).contains(&(w[1] - w[0])),
+                    "stay {}",
+                    w[1] - w[0]
+                );
+                stays += 1;
+            }
+        }
+        assert!(stays >= 3);
     }
 
     #[test]

@@ -31,11 +31,22 @@ pub struct Preset {
 /// Sizes follow SPEC §8 where the paper gives them (Maze2D: sequences of 450 steps; hydraulics:
 /// 150-step context and 1200-step horizon), otherwise 10 s of data per trajectory.
 ///
+/// Besides the names of [`SIMULATORS`], `"switching-lds-rare"` gives the switching linear system
+/// with rarer mode switches ([`SwitchingLdsParams::rare_switches`]), 40 trajectories of 1200
+/// steps: the setting in which `mts3-ssm` compares two levels with one.
+///
 /// # Errors
 /// [`SimError::UnknownSimulator`] listing the valid names.
 pub fn preset(name: &str) -> Result<Preset> {
     let (simulator, trajectories, steps): (Box<dyn Simulator>, usize, usize) = match name {
         "switching-lds" => (Box::new(SwitchingLdsParams::default().check()?), 100, 1000),
+        // A variant of `switching-lds`, not a simulator of its own (its spec is named
+        // `switching-lds`), so it is not in SIMULATORS: see SwitchingLdsParams::rare_switches.
+        "switching-lds-rare" => (
+            Box::new(SwitchingLdsParams::rare_switches().check()?),
+            40,
+            1200,
+        ),
         "maze2d" => (Box::new(Maze2dParams::default().check()?), 200, 450),
         "wheeled-terrain" => (Box::new(WheeledRobotParams::default().check()?), 100, 1000),
         "hydraulic-arm" => (Box::new(HydraulicArmParams::default().check()?), 60, 1350),
