@@ -20,6 +20,7 @@ use mts3_data::{Batch, BatchSampler, Curriculum, Dataset, MaskSampler, TrainMask
 use mts3_nn::{Adam, AdamConfig, ParamStore, Tape, Tensor, clip_grad_norm};
 use serde::{Deserialize, Serialize};
 
+use crate::config::ModelConfig;
 use crate::error::{Result, SsmError};
 use crate::model::{Mts3, SeqBatch};
 
@@ -476,6 +477,8 @@ impl<'d> Training<'d> {
         state.check(model)?;
         let TrainState {
             progress: p,
+            param_names: _,
+            param_shapes: _,
             params,
             best,
             adam_m,
@@ -594,8 +597,19 @@ impl<'d> Training<'d> {
         self.usable(model)?;
         let (adam_m, adam_v, adam_steps) = self.trainer.adam_state();
         Ok(TrainState {
+            param_names: model
+                .store
+                .ids()
+                .map(|id| model.store.name(id).map(str::to_string))
+                .collect::<std::result::Result<_, _>>()?,
+            param_shapes: model
+                .store
+                .ids()
+                .map(|id| model.store.value(id).map(|t| [t.rows(), t.cols()]))
+                .collect::<std::result::Result<_, _>>()?,
             progress: TrainProgress {
                 config: self.cfg.clone(),
+                model_config: model.config().as_config().clone(),
                 epoch: self.logs.len(),
                 steps: self.steps,
                 adam_steps,
@@ -642,11 +656,16 @@ impl<'d> Training<'d> {
 
 /// Everything a stopped run needs to continue with the same numbers (see [`Training`]): its
 /// progress (serialisable on its own, e.g. as JSON) and four sets of tensors, each one buffer
-/// per parameter in the model's [`ParamStore`] order.
+/// per parameter in the model's [`ParamStore`] order, named and shaped by `param_names` and
+/// `param_shapes`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainState {
-    /// Counters, logs, random streams, configuration.
+    /// Counters, logs, random streams, configurations.
     pub progress: TrainProgress,
+    /// The parameters' names, in the store's order.
+    pub param_names: Vec<String>,
+    /// The parameters' shapes `[rows, cols]`.
+    pub param_shapes: Vec<[usize; 2]>,
     /// The parameters when the state was taken.
     pub params: Vec<Vec<f32>>,
     /// The parameters of the best epoch so far.
@@ -666,6 +685,8 @@ pub struct TrainState {
 pub struct TrainProgress {
     /// The configuration the run was started with.
     pub config: TrainConfig,
+    /// The configuration of the model trained.
+    pub model_config: ModelConfig,
     /// Epochs completed.
     pub epoch: usize,
     /// Training steps taken.
@@ -722,7 +743,30 @@ impl TrainState {
                 p.config.threads
             )));
         }
+        if let Some(key) = json_difference(&p.model_config, model.config().as_config()) {
+            return Err(bad(format!(
+                "taken on a model with another configuration (`{key}` differs)"
+            )));
+        }
         let store = &model.store;
+        if self.param_names.len() != store.len() || self.param_shapes.len() != store.len() {
+            return Err(bad(format!(
+                "{} parameter names and {} shapes, the model has {} parameters",
+                self.param_names.len(),
+                self.param_shapes.len(),
+                store.len()
+            )));
+        }
+        for ((id, name), shape) in store.ids().zip(&self.param_names).zip(&self.param_shapes) {
+            let t = store.value(id)?;
+            let (ours, theirs) = (store.name(id)?, [t.rows(), t.cols()]);
+            if ours != name || theirs != *shape {
+                return Err(bad(format!(
+                    "parameter {} is `{name}` {shape:?} in the state, `{ours}` {theirs:?} in the model",
+                    id.index()
+                )));
+            }
+        }
         let sets: [(&str, &Vec<Vec<f32>>); 4] = [
             ("params", &self.params),
             ("best", &self.best),
@@ -758,6 +802,54 @@ impl TrainState {
             }
         }
         Ok(())
+    }
+}
+
+/// The first key (a dotted path) where `a` and `b` differ as JSON, with floats compared to 1e-12
+/// relative (configs may have come through a JSON file whose parser rounds the last digit).
+fn json_difference<T: Serialize>(a: &T, b: &T) -> Option<String> {
+    use serde_json::Value;
+    fn diff(a: &Value, b: &Value, at: &str) -> Option<String> {
+        match (a, b) {
+            (Value::Object(x), Value::Object(y)) => {
+                for (k, v) in x {
+                    let path = if at.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{at}.{k}")
+                    };
+                    match y.get(k) {
+                        Some(w) => {
+                            if let Some(d) = diff(v, w, &path) {
+                                return Some(d);
+                            }
+                        }
+                        None => return Some(path),
+                    }
+                }
+                y.keys()
+                    .find(|k| !x.contains_key(*k))
+                    .map(|k| format!("{at}.{k}"))
+            }
+            (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
+                .iter()
+                .zip(y)
+                .enumerate()
+                .find_map(|(i, (v, w))| diff(v, w, &format!("{at}[{i}]"))),
+            (Value::Number(x), Value::Number(y)) => match (x.as_f64(), y.as_f64()) {
+                (Some(u), Some(v)) if u == v || (u - v).abs() <= 1e-12 * u.abs().max(v.abs()) => {
+                    None
+                }
+                _ if x == y => None,
+                _ => Some(at.to_string()),
+            },
+            _ if a == b => None,
+            _ => Some(at.to_string()),
+        }
+    }
+    match (serde_json::to_value(a), serde_json::to_value(b)) {
+        (Ok(x), Ok(y)) => diff(&x, &y, ""),
+        _ => Some("(not serialisable)".into()),
     }
 }
 
@@ -1077,7 +1169,6 @@ pub fn horizon_rmse(p: &Prediction, data: &Dataset, denorm: impl Fn(usize, f32) 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::ModelConfig;
     use mts3_data::Normalizer;
 
     fn data() -> Dataset {
@@ -1180,6 +1271,12 @@ mod tests {
         // Another architecture.
         let err = Training::resume(&mut model(&d, 4, 0), &d, &d, &cfg(), state.clone());
         assert!(err.is_err());
+        // Same shapes, another configuration.
+        let mut other_cfg = model(&d, 3, 0).config().as_config().clone();
+        other_cfg.initial_variance = 5.0;
+        let mut other = Mts3::new(other_cfg.check().unwrap(), 0).unwrap();
+        let err = Training::resume(&mut other, &d, &d, &cfg(), state.clone()).unwrap_err();
+        assert!(err.to_string().contains("initial_variance"), "{err}");
         // Another training set size.
         let sim = mts3_sim::preset("switching-lds").unwrap().simulator;
         let other = sim.simulate(5, 30, 2).unwrap().to_dataset().unwrap();
