@@ -144,6 +144,23 @@ fn add_rows_sparse(w: &[f32], x: &[f32], idx: &mut [u32], y: &mut [f32]) {
     }
 }
 
+/// `y += Σ_i x_i · w[i, ..]` for dense inputs (no zeros to skip), four rows per pass.
+#[inline(always)]
+fn add_rows_dense(w: &[f32], x: &[f32], y: &mut [f32]) {
+    let out = y.len();
+    let mut quads = w.chunks_exact(4 * out).zip(x.chunks_exact(4));
+    for (r, x4) in &mut quads {
+        let (r0, rest) = r.split_at(out);
+        let (r1, rest) = rest.split_at(out);
+        let (r2, r3) = rest.split_at(out);
+        add_rows4(y, [x4[0], x4[1], x4[2], x4[3]], [r0, r1, r2, r3]);
+    }
+    let done = x.len() / 4 * 4;
+    for (i, &xi) in x.iter().enumerate().skip(done) {
+        add_row(y, xi, &w[i * out..(i + 1) * out]);
+    }
+}
+
 /// Dot product with eight partial sums (vectorises; the order differs from a plain sum only by
 /// rounding).
 #[inline(always)]
@@ -189,11 +206,13 @@ struct Dense {
     /// Input-major (`input × output`) when `output ≥ ROW_MIN`, else PyTorch's output-major.
     w: Vec<f32>,
     b: Vec<f32>,
+    /// The input comes out of a ReLU: list and skip its zeros.
+    sparse: bool,
 }
 
 impl Dense {
     /// Packs `heads` (same input size) as one layer whose outputs are theirs, concatenated.
-    fn stack(store: &ParamStore<f32>, heads: &[&Linear]) -> Result<Self> {
+    fn stack(store: &ParamStore<f32>, heads: &[&Linear], sparse: bool) -> Result<Self> {
         let input = heads[0].in_dim;
         let output: usize = heads.iter().map(|l| l.out_dim).sum();
         let (mut rows, mut b) = (
@@ -238,11 +257,12 @@ impl Dense {
             output,
             w,
             b,
+            sparse,
         })
     }
 
-    fn new(store: &ParamStore<f32>, l: &Linear) -> Result<Self> {
-        Self::stack(store, &[l])
+    fn new(store: &ParamStore<f32>, l: &Linear, sparse: bool) -> Result<Self> {
+        Self::stack(store, &[l], sparse)
     }
 
     fn macs(&self) -> usize {
@@ -253,12 +273,14 @@ impl Dense {
     fn forward(&self, x: &[f32], idx: &mut [u32], y: &mut [f32]) {
         let (x, y) = (&x[..self.input], &mut y[..self.output]);
         y.copy_from_slice(&self.b);
-        if self.output >= ROW_MIN {
-            add_rows_sparse(&self.w, x, idx, y);
-        } else {
+        if self.output < ROW_MIN {
             for (yo, w) in y.iter_mut().zip(self.w.chunks_exact(self.input)) {
                 *yo += dot(w, x);
             }
+        } else if self.sparse {
+            add_rows_sparse(&self.w, x, idx, y);
+        } else {
+            add_rows_dense(&self.w, x, y);
         }
     }
 }
@@ -275,8 +297,8 @@ struct Encoder {
 impl Encoder {
     fn new(store: &ParamStore<f32>, e: &GaussianEncoder) -> Result<Self> {
         Ok(Self {
-            hidden: Dense::new(store, &e.hidden)?,
-            heads: Dense::stack(store, &[&e.mean, &e.var])?,
+            hidden: Dense::new(store, &e.hidden, false)?,
+            heads: Dense::stack(store, &[&e.mean, &e.var], true)?,
             out: e.mean.out_dim,
         })
     }
@@ -322,20 +344,20 @@ impl Transition {
 
     /// `y += M x`.
     #[inline(always)]
-    fn mean(&self, x: &[f32], idx: &mut [u32], y: &mut [f32]) {
-        add_rows_sparse(&self.mt, x, idx, y);
+    fn mean(&self, x: &[f32], y: &mut [f32]) {
+        add_rows_dense(&self.mt, x, y);
     }
 
     /// `y += fact(M, Σ)` for `cov = [σu | σl | σs]`.
     #[inline(always)]
-    fn cov(&self, cov: &[f32], idx: &mut [u32], y: &mut [f32]) {
-        add_rows_sparse(&self.w, cov, idx, y);
+    fn cov(&self, cov: &[f32], y: &mut [f32]) {
+        add_rows_dense(&self.w, cov, y);
     }
 
     /// `y += fact(M, diag var)` (`σs = 0`: the abstract action).
     #[inline(always)]
-    fn diag_cov(&self, var: &[f32], idx: &mut [u32], y: &mut [f32]) {
-        add_rows_sparse(&self.w[..var.len() * y.len()], var, idx, y);
+    fn diag_cov(&self, var: &[f32], y: &mut [f32]) {
+        add_rows_dense(&self.w[..var.len() * y.len()], var, y);
     }
 }
 
@@ -545,13 +567,14 @@ impl Filter {
             drop_action_covariance: cfg.compat.drop_action_covariance,
             wide: avx2_available(),
             enc: Encoder::new(s, &f.encoder)?,
-            ctl_hidden: Dense::new(s, &f.control.hidden)?,
+            ctl_hidden: Dense::new(s, &f.control.hidden, false)?,
+            // After a LayerNorm the hidden values are no longer ReLU zeros.
+            ctl_out: Dense::new(s, &f.control.out, ctl_norm.is_none())?,
             ctl_norm,
-            ctl_out: Dense::new(s, &f.control.out)?,
-            dec_mean_hidden: Dense::new(s, &f.decoder.mean_hidden)?,
-            dec_mean_out: Dense::new(s, &f.decoder.mean_out)?,
-            dec_var_hidden: Dense::new(s, &f.decoder.var_hidden)?,
-            dec_var_out: Dense::new(s, &f.decoder.var_out)?,
+            dec_mean_hidden: Dense::new(s, &f.decoder.mean_hidden, false)?,
+            dec_mean_out: Dense::new(s, &f.decoder.mean_out, true)?,
+            dec_var_hidden: Dense::new(s, &f.decoder.var_hidden, false)?,
+            dec_var_out: Dense::new(s, &f.decoder.var_out, true)?,
             a: Transition::new(s, f.a, m)?,
             c: f.c.map(|c| Transition::new(s, c, m)).transpose()?,
             q: noise(f.noise)?,
@@ -908,16 +931,16 @@ impl Filter {
             );
             // X·l⁺ + Y·μα (+ C·upper), fact(X, Σ⁺) + fact(Y, diag σα) (+ fact(C, Σup)) + S.
             l.prior_mean.fill(0.0);
-            l.x.mean(&l.post_mean, idx, &mut l.prior_mean);
-            l.y.mean(am, idx, &mut l.prior_mean);
+            l.x.mean(&l.post_mean, &mut l.prior_mean);
+            l.y.mean(am, &mut l.prior_mean);
             l.prior_cov.fill(0.0);
-            l.x.cov(&l.post_cov, idx, &mut l.prior_cov);
+            l.x.cov(&l.post_cov, &mut l.prior_cov);
             if !self.drop_action_covariance {
-                l.y.diag_cov(av, idx, &mut l.prior_cov);
+                l.y.diag_cov(av, &mut l.prior_cov);
             }
             if let (Some(c), Some(up)) = (&l.c, upper.first()) {
-                c.mean(&up.prior_mean, idx, &mut l.prior_mean);
-                c.cov(&up.prior_cov, idx, &mut l.prior_cov);
+                c.mean(&up.prior_mean, &mut l.prior_mean);
+                c.cov(&up.prior_cov, &mut l.prior_cov);
             }
             for (v, s) in l.prior_cov[..n2].iter_mut().zip(&l.noise) {
                 *v += s;
@@ -927,9 +950,9 @@ impl Filter {
             && t % l1.stride == 0
         {
             self.task_mean.fill(0.0);
-            c.mean(&l1.prior_mean, idx, &mut self.task_mean);
+            c.mean(&l1.prior_mean, &mut self.task_mean);
             self.task_cov.fill(0.0);
-            c.cov(&l1.prior_cov, idx, &mut self.task_cov);
+            c.cov(&l1.prior_cov, &mut self.task_cov);
             for (v, q) in self.task_cov[..n2].iter_mut().zip(&self.q) {
                 *v += q;
             }
@@ -984,12 +1007,12 @@ impl Filter {
         let slot = t % self.capacity;
         self.prior_mean
             .copy_from_slice(&self.control[slot * n2..(slot + 1) * n2]);
-        self.a.mean(&self.post_mean, idx, &mut self.prior_mean);
+        self.a.mean(&self.post_mean, &mut self.prior_mean);
         for (p, c) in self.prior_mean.iter_mut().zip(&self.task_mean) {
             *p += c;
         }
         self.prior_cov.copy_from_slice(&self.task_cov);
-        self.a.cov(&self.post_cov, idx, &mut self.prior_cov);
+        self.a.cov(&self.post_cov, &mut self.prior_cov);
 
         // 5. Decode the prior: the prediction of o_{t+1}.
         let h = &mut self.hidden[..self.dec_mean_hidden.output];
