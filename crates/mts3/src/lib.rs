@@ -4,12 +4,14 @@
 //! run configurations, checkpoints, a streaming filter, plots and the `mts3` program.
 
 pub mod atomic;
+pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod eval;
 pub mod plot;
 pub mod splits;
 
+pub use checkpoint::{Checkpoint, DataDescription};
 pub use config::RunConfig;
 pub use error::{Error, Result};
 
