@@ -1,0 +1,215 @@
+//! Resuming through the files on disk: `E` epochs straight, or `k < E` epochs, the training
+//! state written to a file, a fresh process's view (a model built anew from the configuration,
+//! the state read back) and the rest: every parameter, every epoch's losses and the selected
+//! epoch are bit-identical.
+
+use std::ops::ControlFlow;
+use std::path::PathBuf;
+
+use mts3::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
+use mts3::data::{Dataset, Normalizer, SplitFractions};
+use mts3::ssm::train::{Training, train_with};
+use mts3::ssm::{ModelConfig, Mts3, TrainConfig, TrainReport, predict, train};
+
+struct Folder(PathBuf);
+
+impl Folder {
+    fn new(name: &str) -> Self {
+        let p = std::env::temp_dir().join(format!("mts3-resume-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        Self(p)
+    }
+}
+
+impl Drop for Folder {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Training and validation splits (normalized) and their normalizer.
+fn data() -> (Dataset, Dataset, Normalizer) {
+    let sim = mts3::sim::preset("switching-lds").unwrap().simulator;
+    let set = sim.simulate(8, 90, 4).unwrap().to_trajectory_set().unwrap();
+    let split = set
+        .split_random(
+            SplitFractions {
+                validation: 0.25,
+                test: 0.125,
+            },
+            2,
+        )
+        .unwrap();
+    let (tr, va) = (
+        split.train.windows(40, 20).unwrap(),
+        split.validation.windows(40, 40).unwrap(),
+    );
+    let norm = Normalizer::fit(&tr).unwrap();
+    (
+        norm.normalize(&tr).unwrap(),
+        norm.normalize(&va).unwrap(),
+        norm,
+    )
+}
+
+fn config(d: &Dataset) -> ModelConfig {
+    ModelConfig {
+        obs_dim: d.obs_dim(),
+        act_dim: d.act_dim(),
+        latent: 4,
+        strides: vec![10],
+        encoder_hidden: 12,
+        control_hidden: 12,
+        abstract_hidden: 12,
+        decoder_hidden: 12,
+        ..ModelConfig::default()
+    }
+}
+
+fn train_config() -> TrainConfig {
+    TrainConfig {
+        epochs: 6,
+        batch_size: 3,
+        threads: 2,
+        seed: 13,
+        // A curriculum stage change inside the run, so the resumed part must know the epoch.
+        curriculum_every: 2,
+        ..TrainConfig::default()
+    }
+}
+
+/// What a process starting from nothing builds: a model of the run's configuration, with
+/// another initialisation than the run's (so every value must come from the file).
+fn fresh_model(d: &Dataset) -> Mts3<f32> {
+    Mts3::new(config(d).check().unwrap(), 12345).unwrap()
+}
+
+fn param_bits(m: &Mts3<f32>) -> Vec<u32> {
+    m.store
+        .ids()
+        .flat_map(|id| m.store.value(id).unwrap().as_slice().to_vec())
+        .map(f32::to_bits)
+        .collect()
+}
+
+fn loss_bits(r: &TrainReport) -> Vec<(usize, u64, u64)> {
+    r.epochs
+        .iter()
+        .map(|e| (e.epoch, e.train_nll.to_bits(), e.val_nll.to_bits()))
+        .collect()
+}
+
+fn assert_same(straight: &(TrainReport, Mts3<f32>), resumed: &(TrainReport, Mts3<f32>)) {
+    let (a, b) = (param_bits(&straight.1), param_bits(&resumed.1));
+    assert_eq!(a.len(), b.len());
+    let differ = a.iter().zip(&b).filter(|(x, y)| x != y).count();
+    assert_eq!(differ, 0, "{differ} of {} parameters differ", a.len());
+    assert_eq!(loss_bits(&straight.0), loss_bits(&resumed.0));
+    assert_eq!(straight.0.best_epoch, resumed.0.best_epoch);
+    assert_eq!(
+        straight.0.best_val_nll.to_bits(),
+        resumed.0.best_val_nll.to_bits()
+    );
+    assert_eq!(straight.0.steps, resumed.0.steps);
+}
+
+fn straight(tr: &Dataset, va: &Dataset) -> (TrainReport, Mts3<f32>) {
+    let mut m = Mts3::new(config(tr).check().unwrap(), 13).unwrap();
+    let r = train(&mut m, tr, va, &train_config(), |_| {}).unwrap();
+    (r, m)
+}
+
+#[test]
+fn a_run_stopped_and_resumed_through_files_is_bit_identical() {
+    let (tr, va, norm) = data();
+    let dir = Folder::new("driver");
+    let state_file = dir.0.join("train-state.safetensors");
+    let reference = straight(&tr, &va);
+    assert_eq!(reference.0.epochs.len(), 6);
+
+    for k in [1, 3, 5] {
+        // Part one: k epochs, the state written after each, as `mts3 train` does.
+        let mut m = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
+        let mut run = Training::new(&m, &tr, &va, &train_config()).unwrap();
+        for _ in 0..k {
+            run.run_epoch(&mut m).unwrap();
+            save_train_state(&state_file, &run.state(&m).unwrap()).unwrap();
+        }
+        drop((run, m));
+
+        // Part two, from the file only.
+        let mut m = fresh_model(&tr);
+        let state = load_train_state(&state_file, &m).unwrap();
+        assert_eq!(state.progress.epoch, k);
+        let mut run = Training::resume(&mut m, &tr, &va, &train_config(), state).unwrap();
+        while !run.is_done() {
+            run.run_epoch(&mut m).unwrap();
+        }
+        let report = run.finish(&mut m).unwrap();
+        assert_same(&reference, &(report, m));
+    }
+
+    // The selected model, written as a checkpoint and read back, predicts the same bits.
+    let ck = Checkpoint::new(
+        reference.1,
+        norm,
+        DataDescription::of("switching-lds", &tr, &va),
+        Some(train_config()),
+    );
+    let path = dir.0.join("checkpoint.safetensors");
+    ck.save(&path).unwrap();
+    let back = Checkpoint::load(&path).unwrap();
+    let (p, q) = (
+        predict(&ck.model, &va, 2, 1).unwrap(),
+        predict(&back.model, &va, 2, 1).unwrap(),
+    );
+    assert_eq!(
+        p.mean.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        q.mean.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn the_callback_variant_stops_twice_and_finishes_the_same_run() {
+    let (tr, va, _) = data();
+    let dir = Folder::new("callback");
+    let state_file = dir.0.join("train-state.safetensors");
+    let reference = straight(&tr, &va);
+
+    // Stop after epochs 2 and 4 (saving every epoch), then run to the end; each part in a
+    // "new process": a fresh model and the state from the file.
+    for (part, stop_at) in [Some(2), Some(4), None].into_iter().enumerate() {
+        let (mut m, resume) = if part == 0 {
+            (Mts3::new(config(&tr).check().unwrap(), 13).unwrap(), None)
+        } else {
+            let m = fresh_model(&tr);
+            let state = load_train_state(&state_file, &m).unwrap();
+            (m, Some(state))
+        };
+        let mut failure = None;
+        let report = train_with(
+            &mut m,
+            &tr,
+            &va,
+            &train_config(),
+            resume,
+            |log, run, model| {
+                if let Err(e) = save_train_state(&state_file, &run.state(model).unwrap()) {
+                    failure = Some(e);
+                    return ControlFlow::Break(());
+                }
+                match stop_at {
+                    Some(n) if log.epoch + 1 >= n => ControlFlow::Break(()),
+                    _ => ControlFlow::Continue(()),
+                }
+            },
+        )
+        .unwrap();
+        assert!(failure.is_none(), "{failure:?}");
+        match stop_at {
+            Some(n) => assert_eq!(report.epochs.len(), n),
+            None => assert_same(&reference, &(report, m)),
+        }
+    }
+}
