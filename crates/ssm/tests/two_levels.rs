@@ -4,29 +4,29 @@
 //!
 //! # Setup
 //! Data: [`SwitchingLdsParams::rare_switches`] (preset `switching-lds-rare`: the default system,
-//! 2 damped oscillators per mode, 3 modes of 1.5–1.8 Hz and decays 0.15–0.94 /s, 1 of 2 coordinates
-//! observed per oscillator, 2 inputs; modes stay 600–1000 steps), 40 trajectories of 1200 steps
-//! split 65 / 15 / 20 % by trajectory, cut into windows of `T` = 150 steps (training windows
-//! overlap by half): 390 training, 48 validation and 64 test windows. Both models: latent
-//! `m` = 6, every hidden width 24, `H` = 15 (the slow window of the two-level model and the
-//! truncation window of the one-level model), 30 epochs, batch 16, curriculum from 0.25
-//! (+0.1 every 3 epochs), otherwise `TrainConfig::default()` (2 threads); the only difference is
-//! `strides: [15]` vs `[]`. Protocol: the first 2 windows (30 steps) observed, the other 120
-//! predicted open loop under the logged actions; NLL per step on normalized values, RMSE on
-//! normalized values, over the whole horizon and its last third (horizon steps 81–120).
+//! 3 modes of 2 damped oscillators each, 1.5–1.8 Hz, decays 0.15–0.94 /s, one of the two
+//! coordinates of each oscillator observed, 2 inputs; modes stay 600–1000 steps), 40
+//! trajectories of 1200 steps split 65 / 15 / 20 % by trajectory, cut into windows of `T` = 150
+//! steps (training windows overlap by half): 390 training, 48 validation and 64 test windows.
+//! Both models: latent `m` = 6, every hidden width 24, `H` = 15 (the slow window of the
+//! two-level model and the truncation window of the one-level model), 30 epochs, batch 16,
+//! curriculum from 0.25 (+0.1 every 3 epochs), otherwise `TrainConfig::default()` (2 threads);
+//! the only difference is `strides: [15]` vs `[]`. Protocol: the first 2 windows (30 steps)
+//! observed, the other 120 predicted open loop under the logged actions; NLL per step and RMSE,
+//! both on normalized values, over the whole horizon and its last third (horizon steps 81–120).
 //!
 //! # Measured
 //! 15 runs, data seeds 1–5 × model seeds 0–2 (`cargo test -p mts3-ssm --test two_levels --
-//! --ignored --nocapture`, dev profile, 2 threads: the same numbers on every run on this machine). The lead is
-//! one level − two levels, the ratio two levels / one level:
+//! --ignored --nocapture`, dev profile, 2 threads; repeated runs on this machine give the same
+//! numbers). The lead is one level − two levels, the ratio two levels / one level:
 //!
 //! | | min | median | max | mean ± std | two levels better |
 //! |---|---:|---:|---:|---:|---:|
 //! | horizon NLL, one level | 1.880 | 3.527 | 6.042 | 3.48 ± 0.99 | |
 //! | horizon NLL, two levels | 0.741 | 1.503 | 2.298 | 1.47 ± 0.42 | |
 //! | horizon NLL lead | 0.716 | 1.990 | 4.475 | 2.01 ± 0.86 | 15 / 15 |
-//! | NLL lead, horizon steps 81–120 | 1.129 | 3.386 | 4.835 | 3.14 ± 1.10 | 15 / 15 |
-//! | horizon RMSE ratio | 0.175 | 0.552 | 1.005 | 0.57 ± 0.24 | 14 / 15 |
+//! | NLL lead, horizon steps 81–120 | 1.128 | 3.386 | 4.836 | 3.14 ± 1.10 | 15 / 15 |
+//! | horizon RMSE ratio | 0.175 | 0.551 | 1.005 | 0.57 ± 0.24 | 14 / 15 |
 //! | RMSE ratio, steps 81–120 | 0.151 | 0.505 | 1.215 | 0.55 ± 0.28 | 14 / 15 |
 //!
 //! The one-level model also predicts worse means in most runs (some of its runs drift far, RMSE
@@ -34,13 +34,14 @@
 //! data seed 4 / model seed 0: last third 1.023 vs 1.243), so the means are asserted only not
 //! to be worse by more than 10 % over the whole horizon. On the fixed seeds of the test: horizon
 //! NLL 3.620 (one level) vs 1.664 (two levels), last third 5.223 vs 2.758, horizon RMSE 1.127 vs
-//! 0.549. One run takes about 30 s (both models) on the idle 2-core machine.
+//! 0.549. On the shared 2-core machine the test takes 26 s (both models; `cargo test -p
+//! mts3-ssm --test two_levels -- --nocapture`), the ignored one 278 s.
 //!
 //! # Assertion
 //! On the fixed seeds ([`DATA_SEED`], [`MODEL_SEED`]), so the test is deterministic: the
 //! two-level model's horizon NLL is lower by at least [`NLL_MARGIN`] = 0.5 nats per step
 //! (smallest lead measured 0.716), its NLL over the last third lower by at least
-//! [`LAST_NLL_MARGIN`] = 0.75 (smallest 1.129), and its horizon RMSE at most [`RMSE_RATIO`] = 1.1
+//! [`LAST_NLL_MARGIN`] = 0.75 (smallest 1.128), and its horizon RMSE at most [`RMSE_RATIO`] = 1.1
 //! times the one-level model's (largest ratio 1.005). The ignored test
 //! [`margin_holds_across_seeds`] asserts the same on all 15 seed pairs.
 
@@ -233,7 +234,7 @@ fn two_levels_beat_one_level_at_long_horizons() {
 
 /// The distribution of the module docs: every data seed 1–5 with every model seed 0–2.
 #[test]
-#[ignore = "15 seed pairs, about 8 minutes in the dev profile"]
+#[ignore = "15 seed pairs, about 5 minutes in the dev profile"]
 fn margin_holds_across_seeds() {
     let mut leads = Vec::new();
     for data_seed in 1..=5 {
