@@ -33,6 +33,20 @@ mod flags {
                 /// Cargo target directory holding `criterion/` (default: $CARGO_TARGET_DIR or target).
                 optional --target-dir target_dir: PathBuf
             }
+            /// Train and score the two-level MTS3 and the one-level model on every built-in
+            /// simulator (and the Schunk arm where MTS3_SCHUNK_DIR is set), seeds repeated; write
+            /// the results table into docs/RESULTS.md and the figures into docs/img/.
+            cmd reproduce {
+                /// Small models, seconds of training per run: checks the whole pipeline in under
+                /// 15 minutes on 2 cores (the numbers are not results).
+                optional --quick
+                /// Seeds per dataset and model (default 3).
+                optional --seeds seeds: usize
+                /// Training budget per run in seconds.
+                optional --seconds seconds: f64
+                /// Only this dataset (e.g. `maze2d`, `schunk`).
+                optional --only only: String
+            }
             /// Generate a built-in simulator's dataset as `.npz` (mts3-data layout: `obs`, `act`,
             /// `targets`, `metadata_json`) plus `<name>.conditions.npy` with the hidden condition.
             cmd data {
@@ -87,6 +101,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .or_else(|| std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from))
                 .unwrap_or_else(|| project_root().join("target"));
             perf::run(&target, p.prefix.as_deref().unwrap_or(""))?;
+        }
+        flags::XtaskCmd::Reproduce(r) => {
+            // The runner lives in the `mts3` program; build it optimised, it trains models.
+            let mut args: Vec<String> = vec!["--docs".into(), "docs".into()];
+            if r.quick {
+                args.push("--quick".into());
+            }
+            if let Some(s) = r.seeds {
+                args.extend(["--seeds".into(), s.to_string()]);
+            }
+            if let Some(s) = r.seconds {
+                args.extend(["--seconds".into(), s.to_string()]);
+            }
+            if let Some(o) = r.only {
+                args.extend(["--only".into(), o]);
+            }
+            cmd!(sh, "cargo run --release -p mts3 -- reproduce {args...}").run()?;
         }
         flags::XtaskCmd::Data(d) => {
             if let Err(e) = data::run(&project_root(), d) {

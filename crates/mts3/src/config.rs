@@ -254,7 +254,7 @@ impl RunConfig {
                     "[data]: missing `simulator` (a built-in simulator) or `path` (your data)",
                 ));
             }
-            (Some(s), None) if !mts3_sim::SIMULATORS.contains(&s.as_str()) => {
+            (Some(s), None) if mts3_sim::preset(s).is_err() => {
                 return Err(bad(
                     path,
                     format!(

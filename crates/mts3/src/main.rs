@@ -1,5 +1,200 @@
-//! The `mts3` command-line program.
+//! The `mts3` program: train, evaluate and use MTS3 world models from the command line.
+//!
+//! Every error ends the program with one line on stderr (`error: …`, naming the file, key or
+//! value at fault) and exit code 1; usage errors exit with 2 (clap's convention).
 
-fn main() {
-    println!("mts3 {}", env!("CARGO_PKG_VERSION"));
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+use mts3::cli;
+
+/// MTS3: a multi time scale world model that predicts a robot's future observations under
+/// planned actions, with calibrated uncertainty (Shaj et al., NeurIPS 2023).
+#[derive(Debug, Parser)]
+#[command(name = "mts3", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Train a model; writes a run folder (config, metrics.csv, checkpoint, evaluation, plots).
+    Train(TrainArgs),
+    /// Continue a stopped `mts3 train` run where it stopped, with the same results as an
+    /// uninterrupted run.
+    Resume(ResumeArgs),
+    /// Score a checkpoint's long-horizon predictions on a dataset, per horizon bin.
+    Eval(EvalArgs),
+    /// Predict future observations from an observed context under planned actions.
+    Predict(PredictArgs),
+    /// Train MTS3 and the one-level model on a built-in simulator, compare them with "hold the
+    /// last observation", and write plots, checkpoints and metrics.
+    Demo(DemoArgs),
+    /// Run the experiments behind docs/RESULTS.md: MTS3 and the one-level model on every built-in
+    /// simulator (and the Schunk arm where MTS3_SCHUNK_DIR is set), seeds repeated.
+    Reproduce(ReproduceArgs),
+}
+
+#[derive(Debug, Args)]
+struct TrainArgs {
+    /// Run configuration (TOML; see `docs/configs.md`).
+    #[arg(long, conflicts_with = "preset")]
+    config: Option<PathBuf>,
+    /// A named preset (SPEC §8: half-cheetah, maze2d, schunk, switching-lds, …) instead of a
+    /// config file.
+    #[arg(long)]
+    preset: Option<String>,
+    /// Data for a preset: a folder of CSV trajectories or an `.npz` (built-in simulators need
+    /// none).
+    #[arg(long, requires = "preset")]
+    data: Option<PathBuf>,
+    /// Run folder (created; default `runs/<name>`).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[command(flatten)]
+    overrides: cli::Overrides,
+}
+
+#[derive(Debug, Args)]
+struct ResumeArgs {
+    /// The run folder of a stopped `mts3 train`.
+    run_dir: PathBuf,
+    /// Stop again after this many more epochs (leaves a resumable run).
+    #[arg(long)]
+    stop_after: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// A checkpoint written by `mts3 train` (`RUN/checkpoint.safetensors`).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The data to score: a CSV trajectory folder or `.npz`; default: the run's own test split
+    /// (`RUN/config.toml` next to the checkpoint).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Observed windows at the start of every sequence (default: as in training).
+    #[arg(long)]
+    context_windows: Option<usize>,
+    /// Width of the horizon bins in steps.
+    #[arg(long, default_value_t = 50)]
+    bin_width: usize,
+    /// Also write the tables as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct PredictArgs {
+    /// A checkpoint written by `mts3 train`.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Observed context: `.npy` or `.csv`, `C × D` (one sequence) or `N × C × D` (`.npy`).
+    #[arg(long)]
+    context: PathBuf,
+    /// Planned actions: `.npy` or `.csv`, `T × A` or `N × T × A`, `T ≥ C`, `a_t` after `o_t`.
+    #[arg(long)]
+    actions: PathBuf,
+    /// Output `.npz` with `mean` and `var` (`N × (T − C + 1) × D`, predictions of `o_C … o_T`).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct DemoArgs {
+    /// Output folder.
+    #[arg(long, default_value = "mts3-demo")]
+    out: PathBuf,
+    /// Training minutes in all, half for each model.
+    #[arg(long, default_value_t = 4.0)]
+    minutes: f64,
+    /// The built-in simulator (default: the switching linear system with rare mode switches).
+    #[arg(long, default_value = mts3::demo::DEFAULT_SIMULATOR)]
+    simulator: String,
+    /// Seed of data, initialisation and training.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct ReproduceArgs {
+    /// Small models, seconds of training per run: a check of the pipeline (< 15 min on 2 cores).
+    #[arg(long)]
+    quick: bool,
+    /// Seeds per dataset and model.
+    #[arg(long, default_value_t = 3)]
+    seeds: usize,
+    /// Training budget per run in seconds (default 8 with --quick, else 120; Schunk 20 / 600).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Folder of the run folders.
+    #[arg(long, default_value = "target/reproduce")]
+    out: PathBuf,
+    /// Docs folder: writes the table into DOCS/RESULTS.md and the figures into DOCS/img/.
+    #[arg(long)]
+    docs: Option<PathBuf>,
+    /// Only this dataset (repeatable).
+    #[arg(long)]
+    only: Vec<String>,
+    /// No progress lines.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn run(cli: Cli) -> mts3::Result<()> {
+    match cli.command {
+        Command::Train(a) => {
+            let cfg = cli::load_config(a.config.as_deref(), a.preset.as_deref(), a.data)?;
+            cli::train(cfg, a.out, &a.overrides)
+        }
+        Command::Resume(a) => cli::resume(&a.run_dir, a.stop_after, a.quiet),
+        Command::Eval(a) => cli::eval(
+            &a.checkpoint,
+            a.data.as_deref(),
+            a.context_windows,
+            a.bin_width,
+            a.json.as_deref(),
+        ),
+        Command::Predict(a) => cli::predict(&a.checkpoint, &a.context, &a.actions, &a.out),
+        Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet),
+        Command::Reproduce(a) => {
+            let md = mts3::reproduce::run(&mts3::reproduce::ReproduceOptions {
+                quick: a.quick,
+                seeds: a.seeds,
+                seconds: a.seconds,
+                out: a.out,
+                docs: a.docs,
+                schunk_dir: mts3::data::schunk_dir(None).ok(),
+                only: a.only,
+                progress: !a.quiet,
+            })?;
+            println!("{md}");
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line(&e.to_string()));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Messages of lower layers may span lines (e.g. TOML excerpts): keep them on one.
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
 }

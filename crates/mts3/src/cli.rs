@@ -1,0 +1,283 @@
+//! The subcommands of the `mts3` program, as library functions (so tests and `cargo xtask` call
+//! the same code the program runs).
+
+use std::path::{Path, PathBuf};
+
+use mts3_data::{Array, read_csv_matrix, read_npy, write_npz};
+
+use crate::atomic::write_atomic;
+use crate::config::{EvalConfig, RunConfig};
+use crate::error::{Error, Result};
+use crate::eval::evaluate_model;
+use crate::model::Model;
+use crate::run::{RunOptions, RunOutcome, run_training};
+
+/// Command-line overrides of a config's training settings.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Overrides {
+    /// Epochs (overrides `[train] epochs`).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Training time budget in minutes (overrides `[train] time_budget_s`).
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Seed of initialisation, shuffling and masks (overrides `[train] seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Worker threads splitting each batch (overrides `[train] threads`).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Stop after this many epochs of this session, leaving a run that `mts3 resume` continues
+    /// (for job schedulers with time limits).
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl Overrides {
+    /// Applies the training overrides to `cfg`.
+    pub fn apply(&self, cfg: &mut RunConfig) -> Result<()> {
+        if let Some(e) = self.epochs {
+            if e == 0 {
+                return Err(Error::Usage("--epochs must be positive".into()));
+            }
+            cfg.train.epochs = e;
+        }
+        if let Some(m) = self.minutes {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(Error::Usage(format!("--minutes {m}: must be positive")));
+            }
+            cfg.train.time_budget_s = m * 60.0;
+        }
+        if let Some(s) = self.seed {
+            cfg.train.seed = s;
+        }
+        if let Some(t) = self.threads {
+            if t == 0 {
+                return Err(Error::Usage("--threads must be positive".into()));
+            }
+            cfg.train.threads = t;
+        }
+        Ok(())
+    }
+}
+
+/// The run configuration of `mts3 train`: a TOML file, or a preset (with its data).
+pub fn load_config(
+    config: Option<&Path>,
+    preset: Option<&str>,
+    data: Option<PathBuf>,
+) -> Result<RunConfig> {
+    match (config, preset) {
+        (Some(path), _) => RunConfig::load(path),
+        (None, Some(name)) => RunConfig::from_preset(name, data),
+        (None, None) => Err(Error::Usage(
+            "give --config FILE.toml or --preset NAME (see `mts3 train --help`)".into(),
+        )),
+    }
+}
+
+/// `mts3 train`.
+pub fn train(mut cfg: RunConfig, out: Option<PathBuf>, o: &Overrides) -> Result<()> {
+    o.apply(&mut cfg)?;
+    let dir = out.unwrap_or_else(|| PathBuf::from("runs").join(cfg.title()));
+    let opts = RunOptions {
+        progress: !o.quiet,
+        stop_after: o.stop_after,
+        ..RunOptions::default()
+    };
+    report(run_training(cfg, &dir, false, &opts)?, &dir);
+    Ok(())
+}
+
+/// `mts3 resume`.
+pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> {
+    let cfg = RunConfig::load(&dir.join(crate::run::CONFIG_FILE))?;
+    let opts = RunOptions {
+        progress: !quiet,
+        stop_after,
+        ..RunOptions::default()
+    };
+    report(run_training(cfg, dir, true, &opts)?, dir);
+    Ok(())
+}
+
+fn report(outcome: RunOutcome, dir: &Path) {
+    match outcome {
+        RunOutcome::Stopped { epochs } => println!(
+            "stopped after epoch {epochs}; continue with `mts3 resume {}`",
+            dir.display()
+        ),
+        RunOutcome::Finished(s) => {
+            println!("{}", s.markdown);
+            println!("run folder: {}", dir.display());
+        }
+    }
+}
+
+/// `mts3 eval`: scores `checkpoint` on `data` (default: the run's test split) and prints the
+/// tables.
+pub fn eval(
+    checkpoint: &Path,
+    data: Option<&Path>,
+    context_windows: Option<usize>,
+    bin_width: usize,
+    json: Option<&Path>,
+) -> Result<()> {
+    let model = Model::load(checkpoint)?;
+    let run_dir = checkpoint.parent().unwrap_or(Path::new("."));
+    let run_cfg = RunConfig::load(&run_dir.join(crate::run::CONFIG_FILE)).ok();
+    let mut data_cfg = match &run_cfg {
+        Some(c) => c.data.clone(),
+        None => crate::config::DataConfig::default(),
+    };
+    let raw = match data {
+        Some(p) => {
+            // The user's data: scored whole, as a test set.
+            data_cfg.simulator = None;
+            data_cfg.path = Some(p.to_path_buf());
+            crate::splits::load_all(&data_cfg, model.data().seq_len)?
+        }
+        None => {
+            let Some(c) = &run_cfg else {
+                return Err(Error::Usage(format!(
+                    "no --data given and no {} next to {}: say which data to score",
+                    crate::run::CONFIG_FILE,
+                    checkpoint.display()
+                )));
+            };
+            crate::splits::load(&c.data, c.data.seq_len)?.test
+        }
+    };
+    if raw.obs_dim() != model.obs_dim() || raw.act_dim() != model.act_dim() {
+        return Err(Error::Usage(format!(
+            "the data has {} observation and {} action channels, the model {} and {}",
+            raw.obs_dim(),
+            raw.act_dim(),
+            model.obs_dim(),
+            model.act_dim()
+        )));
+    }
+    let context = context_windows
+        .or_else(|| model.checkpoint().train.as_ref().map(|t| t.context_windows))
+        .unwrap_or(2);
+    let eval_cfg = EvalConfig {
+        bin_width,
+        ..run_cfg.map(|c| c.eval).unwrap_or_default()
+    };
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(8));
+    let e = evaluate_model(
+        model.net(),
+        model.normalizer(),
+        &raw,
+        context,
+        &eval_cfg,
+        threads,
+    )?;
+    println!("{}", e.to_markdown(&checkpoint.display().to_string()));
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&e).map_err(|err| Error::Usage(err.to_string()))?;
+        write_atomic(path, text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Reads a `.npy` (any rank ≥ 2) or a headerless `.csv` (2-D) of numbers.
+fn read_matrix(path: &Path) -> Result<Array> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "npy" => Ok(read_npy(path)?),
+        "csv" => {
+            let (rows, cols, data) = read_csv_matrix(path, false)?;
+            Ok(Array {
+                shape: vec![rows, cols],
+                data,
+            })
+        }
+        _ => Err(Error::Usage(format!(
+            "{}: expected a .npy or .csv file",
+            path.display()
+        ))),
+    }
+}
+
+/// `(N, steps, channels)` of a 2-D (one sequence) or 3-D array.
+fn seq_shape(a: &Array, path: &Path, what: &str, channels: usize) -> Result<(usize, usize)> {
+    let (n, t, c) = match a.shape[..] {
+        [t, c] => (1, t, c),
+        [n, t, c] => (n, t, c),
+        _ => {
+            return Err(Error::Usage(format!(
+                "{}: {what} must be steps × channels or sequences × steps × channels, got shape {:?}",
+                path.display(),
+                a.shape
+            )));
+        }
+    };
+    if c != channels {
+        return Err(Error::Usage(format!(
+            "{}: {what} have {c} channels, the model expects {channels}",
+            path.display()
+        )));
+    }
+    Ok((n, t))
+}
+
+/// `mts3 predict`.
+pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) -> Result<()> {
+    let model = Model::load(checkpoint)?;
+    let ctx = read_matrix(context)?;
+    let act = read_matrix(actions)?;
+    let (n, c) = seq_shape(&ctx, context, "observations", model.obs_dim())?;
+    let (na, t) = seq_shape(&act, actions, "actions", model.act_dim())?;
+    if n != na {
+        return Err(Error::Usage(format!(
+            "{} has {n} sequences but {} has {na}",
+            context.display(),
+            actions.display()
+        )));
+    }
+    let f = model.predict(&ctx.data, &act.data, n)?;
+    let shape = vec![f.sequences, f.steps, f.dim];
+    let mean = Array {
+        shape: shape.clone(),
+        data: f.mean,
+    };
+    let var = Array { shape, data: f.var };
+    let first = Array {
+        shape: vec![1],
+        data: vec![f.first_step as f32],
+    };
+    // npz writers need a path: write next to the target, then rename over it.
+    let tmp = out.with_extension(format!("npz.tmp{}", std::process::id()));
+    write_npz(
+        &tmp,
+        &[("mean", &mean), ("var", &var), ("first_step", &first)],
+    )
+    .inspect_err(|_| {
+        let _ = std::fs::remove_file(&tmp);
+    })?;
+    std::fs::rename(&tmp, out).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        Error::io(out, e)
+    })?;
+    println!(
+        "predicted o_{} … o_{t} for {n} sequence(s) ({} channels) → {}",
+        c,
+        model.obs_dim(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// `mts3 demo`.
+pub fn demo(out: &Path, minutes: f64, simulator: &str, seed: u64, quiet: bool) -> Result<()> {
+    let summary = crate::demo::run(out, minutes, simulator, seed, !quiet)?;
+    println!("{summary}");
+    Ok(())
+}

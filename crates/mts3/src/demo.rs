@@ -1,0 +1,231 @@
+//! `mts3 demo`: the newcomer's first run. Trains the two-level MTS3 and the one-level model
+//! (action-conditional RKN) on a built-in simulator with the same data, budget and settings,
+//! scores both and "hold the last observation" on held-out trajectories, and writes the figures,
+//! checkpoints and tables.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use mts3_ssm::metrics::Report;
+
+use crate::atomic::write_atomic;
+use crate::config::RunConfig;
+use crate::error::{Error, Result};
+use crate::report::{Baseline, plot_horizon, plot_sequence, plot_training};
+use crate::run::{RunOptions, RunOutcome, RunSummary, run_training};
+
+/// The demo's default simulator: the switching linear system with rare mode switches, where the
+/// slow scale has a hidden condition to infer (see `crates/ssm/tests/two_levels.rs`).
+pub const DEFAULT_SIMULATOR: &str = "switching-lds-rare";
+
+/// The demo's run configuration of `simulator` for the two-level model with a training budget of
+/// `minutes`: small models that learn in minutes on two cores. For the default simulator the
+/// setting of `crates/ssm/tests/two_levels.rs` (T = 150, H = 15, observe 30 steps, predict 120);
+/// for another, its preset's time scales (SPEC §8).
+pub fn demo_config(simulator: &str, seed: u64, minutes: f64) -> Result<RunConfig> {
+    if !(minutes.is_finite() && minutes > 0.0) {
+        return Err(Error::Usage(format!(
+            "--minutes {minutes}: must be positive"
+        )));
+    }
+    let mut cfg = if simulator == DEFAULT_SIMULATOR {
+        let mut c = RunConfig::from_preset("switching-lds", None)?;
+        let p = mts3_sim::preset(simulator)?;
+        c.data.simulator = Some(simulator.to_string());
+        c.data.trajectories = p.trajectories;
+        c.data.trajectory_steps = p.steps;
+        c.data.seq_len = 150;
+        c.data.test = 0.2;
+        c.model.strides = vec![15];
+        c.model.tbptt = 15;
+        c.model.latent = 6;
+        c.model.encoder_hidden = 24;
+        c.model.control_hidden = 24;
+        c.model.abstract_hidden = 24;
+        c.model.decoder_hidden = 24;
+        c.train.batch_size = 16;
+        c
+    } else {
+        let mut c = RunConfig::from_preset(simulator, None)?;
+        c.model.latent = c.model.latent.min(8);
+        c.model.encoder_hidden = 32;
+        c.model.control_hidden = 32;
+        c.model.abstract_hidden = 64;
+        c.model.decoder_hidden = 64;
+        c.train.batch_size = 32;
+        c
+    };
+    cfg.name = format!("{simulator} demo");
+    cfg.data.seed = seed;
+    cfg.data.split_seed = seed;
+    cfg.train.seed = seed;
+    cfg.train.epochs = 100_000;
+    cfg.train.curriculum_start = 0.25;
+    cfg.train.curriculum_every = 3;
+    cfg.train.time_budget_s = minutes * 60.0;
+    cfg.validate(Path::new(""))?;
+    Ok(cfg)
+}
+
+fn finished(outcome: RunOutcome) -> Result<Box<RunSummary>> {
+    match outcome {
+        RunOutcome::Finished(s) => Ok(s),
+        RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(
+            "demo run stopped after {epochs} epochs"
+        ))),
+    }
+}
+
+fn bin_table(models: &[(&str, &Report)]) -> String {
+    let mut s = String::from("| horizon steps |");
+    for (name, _) in models {
+        let _ = write!(s, " {name} RMSE |");
+    }
+    for (name, r) in models {
+        if r.pooled.nll.is_some() {
+            let _ = write!(s, " {name} NLL |");
+        }
+    }
+    s.push_str("\n|---|");
+    for (_, r) in models {
+        s.push_str("---:|");
+        if r.pooled.nll.is_some() {
+            s.push_str("---:|");
+        }
+    }
+    s.push('\n');
+    let Some((_, first)) = models.first() else {
+        return s;
+    };
+    let rows = first.bins.len() + 1;
+    for k in 0..rows {
+        let label = if k < first.bins.len() {
+            let b = first.bins[k].bin;
+            format!("{}–{}", b.first, b.last)
+        } else {
+            format!("all (1–{})", first.per_step.len())
+        };
+        let scores = |r: &Report| {
+            if k < r.bins.len() {
+                r.bins[k].scores.clone()
+            } else {
+                Some(r.pooled.clone())
+            }
+        };
+        let _ = write!(s, "| {label} |");
+        for (_, r) in models {
+            match scores(r) {
+                Some(sc) => {
+                    let _ = write!(s, " {:.4} |", sc.rmse);
+                }
+                None => s.push_str(" – |"),
+            }
+        }
+        for (_, r) in models {
+            if r.pooled.nll.is_some() {
+                match scores(r).and_then(|sc| sc.nll) {
+                    Some(v) => {
+                        let _ = write!(s, " {v:.3} |");
+                    }
+                    None => s.push_str(" – |"),
+                }
+            }
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// Runs the demo into `out`; returns the summary it also writes to `out/results.md`.
+pub fn run(out: &Path, minutes: f64, simulator: &str, seed: u64, progress: bool) -> Result<String> {
+    // The same data, settings and budget for both; only the levels differ.
+    let two = demo_config(simulator, seed, minutes / 2.0)?;
+    let mut one = two.clone();
+    one.name = format!("{simulator} demo, one level");
+    one.model.strides = vec![];
+    one.model.tbptt = two.model.strides.first().copied().unwrap_or(0);
+    let opts = RunOptions {
+        progress,
+        stop_after: None,
+        no_plots: true,
+    };
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
+    if progress {
+        eprintln!(
+            "training MTS3 (two levels, H = {}) on {simulator} for up to {:.1} min …",
+            two.model.strides[0],
+            two.train.time_budget_s / 60.0
+        );
+    }
+    let mts3 = finished(run_training(two.clone(), &out.join("mts3"), false, &opts)?)?;
+    if progress {
+        eprintln!(
+            "training the one-level model for up to {:.1} min …",
+            one.train.time_budget_s / 60.0
+        );
+    }
+    let rkn = finished(run_training(one, &out.join("one-level"), false, &opts)?)?;
+
+    let title = simulator.to_string();
+    let test = &mts3.test_data;
+    let baselines = [
+        Baseline {
+            label: "one level (RKN)",
+            mean: &rkn.test.mean,
+        },
+        Baseline {
+            label: "hold last observation",
+            mean: &mts3.test.hold,
+        },
+    ];
+    for j in 0..two.eval.plot_sequences.clamp(1, test.n_sequences()) {
+        let stem = if j == 0 {
+            out.join("prediction")
+        } else {
+            out.join(format!("prediction-{j}"))
+        };
+        plot_sequence(
+            &stem,
+            &format!("{title}: MTS3 on test sequence {j}"),
+            test,
+            &mts3.test,
+            &baselines,
+            j,
+        )?;
+    }
+    let models = [
+        ("MTS3", &mts3.test.model),
+        ("one level", &rkn.test.model),
+        ("hold last", &mts3.test.hold_last),
+    ];
+    plot_horizon(out, &title, &models)?;
+    plot_training(out, &format!("{title} MTS3"), &mts3.report)?;
+
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# mts3 demo: {simulator}\n\n{} test sequences; observe {} steps, predict {} under the \
+         logged actions. RMSE in the data's units, NLL on normalized values (lower is better).\n",
+        mts3.test.sequences, mts3.test.context, mts3.test.horizon
+    );
+    let _ = writeln!(
+        md,
+        "- MTS3 (two levels): {} epochs in {:.0} s, selected epoch {}\n- one level: {} epochs in \
+         {:.0} s, selected epoch {}\n",
+        mts3.report.epochs.len(),
+        mts3.report.seconds,
+        mts3.report.best_epoch,
+        rkn.report.epochs.len(),
+        rkn.report.seconds,
+        rkn.report.best_epoch
+    );
+    md.push_str(&bin_table(&models));
+    let _ = writeln!(
+        md,
+        "\nFiles: prediction.png/.svg (test sequence 0), horizon-rmse, horizon-nll, training; \
+         checkpoints in mts3/ and one-level/ (`mts3 eval --checkpoint {}/mts3/checkpoint.safetensors`).",
+        out.display()
+    );
+    write_atomic(&out.join("results.md"), md.as_bytes())?;
+    Ok(md)
+}

@@ -1,0 +1,353 @@
+//! A training run in a folder: what `mts3 train` and `mts3 resume` do.
+//!
+//! | file | what |
+//! |---|---|
+//! | `config.toml` | the run's configuration, with the data's channel counts filled in |
+//! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,elapsed_s` (rewritten atomically every epoch) |
+//! | `train-state.safetensors` | everything `mts3 resume` needs, after the last finished epoch |
+//! | `checkpoint.safetensors` | the selected model (best validation NLL), written when training ends |
+//! | `eval.md`, `eval.json` | test-split scores per horizon bin, and "hold the last observation" |
+//! | `prediction.{png,svg}`, `horizon.{png,svg}`, `training.{png,svg}` | plots |
+//!
+//! Every file is written atomically, so a run killed at any moment can be resumed from its last
+//! finished epoch, and `mts3 resume` then gives the same numbers as an uninterrupted run.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use mts3_data::{Dataset, Normalizer};
+use mts3_ssm::train::{TrainState, Training};
+
+use mts3_ssm::{EpochLog, Mts3, TrainReport};
+
+use crate::atomic::write_atomic;
+use crate::checkpoint::{DataDescription, load_train_state, save_train_state};
+use crate::config::RunConfig;
+use crate::error::{Error, Result};
+use crate::eval::{Evaluation, evaluate_model};
+use crate::model::Model;
+use crate::splits::Splits;
+
+/// The run's configuration file.
+pub const CONFIG_FILE: &str = "config.toml";
+/// Per-epoch metrics.
+pub const METRICS_FILE: &str = "metrics.csv";
+/// State for `mts3 resume`.
+pub const STATE_FILE: &str = "train-state.safetensors";
+/// The selected model.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+
+/// How a run reports and when it stops early.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Show a progress bar (on a terminal; elsewhere a line every few epochs).
+    pub progress: bool,
+    /// Stop after this many epochs of this session, leaving a resumable run.
+    pub stop_after: Option<usize>,
+    /// Skip the plots (tests).
+    pub no_plots: bool,
+}
+
+/// What a finished run produced.
+#[derive(Debug)]
+pub struct RunSummary {
+    /// The selected model.
+    pub model: Model,
+    /// Training record.
+    pub report: TrainReport,
+    /// Test-split scores.
+    pub test: Evaluation,
+    /// The tables, as printed.
+    pub markdown: String,
+    /// The raw test split (for plots by callers).
+    pub test_data: Dataset,
+}
+
+/// How [`run_training`] ended.
+#[derive(Debug)]
+pub enum RunOutcome {
+    /// Stopped by [`RunOptions::stop_after`] after this many epochs in all.
+    Stopped {
+        /// Epochs finished so far.
+        epochs: usize,
+    },
+    /// Trained to the end, scored and plotted.
+    Finished(Box<RunSummary>),
+}
+
+fn write_text(path: &Path, text: &str) -> Result<()> {
+    write_atomic(path, text.as_bytes())
+}
+
+fn metrics_csv(logs: &[EpochLog]) -> String {
+    let mut s = String::from("epoch,train_nll,val_nll,elapsed_s\n");
+    for e in logs {
+        s.push_str(&format!(
+            "{},{},{},{:.3}\n",
+            e.epoch, e.train_nll, e.val_nll, e.elapsed_s
+        ));
+    }
+    s
+}
+
+/// Trains the run of `cfg` in `dir` (a fresh run, or with `resume` the continuation of the one
+/// there), then scores the selected model on the test split and draws the plots.
+pub fn run_training(
+    mut cfg: RunConfig,
+    dir: &Path,
+    resume: bool,
+    opts: &RunOptions,
+) -> Result<RunOutcome> {
+    let splits = crate::splits::load(&cfg.data, cfg.data.seq_len)?;
+    let Splits {
+        train,
+        validation,
+        test,
+        source,
+        normalizer,
+    } = splits;
+    let (d, a) = (train.obs_dim(), train.act_dim());
+    for (key, given, found) in [
+        ("obs_dim", cfg.model.obs_dim, d),
+        ("act_dim", cfg.model.act_dim, a),
+    ] {
+        if given != 0 && given != found {
+            return Err(Error::Config {
+                path: dir.join(CONFIG_FILE),
+                reason: format!("[model] {key} = {given}, but the data has {found} channels"),
+            });
+        }
+    }
+    cfg.model.obs_dim = d;
+    cfg.model.act_dim = a;
+    if cfg.data.seq_len == 0 {
+        cfg.data.seq_len = train.seq_len();
+    }
+    let checked = cfg.model.clone().check()?;
+    checked.check_steps(train.seq_len())?;
+    let normalizer = match normalizer {
+        Some(n) => n,
+        None => Normalizer::fit(&train)?,
+    };
+    let (tr, va) = (
+        normalizer.normalize(&train)?,
+        normalizer.normalize(&validation)?,
+    );
+    let description = DataDescription {
+        source,
+        obs_channels: train.obs_channels().to_vec(),
+        act_channels: train.act_channels().to_vec(),
+        rate_hz: train.rate_hz(),
+        seq_len: train.seq_len(),
+        n_train: train.n_sequences(),
+        n_val: validation.n_sequences(),
+    };
+
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut net = Mts3::<f32>::new(checked.clone(), cfg.train.seed)?;
+    let state_path = dir.join(STATE_FILE);
+    let mut training = if resume {
+        if !state_path.exists() {
+            return Err(Error::Usage(format!(
+                "{} has no {STATE_FILE}: not a run folder of `mts3 train`, or it finished before \
+                 its first epoch",
+                dir.display()
+            )));
+        }
+        let state: TrainState = load_train_state(&state_path, &net)?;
+        Training::resume(&mut net, &tr, &va, &cfg.train, state)?
+    } else {
+        write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
+        Training::new(&net, &tr, &va, &cfg.train)?
+    };
+
+    // Without a terminal (CI logs, pipes) a line every 10 epochs instead of a bar.
+    let lines = opts.progress && !std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let bar = progress_bar(opts.progress && !lines, &cfg, training.epochs_done());
+    let session_start = Instant::now();
+    let mut session_epochs = 0usize;
+    while !training.is_done() {
+        if opts.stop_after.is_some_and(|n| session_epochs >= n) {
+            bar.finish_and_clear();
+            return Ok(RunOutcome::Stopped {
+                epochs: training.epochs_done(),
+            });
+        }
+        let log = training.run_epoch(&mut net)?;
+        session_epochs += 1;
+        // The state first: a crash between the two writes leaves metrics one epoch behind the
+        // state, which resume rewrites.
+        save_train_state(&state_path, &training.state(&net)?)?;
+        write_text(&dir.join(METRICS_FILE), &metrics_csv(training.logs()))?;
+        update_bar(
+            &bar,
+            &log,
+            &cfg,
+            session_start.elapsed().as_secs_f64(),
+            session_epochs,
+        );
+        if lines && (log.epoch % 10 == 0 || training.is_done()) {
+            eprintln!(
+                "epoch {:5}  loss {:9.4}  val NLL {:9.4}  {:7.1} s",
+                log.epoch, log.train_nll, log.val_nll, log.elapsed_s
+            );
+        }
+    }
+    bar.finish_and_clear();
+    let report = training.finish(&mut net)?;
+    let model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
+    model.save(&dir.join(CHECKPOINT_FILE))?;
+    let test_eval = evaluate_model(
+        model.net(),
+        model.normalizer(),
+        &test,
+        cfg.train.context_windows,
+        &cfg.eval,
+        cfg.train.threads,
+    )?;
+    let title = cfg.title();
+    let markdown = format!(
+        "## {title}: test split\n\nselected epoch {} of {} (validation NLL {:.4}), {:.1} s of training\n\n{}",
+        report.best_epoch,
+        report.epochs.len(),
+        report.best_val_nll,
+        report.seconds,
+        test_eval.to_markdown(&format!(
+            "{title} ({} levels)",
+            model.net().config().levels()
+        ))
+    );
+    write_text(&dir.join("eval.md"), &markdown)?;
+    let json = serde_json::json!({
+        "name": title,
+        "training": &report,
+        "test": &test_eval,
+    });
+    write_text(
+        &dir.join("eval.json"),
+        &serde_json::to_string_pretty(&json).map_err(|e| Error::Usage(e.to_string()))?,
+    )?;
+    if !opts.no_plots {
+        crate::report::plot_run(dir, &title, &model, &test, &test_eval, &report, &cfg)?;
+    }
+    Ok(RunOutcome::Finished(Box::new(RunSummary {
+        model,
+        report,
+        test: test_eval,
+        markdown,
+        test_data: test,
+    })))
+}
+
+fn progress_bar(show: bool, cfg: &RunConfig, done: usize) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(cfg.train.epochs as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} epoch {pos}/{len} {wide_bar} {msg} [{elapsed_precise}, left {eta}]",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_position(done as u64);
+    bar
+}
+
+fn update_bar(bar: &ProgressBar, log: &EpochLog, cfg: &RunConfig, session_s: f64, epochs: usize) {
+    bar.set_position(log.epoch as u64 + 1);
+    bar.set_message(format!(
+        "loss {:.3} val NLL {:.3}",
+        log.train_nll, log.val_nll
+    ));
+    // With a time budget the budget, not the epoch count, usually ends training.
+    let budget = cfg.train.time_budget_s;
+    if budget > 0.0 {
+        let per_epoch = session_s / epochs.max(1) as f64;
+        let left_epochs = cfg.train.epochs.saturating_sub(log.epoch + 1) as f64 * per_epoch;
+        let left = (budget - log.elapsed_s).max(0.0).min(left_epochs);
+        bar.set_length((log.epoch as f64 + 1.0 + left / per_epoch.max(1e-9)).ceil() as u64);
+    }
+}
+
+/// Where the plots of a run go.
+pub fn plot_stem(dir: &Path, name: &str) -> PathBuf {
+    dir.join(name)
+}
+
+/// Trains a model from a run configuration: the library form of `mts3 train`.
+///
+/// ```no_run
+/// # fn main() -> mts3::Result<()> {
+/// let mut cfg = mts3::RunConfig::from_preset("switching-lds", None)?;
+/// cfg.train.time_budget_s = 60.0;
+/// let run = mts3::Trainer::new(cfg).out_dir("runs/lds").train()?;
+/// println!("{}", run.markdown);
+/// # Ok(()) }
+/// ```
+#[derive(Debug, Clone)]
+pub struct Trainer {
+    cfg: RunConfig,
+    dir: Option<PathBuf>,
+    opts: RunOptions,
+}
+
+impl Trainer {
+    /// A trainer of `cfg`, writing into `runs/<name>` unless told otherwise, without progress bar.
+    pub fn new(cfg: RunConfig) -> Self {
+        Self {
+            cfg,
+            dir: None,
+            opts: RunOptions::default(),
+        }
+    }
+
+    /// The run folder.
+    pub fn out_dir(mut self, dir: impl Into<PathBuf>) -> Self {
+        self.dir = Some(dir.into());
+        self
+    }
+
+    /// Show a progress bar.
+    pub fn progress(mut self, show: bool) -> Self {
+        self.opts.progress = show;
+        self
+    }
+
+    /// Skip the figures.
+    pub fn no_plots(mut self) -> Self {
+        self.opts.no_plots = true;
+        self
+    }
+
+    fn dir(&self) -> PathBuf {
+        self.dir
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("runs").join(self.cfg.title()))
+    }
+
+    /// Trains, selects the epoch with the best validation NLL, scores it on the test split and
+    /// writes the run folder.
+    pub fn train(self) -> Result<RunSummary> {
+        let dir = self.dir();
+        match run_training(self.cfg, &dir, false, &self.opts)? {
+            RunOutcome::Finished(s) => Ok(*s),
+            RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(
+                "training stopped after {epochs} epochs"
+            ))),
+        }
+    }
+
+    /// Continues the stopped run in `dir` (its `config.toml` and `train-state.safetensors`).
+    pub fn resume(dir: impl AsRef<Path>) -> Result<RunSummary> {
+        let dir = dir.as_ref();
+        let cfg = RunConfig::load(&dir.join(CONFIG_FILE))?;
+        match run_training(cfg, dir, true, &RunOptions::default())? {
+            RunOutcome::Finished(s) => Ok(*s),
+            RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(
+                "training stopped after {epochs} epochs"
+            ))),
+        }
+    }
+}

@@ -1,0 +1,334 @@
+//! The `mts3` program end to end: a tiny run through `train`, `eval`, `predict`, `resume`, and
+//! bad input of every kind giving one readable line on stderr and a non-zero exit, never a panic.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mts3"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("mts3-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn run(cmd: &mut Command) -> Output {
+    cmd.output().expect("the mts3 binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Asserts a failure with exactly one `error:` line that contains every `needle`.
+fn assert_error(o: &Output, needles: &[&str]) {
+    let err = stderr(o);
+    assert!(
+        !o.status.success(),
+        "expected failure, got success; stderr: {err}"
+    );
+    assert_eq!(o.status.code(), Some(1), "exit code; stderr: {err}");
+    assert!(!err.contains("panicked"), "panic: {err}");
+    let lines: Vec<&str> = err.lines().filter(|l| !l.trim().is_empty()).collect();
+    assert_eq!(lines.len(), 1, "one line expected: {err}");
+    assert!(lines[0].starts_with("error: "), "{err}");
+    for n in needles {
+        assert!(lines[0].contains(n), "`{n}` missing in: {err}");
+    }
+}
+
+/// A tiny two-level config on the switching linear system (seconds in the dev profile).
+const TINY: &str = r#"
+name = "tiny"
+
+[data]
+simulator = "switching-lds"
+trajectories = 12
+trajectory_steps = 200
+seq_len = 60
+window_stride = 30
+validation = 0.2
+test = 0.2
+
+[model]
+latent = 4
+strides = [15]
+encoder_hidden = 8
+control_hidden = 8
+abstract_hidden = 8
+decoder_hidden = 8
+
+[train]
+epochs = 4
+batch_size = 8
+threads = 2
+
+[eval]
+bin_width = 10
+"#;
+
+/// The header (as JSON, key order ignored) and the tensor bytes of a safetensors file.
+fn safetensors_parts(path: &Path) -> (serde_json::Value, Vec<u8>) {
+    let b = std::fs::read(path).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let header = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    (header, b[8 + n..].to_vec())
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
+    let dir = tmp("flow");
+    let cfg = dir.join("tiny.toml");
+    write(&cfg, TINY);
+
+    // Uninterrupted: 4 epochs.
+    let full = dir.join("full");
+    let o = run(bin()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&full)
+        .arg("--quiet"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "checkpoint.safetensors",
+        "train-state.safetensors",
+        "eval.md",
+        "eval.json",
+        "prediction.png",
+        "prediction.svg",
+        "training.png",
+    ] {
+        assert!(full.join(f).is_file(), "{f} missing");
+    }
+    let metrics = std::fs::read_to_string(full.join("metrics.csv")).unwrap();
+    assert_eq!(metrics.lines().count(), 5, "{metrics}");
+    assert!(metrics.starts_with("epoch,train_nll,val_nll,elapsed_s"));
+
+    // Interrupted after 2 epochs, then resumed.
+    let part = dir.join("part");
+    let o = run(bin()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&part)
+        .args(["--quiet", "--stop-after", "2"]));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("mts3 resume"));
+    assert!(
+        !part.join("eval.md").exists(),
+        "a stopped run is not scored"
+    );
+    let o = run(bin().arg("resume").arg(&part).arg("--quiet"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (ha, ta) = safetensors_parts(&full.join("checkpoint.safetensors"));
+    let (hb, tb) = safetensors_parts(&part.join("checkpoint.safetensors"));
+    assert!(ta == tb, "resumed weights differ from the uninterrupted run's");
+    assert_eq!(ha, hb, "resumed checkpoint header differs");
+    let strip = |s: String| -> Vec<String> {
+        s.lines()
+            .map(|l| l.rsplit_once(',').map_or(l, |(head, _)| head).to_string())
+            .collect()
+    };
+    assert_eq!(
+        strip(metrics),
+        strip(std::fs::read_to_string(part.join("metrics.csv")).unwrap()),
+        "losses per epoch"
+    );
+    assert_eq!(
+        std::fs::read_to_string(full.join("eval.md"))
+            .unwrap()
+            .lines()
+            .skip(3)
+            .collect::<Vec<_>>(),
+        std::fs::read_to_string(part.join("eval.md"))
+            .unwrap()
+            .lines()
+            .skip(3)
+            .collect::<Vec<_>>(),
+        "test scores"
+    );
+
+    // Eval prints the tables.
+    let ckpt = full.join("checkpoint.safetensors");
+    let o = run(bin().args(["eval", "--checkpoint"]).arg(&ckpt));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.contains("| horizon steps |") && out.contains("hold the last observation"),
+        "{out}"
+    );
+
+    // Predict from CSV context and actions: 15 observed steps, 30 planned actions.
+    let ctx: String = (0..15)
+        .map(|t| format!("{},{}\n", t as f32 * 0.01, 0.5))
+        .collect();
+    let act: String = (0..30)
+        .map(|t| format!("{},{}\n", (t as f32 * 0.3).sin(), 0.0))
+        .collect();
+    write(&dir.join("ctx.csv"), &ctx);
+    write(&dir.join("act.csv"), &act);
+    let npz = dir.join("pred.npz");
+    let o = run(bin()
+        .args(["predict", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--context")
+        .arg(dir.join("ctx.csv"))
+        .arg("--actions")
+        .arg(dir.join("act.csv"))
+        .arg("--out")
+        .arg(&npz));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut z = mts3::data::Npz::open(&npz).unwrap();
+    let mean = z.array("mean").unwrap();
+    let var = z.array("var").unwrap();
+    assert_eq!(mean.shape, vec![1, 16, 2]);
+    assert_eq!(var.shape, vec![1, 16, 2]);
+    assert!(var.data.iter().all(|v| *v > 0.0 && v.is_finite()));
+
+    // Errors of use: a predict whose actions do not cover whole windows, a mismatched checkpoint.
+    write(
+        &dir.join("act-short.csv"),
+        &act.lines()
+            .take(20)
+            .map(|l| format!("{l}\n"))
+            .collect::<String>(),
+    );
+    let o = run(bin()
+        .args(["predict", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--context")
+        .arg(dir.join("ctx.csv"))
+        .arg("--actions")
+        .arg(dir.join("act-short.csv"))
+        .arg("--out")
+        .arg(&npz));
+    assert_error(&o, &["multiple of the model's top window 15"]);
+    let wrong = "0.1,0.2,0.3\n".repeat(15);
+    write(&dir.join("ctx3.csv"), &wrong);
+    let o = run(bin()
+        .args(["predict", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--context")
+        .arg(dir.join("ctx3.csv"))
+        .arg("--actions")
+        .arg(dir.join("act.csv"))
+        .arg("--out")
+        .arg(&npz));
+    assert_error(&o, &["ctx3.csv", "3 channels", "expects 2"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_bad_config_names_the_key_and_the_file() {
+    let dir = tmp("badcfg");
+    let cfg = dir.join("run.toml");
+    write(&cfg, &TINY.replace("latent = 4", "latnt = 4"));
+    let o = run(bin().args(["train", "--config"]).arg(&cfg).arg("--quiet"));
+    assert_error(&o, &["run.toml", "latnt"]);
+    write(&cfg, &TINY.replace("seq_len = 60", "seq_len = 50"));
+    let o = run(bin().args(["train", "--config"]).arg(&cfg).arg("--quiet"));
+    assert_error(&o, &["seq_len", "15"]);
+    write(&cfg, "[data\nsimulator = 1");
+    let o = run(bin().args(["train", "--config"]).arg(&cfg).arg("--quiet"));
+    assert_error(&o, &["run.toml"]);
+    let o = run(bin()
+        .args(["train", "--config"])
+        .arg(dir.join("missing.toml")));
+    assert_error(&o, &["missing.toml"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn missing_data_is_named() {
+    let dir = tmp("nodata");
+    let o = run(bin()
+        .args(["train", "--preset", "schunk", "--data"])
+        .arg(dir.join("no-such-folder"))
+        .args(["--quiet", "--out"])
+        .arg(dir.join("run")));
+    assert_error(&o, &["no-such-folder"]);
+    let o = run(bin().args(["train", "--preset", "schunk", "--quiet"]));
+    assert_error(&o, &["--data"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn nan_in_data_is_named_with_its_place() {
+    let dir = tmp("nan");
+    let data = dir.join("logs");
+    for k in 0..4 {
+        let sub = data.join(format!("run_{k}"));
+        std::fs::create_dir_all(&sub).unwrap();
+        let mut states = String::new();
+        let mut inputs = String::new();
+        for t in 0..40 {
+            let v = if k == 2 && t == 17 {
+                "NaN".to_string()
+            } else {
+                format!("{}", (t as f32 * 0.1).sin())
+            };
+            states.push_str(&format!("{v},0.5\n"));
+            if t < 39 {
+                inputs.push_str("0.1\n");
+            }
+        }
+        write(&sub.join("trajectory.csv"), &states);
+        write(&sub.join("input.csv"), &inputs);
+    }
+    let cfg = dir.join("run.toml");
+    write(
+        &cfg,
+        "[data]\npath = \"logs\"\nseq_len = 20\nrate_hz = 100.0\ntime_file = \"\"\n",
+    );
+    // `time_file` belongs in [data.csv]: an unknown key first.
+    let o = run(bin().args(["train", "--config"]).arg(&cfg).arg("--quiet"));
+    assert_error(&o, &["time_file"]);
+    write(
+        &cfg,
+        "[data]\npath = \"logs\"\nseq_len = 20\nrate_hz = 100.0\n[data.csv]\ntime_file = \"\"\n[model]\nstrides = [10]\n",
+    );
+    let o = run(bin()
+        .args(["train", "--config"])
+        .arg(&cfg)
+        .arg("--quiet")
+        .arg("--out")
+        .arg(dir.join("run")));
+    assert_error(&o, &["run_2", "trajectory.csv"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_file_that_is_no_checkpoint_is_refused() {
+    let dir = tmp("notckpt");
+    let f = dir.join("weights.safetensors");
+    write(&f, "this is not a safetensors file");
+    let o = run(bin().args(["eval", "--checkpoint"]).arg(&f));
+    assert_error(&o, &["weights.safetensors"]);
+    let o = run(bin()
+        .args(["eval", "--checkpoint"])
+        .arg(dir.join("none.safetensors")));
+    assert_error(&o, &["none.safetensors"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn every_subcommand_has_help() {
+    for sub in ["train", "resume", "eval", "predict", "demo", "reproduce"] {
+        let o = run(bin().args([sub, "--help"]));
+        assert!(o.status.success(), "{sub} --help");
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(out.contains("Usage: mts3 "), "{sub}: {out}");
+    }
+    let o = run(bin().arg("no-such-command"));
+    assert_eq!(o.status.code(), Some(2));
+}
