@@ -644,3 +644,33 @@ fn bad_curves_are_plot_errors() {
     .unwrap();
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn long_horizons_are_thinned_to_the_panel() {
+    // 20 000 steps: a full-resolution SVG would hold 4 × 20 000 points; thinned to at most four
+    // per pixel column of the 1200 px panel, it stays small while the lines stay visible.
+    let out = dir("long");
+    let t = 20_000;
+    let [truth, mean, var, hold] = series(t, 1);
+    let names = names(1);
+    let baselines: &[(&str, &[f32])] = &[("hold", &hold)];
+    let [png_path, svg_path] = plot_prediction(
+        &PredictionPlot {
+            title: "long",
+            channel_names: &names,
+            dt: 0.004,
+            context: 1000,
+            truth: &truth,
+            mean: &mean,
+            var: &var,
+            baselines,
+        },
+        &out.join("long"),
+    )
+    .unwrap();
+    let svg_bytes = std::fs::metadata(&svg_path).unwrap().len();
+    assert!(svg_bytes < 400_000, "{svg_bytes} bytes");
+    let (_, _, px) = decode_png(&png_path);
+    assert!(count_rgb(&px, TRUTH) > 100 && count_rgb(&px, MEAN) > 100);
+    std::fs::remove_dir_all(&out).unwrap();
+}

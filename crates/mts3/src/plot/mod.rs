@@ -62,6 +62,7 @@
 //! ```
 
 mod curves;
+mod decimate;
 mod figure;
 mod legend;
 mod prediction;

@@ -7,6 +7,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
+use super::decimate::decimate;
 use super::figure::{Draw, FAMILY, Figure, output_paths, plot_error, render};
 use super::legend::{self, Item, Swatch};
 use super::ticks::{decimals, fixed, nice_step};
@@ -89,7 +90,8 @@ struct Panel {
     y: (f64, f64),
     truth: Vec<Run>,
     mean: Vec<Run>,
-    band: Vec<BandRun>,
+    /// Lower and upper edge of each run of the band.
+    band: Vec<(Run, Run)>,
     baselines: Vec<Vec<Run>>,
 }
 
@@ -227,21 +229,31 @@ impl PredictionFigure {
             }
             let band = band_runs(p.mean, p.var, d, c, p.dt);
             let y = y_range(&truth, &mean, &baselines, &band);
+            // Thin every series to the panel's pixel columns once the range is known.
+            let x_end = (t - 1) as f64 * p.dt;
+            let columns = panel_size(grid(d).0, grid(d).1).0;
+            let thin = |runs: Vec<Run>| -> Vec<Run> {
+                runs.iter()
+                    .map(|r| decimate(r, 0.0, x_end, columns))
+                    .collect()
+            };
             let band = band
                 .into_iter()
                 .map(|r| {
-                    r.into_iter()
-                        .map(|(t, lo, hi)| (t, lo.clamp(y.0, y.1), hi.clamp(y.0, y.1)))
-                        .collect()
+                    let edge = |pick: fn(&(f64, f64, f64)) -> f64| -> Run {
+                        let pts: Run = r.iter().map(|b| (b.0, pick(b).clamp(y.0, y.1))).collect();
+                        decimate(&pts, 0.0, x_end, columns)
+                    };
+                    (edge(|b| b.1), edge(|b| b.2))
                 })
                 .collect();
             panels.push(Panel {
                 name: name.clone(),
                 y,
-                truth,
-                mean,
+                truth: thin(truth),
+                mean: thin(mean),
                 band,
-                baselines,
+                baselines: baselines.into_iter().map(thin).collect(),
             });
         }
 
@@ -424,12 +436,8 @@ impl PredictionFigure {
             )))?;
             chart.draw_series(LineSeries::new([(end, lo), (end, hi)], CONTEXT_EDGE))?;
         }
-        for run in &p.band {
-            let pts: Vec<(f64, f64)> = run
-                .iter()
-                .map(|&(t, l, _)| (t, l))
-                .chain(run.iter().rev().map(|&(t, _, h)| (t, h)))
-                .collect();
+        for (lower, upper) in &p.band {
+            let pts: Vec<(f64, f64)> = lower.iter().chain(upper.iter().rev()).copied().collect();
             chart.draw_series(std::iter::once(Polygon::new(pts, BAND.filled())))?;
         }
         for run in &p.truth {
