@@ -5,15 +5,25 @@
 
 pub mod atomic;
 pub mod checkpoint;
+pub mod cli;
 pub mod config;
+pub mod demo;
 pub mod error;
 pub mod eval;
+pub mod filter;
+pub mod model;
 pub mod plot;
+pub mod report;
+pub mod reproduce;
+pub mod run;
 pub mod splits;
 
 pub use checkpoint::{Checkpoint, DataDescription};
 pub use config::RunConfig;
 pub use error::{Error, Result};
+pub use filter::{Filter, StepOutput};
+pub use model::{Forecast, Model};
+pub use run::{RunSummary, Trainer};
 
 pub use mts3_belief as belief;
 pub use mts3_data as data;
