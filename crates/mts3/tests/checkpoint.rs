@@ -516,3 +516,50 @@ with safe_open(sys.argv[1], framework="np") as f:
     let a00 = store.value(store.id("fast.A").unwrap()).unwrap().as_slice()[0];
     assert_eq!(v["a00"].as_f64().unwrap(), f64::from(a00));
 }
+
+#[test]
+fn a_paper_size_model_round_trips() {
+    // The paper's sizes (latent 30, hidden 120 / 240, H = 75) on the Schunk arm's channel counts
+    // (4 joint angles, 4 torques): the time and size are printed with `--nocapture`.
+    let dir = Folder::new("paper");
+    let raw = raw_data();
+    let cfg = ModelConfig {
+        obs_dim: 4,
+        act_dim: 4,
+        ..ModelConfig::default()
+    };
+    let model = Mts3::<f32>::new(cfg.check().unwrap(), 3).unwrap();
+    let scalars = model.store.num_scalars();
+    let stats = |d| mts3::data::ChannelStats::identity(d);
+    let normalizer = Normalizer {
+        obs: stats(4),
+        act: stats(4),
+        targets: stats(4),
+    };
+    let mut data = DataDescription::of("Schunk arm (sizes only)", &raw, &raw);
+    data.obs_channels = mts3::data::Channel::numbered("q", 4, "rad");
+    data.act_channels = mts3::data::Channel::numbered("tau", 4, "N m");
+    let ck = Checkpoint::new(model, normalizer, data, Some(TrainConfig::default()));
+    let path = dir.join("checkpoint.safetensors");
+    let t = std::time::Instant::now();
+    ck.save(&path).unwrap();
+    let saved = t.elapsed();
+    let t = std::time::Instant::now();
+    let back = Checkpoint::load(&path).unwrap();
+    let loaded = t.elapsed();
+    let size = std::fs::metadata(&path).unwrap().len() as usize;
+    // 4 bytes a scalar and a header of a few kilobytes.
+    assert!(
+        size > 4 * scalars && size < 4 * scalars + 64 * 1024,
+        "{size}"
+    );
+    for (i, j) in ck.model.store.ids().zip(back.model.store.ids()) {
+        assert_eq!(
+            bits(ck.model.store.value(i).unwrap().as_slice()),
+            bits(back.model.store.value(j).unwrap().as_slice())
+        );
+    }
+    println!(
+        "paper-size checkpoint: {scalars} parameters, {size} bytes, save {saved:?}, load {loaded:?}"
+    );
+}
