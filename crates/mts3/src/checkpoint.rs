@@ -502,7 +502,42 @@ fn serialize(
             .map_err(|e| bad(path, format!("tensor `{}`: {e}", t.name)))?;
         views.push((t.name.as_str(), view));
     }
-    safetensors::serialize(views, Some(meta)).map_err(|e| bad(path, format!("safetensors: {e}")))
+    let bytes = safetensors::serialize(views, Some(meta))
+        .map_err(|e| bad(path, format!("safetensors: {e}")))?;
+    canonical_header(&bytes).ok_or_else(|| bad(path, "safetensors wrote an unreadable header"))
+}
+
+/// The same file with its header's keys sorted: the safetensors writer emits them in hash-map
+/// order, which changes from run to run, and the same checkpoint should be the same bytes.
+fn canonical_header(bytes: &[u8]) -> Option<Vec<u8>> {
+    use serde_json::Value;
+    let n = usize::try_from(u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?)).ok()?;
+    let header = bytes.get(8..8 + n)?;
+    let top: BTreeMap<String, Value> = serde_json::from_slice(header).ok()?;
+    let top: BTreeMap<String, Value> = top
+        .into_iter()
+        .map(|(k, v)| {
+            let v = match (k.as_str(), v) {
+                ("__metadata__", Value::Object(m)) => {
+                    let sorted: BTreeMap<String, Value> = m.into_iter().collect();
+                    serde_json::to_value(sorted).ok()?
+                }
+                (_, v) => v,
+            };
+            Some((k, v))
+        })
+        .collect::<Option<_>>()?;
+    // serde_json writes a BTreeMap in key order whatever its features; tensor entries keep the
+    // field order of their struct.
+    let mut text = serde_json::to_string(&top).ok()?.into_bytes();
+    // Padded with spaces to a multiple of 8, as the safetensors writer does, so that the data
+    // after the header stays aligned.
+    text.resize(text.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + bytes.len() - 8 - n);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&bytes[8 + n..]);
+    Some(out)
 }
 
 /// A parsed file whose format and version have been checked.

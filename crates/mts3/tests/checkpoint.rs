@@ -162,6 +162,14 @@ fn a_round_trip_gives_bit_identical_predictions() {
     assert_eq!(bits(&p.mean), bits(&q.mean));
     assert_eq!(bits(&p.var), bits(&q.var));
 
+    // The same checkpoint is the same bytes (the header's keys in order), and loading and
+    // saving again changes nothing.
+    let bytes = std::fs::read(&path).unwrap();
+    for _ in 0..5 {
+        assert!(ck.to_bytes(&path).unwrap() == bytes);
+    }
+    assert!(back.to_bytes(&path).unwrap() == bytes);
+
     // Without a training configuration too.
     let ck = Checkpoint { train: None, ..ck };
     ck.save(&path).unwrap();
