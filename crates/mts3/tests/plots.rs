@@ -579,16 +579,21 @@ fn bad_curves_are_plot_errors() {
         )
         .contains("band[1]")
     );
-    assert!(
-        one(
-            Curve {
-                band: Some(&[0.1, f64::NAN, 0.1]),
-                ..good
-            },
-            false
-        )
-        .contains("band[1]")
-    );
+    // A non-finite band is a gap in the band, not an error.
+    plot_curves(
+        "t",
+        "x",
+        "y",
+        &[Curve {
+            band: Some(&[0.1, f64::NAN, f64::INFINITY]),
+            ..good
+        }],
+        false,
+        &stem,
+    )
+    .unwrap();
+    std::fs::remove_file(out.join("c.png")).unwrap();
+    std::fs::remove_file(out.join("c.svg")).unwrap();
     let r = one(
         Curve {
             y: &[1.0, 0.0, 2.0],

@@ -41,7 +41,7 @@ pub struct Curve<'a> {
     /// Values, one per `x`.
     pub y: &'a [f64],
     /// Optional half-width of a shaded band around `y` (e.g. the std across seeds), one per `x`,
-    /// non-negative.
+    /// non-negative; a non-finite value leaves a gap in the band only.
     pub band: Option<&'a [f64]>,
 }
 
@@ -92,8 +92,8 @@ pub fn plot_curves(
 /// # Errors
 /// [`Error::Plot`](crate::Error::Plot) if there is no chart, a chart without curves, a curve
 /// with no point or no finite `y`, `y` or `band` of another length than `x`, a non-finite `x`,
-/// a negative or NaN band where `y` is finite, a non-positive `y` on a log axis, or a file that
-/// cannot be written.
+/// a negative band where `y` is finite, a non-positive `y` on a log axis, or a file that cannot
+/// be written.
 pub fn plot_charts(title: &str, charts: &[Chart<'_>], stem: &Path) -> Result<[PathBuf; 2]> {
     output_paths(stem)?;
     let fig = ChartsFigure::new(title, charts).map_err(|reason| plot_error(stem, reason))?;
@@ -189,12 +189,9 @@ fn check_curve(c: &Curve<'_>, log_y: bool) -> Result<(), String> {
             ));
         }
         if let Some(b) = c.band
-            && !(b[i].is_finite() && b[i] >= 0.0)
+            && b[i] < 0.0
         {
-            return Err(format!(
-                "{name}: band[{i}] = {} must be non-negative where y is finite",
-                b[i]
-            ));
+            return Err(format!("{name}: band[{i}] = {} is negative", b[i]));
         }
     }
     Ok(())
@@ -232,6 +229,7 @@ impl ChartsFigure {
                         continue;
                     }
                     let b = c.band.map_or(0.0, |b| b[i]);
+                    let b = if b.is_finite() { b } else { 0.0 };
                     xlo = xlo.min(x);
                     xhi = xhi.max(x);
                     yhi = yhi.max(y + b);
@@ -296,28 +294,24 @@ impl ChartsFigure {
 
 /// Runs of finite points of `c` and its band clipped to `y`.
 fn line(c: &Curve<'_>, color: RGBColor, y: (f64, f64)) -> Line {
+    /// Appends `p` to the last run, or starts a new run at a gap (`None`).
+    fn extend<P>(runs: &mut Vec<Vec<P>>, p: Option<P>) {
+        match (p, runs.last_mut()) {
+            (Some(p), Some(r)) => r.push(p),
+            (None, Some(r)) if !r.is_empty() => runs.push(Vec::new()),
+            _ => {}
+        }
+    }
     let mut runs: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
     let mut band: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new()];
     for (i, (&xv, &yv)) in c.x.iter().zip(c.y).enumerate() {
-        if yv.is_finite() {
-            if let Some(r) = runs.last_mut() {
-                r.push((xv, yv));
-            }
-            if let Some(b) = c.band {
-                let lo = (yv - b[i]).clamp(y.0, y.1);
-                let hi = (yv + b[i]).clamp(y.0, y.1);
-                if let Some(r) = band.last_mut() {
-                    r.push((xv, lo, hi));
-                }
-            }
-        } else {
-            if runs.last().is_some_and(|r| !r.is_empty()) {
-                runs.push(Vec::new());
-            }
-            if band.last().is_some_and(|r| !r.is_empty()) {
-                band.push(Vec::new());
-            }
-        }
+        let finite = yv.is_finite();
+        extend(&mut runs, finite.then_some((xv, yv)));
+        let half = c.band.map(|b| b[i]).filter(|b| finite && b.is_finite());
+        extend(
+            &mut band,
+            half.map(|b| (xv, (yv - b).clamp(y.0, y.1), (yv + b).clamp(y.0, y.1))),
+        );
     }
     runs.retain(|r| !r.is_empty());
     band.retain(|r| !r.is_empty());
