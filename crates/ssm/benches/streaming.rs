@@ -168,6 +168,39 @@ fn bench_streaming(c: &mut Criterion) {
         });
     }
     group.finish();
+
+    // Why the filter does not call faer at batch 1: one `fact(A, Σ)` product, (1 × 90)·(90 × 90).
+    let n = 90;
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let w: Vec<f32> = (0..n * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let x: Vec<f32> = (0..n).map(|_| rng.random_range(0.0..1.0)).collect();
+    let mut y = vec![0.0f32; n];
+    let mut group = c.benchmark_group("batch1_product_90x90");
+    group.bench_function("faer matmul", |b| {
+        b.iter(|| {
+            faer::linalg::matmul::matmul(
+                faer::MatMut::from_row_major_slice_mut(&mut y, 1, n),
+                faer::Accum::Replace,
+                faer::MatRef::from_row_major_slice(black_box(&x), 1, n),
+                faer::MatRef::from_row_major_slice(&w, n, n),
+                1.0f32,
+                faer::Par::Seq,
+            );
+            black_box(y[0])
+        })
+    });
+    group.bench_function("row loop (baseline SSE2 build)", |b| {
+        b.iter(|| {
+            y.fill(0.0);
+            for (xi, row) in black_box(&x).iter().zip(w.chunks_exact(n)) {
+                for (yj, wj) in y.iter_mut().zip(row) {
+                    *yj += xi * wj;
+                }
+            }
+            black_box(y[0])
+        })
+    });
+    group.finish();
 }
 
 criterion_group!(benches, bench_streaming);

@@ -34,15 +34,18 @@
 //!
 //! No allocation after construction, O(1) work per step and per pushed action: the matrix–vector
 //! products run over weights packed at construction (input-major for the wide layers, so that
-//! each input scales one contiguous row; inputs that ReLU zeroed are skipped), with AVX2 chosen
-//! at run time where the CPU has it. Multiply–adds at the paper's size (D = A = 6, m = 30,
+//! each input scales one contiguous row; inputs that ReLU zeroed are skipped), with AVX2 or
+//! AVX-512 chosen at run time where the CPU has it. Multiply–adds at the paper's size (D = A = 6, m = 30,
 //! hidden 120 / 240, two levels, [`Filter::cost`]): an observed step 74 580 (observation
 //! encoder 7 920, abstract-observation encoder 16 080, `A·μ` 3 600, `fact(A, Σ)` 8 100,
 //! decoder 38 880), a missing step 50 580, each pushed action 38 400 (control model 7 920,
-//! abstract-action encoder 30 480), and a window boundary ≈ 32 400 more. The ≈ 113 000
-//! multiply–adds of an observed step plus its action are 0.45 MB of f32 weights streamed from
-//! L2 per step; at a few tens of bytes per cycle that alone is about 1–3 µs, so the 3 µs goal is
-//! at the memory floor. `docs/PERFORMANCE.md` ("Streaming filter") has the measured latencies.
+//! abstract-action encoder 30 480), and a window start 32 400 more. An observed step plus its
+//! action, 112 980 multiply–adds, is 0.23 MFLOP (1.65 µs at the 137 GFLOP/s faer peak of one
+//! core of the project's VM) and 452 KB of f32 weights, each used once, streamed from L2 (they
+//! do not fit L1): the 3 µs goal would need 150 GB/s. Measured there under load (`cargo bench
+//! -p mts3-ssm --bench streaming`, `docs/PERFORMANCE.md`, "Streaming filter"): two levels,
+//! `step` p50 5.4 µs / p99 8.8 µs, `push_actions` of one action p50 2.0 µs; one level, `step`
+//! p50 4.6 µs / p99 5.3 µs. The goal is not met.
 //!
 //! # Example
 //!
@@ -99,7 +102,7 @@ fn elu1(v: f32) -> f32 {
 
 // ---------------------------------------------------------------------------------------------
 // Kernels: batch-1 products, written so the compiler vectorises them (slice zips of equal
-// length). All `#[inline(always)]`, so that the AVX2 copy of the step compiles them wide.
+// length). All `#[inline(always)]`, so that the AVX2 and AVX-512 copies of the step compile them wide.
 
 /// `y += x0·r0 + x1·r1 + x2·r2 + x3·r3`: four rows per pass over `y`, a quarter of the loads
 /// and stores of `y` of one row at a time.
@@ -438,7 +441,7 @@ pub struct Filter {
     act_dim: usize,
     init: (f32, f32),
     drop_action_covariance: bool,
-    wide: bool,
+    isa: Isa,
     // Fast level (level 0).
     enc: Encoder,
     ctl_hidden: Dense,
@@ -565,7 +568,7 @@ impl Filter {
             act_dim: cfg.act_dim,
             init: (init_v as f32, init_s as f32),
             drop_action_covariance: cfg.compat.drop_action_covariance,
-            wide: avx2_available(),
+            isa: Isa::detect(),
             enc: Encoder::new(s, &f.encoder)?,
             ctl_hidden: Dense::new(s, &f.control.hidden, false)?,
             // After a LayerNorm the hidden values are no longer ReLU zeros.
@@ -745,13 +748,15 @@ impl Filter {
             });
         }
         for act in actions.chunks_exact(a) {
-            #[cfg(target_arch = "x86_64")]
-            if self.wide {
-                // SAFETY: `wide` is set only when the CPU has AVX2 and FMA.
-                unsafe { self.push_one_wide(act) };
-                continue;
+            match self.isa {
+                Isa::Portable => self.push_one(act),
+                // SAFETY: `isa` is only set to a level the CPU has (`Isa::detect`).
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx2 => unsafe { self.push_one_avx2(act) },
+                // SAFETY: as above.
+                #[cfg(target_arch = "x86_64")]
+                Isa::Avx512 => unsafe { self.push_one_avx512(act) },
             }
-            self.push_one(act);
         }
         Ok(())
     }
@@ -802,18 +807,14 @@ impl Filter {
                 detail,
             });
         }
-        #[cfg(target_arch = "x86_64")]
-        let done = if self.wide {
-            // SAFETY: `wide` is set only when the CPU has AVX2 and FMA.
-            unsafe { self.advance_wide(obs) };
-            true
-        } else {
-            false
-        };
-        #[cfg(not(target_arch = "x86_64"))]
-        let done = false;
-        if !done {
-            self.advance(obs);
+        match self.isa {
+            Isa::Portable => self.advance(obs),
+            // SAFETY: `isa` is only set to a level the CPU has (`Isa::detect`).
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.advance_avx2(obs) },
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.advance_avx512(obs) },
         }
         if let Some(index) = self
             .pred_mean
@@ -835,13 +836,25 @@ impl Filter {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    fn advance_wide(&mut self, obs: Option<&[f32]>) {
+    fn advance_avx2(&mut self, obs: Option<&[f32]>) {
+        self.advance(obs);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    fn advance_avx512(&mut self, obs: Option<&[f32]>) {
         self.advance(obs);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    fn push_one_wide(&mut self, act: &[f32]) {
+    fn push_one_avx2(&mut self, act: &[f32]) {
+        self.push_one(act);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx2,fma")]
+    fn push_one_avx512(&mut self, act: &[f32]) {
         self.push_one(act);
     }
 
@@ -1050,13 +1063,101 @@ impl Filter {
     }
 }
 
-fn avx2_available() -> bool {
+/// The instruction set the step runs with, chosen once at construction. Rust never contracts
+/// `a * b + c` into an FMA and never reorders float sums, so every level gives the same bits
+/// (checked by the unit test below); only the vector width differs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Isa {
+    /// The baseline target (SSE2 on x86-64).
+    Portable,
+    /// AVX2: eight lanes.
     #[cfg(target_arch = "x86_64")]
-    {
-        std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    Avx2,
+    /// AVX-512F: sixteen lanes.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
+}
+
+impl Isa {
+    fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let avx2 =
+                std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
+            if avx2 && std::is_x86_feature_detected!("avx512f") {
+                return Self::Avx512;
+            }
+            if avx2 {
+                return Self::Avx2;
+            }
+        }
+        Self::Portable
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
+
+    /// Every level this CPU can run.
+    #[cfg(test)]
+    fn available() -> Vec<Self> {
+        let mut v = vec![Self::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                v.push(Self::Avx2);
+                if std::is_x86_feature_detected!("avx512f") {
+                    v.push(Self::Avx512);
+                }
+            }
+        }
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Compat, ModelConfig};
+
+    /// The portable, AVX2 and AVX-512 versions of the step give identical bits.
+    #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        let cfg = ModelConfig {
+            obs_dim: 3,
+            act_dim: 2,
+            latent: 9,
+            strides: vec![4, 8],
+            encoder_hidden: 21,
+            control_hidden: 19,
+            abstract_hidden: 23,
+            decoder_hidden: 25,
+            compat: Compat {
+                control_layer_norm: true,
+                ..Compat::default()
+            },
+            coupling_init: crate::CouplingInit::SameAsTransition,
+            ..ModelConfig::default()
+        }
+        .check()
+        .unwrap();
+        let model = Mts3::<f32>::new(cfg, 4).unwrap();
+        let run = |isa: Isa| {
+            let mut f = Filter::new(&model).unwrap();
+            f.isa = isa;
+            let mut out = Vec::new();
+            for t in 0..40usize {
+                let a = [(t as f32 * 0.3).sin(), (t as f32 * 0.7).cos()];
+                f.push_actions(&a).unwrap();
+                if t >= 15 {
+                    let o = [(t as f32).sin(), 0.5, -(t as f32 * 0.2).cos()];
+                    let p = f.step((t % 3 != 0).then_some(&o[..])).unwrap();
+                    out.extend(p.mean.iter().chain(p.var).map(|v| v.to_bits()));
+                }
+            }
+            out
+        };
+        let levels = Isa::available();
+        let want = run(Isa::Portable);
+        assert_eq!(want.len(), 25 * 6);
+        for isa in levels {
+            assert_eq!(run(isa), want, "{isa:?}");
+        }
     }
 }
