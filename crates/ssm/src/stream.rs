@@ -1,5 +1,6 @@
 //! The streaming filter: the trained model run one time step at a time, for a robot that
-//! observes, plans and acts online (SPEC §3–5, the same numbers as [`Mts3::forward`]).
+//! observes, plans and acts online (SPEC §3–5): the numbers of [`Mts3::forward`] to f32
+//! rounding (tested to 1e-5).
 //!
 //! A [`Filter`] owns a packed copy of a model's weights and the filter state of every level.
 //! Per step `t` of window `k` it does what the batch path does, in the same order (SPEC §3):
