@@ -55,7 +55,8 @@ pub struct TrainConfig {
     pub patience: usize,
     /// Worker threads splitting each batch.
     pub threads: usize,
-    /// Stop after this many seconds of training (0 = no limit); checked between epochs.
+    /// Stop after this many seconds of training (0 = no limit); checked between epochs. A
+    /// resumed run ([`Training::resume`]) counts the seconds of all its parts together.
     pub time_budget_s: f64,
 }
 
