@@ -526,7 +526,7 @@ with safe_open(sys.argv[1], framework="np") as f:
 }
 
 #[test]
-fn a_paper_size_model_round_trips() {
+fn a_paper_size_model_and_its_training_state_round_trip() {
     // The paper's sizes (latent 30, hidden 120 / 240, H = 75) on the Schunk arm's channel counts
     // (4 joint angles, 4 torques): the time and size are printed with `--nocapture`.
     let dir = Folder::new("paper");
@@ -570,4 +570,41 @@ fn a_paper_size_model_round_trips() {
     println!(
         "paper-size checkpoint: {scalars} parameters, {size} bytes, save {saved:?}, load {loaded:?}"
     );
+
+    // Its training state after one step (two sequences of 225 steps, smooth signals).
+    let (n, t) = (2, 225);
+    let wave = |k: usize, f: f32| {
+        (0..n * t * 4)
+            .map(|i| (i as f32 * f + k as f32).sin())
+            .collect()
+    };
+    let meta = mts3::data::Metadata::new(
+        mts3::data::Channel::numbered("q", 4, "rad"),
+        mts3::data::Channel::numbered("tau", 4, "N m"),
+        250.0,
+        "sines",
+    );
+    let seqs = Dataset::new(n, t, wave(0, 0.01), wave(1, 0.03), wave(2, 0.01), meta).unwrap();
+    let mut m = back.model;
+    let tc = TrainConfig {
+        epochs: 1,
+        batch_size: 2,
+        ..TrainConfig::default()
+    };
+    let mut run = Training::new(&m, &seqs, &seqs, &tc).unwrap();
+    run.run_epoch(&mut m).unwrap();
+    let state = run.state(&m).unwrap();
+    let state_path = dir.join("train-state.safetensors");
+    let t0 = std::time::Instant::now();
+    save_train_state(&state_path, &state).unwrap();
+    let saved = t0.elapsed();
+    let t0 = std::time::Instant::now();
+    assert_eq!(load_train_state(&state_path, &m).unwrap(), state);
+    let loaded = t0.elapsed();
+    let size = std::fs::metadata(&state_path).unwrap().len() as usize;
+    assert!(
+        size > 16 * scalars && size < 16 * scalars + 256 * 1024,
+        "{size}"
+    );
+    println!("paper-size training state: {size} bytes, save {saved:?}, load {loaded:?}");
 }
