@@ -1,6 +1,7 @@
 //! Draws every kind of figure of `mts3::plot` from synthetic data, to look at them.
 //!
-//! `cargo run -p mts3 --release --example plots -- OUTDIR`
+//! `cargo run -p mts3 --release --example plots -- OUTDIR` (prints each PNG's path and the time
+//! to render and write both files).
 
 use std::path::PathBuf;
 
@@ -56,6 +57,7 @@ fn main() -> mts3::Result<()> {
         let names: Vec<String> = (1..=d).map(|j| format!("joint {j} [rad]")).collect();
         let baselines: &[(&str, &[f32])] = &[("hold last observation", &hold)];
         let title = format!("MTS3 long-horizon prediction, {d} channels (synthetic)");
+        let started = std::time::Instant::now();
         let files = plot_prediction(
             &PredictionPlot {
                 title: &title,
@@ -69,7 +71,11 @@ fn main() -> mts3::Result<()> {
             },
             &out.join(format!("prediction-d{d}")),
         )?;
-        println!("{}", files[0].display());
+        println!(
+            "{} ({:.0} ms)",
+            files[0].display(),
+            started.elapsed().as_secs_f64() * 1e3
+        );
     }
 
     // RMSE and NLL versus horizon, mean ± std over 3 seeds, three models.
@@ -101,6 +107,7 @@ fn main() -> mts3::Result<()> {
             band: Some(&nll_std),
         })
         .collect();
+    let started = std::time::Instant::now();
     let files = plot_curves(
         "RMSE versus horizon (mean ± std over 3 seeds)",
         "horizon [s]",
@@ -109,7 +116,12 @@ fn main() -> mts3::Result<()> {
         false,
         &out.join("rmse"),
     )?;
-    println!("{}", files[0].display());
+    println!(
+        "{} ({:.0} ms)",
+        files[0].display(),
+        started.elapsed().as_secs_f64() * 1e3
+    );
+    let started = std::time::Instant::now();
     let files = plot_charts(
         "Long-horizon prediction on the Schunk arm (synthetic numbers)",
         &[
@@ -130,7 +142,11 @@ fn main() -> mts3::Result<()> {
         ],
         &out.join("rmse-nll"),
     )?;
-    println!("{}", files[0].display());
+    println!(
+        "{} ({:.0} ms)",
+        files[0].display(),
+        started.elapsed().as_secs_f64() * 1e3
+    );
 
     // Training curves: 200 epochs, a validation NaN at epoch 120 (a diverged evaluation).
     let epochs: Vec<f64> = (1..=200).map(f64::from).collect();
@@ -144,6 +160,7 @@ fn main() -> mts3::Result<()> {
         .map(|e| 45.0 * (-e / 32.0).exp() + 2.6 + 0.5 * f64::from(noise.next()))
         .collect();
     valid[119] = f64::NAN;
+    let started = std::time::Instant::now();
     let files = plot_curves(
         "Training (synthetic)",
         "epoch",
@@ -165,6 +182,10 @@ fn main() -> mts3::Result<()> {
         true,
         &out.join("training"),
     )?;
-    println!("{}", files[0].display());
+    println!(
+        "{} ({:.0} ms)",
+        files[0].display(),
+        started.elapsed().as_secs_f64() * 1e3
+    );
     Ok(())
 }

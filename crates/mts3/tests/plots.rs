@@ -50,6 +50,56 @@ fn svg_size(svg: &str) -> (u32, u32) {
     (attr("width"), attr("height"))
 }
 
+/// Checks that `svg` is well-formed XML-ish text: every element closed in order, attributes
+/// quoted, no stray `<` or `&` in text; returns the root element's name.
+fn check_xml(svg: &str) -> String {
+    let mut stack: Vec<String> = Vec::new();
+    let mut root = None;
+    let mut rest = svg;
+    while let Some(open) = rest.find('<') {
+        let text = &rest[..open];
+        for (i, _) in text.match_indices('&') {
+            let entity = &text[i..text[i..].find(';').map_or(text.len(), |e| i + e + 1)];
+            assert!(
+                ["&lt;", "&gt;", "&amp;", "&quot;", "&apos;"].contains(&entity),
+                "bare & in text: {entity:?}"
+            );
+        }
+        rest = &rest[open..];
+        if rest.starts_with("<?") {
+            rest = &rest[rest.find("?>").expect("closed declaration") + 2..];
+            continue;
+        }
+        let close = rest.find('>').expect("closed tag");
+        let tag = &rest[1..close];
+        assert!(!tag.contains('<'), "nested < in {tag:?}");
+        assert_eq!(
+            tag.matches('"').count() % 2,
+            0,
+            "unbalanced quotes in {tag:?}"
+        );
+        if let Some(name) = tag.strip_prefix('/') {
+            assert_eq!(
+                stack.pop().as_deref(),
+                Some(name.trim()),
+                "mismatched </{name}>"
+            );
+        } else {
+            let name = tag.split_whitespace().next().unwrap().trim_end_matches('/');
+            if root.is_none() {
+                root = Some(name.to_string());
+            }
+            if !tag.ends_with('/') {
+                stack.push(name.to_string());
+            }
+        }
+        rest = &rest[close + 1..];
+    }
+    assert!(stack.is_empty(), "unclosed: {stack:?}");
+    assert!(rest.trim().is_empty());
+    root.expect("a root element")
+}
+
 /// Whether the SVG has a `<text>` element of exactly `text` (plotters puts it on its own line).
 fn has_text(svg: &str, text: &str) -> bool {
     svg.contains(&format!(">\n{text}\n</text>")) || svg.contains(&format!(">{text}</text>"))
@@ -118,7 +168,7 @@ fn prediction_figure_has_every_channel_and_element() {
         assert_eq!(svg_path, out.join(format!("pred-d{d}.svg")));
 
         let svg = std::fs::read_to_string(&svg_path).unwrap();
-        assert!(svg.trim_end().ends_with("</svg>"));
+        assert_eq!(check_xml(&svg), "svg");
         assert!(svg.contains("&lt;D = "), "the title is escaped");
         assert!(svg.contains(&format!("{d}&gt; &amp; more")));
         for n in &names {
@@ -214,6 +264,7 @@ fn non_finite_values_are_gaps_and_an_all_nan_channel_is_an_error() {
     let (_, _, px) = decode_png(&png_path);
     assert!(count_rgb(&px, MEAN) > 100);
     let svg = std::fs::read_to_string(svg_path).unwrap();
+    assert_eq!(check_xml(&svg), "svg");
     assert!(!svg.contains("NaN") && !svg.contains("inf"));
     assert!(
         !svg.contains("observed context"),
@@ -452,6 +503,7 @@ fn curves_and_side_by_side_charts() {
     )
     .unwrap();
     let svg = std::fs::read_to_string(&svg_path).unwrap();
+    assert_eq!(check_xml(&svg), "svg");
     for text in [
         "RMSE vs horizon",
         "horizon [s]",
@@ -489,6 +541,7 @@ fn curves_and_side_by_side_charts() {
     )
     .unwrap();
     let svg2 = std::fs::read_to_string(&svg2).unwrap();
+    assert_eq!(check_xml(&svg2), "svg");
     assert!(has_text(&svg2, "RMSE") && has_text(&svg2, "NLL"));
     // A label keeps its colour in every chart, and is listed once in the legend.
     assert_eq!(count_text(&svg2, "MTS3"), 1);
