@@ -732,3 +732,55 @@ fn long_horizons_are_thinned_to_the_panel() {
     assert!(count_rgb(&px, TRUTH) > 100 && count_rgb(&px, MEAN) > 100);
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn degenerate_ranges_still_draw() {
+    // Constant series, zero variance, huge and tiny magnitudes: a figure, never a panic.
+    let out = dir("degenerate");
+    let names = names(1);
+    let t = 50;
+    let cases: [(f32, f32, f32); 4] = [
+        (0.0, 0.0, 0.0),
+        (1e20, 1e20, 1e30),
+        (1e-12, 2e-12, 0.0),
+        (-3.0, -3.0, 1e-30),
+    ];
+    for (k, (truth, mean, var)) in cases.into_iter().enumerate() {
+        let truth = vec![truth; t];
+        let mean = vec![mean; t];
+        let var = vec![var; t];
+        plot_prediction(
+            &PredictionPlot {
+                title: "degenerate",
+                channel_names: &names,
+                dt: 1e-3,
+                context: 1,
+                truth: &truth,
+                mean: &mean,
+                var: &var,
+                baselines: &[],
+            },
+            &out.join(format!("p{k}")),
+        )
+        .unwrap();
+    }
+    for (k, (y, log)) in [
+        (vec![5.0; 3], false),
+        (vec![5.0; 3], true),
+        (vec![1e-9, 1e9, 1.0], true),
+        (vec![0.0, 1e-15, 0.0], false),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let x = [1.0, 2.0, 3.0];
+        let c = [Curve {
+            label: "c",
+            x: &x,
+            y: &y,
+            band: None,
+        }];
+        plot_curves("degenerate", "x", "y", &c, log, &out.join(format!("c{k}"))).unwrap();
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+}

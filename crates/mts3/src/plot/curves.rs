@@ -10,7 +10,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::figure::{Draw, FAMILY, Figure, output_paths, plot_error, render};
 use super::legend::{self, Item, Swatch};
-use super::ticks::{decimals, fixed, log_label, nice_step};
+use super::ticks::{LinearLabels, log_label, nice_step};
 use crate::error::Result;
 
 /// Curve colours by first appearance of a label (matplotlib's tab10), so a model keeps its
@@ -383,10 +383,10 @@ fn builder<'a, 'b, DB: DrawingBackend>(
 fn draw_linear<DB: DrawingBackend>(p: &Panel, area: &DrawingArea<DB, Shift>) -> Draw {
     let x_ticks = 8;
     let y_ticks = 7;
-    let x_dec = decimals(nice_step(p.x.0, p.x.1, x_ticks));
-    let y_dec = decimals(nice_step(p.y.0, p.y.1, y_ticks));
-    let x_fmt = |v: &f64| fixed(*v, x_dec);
-    let y_fmt = |v: &f64| fixed(*v, y_dec);
+    let x_labels = LinearLabels::new(p.x.0, p.x.1, x_ticks);
+    let y_labels = LinearLabels::new(p.y.0, p.y.1, y_ticks);
+    let x_fmt = |v: &f64| x_labels.label(*v);
+    let y_fmt = |v: &f64| y_labels.label(*v);
     let mut chart = builder(p, area).build_cartesian_2d(p.x.0..p.x.1, p.y.0..p.y.1)?;
     chart
         .configure_mesh()
@@ -407,8 +407,8 @@ fn draw_linear<DB: DrawingBackend>(p: &Panel, area: &DrawingArea<DB, Shift>) -> 
 
 fn draw_log<DB: DrawingBackend>(p: &Panel, area: &DrawingArea<DB, Shift>) -> Draw {
     let x_ticks = 8;
-    let x_dec = decimals(nice_step(p.x.0, p.x.1, x_ticks));
-    let x_fmt = |v: &f64| fixed(*v, x_dec);
+    let x_labels = LinearLabels::new(p.x.0, p.x.1, x_ticks);
+    let x_fmt = |v: &f64| x_labels.label(*v);
     let ticks = log_ticks(p.y.0, p.y.1);
     let y_fmt = |v: &f64| log_label(*v);
     let mut chart = builder(p, area).build_cartesian_2d(

@@ -10,7 +10,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use super::decimate::decimate;
 use super::figure::{Draw, FAMILY, Figure, output_paths, plot_error, render};
 use super::legend::{self, Item, Swatch};
-use super::ticks::{decimals, fixed, nice_step};
+use super::ticks::LinearLabels;
 use crate::error::Result;
 
 /// Ground truth: black.
@@ -399,10 +399,10 @@ impl PredictionFigure {
         let (lo, hi) = p.y;
         let x_ticks = (self.panel.0 / 80).max(3) as usize;
         let y_ticks = (self.panel.1 / 55).clamp(3, 8) as usize;
-        let x_dec = decimals(nice_step(0.0, self.t_end, x_ticks));
-        let y_dec = decimals(nice_step(lo, hi, y_ticks));
-        let x_fmt = |v: &f64| fixed(*v, x_dec);
-        let y_fmt = |v: &f64| fixed(*v, y_dec);
+        let x_labels = LinearLabels::new(0.0, self.t_end, x_ticks);
+        let y_labels = LinearLabels::new(lo, hi, y_ticks);
+        let x_fmt = |v: &f64| x_labels.label(*v);
+        let y_fmt = |v: &f64| y_labels.label(*v);
 
         let mut chart = ChartBuilder::on(area)
             .caption(&p.name, (FAMILY, 18.0).into_font().color(&BLACK))

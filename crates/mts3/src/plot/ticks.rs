@@ -28,6 +28,45 @@ pub(crate) fn decimals(step: f64) -> usize {
     if e >= 0.0 { 0 } else { (-e) as usize }
 }
 
+/// Labels of a linear axis over `[lo, hi]` with at most `max_points` ticks: fixed-point with the
+/// step's decimals, or, for magnitudes from 10⁶ up or below 10⁻³, one common power of ten per
+/// axis (`1.5e6`, `2.0e6`), so labels stay short enough for the label area.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LinearLabels {
+    decimals: usize,
+    exponent: Option<i32>,
+}
+
+impl LinearLabels {
+    pub(crate) fn new(lo: f64, hi: f64, max_points: usize) -> Self {
+        let step = nice_step(lo, hi, max_points);
+        let mag = lo.abs().max(hi.abs());
+        if mag >= 1e6 || (mag > 0.0 && mag < 1e-3) {
+            let e = mag.log10().floor() as i32;
+            let step_e = (step.log10() + 1e-9).floor() as i32;
+            Self {
+                decimals: (e - step_e).max(0) as usize,
+                exponent: Some(e),
+            }
+        } else {
+            Self {
+                decimals: decimals(step),
+                exponent: None,
+            }
+        }
+    }
+
+    pub(crate) fn label(&self, v: f64) -> String {
+        match self.exponent {
+            None => fixed(v, self.decimals),
+            Some(e) => {
+                let m = fixed(v / 10f64.powi(e), self.decimals);
+                format!("{m}e{e}").replace('-', "\u{2212}")
+            }
+        }
+    }
+}
+
 /// `v` with `decimals` decimals, `−` (U+2212) for negatives and no `−0`.
 pub(crate) fn fixed(v: f64, decimals: usize) -> String {
     let s = format!("{:.*}", decimals, v.abs());
@@ -82,6 +121,11 @@ mod tests {
         assert_eq!(fixed(-0.25, decimals(0.05)), "\u{2212}0.25");
         assert_eq!(fixed(-0.0001, decimals(0.1)), "0.0");
         assert_eq!(fixed(1200.0, decimals(200.0)), "1200");
+        let big = LinearLabels::new(0.0, 3.2e7, 5);
+        assert_eq!(big.label(1e7), "1e7");
+        assert_eq!(LinearLabels::new(1e6, 1.5e6, 6).label(1.2e6), "1.2e6");
+        assert_eq!(LinearLabels::new(0.0, 5e-4, 6).label(2e-4), "2e\u{2212}4");
+        assert_eq!(LinearLabels::new(-2.0, 2.0, 5).label(-1.0), "\u{2212}1");
         assert_eq!(log_label(0.05), "0.05");
         assert_eq!(log_label(2.0), "2");
         assert_eq!(log_label(150.0), "150");
