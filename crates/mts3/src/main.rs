@@ -112,7 +112,7 @@ struct DemoArgs {
     #[arg(long, default_value = "mts3-demo")]
     out: PathBuf,
     /// Training minutes in all, half for each model.
-    #[arg(long, default_value_t = 4.0)]
+    #[arg(long, default_value_t = 3.0)]
     minutes: f64,
     /// The built-in simulator (default: the switching linear system with rare mode switches).
     #[arg(long, default_value = mts3::demo::DEFAULT_SIMULATOR)]

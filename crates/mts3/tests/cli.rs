@@ -132,7 +132,10 @@ fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
     assert!(o.status.success(), "{}", stderr(&o));
     let (ha, ta) = safetensors_parts(&full.join("checkpoint.safetensors"));
     let (hb, tb) = safetensors_parts(&part.join("checkpoint.safetensors"));
-    assert!(ta == tb, "resumed weights differ from the uninterrupted run's");
+    assert!(
+        ta == tb,
+        "resumed weights differ from the uninterrupted run's"
+    );
     assert_eq!(ha, hb, "resumed checkpoint header differs");
     let strip = |s: String| -> Vec<String> {
         s.lines()
@@ -331,4 +334,89 @@ fn every_subcommand_has_help() {
     }
     let o = run(bin().arg("no-such-command"));
     assert_eq!(o.status.code(), Some(2));
+}
+
+/// The README's main command, with a budget of seconds (the README's default is 3 minutes).
+#[test]
+fn the_demo_writes_its_plots_checkpoints_and_table() {
+    let dir = tmp("demo");
+    let out = dir.join("mts3-demo");
+    let o = run(bin()
+        .args(["demo", "--minutes", "0.05", "--quiet", "--out"])
+        .arg(&out));
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in [
+        "prediction.png",
+        "prediction.svg",
+        "horizon-rmse.png",
+        "horizon-nll.svg",
+        "training.png",
+        "results.md",
+        "mts3/checkpoint.safetensors",
+        "one-level/checkpoint.safetensors",
+        "mts3/metrics.csv",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let md = std::fs::read_to_string(out.join("results.md")).unwrap();
+    assert!(
+        md.contains("MTS3 RMSE") && md.contains("hold last RMSE"),
+        "{md}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `cargo xtask reproduce` runs `mts3 reproduce`; here on one dataset, two seeds, a second each.
+#[test]
+fn reproduce_writes_the_results_table_and_figures() {
+    let dir = tmp("reproduce");
+    let docs = dir.join("docs");
+    std::fs::create_dir_all(&docs).unwrap();
+    write(
+        &docs.join("RESULTS.md"),
+        "# Results\n\nHand-written text stays.\n",
+    );
+    let o = run(bin()
+        .args([
+            "reproduce",
+            "--quick",
+            "--only",
+            "payload-arm",
+            "--seeds",
+            "2",
+            "--seconds",
+            "1",
+            "--quiet",
+            "--out",
+        ])
+        .arg(dir.join("runs"))
+        .arg("--docs")
+        .arg(&docs));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let md = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
+    assert!(md.contains("Hand-written text stays."), "{md}");
+    assert!(md.contains("### payload-arm") && md.contains(" ± "), "{md}");
+    assert!(docs.join("img/payload-arm-prediction.png").is_file());
+    assert!(docs.join("img/payload-arm-horizon-rmse.svg").is_file());
+    // A second run replaces the generated part instead of appending another.
+    let o = run(bin()
+        .args([
+            "reproduce",
+            "--quick",
+            "--only",
+            "payload-arm",
+            "--seeds",
+            "2",
+            "--seconds",
+            "1",
+            "--quiet",
+            "--out",
+        ])
+        .arg(dir.join("runs"))
+        .arg("--docs")
+        .arg(&docs));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let md = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
+    assert_eq!(md.matches("### payload-arm").count(), 1, "{md}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,0 +1,86 @@
+//! The facade's high-level API as a user calls it: `Trainer`, `Model::load`, `Model::predict`
+//! and the streaming `Filter`, all in the data's own units; the filter gives the batch path's
+//! numbers.
+
+use mts3::{Model, RunConfig, Trainer};
+
+fn tiny() -> RunConfig {
+    let mut cfg = RunConfig::from_preset("switching-lds", None).unwrap();
+    cfg.data.trajectories = 10;
+    cfg.data.trajectory_steps = 200;
+    cfg.data.seq_len = 60;
+    cfg.data.validation = 0.2;
+    cfg.data.test = 0.2;
+    cfg.model.latent = 4;
+    cfg.model.strides = vec![15];
+    cfg.model.encoder_hidden = 8;
+    cfg.model.control_hidden = 8;
+    cfg.model.abstract_hidden = 8;
+    cfg.model.decoder_hidden = 8;
+    cfg.train.epochs = 2;
+    cfg.train.batch_size = 8;
+    cfg.eval.bin_width = 10;
+    cfg
+}
+
+#[test]
+fn train_load_predict_and_filter() {
+    let dir = std::env::temp_dir().join(format!("mts3-library-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = Trainer::new(tiny())
+        .out_dir(&dir)
+        .no_plots()
+        .train()
+        .unwrap();
+    assert_eq!(run.report.epochs.len(), 2);
+    assert!(run.markdown.contains("| horizon steps |"));
+    let model = Model::load(&dir.join("checkpoint.safetensors")).unwrap();
+    let (d, a) = (model.obs_dim(), model.act_dim());
+    assert_eq!((d, a), (2, 2));
+
+    // One test sequence in the data's units: observe 20 steps, plan all 60 actions.
+    let test = &run.test_data;
+    let (c, t) = (20, test.seq_len());
+    let obs = test.sequence_obs(0);
+    let act = test.sequence_act(0);
+    let f = model.predict(&obs[..c * d], act, 1).unwrap();
+    assert_eq!((f.first_step, f.steps, f.dim), (c, t - c + 1, d));
+    assert!(f.var.iter().all(|v| *v > 0.0 && v.is_finite()));
+
+    // The streaming filter on the same sequence: the same predictions.
+    let mut filter = model.filter().unwrap();
+    let mut pushed = 0;
+    for s in 0..t {
+        // Plan ahead window by window (H = 15): a window's first step needs the whole window.
+        while pushed < t && pushed < s + 15 {
+            filter
+                .push_actions(&act[pushed * a..(pushed + 1) * a])
+                .unwrap();
+            pushed += 1;
+        }
+        let o = (s < c).then(|| &obs[s * d..(s + 1) * d]);
+        let p = filter.step(o).unwrap();
+        // Step s predicts o_{s+1}; the forecast's row k predicts o_{c+k}.
+        if s + 1 >= c {
+            let k = s + 1 - c;
+            for j in 0..d {
+                let (m, v) = (f.mean[k * d + j], f.var[k * d + j]);
+                assert!(
+                    (p.mean[j] - m).abs() <= 1e-4 * (1.0 + m.abs()),
+                    "step {s} channel {j}: mean {} vs {m}",
+                    p.mean[j]
+                );
+                assert!(
+                    (p.var[j] - v).abs() <= 1e-4 * v.abs().max(1e-3),
+                    "step {s} channel {j}: var"
+                );
+            }
+        }
+    }
+
+    // Bad input: clear errors.
+    assert!(model.predict(&obs[..c * d], &act[..17 * a], 1).is_err());
+    assert!(filter.step(Some(&[f32::NAN, 0.0])).is_err());
+    assert!(filter.step(Some(&[0.0])).is_err());
+    let _ = std::fs::remove_dir_all(&dir);
+}
