@@ -26,6 +26,15 @@
 //! subscript digits. Other characters in titles or channel names are drawn as empty boxes in the
 //! PNG (the SVG leaves fonts to the viewer).
 //!
+//! # Cost
+//! Rendering and writing both files takes 11–73 ms per figure in release builds (12 panels of
+//! 2500 steps with a baseline: 44–73 ms, 721 KB PNG, 660 KB SVG), measured on the 2-core
+//! development machine under load with
+//! `cargo run -p mts3 --release --example plots -- /tmp/plots`, which prints each time. Series
+//! longer than four points per pixel column are thinned first (first, lowest, highest and last
+//! point of each column), so a 20 000-step horizon gives a 102 KB SVG (test
+//! `long_horizons_are_thinned_to_the_panel`).
+//!
 //! # Example
 //! ```
 //! use mts3::plot::{Curve, PredictionPlot, plot_curves, plot_prediction};
