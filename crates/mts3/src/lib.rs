@@ -1,7 +1,50 @@
 //! MTS3, the Multi Time Scale State Space world model (Shaj et al., NeurIPS 2023), in Rust.
 //!
-//! This crate is the one dependency a user adds: it re-exports the workspace's crates and adds
-//! run configurations, checkpoints, a streaming filter, plots and the `mts3` program.
+//! This crate is the one dependency a user adds: it re-exports the workspace's crates
+//! ([`belief`], [`nn`], [`data`], [`sim`], [`ssm`]) and adds what a user of the model needs:
+//!
+//! * [`RunConfig`] (TOML, [`config`]), [`Trainer`] and run folders ([`run`]): train with model
+//!   selection on validation data, score on test data, resume exactly;
+//! * [`Model`]: a trained network with its normalizer, saved as one [`Checkpoint`] file;
+//!   [`Model::predict`] forecasts in the data's units; [`Filter`] runs it online, one step at a
+//!   time;
+//! * [`eval`], [`plot`], [`report`]: long-horizon scores and figures; [`demo`] and
+//!   [`reproduce`]: the `mts3 demo` and `cargo xtask reproduce` experiments.
+//!
+//! # Example: train briefly, forecast, filter online
+//!
+//! ```
+//! use mts3::{Model, RunConfig, Trainer};
+//!
+//! # fn main() -> mts3::Result<()> {
+//! let mut cfg = RunConfig::from_preset("switching-lds", None)?;
+//! // A tiny model and data so that the example runs in a second.
+//! cfg.data.trajectories = 10;
+//! cfg.data.trajectory_steps = 200;
+//! cfg.data.seq_len = 60;
+//! cfg.model.latent = 4;
+//! cfg.model.strides = vec![15];
+//! (cfg.model.encoder_hidden, cfg.model.control_hidden) = (8, 8);
+//! (cfg.model.abstract_hidden, cfg.model.decoder_hidden) = (8, 8);
+//! (cfg.train.epochs, cfg.train.batch_size) = (2, 8);
+//! let dir = std::env::temp_dir().join(format!("mts3-doc-{}", std::process::id()));
+//! let run = Trainer::new(cfg).out_dir(&dir).no_plots().train()?;
+//! assert_eq!(run.report.epochs.len(), 2);
+//!
+//! let model = Model::load(&dir.join("checkpoint.safetensors"))?;
+//! // Observe 20 steps of a test sequence, forecast under its 60 logged actions.
+//! let (obs, act) = (run.test_data.sequence_obs(0), run.test_data.sequence_act(0));
+//! let f = model.predict(&obs[..20 * model.obs_dim()], act, 1)?;
+//! assert_eq!((f.first_step, f.steps), (20, 41)); // o_20 … o_60
+//!
+//! let mut filter = model.filter()?;
+//! filter.push_actions(&act[..15 * model.act_dim()])?; // the first window's plan
+//! let p = filter.step(Some(&obs[..model.obs_dim()]))?; // o_0 in, prediction of o_1 out
+//! assert!(p.var.iter().all(|v| *v > 0.0));
+//! # std::fs::remove_dir_all(&dir).ok();
+//! # Ok(())
+//! # }
+//! ```
 
 pub mod atomic;
 pub mod checkpoint;
@@ -30,3 +73,8 @@ pub use mts3_data as data;
 pub use mts3_nn as nn;
 pub use mts3_sim as sim;
 pub use mts3_ssm as ssm;
+
+// The README's Rust example is compiled as a doctest, so it stays true.
+#[cfg(doctest)]
+#[doc = include_str!("../../../README.md")]
+struct ReadmeDoctests;

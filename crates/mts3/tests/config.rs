@@ -131,3 +131,13 @@ fn the_documented_config_parses_and_lists_every_default() {
         }
     }
 }
+
+#[test]
+fn the_readme_config_parses() {
+    let doc = include_str!("../../../README.md");
+    let start = doc.find("```toml\n").expect("a toml block") + 8;
+    let end = start + doc[start..].find("```").unwrap();
+    let cfg = parse(&doc[start..end]).unwrap();
+    assert_eq!(cfg.model.strides, vec![30]);
+    assert_eq!(cfg.data.seq_len, 300);
+}
