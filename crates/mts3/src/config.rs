@@ -224,11 +224,24 @@ impl RunConfig {
                 )));
             }
         };
+        // A simulator's preset fixes how much data it draws (enough steps for its windows).
+        let (trajectories, trajectory_steps) = match &simulator {
+            Some(s) => {
+                let sp = mts3_sim::preset(s)?;
+                (sp.trajectories, sp.steps)
+            }
+            None => {
+                let d = DataConfig::default();
+                (d.trajectories, d.trajectory_steps)
+            }
+        };
         let cfg = RunConfig {
             name: name.to_string(),
             data: DataConfig {
                 simulator,
                 path: data,
+                trajectories,
+                trajectory_steps,
                 seq_len: p.seq_len,
                 rate_hz: Some(p.rate_hz),
                 ..DataConfig::default()

@@ -31,7 +31,7 @@ pub enum Error {
         source: std::io::Error,
     },
     /// A run configuration that cannot be used.
-    #[error("config {}: {reason}", path.display())]
+    #[error("{}{reason}", place("config", path))]
     Config {
         /// The config file (empty for a config built in code).
         path: PathBuf,
@@ -57,6 +57,15 @@ pub enum Error {
     /// Arguments that do not fit together (e.g. neither a config nor a preset).
     #[error("{0}")]
     Usage(String),
+}
+
+/// `"what path: "`, or `"what: "` when there is no path.
+fn place(what: &str, path: &std::path::Path) -> String {
+    if path.as_os_str().is_empty() {
+        format!("{what}: ")
+    } else {
+        format!("{what} {}: ", path.display())
+    }
 }
 
 /// Result alias of this crate.

@@ -137,6 +137,11 @@ fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
         "resumed weights differ from the uninterrupted run's"
     );
     assert_eq!(ha, hb, "resumed checkpoint header differs");
+    assert!(
+        std::fs::read(full.join("checkpoint.safetensors")).unwrap()
+            == std::fs::read(part.join("checkpoint.safetensors")).unwrap(),
+        "the same model gives the same checkpoint bytes"
+    );
     let strip = |s: String| -> Vec<String> {
         s.lines()
             .map(|l| l.rsplit_once(',').map_or(l, |(head, _)| head).to_string())

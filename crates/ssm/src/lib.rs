@@ -7,8 +7,9 @@
 //!   with a hand-written backward built from `mts3-belief`'s adjoints.
 //! * [`ModelConfig`] / [`Compat`]: hyperparameters (defaults = the paper) and the public code's
 //!   behaviours as named options; [`preset`]: per-dataset settings (SPEC §8).
-//! * [`train`], [`Trainer`], [`predict`]: training with imputation masks and validation model
-//!   selection, and the long-horizon protocol; [`metrics`]: RMSE, NLL, calibration, CRPS.
+//! * [`train()`], [`Training`] (resumable), [`Trainer`], [`predict`]: training with imputation
+//!   masks and validation model selection, and the long-horizon protocol; [`metrics`]: RMSE,
+//!   NLL, calibration, CRPS; [`Filter`]: the model online, one step at a time.
 //!
 //! `docs/model.md` describes the design and its checks.
 //!
@@ -63,5 +64,6 @@ pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
 pub use stream::{BeliefView, Filter, StepCost, StepPrediction};
 pub use train::{
-    EpochLog, Prediction, TrainConfig, TrainReport, Trainer, evaluate_nll, predict, train,
+    EpochLog, Prediction, TrainConfig, TrainProgress, TrainReport, TrainState, Trainer, Training,
+    evaluate_nll, predict, train, train_with,
 };
