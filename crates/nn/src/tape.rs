@@ -93,6 +93,8 @@ pub struct Tape<T: Float> {
     scratch: Vec<Tensor<T>>,
     scratch_need: Vec<bool>,
     scratch_own: Vec<bool>,
+    /// Per input of the op being differentiated: its buffer is stale and the op overwrites it.
+    scratch_fresh: Vec<bool>,
 }
 
 impl<T: Float> std::fmt::Debug for Tape<T> {
@@ -132,6 +134,7 @@ impl<T: Float> Tape<T> {
             scratch: Vec::new(),
             scratch_need: Vec::new(),
             scratch_own: Vec::new(),
+            scratch_fresh: Vec::new(),
         }
     }
 
@@ -349,8 +352,13 @@ impl<T: Float> Tape<T> {
                 Op::Custom(c) => c.forward(&ins, &mut out),
             }
         };
+        // Ops that test their outputs inside their own kernels (while the values are in cache)
+        // skip the separate pass; release builds trust them, debug builds check again.
+        let self_checked = matches!(&op, Op::Builtin(b) if b.checks_own_outputs());
         let res = res.and_then(|()| {
-            if self.staging.iter().all(|t| t.is_finite()) {
+            if (self_checked && !cfg!(debug_assertions))
+                || self.staging.iter().all(|t| t.is_finite())
+            {
                 Ok(())
             } else {
                 let name = match &op {
@@ -465,28 +473,35 @@ impl<T: Float> Tape<T> {
         }
         // Lend each input its gradient buffer: the existing one (moved out, no copy) or a zeroed
         // one from the pool. A Var used twice by the same op gets a private buffer the second time.
+        // Built-ins that overwrite a first contribution (`Accum::Replace`) get a stale buffer
+        // instead of a zeroed one: the zero-fill was a whole extra pass over every gradient.
+        let overwrites = matches!(&rec.op, Op::Builtin(b) if b.overwrites_fresh_grads());
         self.scratch.clear();
         self.scratch_need.clear();
         self.scratch_own.clear();
+        self.scratch_fresh.clear();
         for k in 0..na {
             let id = self.args[a0 + k] as usize;
             let need = self.requires[id];
             let dup = self.args[a0..a0 + k].contains(&(id as u32));
-            let (buf, own) = if !need {
-                (Tensor::default(), false)
+            let (buf, own, fresh) = if !need {
+                (Tensor::default(), false, false)
             } else if self.has_grad[id] && !dup {
                 self.has_grad[id] = false;
-                (std::mem::take(&mut self.grads[id]), true)
+                (std::mem::take(&mut self.grads[id]), true, false)
             } else {
                 let (r, c) = self.vals[id].shape();
-                (
-                    Tensor::from_parts_unchecked(r, c, self.pool.take_zeroed(r * c)),
-                    false,
-                )
+                let data = if overwrites {
+                    self.pool.take(r * c)
+                } else {
+                    self.pool.take_zeroed(r * c)
+                };
+                (Tensor::from_parts_unchecked(r, c, data), false, overwrites)
             };
             self.scratch.push(buf);
             self.scratch_need.push(need);
             self.scratch_own.push(own);
+            self.scratch_fresh.push(fresh);
         }
         let (s0, ns) = (rec.saved.0 as usize, rec.saved.1 as usize);
         let res = {
@@ -504,7 +519,7 @@ impl<T: Float> Tape<T> {
                 need: &self.scratch_need,
             };
             match &self.records[ri].op {
-                Op::Builtin(b) => b.backward(&ctx, &mut g, &mut self.pool),
+                Op::Builtin(b) => b.backward(&ctx, &mut g, &self.scratch_fresh, &mut self.pool),
                 Op::Custom(c) => c.backward(&ctx, &mut g, &mut self.pool),
             }
         };

@@ -62,11 +62,13 @@ fn check_shape<T: Scalar>(
 }
 
 /// `prior = A·post + b (+ C·task)`, `Σ = fact(A, Σpost) (+ fact(C, Σtask)) + diag(q)`; the
-/// no-task form is the one-level (RKN) model.
+/// no-task form is the one-level (RKN) model. `task` is the window's task term
+/// `(C·task mean, fact(C, Σtask))`, computed once per window by the caller: it does not change
+/// within a window.
 fn predict<T: Scalar>(
     post: BeliefRef<'_, T>,
     control: &[T],
-    task: Option<(BeliefRef<'_, T>, &FactorizedTransition<T>)>,
+    task: Option<(&[T], &[T])>,
     noise: &[T],
     a: &FactorizedTransition<T>,
     prior: BeliefMut<'_, T>,
@@ -75,9 +77,9 @@ fn predict<T: Scalar>(
     prior.mean.copy_from_slice(control);
     a.forward_mean(post.mean, prior.mean, Accum::Add)?;
     a.forward_cov(post.cov, prior.cov, Accum::Replace)?;
-    if let Some((task, cm)) = task {
-        cm.forward_mean(task.mean, prior.mean, Accum::Add)?;
-        cm.forward_cov(task.cov, prior.cov, Accum::Add)?;
+    if let Some((task_mean, task_cov)) = task {
+        add_into(prior.mean, task_mean);
+        add_into(prior.cov, task_cov);
     }
     for row in prior.cov.chunks_exact_mut(3 * m) {
         add_into(&mut row[..2 * m], noise);
@@ -85,16 +87,14 @@ fn predict<T: Scalar>(
     Ok(())
 }
 
-/// Backward of [`predict`]; adds into every gradient.
-#[allow(clippy::type_complexity)]
+/// Backward of [`predict`] without its task term (the caller back-propagates that once per
+/// window from the window's summed prior gradient); adds into every gradient.
 fn predict_backward<T: Scalar>(
     post: BeliefRef<'_, T>,
-    task: Option<(BeliefRef<'_, T>, &FactorizedTransition<T>)>,
     a: &FactorizedTransition<T>,
     grad_prior: BeliefRef<'_, T>,
     grad_post: BeliefMut<'_, T>,
     grad_control: &mut [T],
-    grad_task: Option<(BeliefMut<'_, T>, &mut TransitionGrad<T>)>,
     grad_noise: &mut [T],
     grad_a: &mut TransitionGrad<T>,
 ) -> mts3_belief::Result<()> {
@@ -102,10 +102,6 @@ fn predict_backward<T: Scalar>(
     add_into(grad_control, grad_prior.mean);
     a.backward_mean(post.mean, grad_prior.mean, grad_post.mean, grad_a)?;
     a.backward_cov(post.cov, grad_prior.cov, grad_post.cov, grad_a)?;
-    if let (Some((task, cm)), Some((gt, gc))) = (task, grad_task) {
-        cm.backward_mean(task.mean, grad_prior.mean, gt.mean, gc)?;
-        cm.backward_cov(task.cov, grad_prior.cov, gt.cov, gc)?;
-    }
     for row in grad_prior.cov.chunks_exact(3 * m) {
         add_into(grad_noise, &row[..2 * m]);
     }
@@ -209,6 +205,7 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             qc.as_mut_slice(),
         );
         let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let (mut task_pm, mut task_pc) = (vec![T::zero(); n2], vec![T::zero(); n3]);
         for t in 0..steps {
             let (done_m, rest_m) = pm.split_at_mut(t * n2);
             let (done_c, rest_c) = pc.split_at_mut(t * n3);
@@ -234,23 +231,28 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             let post = BeliefRef::new(&qm[t * n2..(t + 1) * n2], &qc[t * n3..(t + 1) * n3], m)
                 .map_err(&err)?;
             let k = t / self.window;
-            let task = match &cm {
-                Some(cm) => Some((
-                    BeliefRef::new(
-                        &ins.get(5).as_slice()[k * n2..(k + 1) * n2],
-                        &ins.get(6).as_slice()[k * n3..(k + 1) * n3],
-                        m,
-                    )
-                    .map_err(&err)?,
-                    cm,
-                )),
-                None => None,
-            };
+            // C·task and fact(C, Σtask) are constant over a window: once per window.
+            if let Some(cm) = &cm
+                && t % self.window == 0
+            {
+                cm.forward_mean(
+                    &ins.get(5).as_slice()[k * n2..(k + 1) * n2],
+                    &mut task_pm,
+                    Accum::Replace,
+                )
+                .map_err(&err)?;
+                cm.forward_cov(
+                    &ins.get(6).as_slice()[k * n3..(k + 1) * n3],
+                    &mut task_pc,
+                    Accum::Replace,
+                )
+                .map_err(&err)?;
+            }
             let prior = BeliefMut::new(&mut rest_m[..n2], &mut rest_c[..n3], m).map_err(&err)?;
             predict(
                 post,
                 &ctl.as_slice()[t * n2..(t + 1) * n2],
-                task,
+                cm.is_some().then_some((&task_pm[..], &task_pc[..])),
                 q.as_slice(),
                 &a,
                 prior,
@@ -264,7 +266,7 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         &self,
         ctx: &BackwardCtx<'_, T>,
         grads: &mut InGrads<'_, T>,
-        _ws: &mut Pool<T>,
+        ws: &mut Pool<T>,
     ) -> mts3_nn::Result<()> {
         let err = op_err("fast filter");
         let (b, m, steps) = (self.batch, self.m, self.steps);
@@ -291,17 +293,18 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             0
         };
         // Gradient accumulators, allocated once per backward pass.
-        let mut gw = vec![T::zero(); steps * n1];
-        let mut gr = vec![T::zero(); steps * n1];
-        let mut gctl = vec![T::zero(); steps * n2];
+        let mut gw = ws.take_zeroed(steps * n1);
+        let mut gr = ws.take_zeroed(steps * n1);
+        let mut gctl = ws.take_zeroed(steps * n2);
         let mut gq = vec![T::zero(); 2 * m];
-        let mut gtm = vec![T::zero(); n_task * n2];
-        let mut gtc = vec![T::zero(); n_task * n3];
+        let mut gtm = ws.take_zeroed(n_task * n2);
+        let mut gtc = ws.take_zeroed(n_task * n3);
         let mut ga = TransitionGrad::zeros(m);
         let mut gc = TransitionGrad::zeros(m);
         let (mut tot_m, mut tot_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
         let (mut post_m, mut post_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
         let (mut carry_m, mut carry_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
+        let (mut win_gm, mut win_gc) = (vec![T::zero(); n2], vec![T::zero(); n3]);
         for t in (0..steps).rev() {
             // ∂L/∂prior_t: from the decoder, plus from step t+1's update unless t+1 starts a
             // window (truncated back-propagation).
@@ -334,39 +337,36 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             )
             .map_err(&err)?;
             let k = t / self.window;
-            let task = match &cm {
-                Some(cm) => Some((
-                    BeliefRef::new(
+            // the task term is linear in the prior's gradient and constant over the
+            // window: sum the gradient over the window, one backward product per window.
+            if let Some(cm) = &cm {
+                add_into(&mut win_gm, &tot_m);
+                add_into(&mut win_gc, &tot_c);
+                if t % self.window == 0 {
+                    cm.backward_mean(
                         &ctx.input(5).as_slice()[k * n2..(k + 1) * n2],
-                        &ctx.input(6).as_slice()[k * n3..(k + 1) * n3],
-                        m,
-                    )
-                    .map_err(&err)?,
-                    cm,
-                )),
-                None => None,
-            };
-            let grad_task = if self.has_task {
-                Some((
-                    BeliefMut::new(
+                        &win_gm,
                         &mut gtm[k * n2..(k + 1) * n2],
-                        &mut gtc[k * n3..(k + 1) * n3],
-                        m,
+                        &mut gc,
                     )
-                    .map_err(&err)?,
-                    &mut gc,
-                ))
-            } else {
-                None
-            };
+                    .map_err(&err)?;
+                    cm.backward_cov(
+                        &ctx.input(6).as_slice()[k * n3..(k + 1) * n3],
+                        &win_gc,
+                        &mut gtc[k * n3..(k + 1) * n3],
+                        &mut gc,
+                    )
+                    .map_err(&err)?;
+                    win_gm.fill(T::zero());
+                    win_gc.fill(T::zero());
+                }
+            }
             predict_backward(
                 post,
-                task,
                 &a,
                 BeliefRef::new(&tot_m, &tot_c, m).map_err(&err)?,
                 BeliefMut::new(&mut post_m, &mut post_c, m).map_err(&err)?,
                 &mut gctl[t * n2..(t + 1) * n2],
-                grad_task,
                 &mut gq,
                 &mut ga,
             )
@@ -409,6 +409,9 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         if let Some(cm) = &cm {
             let gcm = gc.finish(cm).map_err(&err)?;
             add_input_grads(grads, &[(5, &gtm[..]), (6, &gtc[..]), (7, gcm)]);
+        }
+        for v in [gw, gr, gctl, gtm, gtc] {
+            ws.give(v);
         }
         Ok(())
     }
@@ -658,7 +661,7 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         &self,
         ctx: &BackwardCtx<'_, T>,
         grads: &mut InGrads<'_, T>,
-        _ws: &mut Pool<T>,
+        ws: &mut Pool<T>,
     ) -> mts3_nn::Result<()> {
         let err = op_err("slow filter");
         let (b, m, h, nk) = (self.batch, self.m, self.window, self.windows());
@@ -687,10 +690,10 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         let act_prior_mean = vec![T::zero(); n2];
         let act_prior_var = vec![T::one(); n2];
         let zero_var = vec![T::zero(); n2];
-        let mut g_beta = vec![T::zero(); tb * m];
-        let mut g_nu = vec![T::zero(); tb * m];
-        let mut g_alpha = vec![T::zero(); tb * 2 * m];
-        let mut g_rho = vec![T::zero(); tb * 2 * m];
+        let mut g_beta = ws.take_zeroed(tb * m);
+        let mut g_nu = ws.take_zeroed(tb * m);
+        let mut g_alpha = ws.take_zeroed(tb * 2 * m);
+        let mut g_rho = ws.take_zeroed(tb * 2 * m);
         let mut g_s = vec![T::zero(); 2 * m];
         let mut g_up_m = vec![T::zero(); n_up * n2];
         let mut g_up_c = vec![T::zero(); n_up * n3];
@@ -699,14 +702,14 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
             TransitionGrad::zeros(m),
             TransitionGrad::zeros(m),
         );
-        let mut set_obs = vec![T::zero(); b * h * m];
-        let mut set_var = vec![T::zero(); b * h * m];
-        let mut set_gobs = vec![T::zero(); b * h * m];
-        let mut set_gvar = vec![T::zero(); b * h * m];
-        let mut set_act = vec![T::zero(); b * h * 2 * m];
-        let mut set_act_var = vec![T::zero(); b * h * 2 * m];
-        let mut set_gact = vec![T::zero(); b * h * 2 * m];
-        let mut set_gact_var = vec![T::zero(); b * h * 2 * m];
+        let mut set_obs = ws.take_zeroed(b * h * m);
+        let mut set_var = ws.take_zeroed(b * h * m);
+        let mut set_gobs = ws.take_zeroed(b * h * m);
+        let mut set_gvar = ws.take_zeroed(b * h * m);
+        let mut set_act = ws.take_zeroed(b * h * 2 * m);
+        let mut set_act_var = ws.take_zeroed(b * h * 2 * m);
+        let mut set_gact = ws.take_zeroed(b * h * 2 * m);
+        let mut set_gact_var = ws.take_zeroed(b * h * 2 * m);
         let mut set_mask = vec![false; b * h];
         let (mut g_prior_next_m, mut g_prior_next_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
         let (mut g_post_m, mut g_post_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
@@ -835,6 +838,22 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         if let Some(cm) = &cm {
             let gcm = gc.finish(cm).map_err(&err)?;
             add_input_grads(grads, &[(7, &g_up_m[..]), (8, &g_up_c[..]), (9, gcm)]);
+        }
+        for v in [
+            g_beta,
+            g_nu,
+            g_alpha,
+            g_rho,
+            set_obs,
+            set_var,
+            set_gobs,
+            set_gvar,
+            set_act,
+            set_act_var,
+            set_gact,
+            set_gact_var,
+        ] {
+            ws.give(v);
         }
         Ok(())
     }

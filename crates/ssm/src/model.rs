@@ -47,8 +47,8 @@ impl GaussianEncoder {
         store: &ParamStore<T>,
         x: Var,
     ) -> Result<(Var, Var)> {
-        let h = self.hidden.forward(tape, store, x)?;
-        let h = tape.relu(h)?;
+        // Linear + ReLU as one op: one pass over the hidden layer instead of three.
+        let h = self.hidden.forward_relu(tape, store, x)?;
         let mean = self.mean.forward(tape, store, h)?;
         let v = self.var.forward(tape, store, h)?;
         let var = tape.softplus(v, VAR_FLOOR)?;
@@ -437,8 +437,7 @@ impl<T: Scalar> Mts3<T> {
         // Fast level.
         let f = &self.fast;
         let (w, r) = f.encoder.forward(tape, store, obs)?;
-        let h = f.control.hidden.forward(tape, store, act)?;
-        let mut h = tape.relu(h)?;
+        let mut h = f.control.hidden.forward_relu(tape, store, act)?;
         if let Some(norm) = &f.control.norm {
             h = norm.forward(tape, store, h)?;
         }
@@ -478,11 +477,9 @@ impl<T: Scalar> Mts3<T> {
         let prior = (outs.get(0), outs.get(1));
         let post = (outs.get(2), outs.get(3));
         let dec = &f.decoder;
-        let hm = dec.mean_hidden.forward(tape, store, prior.0)?;
-        let hm = tape.relu(hm)?;
+        let hm = dec.mean_hidden.forward_relu(tape, store, prior.0)?;
         let pred_mean = dec.mean_out.forward(tape, store, hm)?;
-        let hv = dec.var_hidden.forward(tape, store, prior.1)?;
-        let hv = tape.relu(hv)?;
+        let hv = dec.var_hidden.forward_relu(tape, store, prior.1)?;
         let pv = dec.var_out.forward(tape, store, hv)?;
         let pred_var = tape.softplus(pv, VAR_FLOOR)?;
         Ok(Trace {

@@ -99,4 +99,20 @@ impl Linear {
         };
         tape.linear(x, w, b)
     }
+
+    /// Records max(x Wᵀ + b, 0) as one fused operation ([`Tape::linear_relu`]): the same values
+    /// and gradients as [`Self::forward`] followed by [`Tape::relu`], fewer passes over memory.
+    pub fn forward_relu<T: Float>(
+        &self,
+        tape: &mut Tape<T>,
+        store: &ParamStore<T>,
+        x: Var,
+    ) -> Result<Var> {
+        let w = tape.param(store, self.weight)?;
+        let b = match self.bias {
+            Some(b) => Some(tape.param(store, b)?),
+            None => None,
+        };
+        tape.linear_relu(x, w, b)
+    }
 }

@@ -49,9 +49,14 @@ impl Mlp {
     ) -> Result<Var> {
         let mut h = x;
         for (k, l) in self.layers.iter().enumerate() {
-            h = l.forward(tape, store, h)?;
-            if k + 1 < self.layers.len() {
-                h = self.activation.apply(tape, h)?;
+            let hidden = k + 1 < self.layers.len();
+            if hidden && self.activation == Activation::Relu {
+                h = l.forward_relu(tape, store, h)?;
+            } else {
+                h = l.forward(tape, store, h)?;
+                if hidden {
+                    h = self.activation.apply(tape, h)?;
+                }
             }
         }
         Ok(h)

@@ -99,7 +99,12 @@ multiversion! {
     }
 }
 
-pub(super) fn unary_backward<T: Float>(u: Unary, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+pub(super) fn unary_backward<T: Float>(
+    u: Unary,
+    ctx: &BackwardCtx<'_, T>,
+    g: &mut InGrads<'_, T>,
+    fresh: &[bool],
+) {
     let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
         return;
     };
@@ -109,29 +114,100 @@ pub(super) fn unary_backward<T: Float>(u: Unary, ctx: &BackwardCtx<'_, T>, g: &m
         ctx.output(0).as_slice(),
         dy.as_slice(),
         dx,
+        !fresh[0],
     );
 }
 
+/// `dx[i] (+)= f(i)`: adds when `acc`, else overwrites (a fresh buffer, no zero-fill needed).
+#[inline(always)]
+fn update<T: Float>(dx: &mut [T], acc: bool, f: impl Fn(usize) -> T) {
+    if acc {
+        (0..dx.len()).for_each(|i| dx[i] += f(i));
+    } else {
+        (0..dx.len()).for_each(|i| dx[i] = f(i));
+    }
+}
+
 multiversion! {
-    /// dx += dy · f'(x), with f' written in terms of y where that is cheaper.
-    fn unary_backward_kernel<T: Float>(u: Unary, x: &[T], y: &[T], dy: &[T], dx: &mut [T]) {
+    /// dx (+)= dy · f'(x), with f' written in terms of y where that is cheaper; adds when `acc`.
+    fn unary_backward_kernel<T: Float>(u: Unary, x: &[T], y: &[T], dy: &[T], dx: &mut [T], acc: bool) {
         let n = dx.len();
         let (x, y, dy) = (&x[..n], &y[..n], &dy[..n]);
         let zero = T::ZERO;
         let one = T::ONE;
         let two = T::of(2.0);
         match u {
-            Unary::Relu => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { zero }),
-            Unary::Elu1 => (0..n).for_each(|i| dx[i] += if x[i] > zero { dy[i] } else { dy[i] * y[i] }),
-            Unary::Softplus { .. } => (0..n).for_each(|i| dx[i] += dy[i] * x[i].sigmoid()),
-            Unary::Sigmoid => (0..n).for_each(|i| dx[i] += dy[i] * y[i] * (one - y[i])),
-            Unary::Tanh => (0..n).for_each(|i| dx[i] += dy[i] * (one - y[i] * y[i])),
-            Unary::Exp => (0..n).for_each(|i| dx[i] += dy[i] * y[i]),
-            Unary::Ln => (0..n).for_each(|i| dx[i] += dy[i] / x[i]),
-            Unary::Square => (0..n).for_each(|i| dx[i] += two * x[i] * dy[i]),
+            Unary::Relu => update(dx, acc, |i| if x[i] > zero { dy[i] } else { zero }),
+            Unary::Elu1 => update(dx, acc, |i| if x[i] > zero { dy[i] } else { dy[i] * y[i] }),
+            Unary::Softplus { .. } => update(dx, acc, |i| dy[i] * x[i].sigmoid()),
+            Unary::Sigmoid => update(dx, acc, |i| dy[i] * y[i] * (one - y[i])),
+            Unary::Tanh => update(dx, acc, |i| dy[i] * (one - y[i] * y[i])),
+            Unary::Exp => update(dx, acc, |i| dy[i] * y[i]),
+            Unary::Ln => update(dx, acc, |i| dy[i] / x[i]),
+            Unary::Square => update(dx, acc, |i| two * x[i] * dy[i]),
             Unary::Affine { a, .. } => {
                 let a = T::of(a);
-                (0..n).for_each(|i| dx[i] += a * dy[i])
+                update(dx, acc, |i| a * dy[i])
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `y = max(y + b, 0)` row by row (`b` empty: no bias), testing the pre-activations for
+    /// NaN/∞ while the row is in L1 (a NaN would otherwise vanish: `max(NaN, 0) = 0`). Clears
+    /// `*finite` when one is not finite.
+    pub(super) fn bias_relu_in_place_checked<T: Float>(y: &mut [T], b: &[T], cols: usize, finite: &mut bool) {
+        let zero = T::ZERO;
+        let mut ok = true;
+        for row in y.chunks_exact_mut(cols.max(1)) {
+            if !b.is_empty() {
+                row.iter_mut().zip(b).for_each(|(v, &bj)| *v += bj);
+            }
+            ok &= T::all_finite(row);
+            row.iter_mut().for_each(|v| *v = v.max(zero));
+        }
+        *finite = ok;
+    }
+}
+
+multiversion! {
+    /// `y += b` on every row.
+    pub(super) fn add_bias_rows<T: Float>(y: &mut [T], b: &[T]) {
+        for row in y.chunks_exact_mut(b.len().max(1)) {
+            row.iter_mut().zip(b).for_each(|(v, &bj)| *v += bj);
+        }
+    }
+}
+
+multiversion! {
+    /// `db (+)= Σ_rows dy` (overwrites when `!acc`).
+    pub(super) fn column_sums<T: Float>(dy: &[T], db: &mut [T], acc: bool) {
+        if !acc {
+            db.iter_mut().for_each(|d| *d = T::ZERO);
+        }
+        for row in dy.chunks_exact(db.len().max(1)) {
+            db.iter_mut().zip(row).for_each(|(d, &r)| *d += r);
+        }
+    }
+}
+
+multiversion! {
+    /// The ReLU backward in one pass: `dz = dy` where the output `y` is positive, else 0
+    /// (`y > 0` exactly when its input was), and, when `db` is not empty, `db (+)= Σ_rows dz`
+    /// (overwritten when `!acc`).
+    pub(super) fn relu_mask_bias_grad<T: Float>(y: &[T], dy: &[T], dz: &mut [T], cols: usize, db: &mut [T], acc: bool) {
+        let zero = T::ZERO;
+        if !db.is_empty() && !acc {
+            db.iter_mut().for_each(|d| *d = zero);
+        }
+        let c = cols.max(1);
+        for ((zr, yr), dyr) in dz.chunks_exact_mut(c).zip(y.chunks_exact(c)).zip(dy.chunks_exact(c)) {
+            for ((z, &yv), &g) in zr.iter_mut().zip(yr).zip(dyr) {
+                *z = if yv > zero { g } else { zero };
+            }
+            if !db.is_empty() {
+                db.iter_mut().zip(zr.iter()).for_each(|(d, &z)| *d += z);
             }
         }
     }

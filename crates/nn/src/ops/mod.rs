@@ -24,6 +24,7 @@ pub(crate) enum Builtin {
     RowBroadcast(elementwise::RowOp),
     MatMul { ta: Trans, tb: Trans },
     Linear { bias: bool },
+    LinearRelu { bias: bool },
     LayerNorm { eps: f64 },
     Softmax,
     LogSoftmax,
@@ -41,6 +42,7 @@ impl Builtin {
             Builtin::RowBroadcast(_) => "row_broadcast",
             Builtin::MatMul { .. } => "matmul",
             Builtin::Linear { .. } => "linear",
+            Builtin::LinearRelu { .. } => "linear_relu",
             Builtin::LayerNorm { .. } => "layer_norm",
             Builtin::Softmax => "softmax",
             Builtin::LogSoftmax => "log_softmax",
@@ -62,6 +64,7 @@ impl Builtin {
             Builtin::RowBroadcast(r) => elementwise::row_forward(r, ins, out),
             Builtin::MatMul { ta, tb } => matmul::matmul_forward(ta, tb, ins, out),
             Builtin::Linear { bias } => matmul::linear_forward(bias, ins, out),
+            Builtin::LinearRelu { bias } => matmul::linear_relu_forward(bias, ins, out),
             Builtin::LayerNorm { eps } => layer_norm::forward(eps, ins, out),
             Builtin::Softmax => softmax::forward(ins, out),
             Builtin::LogSoftmax => softmax::log_forward(ins, out),
@@ -72,18 +75,40 @@ impl Builtin {
         }
     }
 
+    /// Whether the forward tests its outputs for NaN/∞ itself (inside the kernel that writes
+    /// them, while they are in cache), so the tape can skip its separate pass over them.
+    pub(crate) fn checks_own_outputs(&self) -> bool {
+        matches!(self, Builtin::LinearRelu { .. })
+    }
+
+    /// Whether the backward overwrites (rather than adds into) an input-gradient buffer marked
+    /// fresh, so the tape can hand it a stale buffer instead of zeroing one.
+    pub(crate) fn overwrites_fresh_grads(&self) -> bool {
+        matches!(
+            self,
+            Builtin::Unary(_)
+                | Builtin::MatMul { .. }
+                | Builtin::Linear { .. }
+                | Builtin::LinearRelu { .. }
+        )
+    }
+
+    /// `fresh[i]`: input `i`'s gradient buffer is stale and must be overwritten (only set when
+    /// [`Self::overwrites_fresh_grads`]).
     pub(crate) fn backward<T: Float>(
         &self,
         ctx: &BackwardCtx<'_, T>,
         g: &mut InGrads<'_, T>,
+        fresh: &[bool],
         ws: &mut Pool<T>,
     ) -> Result<()> {
         match *self {
-            Builtin::Unary(u) => elementwise::unary_backward(u, ctx, g),
+            Builtin::Unary(u) => elementwise::unary_backward(u, ctx, g, fresh),
             Builtin::Binary(b) => elementwise::binary_backward(b, ctx, g),
             Builtin::RowBroadcast(r) => elementwise::row_backward(r, ctx, g),
-            Builtin::MatMul { ta, tb } => matmul::matmul_backward(ta, tb, ctx, g),
-            Builtin::Linear { bias } => matmul::linear_backward(bias, ctx, g),
+            Builtin::MatMul { ta, tb } => matmul::matmul_backward(ta, tb, ctx, g, fresh),
+            Builtin::Linear { bias } => matmul::linear_backward(bias, ctx, g, fresh),
+            Builtin::LinearRelu { bias } => matmul::linear_relu_backward(bias, ctx, g, fresh, ws),
             Builtin::LayerNorm { .. } => layer_norm::backward(ctx, g, ws),
             Builtin::Softmax => softmax::backward(ctx, g),
             Builtin::LogSoftmax => softmax::log_backward(ctx, g),
