@@ -62,16 +62,7 @@ pub fn load(cfg: &DataConfig, default_seq_len: usize) -> Result<Splits> {
         );
         return split_trajectories(&traj, cfg, fractions, default_seq_len, source);
     }
-    let path = cfg
-        .path
-        .as_deref()
-        .ok_or_else(|| data_error("missing `simulator` or `path`"))?;
-    if !path.exists() {
-        return Err(Error::io(
-            path,
-            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
-        ));
-    }
+    let path = existing_path(cfg)?;
     let layout = csv_layout(cfg);
     let source = path.display().to_string();
     if let Some(split_file) = &cfg.schunk_split {
@@ -137,6 +128,21 @@ pub fn load(cfg: &DataConfig, default_seq_len: usize) -> Result<Splits> {
             path.display()
         ))),
     }
+}
+
+/// The `path` of `cfg`, which must exist.
+fn existing_path(cfg: &DataConfig) -> Result<&Path> {
+    let path = cfg
+        .path
+        .as_deref()
+        .ok_or_else(|| data_error("missing `simulator` or `path`"))?;
+    if !path.exists() {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
+        ));
+    }
+    Ok(path)
 }
 
 fn check_seq_len(cfg: &DataConfig, ds: &Dataset, path: &Path) -> Result<()> {
@@ -215,16 +221,7 @@ pub fn load_all(cfg: &DataConfig, default_seq_len: usize) -> Result<Dataset> {
             .simulate(cfg.trajectories, cfg.trajectory_steps, cfg.seed)?
             .to_trajectory_set()?
     } else {
-        let path = cfg
-            .path
-            .as_deref()
-            .ok_or_else(|| data_error("missing `simulator` or `path`"))?;
-        if !path.exists() {
-            return Err(Error::io(
-                path,
-                std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder"),
-            ));
-        }
+        let path = existing_path(cfg)?;
         match load_path(path, &csv_layout(cfg), cfg.rate_hz)? {
             Loaded::Trajectories(t) => t,
             Loaded::Dataset(ds) => {

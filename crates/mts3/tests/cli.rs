@@ -381,46 +381,30 @@ fn reproduce_writes_the_results_table_and_figures() {
         &docs.join("RESULTS.md"),
         "# Results\n\nHand-written text stays.\n",
     );
-    let o = run(bin()
-        .args([
-            "reproduce",
-            "--quick",
-            "--only",
-            "payload-arm",
-            "--seeds",
-            "2",
-            "--seconds",
-            "1",
-            "--quiet",
-            "--out",
-        ])
-        .arg(dir.join("runs"))
-        .arg("--docs")
-        .arg(&docs));
-    assert!(o.status.success(), "{}", stderr(&o));
+    let reproduce = || {
+        let o = run(bin()
+            .args([
+                "reproduce",
+                "--quick",
+                "--only",
+                "payload-arm",
+                "--seeds",
+                "2",
+            ])
+            .args(["--seconds", "1", "--quiet", "--out"])
+            .arg(dir.join("runs"))
+            .arg("--docs")
+            .arg(&docs));
+        assert!(o.status.success(), "{}", stderr(&o));
+    };
+    reproduce();
     let md = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
     assert!(md.contains("Hand-written text stays."), "{md}");
     assert!(md.contains("### payload-arm") && md.contains(" ± "), "{md}");
     assert!(docs.join("img/payload-arm-prediction.png").is_file());
     assert!(docs.join("img/payload-arm-horizon-rmse.svg").is_file());
     // A second run replaces the generated part instead of appending another.
-    let o = run(bin()
-        .args([
-            "reproduce",
-            "--quick",
-            "--only",
-            "payload-arm",
-            "--seeds",
-            "2",
-            "--seconds",
-            "1",
-            "--quiet",
-            "--out",
-        ])
-        .arg(dir.join("runs"))
-        .arg("--docs")
-        .arg(&docs));
-    assert!(o.status.success(), "{}", stderr(&o));
+    reproduce();
     let md = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
     assert_eq!(md.matches("### payload-arm").count(), 1, "{md}");
     let _ = std::fs::remove_dir_all(&dir);
