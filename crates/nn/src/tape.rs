@@ -504,6 +504,16 @@ impl<T: Float> Tape<T> {
             self.scratch_fresh.push(fresh);
         }
         let (s0, ns) = (rec.saved.0 as usize, rec.saved.1 as usize);
+        // An op that may rewrite its output's gradient in place (it is consumed here and
+        // recycled right after) gets the buffer itself, e.g. to mask it without a copy.
+        let mut out_grad = if n == 1
+            && self.has_grad[f]
+            && matches!(&rec.op, Op::Builtin(b) if b.rewrites_out_grad())
+        {
+            Some(std::mem::take(&mut self.grads[f]))
+        } else {
+            None
+        };
         let res = {
             let ctx = BackwardCtx {
                 vals: &self.vals,
@@ -519,10 +529,19 @@ impl<T: Float> Tape<T> {
                 need: &self.scratch_need,
             };
             match &self.records[ri].op {
-                Op::Builtin(b) => b.backward(&ctx, &mut g, &self.scratch_fresh, &mut self.pool),
+                Op::Builtin(b) => b.backward(
+                    &ctx,
+                    &mut g,
+                    &self.scratch_fresh,
+                    out_grad.as_mut().map(|t| t.as_mut_slice()),
+                    &mut self.pool,
+                ),
                 Op::Custom(c) => c.backward(&ctx, &mut g, &mut self.pool),
             }
         };
+        if let Some(t) = out_grad.take() {
+            self.grads[f] = t;
+        }
         // Return the buffers even on error so the tape stays consistent.
         for k in 0..na {
             if !self.scratch_need[k] {

@@ -193,18 +193,18 @@ multiversion! {
 }
 
 multiversion! {
-    /// The ReLU backward in one pass: `dz = dy` where the output `y` is positive, else 0
-    /// (`y > 0` exactly when its input was), and, when `db` is not empty, `db (+)= Σ_rows dz`
+    /// The ReLU backward in one pass, in place: `dy = 0` where the output `y` is not positive
+    /// (`y > 0` exactly when its input was), and, when `db` is not empty, `db (+)= Σ_rows dy`
     /// (overwritten when `!acc`).
-    pub(super) fn relu_mask_bias_grad<T: Float>(y: &[T], dy: &[T], dz: &mut [T], cols: usize, db: &mut [T], acc: bool) {
+    pub(super) fn relu_mask_bias_grad<T: Float>(y: &[T], dy: &mut [T], cols: usize, db: &mut [T], acc: bool) {
         let zero = T::ZERO;
         if !db.is_empty() && !acc {
             db.iter_mut().for_each(|d| *d = zero);
         }
         let c = cols.max(1);
-        for ((zr, yr), dyr) in dz.chunks_exact_mut(c).zip(y.chunks_exact(c)).zip(dy.chunks_exact(c)) {
-            for ((z, &yv), &g) in zr.iter_mut().zip(yr).zip(dyr) {
-                *z = if yv > zero { g } else { zero };
+        for (zr, yr) in dy.chunks_exact_mut(c).zip(y.chunks_exact(c)) {
+            for (z, &yv) in zr.iter_mut().zip(yr) {
+                *z = if yv > zero { *z } else { zero };
             }
             if !db.is_empty() {
                 db.iter_mut().zip(zr.iter()).for_each(|(d, &z)| *d += z);

@@ -8,7 +8,6 @@ use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
 use crate::float::Float;
 use crate::gemm::{Trans, gemm};
-use crate::pool::Pool;
 use crate::tape::{Tape, Var};
 
 fn flip(t: Trans) -> Trans {
@@ -299,32 +298,25 @@ pub(super) fn linear_relu_forward<T: Float>(
     }
 }
 
+/// `dy` is the output's gradient buffer, lent by the tape: it is masked in place (it is not
+/// read again after this op), which saves a third buffer stream over the widest layers.
 pub(super) fn linear_relu_backward<T: Float>(
     bias: bool,
     ctx: &BackwardCtx<'_, T>,
     g: &mut InGrads<'_, T>,
     fresh: &[bool],
-    ws: &mut Pool<T>,
+    dy: Option<&mut [T]>,
 ) {
-    let Some(dy) = ctx.out_grad(0) else { return };
+    let Some(dy) = dy else { return };
     let dout = ctx.input(1).rows();
-    let mut dz = ws.take(dy.as_slice().len());
     // The mask and the bias gradient in one pass over ∂y.
     let acc_b = !(bias && fresh[2]);
     let db: &mut [T] = match bias.then(|| g.get_mut(2)).flatten() {
         Some(db) => db,
         None => &mut [],
     };
-    relu_mask_bias_grad(
-        ctx.output(0).as_slice(),
-        dy.as_slice(),
-        &mut dz,
-        dout,
-        db,
-        acc_b,
-    );
-    linear_backward_from(false, ctx, &dz, g, fresh);
-    ws.give(dz);
+    relu_mask_bias_grad(ctx.output(0).as_slice(), dy, dout, db, acc_b);
+    linear_backward_from(false, ctx, dy, g, fresh);
 }
 
 impl<T: Float> Tape<T> {

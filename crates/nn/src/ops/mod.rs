@@ -93,6 +93,14 @@ impl Builtin {
         )
     }
 
+    /// Whether the backward takes its (single) output's gradient buffer mutably and may
+    /// overwrite it: the tape hands it over when the output has a gradient.
+    pub(crate) fn rewrites_out_grad(&self) -> bool {
+        matches!(self, Builtin::LinearRelu { .. })
+    }
+
+    /// `out_grad`: the output's gradient buffer when [`Self::rewrites_out_grad`] (then
+    /// `ctx.out_grad(0)` is not to be read).
     /// `fresh[i]`: input `i`'s gradient buffer is stale and must be overwritten (only set when
     /// [`Self::overwrites_fresh_grads`]).
     pub(crate) fn backward<T: Float>(
@@ -100,6 +108,7 @@ impl Builtin {
         ctx: &BackwardCtx<'_, T>,
         g: &mut InGrads<'_, T>,
         fresh: &[bool],
+        out_grad: Option<&mut [T]>,
         ws: &mut Pool<T>,
     ) -> Result<()> {
         match *self {
@@ -108,7 +117,9 @@ impl Builtin {
             Builtin::RowBroadcast(r) => elementwise::row_backward(r, ctx, g),
             Builtin::MatMul { ta, tb } => matmul::matmul_backward(ta, tb, ctx, g, fresh),
             Builtin::Linear { bias } => matmul::linear_backward(bias, ctx, g, fresh),
-            Builtin::LinearRelu { bias } => matmul::linear_relu_backward(bias, ctx, g, fresh, ws),
+            Builtin::LinearRelu { bias } => {
+                matmul::linear_relu_backward(bias, ctx, g, fresh, out_grad)
+            }
             Builtin::LayerNorm { .. } => layer_norm::backward(ctx, g, ws),
             Builtin::Softmax => softmax::backward(ctx, g),
             Builtin::LogSoftmax => softmax::log_backward(ctx, g),
