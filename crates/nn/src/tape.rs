@@ -73,6 +73,14 @@ fn next_epoch() -> u32 {
 /// Buffers for values, gradients, saved tensors and scratch come from an internal [`Pool`];
 /// [`Tape::reset`] returns them, so a training loop that resets the same tape every step performs
 /// no heap allocation per operation after the first step.
+///
+/// Never a silent NaN: leaves are checked when they enter, the loss and the seed when
+/// [`Tape::backward`] starts, and every recorded output is tested for NaN/∞, where a failure is
+/// an error of the recording call. Most ops are tested by one pass of the tape over their
+/// outputs; the wide layers (`linear` with a bias, [`Tape::linear_relu`]) test each row inside
+/// the kernel that adds the bias, while it is in L1, and the tape skips its own pass for them in
+/// release builds (debug builds run both). The pre-activation is tested, so a NaN that a ReLU
+/// would turn into 0 is still caught.
 pub struct Tape<T: Float> {
     epoch: u32,
     vals: Vec<Tensor<T>>,

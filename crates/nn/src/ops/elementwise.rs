@@ -172,11 +172,15 @@ multiversion! {
 }
 
 multiversion! {
-    /// `y += b` on every row.
-    pub(super) fn add_bias_rows<T: Float>(y: &mut [T], b: &[T]) {
+    /// `y += b` on every row, testing each row for NaN/∞ while it is in L1; clears `*finite`
+    /// when one is not finite.
+    pub(super) fn add_bias_rows_checked<T: Float>(y: &mut [T], b: &[T], finite: &mut bool) {
+        let mut ok = true;
         for row in y.chunks_exact_mut(b.len().max(1)) {
             row.iter_mut().zip(b).for_each(|(v, &bj)| *v += bj);
+            ok &= T::all_finite(row);
         }
+        *finite = ok;
     }
 }
 

@@ -2,7 +2,7 @@
 
 use super::Builtin;
 use super::elementwise::{
-    add_bias_rows, bias_relu_in_place_checked, column_sums, relu_mask_bias_grad,
+    add_bias_rows_checked, bias_relu_in_place_checked, column_sums, relu_mask_bias_grad,
 };
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
@@ -208,8 +208,16 @@ pub(super) fn linear_forward<T: Float>(
     if bias {
         // The product overwrites (no pre-filled bias rows: a row-by-row memcpy was ~5 % of a
         // training step), then the bias is added in one vectorised pass.
+        // The NaN/∞ test rides along (the tape skips its own pass for a Linear with bias).
         let (outs, _) = out.buffers();
-        add_bias_rows(outs[o].as_mut_slice(), ins.get(2).as_slice());
+        let mut finite = true;
+        add_bias_rows_checked(outs[o].as_mut_slice(), ins.get(2).as_slice(), &mut finite);
+        if !finite {
+            return Err(NnError::CustomOp {
+                op: "linear",
+                detail: "forward produced NaN or infinity".into(),
+            });
+        }
     }
     Ok(())
 }
@@ -448,6 +456,27 @@ mod tests {
             .leaf(&Tensor::from_slice(1, 2, &[-1.0, -1.0]).unwrap(), true)
             .unwrap();
         // x·wᵀ = −6e38 = −∞ in f32: ReLU would hide it as 0, the fused op must refuse it.
+        let b = t
+            .leaf(&Tensor::from_slice(1, 1, &[0.5]).unwrap(), true)
+            .unwrap();
+        for bias in [None, Some(b)] {
+            let r = t.linear(x, w, bias);
+            assert!(
+                matches!(r, Err(NnError::CustomOp { op: "linear", .. })),
+                "{r:?}"
+            );
+        }
+        let r = t.linear_relu(x, w, Some(b));
+        assert!(
+            matches!(
+                r,
+                Err(NnError::CustomOp {
+                    op: "linear_relu",
+                    ..
+                })
+            ),
+            "{r:?}"
+        );
         let r = t.linear_relu(x, w, None);
         assert!(
             matches!(

@@ -78,7 +78,10 @@ impl Builtin {
     /// Whether the forward tests its outputs for NaN/∞ itself (inside the kernel that writes
     /// them, while they are in cache), so the tape can skip its separate pass over them.
     pub(crate) fn checks_own_outputs(&self) -> bool {
-        matches!(self, Builtin::LinearRelu { .. })
+        matches!(
+            self,
+            Builtin::LinearRelu { .. } | Builtin::Linear { bias: true }
+        )
     }
 
     /// Whether the backward overwrites (rather than adds into) an input-gradient buffer marked
