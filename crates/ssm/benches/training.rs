@@ -100,8 +100,9 @@ fn dataset(n: usize, seed: u64) -> Dataset {
 /// * networks, per row of `T·B`: forward `2·in·out` per linear layer, backward `2·in·out` for
 ///   `∂W` plus `2·in·out` for `∂x` unless `x` is data (first layer of each encoder and of the
 ///   control model);
-/// * fast filter, per step: forward `A·μ`, `fact(A, Σ)`, `C·μ_task`, `fact(C, Σ_task)`:
-///   `2·(2·B·(2m)² + 2·B·(3m)²) = 52·B·m²`; backward twice that (`∂input`, `∂M` per product);
+/// * fast filter, per step: forward `A·μ`, `fact(A, Σ)`: `2·B·(2m)² + 2·B·(3m)² = 26·B·m²`, and
+///   per window (`T/H` of them) the task term `C·μ_task`, `fact(C, Σ_task)`, another
+///   `26·B·m²` (it is constant over a window); backward twice that (`∂input`, `∂M` per product);
 /// * slow filter, per window transition (`K − 1 = T/H − 1` of them): `X·μ` `8Bm²`, `fact(X, Σ)`
 ///   `18Bm²`, `Y·μα` `8Bm²`, `fact(Y, diag σα)` `12Bm²`: `46·B·m²`, backward twice that;
 /// * the observation updates, set updates and Bayesian aggregations are elementwise (no
@@ -140,7 +141,7 @@ fn step_flops(b: usize) -> (f64, f64, f64) {
         .sum();
     let rows = (T * b) as f64;
     let bf = b as f64;
-    let fast = T as f64 * 3.0 * 52.0 * bf * m * m;
+    let fast = (T + T / H) as f64 * 3.0 * 26.0 * bf * m * m;
     let slow = (T / H - 1) as f64 * 3.0 * 46.0 * bf * m * m;
     (per_row * rows, fast, slow)
 }
@@ -209,7 +210,7 @@ fn bench_predict(c: &mut Criterion) {
     let data = dataset(N_PREDICT, 2);
     let model = Mts3::<f32>::new(config().check().expect("config"), 0).expect("model");
     let p = predict(&model, &data, CONTEXT_WINDOWS, 2).expect("predict");
-    assert_eq!(p.context + 1, CONTEXT_WINDOWS * H);
+    assert_eq!(p.context, CONTEXT_WINDOWS * H);
     let mut group = c.benchmark_group("predict");
     group.bench_function(
         format!("{N_PREDICT}x{T}_context{}_threads2", CONTEXT_WINDOWS * H),
