@@ -82,13 +82,7 @@ fn config_for(
             cfg.data.trajectories = cfg.data.trajectories.min(40);
         }
     }
-    let default_s = match (dataset == "schunk", opts.quick) {
-        (false, true) => 8.0,
-        (false, false) => 120.0,
-        (true, true) => 20.0,
-        (true, false) => 600.0,
-    };
-    cfg.train.time_budget_s = opts.seconds.unwrap_or(default_s);
+    cfg.train.time_budget_s = budget_s(opts, dataset == "schunk");
     cfg.train.epochs = 100_000;
     cfg.train.seed = seed;
     if levels == 1 {
@@ -98,6 +92,17 @@ fn config_for(
     cfg.name = dataset.to_string();
     cfg.validate(Path::new(""))?;
     Ok(cfg)
+}
+
+/// Training seconds per run: `--seconds`, else 8 (quick) or 120 on a simulator, 20 or 600 on
+/// the Schunk arm.
+fn budget_s(opts: &ReproduceOptions, schunk: bool) -> f64 {
+    opts.seconds.unwrap_or(match (schunk, opts.quick) {
+        (false, true) => 8.0,
+        (false, false) => 120.0,
+        (true, true) => 20.0,
+        (true, false) => 600.0,
+    })
 }
 
 /// Results of one dataset.
@@ -350,23 +355,34 @@ fn figures(img: &Path, r: &DatasetResult, first: &[Box<RunSummary>]) -> Result<(
 
 fn markdown(results: &[DatasetResult], opts: &ReproduceOptions, seconds: f64) -> String {
     let mut md = String::new();
-    let _ = writeln!(
-        md,
-        "## Built-in datasets: MTS3 vs one level ({})\n",
-        if opts.quick {
+    let kind = match (opts.quick, opts.seconds) {
+        (true, _) => {
             "quick run: small models, seconds of training — a pipeline check, not a result"
-        } else {
-            "full run"
         }
-    );
+        (false, None) => "full run: the presets' paper-size models",
+        (false, Some(_)) => "the presets' paper-size models, shortened training budget",
+    };
+    let _ = writeln!(md, "## Built-in datasets: MTS3 vs one level ({kind})\n");
+    let mut command = String::from("cargo xtask reproduce");
+    if opts.quick {
+        command.push_str(" --quick");
+    }
+    if let Some(s) = opts.seconds {
+        let _ = write!(command, " --seconds {s}");
+    }
+    if opts.seeds != 3 {
+        let _ = write!(command, " --seeds {}", opts.seeds);
+    }
     let _ = writeln!(
         md,
-        "Produced by `cargo xtask reproduce{}` in {:.1} min ({} seeds per model; RMSE in the data's units, \
-         NLL on normalized values, mean ± std over seeds; \"hold-last\" holds the last observed value). \
-         Each run's folder is under `{}`.\n",
-        if opts.quick { " --quick" } else { "" },
+        "Produced by `{command}` in {:.1} min: {} seeds per model, {:.0} s of training per run \
+         ({:.0} s on the Schunk arm), model selection on validation, scores on the test split. \
+         RMSE in the data's units, NLL on normalized values, mean ± std over seeds; \
+         \"hold-last\" holds the last observed value. Each run's folder is under `{}`.\n",
         seconds / 60.0,
         opts.seeds,
+        budget_s(opts, false),
+        budget_s(opts, true),
         opts.out.display()
     );
     for r in results {
