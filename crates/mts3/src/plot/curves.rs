@@ -6,10 +6,11 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::coord::combinators::BindKeyPoints;
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::figure::{Draw, FAMILY, Figure, output_paths, plot_error, render};
-use super::legend::{self, Item, Swatch};
+use super::figure::{
+    Draw, FAMILY, Figure, PAD, draw_header, figure_size, output_paths, plot_error, render,
+};
+use super::legend::{Item, Swatch};
 use super::ticks::{LinearLabels, log_label, nice_step};
 use crate::error::Result;
 
@@ -131,10 +132,6 @@ struct ChartsFigure {
     panel: (u32, u32),
     legend: Vec<Item>,
 }
-
-/// Outer padding, title row height, px.
-const PAD: u32 = 10;
-const TITLE_PX: u32 = 48;
 
 /// Pads `(lo, hi)` by 5 % (multiplicatively on a log axis); a single value gets a unit-ish range.
 fn pad(lo: f64, hi: f64, log: bool) -> (f64, f64) {
@@ -326,28 +323,16 @@ fn line(c: &Curve<'_>, color: RGBColor, y: (f64, f64)) -> Line {
 
 impl Figure for ChartsFigure {
     fn size(&self) -> (u32, u32) {
-        let w = self.cols as u32 * self.panel.0 + 2 * PAD;
-        let legend_h = legend::height(&self.legend, w);
-        (
-            w,
-            TITLE_PX + legend_h + PAD + self.rows as u32 * self.panel.1 + PAD,
+        figure_size(
+            self.cols as u32 * self.panel.0 + 2 * PAD,
+            &self.legend,
+            self.rows,
+            self.panel.1,
         )
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Draw {
-        let (w, _) = root.dim_in_pixel();
-        let (head, rest) = root.split_vertically(TITLE_PX);
-        head.draw(&Text::new(
-            self.title.clone(),
-            (w as i32 / 2, TITLE_PX as i32 / 2 + 4),
-            (FAMILY, 25.0)
-                .into_font()
-                .color(&BLACK)
-                .pos(Pos::new(HPos::Center, VPos::Center)),
-        ))?;
-        let (legend_area, body) = rest.split_vertically(legend::height(&self.legend, w) + PAD);
-        legend::draw(&self.legend, &legend_area)?;
-        let body = body.margin(0, PAD, PAD, PAD);
+        let body = draw_header(root, &self.title, &self.legend)?;
         for (area, panel) in body
             .split_evenly((self.rows, self.cols))
             .iter()

@@ -8,6 +8,9 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+use super::legend::{self, Item};
 use super::text::CrispText;
 use crate::atomic::write_atomic;
 use crate::error::{Error, Result};
@@ -135,4 +138,40 @@ pub(crate) fn text_size(text: &str, size: f64) -> (u32, u32) {
         (text.chars().count() as f64 * size * 0.6) as u32,
         size as u32,
     ))
+}
+
+/// Margin around a figure's parts, pixels.
+pub(crate) const PAD: u32 = 10;
+/// Height of a figure's title band, pixels.
+pub(crate) const TITLE_PX: u32 = 48;
+
+/// Size of a figure `width` wide with a title, `legend` and `rows` panels of `panel_h` pixels.
+pub(crate) fn figure_size(width: u32, legend: &[Item], rows: usize, panel_h: u32) -> (u32, u32) {
+    let legend_h = legend::height(legend, width);
+    (
+        width,
+        TITLE_PX + legend_h + PAD + rows as u32 * panel_h + PAD,
+    )
+}
+
+/// Draws the title and the legend at the top of `root` and returns the area left for the
+/// panels (inside the figure's margins).
+pub(crate) fn draw_header<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    legend: &[Item],
+) -> std::result::Result<DrawingArea<DB, Shift>, DrawError> {
+    let (w, _) = root.dim_in_pixel();
+    let (head, rest) = root.split_vertically(TITLE_PX);
+    head.draw(&Text::new(
+        title.to_string(),
+        (w as i32 / 2, TITLE_PX as i32 / 2 + 4),
+        (FAMILY, 25.0)
+            .into_font()
+            .color(&BLACK)
+            .pos(Pos::new(HPos::Center, VPos::Center)),
+    ))?;
+    let (legend_area, body) = rest.split_vertically(legend::height(legend, w) + PAD);
+    legend::draw(legend, &legend_area)?;
+    Ok(body.margin(0, PAD, PAD, PAD))
 }

@@ -5,11 +5,12 @@ use std::path::{Path, PathBuf};
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::decimate::decimate;
-use super::figure::{Draw, FAMILY, Figure, output_paths, plot_error, render};
-use super::legend::{self, Item, Swatch};
+use super::figure::{
+    Draw, FAMILY, Figure, PAD, draw_header, figure_size, output_paths, plot_error, render,
+};
+use super::legend::{Item, Swatch};
 use super::ticks::LinearLabels;
 use crate::error::Result;
 
@@ -351,35 +352,13 @@ fn y_range(truth: &[Run], mean: &[Run], baselines: &[Vec<Run>], band: &[BandRun]
     )
 }
 
-/// Outer padding of the figure, px.
-const PAD: u32 = 10;
-/// Height of the title row, px.
-const TITLE_PX: u32 = 48;
-
 impl Figure for PredictionFigure {
     fn size(&self) -> (u32, u32) {
-        let w = self.width();
-        let legend_h = legend::height(&self.legend, w);
-        (
-            w,
-            TITLE_PX + legend_h + PAD + self.rows as u32 * self.panel.1 + PAD,
-        )
+        figure_size(self.width(), &self.legend, self.rows, self.panel.1)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Draw {
-        let (w, _) = root.dim_in_pixel();
-        let (head, rest) = root.split_vertically(TITLE_PX);
-        head.draw(&Text::new(
-            self.title.clone(),
-            (w as i32 / 2, TITLE_PX as i32 / 2 + 4),
-            (FAMILY, 25.0)
-                .into_font()
-                .color(&BLACK)
-                .pos(Pos::new(HPos::Center, VPos::Center)),
-        ))?;
-        let (legend_area, body) = rest.split_vertically(legend::height(&self.legend, w) + PAD);
-        legend::draw(&self.legend, &legend_area)?;
-        let body = body.margin(0, PAD, PAD, PAD);
+        let body = draw_header(root, &self.title, &self.legend)?;
         let areas = body.split_evenly((self.rows, self.cols));
         for (i, (area, panel)) in areas.iter().zip(&self.panels).enumerate() {
             let bottom = i + self.cols >= self.panels.len();
