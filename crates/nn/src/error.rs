@@ -82,6 +82,21 @@ pub enum NnError {
     Io(#[from] std::io::Error),
 }
 
+/// The detail of a [`NnError::CustomOp`] raised when an operation's outputs are not finite.
+pub const FORWARD_NON_FINITE: &str = "forward produced NaN or infinity";
+
+impl NnError {
+    /// Whether this is a numeric overflow (a NaN or infinity produced or met), as opposed to
+    /// misuse: callers that score predictions treat it as an infinitely bad prediction.
+    pub fn is_non_finite(&self) -> bool {
+        match self {
+            Self::NonFinite { .. } => true,
+            Self::CustomOp { detail, .. } => detail == FORWARD_NON_FINITE,
+            _ => false,
+        }
+    }
+}
+
 /// `Result` with [`NnError`].
 pub type Result<T, E = NnError> = std::result::Result<T, E>;
 

@@ -375,7 +375,7 @@ impl<T: Float> Tape<T> {
                 };
                 Err(NnError::CustomOp {
                     op: name,
-                    detail: "forward produced NaN or infinity".into(),
+                    detail: crate::error::FORWARD_NON_FINITE.into(),
                 })
             }
         });

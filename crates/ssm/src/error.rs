@@ -45,5 +45,17 @@ pub enum SsmError {
     Diverged(String),
 }
 
+impl SsmError {
+    /// Whether this is a numeric overflow of the model (its open-loop prediction or a layer
+    /// produced NaN or infinity), as opposed to bad input or misuse.
+    pub fn is_overflow(&self) -> bool {
+        match self {
+            Self::Diverged(_) => true,
+            Self::Nn(e) => e.is_non_finite(),
+            _ => false,
+        }
+    }
+}
+
 /// Result alias of this crate.
 pub type Result<T, E = SsmError> = std::result::Result<T, E>;

@@ -1115,14 +1115,20 @@ pub fn predict(
 }
 
 /// Mean NLL per step (normalized, summed over channels) of the long-horizon predictions over the
-/// predicted horizon.
+/// predicted horizon; `+∞` when the prediction overflows ([`SsmError::is_overflow`]).
 pub fn evaluate_nll(
     model: &Mts3<f32>,
     data: &Dataset,
     context_windows: usize,
     threads: usize,
 ) -> Result<f64> {
-    let p = predict(model, data, context_windows, threads)?;
+    let p = match predict(model, data, context_windows, threads) {
+        Ok(p) => p,
+        // An open-loop prediction that overflows (an unstable model early in training, over a
+        // long horizon) is infinitely bad, not a failure: model selection passes it over.
+        Err(e) if e.is_overflow() => return Ok(f64::INFINITY),
+        Err(e) => return Err(e),
+    };
     let eps = model.config().compat.eval_nll_eps();
     let ln2pi = (2.0 * std::f64::consts::PI).ln();
     let (n, dim) = (p.n, p.dim);
