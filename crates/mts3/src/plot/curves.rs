@@ -8,26 +8,15 @@ use plotters::coord::combinators::BindKeyPoints;
 use plotters::prelude::*;
 
 use super::figure::{
-    Draw, FAMILY, Figure, PAD, draw_header, figure_size, output_paths, plot_error, render,
+    Draw, FAMILY, Figure, PAD, TAB10, draw_header, figure_size, output_paths, plot_error, render,
 };
 use super::legend::{Item, Swatch};
 use super::ticks::{LinearLabels, log_label, nice_step};
 use crate::error::Result;
 
-/// Curve colours by first appearance of a label (matplotlib's tab10), so a model keeps its
-/// colour in every chart of a figure.
-const PALETTE: [RGBColor; 10] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
-];
+/// Curve colours by first appearance of a label, so a model keeps its colour in every chart
+/// of a figure.
+const PALETTE: [RGBColor; 10] = TAB10;
 
 /// Curves with at most this many points also get a marker at each point (horizons, seeds).
 const MARKERS_UP_TO: usize = 40;

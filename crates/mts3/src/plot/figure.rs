@@ -140,6 +140,20 @@ pub(crate) fn text_size(text: &str, size: f64) -> (u32, u32) {
     ))
 }
 
+/// matplotlib's `tab10` colours, the palette of every figure.
+pub(crate) const TAB10: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+    RGBColor(188, 189, 34),
+    RGBColor(23, 190, 207),
+];
+
 /// Margin around a figure's parts, pixels.
 pub(crate) const PAD: u32 = 10;
 /// Height of a figure's title band, pixels.

@@ -8,7 +8,7 @@ use plotters::prelude::*;
 
 use super::decimate::decimate;
 use super::figure::{
-    Draw, FAMILY, Figure, PAD, draw_header, figure_size, output_paths, plot_error, render,
+    Draw, FAMILY, Figure, PAD, TAB10, draw_header, figure_size, output_paths, plot_error, render,
 };
 use super::legend::{Item, Swatch};
 use super::ticks::LinearLabels;
@@ -22,16 +22,9 @@ const BAND: RGBAColor = RGBAColor(31, 119, 180, 0.25);
 /// Observed context: a light grey shade and a grey line where prediction starts.
 const CONTEXT: RGBAColor = RGBAColor(0, 0, 0, 0.08);
 const CONTEXT_EDGE: RGBColor = RGBColor(110, 110, 110);
-/// Baseline means, dashed, in this order (matplotlib's tab10 after blue).
+/// Baseline means, dashed, in this order (tab10 after blue, without its grey).
 pub(crate) const BASELINES: [RGBColor; 8] = [
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(188, 189, 34),
-    RGBColor(23, 190, 207),
+    TAB10[1], TAB10[2], TAB10[3], TAB10[4], TAB10[5], TAB10[6], TAB10[8], TAB10[9],
 ];
 
 /// One trajectory's long-horizon prediction, in raw units, for [`plot_prediction`].
