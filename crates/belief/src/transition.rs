@@ -25,11 +25,18 @@ use crate::error::{Result, check_len, check_positive};
 use crate::gemm::gemm;
 
 /// The transition matrix `M` (row-major `2m × 2m`) and its propagation matrix `W` (`3m × 3m`).
+///
+/// `Mᵀ` and `Wᵀ` are kept as well: every per-step product then reads its right-hand matrix as
+/// stored, which is faer's fast path for the few-row products of a filter step (at 4 rows,
+/// `(4 × 90)·(90 × 90)` took 0.71 µs with `W` as stored against 4.5 µs through a transposed
+/// view; `cargo run --release -p mts3-belief --example small_products`).
 #[derive(Debug, Clone)]
 pub struct FactorizedTransition<T> {
     m: usize,
     matrix: Vec<T>,
+    matrix_t: Vec<T>,
     w: Vec<T>,
+    w_t: Vec<T>,
 }
 
 /// Accumulated gradients of a [`FactorizedTransition`]: `∂L/∂M` from the mean products and
@@ -63,7 +70,9 @@ impl<T: Real> FactorizedTransition<T> {
         let mut t = Self {
             m,
             matrix: vec![T::zero(); 4 * m * m],
+            matrix_t: vec![T::zero(); 4 * m * m],
             w: vec![T::zero(); 9 * m * m],
+            w_t: vec![T::zero(); 9 * m * m],
         };
         t.set_matrix(matrix)?;
         Ok(t)
@@ -112,6 +121,8 @@ impl<T: Real> FactorizedTransition<T> {
                 w[at(S, S)] = d * a + c * b;
             }
         }
+        transpose_into(&self.matrix, 2 * m, &mut self.matrix_t);
+        transpose_into(&self.w, n3, &mut self.w_t);
         Ok(())
     }
 
@@ -137,8 +148,8 @@ impl<T: Real> FactorizedTransition<T> {
             accum,
             mean,
             false,
-            &self.matrix,
-            true,
+            &self.matrix_t,
+            false,
             T::one(),
         );
         Ok(())
@@ -189,11 +200,18 @@ impl<T: Real> FactorizedTransition<T> {
         grad_mean: &mut [T],
         grad: &mut TransitionGrad<T>,
     ) -> Result<()> {
-        let n2 = 2 * self.m;
-        let rows = self.rows("transition input mean", mean.len(), n2)?;
-        check_len("transition output gradient", grad_out.len(), mean.len())?;
-        check_len("transition input gradient", grad_mean.len(), mean.len())?;
         grad.check(self)?;
+        self.backward_mean_input(grad_out, grad_mean)?;
+        grad.accumulate_mean(self, mean, grad_out)
+    }
+
+    /// The input part of [`Self::backward_mean`]: `grad_mean += grad_out · M`. With
+    /// [`TransitionGrad::accumulate_mean`] over all steps at once afterwards, a filter's backward
+    /// pass does one product with `T·B` rows for `∂L/∂M` instead of one outer product per step.
+    pub fn backward_mean_input(&self, grad_out: &[T], grad_mean: &mut [T]) -> Result<()> {
+        let n2 = 2 * self.m;
+        let rows = self.rows("transition output gradient", grad_out.len(), n2)?;
+        check_len("transition input gradient", grad_mean.len(), grad_out.len())?;
         gemm(
             grad_mean,
             (rows, n2, n2),
@@ -201,16 +219,6 @@ impl<T: Real> FactorizedTransition<T> {
             grad_out,
             false,
             &self.matrix,
-            false,
-            T::one(),
-        );
-        gemm(
-            &mut grad.matrix,
-            (n2, rows, n2),
-            Accum::Add,
-            grad_out,
-            true,
-            mean,
             false,
             T::one(),
         );
@@ -225,28 +233,24 @@ impl<T: Real> FactorizedTransition<T> {
         grad_cov: &mut [T],
         grad: &mut TransitionGrad<T>,
     ) -> Result<()> {
-        let n3 = 3 * self.m;
-        let rows = self.rows("transition input covariance", cov.len(), n3)?;
-        check_len("transition output gradient", grad_out.len(), cov.len())?;
-        check_len("transition input gradient", grad_cov.len(), cov.len())?;
         grad.check(self)?;
+        self.backward_cov_input(grad_out, grad_cov)?;
+        grad.accumulate_cov(self, cov, grad_out)
+    }
+
+    /// The input part of [`Self::backward_cov`]: `grad_cov += grad_out · Wᵀ` (see
+    /// [`Self::backward_mean_input`] and [`TransitionGrad::accumulate_cov`]).
+    pub fn backward_cov_input(&self, grad_out: &[T], grad_cov: &mut [T]) -> Result<()> {
+        let n3 = 3 * self.m;
+        let rows = self.rows("transition output gradient", grad_out.len(), n3)?;
+        check_len("transition input gradient", grad_cov.len(), grad_out.len())?;
         gemm(
             grad_cov,
             (rows, n3, n3),
             Accum::Add,
             grad_out,
             false,
-            &self.w,
-            true,
-            T::one(),
-        );
-        gemm(
-            &mut grad.w,
-            (n3, rows, n3),
-            Accum::Add,
-            cov,
-            true,
-            grad_out,
+            &self.w_t,
             false,
             T::one(),
         );
@@ -304,6 +308,57 @@ impl<T: Real> TransitionGrad<T> {
 
     fn check(&self, t: &FactorizedTransition<T>) -> Result<()> {
         check_len("transition gradient (latent size)", self.m, t.m)
+    }
+
+    /// `∂L/∂M += grad_outᵀ · mean` for any number of rows of `mean` and `grad_out` (`N × 2m`
+    /// each): the parameter part of [`FactorizedTransition::backward_mean`], for all steps of a
+    /// sequence at once.
+    pub fn accumulate_mean(
+        &mut self,
+        t: &FactorizedTransition<T>,
+        mean: &[T],
+        grad_out: &[T],
+    ) -> Result<()> {
+        self.check(t)?;
+        let n2 = 2 * self.m;
+        let rows = t.rows("transition input mean", mean.len(), n2)?;
+        check_len("transition output gradient", grad_out.len(), mean.len())?;
+        gemm(
+            &mut self.matrix,
+            (n2, rows, n2),
+            Accum::Add,
+            grad_out,
+            true,
+            mean,
+            false,
+            T::one(),
+        );
+        Ok(())
+    }
+
+    /// `∂L/∂W += covᵀ · grad_out` for any number of rows (`N × 3m` each): the parameter part of
+    /// [`FactorizedTransition::backward_cov`]; [`Self::finish`] folds it into `∂L/∂M`.
+    pub fn accumulate_cov(
+        &mut self,
+        t: &FactorizedTransition<T>,
+        cov: &[T],
+        grad_out: &[T],
+    ) -> Result<()> {
+        self.check(t)?;
+        let n3 = 3 * self.m;
+        let rows = t.rows("transition input covariance", cov.len(), n3)?;
+        check_len("transition output gradient", grad_out.len(), cov.len())?;
+        gemm(
+            &mut self.w,
+            (n3, rows, n3),
+            Accum::Add,
+            cov,
+            true,
+            grad_out,
+            false,
+            T::one(),
+        );
+        Ok(())
     }
 
     /// Sets the gradient to zero (start of a training step).
@@ -364,5 +419,14 @@ impl<T: Real> FactorizedTransition<T> {
             matrix[(m + i) * n2 + m + i] = d22;
         }
         Self::new(&matrix, m)
+    }
+}
+
+/// `dst (n × n) = srcᵀ` for a row-major square `src`.
+fn transpose_into<T: Copy>(src: &[T], n: usize, dst: &mut [T]) {
+    for i in 0..n {
+        for j in 0..n {
+            dst[j * n + i] = src[i * n + j];
+        }
     }
 }

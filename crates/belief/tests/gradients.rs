@@ -161,6 +161,41 @@ proptest! {
         assert_grads("transition", &[gmat, gm, gc, gv], &numeric)?;
     }
 
+    /// The split backward (input gradients per step, `∂L/∂M` once over all steps' rows, as the
+    /// filters use it) gives the gradients of the per-step combined backward.
+    #[test]
+    fn transition_split_backward_matches_per_step(seed: u64, batch in 1usize..4, m in 1usize..4, steps in 1usize..6) {
+        let mut rng = Rng::new(seed);
+        let mat = rng.normals(4 * m * m, 0.5);
+        let t = FactorizedTransition::new(&mat, m).unwrap();
+        let (n2, n3) = (batch * 2 * m, batch * 3 * m);
+        let means = rng.normals(steps * n2, 1.0);
+        let covs = rng.variances(steps * n3, 0.05, 5.0);
+        let (gms, gcs) = (rng.normals(steps * n2, 1.0), rng.normals(steps * n3, 1.0));
+        let mut per_step = TransitionGrad::zeros(m);
+        let (mut gm1, mut gc1) = (vec![0.0; steps * n2], vec![0.0; steps * n3]);
+        for s in 0..steps {
+            let (r2, r3) = (s * n2..(s + 1) * n2, s * n3..(s + 1) * n3);
+            t.backward_mean(&means[r2.clone()], &gms[r2.clone()], &mut gm1[r2], &mut per_step).unwrap();
+            t.backward_cov(&covs[r3.clone()], &gcs[r3.clone()], &mut gc1[r3], &mut per_step).unwrap();
+        }
+        let mut split = TransitionGrad::zeros(m);
+        let (mut gm2, mut gc2) = (vec![0.0; steps * n2], vec![0.0; steps * n3]);
+        for s in 0..steps {
+            let (r2, r3) = (s * n2..(s + 1) * n2, s * n3..(s + 1) * n3);
+            t.backward_mean_input(&gms[r2.clone()], &mut gm2[r2]).unwrap();
+            t.backward_cov_input(&gcs[r3.clone()], &mut gc2[r3]).unwrap();
+        }
+        split.accumulate_mean(&t, &means, &gms).unwrap();
+        split.accumulate_cov(&t, &covs, &gcs).unwrap();
+        let (a, b) = (per_step.finish(&t).unwrap().to_vec(), split.finish(&t).unwrap().to_vec());
+        for (what, x, y) in [("∂M", &a, &b), ("∂mean", &gm1, &gm2), ("∂cov", &gc1, &gc2)] {
+            for (p, q) in x.iter().zip(y.iter()) {
+                prop_assert!((p - q).abs() <= 1e-12 * (1.0 + p.abs()), "{what}: {p} vs {q}");
+            }
+        }
+    }
+
     #[test]
     fn task_conditional_predict_gradient(seed: u64, batch in 1usize..3, m in 1usize..4) {
         let mut rng = Rng::new(seed);
