@@ -103,8 +103,14 @@ impl<T: Float> Outputs<'_, T> {
         self.outs.push(Tensor::from_parts_unchecked(rows, cols, v));
         self.outs.len() - 1
     }
-    /// Allocates an output whose contents are stale; the operation must overwrite all of it.
-    pub(crate) fn alloc_uninit(&mut self, rows: usize, cols: usize) -> usize {
+    /// Allocates an output without zero-filling it; returns its index among the outputs.
+    ///
+    /// The buffer is a recycled one from the tape's pool and holds stale values of earlier
+    /// tensors (initialised floats, never uninitialised memory), so the operation must write
+    /// every element or its results would depend on what ran before. Worth it for large outputs
+    /// that are written in full anyway: the fast filter's outputs are 35 MB at the Schunk
+    /// setting's full batch.
+    pub fn alloc_uninit(&mut self, rows: usize, cols: usize) -> usize {
         let v = self.pool.take(rows * cols);
         self.outs.push(Tensor::from_parts_unchecked(rows, cols, v));
         self.outs.len() - 1

@@ -118,13 +118,24 @@ pub(super) fn unary_backward<T: Float>(
     );
 }
 
-/// `dx[i] (+)= f(i)`: adds when `acc`, else overwrites (a fresh buffer, no zero-fill needed).
+/// `dx[i] (+)= f(x[i], y[i], dy[i])`: adds when `acc`, else overwrites (a fresh buffer, no
+/// zero-fill needed).
+///
+/// Zipped slices, not a closure indexing captured slices: with indices the compiler kept the
+/// bounds checks and reloaded the captured slices every element (they might alias `dx`), and the
+/// softplus backward ran scalar at about 7 ns per element, 5 % of a training step.
 #[inline(always)]
-fn update<T: Float>(dx: &mut [T], acc: bool, f: impl Fn(usize) -> T) {
+fn update<T: Float>(
+    dx: &mut [T],
+    (x, y, dy): (&[T], &[T], &[T]),
+    acc: bool,
+    f: impl Fn(T, T, T) -> T,
+) {
+    let it = dx.iter_mut().zip(x).zip(y).zip(dy);
     if acc {
-        (0..dx.len()).for_each(|i| dx[i] += f(i));
+        it.for_each(|(((d, &x), &y), &g)| *d += f(x, y, g));
     } else {
-        (0..dx.len()).for_each(|i| dx[i] = f(i));
+        it.for_each(|(((d, &x), &y), &g)| *d = f(x, y, g));
     }
 }
 
@@ -132,22 +143,22 @@ multiversion! {
     /// dx (+)= dy · f'(x), with f' written in terms of y where that is cheaper; adds when `acc`.
     fn unary_backward_kernel<T: Float>(u: Unary, x: &[T], y: &[T], dy: &[T], dx: &mut [T], acc: bool) {
         let n = dx.len();
-        let (x, y, dy) = (&x[..n], &y[..n], &dy[..n]);
+        let s = (&x[..n], &y[..n], &dy[..n]);
         let zero = T::ZERO;
         let one = T::ONE;
         let two = T::of(2.0);
         match u {
-            Unary::Relu => update(dx, acc, |i| if x[i] > zero { dy[i] } else { zero }),
-            Unary::Elu1 => update(dx, acc, |i| if x[i] > zero { dy[i] } else { dy[i] * y[i] }),
-            Unary::Softplus { .. } => update(dx, acc, |i| dy[i] * x[i].sigmoid()),
-            Unary::Sigmoid => update(dx, acc, |i| dy[i] * y[i] * (one - y[i])),
-            Unary::Tanh => update(dx, acc, |i| dy[i] * (one - y[i] * y[i])),
-            Unary::Exp => update(dx, acc, |i| dy[i] * y[i]),
-            Unary::Ln => update(dx, acc, |i| dy[i] / x[i]),
-            Unary::Square => update(dx, acc, |i| two * x[i] * dy[i]),
+            Unary::Relu => update(dx, s, acc, |x, _, g| if x > zero { g } else { zero }),
+            Unary::Elu1 => update(dx, s, acc, |x, y, g| if x > zero { g } else { g * y }),
+            Unary::Softplus { .. } => update(dx, s, acc, |x, _, g| g * x.sigmoid()),
+            Unary::Sigmoid => update(dx, s, acc, |_, y, g| g * y * (one - y)),
+            Unary::Tanh => update(dx, s, acc, |_, y, g| g * (one - y * y)),
+            Unary::Exp => update(dx, s, acc, |_, y, g| g * y),
+            Unary::Ln => update(dx, s, acc, |x, _, g| g / x),
+            Unary::Square => update(dx, s, acc, |x, _, g| two * x * g),
             Unary::Affine { a, .. } => {
                 let a = T::of(a);
-                update(dx, acc, |i| a * dy[i])
+                update(dx, s, acc, |_, _, g| a * g)
             }
         }
     }
