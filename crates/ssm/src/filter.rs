@@ -88,20 +88,19 @@ fn predict<T: Scalar>(
 }
 
 /// Backward of [`predict`] without its task term (the caller back-propagates that once per
-/// window from the window's summed prior gradient); adds into every gradient.
+/// window from the window's summed prior gradient) and without `∂L/∂A` (the caller accumulates
+/// it over all steps at once from the stored prior gradients); adds into every gradient.
 fn predict_backward<T: Scalar>(
-    post: BeliefRef<'_, T>,
     a: &FactorizedTransition<T>,
     grad_prior: BeliefRef<'_, T>,
     grad_post: BeliefMut<'_, T>,
     grad_control: &mut [T],
     grad_noise: &mut [T],
-    grad_a: &mut TransitionGrad<T>,
 ) -> mts3_belief::Result<()> {
     let m = a.m();
     add_into(grad_control, grad_prior.mean);
-    a.backward_mean(post.mean, grad_prior.mean, grad_post.mean, grad_a)?;
-    a.backward_cov(post.cov, grad_prior.cov, grad_post.cov, grad_a)?;
+    a.backward_mean_input(grad_prior.mean, grad_post.mean)?;
+    a.backward_cov_input(grad_prior.cov, grad_post.cov)?;
     for row in grad_prior.cov.chunks_exact(3 * m) {
         add_into(grad_noise, &row[..2 * m]);
     }
@@ -191,8 +190,10 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         };
         let init =
             Belief::isotropic(b, m, T::zero(), c(self.init.0), c(self.init.1)).map_err(&err)?;
+        // Every element is written below: each step's predict writes its prior in full, and
+        // the observation update writes the posterior of every row (the prior where missing).
         for cols in [2 * m, 3 * m, 2 * m, 3 * m] {
-            out.alloc(steps * b, cols);
+            out.alloc_uninit(steps * b, cols);
         }
         let (outs, _) = out.buffers();
         let [pm, pc, qm, qc] = outs else {
@@ -299,6 +300,13 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         let mut gq = vec![T::zero(); 2 * m];
         let mut gtm = ws.take_zeroed(n_task * n2);
         let mut gtc = ws.take_zeroed(n_task * n3);
+        // ∂L/∂prior of every step and the summed one of every window: `∂L/∂A` and `∂L/∂C` are
+        // then one product each over all rows after the loop, not an outer product per step
+        // (with the few rows of a micro-batch, those dominated the filter's backward).
+        let mut all_gm = ws.take(steps * n2);
+        let mut all_gc = ws.take(steps * n3);
+        let mut win_all_gm = ws.take_zeroed(n_task * n2);
+        let mut win_all_gc = ws.take_zeroed(n_task * n3);
         let mut ga = TransitionGrad::zeros(m);
         let mut gc = TransitionGrad::zeros(m);
         let (mut tot_m, mut tot_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
@@ -330,12 +338,8 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             if let Some(g) = &gqc {
                 add_into(&mut post_c, &g.as_slice()[t * n3..(t + 1) * n3]);
             }
-            let post = BeliefRef::new(
-                &qm.as_slice()[t * n2..(t + 1) * n2],
-                &qc.as_slice()[t * n3..(t + 1) * n3],
-                m,
-            )
-            .map_err(&err)?;
+            all_gm[t * n2..(t + 1) * n2].copy_from_slice(&tot_m);
+            all_gc[t * n3..(t + 1) * n3].copy_from_slice(&tot_c);
             let k = t / self.window;
             // the task term is linear in the prior's gradient and constant over the
             // window: sum the gradient over the window, one backward product per window.
@@ -343,32 +347,22 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
                 add_into(&mut win_gm, &tot_m);
                 add_into(&mut win_gc, &tot_c);
                 if t % self.window == 0 {
-                    cm.backward_mean(
-                        &ctx.input(5).as_slice()[k * n2..(k + 1) * n2],
-                        &win_gm,
-                        &mut gtm[k * n2..(k + 1) * n2],
-                        &mut gc,
-                    )
-                    .map_err(&err)?;
-                    cm.backward_cov(
-                        &ctx.input(6).as_slice()[k * n3..(k + 1) * n3],
-                        &win_gc,
-                        &mut gtc[k * n3..(k + 1) * n3],
-                        &mut gc,
-                    )
-                    .map_err(&err)?;
+                    cm.backward_mean_input(&win_gm, &mut gtm[k * n2..(k + 1) * n2])
+                        .map_err(&err)?;
+                    cm.backward_cov_input(&win_gc, &mut gtc[k * n3..(k + 1) * n3])
+                        .map_err(&err)?;
+                    win_all_gm[k * n2..(k + 1) * n2].copy_from_slice(&win_gm);
+                    win_all_gc[k * n3..(k + 1) * n3].copy_from_slice(&win_gc);
                     win_gm.fill(T::zero());
                     win_gc.fill(T::zero());
                 }
             }
             predict_backward(
-                post,
                 &a,
                 BeliefRef::new(&tot_m, &tot_c, m).map_err(&err)?,
                 BeliefMut::new(&mut post_m, &mut post_c, m).map_err(&err)?,
                 &mut gctl[t * n2..(t + 1) * n2],
                 &mut gq,
-                &mut ga,
             )
             .map_err(&err)?;
             let prior_in = if t == 0 {
@@ -395,6 +389,11 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             )
             .map_err(&err)?;
         }
+        // Step t's predict read the posterior of step t: the rows line up.
+        ga.accumulate_mean(&a, qm.as_slice(), &all_gm)
+            .map_err(&err)?;
+        ga.accumulate_cov(&a, qc.as_slice(), &all_gc)
+            .map_err(&err)?;
         let ga = ga.finish(&a).map_err(&err)?;
         add_input_grads(
             grads,
@@ -407,10 +406,18 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             ],
         );
         if let Some(cm) = &cm {
+            // Windows the loop did not reach (none when H divides T) keep a zero gradient.
+            let (tm, tc) = (ctx.input(5).as_slice(), ctx.input(6).as_slice());
+            gc.accumulate_mean(cm, &tm[..n_task * n2], &win_all_gm)
+                .map_err(&err)?;
+            gc.accumulate_cov(cm, &tc[..n_task * n3], &win_all_gc)
+                .map_err(&err)?;
             let gcm = gc.finish(cm).map_err(&err)?;
             add_input_grads(grads, &[(5, &gtm[..]), (6, &gtc[..]), (7, gcm)]);
         }
-        for v in [gw, gr, gctl, gtm, gtc] {
+        for v in [
+            gw, gr, gctl, gtm, gtc, all_gm, all_gc, win_all_gm, win_all_gc,
+        ] {
             ws.give(v);
         }
         Ok(())

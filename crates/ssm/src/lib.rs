@@ -64,6 +64,6 @@ pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
 pub use stream::{BeliefView, Filter, StepCost, StepPrediction};
 pub use train::{
-    EpochLog, Prediction, TrainConfig, TrainProgress, TrainReport, TrainState, Trainer, Training,
-    evaluate_nll, predict, train, train_with,
+    EpochLog, MICRO_BATCH_ROWS, Prediction, TrainConfig, TrainProgress, TrainReport, TrainState,
+    Trainer, Training, evaluate_nll, predict, train, train_with,
 };

@@ -3,7 +3,10 @@
 //! One training step: `threads` workers each record the forward pass of their slice of the batch
 //! on their own tape and parameter copy, back-propagate, and the master sums their gradients
 //! (weighted by slice size, so the result is the gradient of the whole batch's mean loss),
-//! clips the norm to 5 and takes an Adam step. Masks are resampled every batch with the
+//! clips the norm to 5 and takes an Adam step. A worker goes through its slice in micro-batches
+//! of about [`MICRO_BATCH_ROWS`] rows, accumulating their gradients: the activations of a
+//! micro-batch stay in the core's L2 cache from one layer to the next and from the forward pass
+//! to the backward pass. Masks are resampled every batch with the
 //! curriculum of SPEC §6; every random draw comes from `TrainConfig::seed`.
 //!
 //! A run can be stopped and continued: [`Training`] drives it one epoch at a time, its
@@ -157,8 +160,22 @@ struct Worker {
     tape: Tape<f32>,
     batch: Batch,
     masks: MaskSampler,
+    /// The observation flags of the current micro-batch (time-major).
+    observed: Vec<bool>,
     loss: f64,
 }
+
+/// Rows (`steps × sequences`) of a training micro-batch: a worker splits its slice of the batch
+/// into micro-batches of `max(1, MICRO_BATCH_ROWS / T)` sequences (4 for `T = 450`).
+///
+/// Why: at 14 400 rows (32 sequences of 450 steps) a 240-wide hidden layer is 13.8 MB and the
+/// products stream it from memory; at 1 800 rows faer's products ran 1.5–1.9× faster in the
+/// same run (`docs/PERFORMANCE.md`, section `mts3-ssm`). Fewer sequences per micro-batch make
+/// the filters' per-step products smaller and their overhead larger; 2 048 was the best of the
+/// sizes measured for the Schunk setting. The split changes only the order in which floating-
+/// point gradients are summed, not the mathematics: the loss is a mean over rows and each
+/// micro-batch's gradient is weighted by its share of the batch.
+pub const MICRO_BATCH_ROWS: usize = 2048;
 
 /// One optimisation step at a time: the workers, their tapes and parameter copies, and Adam's
 /// state, reused from step to step (no allocation per time step; a warmed-up step reuses every
@@ -168,6 +185,8 @@ pub struct Trainer {
     adam: Adam<f32>,
     workers: Vec<Worker>,
     eps: f64,
+    /// Rows per micro-batch, [`MICRO_BATCH_ROWS`] (the unit tests vary it).
+    micro_rows: usize,
 }
 
 impl std::fmt::Debug for Trainer {
@@ -206,6 +225,7 @@ impl Trainer {
                 tape: Tape::new(),
                 batch: Batch::default(),
                 masks: MaskSampler::new(mask_cfg, cfg.seed.wrapping_add(1 + w as u64)),
+                observed: Vec::new(),
                 loss: 0.0,
             })
             .collect();
@@ -214,6 +234,7 @@ impl Trainer {
             adam,
             workers,
             eps: model.config().compat.train_nll_eps(),
+            micro_rows: MICRO_BATCH_ROWS,
         })
     }
 
@@ -236,6 +257,7 @@ impl Trainer {
         }
         let steps = data.seq_len();
         let per = total.div_ceil(self.workers.len());
+        let micro_len = (self.micro_rows / steps.max(1)).max(1);
         let eps = self.eps;
         let model_ref: &Mts3<f32> = model;
         let results: Vec<Result<()>> = std::thread::scope(|scope| {
@@ -246,22 +268,35 @@ impl Trainer {
                 .map(|(wk, chunk)| {
                     scope.spawn(move || -> Result<()> {
                         copy_values(&mut wk.store, &model_ref.store)?;
-                        wk.batch.gather_into(data, chunk)?;
-                        let mask = wk.masks.sample(chunk.len(), steps, p_task)?;
-                        let seq = to_seq(&wk.batch, mask.observed())?;
-                        let targets = Tensor::from_slice(
-                            steps * chunk.len(),
-                            wk.batch.obs_dim(),
-                            wk.batch.targets(),
-                        )?;
-                        wk.tape.reset();
-                        let trace = model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
-                        let loss = model_ref.nll(&mut wk.tape, &trace, &targets, eps)?;
-                        wk.loss = f64::from(wk.tape.value(loss)?.as_slice()[0]);
-                        let weight = chunk.len() as f32 / total as f32;
-                        wk.tape.backward_with(loss, &[weight])?;
+                        // One mask draw for the worker's whole slice, as without micro-batches:
+                        // the masks do not depend on the micro-batch size.
+                        let n = chunk.len();
+                        let mask = wk.masks.sample(n, steps, p_task)?;
                         wk.store.zero_grad();
-                        wk.tape.accumulate_param_grads(&mut wk.store)?;
+                        wk.loss = 0.0;
+                        for (i, micro) in chunk.chunks(micro_len).enumerate() {
+                            let (s0, s1) = (i * micro_len, i * micro_len + micro.len());
+                            wk.observed.clear();
+                            for t in 0..steps {
+                                wk.observed
+                                    .extend_from_slice(&mask.observed()[t * n + s0..t * n + s1]);
+                            }
+                            wk.batch.gather_into(data, micro)?;
+                            let seq = to_seq(&wk.batch, &wk.observed)?;
+                            let targets = Tensor::from_slice(
+                                steps * micro.len(),
+                                wk.batch.obs_dim(),
+                                wk.batch.targets(),
+                            )?;
+                            wk.tape.reset();
+                            let trace = model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
+                            let loss = model_ref.nll(&mut wk.tape, &trace, &targets, eps)?;
+                            let share = micro.len() as f64 / n as f64;
+                            wk.loss += f64::from(wk.tape.value(loss)?.as_slice()[0]) * share;
+                            let weight = micro.len() as f32 / total as f32;
+                            wk.tape.backward_with(loss, &[weight])?;
+                            wk.tape.accumulate_param_grads(&mut wk.store)?;
+                        }
                         Ok(())
                     })
                 })
@@ -1047,7 +1082,8 @@ pub fn predict(
     let mut mean = vec![0.0f32; steps * n * dim];
     let mut var = vec![0.0f32; steps * n * dim];
     let threads = threads.max(1);
-    let chunk = n.div_ceil(threads).clamp(1, 64);
+    // Micro-batches as in training (see `MICRO_BATCH_ROWS`), at least two per thread.
+    let chunk = (MICRO_BATCH_ROWS / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
     let starts: Vec<usize> = (0..n).step_by(chunk).collect();
     let results: Vec<Result<ChunkPrediction>> = std::thread::scope(|scope| {
         let handles: Vec<_> = starts
@@ -1056,13 +1092,15 @@ pub fn predict(
                 let group = group.to_vec();
                 scope.spawn(move || {
                     let mut out = Vec::new();
+                    // One tape per thread: a reset tape reuses its buffers.
+                    let mut tape = Tape::new();
                     for s in group {
                         let idx: Vec<usize> = (s..(s + chunk).min(n)).collect();
                         let b = idx.len();
                         let batch = Batch::gather(data, &idx)?;
                         let observed: Vec<bool> = (0..steps * b).map(|r| r / b < context).collect();
                         let seq = to_seq(&batch, &observed)?;
-                        let mut tape = Tape::new();
+                        tape.reset();
                         let trace = model.forward(&mut tape, &seq)?;
                         out.push((
                             s,
@@ -1224,6 +1262,47 @@ mod tests {
             .iter()
             .map(|e| (e.train_nll.to_bits(), e.val_nll.to_bits()))
             .collect()
+    }
+
+    /// A step through micro-batches of one sequence gives the loss and the gradient of the same
+    /// step on each worker's whole slice at once (up to the order of float summation).
+    #[test]
+    fn micro_batches_give_the_whole_slice_gradient() {
+        let d = data();
+        let cfg = TrainConfig {
+            batch_size: 5,
+            ..cfg()
+        };
+        let indices = [0, 3, 1, 5, 2];
+        let step = |micro_rows: usize| {
+            let mut m = model(&d, 3, 1);
+            let mut trainer = Trainer::new(&m, &cfg).unwrap();
+            trainer.micro_rows = micro_rows;
+            let loss = trainer.step(&mut m, &d, &indices, 0.5).unwrap();
+            let grads: Vec<Vec<f32>> = m
+                .store
+                .ids()
+                .map(|id| m.store.grad(id).unwrap().as_slice().to_vec())
+                .collect();
+            (loss, grads)
+        };
+        // 30 steps: one sequence per micro-batch, against one micro-batch per worker slice.
+        let (loss_1, g_1) = step(1);
+        let (loss_all, g_all) = step(usize::MAX);
+        assert!((loss_1 - loss_all).abs() <= 1e-5 * loss_all.abs().max(1.0));
+        let norm: f64 = g_all
+            .concat()
+            .iter()
+            .map(|&x| f64::from(x).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(
+            norm > 1e-3,
+            "a vanishing gradient would prove nothing ({norm})"
+        );
+        for (a, b) in g_1.concat().iter().zip(g_all.concat().iter()) {
+            assert!((a - b).abs() <= 1e-5 * norm as f32, "{a} vs {b}");
+        }
     }
 
     #[test]
