@@ -169,10 +169,11 @@ struct Worker {
 /// into micro-batches of `max(1, MICRO_BATCH_ROWS / T)` sequences (4 for `T = 450`).
 ///
 /// Why: at 14 400 rows (32 sequences of 450 steps) a 240-wide hidden layer is 13.8 MB and the
-/// products stream it from memory; at 1 800 rows faer's products ran 1.5–1.9× faster in the
-/// same run (`docs/PERFORMANCE.md`, section `mts3-ssm`). Fewer sequences per micro-batch make
-/// the filters' per-step products smaller and their overhead larger; 2 048 was the best of the
-/// sizes measured for the Schunk setting. The split changes only the order in which floating-
+/// products stream it from memory; at 1 800 rows faer's products ran 1.3–1.9× faster in the
+/// same runs (`docs/PERFORMANCE.md`, section `mts3-ssm`). Fewer sequences per micro-batch make
+/// the filters' per-step products smaller and their overhead larger: of 1, 2, 3, 4, 6, 8 and 16
+/// sequences per micro-batch in the Schunk setting, 2 and 4 were the fastest, within noise of
+/// each other. The split changes only the order in which floating-
 /// point gradients are summed, not the mathematics: the loss is a mean over rows and each
 /// micro-batch's gradient is weighted by its share of the batch.
 pub const MICRO_BATCH_ROWS: usize = 2048;
