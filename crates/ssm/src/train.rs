@@ -6,8 +6,8 @@
 //! clips the norm to 5 and takes an Adam step. A worker goes through its slice in micro-batches
 //! of about [`MICRO_BATCH_ROWS`] rows, accumulating their gradients: the activations of a
 //! micro-batch stay in the core's L2 cache from one layer to the next and from the forward pass
-//! to the backward pass. Masks are resampled every batch with the
-//! curriculum of SPEC §6; every random draw comes from `TrainConfig::seed`.
+//! to the backward pass. Masks are resampled every batch with the curriculum of SPEC §6; every
+//! random draw comes from `TrainConfig::seed`.
 //!
 //! A run can be stopped and continued: [`Training`] drives it one epoch at a time, its
 //! [`Training::state`] is a serialisable [`TrainState`] (the `mts3` crate's `checkpoint`
@@ -173,9 +173,9 @@ struct Worker {
 /// same runs (`docs/PERFORMANCE.md`, section `mts3-ssm`). Fewer sequences per micro-batch make
 /// the filters' per-step products smaller and their overhead larger: of 1, 2, 3, 4, 6, 8 and 16
 /// sequences per micro-batch in the Schunk setting, 2 and 4 were the fastest, within noise of
-/// each other. The split changes only the order in which floating-
-/// point gradients are summed, not the mathematics: the loss is a mean over rows and each
-/// micro-batch's gradient is weighted by its share of the batch.
+/// each other. The split changes only the order in which floating-point gradients are summed,
+/// not the mathematics: the loss is a mean over rows and each micro-batch's gradient is weighted
+/// by its share of the batch.
 pub const MICRO_BATCH_ROWS: usize = 2048;
 
 /// One optimisation step at a time: the workers, their tapes and parameter copies, and Adam's
