@@ -82,6 +82,15 @@ fn sums<T: Real>(
     }
 }
 
+/// One entry of the aggregation from its prior `N(μ0, σ0)` and the set sums `S = Σ 1/ρ`,
+/// `P = Σ (α − μ0)/ρ`: `(μα, σα)`. Shared by [`bayesian_aggregation`] and the streaming
+/// [`crate::AggregationSums::finish`].
+#[inline(always)]
+pub(crate) fn aggregate_element<T: Real>(mu0: T, s0: T, s: T, p: T) -> (T, T) {
+    let var = T::one() / (T::one() / s0 + s);
+    (mu0 + var * p, var)
+}
+
 /// Writes the aggregated Gaussian of `batch` sets into `out` (`B × n`). No allocation.
 pub fn bayesian_aggregation<T: Real>(
     prior: DiagRef<'_, T>,
@@ -115,9 +124,7 @@ pub fn bayesian_aggregation<T: Real>(
             );
             for l in 0..w {
                 let k = k0 + l;
-                let var = T::one() / (T::one() / prior.var[k] + sv[l]);
-                out.var[k] = var;
-                out.mean[k] = mu0[l] + var * pv[l];
+                (out.mean[k], out.var[k]) = aggregate_element(mu0[l], prior.var[k], sv[l], pv[l]);
             }
         }
     }

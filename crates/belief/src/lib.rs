@@ -17,7 +17,10 @@
 //! | Bayesian aggregation | rule 4, §4.2 | [`bayesian_aggregation`] | [`bayesian_aggregation_backward`] |
 //! | `fact(M, Σ)` and `M μ` | rule 5, app. A | [`FactorizedTransition`] | [`TransitionGrad`] |
 //! | fast predict | §3, §4.1 | [`task_conditional_predict`] | [`task_conditional_predict_backward`] |
+//! | fast predict, task term once per window | §3, §4.1 | [`TaskTerm`], [`fast_predict`] | [`task_term_backward_input`] / [`task_term_backward_params`], [`fast_predict_backward_input`] / [`fast_predict_backward_params`] |
 //! | slow (task) predict | §4, §4.2 | [`task_predict`] | [`task_predict_backward`] |
+//! | slow predict with upper coupling | §4–5 | [`task_predict_coupled`] | [`task_predict_coupled_backward`] |
+//! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] | — |
 //!
 //! Key equations (element-wise per latent dimension):
 //!
@@ -75,8 +78,10 @@ mod error;
 mod gemm;
 mod observation_update;
 mod predict;
+mod row;
 mod scalar;
 mod set_update;
+mod task_term;
 pub mod transition;
 
 pub use aggregation::{bayesian_aggregation, bayesian_aggregation_backward};
@@ -88,9 +93,15 @@ pub use block_inverse::{block_inverse, block_inverse_backward};
 pub use error::{BeliefError, Result};
 pub use observation_update::{observation_update, observation_update_backward};
 pub use predict::{
-    task_conditional_predict, task_conditional_predict_backward, task_predict,
-    task_predict_backward,
+    UpperTask, UpperTaskGrad, fast_predict, fast_predict_backward_input,
+    fast_predict_backward_params, task_conditional_predict, task_conditional_predict_backward,
+    task_predict, task_predict_backward, task_predict_coupled, task_predict_coupled_backward,
+};
+pub use row::{
+    AggregationSums, FastPredictTerm, SetSums, fast_predict_row, observation_update_row,
+    task_predict_row,
 };
 pub use scalar::Real;
 pub use set_update::{set_update, set_update_backward, set_update_precision_form};
+pub use task_term::{TaskTerm, task_term_backward_input, task_term_backward_params};
 pub use transition::{FactorizedTransition, TransitionGrad};

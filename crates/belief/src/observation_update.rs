@@ -65,22 +65,7 @@ pub fn observation_update<T: Real>(
         }
         let w = &obs[b * m..(b + 1) * m];
         let r = &obs_var[b * m..(b + 1) * m];
-        // Equal-length slices let the compiler drop bounds checks and vectorize the loop.
-        let (mu, ml) = pm.split_at(m);
-        let (su, rest) = pc.split_at(m);
-        let (sl, ss) = rest.split_at(m);
-        let (qmu, qml) = qm.split_at_mut(m);
-        let (qsu, rest) = qc.split_at_mut(m);
-        let (qsl, qss) = rest.split_at_mut(m);
-        for i in 0..m {
-            let inv = T::one() / (su[i] + r[i]);
-            let e = w[i] - mu[i];
-            qmu[i] = mu[i] + su[i] * e * inv;
-            qml[i] = ml[i] + ss[i] * e * inv;
-            qsu[i] = su[i] * r[i] * inv;
-            qsl[i] = (su[i] * sl[i] - ss[i] * ss[i] + sl[i] * r[i]) * inv;
-            qss[i] = ss[i] * r[i] * inv;
-        }
+        crate::row::observation_update_row(pm, pc, w, r, qm, qc);
     }
     Ok(())
 }

@@ -125,24 +125,22 @@ pub fn set_update<T: Real>(
     mask: Option<&[bool]>,
     post: BeliefMut<'_, T>,
 ) -> Result<()> {
-    update_rows(
-        prior,
-        obs,
-        obs_var,
-        mask,
-        post,
-        |ssum, psum, [mu, ml, su, sl, ss]| {
-            let v = psum - mu * ssum;
-            let g = T::one() / (T::one() + su * ssum);
-            [
-                mu + su * g * v,
-                ml + ss * g * v,
-                su * g,
-                (sl + (su * sl - ss * ss) * ssum) * g,
-                ss * g,
-            ]
-        },
-    )
+    update_rows(prior, obs, obs_var, mask, post, gain_form)
+}
+
+/// The gain form of one latent dimension, `(S, P, prior) ↦ posterior` (module docs): shared by
+/// [`set_update`] and the streaming [`crate::SetSums::update`].
+#[inline(always)]
+pub(crate) fn gain_form<T: Real>(ssum: T, psum: T, [mu, ml, su, sl, ss]: Element<T>) -> Element<T> {
+    let v = psum - mu * ssum;
+    let g = T::one() / (T::one() + su * ssum);
+    [
+        mu + su * g * v,
+        ml + ss * g * v,
+        su * g,
+        (sl + (su * sl - ss * ss) * ssum) * g,
+        ss * g,
+    ]
 }
 
 /// The paper's precision-form task update, step by step (forward only): prior covariance →

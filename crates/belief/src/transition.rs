@@ -93,6 +93,11 @@ impl<T: Real> FactorizedTransition<T> {
         &self.w
     }
 
+    /// `Mᵀ`, row-major `2m × 2m`: `M` input-major, for the batch-1 row kernels (`crate::row`).
+    pub(crate) fn matrix_t(&self) -> &[T] {
+        &self.matrix_t
+    }
+
     /// Replaces `M` (e.g. after an optimizer step) and rebuilds `W`. No allocation.
     pub fn set_matrix(&mut self, matrix: &[T]) -> Result<()> {
         let m = self.m;

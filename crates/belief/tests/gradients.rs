@@ -1,5 +1,6 @@
 //! (i) Every backward pass against central finite differences in f64 (norm-wise relative error
-//! below 1e-6), on random valid inputs, with random masks and random output weights.
+//! below 1e-6), on random valid inputs, with random masks and random output weights, read from a
+//! tape of uniforms that proptest draws and shrinks (`common::tape`).
 //!
 //! The loss is `L = ⟨c, outputs⟩` for random `c`; its gradient from a backward pass seeded with
 //! `c` must match the finite differences of `L` with respect to every input.
@@ -15,11 +16,7 @@ const H: f64 = 1e-6;
 const TOL: f64 = 1e-6;
 
 fn config() -> ProptestConfig {
-    ProptestConfig {
-        cases: 24,
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    }
+    common::config(24)
 }
 
 fn assert_grads(
@@ -41,8 +38,8 @@ proptest! {
     #![proptest_config(config())]
 
     #[test]
-    fn block_inverse_gradient(seed: u64, batch in 1usize..3, m in 1usize..4) {
-        let mut rng = Rng::new(seed);
+    fn block_inverse_gradient(tape in common::tape(), batch in 1usize..3, m in 1usize..4) {
+        let mut rng = Rng::from_tape(tape);
         let (_, a) = random_belief(&mut rng, batch, m);
         let c = rng.normals(a.len(), 1.0);
         let mut f = |x: &[Vec<f64>]| {
@@ -57,8 +54,8 @@ proptest! {
     }
 
     #[test]
-    fn observation_update_gradient(seed: u64, batch in 1usize..4, m in 1usize..4) {
-        let mut rng = Rng::new(seed);
+    fn observation_update_gradient(tape in common::tape(), batch in 1usize..4, m in 1usize..4) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let w = rng.normals(batch * m, 1.5);
         let r = rng.variances(batch * m, 0.01, 10.0);
@@ -83,8 +80,8 @@ proptest! {
     }
 
     #[test]
-    fn set_update_gradient(seed: u64, batch in 1usize..3, m in prop::sample::select(vec![1usize, 2, 3, 17]), n in 1usize..12) {
-        let mut rng = Rng::new(seed);
+    fn set_update_gradient(tape in common::tape(), batch in 1usize..3, m in prop::sample::select(vec![1usize, 2, 3, 17]), n in 1usize..12) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let obs = rng.normals(batch * n * m, 1.5);
         let var = rng.variances(batch * n * m, 0.05, 10.0);
@@ -109,8 +106,8 @@ proptest! {
     }
 
     #[test]
-    fn aggregation_gradient(seed: u64, batch in 1usize..3, width in prop::sample::select(vec![1usize, 2, 4, 17]), n in 1usize..12) {
-        let mut rng = Rng::new(seed);
+    fn aggregation_gradient(tape in common::tape(), batch in 1usize..3, width in prop::sample::select(vec![1usize, 2, 4, 17]), n in 1usize..12) {
+        let mut rng = Rng::from_tape(tape);
         let mu0 = rng.normals(batch * width, 1.0);
         let s0 = rng.variances(batch * width, 0.1, 5.0);
         let elems = rng.normals(batch * n * width, 1.5);
@@ -135,8 +132,8 @@ proptest! {
 
     /// `fact(M, Σ)`, `M μ` and the diagonal-input variant, including `∂L/∂M` through `W(M)`.
     #[test]
-    fn transition_gradient(seed: u64, batch in 1usize..4, m in 1usize..4) {
-        let mut rng = Rng::new(seed);
+    fn transition_gradient(tape in common::tape(), batch in 1usize..4, m in 1usize..4) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let var = rng.variances(batch * 2 * m, 0.05, 5.0);
         let mat = rng.normals(4 * m * m, 0.5);
@@ -164,8 +161,8 @@ proptest! {
     /// The split backward (input gradients per step, `∂L/∂M` once over all steps' rows, as the
     /// filters use it) gives the gradients of the per-step combined backward.
     #[test]
-    fn transition_split_backward_matches_per_step(seed: u64, batch in 1usize..4, m in 1usize..4, steps in 1usize..6) {
-        let mut rng = Rng::new(seed);
+    fn transition_split_backward_matches_per_step(tape in common::tape(), batch in 1usize..4, m in 1usize..4, steps in 1usize..6) {
+        let mut rng = Rng::from_tape(tape);
         let mat = rng.normals(4 * m * m, 0.5);
         let t = FactorizedTransition::new(&mat, m).unwrap();
         let (n2, n3) = (batch * 2 * m, batch * 3 * m);
@@ -197,8 +194,8 @@ proptest! {
     }
 
     #[test]
-    fn task_conditional_predict_gradient(seed: u64, batch in 1usize..3, m in 1usize..4) {
-        let mut rng = Rng::new(seed);
+    fn task_conditional_predict_gradient(tape in common::tape(), batch in 1usize..3, m in 1usize..4) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let (tmean, tcov) = random_belief(&mut rng, batch, m);
         let control = rng.normals(batch * 2 * m, 1.0);
@@ -232,8 +229,8 @@ proptest! {
     }
 
     #[test]
-    fn task_predict_gradient(seed: u64, batch in 1usize..3, m in 1usize..4) {
-        let mut rng = Rng::new(seed);
+    fn task_predict_gradient(tape in common::tape(), batch in 1usize..3, m in 1usize..4) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let amean = rng.normals(batch * 2 * m, 1.0);
         let avar = rng.variances(batch * 2 * m, 0.05, 5.0);

@@ -1,6 +1,7 @@
 //! Property tests of the belief algebra against dense references (issue items 4a–4h, 4k).
 //!
-//! Inputs are drawn from a seeded generator inside each proptest case: valid beliefs
+//! Each case's inputs are read from a tape of uniforms that proptest draws and shrinks
+//! (`common::tape`; failures are persisted, `PROPTEST_CASES` sets the count): valid beliefs
 //! (variances in [0.05, 10], correlation of the halves in (−0.9, 0.9)), observation variances in
 //! [0.01, 10] and sets of 1–100 observations.
 
@@ -17,11 +18,7 @@ fn latent() -> impl Strategy<Value = usize> {
 }
 
 fn config() -> ProptestConfig {
-    ProptestConfig {
-        cases: 64,
-        failure_persistence: None,
-        ..ProptestConfig::default()
-    }
+    common::config(64)
 }
 
 /// A random set of `n` observations of a batch: `(obs B×N×m, var B×N×m)`.
@@ -107,8 +104,8 @@ proptest! {
 
     /// (a) The set update does not depend on the order of the set.
     #[test]
-    fn set_update_is_permutation_invariant(seed: u64, batch in 1usize..4, m in latent(), n in 1usize..=100) {
-        let mut rng = Rng::new(seed);
+    fn set_update_is_permutation_invariant(tape in common::tape(), batch in 1usize..4, m in latent(), n in 1usize..=100) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let (obs, var) = random_set(&mut rng, batch, n, m);
         let mask = rng.bools(batch * n, 0.8);
@@ -135,8 +132,8 @@ proptest! {
     /// (b) With one observation the set update is the RKN observation update, and (c) with N it
     /// equals N sequential observation updates.
     #[test]
-    fn set_update_equals_sequential_rkn_updates(seed: u64, batch in 1usize..4, m in latent(), n in 1usize..=100) {
-        let mut rng = Rng::new(seed);
+    fn set_update_equals_sequential_rkn_updates(tape in common::tape(), batch in 1usize..4, m in latent(), n in 1usize..=100) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let (obs, var) = random_set(&mut rng, batch, n, m);
         let mask = rng.bools(batch * n, 0.8);
@@ -159,8 +156,8 @@ proptest! {
     /// (d) The set update, its precision form, and the sequential RKN updates all equal the dense
     /// Kalman posterior on the full 2m × 2m covariance, whose off-block-diagonal entries stay zero.
     #[test]
-    fn set_update_equals_dense_kalman_posterior(seed: u64, batch in 1usize..3, m in latent(), n in 1usize..=100) {
-        let mut rng = Rng::new(seed);
+    fn set_update_equals_dense_kalman_posterior(tape in common::tape(), batch in 1usize..3, m in latent(), n in 1usize..=100) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let (obs, var) = random_set(&mut rng, batch, n, m);
         let mask = rng.bools(batch * n, 0.8);
@@ -185,8 +182,8 @@ proptest! {
 
     /// (e) The scalar block inverse equals faer's dense inverse of the 2m × 2m block matrix.
     #[test]
-    fn block_inverse_equals_dense_inverse(seed: u64, batch in 1usize..4, m in 1usize..6) {
-        let mut rng = Rng::new(seed);
+    fn block_inverse_equals_dense_inverse(tape in common::tape(), batch in 1usize..4, m in 1usize..6) {
+        let mut rng = Rng::from_tape(tape);
         let (_, cov) = random_belief(&mut rng, batch, m);
         let mut inv = vec![0.0; cov.len()];
         block_inverse(&cov, m, &mut inv).unwrap();
@@ -205,8 +202,8 @@ proptest! {
     /// (f) fact(M, Σ) equals the three block diagonals of the dense M Σ Mᵀ, and the mean product
     /// equals M μ; the diagonal-input variant equals fact(M, Σ) with σs = 0.
     #[test]
-    fn fact_equals_dense_propagation(seed: u64, batch in 1usize..4, m in latent()) {
-        let mut rng = Rng::new(seed);
+    fn fact_equals_dense_propagation(tape in common::tape(), batch in 1usize..4, m in latent()) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let mat = random_transition(&mut rng, m);
         let t = FactorizedTransition::new(&mat, m).unwrap();
@@ -243,8 +240,8 @@ proptest! {
     /// (g) Bayesian aggregation equals the dense Gaussian posterior of a latent vector observed
     /// N times, computed in gain form with a dense (N·n) × (N·n) inverse.
     #[test]
-    fn aggregation_equals_dense_posterior(seed: u64, batch in 1usize..3, width in latent(), n in 1usize..=25) {
-        let mut rng = Rng::new(seed);
+    fn aggregation_equals_dense_posterior(tape in common::tape(), batch in 1usize..3, width in latent(), n in 1usize..=25) {
+        let mut rng = Rng::from_tape(tape);
         let mu0 = rng.normals(batch * width, 1.0);
         let s0 = rng.variances(batch * width, 0.1, 5.0);
         let elems = rng.normals(batch * n * width, 2.0);
@@ -286,8 +283,8 @@ proptest! {
     /// (h) A masked observation leaves the belief unchanged bit for bit; masked set elements are
     /// the same as absent ones; a fully masked set (and aggregation) returns the prior exactly.
     #[test]
-    fn masks_leave_beliefs_unchanged(seed: u64, batch in 1usize..4, m in latent(), n in 1usize..=100) {
-        let mut rng = Rng::new(seed);
+    fn masks_leave_beliefs_unchanged(tape in common::tape(), batch in 1usize..4, m in latent(), n in 1usize..=100) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, cov) = random_belief(&mut rng, batch, m);
         let w = rng.normals(batch * m, 1.0);
         let r = rng.variances(batch * m, 0.01, 10.0);
@@ -331,8 +328,8 @@ proptest! {
     /// and f32, down to observation variances of 1e-4 (the encoders' floor), correlations of
     /// 0.99 and sets of 100 observations.
     #[test]
-    fn updates_keep_covariance_valid(seed: u64, batch in 1usize..4, m in 1usize..6, n in 1usize..=100) {
-        let mut rng = Rng::new(seed);
+    fn updates_keep_covariance_valid(tape in common::tape(), batch in 1usize..4, m in 1usize..6, n in 1usize..=100) {
+        let mut rng = Rng::from_tape(tape);
         let (mean, mut cov) = random_belief(&mut rng, batch, m);
         for b in 0..batch {
             for i in 0..m {

@@ -1,4 +1,4 @@
-//! The streaming filter in the data's units: [`mts3_ssm::Filter`] behind the model's normalizer.
+//! The streaming filter in the data's units: [`mts3_ssm::StreamingFilter`] behind the model's normalizer.
 //!
 //! Queue the planned actions with [`Filter::push_actions`], then call [`Filter::step`] once per
 //! control step with the new observation (or `None` when it is missing) and read the predicted
@@ -24,7 +24,7 @@ pub struct StepOutput<'a> {
 /// A trained model run online, one step at a time (see the [module docs](self)).
 #[derive(Debug, Clone)]
 pub struct Filter {
-    inner: mts3_ssm::Filter,
+    inner: mts3_ssm::StreamingFilter,
     normalizer: Normalizer,
     obs: Vec<f32>,
     act: Vec<f32>,
@@ -35,7 +35,7 @@ pub struct Filter {
 impl Filter {
     /// A filter of `model` whose queue holds twice the top window of planned actions.
     pub fn new(model: &Model) -> Result<Self> {
-        let inner = mts3_ssm::Filter::new(model.net())?;
+        let inner = mts3_ssm::StreamingFilter::new(model.net())?;
         let (d, a) = (model.obs_dim(), model.act_dim());
         let capacity = inner.capacity();
         Ok(Self {
@@ -101,7 +101,7 @@ impl Filter {
     }
 
     /// The filter in the model's normalized units (beliefs, queue, cost).
-    pub fn inner(&self) -> &mts3_ssm::Filter {
+    pub fn inner(&self) -> &mts3_ssm::StreamingFilter {
         &self.inner
     }
 }

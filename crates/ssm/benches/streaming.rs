@@ -1,4 +1,4 @@
-//! Latency of the streaming `Filter` at batch 1, the Schunk arm's shape (D = A = 6), m = 30,
+//! Latency of the streaming `StreamingFilter` at batch 1, the Schunk arm's shape (D = A = 6), m = 30,
 //! the paper's hidden sizes (120 / 240), two levels with H = 75 and the one-level model.
 //!
 //! Setup times every `step` and every one-action `push_actions` individually over 100 000
@@ -12,7 +12,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use mts3_ssm::{Filter, ModelConfig, Mts3};
+use mts3_ssm::{ModelConfig, Mts3, StreamingFilter};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -87,7 +87,13 @@ fn percentiles(name: &str, ns: &mut [u64]) {
 }
 
 /// Times `steps` steps and pushes one by one and prints their latency distributions.
-fn latency(label: &str, filter: &mut Filter, x: &Inputs, steps: usize, window: Option<usize>) {
+fn latency(
+    label: &str,
+    filter: &mut StreamingFilter,
+    x: &Inputs,
+    steps: usize,
+    window: Option<usize>,
+) {
     filter.reset();
     filter
         .push_actions(&x.act[..filter.capacity() * A])
@@ -145,7 +151,7 @@ fn bench_streaming(c: &mut Criterion) {
         ("one level", vec![], None),
     ] {
         let m = model(strides);
-        let mut f = Filter::with_capacity(&m, 2 * H).unwrap();
+        let mut f = StreamingFilter::with_capacity(&m, 2 * H).unwrap();
         let cost = f.cost();
         println!(
             "{label}: multiply-adds: observed step {}, missing step {}, per action {}, window start {} more",

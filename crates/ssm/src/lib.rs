@@ -9,7 +9,7 @@
 //!   behaviours as named options; [`preset`]: per-dataset settings (SPEC §8).
 //! * [`train()`], [`Training`] (resumable), [`Trainer`], [`predict`]: training with imputation
 //!   masks and validation model selection, and the long-horizon protocol; [`metrics`]: RMSE,
-//!   NLL, calibration, CRPS; [`Filter`]: the model online, one step at a time.
+//!   NLL, calibration, CRPS; [`StreamingFilter`]: the model online, one step at a time.
 //!
 //! `docs/model.md` describes the design and its checks.
 //!
@@ -57,12 +57,15 @@ pub mod train;
 
 pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
 pub use error::{Result, SsmError};
-pub use filter::{FastFilter, SlowFilter};
+pub use filter::{
+    FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
+    SlowFilterOutputs, TaskInputs,
+};
 pub use loss::GaussianNll;
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
 pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
-pub use stream::{BeliefView, Filter, StepCost, StepPrediction};
+pub use stream::{BeliefView, StepCost, StepPrediction, StreamingFilter};
 pub use train::{
     EpochLog, MICRO_BATCH_ROWS, Prediction, TrainConfig, TrainProgress, TrainReport, TrainState,
     Trainer, Training, evaluate_nll, predict, train, train_with,

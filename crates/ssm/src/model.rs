@@ -8,7 +8,10 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::{CheckedModelConfig, CouplingInit};
 use crate::error::{Result, SsmError};
-use crate::filter::{FastFilter, SlowFilter};
+use crate::filter::{
+    FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
+    SlowFilterOutputs, TaskInputs,
+};
 use crate::loss::GaussianNll;
 use crate::scalar::Scalar;
 
@@ -400,19 +403,32 @@ impl<T: Scalar> Mts3<T> {
             let y = tape.param(store, level.y)?;
             let theta = tape.param(store, level.noise)?;
             let s_noise = tape.elu1(theta)?;
-            let mut inputs = vec![beta, nu, alpha, rho, x, y, s_noise];
-            let upper_window =
+            let (upper, upper_window) =
                 if let (Some(c), Some(up)) = (level.c, slow.get(i + 1).copied().flatten()) {
                     let task = if cfg.compat.task_posterior {
                         up.post
                     } else {
                         up.prior
                     };
-                    inputs.extend([task.0, task.1, tape.param(store, c)?]);
-                    Some(self.slow[i + 1].stride)
+                    let upper = TaskInputs {
+                        mean: task.0,
+                        cov: task.1,
+                        c: tape.param(store, c)?,
+                    };
+                    (Some(upper), Some(self.slow[i + 1].stride))
                 } else {
-                    None
+                    (None, None)
                 };
+            let inputs = SlowFilterInputs {
+                beta,
+                nu,
+                alpha,
+                rho,
+                x,
+                y,
+                s: s_noise,
+                upper,
+            };
             let op: Arc<dyn CustomOp<T>> = Arc::new(SlowFilter {
                 batch: b,
                 steps,
@@ -423,13 +439,13 @@ impl<T: Scalar> Mts3<T> {
                 init,
                 drop_action_covariance: cfg.compat.drop_action_covariance,
             });
-            let outs = tape.custom(&op, &inputs)?;
+            let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec())?);
             slow[i] = Some(SlowTrace {
                 beta: (beta, nu),
                 alpha: (alpha, rho),
-                prior: (outs.get(0), outs.get(1)),
-                post: (outs.get(2), outs.get(3)),
-                action: (outs.get(4), outs.get(5)),
+                prior: outs.prior,
+                post: outs.post,
+                action: outs.action,
             });
         }
         let slow: Vec<SlowTrace> = slow.into_iter().flatten().collect();
@@ -445,18 +461,29 @@ impl<T: Scalar> Mts3<T> {
         let a = tape.param(store, f.a)?;
         let theta = tape.param(store, f.noise)?;
         let q = tape.elu1(theta)?;
-        let mut inputs = vec![w, r, control, a, q];
-        let window = match (slow.first(), f.c) {
+        let (task, window) = match (slow.first(), f.c) {
             (Some(level1), Some(c)) => {
                 let task = if cfg.compat.task_posterior {
                     level1.post
                 } else {
                     level1.prior
                 };
-                inputs.extend([task.0, task.1, tape.param(store, c)?]);
-                self.slow[0].stride
+                let task = TaskInputs {
+                    mean: task.0,
+                    cov: task.1,
+                    c: tape.param(store, c)?,
+                };
+                (Some(task), self.slow[0].stride)
             }
-            _ => steps,
+            _ => (None, steps),
+        };
+        let inputs = FastFilterInputs {
+            w,
+            r,
+            control,
+            a,
+            q,
+            task,
         };
         let truncate = match (cfg.truncate_gradients, self.slow.first()) {
             (false, _) => 0,
@@ -471,11 +498,10 @@ impl<T: Scalar> Mts3<T> {
             truncate,
             observed: batch.observed.clone(),
             init,
-            has_task: !slow.is_empty(),
+            has_task: inputs.task.is_some(),
         });
-        let outs = tape.custom(&op, &inputs)?;
-        let prior = (outs.get(0), outs.get(1));
-        let post = (outs.get(2), outs.get(3));
+        let FastFilterOutputs { prior, post } =
+            FastFilterOutputs::from(tape.custom(&op, &inputs.to_vec())?);
         let dec = &f.decoder;
         let hm = dec.mean_hidden.forward_relu(tape, store, prior.0)?;
         let pred_mean = dec.mean_out.forward(tape, store, hm)?;

@@ -1,4 +1,4 @@
-//! Issue 6, item 4: the streaming `Filter` gives the batch path's numbers (`Mts3::forward`) step
+//! Issue 6, item 4: the streaming `StreamingFilter` gives the batch path's numbers (`Mts3::forward`) step
 //! by step — predictions, fast priors and posteriors, task priors and posteriors — on 1, 2 and 3
 //! levels with compat options, observed and missing steps; typed errors for bad input; `reset`
 //! repeats a run exactly; a warmed-up step allocates nothing.
@@ -7,7 +7,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::{Compat, Filter, ModelConfig, Mts3, SeqBatch, SsmError};
+use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch, SsmError, StreamingFilter};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -181,7 +181,7 @@ enum Plan {
 }
 
 fn push_for_step(
-    f: &mut Filter,
+    f: &mut StreamingFilter,
     s: &Sequence,
     t: usize,
     pushed: &mut usize,
@@ -205,7 +205,7 @@ fn stream_and_compare(model: &Mts3<f32>, s: &Sequence, plan: Plan) -> Vec<f32> {
     let want = batch(model, s);
     let strides = model.config().strides.clone();
     let top = strides.last().copied().unwrap_or(1);
-    let mut f = Filter::new(model).unwrap();
+    let mut f = StreamingFilter::new(model).unwrap();
     let mut pushed = 0;
     let mut preds = Vec::new();
     let (n2, n3) = (2 * M, 3 * M);
@@ -332,7 +332,7 @@ fn three_levels_match_the_batch_path() {
 }
 
 /// Runs a whole sequence and returns every prediction (mean and variance).
-fn run(f: &mut Filter, s: &Sequence) -> Vec<f32> {
+fn run(f: &mut StreamingFilter, s: &Sequence) -> Vec<f32> {
     let mut out = Vec::new();
     let mut pushed = 0;
     for t in 0..T {
@@ -349,7 +349,7 @@ fn run(f: &mut Filter, s: &Sequence) -> Vec<f32> {
 fn reset_repeats_a_run_exactly() {
     let model = model(&[3, 6], options(), 7);
     let s = mixed(7);
-    let mut f = Filter::new(&model).unwrap();
+    let mut f = StreamingFilter::new(&model).unwrap();
     let first = run(&mut f, &s);
     f.reset();
     assert_eq!(f.steps(), 0);
@@ -366,8 +366,8 @@ fn reset_repeats_a_run_exactly() {
 fn bad_input_is_a_typed_error_and_changes_nothing() {
     let model = model(&[6], Compat::default(), 9);
     let s = mixed(9);
-    let mut f = Filter::new(&model).unwrap();
-    let mut reference = Filter::new(&model).unwrap();
+    let mut f = StreamingFilter::new(&model).unwrap();
+    let mut reference = StreamingFilter::new(&model).unwrap();
 
     // No planned actions yet.
     let e = f.step(None).unwrap_err();
@@ -438,7 +438,7 @@ fn acausal_or_impossible_settings_are_refused() {
         task_posterior: true,
         ..Compat::default()
     };
-    let e = Filter::new(&model(&[6], leaky, 10)).unwrap_err();
+    let e = StreamingFilter::new(&model(&[6], leaky, 10)).unwrap_err();
     assert!(
         matches!(
             e,
@@ -449,7 +449,7 @@ fn acausal_or_impossible_settings_are_refused() {
         ),
         "{e}"
     );
-    let e = Filter::with_capacity(&model(&[6], Compat::default(), 10), 5).unwrap_err();
+    let e = StreamingFilter::with_capacity(&model(&[6], Compat::default(), 10), 5).unwrap_err();
     assert!(
         matches!(
             e,
@@ -466,7 +466,7 @@ fn acausal_or_impossible_settings_are_refused() {
 fn warmed_up_steps_allocate_nothing() {
     let model = model(&[3, 6], options(), 11);
     let s = mixed(11);
-    let mut f = Filter::new(&model).unwrap();
+    let mut f = StreamingFilter::new(&model).unwrap();
     f.push_actions(&s.act[..12 * A]).unwrap();
     let mut sink = 0.0;
     let n = allocations_during(|| {
@@ -497,7 +497,7 @@ fn cost_counts_the_papers_sizes() {
     }
     .check()
     .unwrap();
-    let f = Filter::new(&Mts3::<f32>::new(cfg, 0).unwrap()).unwrap();
+    let f = StreamingFilter::new(&Mts3::<f32>::new(cfg, 0).unwrap()).unwrap();
     let c = f.cost();
     assert_eq!(c.observed_step, 74_580);
     assert_eq!(c.missing_step, 50_580);

@@ -1,0 +1,345 @@
+//! Batch-1 row kernels: the per-step forms of the belief algebra for a streaming filter that
+//! runs one belief at a time (SPEC §2–5).
+//!
+//! Same formulas as the batched operations — the observation update and the set update's gain
+//! form *are* the batched ones' per-row code — but with the transition products written as
+//! input-major row sums instead of faer products, which at one row cost more in call overhead
+//! than in arithmetic. Everything is `#[inline(always)]` and generic, so it is compiled inside
+//! the caller: a caller built with `#[target_feature(enable = "avx2,fma")]` gets eight-lane
+//! loops. Rust never contracts `a * b + c` into an FMA and never reorders a float sum, so every
+//! instruction set gives the same bits.
+//!
+//! Buffers are one belief's `mean` (`2m`, `[μu | μl]`) and `cov` (`3m`, `[σu | σl | σs]`);
+//! lengths are the caller's contract (checked in debug builds), and nothing allocates after
+//! construction.
+
+use crate::Real;
+use crate::aggregation::aggregate_element;
+use crate::set_update::gain_form;
+use crate::transition::FactorizedTransition;
+
+/// `y += x0·r0 + x1·r1 + x2·r2 + x3·r3`: four rows per pass over `y`, a quarter of the loads
+/// and stores of `y` of one row at a time.
+#[inline(always)]
+fn add_rows4<T: Real>(y: &mut [T], x: [T; 4], r: [&[T]; 4]) {
+    for ((((yj, &a), &b), &c), &d) in y.iter_mut().zip(r[0]).zip(r[1]).zip(r[2]).zip(r[3]) {
+        *yj += (x[0] * a + x[1] * b) + (x[2] * c + x[3] * d);
+    }
+}
+
+#[inline(always)]
+fn add_row<T: Real>(y: &mut [T], x: T, r: &[T]) {
+    for (yj, &a) in y.iter_mut().zip(r) {
+        *yj += x * a;
+    }
+}
+
+/// `y += Σ_i x_i · w[i, ..]` for an input-major `w` (`len(x) × len(y)`), four rows per pass.
+#[inline(always)]
+fn add_rows<T: Real>(w: &[T], x: &[T], y: &mut [T]) {
+    let out = y.len();
+    debug_assert_eq!(w.len(), x.len() * out);
+    let mut quads = w.chunks_exact(4 * out).zip(x.chunks_exact(4));
+    for (r, x4) in &mut quads {
+        let (r0, rest) = r.split_at(out);
+        let (r1, rest) = rest.split_at(out);
+        let (r2, r3) = rest.split_at(out);
+        add_rows4(y, [x4[0], x4[1], x4[2], x4[3]], [r0, r1, r2, r3]);
+    }
+    let done = x.len() / 4 * 4;
+    for (i, &xi) in x.iter().enumerate().skip(done) {
+        add_row(y, xi, &w[i * out..(i + 1) * out]);
+    }
+}
+
+impl<T: Real> FactorizedTransition<T> {
+    /// `y += M x` for one mean (`2m`).
+    #[inline(always)]
+    fn row_mean(&self, x: &[T], y: &mut [T]) {
+        add_rows(self.matrix_t(), x, y);
+    }
+    /// `y += fact(M, Σ)` for one covariance row (`3m`).
+    #[inline(always)]
+    fn row_cov(&self, cov: &[T], y: &mut [T]) {
+        add_rows(self.propagation_matrix(), cov, y);
+    }
+    /// `y += fact(M, diag var)` for one diagonal covariance (`2m`, `σs = 0`).
+    #[inline(always)]
+    fn row_diag_cov(&self, var: &[T], y: &mut [T]) {
+        add_rows(&self.propagation_matrix()[..var.len() * y.len()], var, y);
+    }
+}
+
+/// [`crate::observation_update`] of one belief with observation `w` and variance `r` (`m`
+/// each): writes the posterior `post_mean`, `post_cov`.
+#[inline(always)]
+pub fn observation_update_row<T: Real>(
+    prior_mean: &[T],
+    prior_cov: &[T],
+    w: &[T],
+    r: &[T],
+    post_mean: &mut [T],
+    post_cov: &mut [T],
+) {
+    let m = w.len();
+    debug_assert!(r.len() == m && prior_mean.len() == 2 * m && prior_cov.len() == 3 * m);
+    // Equal-length slices let the compiler drop bounds checks and vectorize the loop.
+    let (mu, ml) = prior_mean.split_at(m);
+    let (su, rest) = prior_cov.split_at(m);
+    let (sl, ss) = rest.split_at(m);
+    let (qmu, qml) = post_mean.split_at_mut(m);
+    let (qsu, rest) = post_cov.split_at_mut(m);
+    let (qsl, qss) = rest.split_at_mut(m);
+    for i in 0..m {
+        let inv = T::one() / (su[i] + r[i]);
+        let e = w[i] - mu[i];
+        qmu[i] = mu[i] + su[i] * e * inv;
+        qml[i] = ml[i] + ss[i] * e * inv;
+        qsu[i] = su[i] * r[i] * inv;
+        qsl[i] = (su[i] * sl[i] - ss[i] * ss[i] + sl[i] * r[i]) * inv;
+        qss[i] = ss[i] * r[i] * inv;
+    }
+}
+
+/// The running sums of a set update (SPEC §2 rule 3) folded in one observation at a time:
+/// `S = Σ 1/ν_n`, `P = Σ β_n/ν_n` over the window's observed steps so far.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SetSums<T> {
+    s: Vec<T>,
+    p: Vec<T>,
+}
+
+impl<T: Real> SetSums<T> {
+    /// Empty sums (the empty set) for latent size `m`.
+    pub fn new(m: usize) -> Self {
+        Self {
+            s: vec![T::zero(); m],
+            p: vec![T::zero(); m],
+        }
+    }
+
+    /// Back to the empty set.
+    pub fn clear(&mut self) {
+        self.s.fill(T::zero());
+        self.p.fill(T::zero());
+    }
+
+    /// Folds in one abstract observation `β` with variance `ν` (`m` each).
+    #[inline(always)]
+    pub fn add(&mut self, beta: &[T], nu: &[T]) {
+        for (((s, p), &b), &v) in self.s.iter_mut().zip(&mut self.p).zip(beta).zip(nu) {
+            let inv = T::one() / v;
+            *s += inv;
+            *p += b * inv;
+        }
+    }
+
+    /// The set update of the prior (`prior_mean`, `prior_cov`) by the set folded in so far,
+    /// written into `post_mean`, `post_cov`; bit for bit [`crate::set_update`] of the same set.
+    #[inline(always)]
+    pub fn update(
+        &self,
+        prior_mean: &[T],
+        prior_cov: &[T],
+        post_mean: &mut [T],
+        post_cov: &mut [T],
+    ) {
+        let m = self.s.len();
+        debug_assert!(prior_mean.len() == 2 * m && prior_cov.len() == 3 * m);
+        for i in 0..m {
+            let prior_i = [
+                prior_mean[i],
+                prior_mean[m + i],
+                prior_cov[i],
+                prior_cov[m + i],
+                prior_cov[2 * m + i],
+            ];
+            let [mu, ml, su, sl, ss] = gain_form(self.s[i], self.p[i], prior_i);
+            (post_mean[i], post_mean[m + i]) = (mu, ml);
+            (post_cov[i], post_cov[m + i], post_cov[2 * m + i]) = (su, sl, ss);
+        }
+    }
+}
+
+/// The running sums of a Bayesian aggregation (SPEC §2 rule 4) folded in one element at a time,
+/// with its diagonal prior `N(μ0, σ0)`: `S = Σ 1/ρ_n`, `P = Σ (α_n − μ0)/ρ_n`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AggregationSums<T> {
+    prior_mean: Vec<T>,
+    prior_var: Vec<T>,
+    s: Vec<T>,
+    p: Vec<T>,
+}
+
+impl<T: Real> AggregationSums<T> {
+    /// Empty sums over the prior `N(prior_mean, diag prior_var)` (the paper's is `N(0, 1)`).
+    pub fn new(prior_mean: &[T], prior_var: &[T]) -> crate::Result<Self> {
+        crate::error::check_len(
+            "aggregation prior variance",
+            prior_var.len(),
+            prior_mean.len(),
+        )?;
+        crate::check_variances("aggregation prior variance", prior_var)?;
+        let n = prior_mean.len();
+        Ok(Self {
+            prior_mean: prior_mean.to_vec(),
+            prior_var: prior_var.to_vec(),
+            s: vec![T::zero(); n],
+            p: vec![T::zero(); n],
+        })
+    }
+
+    /// Back to the empty set.
+    pub fn clear(&mut self) {
+        self.s.fill(T::zero());
+        self.p.fill(T::zero());
+    }
+
+    /// Folds in one element `α` with variance `ρ`.
+    #[inline(always)]
+    pub fn add(&mut self, alpha: &[T], rho: &[T]) {
+        for ((((s, p), &a), &r), &mu0) in self
+            .s
+            .iter_mut()
+            .zip(&mut self.p)
+            .zip(alpha)
+            .zip(rho)
+            .zip(&self.prior_mean)
+        {
+            let inv = T::one() / r;
+            *s += inv;
+            *p += (a - mu0) * inv;
+        }
+    }
+
+    /// Writes the aggregated Gaussian of the elements folded in so far into `mean`, `var` and
+    /// clears the sums for the next set; bit for bit [`crate::bayesian_aggregation`].
+    #[inline(always)]
+    pub fn finish(&mut self, mean: &mut [T], var: &mut [T]) {
+        for (((((mu, v), s), p), &mu0), &s0) in mean
+            .iter_mut()
+            .zip(var)
+            .zip(&mut self.s)
+            .zip(&mut self.p)
+            .zip(&self.prior_mean)
+            .zip(&self.prior_var)
+        {
+            (*mu, *v) = aggregate_element(mu0, s0, *s, *p);
+            (*s, *p) = (T::zero(), T::zero());
+        }
+    }
+}
+
+/// The part of a fast predict that is constant over a window: the task term plus the process
+/// noise, `C μtask` and `fact(C, Σtask) + diag(Q)` (SPEC §3; the one-level model's is `0`,
+/// `diag(Q)`). The row form of [`crate::TaskTerm`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FastPredictTerm<T> {
+    mean: Vec<T>,
+    cov: Vec<T>,
+}
+
+impl<T: Real> FastPredictTerm<T> {
+    /// The term without a task: `0`, `diag(noise)` (`noise` is `[Q_u | Q_l]`, `2m`).
+    pub fn without_task(noise: &[T]) -> Self {
+        let m = noise.len() / 2;
+        let mut t = Self {
+            mean: vec![T::zero(); 2 * m],
+            cov: vec![T::zero(); 3 * m],
+        };
+        t.set_without_task(noise);
+        t
+    }
+
+    /// Resets the term to `0`, `diag(noise)`.
+    pub fn set_without_task(&mut self, noise: &[T]) {
+        let n2 = self.mean.len();
+        self.mean.fill(T::zero());
+        self.cov.fill(T::zero());
+        self.cov[..n2].copy_from_slice(noise);
+    }
+
+    /// Sets the term of the task belief (`task_mean`, `task_cov`) through `c`, plus `noise`:
+    /// once per window.
+    #[inline(always)]
+    pub fn set(
+        &mut self,
+        c: &FactorizedTransition<T>,
+        task_mean: &[T],
+        task_cov: &[T],
+        noise: &[T],
+    ) {
+        let n2 = self.mean.len();
+        self.mean.fill(T::zero());
+        c.row_mean(task_mean, &mut self.mean);
+        self.cov.fill(T::zero());
+        c.row_cov(task_cov, &mut self.cov);
+        for (v, &q) in self.cov[..n2].iter_mut().zip(noise) {
+            *v += q;
+        }
+    }
+
+    /// `C μtask`, `2m`.
+    pub fn mean(&self) -> &[T] {
+        &self.mean
+    }
+
+    /// `fact(C, Σtask) + diag(Q)`, `3m`.
+    pub fn cov(&self) -> &[T] {
+        &self.cov
+    }
+}
+
+/// [`crate::fast_predict`] of one belief: `μ⁻ = A μ⁺ + b(a) + C μtask`,
+/// `Σ⁻ = fact(A, Σ⁺) + fact(C, Σtask) + diag(Q)`, with the window's constant part in `term`.
+#[inline(always)]
+pub fn fast_predict_row<T: Real>(
+    a: &FactorizedTransition<T>,
+    post_mean: &[T],
+    post_cov: &[T],
+    control: &[T],
+    term: &FastPredictTerm<T>,
+    prior_mean: &mut [T],
+    prior_cov: &mut [T],
+) {
+    prior_mean.copy_from_slice(control);
+    a.row_mean(post_mean, prior_mean);
+    for (p, &c) in prior_mean.iter_mut().zip(&term.mean) {
+        *p += c;
+    }
+    prior_cov.copy_from_slice(&term.cov);
+    a.row_cov(post_cov, prior_cov);
+}
+
+/// [`crate::task_predict_coupled`] of one belief: `μ⁻ = X μ⁺ + Y μα (+ C_up μ_up)`,
+/// `Σ⁻ = fact(X, Σ⁺) [+ fact(Y, diag σα)] (+ fact(C_up, Σ_up)) + diag(S)`. `action_var = None`
+/// leaves the action covariance out (compat option 2); `upper` is `(C_up, μ_up, Σ_up)`.
+#[inline(always)]
+pub fn task_predict_row<T: Real>(
+    x: &FactorizedTransition<T>,
+    y: &FactorizedTransition<T>,
+    post_mean: &[T],
+    post_cov: &[T],
+    action_mean: &[T],
+    action_var: Option<&[T]>,
+    upper: Option<(&FactorizedTransition<T>, &[T], &[T])>,
+    noise: &[T],
+    prior_mean: &mut [T],
+    prior_cov: &mut [T],
+) {
+    prior_mean.fill(T::zero());
+    x.row_mean(post_mean, prior_mean);
+    y.row_mean(action_mean, prior_mean);
+    prior_cov.fill(T::zero());
+    x.row_cov(post_cov, prior_cov);
+    if let Some(var) = action_var {
+        y.row_diag_cov(var, prior_cov);
+    }
+    if let Some((c, up_mean, up_cov)) = upper {
+        c.row_mean(up_mean, prior_mean);
+        c.row_cov(up_cov, prior_cov);
+    }
+    for (v, &s) in prior_cov[..noise.len()].iter_mut().zip(noise) {
+        *v += s;
+    }
+}
