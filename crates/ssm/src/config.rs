@@ -26,8 +26,14 @@ pub enum CouplingInit {
 
 /// Behaviours of the authors' public PyTorch code that differ from the paper (SPEC §9). Every
 /// field defaults to `false` (= the paper); [`Compat::public_code`] turns all on.
+///
+/// SPEC §9 option 5 (a fixed per-step drop rate of 0.15, the curriculum acting on window masks
+/// only) has no field: it is exactly what SPEC §6 prescribes for the paper (steps observed with
+/// p = 0.85, the curriculum on whole windows), so a flag for it could change nothing. Files
+/// written while it existed still load: the key `fixed_obs_mask_rate` is accepted and ignored
+/// (the private `CompatFile` reads it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields, default)]
+#[serde(from = "CompatFile")]
 pub struct Compat {
     /// 1. The fast scale of window k conditions on the task *posterior* of window k (which has
     ///    seen that window's later observations) instead of the task prior.
@@ -39,13 +45,40 @@ pub struct Compat {
     pub transition_init: bool,
     /// 4. Initial beliefs with `σs = 1` instead of 0.
     pub initial_cov_ul_one: bool,
-    /// 5. Training observation masks drop each step with a fixed rate 0.15; the curriculum acts
-    ///    on whole windows only.
-    pub fixed_obs_mask_rate: bool,
     /// 6. NLL epsilon 1e-12 in training and 1e-8 in evaluation (paper: none).
     pub epsilons: bool,
     /// The public code's LayerNorm between the control model's hidden and output layers.
     pub control_layer_norm: bool,
+}
+
+/// What a config file or checkpoint may hold under `compat`: [`Compat`]'s fields plus the
+/// retired `fixed_obs_mask_rate` key of SPEC §9 option 5, read and dropped (unknown keys are
+/// still refused).
+#[derive(Debug, Clone, Copy, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct CompatFile {
+    task_posterior: bool,
+    drop_action_covariance: bool,
+    transition_init: bool,
+    initial_cov_ul_one: bool,
+    /// Retired: the paper's masks already are what it asked for (see [`Compat`]).
+    #[allow(dead_code)]
+    fixed_obs_mask_rate: Option<bool>,
+    epsilons: bool,
+    control_layer_norm: bool,
+}
+
+impl From<CompatFile> for Compat {
+    fn from(f: CompatFile) -> Self {
+        Self {
+            task_posterior: f.task_posterior,
+            drop_action_covariance: f.drop_action_covariance,
+            transition_init: f.transition_init,
+            initial_cov_ul_one: f.initial_cov_ul_one,
+            epsilons: f.epsilons,
+            control_layer_norm: f.control_layer_norm,
+        }
+    }
 }
 
 impl Compat {
@@ -56,7 +89,6 @@ impl Compat {
             drop_action_covariance: true,
             transition_init: true,
             initial_cov_ul_one: true,
-            fixed_obs_mask_rate: true,
             epsilons: true,
             control_layer_norm: true,
         }
@@ -164,18 +196,22 @@ impl ModelConfig {
                 return Err(bad(field, "must be positive"));
             }
         }
-        let mut below = 1;
+        // A stride of 1 (H = 1: one observation per window) is allowed: it is the model the
+        // Kalman-equivalence proof compares with a dense filter (issue 11). `below` starts at
+        // `None` so that no stride is ever divided by zero.
+        let mut below: Option<usize> = None;
         for &h in &self.strides {
-            if h < 2 || h % below != 0 || h <= below {
+            let fits = h >= 1 && below.is_none_or(|b| h > b && h % b == 0);
+            if !fits {
                 return Err(bad(
                     "strides",
                     format!(
-                        "{:?}: each stride must exceed and be a multiple of the one below (≥ 2)",
+                        "{:?}: each stride must be ≥ 1 and exceed and be a multiple of the one below",
                         self.strides
                     ),
                 ));
             }
-            below = h;
+            below = Some(h);
         }
         if !(self.initial_variance.is_finite() && self.initial_variance > 0.0) {
             return Err(bad("initial_variance", "must be finite and positive"));
@@ -236,5 +272,39 @@ impl CheckedModelConfig {
     /// The unchecked config (e.g. to save it).
     pub fn as_config(&self) -> &ModelConfig {
         &self.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn with_strides(strides: Vec<usize>) -> Result<CheckedModelConfig> {
+        ModelConfig {
+            obs_dim: 1,
+            act_dim: 1,
+            strides,
+            ..ModelConfig::default()
+        }
+        .check()
+    }
+
+    #[test]
+    fn stride_one_is_a_two_level_model_and_zero_a_typed_error() {
+        assert_eq!(with_strides(vec![1]).unwrap().levels(), 2);
+        assert_eq!(with_strides(vec![1, 3, 6]).unwrap().levels(), 4);
+        for bad in [
+            vec![0],
+            vec![0, 5],
+            vec![5, 0],
+            vec![1, 1],
+            vec![4, 6],
+            vec![6, 3],
+        ] {
+            match with_strides(bad.clone()) {
+                Err(SsmError::Config { field, .. }) => assert_eq!(field, "strides", "{bad:?}"),
+                other => panic!("{bad:?}: {other:?}"),
+            }
+        }
     }
 }

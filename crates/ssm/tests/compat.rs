@@ -237,18 +237,35 @@ fn epsilons_change_only_the_nll() {
     assert!(changed_params(&a, &b).is_empty());
 }
 
-/// Option 5 (a fixed per-step drop rate of 0.15 with the curriculum on window masks only) is
-/// what SPEC §6 already prescribes for the paper, so under our reading both settings train the
-/// same: the test pins that down, and the flag is kept so that configs of the public code load.
+/// SPEC §9 option 5 (a fixed per-step drop rate of 0.15, the curriculum on window masks only)
+/// is what SPEC §6 prescribes for the paper, so it has no flag (a flag for it could change
+/// nothing, and the old one was read by nothing). The paper's mask settings are that rate, and
+/// config files and checkpoints written with the old `fixed_obs_mask_rate` key still load, to
+/// the same settings as without it; other unknown keys are still refused.
 #[test]
-fn fixed_obs_mask_rate_matches_the_paper_reading_of_spec_6() {
-    let (a, b) = (
-        run(Compat::default()),
-        run(Compat {
-            fixed_obs_mask_rate: true,
-            ..Compat::default()
-        }),
+fn the_retired_fixed_obs_mask_rate_key_still_loads_and_the_paper_masks_are_option_5() {
+    let paper = mts3_data::TrainMaskConfig::paper(H);
+    assert_eq!(paper.step_observed, 0.85);
+
+    let with_key: Compat = toml::from_str("fixed_obs_mask_rate = true\nepsilons = true\n").unwrap();
+    let without: Compat = toml::from_str("epsilons = true\n").unwrap();
+    assert_eq!(with_key, without);
+    assert!(with_key.epsilons && !with_key.task_posterior);
+    let json: Compat = serde_json::from_str(r#"{"fixed_obs_mask_rate": false}"#).unwrap();
+    assert_eq!(json, Compat::default());
+    // A whole saved model config (as in a checkpoint) with the key.
+    let mut saved = serde_json::to_value(config(Compat::public_code())).unwrap();
+    saved["compat"]["fixed_obs_mask_rate"] = serde_json::Value::Bool(true);
+    let back: ModelConfig = serde_json::from_value(saved).unwrap();
+    assert_eq!(back, config(Compat::public_code()));
+    // Written files no longer carry it; a misspelt key is still an error.
+    assert!(
+        !toml::to_string(&Compat::public_code())
+            .unwrap()
+            .contains("fixed_obs")
     );
-    assert!(changed_outputs(&a, &b).is_empty());
-    assert!(changed_params(&a, &b).is_empty());
+    let e = toml::from_str::<Compat>("fixed_obs_mask_rates = true\n").unwrap_err();
+    assert!(e.to_string().contains("fixed_obs_mask_rates"), "{e}");
+    let e = toml::from_str::<Compat>("fixed_obs_mask_rate = 0.15\n").unwrap_err();
+    assert!(e.to_string().contains("bool"), "{e}");
 }
