@@ -74,7 +74,13 @@ pub fn schunk_dir_for_test(test: &str) -> Option<PathBuf> {
             panic!("{test}: {REQUIRE_SCHUNK_ENV}=1 but the Schunk data is unavailable: {e}")
         }
         Err(e) => {
-            eprintln!("skipped {test}: {e}");
+            // Past the test harness's capture (which hides `eprintln!` of a passing test), so
+            // that `cargo test` shows the skip.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "SKIPPED {test}: {e} (set {SCHUNK_DIR_ENV})"
+            );
             None
         }
     }

@@ -153,21 +153,64 @@ fn ten_thousand_masked_steps_stay_finite_and_grow() {
     }
 }
 
+/// `fast.A` and `level1.X` set to `1.5 I` in both diagonal blocks: the open-loop latent variance
+/// grows by 2.25 a step, out of f32's range within about 110 unobserved steps but inside f64's
+/// for the 400 steps predicted here.
+fn unstable<T: mts3_ssm::Scalar>(model: &mut Mts3<T>) {
+    let m = model.config().latent;
+    for name in ["fast.A", "level1.X"] {
+        let id = model.store.id(name).unwrap();
+        let a = model.store.value_mut(id).unwrap();
+        for i in 0..2 * m {
+            for j in 0..2 * m {
+                let v = if i == j { 1.5 } else { 0.0 };
+                a.as_mut_slice()[i * 2 * m + j] = <T as mts3_nn::Float>::of(v);
+            }
+        }
+    }
+}
+
 #[test]
 fn an_unstable_open_loop_is_a_typed_error_not_a_nan() {
-    // The paper's initial transition [[I, 0.2I], [−0.2I, I]] has spectral radius √1.04 > 1: an
-    // untrained model's open-loop variance overflows f32 within a few thousand steps.
-    let data = long_sequence(10_000);
+    let (steps, h) = (500, 50);
+    let data = long_sequence(steps);
     let cfg = ModelConfig {
-        tbptt: 50,
-        ..small(vec![50], Compat::default())
+        tbptt: h,
+        ..small(vec![h], Compat::default())
+    }
+    .check()
+    .unwrap();
+    // The overflow is real: in f64 the same model's open-loop variance leaves f32's range.
+    let mut model64 = Mts3::<f64>::new(cfg.clone(), 7).unwrap();
+    unstable(&mut model64);
+    let to64 = |v: &[f32]| v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>();
+    let batch = SeqBatch {
+        batch: 1,
+        steps,
+        obs: Tensor::new(steps, 2, to64(data.obs())).unwrap(),
+        act: Tensor::new(steps, 1, to64(data.act())).unwrap(),
+        observed: (0..steps).map(|t| t < 2 * h).collect(),
     };
-    let model = Mts3::<f32>::new(cfg.check().unwrap(), 7).unwrap();
+    let mut tape = Tape::new();
+    let tr = model64.forward(&mut tape, &batch).unwrap();
+    let largest = tape
+        .value(tr.prior.1)
+        .unwrap()
+        .as_slice()
+        .iter()
+        .fold(0.0f64, |a, &v| a.max(v));
+    assert!(
+        largest.is_finite() && largest > f64::from(f32::MAX),
+        "largest variance {largest:e}"
+    );
+    // …and in f32 it is reported as a typed error.
+    let mut model = Mts3::<f32>::new(cfg, 7).unwrap();
+    unstable(&mut model);
     match predict(&model, &data, 2, 1) {
         Err(SsmError::Diverged(msg)) => assert!(msg.contains("overflowed at step"), "{msg}"),
         // The tape's own check of every operation's output catches it first.
         Err(SsmError::Nn(e)) => assert!(e.to_string().contains("NaN or infinity"), "{e}"),
-        Ok(p) => assert!(p.var.iter().all(|v| v.is_finite())),
+        Ok(_) => panic!("an overflowing open loop returned a prediction"),
         Err(e) => panic!("unexpected error {e}"),
     }
 }

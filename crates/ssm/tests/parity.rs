@@ -4,7 +4,8 @@
 //! `|a − b| ≤ 1e-12 + 1e-10·|b|` (the README's suggested checks).
 //!
 //! The folder is found through `MTS3_PARITY_DIR`, else `../shared/parity` beside the checkout;
-//! where it is absent the tests print a message and pass, unless `MTS3_REQUIRE_PARITY=1` (CI).
+//! where it is absent the tests print a skip message past the test harness's output capture (so
+//! that `cargo test` shows it) and pass, unless `MTS3_REQUIRE_PARITY=1` (CI), where they fail.
 
 use std::path::PathBuf;
 
@@ -34,8 +35,13 @@ fn parity_dir() -> Option<PathBuf> {
             dir.display()
         );
     }
-    eprintln!(
-        "skipping parity test: no parity files in {} (set MTS3_PARITY_DIR)",
+    // Straight to stderr, not `eprintln!`: the harness captures that for passing tests, and a
+    // skip nobody sees is a silent pass.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIPPED parity test: no parity files in {} (set MTS3_PARITY_DIR; \
+         MTS3_REQUIRE_PARITY=1 makes this a failure)",
         dir.display()
     );
     None

@@ -16,9 +16,10 @@
 //! both on normalized values, over the whole horizon and its last third (horizon steps 81–120).
 //!
 //! # Measured
-//! 15 runs, data seeds 1–5 × model seeds 0–2 (`cargo test -p mts3-ssm --test two_levels --
-//! --ignored --nocapture`, dev profile, 2 threads; repeated runs on this machine give the same
-//! numbers). The lead is one level − two levels, the ratio two levels / one level:
+//! 15 runs, data seeds 1–5 × model seeds 0–2 (`cargo xtask test --slow` runs it; by hand
+//! `cargo test -p mts3-ssm --test two_levels -- --ignored --nocapture`), dev profile, 2
+//! threads; repeated runs on this machine give the same numbers. The lead is one level − two
+//! levels, the ratio two levels / one level:
 //!
 //! | | min | median | max | mean ± std | two levels better |
 //! |---|---:|---:|---:|---:|---:|
@@ -234,7 +235,7 @@ fn two_levels_beat_one_level_at_long_horizons() {
 
 /// The distribution of the module docs: every data seed 1–5 with every model seed 0–2.
 #[test]
-#[ignore = "15 seed pairs, about 5 minutes in the dev profile"]
+#[ignore = "slow (15 seed pairs, about 5 minutes in the dev profile): run by cargo xtask test --slow"]
 fn margin_holds_across_seeds() {
     let mut leads = Vec::new();
     for data_seed in 1..=5 {
