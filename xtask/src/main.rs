@@ -9,6 +9,10 @@ use xshell::{Shell, cmd};
 mod data;
 mod perf;
 mod plot;
+mod prove;
+mod test;
+#[cfg(test)]
+mod tidy;
 
 mod flags {
     use std::path::PathBuf;
@@ -16,8 +20,27 @@ mod flags {
     xflags::xflags! {
         /// Project tasks for mts3-rs.
         cmd xtask {
-            /// Run what CI runs: formatting, clippy with warnings denied, and the test suite.
+            /// Run what CI runs: formatting, clippy with warnings denied, and the test suite
+            /// (which includes the tidy checks of xtask/src/tidy.rs).
             cmd ci {}
+            /// Run the proofs with many proptest cases: the belief algebra's property tests,
+            /// the model-level proofs (Kalman equivalence at H = 1, the slow filter's
+            /// permutation invariance and one-observation RKN update) and streaming = batch;
+            /// prints a summary. `cargo test` runs the same proofs with 16 cases.
+            cmd prove {
+                /// Proptest cases per property (default 1024), passed as PROPTEST_CASES.
+                optional --cases cases: u32
+                /// Cargo profile to build them in (default `release`; `dev` builds faster).
+                optional --profile profile: String
+            }
+            /// Run the workspace's tests (`cargo test --workspace`); with `--slow`, only the slow
+            /// tests that `cargo test` skips (`#[ignore]`d naming this command).
+            cmd test {
+                /// Run the slow ignored tests (listed in xtask/src/test.rs).
+                optional --slow
+                /// Cargo profile to build the tests in (default: cargo's, `dev`).
+                optional --profile profile: String
+            }
             /// Run the criterion benchmarks of one package (default: every package with benches).
             cmd bench {
                 /// Package to benchmark, e.g. `mts3-belief`.
@@ -87,6 +110,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             cmd!(sh, "cargo clippy --workspace --all-targets -- -D warnings").run()?;
             cmd!(sh, "cargo test --workspace").run()?;
         }
+        flags::XtaskCmd::Prove(p) => {
+            let profile = p.profile.as_deref().unwrap_or("release");
+            prove::run(&sh, p.cases.unwrap_or(prove::DEFAULT_CASES), profile)?;
+        }
+        flags::XtaskCmd::Test(t) => test::run(&sh, t.slow, t.profile.as_deref())?,
         flags::XtaskCmd::Bench(b) => {
             let pkg: Vec<String> = match b.package {
                 Some(p) => vec!["-p".into(), p],

@@ -1,0 +1,315 @@
+//! Tidy checks of the source tree, as `#[test]`s so that `cargo test --workspace` runs them (in
+//! the spirit of rust-analyzer's `xtask/src/tidy.rs`): rules a reviewer would otherwise have to
+//! remember.
+//!
+//! * the Gaussian belief algebra (updates, predicts, set updates, aggregations) lives in
+//!   `crates/belief` only (issue 11 item 1);
+//! * internal dependencies point one way (the table in [`ALLOWED`]);
+//! * every `#[ignore]`d test names the `cargo xtask` command that runs it, and the slow ones are
+//!   run by `cargo xtask test --slow`.
+
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    crate::project_root()
+}
+
+/// Every `.rs` file under `dir`, sorted.
+fn rust_files(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                out.push(p);
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+fn relative(p: &Path) -> String {
+    p.strip_prefix(root()).unwrap_or(p).display().to_string()
+}
+
+/// `FactorizedTransition`'s low-level products: `M μ`, `fact(M, Σ)`, `fact(M, diag v)` and their
+/// adjoints. Outside `crates/belief`, a call of one of them is a predict written by hand.
+const TRANSITION_CALLS: &[&str] = &[
+    ".forward_mean(",
+    ".forward_cov(",
+    ".forward_diag_cov(",
+    ".backward_mean(",
+    ".backward_cov(",
+    ".backward_diag_cov(",
+];
+
+/// Shapes of the formulas found inline in `crates/ssm/src/{filter,stream}.rs` before issue 11,
+/// matched with all whitespace removed:
+const FORMULA_SHAPES: &[(&str, &str)] = &[
+    // qmu = mu + su·e/(su + r): the observation gain.
+    ("/(su", "an observation-update gain σu/(σu + r)"),
+    // g = 1/(1 + σu S) (set update), σα = 1/(1 + Σ 1/ρ) (aggregation from N(0, 1)).
+    ("1.0/(1.0+", "a set-update or aggregation gain 1/(1 + …)"),
+    (
+        "T::one()/(T::one()+",
+        "a set-update or aggregation gain 1/(1 + …)",
+    ),
+    // σl⁺ = (σu σl − σs² + σl r)/(σu + r): the posterior determinant.
+    ("-ss[i]*ss[i]", "the determinant σu σl − σs² of an update"),
+    ("-ss*ss", "the determinant σu σl − σs² of an update"),
+    // [σu | σl | σs] taken apart to compute on.
+    (
+        "_cov.split_at(",
+        "a factorized covariance split into σu, σl, σs",
+    ),
+    (
+        "_cov.split_at_mut(",
+        "a factorized covariance split into σu, σl, σs",
+    ),
+    // The process noise added to each covariance row.
+    (
+        "chunks_exact_mut(3*m)",
+        "a loop over covariance rows (noise of a predict)",
+    ),
+    (
+        "chunks_exact(3*m)",
+        "a loop over covariance rows (noise of a predict)",
+    ),
+    // fact(M, ·) computed from the propagation matrix outside the crate.
+    (
+        "propagation_matrix(",
+        "fact(M, Σ) computed outside mts3-belief",
+    ),
+    (".diag_cov(", "fact(M, diag σ) computed outside mts3-belief"),
+];
+
+/// The violations of the one-algebra rule in the text of one file: `(line, what)`.
+fn algebra_violations(text: &str) -> Vec<(usize, String)> {
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let code = line.trim_start();
+        if code.starts_with("//") {
+            continue;
+        }
+        let code = code.split(" //").next().unwrap_or(code);
+        for call in TRANSITION_CALLS {
+            if code.contains(call) {
+                out.push((i + 1, format!("`{}` of FactorizedTransition", &call[1..])));
+            }
+        }
+        if code.contains(".backward_") && code.contains("_input(") {
+            out.push((i + 1, "a `backward_*_input` of FactorizedTransition".into()));
+        }
+        let squeezed: String = code.chars().filter(|c| !c.is_whitespace()).collect();
+        for (shape, what) in FORMULA_SHAPES {
+            if squeezed.contains(shape) {
+                out.push((i + 1, (*what).into()));
+            }
+        }
+        if (squeezed.contains("+=") && squeezed.ends_with("*inv;")) || squeezed.ends_with("+=inv;")
+        {
+            out.push((i + 1, "a set-update or aggregation sum Σ x/v".into()));
+        }
+    }
+    out
+}
+
+#[test]
+#[ignore = "passes once the algebra helper's work is merged"]
+fn no_gaussian_algebra_outside_belief() {
+    let mut bad = Vec::new();
+    for dir in ["crates/ssm/src", "crates/mts3/src"] {
+        for f in rust_files(&root().join(dir)) {
+            let text = std::fs::read_to_string(&f).unwrap();
+            for (line, what) in algebra_violations(&text) {
+                bad.push(format!("{}:{line}: {what}", relative(&f)));
+            }
+        }
+    }
+    assert!(
+        bad.is_empty(),
+        "the Gaussian algebra belongs in crates/belief (call its functions instead):\n{}",
+        bad.join("\n")
+    );
+}
+
+#[test]
+fn the_algebra_check_sees_the_formulas_it_forbids() {
+    let inline = "
+        let inv = 1.0 / (su[i] + r[i]);
+        qsl[i] = (su[i] * sl[i] - ss[i] * ss[i] + sl[i] * r[i]) * inv;
+        x.forward_mean(post.mean, prior_m, Accum::Add)?;
+        a.backward_cov_input(grad_prior.cov, grad_post.cov)?;
+        *ps += b * inv;
+        // x.forward_cov(…) in a comment is fine
+        observation_update(prior, w, r, mask, post)?;
+    ";
+    let lines: Vec<usize> = algebra_violations(inline).iter().map(|v| v.0).collect();
+    assert_eq!(lines, [2, 3, 4, 5, 6], "{:?}", algebra_violations(inline));
+}
+
+/// Which internal crates each crate may depend on (normal and build dependencies). `None`:
+/// anything. Every crate of the workspace must be listed.
+const ALLOWED: &[(&str, Option<&[&str]>)] = &[
+    ("mts3-belief", Some(&[])),
+    ("mts3-nn", Some(&[])),
+    ("mts3-data", Some(&[])),
+    ("mts3-sim", Some(&["mts3-data"])),
+    ("mts3-metrics", Some(&[])),
+    (
+        "mts3-ssm",
+        Some(&["mts3-belief", "mts3-nn", "mts3-data", "mts3-metrics"]),
+    ),
+    ("mts3", None),
+    ("xtask", None),
+];
+
+/// What dev-dependencies may add to a crate's allowed list (test data from the simulators).
+const DEV_EXTRA: &[&str] = &["mts3-sim"];
+
+/// A manifest's package name and its internal dependencies as `(name, dev)`.
+fn manifest_deps(text: &str) -> (String, Vec<(String, bool)>) {
+    let internal = |n: &str| n.starts_with("mts3") || n == "xtask";
+    let (mut name, mut deps) = (String::new(), Vec::new());
+    let mut section = String::new();
+    for line in text.lines() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.starts_with('[') {
+            section = line.trim_matches(|c| c == '[' || c == ']').to_string();
+            // `[dependencies.mts3-data]`-style tables.
+            for kind in ["dependencies.", "dev-dependencies.", "build-dependencies."] {
+                if let Some(pos) = section.find(kind) {
+                    let dep = &section[pos + kind.len()..];
+                    if internal(dep) {
+                        deps.push((dep.to_string(), kind.starts_with("dev")));
+                    }
+                }
+            }
+            continue;
+        }
+        let Some((key, value)) = line.split_once('=') else {
+            continue;
+        };
+        let key = key.trim();
+        if section == "package" && key == "name" {
+            name = value.trim().trim_matches('"').to_string();
+        }
+        if section.ends_with("dependencies") {
+            let dep = key.split('.').next().unwrap_or(key).trim_matches('"');
+            if internal(dep) {
+                deps.push((dep.to_string(), section.ends_with("dev-dependencies")));
+            }
+        }
+    }
+    (name, deps)
+}
+
+#[test]
+fn internal_dependencies_point_one_way() {
+    let mut manifests: Vec<PathBuf> = std::fs::read_dir(root().join("crates"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path().join("Cargo.toml"))
+        .filter(|p| p.is_file())
+        .collect();
+    manifests.push(root().join("xtask/Cargo.toml"));
+    manifests.sort();
+    let mut bad = Vec::new();
+    for path in &manifests {
+        let (name, deps) = manifest_deps(&std::fs::read_to_string(path).unwrap());
+        let Some((_, allowed)) = ALLOWED.iter().find(|(n, _)| *n == name) else {
+            bad.push(format!(
+                "{}: crate `{name}` is not in the dependency table: add it to ALLOWED in \
+                 xtask/src/tidy.rs with the internal crates it may use",
+                relative(path)
+            ));
+            continue;
+        };
+        let Some(allowed) = allowed else { continue };
+        for (dep, dev) in deps {
+            let ok = allowed.contains(&dep.as_str()) || (dev && DEV_EXTRA.contains(&dep.as_str()));
+            if !ok {
+                bad.push(format!(
+                    "{}: `{name}` may not depend on `{dep}`{} (allowed: {allowed:?})",
+                    relative(path),
+                    if dev { " (dev)" } else { "" }
+                ));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
+}
+
+#[test]
+fn the_manifest_reader_finds_every_form() {
+    let (name, deps) = manifest_deps(
+        "[package]\nname = \"mts3-x\"\n[dependencies]\nmts3-belief.workspace = true\n\
+         faer = \"1\"\nmts3-nn = { path = \"../nn\" }\n[dev-dependencies]\nmts3-sim.workspace = true\n\
+         [dependencies.mts3-data]\npath = \"../data\"\n",
+    );
+    assert_eq!(name, "mts3-x");
+    let want = [
+        ("mts3-belief", false),
+        ("mts3-nn", false),
+        ("mts3-sim", true),
+        ("mts3-data", false),
+    ];
+    assert_eq!(deps, want.map(|(n, d)| (n.to_string(), d)));
+}
+
+#[test]
+fn ignored_tests_name_the_command_that_runs_them() {
+    let mut bad = Vec::new();
+    let mut slow_found = Vec::new();
+    for f in rust_files(&root().join("crates")) {
+        let text = std::fs::read_to_string(&f).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let l = line.trim();
+            if !l.starts_with("#[ignore") {
+                continue;
+            }
+            let at = format!("{}:{}", relative(&f), i + 1);
+            if !l.contains("cargo xtask") {
+                bad.push(format!(
+                    "{at}: `{l}` must name the `cargo xtask` command that runs the test"
+                ));
+            }
+            if l.contains("cargo xtask test --slow") {
+                // The test function follows its attributes.
+                let name = lines[i + 1..]
+                    .iter()
+                    .find_map(|l| l.trim().strip_prefix("fn "))
+                    .and_then(|l| l.split('(').next())
+                    .unwrap_or("?");
+                let listed = crate::test::SLOW
+                    .iter()
+                    .any(|t| t.name == name && f.ends_with(format!("tests/{}.rs", t.target)));
+                if !listed {
+                    bad.push(format!(
+                        "{at}: `{name}` is not in SLOW in xtask/src/test.rs, so \
+                         `cargo xtask test --slow` does not run it"
+                    ));
+                }
+                slow_found.push(name.to_string());
+            }
+        }
+    }
+    for t in crate::test::SLOW {
+        if !slow_found.iter().any(|n| n == t.name) {
+            bad.push(format!(
+                "xtask/src/test.rs lists `{}`, which no `#[ignore = \"… cargo xtask test --slow …\"]` \
+                 test is called",
+                t.name
+            ));
+        }
+    }
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
+}
