@@ -4,8 +4,8 @@
 //! update) and the streaming filter against the batch path.
 //!
 //! Every proptest of these suites reads its case count from `PROPTEST_CASES` (their default in
-//! `cargo test` is small); failures are persisted under each crate's `proptest-regressions/` and
-//! replayed first on the next run.
+//! `cargo test` is small); a failure is persisted beside its test file
+//! (`<file>.proptest-regressions`) and replayed first on the next run.
 
 use std::time::Instant;
 

@@ -19,10 +19,12 @@
 //! The Compat options that touch the filters are drawn too (task posterior instead of prior,
 //! dropped action covariance, `σs = 1` initially); with all off it is the paper's model.
 //!
-//! Shown once to fail (issue 11 item 4e, by hand, not committed): with `σu⁺` of
-//! `mts3_belief::observation_update` scaled by `1 + 1e-6`, both proofs failed at once
-//! ("fast posterior (step 0, row 0): σu[0] … against dense …"), and with the set update's
-//! first element weight scaled by `1 + 1e-6` the two-level proof failed on the task posterior.
+//! Shown once to fail (issue 11 item 4e, by hand, reverted, never committed): with `σu⁺` of
+//! `mts3_belief::observation_update` and the set update's weight `1/ν` of a window's first
+//! element each scaled by `1 + 1e-6`, 16 cases, both proofs failed and shrank (to zero
+//! transitions): the two-level one with "task posterior (window 0, row 0): mean[0]
+//! 0.014081029078481156 against dense 0.014081024191999721", the one-level one with "fast
+//! posterior (step 0, row 0): σu[0] 0.6353674131140125 against dense 0.6353667777472349".
 
 mod common;
 

@@ -9,9 +9,12 @@
 //!   (H = 1, or H > 1 with all but one step masked) the task posterior is
 //!   `mts3_belief::observation_update` of the op's own task prior.
 //!
-//! Shown once to fail (issue 11 item 4e, by hand, not committed): with the set update's first
-//! element weight scaled by `1 + 1e-6` both proofs failed; with `σu⁺` of
-//! `observation_update` scaled by `1 + 1e-6` the second failed.
+//! Shown once to fail (issue 11 item 4e, by hand, reverted, never committed): with the set
+//! update's weight `1/ν` of a window's first element and `σu⁺` of `observation_update` each
+//! scaled by `1 + 1e-6`, 16 cases, both failed and shrank: the permutation proof with "task
+//! posterior mean[12]: -0.9724985942260765 against -0.9724979866996394" (the first element's
+//! weight moved with the permutation), the RKN proof with "task posterior cov (window 0)[0]:
+//! 0.5419984705572357 against 0.5419995215400438".
 
 mod common;
 

@@ -11,8 +11,9 @@ use proptest::prelude::*;
 use proptest::test_runner::FileFailurePersistence;
 
 /// Cases from `PROPTEST_CASES` (so `cargo xtask prove --cases N` can raise it), 16 by default
-/// to keep `cargo test` fast; failures are persisted under `proptest-regressions/` and replayed
-/// first on the next run.
+/// to keep `cargo test` fast; a failure is persisted (shrunk) in
+/// `tests/<test file>.proptest-regressions` and replayed first on the next run: commit that file
+/// with the fix.
 pub fn config() -> ProptestConfig {
     let cases = std::env::var("PROPTEST_CASES")
         .ok()
