@@ -1,0 +1,82 @@
+//! Bins of horizon steps, counted from 1 like the paper's "steps 1–50".
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Result, invalid};
+
+/// Horizon steps `first..=last`, counted from 1 like the paper's "steps 1–50".
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Bin {
+    /// First horizon step (≥ 1).
+    pub first: usize,
+    /// Last horizon step (≥ `first`), inclusive.
+    pub last: usize,
+}
+
+impl Bin {
+    /// Horizon steps `first..=last`.
+    ///
+    /// # Errors
+    /// [`MetricsError::InvalidParam`] unless `1 ≤ first ≤ last`.
+    pub fn new(first: usize, last: usize) -> Result<Self> {
+        let bin = Self { first, last };
+        bin.check()?;
+        Ok(bin)
+    }
+
+    pub(crate) fn check(&self) -> Result<()> {
+        if self.first == 0 || self.last < self.first {
+            return Err(invalid(
+                "bin",
+                format!("need 1 ≤ first ≤ last, got {}–{}", self.first, self.last),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Consecutive bins of `width` steps covering horizon steps `1..=len`; the last bin holds the
+    /// remainder.
+    ///
+    /// # Errors
+    /// [`MetricsError::InvalidParam`] if `width` or `len` is 0.
+    pub fn consecutive(width: usize, len: usize) -> Result<Vec<Self>> {
+        Self::sliding_inner(width, width, len, true)
+    }
+
+    /// Sliding bins of `width` steps, starting every `stride` steps, all inside `1..=len`.
+    ///
+    /// # Errors
+    /// [`MetricsError::InvalidParam`] if `width`, `stride` or `len` is 0 or `width > len`.
+    pub fn sliding(width: usize, stride: usize, len: usize) -> Result<Vec<Self>> {
+        if width > len {
+            return Err(invalid(
+                "width",
+                format!("a bin of {width} steps does not fit a horizon of {len}"),
+            ));
+        }
+        Self::sliding_inner(width, stride, len, false)
+    }
+
+    fn sliding_inner(width: usize, stride: usize, len: usize, partial: bool) -> Result<Vec<Self>> {
+        if width == 0 || stride == 0 || len == 0 {
+            return Err(invalid(
+                "width/stride/len",
+                format!("must be ≥ 1, got width {width}, stride {stride}, len {len}"),
+            ));
+        }
+        let mut bins = Vec::new();
+        let mut first = 1;
+        while first <= len {
+            let last = first + width - 1;
+            if last > len {
+                if partial {
+                    bins.push(Self { first, last: len });
+                }
+                break;
+            }
+            bins.push(Self { first, last });
+            first += stride;
+        }
+        Ok(bins)
+    }
+}

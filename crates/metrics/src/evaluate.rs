@@ -1,0 +1,310 @@
+//! Scoring: one pass over the scored values of a forecast (or a point prediction) that sums
+//! squared errors, NLL, CRPS and interval hits per horizon step, then pools them, per bin and
+//! per channel.
+
+use crate::config::MetricsConfig;
+use crate::error::{MetricsError, Result, check_len, invalid};
+use crate::forecast::{DataUnits, Forecast};
+use crate::gaussian::{gaussian_crps, gaussian_nll};
+use crate::layout::{Layout, Scored};
+use crate::report::{BinScores, Report, Scores};
+
+/// Sums of one group of scored values.
+#[derive(Clone, Debug, Default)]
+struct Acc {
+    steps: usize,
+    values: usize,
+    sq_err: f64,
+    nll: f64,
+    crps: f64,
+    hits: Vec<usize>,
+}
+
+impl Acc {
+    fn new(levels: usize) -> Self {
+        Self {
+            hits: vec![0; levels],
+            ..Self::default()
+        }
+    }
+
+    fn add(&mut self, other: &Self) {
+        self.steps += other.steps;
+        self.values += other.values;
+        self.sq_err += other.sq_err;
+        self.nll += other.nll;
+        self.crps += other.crps;
+        for (a, b) in self.hits.iter_mut().zip(&other.hits) {
+            *a += b;
+        }
+    }
+
+    fn scores(&self, probabilistic: bool) -> Option<Scores> {
+        if self.steps == 0 {
+            return None;
+        }
+        let values = self.values as f64;
+        Some(Scores {
+            steps: self.steps,
+            values: self.values,
+            rmse: (self.sq_err / values).sqrt(),
+            nll: probabilistic.then(|| self.nll / self.steps as f64),
+            coverage: probabilistic.then(|| self.hits.iter().map(|&h| h as f64 / values).collect()),
+            crps: probabilistic.then(|| self.crps / values),
+        })
+    }
+}
+
+/// Per-channel `(mean, s)` in `f64` for denormalizing, checked.
+fn denorm_stats(
+    stats: Option<DataUnits<'_>>,
+    channels: usize,
+    std_epsilon: f64,
+) -> Result<Vec<(f64, f64)>> {
+    let Some(stats) = stats else {
+        return Ok(vec![(0.0, 1.0); channels]);
+    };
+    check_len("normalizer mean", stats.mean.len(), channels)?;
+    check_len("normalizer std", stats.std.len(), channels)?;
+    stats
+        .mean
+        .iter()
+        .zip(stats.std)
+        .enumerate()
+        .map(|(d, (&m, &s))| {
+            let s = f64::from(s) + std_epsilon;
+            if !(m.is_finite() && s.is_finite() && s > 0.0) {
+                return Err(invalid(
+                    "stats",
+                    format!("channel {d}: need finite mean and std > 0, got mean {m}, std {s}"),
+                ));
+            }
+            Ok((f64::from(m), s))
+        })
+        .collect()
+}
+
+/// Scores the Gaussian `forecast` against `target` over the `scored` pairs.
+///
+/// `forecast` and `target` are normalized, time-major `T × N × D` (see the [crate docs](crate));
+/// `stats` (the normalizer's target statistics) denormalizes for RMSE and CRPS — `None` scores
+/// them in the units given. Values at unscored pairs are not read. One pass over the scored
+/// values, `O(T·N·D·(1 + levels))`.
+///
+/// # Errors
+/// [`MetricsError::Shape`] if a buffer, the mask or `stats` disagrees with the layout;
+/// [`MetricsError::NonFinite`] for NaN/inf in a scored mean, variance or target;
+/// [`MetricsError::NonPositiveVariance`] for a scored variance ≤ 0;
+/// [`MetricsError::InvalidParam`] for non-finite statistics or a std ≤ 0.
+pub fn evaluate(
+    forecast: &Forecast,
+    target: &[f32],
+    scored: &Scored,
+    stats: Option<DataUnits<'_>>,
+    config: &MetricsConfig,
+) -> Result<Report> {
+    let var = Some(forecast.var.as_slice());
+    score(
+        forecast.layout,
+        &forecast.mean,
+        var,
+        target,
+        scored,
+        stats,
+        config,
+    )
+}
+
+/// Scores a point prediction (`mean` only, e.g. [`crate::hold_last_observation`]) like
+/// [`evaluate`]: only the RMSE; the probabilistic entries of [`Scores`] are `None`.
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn evaluate_point(
+    layout: Layout,
+    mean: &[f32],
+    target: &[f32],
+    scored: &Scored,
+    stats: Option<DataUnits<'_>>,
+    config: &MetricsConfig,
+) -> Result<Report> {
+    score(layout, mean, None, target, scored, stats, config)
+}
+
+/// The mean NLL per scored step (summed over channels) of `forecast` at `target`, each variance
+/// plus `var_epsilon`: [`Scores::nll`] of [`evaluate`]'s pooled scores without the other
+/// metrics, for validation after every training epoch.
+///
+/// One sum over the scored values in `(t, n, d)` order, the order the training loop's
+/// validation has always used. Values are not checked: NaN or a zero variance gives a NaN or
+/// infinite mean, which model selection passes over.
+///
+/// # Errors
+/// [`MetricsError::Shape`] if `target` or the mask disagrees with the forecast's layout.
+pub fn mean_nll(
+    forecast: &Forecast,
+    target: &[f32],
+    scored: &Scored,
+    var_epsilon: f64,
+) -> Result<f64> {
+    let layout = forecast.layout;
+    check_len("targets", target.len(), layout.len())?;
+    check_len("forecast means", forecast.mean.len(), layout.len())?;
+    check_len("forecast variances", forecast.var.len(), layout.len())?;
+    check_scored(layout, scored)?;
+    let (n_len, d_len) = (layout.sequences, layout.channels);
+    let (mut total, mut count) = (0.0f64, 0usize);
+    for t in scored.origin..layout.steps {
+        for n in 0..n_len {
+            if !scored.mask[t * n_len + n] {
+                continue;
+            }
+            let base = layout.index(t, n, 0);
+            for d in base..base + d_len {
+                let v = f64::from(forecast.var[d]) + var_epsilon;
+                total += gaussian_nll(f64::from(target[d]), f64::from(forecast.mean[d]), v);
+            }
+            count += 1;
+        }
+    }
+    Ok(total / count as f64)
+}
+
+fn check_scored(layout: Layout, scored: &Scored) -> Result<()> {
+    check_len(
+        "scored mask (T × N)",
+        scored.mask.len(),
+        layout.steps * layout.sequences,
+    )?;
+    if scored.steps != layout.steps {
+        return Err(MetricsError::Shape {
+            what: "scored mask steps",
+            expected: layout.steps,
+            got: scored.steps,
+        });
+    }
+    Ok(())
+}
+
+fn score(
+    layout: Layout,
+    mean: &[f32],
+    var: Option<&[f32]>,
+    target: &[f32],
+    scored: &Scored,
+    stats: Option<DataUnits<'_>>,
+    config: &MetricsConfig,
+) -> Result<Report> {
+    let (t_len, n_len, d_len) = (layout.steps, layout.sequences, layout.channels);
+    check_len("predicted means", mean.len(), layout.len())?;
+    if let Some(var) = var {
+        check_len("predicted variances", var.len(), layout.len())?;
+    }
+    check_len("targets", target.len(), layout.len())?;
+    check_scored(layout, scored)?;
+    let params = &config.params;
+    let scale = denorm_stats(stats, d_len, params.std_epsilon)?;
+    let eps = params.var_epsilon;
+    let z = &config.z;
+    let probabilistic = var.is_some();
+
+    let horizon = scored.horizon_len();
+    let mut per_step: Vec<Acc> = (0..horizon).map(|_| Acc::new(z.len())).collect();
+    let mut chan_sq = vec![0.0f64; d_len];
+
+    let read = |what: &'static str, buf: &[f32], t: usize, n: usize, d: usize| -> Result<f64> {
+        let v = buf[layout.index(t, n, d)];
+        if v.is_finite() {
+            Ok(f64::from(v))
+        } else {
+            Err(MetricsError::NonFinite {
+                what,
+                step: t,
+                sequence: n,
+                channel: d,
+                value: f64::from(v),
+            })
+        }
+    };
+
+    for t in scored.origin..t_len {
+        let acc = &mut per_step[t - scored.origin];
+        for n in 0..n_len {
+            if !scored.mask[t * n_len + n] {
+                continue;
+            }
+            acc.steps += 1;
+            acc.values += d_len;
+            for d in 0..d_len {
+                let y = read("targets", target, t, n, d)?;
+                let mu = read("predicted means", mean, t, n, d)?;
+                let (m, s) = scale[d];
+                // Denormalize both, as the paper does, rather than scale the difference.
+                let e = (mu * s + m) - (y * s + m);
+                acc.sq_err += e * e;
+                chan_sq[d] += e * e;
+                if let Some(var) = var {
+                    let v = read("predicted variances", var, t, n, d)?;
+                    if v <= 0.0 {
+                        return Err(MetricsError::NonPositiveVariance {
+                            step: t,
+                            sequence: n,
+                            channel: d,
+                            value: v,
+                        });
+                    }
+                    let v = v + eps;
+                    let sigma = v.sqrt();
+                    acc.nll += gaussian_nll(y, mu, v);
+                    acc.crps += s * gaussian_crps(y, mu, sigma);
+                    let err = (y - mu).abs();
+                    for (hit, &zk) in acc.hits.iter_mut().zip(z) {
+                        if err <= zk * sigma {
+                            *hit += 1;
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    let mut pooled = Acc::new(z.len());
+    for acc in &per_step {
+        pooled.add(acc);
+    }
+    let bins = params
+        .bins
+        .iter()
+        .map(|&bin| {
+            let mut acc = Acc::new(z.len());
+            let end = bin.last.min(horizon);
+            for h in bin.first..=end {
+                acc.add(&per_step[h - 1]);
+            }
+            BinScores {
+                bin,
+                scores: acc.scores(probabilistic),
+            }
+        })
+        .collect();
+    let pooled = pooled
+        .scores(probabilistic)
+        .ok_or_else(|| MetricsError::Empty {
+            what: "scored set".into(),
+        })?;
+    let rmse_per_channel = chan_sq
+        .iter()
+        .map(|&sq| (sq / pooled.steps as f64).sqrt())
+        .collect();
+    Ok(Report {
+        layout,
+        origin: scored.origin,
+        denormalized: stats.is_some(),
+        params: params.clone(),
+        coverage_z: z.clone(),
+        pooled,
+        rmse_per_channel,
+        per_step: per_step.iter().map(|a| a.scores(probabilistic)).collect(),
+        bins,
+    })
+}

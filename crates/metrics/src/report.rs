@@ -1,0 +1,133 @@
+//! What [`crate::evaluate`] returns: [`Scores`] pooled, per channel, per horizon step and per
+//! bin, in a serializable [`Report`] with a markdown table.
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+
+use crate::bins::Bin;
+use crate::config::MetricsParams;
+use crate::layout::Layout;
+
+/// Metrics over one set of scored values.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Scores {
+    /// Scored `(t, n)` pairs (the NLL's denominator).
+    pub steps: usize,
+    /// Scored `(t, n, d)` values (`steps · D`; the RMSE's, coverage's and CRPS's denominator).
+    pub values: usize,
+    /// RMSE of denormalized values.
+    pub rmse: f64,
+    /// NLL per step (summed over channels) of normalized values; `None` without variances.
+    pub nll: Option<f64>,
+    /// Coverage of each configured central interval; `None` without variances.
+    pub coverage: Option<Vec<f64>>,
+    /// CRPS in denormalized units; `None` without variances.
+    pub crps: Option<f64>,
+}
+
+/// [`Scores`] of one [`Bin`]; `None` where the bin holds no scored value.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct BinScores {
+    /// The horizon steps.
+    pub bin: Bin,
+    /// Their pooled metrics.
+    pub scores: Option<Scores>,
+}
+
+/// The result of [`evaluate`]: pooled, per-channel, per-horizon-step and per-bin metrics.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Report {
+    /// Shape of the scored buffers.
+    pub layout: Layout,
+    /// The absolute step that is horizon step 1.
+    pub origin: usize,
+    /// Whether RMSE and CRPS are in data units (statistics were given).
+    pub denormalized: bool,
+    /// The settings used.
+    pub params: MetricsParams,
+    /// `z` of each coverage level.
+    pub coverage_z: Vec<f64>,
+    /// Over every scored value.
+    pub pooled: Scores,
+    /// RMSE of each channel over every scored step.
+    pub rmse_per_channel: Vec<f64>,
+    /// Entry `h − 1` is horizon step `h` (absolute step `origin + h − 1`); `None` where nothing
+    /// is scored.
+    pub per_step: Vec<Option<Scores>>,
+    /// One entry per configured bin.
+    pub bins: Vec<BinScores>,
+}
+
+/// Four significant digits, switching to scientific notation outside `[1e-3, 1e5)`.
+pub(crate) fn fmt_sig(x: f64) -> String {
+    let ax = x.abs();
+    if x == 0.0 {
+        "0".into()
+    } else if (1e-3..1e5).contains(&ax) {
+        let decimals = (3 - ax.log10().floor() as i32).max(0) as usize;
+        format!("{x:.decimals$}")
+    } else {
+        format!("{x:.3e}")
+    }
+}
+
+impl Report {
+    /// One curve over horizon steps, e.g. `report.curve(|s| Some(s.rmse))`; `None` where nothing
+    /// is scored.
+    pub fn curve(&self, metric: impl Fn(&Scores) -> Option<f64>) -> Vec<Option<f64>> {
+        self.per_step
+            .iter()
+            .map(|s| s.as_ref().and_then(&metric))
+            .collect()
+    }
+
+    /// A markdown table: one row per bin and a last row over all scored steps; columns scored
+    /// values, RMSE, NLL, coverage at each level, CRPS (`–` where not computed).
+    pub fn to_markdown(&self) -> String {
+        let mut out = String::from("| horizon steps | values | RMSE | NLL |");
+        for level in &self.params.coverage_levels {
+            // Percent rounded to 1e-3 so that 0.95 prints as 95, not 94.99999999999999.
+            let pct = (level * 1e5).round() / 1e3;
+            let _ = write!(out, " cov {pct} % |");
+        }
+        out.push_str(" CRPS |\n|---|---:|---:|---:|");
+        for _ in &self.params.coverage_levels {
+            out.push_str("---:|");
+        }
+        out.push_str("---:|\n");
+        let dash = || "–".to_string();
+        let mut row = |label: String, scores: Option<&Scores>| {
+            let _ = write!(out, "| {label} |");
+            match scores {
+                None => {
+                    let _ = write!(out, " 0 | – | – |");
+                    for _ in &self.params.coverage_levels {
+                        out.push_str(" – |");
+                    }
+                    out.push_str(" – |\n");
+                }
+                Some(s) => {
+                    let nll = s.nll.map_or_else(dash, fmt_sig);
+                    let _ = write!(out, " {} | {} | {nll} |", s.values, fmt_sig(s.rmse));
+                    for k in 0..self.params.coverage_levels.len() {
+                        let c = s
+                            .coverage
+                            .as_ref()
+                            .map_or_else(dash, |c| format!("{:.3}", c[k]));
+                        let _ = write!(out, " {c} |");
+                    }
+                    let _ = writeln!(out, " {} |", s.crps.map_or_else(dash, fmt_sig));
+                }
+            }
+        };
+        for b in &self.bins {
+            row(format!("{}–{}", b.bin.first, b.bin.last), b.scores.as_ref());
+        }
+        row(
+            format!("all (1–{})", self.per_step.len()),
+            Some(&self.pooled),
+        );
+        out
+    }
+}
