@@ -243,15 +243,26 @@ pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) ->
         )));
     }
     let f = model.predict(&ctx.data, &act.data, n)?;
-    let shape = vec![f.sequences, f.steps, f.dim];
+    let (steps, d) = (f.layout.steps(), f.layout.channels());
+    // The file keeps its layout, sequence-major `N × steps × D`; the forecast is time-major.
+    let sequence_major = |buf: &[f32]| -> Vec<f32> {
+        (0..n)
+            .flat_map(|j| (0..steps).map(move |k| f.layout.index(k, j, 0)))
+            .flat_map(|i| buf[i..i + d].iter().copied())
+            .collect()
+    };
+    let shape = vec![n, steps, d];
     let mean = Array {
         shape: shape.clone(),
-        data: f.mean,
+        data: sequence_major(&f.mean),
     };
-    let var = Array { shape, data: f.var };
+    let var = Array {
+        shape,
+        data: sequence_major(&f.var),
+    };
     let first = Array {
         shape: vec![1],
-        data: vec![f.first_step as f32],
+        data: vec![c as f32],
     };
     // npz writers need a path: write next to the target, then rename over it.
     let tmp = out.with_extension(format!("npz.tmp{}", std::process::id()));

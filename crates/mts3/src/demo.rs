@@ -6,7 +6,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use mts3_ssm::metrics::Report;
+use mts3_metrics::Report;
 
 use crate::atomic::write_atomic;
 use crate::config::RunConfig;
@@ -171,7 +171,7 @@ pub fn run(out: &Path, minutes: f64, simulator: &str, seed: u64, progress: bool)
     let baselines = [
         Baseline {
             label: "one level (RKN)",
-            mean: &rkn.test.mean,
+            mean: &rkn.test.forecast.mean,
         },
         Baseline {
             label: "hold last observation",

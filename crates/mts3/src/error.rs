@@ -12,7 +12,7 @@ pub enum Error {
     Ssm(#[from] mts3_ssm::SsmError),
     /// An error of the scoring of predictions.
     #[error(transparent)]
-    Metrics(#[from] mts3_ssm::metrics::MetricsError),
+    Metrics(#[from] mts3_metrics::MetricsError),
     /// An error of the data pipeline (loading, shapes, NaN in data).
     #[error(transparent)]
     Data(#[from] mts3_data::DataError),

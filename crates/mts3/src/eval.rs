@@ -2,10 +2,11 @@
 //! horizon bin.
 
 use mts3_data::{Dataset, Normalizer};
-use mts3_ssm::Mts3;
-use mts3_ssm::metrics::{
-    Bin, Layout, MetricsParams, Prediction as Pred, Report, Scored, evaluate, hold_last_observation,
+use mts3_metrics::{
+    Bin, DataUnits, Forecast, MetricsParams, Report, evaluate, evaluate_point,
+    hold_last_observation,
 };
+use mts3_ssm::Mts3;
 use serde::Serialize;
 
 use crate::config::EvalConfig;
@@ -24,14 +25,11 @@ pub struct Evaluation {
     pub model: Report,
     /// "Hold the last observation" on the same steps (RMSE only).
     pub hold_last: Report,
-    /// Predicted means in the data's units, time-major `T × N × D` (row `t` predicts target `t`,
-    /// the observation after step `t`).
+    /// The model's forecast in the data's units, time-major `T × N × D` (row `t` predicts target
+    /// `t`, the observation after step `t`).
     #[serde(skip)]
-    pub mean: Vec<f32>,
-    /// Predicted variances in the data's units, same layout.
-    #[serde(skip)]
-    pub var: Vec<f32>,
-    /// The hold-last predictions in the data's units, same layout.
+    pub forecast: Forecast,
+    /// The hold-last predictions in the data's units, the forecast's layout.
     #[serde(skip)]
     pub hold: Vec<f32>,
 }
@@ -63,11 +61,10 @@ pub fn evaluate_model(
     threads: usize,
 ) -> Result<Evaluation> {
     let data = normalizer.normalize(raw)?;
-    let pred = mts3_ssm::predict(net, &data, context_windows, threads)?;
+    let mut forecast = mts3_ssm::predict(net, &data, context_windows, threads)?;
     let (t_len, n, d) = (data.seq_len(), data.n_sequences(), data.obs_dim());
-    let layout = Layout::new(t_len, n, d)?;
-    let context = pred.context;
-    let scored = Scored::horizon(layout, context..t_len)?;
+    let (layout, context) = (forecast.layout, forecast.context);
+    let scored = forecast.horizon()?;
     let horizon = t_len - context;
     let bins = Bin::consecutive(eval.bin_width.min(horizon.max(1)), horizon)?;
     let metrics = MetricsParams::paper()
@@ -75,31 +72,19 @@ pub fn evaluate_model(
         .with_coverage_levels(eval.coverage_levels.clone())
         .check()?;
     let targets = time_major(&data, Dataset::sequence_targets, d);
-    let stats = Some(&normalizer.targets);
-    let model = evaluate(
-        layout,
-        Pred::gaussian(&pred.mean, &pred.var),
-        &targets,
-        &scored,
-        stats,
-        &metrics,
-    )?;
+    let stats = Some(DataUnits {
+        mean: &normalizer.targets.mean,
+        std: &normalizer.targets.std,
+    });
+    let model = evaluate(&forecast, &targets, &scored, stats, &metrics)?;
     let obs = time_major(&data, Dataset::sequence_obs, d);
     // The last observation before target `t` is `o_t`: steps `0..context` are observed, and
     // row `context − 1` already predicts the first unobserved observation.
     let observed: Vec<bool> = (0..t_len * n).map(|r| r / n < context).collect();
     let mut hold = hold_last_observation(layout, &obs, &observed)?;
-    let hold_last = evaluate(
-        layout,
-        Pred::point(&hold),
-        &targets,
-        &scored,
-        stats,
-        &metrics,
-    )?;
-    let (mut mean, mut var) = (pred.mean, pred.var);
-    normalizer.targets.invert(&mut mean);
-    normalizer.targets.invert_variance(&mut var);
+    let hold_last = evaluate_point(layout, &hold, &targets, &scored, stats, &metrics)?;
+    normalizer.targets.invert(&mut forecast.mean);
+    normalizer.targets.invert_variance(&mut forecast.var);
     normalizer.targets.invert(&mut hold);
     Ok(Evaluation {
         sequences: n,
@@ -107,8 +92,7 @@ pub fn evaluate_model(
         horizon,
         model,
         hold_last,
-        mean,
-        var,
+        forecast,
         hold,
     })
 }

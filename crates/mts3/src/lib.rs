@@ -1,7 +1,8 @@
 //! MTS3, the Multi Time Scale State Space world model (Shaj et al., NeurIPS 2023), in Rust.
 //!
 //! This crate is the one dependency a user adds: it re-exports the workspace's crates
-//! ([`belief`], [`nn`], [`data`], [`sim`], [`ssm`]) and adds what a user of the model needs:
+//! ([`belief`], [`nn`], [`data`], [`sim`], [`metrics`], [`ssm`]) and adds what a user of the
+//! model needs:
 //!
 //! * [`RunConfig`] (TOML, [`config`]), [`Trainer`] and run folders ([`run`]): train with model
 //!   selection on validation data, score on test data, resume exactly;
@@ -35,7 +36,7 @@
 //! // Observe 20 steps of a test sequence, forecast under its 60 logged actions.
 //! let (obs, act) = (run.test_data.sequence_obs(0), run.test_data.sequence_act(0));
 //! let f = model.predict(&obs[..20 * model.obs_dim()], act, 1)?;
-//! assert_eq!((f.first_step, f.steps), (20, 41)); // o_20 … o_60
+//! assert_eq!(f.layout.steps(), 41); // o_20 … o_60
 //!
 //! let mut filter = model.filter()?;
 //! filter.push_actions(&act[..15 * model.act_dim()])?; // the first window's plan
@@ -65,11 +66,13 @@ pub use checkpoint::{Checkpoint, DataDescription};
 pub use config::RunConfig;
 pub use error::{Error, Result};
 pub use filter::{Filter, StepOutput};
-pub use model::{Forecast, Model};
+pub use model::Model;
+pub use mts3_metrics::Forecast;
 pub use run::{RunSummary, Trainer};
 
 pub use mts3_belief as belief;
 pub use mts3_data as data;
+pub use mts3_metrics as metrics;
 pub use mts3_nn as nn;
 pub use mts3_sim as sim;
 pub use mts3_ssm as ssm;

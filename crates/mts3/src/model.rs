@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use mts3_data::Normalizer;
+use mts3_metrics::{Forecast, Layout};
 use mts3_nn::Tensor;
 use mts3_ssm::{Mts3, SeqBatch, TrainConfig};
 
@@ -19,30 +20,14 @@ use crate::error::{Error, Result};
 /// // One sequence: 60 observed steps, then actions for the whole 300-step plan.
 /// let context = vec![0.0f32; 60 * d];
 /// let actions = vec![0.0f32; 300 * a];
-/// let f = model.predict(&context, &actions, 1)?;
-/// println!("o_300 ≈ {:?} ± {:?}", &f.mean[f.steps - 1..][..d], &f.var[f.steps - 1..][..d]);
+/// let f = model.predict(&context, &actions, 1)?; // rows o_60 … o_300
+/// let last = f.layout.index(f.layout.steps() - 1, 0, 0);
+/// println!("o_300 ≈ {:?} ± {:?}", &f.mean[last..last + d], &f.var[last..last + d]);
 /// # Ok(()) }
 /// ```
 #[derive(Debug)]
 pub struct Model {
     checkpoint: Checkpoint,
-}
-
-/// Predictions of future observations, in the data's units.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Forecast {
-    /// Sequences `N`.
-    pub sequences: usize,
-    /// Predicted steps per sequence: `T − C + 1` for `C` observed steps and `T` actions.
-    pub steps: usize,
-    /// Observation channels `D`.
-    pub dim: usize,
-    /// Index of the first predicted observation, `C` (row `j` predicts `o_{C+j}`).
-    pub first_step: usize,
-    /// Means, `N × steps × D` row-major.
-    pub mean: Vec<f32>,
-    /// Variances, same layout.
-    pub var: Vec<f32>,
 }
 
 impl Model {
@@ -111,8 +96,10 @@ impl Model {
     ///
     /// `context`: `N × C × D` observations `o_0 … o_{C−1}`; `actions`: `N × T × A` actions
     /// `a_0 … a_{T−1}` with `T ≥ C` (`a_t` acts after `o_t`), all row-major in the data's units.
-    /// Returns the predictions of `o_C … o_T`. `T` must be a multiple of the top window (the
-    /// slow scale's abstract action summarises each window's planned actions).
+    /// Returns the predictions of `o_C … o_T` in the data's units: a [`Forecast`] of
+    /// `T − C + 1` rows × `N` × `D`, time-major (row `k` of sequence `n` predicts `o_{C+k}`), all
+    /// of it horizon (`context` 0). `T` must be a multiple of the top window (the slow scale's
+    /// abstract action summarises each window's planned actions).
     pub fn predict(&self, context: &[f32], actions: &[f32], sequences: usize) -> Result<Forecast> {
         let (d, a) = (self.obs_dim(), self.act_dim());
         let n = sequences;
@@ -204,7 +191,7 @@ impl Model {
             for k in 0..steps {
                 // Row `s` of the trace predicts `o_{s+1}`.
                 let src = ((c - 1 + k) * n + j) * d;
-                let dst = (j * steps + k) * d;
+                let dst = (k * n + j) * d;
                 mean[dst..dst + d].copy_from_slice(&pm[src..src + d]);
                 var[dst..dst + d].copy_from_slice(&pv[src..src + d]);
             }
@@ -217,13 +204,6 @@ impl Model {
                  over {steps} steps"
             ))));
         }
-        Ok(Forecast {
-            sequences: n,
-            steps,
-            dim: d,
-            first_step: c,
-            mean,
-            var,
-        })
+        Ok(Forecast::new(Layout::new(steps, n, d)?, 0, mean, var)?)
     }
 }

@@ -4,8 +4,8 @@
 use std::path::Path;
 
 use mts3_data::Dataset;
+use mts3_metrics::{Report, Scores};
 use mts3_ssm::TrainReport;
-use mts3_ssm::metrics::{Report, Scores};
 
 use crate::config::RunConfig;
 use crate::error::Result;
@@ -44,7 +44,7 @@ pub fn horizon_curve(report: &Report, metric: impl Fn(&Scores) -> Option<f64>) -
 pub struct Baseline<'a> {
     /// Legend label.
     pub label: &'a str,
-    /// Means in the data's units, time-major `T × N × D` like [`Evaluation::mean`].
+    /// Means in the data's units, time-major `T × N × D` like [`Evaluation::forecast`].
     pub mean: &'a [f32],
 }
 
@@ -60,8 +60,8 @@ pub fn plot_sequence(
 ) -> Result<()> {
     let (t_len, n, d) = (test.seq_len(), test.n_sequences(), test.obs_dim());
     let truth = test.sequence_targets(j)[..t_len * d].to_vec();
-    let mean = sequence_of(&eval.mean, t_len, n, d, j);
-    let var = sequence_of(&eval.var, t_len, n, d, j);
+    let mean = sequence_of(&eval.forecast.mean, t_len, n, d, j);
+    let var = sequence_of(&eval.forecast.var, t_len, n, d, j);
     let others: Vec<Vec<f32>> = baselines
         .iter()
         .map(|b| sequence_of(b.mean, t_len, n, d, j))

@@ -11,7 +11,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use mts3_ssm::metrics::{Report, SeedSummary, summarize_seeds};
+use mts3_metrics::{Report, SeedSummary, summarize_seeds};
 
 use crate::atomic::write_atomic;
 use crate::config::RunConfig;
@@ -118,7 +118,7 @@ struct DatasetResult {
     epochs: Vec<usize>,
 }
 
-fn fmt_cell(m: Option<&mts3_ssm::metrics::MeanStd>) -> String {
+fn fmt_cell(m: Option<&mts3_metrics::MeanStd>) -> String {
     m.map_or_else(|| "–".into(), |m| format!("{:.4} ± {:.4}", m.mean, m.std))
 }
 
@@ -169,7 +169,7 @@ fn finished(o: RunOutcome) -> Result<Box<RunSummary>> {
 type Band = (Vec<f64>, Vec<f64>, Vec<f64>);
 
 /// Mean and std across seeds of a per-horizon-step metric.
-fn seed_band(reports: &[Report], metric: fn(&mts3_ssm::metrics::Scores) -> Option<f64>) -> Band {
+fn seed_band(reports: &[Report], metric: fn(&mts3_metrics::Scores) -> Option<f64>) -> Band {
     let curves: Vec<(Vec<f64>, Vec<f64>)> =
         reports.iter().map(|r| horizon_curve(r, metric)).collect();
     let len = curves.iter().map(|c| c.0.len()).min().unwrap_or(0);
@@ -290,7 +290,7 @@ fn figures(img: &Path, r: &DatasetResult, first: &[Box<RunSummary>]) -> Result<(
         let baselines = [
             Baseline {
                 label: "one level",
-                mean: &one.test.mean,
+                mean: &one.test.forecast.mean,
             },
             Baseline {
                 label: "hold last observation",
@@ -310,13 +310,9 @@ fn figures(img: &Path, r: &DatasetResult, first: &[Box<RunSummary>]) -> Result<(
         (
             "RMSE",
             "rmse",
-            (|s: &mts3_ssm::metrics::Scores| Some(s.rmse)) as fn(&_) -> _,
+            (|s: &mts3_metrics::Scores| Some(s.rmse)) as fn(&_) -> _,
         ),
-        (
-            "NLL (normalized)",
-            "nll",
-            |s: &mts3_ssm::metrics::Scores| s.nll,
-        ),
+        ("NLL (normalized)", "nll", |s: &mts3_metrics::Scores| s.nll),
     ] {
         let bands: Vec<(String, Band)> = r
             .models

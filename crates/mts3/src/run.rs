@@ -271,11 +271,6 @@ fn update_bar(bar: &ProgressBar, log: &EpochLog, cfg: &RunConfig, session_s: f64
     }
 }
 
-/// Where the plots of a run go.
-pub fn plot_stem(dir: &Path, name: &str) -> PathBuf {
-    dir.join(name)
-}
-
 /// Trains a model from a run configuration: the library form of `mts3 train`.
 ///
 /// ```no_run

@@ -44,7 +44,11 @@ fn train_load_predict_and_filter() {
     let obs = test.sequence_obs(0);
     let act = test.sequence_act(0);
     let f = model.predict(&obs[..c * d], act, 1).unwrap();
-    assert_eq!((f.first_step, f.steps, f.dim), (c, t - c + 1, d));
+    let l = f.layout;
+    assert_eq!(
+        (l.steps(), l.sequences(), l.channels(), f.context),
+        (t - c + 1, 1, d, 0)
+    );
     assert!(f.var.iter().all(|v| *v > 0.0 && v.is_finite()));
 
     // The streaming filter on the same sequence: the same predictions.
@@ -60,7 +64,7 @@ fn train_load_predict_and_filter() {
         }
         let o = (s < c).then(|| &obs[s * d..(s + 1) * d]);
         let p = filter.step(o).unwrap();
-        // Step s predicts o_{s+1}; the forecast's row k predicts o_{c+k}.
+        // Step s predicts o_{s+1}; the forecast's row k predicts o_{c+k} (one sequence: row-major).
         if s + 1 >= c {
             let k = s + 1 - c;
             for j in 0..d {

@@ -2,7 +2,7 @@
 //! `B = 64` sequences of `T = 450` steps, `D = A = 6`, latent `m = 30`, two levels with window
 //! `H = 75`, hidden widths 120 / 120 / 240 / 240.
 //!
-//! * `train_step/threads_{1,2}`: one [`Trainer::step`] — forward, backward, gradient clip and
+//! * `train_step/threads_{1,2}`: one [`TrainStep::run`] — forward, backward, gradient clip and
 //!   Adam — with the batch split across 1 or 2 worker threads.
 //! * `predict/79x450_context150_threads2`: long-horizon prediction ([`predict`]) of 300 steps
 //!   after a 150-step (two-window) context, for 79 sequences, on 2 threads.
@@ -26,7 +26,7 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use faer::{Accum, Mat, Par};
 use mts3_data::{Channel, Dataset, Metadata};
-use mts3_ssm::{ModelConfig, Mts3, TrainConfig, Trainer, predict};
+use mts3_ssm::{ModelConfig, Mts3, TrainConfig, TrainStep, predict};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -186,18 +186,15 @@ fn bench_train_step(c: &mut Criterion) {
             seed: 0,
             ..TrainConfig::default()
         };
-        let mut trainer = Trainer::new(&model, &tc).expect("trainer");
+        let mut step = TrainStep::new(&model, &tc).expect("train step");
         print_memory(&format!("threads {threads}, before the first step"));
-        let loss = trainer
-            .step(&mut model, &data, &indices, P_TASK)
-            .expect("step");
+        let loss = step.run(&mut model, &data, &indices, P_TASK).expect("step");
         assert!(loss.is_finite(), "first step loss {loss}");
         print_memory(&format!("threads {threads}, after the first step"));
         group.bench_function(format!("threads_{threads}"), |bch| {
             bch.iter(|| {
                 black_box(
-                    trainer
-                        .step(&mut model, &data, black_box(&indices), P_TASK)
+                    step.run(&mut model, &data, black_box(&indices), P_TASK)
                         .expect("step"),
                 )
             })

@@ -26,8 +26,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use mts3_data::{Dataset, load_schunk_split, schunk_split_file};
-use mts3_ssm::metrics::{
-    Bin, Layout, MetricsParams, Prediction as Pred, Report, Scored, evaluate, hold_last_observation,
+use mts3_metrics::{
+    Bin, DataUnits, MetricsParams, Report, evaluate, evaluate_point, hold_last_observation,
 };
 use mts3_ssm::{EpochLog, ModelConfig, Mts3, TrainConfig, predict, train};
 use serde::Serialize;
@@ -274,10 +274,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // Test split, scored once with the selected parameters.
     let pred = predict(&model, te, CONTEXT_WINDOWS, args.threads)?;
-    let (n, d) = (te.n_sequences(), te.obs_dim());
-    let layout = Layout::new(t_len, n, d)?;
-    let context = CONTEXT_WINDOWS * H;
-    let scored = Scored::horizon(layout, context..t_len)?;
+    let n = te.n_sequences();
+    let (layout, context) = (pred.layout, pred.context);
+    assert_eq!(context, CONTEXT_WINDOWS * H);
+    let scored = pred.horizon()?;
     let horizon = t_len - context;
     let bins = [(1, 50), (101, 150), (251, 300)]
         .into_iter()
@@ -286,15 +286,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .collect();
     let metrics = MetricsParams::paper().with_bins(bins).check()?;
     let targets = time_major(te, Dataset::sequence_targets);
-    let stats = Some(&split.normalizer.targets);
-    let test = evaluate(
-        layout,
-        Pred::gaussian(&pred.mean, &pred.var),
-        &targets,
-        &scored,
-        stats,
-        &metrics,
-    )?;
+    let stats = Some(DataUnits {
+        mean: &split.normalizer.targets.mean,
+        std: &split.normalizer.targets.std,
+    });
+    let test = evaluate(&pred, &targets, &scored, stats, &metrics)?;
     let leak = future_leak(&model, te, context, args.threads, &pred.mean)?;
     println!(
         "leak check: future observations and targets of the test windows replaced by 0 change \
@@ -303,14 +299,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let obs = time_major(te, Dataset::sequence_obs);
     let observed: Vec<bool> = (0..t_len * n).map(|r| r / n < context).collect();
     let hold = hold_last_observation(layout, &obs, &observed)?;
-    let baseline = evaluate(
-        layout,
-        Pred::point(&hold),
-        &targets,
-        &scored,
-        stats,
-        &metrics,
-    )?;
+    let baseline = evaluate_point(layout, &hold, &targets, &scored, stats, &metrics)?;
 
     println!(
         "\n### {name}, test split ({n} windows; observe {context} steps, predict {horizon})\n"

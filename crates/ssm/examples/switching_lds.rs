@@ -11,8 +11,8 @@
 //! (30 steps) observed, 120 predicted under the logged actions. Only `strides` differs.
 
 use mts3_data::{Dataset, Normalizer, SplitFractions};
+use mts3_metrics::{Bin, Layout, MetricsParams, Scored, evaluate};
 use mts3_sim::preset;
-use mts3_ssm::metrics::{Bin, Layout, MetricsParams, Prediction as Pred, Scored, evaluate};
 use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
 
 const T: usize = 150;
@@ -110,14 +110,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         })?;
         let pr = predict(&model, &te, CONTEXT_WINDOWS, 2)?;
-        let test = evaluate(
-            layout,
-            Pred::gaussian(&pr.mean, &pr.var),
-            &targets,
-            &scored,
-            None,
-            &metrics,
-        )?;
+        let test = evaluate(&pr, &targets, &scored, None, &metrics)?;
         println!(
             "\n### {name}: {} steps in {:.1} s, best epoch {}; test horizon (RMSE normalized)\n",
             report.steps, report.seconds, report.best_epoch

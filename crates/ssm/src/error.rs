@@ -40,6 +40,10 @@ pub enum SsmError {
     /// An error of the data pipeline.
     #[error(transparent)]
     Data(#[from] mts3_data::DataError),
+    /// A forecast or a scored set the metrics refused (e.g. a context that leaves nothing to
+    /// score).
+    #[error(transparent)]
+    Metrics(#[from] mts3_metrics::MetricsError),
     /// Training diverged.
     #[error("training diverged: {0}")]
     Diverged(String),

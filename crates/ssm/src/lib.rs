@@ -7,9 +7,10 @@
 //!   with a hand-written backward built from `mts3-belief`'s adjoints.
 //! * [`ModelConfig`] / [`Compat`]: hyperparameters (defaults = the paper) and the public code's
 //!   behaviours as named options; [`preset`]: per-dataset settings (SPEC §8).
-//! * [`train()`], [`Training`] (resumable), [`Trainer`], [`predict`]: training with imputation
-//!   masks and validation model selection, and the long-horizon protocol; [`metrics`]: RMSE,
-//!   NLL, calibration, CRPS; [`Filter`]: the model online, one step at a time.
+//! * [`train`](mod@train): [`train()`], [`Training`] (resumable), [`TrainStep`] — training with
+//!   imputation masks and validation model selection; [`predict`](mod@predict): the long-horizon
+//!   protocol, a [`Forecast`] scored by `mts3-metrics` (RMSE, NLL, calibration, CRPS);
+//!   [`Filter`]: the model online, one step at a time.
 //!
 //! `docs/model.md` describes the design and its checks.
 //!
@@ -38,6 +39,7 @@
 //! assert_eq!(report.epochs.len(), 2);
 //! // Observe two windows (30 steps), predict the other 30 under the logged actions.
 //! let p = predict(&model, &data, 2, 1)?;
+//! assert_eq!(p.context, 30);
 //! assert!(p.var.iter().all(|v| *v > 0.0));
 //! # Ok(())
 //! # }
@@ -47,8 +49,8 @@ pub mod config;
 pub mod error;
 pub mod filter;
 pub mod loss;
-pub mod metrics;
 pub mod model;
+pub mod predict;
 pub mod presets;
 pub mod public;
 pub mod scalar;
@@ -60,10 +62,12 @@ pub use error::{Result, SsmError};
 pub use filter::{FastFilter, SlowFilter};
 pub use loss::GaussianNll;
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
+pub use mts3_metrics::Forecast;
+pub use predict::{evaluate_nll, predict};
 pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
 pub use stream::{BeliefView, Filter, StepCost, StepPrediction};
 pub use train::{
-    EpochLog, MICRO_BATCH_ROWS, Prediction, TrainConfig, TrainProgress, TrainReport, TrainState,
-    Trainer, Training, evaluate_nll, predict, train, train_with,
+    EpochLog, MICRO_BATCH_ROWS, TrainConfig, TrainProgress, TrainReport, TrainState, TrainStep,
+    Training, train, train_with,
 };

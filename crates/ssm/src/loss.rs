@@ -1,11 +1,13 @@
 //! The training objective: Gaussian negative log-likelihood of the next observations (SPEC §6).
 
+use mts3_metrics::gaussian::gaussian_nll;
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool};
 
 use crate::scalar::{Scalar, c};
 
 /// `L = (1/N) Σ_rows Σ_d ½[ln(v + ε) + ln 2π + (y − μ)²/(v + ε)]` for `N × D` means `μ`,
-/// variances `v` and targets `y`: the mean over batch and steps of the per-step NLL.
+/// variances `v` and targets `y`: the mean over batch and steps of the per-step NLL, each term
+/// [`mts3_metrics::gaussian::gaussian_nll`] (the NLL validation and evaluation use too).
 ///
 /// `ε = 0` is the paper's loss; the public code adds `1e-12` in training and `1e-8` in
 /// evaluation (compat option 6). Inputs: `μ`, `v`, `y`; output: `1 × 1`.
@@ -34,12 +36,12 @@ impl<T: Scalar> CustomOp<T> for GaussianNll {
                 ),
             });
         }
-        let ln2pi = (2.0 * std::f64::consts::PI).ln();
+        // The value through the workspace's one NLL formula, in f64 like validation and the
+        // metrics; the backward below is its derivative, fused in T.
+        let f = <T as mts3_nn::Float>::to_f64;
         let mut total = 0.0f64;
         for ((&m, &v), &t) in mu.as_slice().iter().zip(var.as_slice()).zip(y.as_slice()) {
-            let v = <T as mts3_nn::Float>::to_f64(v) + self.eps;
-            let e = <T as mts3_nn::Float>::to_f64(t) - <T as mts3_nn::Float>::to_f64(m);
-            total += 0.5 * (v.ln() + ln2pi + e * e / v);
+            total += gaussian_nll(f(t), f(m), f(v) + self.eps);
         }
         let o = out.alloc(1, 1);
         let (outs, _) = out.buffers();

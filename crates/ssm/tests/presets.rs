@@ -2,7 +2,7 @@
 //! steps on their simulator's data with finite, falling losses.
 
 use mts3_data::Normalizer;
-use mts3_ssm::{Mts3, PRESETS, Trainer, preset};
+use mts3_ssm::{Mts3, PRESETS, TrainStep, preset};
 
 #[test]
 fn every_preset_loads_and_checks() {
@@ -43,9 +43,9 @@ fn simulator_presets_train_a_few_steps() {
                 batch_size: 3,
                 ..p.train_config()
             };
-            let mut trainer = Trainer::new(&model, &tc).unwrap();
+            let mut step = TrainStep::new(&model, &tc).unwrap();
             let losses: Vec<f64> = (0..4)
-                .map(|_| trainer.step(&mut model, &data, &[0, 1, 2], 0.1).unwrap())
+                .map(|_| step.run(&mut model, &data, &[0, 1, 2], 0.1).unwrap())
                 .collect();
             assert!(losses.iter().all(|l| l.is_finite()), "{sim}: {losses:?}");
             assert!(

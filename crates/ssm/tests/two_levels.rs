@@ -47,7 +47,7 @@
 
 use mts3_data::{Dataset, Normalizer, SplitFractions};
 use mts3_sim::{Simulator, SwitchingLdsParams};
-use mts3_ssm::metrics::{Bin, Layout, MetricsParams, Prediction as Pred, Scored, evaluate};
+use mts3_metrics::{Bin, Layout, MetricsParams, Scored, evaluate};
 use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
 
 /// Seed of the data of the deterministic test (simulation and split).
@@ -167,8 +167,7 @@ fn train_and_score(
         .check()
         .unwrap();
     let report = evaluate(
-        layout,
-        Pred::gaussian(&p.mean, &p.var),
+        &p,
         &time_major_targets(te),
         &scored,
         None,

@@ -1,0 +1,169 @@
+//! The long-horizon prediction protocol (SPEC §7), the one way the workspace predicts a dataset:
+//! [`predict`] a [`Forecast`] (`mts3_metrics`' forecast type) with the first windows observed and
+//! the rest open loop, and [`evaluate_nll`], its validation score.
+
+use mts3_data::{Batch, Dataset};
+use mts3_metrics::{Forecast, Layout, mean_nll};
+use mts3_nn::{Tape, Tensor};
+
+use crate::error::{Result, SsmError};
+use crate::model::{Mts3, SeqBatch};
+use crate::train::MICRO_BATCH_ROWS;
+
+/// Predictions of the sequences from index `.0` on: means and variances, time-major.
+type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
+
+/// Predicts every sequence of `data` (normalized) with the long-horizon protocol (SPEC §7): the
+/// first `context_windows` windows observed, the rest predicted open loop under the logged
+/// actions, in batches split across `threads`.
+///
+/// The forecast is time-major `T × N × D` in normalized units; row `t` predicts target `t` (the
+/// observation after step `t`). Its `context` is `context_windows·H` (capped at `T`): steps
+/// `0..context` are observed, and targets `context..T` (`T − context` steps, SPEC §7's horizon)
+/// are scored. Target `context − 1`, i.e. `o_context`, is unobserved too but is the one-step
+/// prediction from the last observation, so the protocol does not score it.
+///
+/// # Errors
+/// [`SsmError::Diverged`] when the open-loop prediction overflows (an unstable model over a long
+/// horizon); shape errors for data that do not fit the model.
+pub fn predict(
+    model: &Mts3<f32>,
+    data: &Dataset,
+    context_windows: usize,
+    threads: usize,
+) -> Result<Forecast> {
+    let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
+    model.config().check_steps(steps)?;
+    let h = mask_window(model, steps);
+    let context = (context_windows * h).min(steps);
+    let mut mean = vec![0.0f32; steps * n * dim];
+    let mut var = vec![0.0f32; steps * n * dim];
+    let threads = threads.max(1);
+    // Micro-batches as in training (see `MICRO_BATCH_ROWS`), at least two per thread.
+    let chunk = (MICRO_BATCH_ROWS / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
+    let starts: Vec<usize> = (0..n).step_by(chunk).collect();
+    let results: Vec<Result<ChunkPrediction>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = starts
+            .chunks(starts.len().div_ceil(threads))
+            .map(|group| {
+                let group = group.to_vec();
+                scope.spawn(move || {
+                    let mut out = Vec::new();
+                    // One tape per thread: a reset tape reuses its buffers.
+                    let mut tape = Tape::new();
+                    for s in group {
+                        let idx: Vec<usize> = (s..(s + chunk).min(n)).collect();
+                        let b = idx.len();
+                        let batch = Batch::gather(data, &idx)?;
+                        let observed: Vec<bool> = (0..steps * b).map(|r| r / b < context).collect();
+                        let seq = to_seq(&batch, &observed)?;
+                        tape.reset();
+                        let trace = model.forward(&mut tape, &seq)?;
+                        out.push((
+                            s,
+                            tape.value(trace.pred.0)?.as_slice().to_vec(),
+                            tape.value(trace.pred.1)?.as_slice().to_vec(),
+                        ));
+                    }
+                    Ok(out)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| match h.join().expect("prediction worker panicked") {
+                Ok(v) => v.into_iter().map(Ok).collect::<Vec<_>>(),
+                Err(e) => vec![Err(e)],
+            })
+            .collect()
+    });
+    for r in results {
+        let (s, m, v) = r?;
+        // An unstable (e.g. untrained) transition can overflow over a long open-loop horizon:
+        // say so instead of returning infinities.
+        if let Some(i) = m.iter().chain(&v).position(|x| !x.is_finite()) {
+            let b = m.len() / (steps * dim);
+            let t = (i % m.len()) / (b * dim);
+            return Err(SsmError::Diverged(format!(
+                "prediction overflowed at step {t} of {steps} (sequences from {s}): the model's \
+                 open-loop dynamics are unstable over this horizon"
+            )));
+        }
+        let b = m.len() / (steps * dim);
+        for t in 0..steps {
+            for j in 0..b {
+                let src = (t * b + j) * dim;
+                let dst = (t * n + s + j) * dim;
+                mean[dst..dst + dim].copy_from_slice(&m[src..src + dim]);
+                var[dst..dst + dim].copy_from_slice(&v[src..src + dim]);
+            }
+        }
+    }
+    let layout = Layout::new(steps, n, dim)?;
+    Ok(Forecast::new(layout, context, mean, var)?)
+}
+
+/// Mean NLL per step (normalized, summed over channels) of the long-horizon forecast over its
+/// horizon, each variance plus the model's `Compat::eval_nll_eps`: the validation score of
+/// model selection, computed by [`mts3_metrics::mean_nll`]; `+∞` when the prediction overflows
+/// ([`SsmError::is_overflow`]).
+///
+/// # Errors
+/// [`SsmError::Metrics`] when the context covers every step (nothing to score); shape errors
+/// as [`predict`].
+pub fn evaluate_nll(
+    model: &Mts3<f32>,
+    data: &Dataset,
+    context_windows: usize,
+    threads: usize,
+) -> Result<f64> {
+    let f = match predict(model, data, context_windows, threads) {
+        Ok(f) => f,
+        // An open-loop prediction that overflows (an unstable model early in training, over a
+        // long horizon) is infinitely bad, not a failure: model selection passes it over.
+        Err(e) if e.is_overflow() => return Ok(f64::INFINITY),
+        Err(e) => return Err(e),
+    };
+    let scored = f.horizon()?;
+    let targets = time_major_targets(data);
+    let eps = model.config().compat.eval_nll_eps();
+    Ok(mean_nll(&f, &targets, &scored, eps)?)
+}
+
+/// The targets of every sequence of `data`, time-major `T × N × D` like a [`Forecast`].
+pub(crate) fn time_major_targets(data: &Dataset) -> Vec<f32> {
+    let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
+    let mut out = vec![0.0f32; steps * n * dim];
+    for j in 0..n {
+        let y = data.sequence_targets(j);
+        for t in 0..steps {
+            out[(t * n + j) * dim..(t * n + j + 1) * dim]
+                .copy_from_slice(&y[t * dim..(t + 1) * dim]);
+        }
+    }
+    out
+}
+
+/// The model's input for `batch` with these observation flags (time-major).
+pub(crate) fn to_seq(batch: &Batch, observed: &[bool]) -> Result<SeqBatch<f32>> {
+    let (b, t) = (batch.batch(), batch.seq_len());
+    Ok(SeqBatch {
+        batch: b,
+        steps: t,
+        obs: Tensor::from_slice(t * b, batch.obs_dim(), batch.obs())?,
+        act: Tensor::from_slice(t * b, batch.act_dim(), batch.act())?,
+        observed: observed.to_vec(),
+    })
+}
+
+/// Window length the masks and the evaluation protocol use: the first slow level's stride, or
+/// for a one-level model its `tbptt` window (else 75 steps, capped at `T`), so that one- and
+/// two-level models of the same `H` are trained and scored alike.
+pub(crate) fn mask_window(model: &Mts3<f32>, steps: usize) -> usize {
+    let cfg = model.config();
+    match (cfg.strides.first(), cfg.tbptt) {
+        (Some(&h), _) => h,
+        (None, 0) => steps.clamp(1, 75),
+        (None, h) => h.min(steps),
+    }
+}

@@ -1,0 +1,374 @@
+//! The epoch loop: every batch of a fresh shuffle through a [`TrainStep`], the validation NLL
+//! after each epoch, model selection on it, patience and the time budget; one epoch at a time
+//! so that a run can be stopped, saved and resumed.
+
+use std::ops::ControlFlow;
+use std::time::Instant;
+
+use mts3_data::{BatchSampler, Curriculum, Dataset};
+use mts3_nn::ParamStore;
+use serde::{Deserialize, Serialize};
+
+use super::config::TrainConfig;
+use super::state::{
+    TrainProgress, TrainState, check_same_run, copy_values, same_shapes, set_values, values,
+};
+use super::step::TrainStep;
+use crate::error::{Result, SsmError};
+use crate::model::Mts3;
+use crate::predict::evaluate_nll;
+
+/// One epoch's record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochLog {
+    /// Epoch index from 0.
+    pub epoch: usize,
+    /// Mean training loss over the epoch's batches (normalized NLL, imputation masks).
+    pub train_nll: f64,
+    /// Long-horizon NLL on the validation split (normalized).
+    pub val_nll: f64,
+    /// Seconds since training started.
+    pub elapsed_s: f64,
+}
+
+/// What training did.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainReport {
+    /// Every epoch.
+    pub epochs: Vec<EpochLog>,
+    /// Epoch whose parameters were kept (best validation NLL).
+    pub best_epoch: usize,
+    /// Its validation NLL.
+    pub best_val_nll: f64,
+    /// Training steps taken.
+    pub steps: usize,
+    /// Wall time in seconds.
+    pub seconds: f64,
+}
+
+/// Trains `model` on `train`, selecting the parameters with the best validation NLL; both
+/// datasets must be normalized. `on_epoch` is called after every epoch (progress, logging).
+///
+/// The same as [`train_with`] without a state to resume from and without stopping early.
+pub fn train(
+    model: &mut Mts3<f32>,
+    train: &Dataset,
+    val: &Dataset,
+    cfg: &TrainConfig,
+    mut on_epoch: impl FnMut(&EpochLog),
+) -> Result<TrainReport> {
+    train_with(model, train, val, cfg, None, |log, _, _| {
+        on_epoch(log);
+        ControlFlow::Continue(())
+    })
+}
+
+/// Trains like [`train`], optionally continuing a stopped run from `resume` (its parameters are
+/// written into `model`), calling `on_epoch` after every epoch with the epoch's log, the
+/// [`Training`] (whose [`state`](Training::state) can be saved then) and the model.
+/// `on_epoch` returning [`ControlFlow::Break`] stops after that epoch; the report and the
+/// parameters kept are then those of the epochs run so far. To report an error out of the
+/// callback (a failed save), keep it in a variable it captures and break.
+pub fn train_with(
+    model: &mut Mts3<f32>,
+    train: &Dataset,
+    val: &Dataset,
+    cfg: &TrainConfig,
+    resume: Option<TrainState>,
+    mut on_epoch: impl FnMut(&EpochLog, &Training<'_>, &Mts3<f32>) -> ControlFlow<()>,
+) -> Result<TrainReport> {
+    let mut training = match resume {
+        None => Training::new(model, train, val, cfg)?,
+        Some(state) => Training::resume(model, train, val, cfg, state)?,
+    };
+    while !training.is_done() {
+        let log = training.run_epoch(model)?;
+        if on_epoch(&log, &training, model).is_break() {
+            break;
+        }
+    }
+    training.finish(model)
+}
+
+/// A training run one epoch at a time, which can be stopped, saved as a [`TrainState`] and
+/// continued in another process with bit-identical results.
+///
+/// Everything random or stateful of a run lives here or in the model's parameters: the batch
+/// shuffling and each worker's mask stream (ChaCha8, continued from their exact word
+/// position), Adam's moments and step count, the best parameters so far, the patience counter
+/// and the epoch logs. So `k` epochs, [`state`](Self::state), a fresh model,
+/// [`resume`](Self::resume) and `E − k` epochs give the same parameters, losses and best epoch
+/// as `E` epochs straight (tested in `crates/mts3/tests/resume.rs`, through the files on disk).
+///
+/// Time: [`TrainConfig::time_budget_s`] counts the training time of all parts of a resumed run
+/// together (the time between a save and the resume does not count); each part's time is
+/// measured while its `Training` lives.
+pub struct Training<'d> {
+    train: &'d Dataset,
+    val: &'d Dataset,
+    cfg: TrainConfig,
+    curriculum: Curriculum,
+    step: TrainStep,
+    sampler: BatchSampler,
+    best: ParamStore<f32>,
+    logs: Vec<EpochLog>,
+    best_epoch: usize,
+    best_val_nll: f64,
+    since_best: usize,
+    steps: usize,
+    elapsed_before: f64,
+    start: Instant,
+    failed: bool,
+}
+
+impl std::fmt::Debug for Training<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Training")
+            .field("epochs_done", &self.logs.len())
+            .field("best_epoch", &self.best_epoch)
+            .field("best_val_nll", &self.best_val_nll)
+            .field("steps", &self.steps)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<'d> Training<'d> {
+    /// A fresh run of `model` on `train` (model selection on `val`; both normalized).
+    ///
+    /// # Errors
+    /// [`SsmError::Config`] for zero threads, batch size or epochs, or an invalid curriculum;
+    /// a shape error when `train`'s sequence length does not fit the model's strides.
+    pub fn new(
+        model: &Mts3<f32>,
+        train: &'d Dataset,
+        val: &'d Dataset,
+        cfg: &TrainConfig,
+    ) -> Result<Self> {
+        if cfg.threads == 0 || cfg.batch_size == 0 || cfg.epochs == 0 {
+            return Err(SsmError::Config {
+                field: "threads / batch_size / epochs",
+                reason: "must be positive".into(),
+            });
+        }
+        model.config().check_steps(train.seq_len())?;
+        let curriculum = Curriculum {
+            start: cfg.curriculum_start,
+            increment: cfg.curriculum_increment,
+            every: cfg.curriculum_every,
+            max: cfg.curriculum_max,
+        }
+        .check()?;
+        Ok(Self {
+            train,
+            val,
+            cfg: cfg.clone(),
+            curriculum,
+            step: TrainStep::new(model, cfg)?,
+            sampler: BatchSampler::new(train.n_sequences(), cfg.batch_size, true, cfg.seed)?,
+            best: model.store.clone(),
+            logs: Vec::new(),
+            best_epoch: 0,
+            best_val_nll: f64::INFINITY,
+            since_best: 0,
+            steps: 0,
+            elapsed_before: 0.0,
+            start: Instant::now(),
+            failed: false,
+        })
+    }
+
+    /// Continues the run saved in `state` (taken with [`state`](Self::state), possibly in
+    /// another process) and writes its current parameters into `model`, which must have the
+    /// architecture the state was taken with.
+    ///
+    /// `cfg` may differ from the saved run's only in `epochs`, `patience` and `time_budget_s`
+    /// (to train longer or stop sooner); any other difference would make a different run and
+    /// is an error, as is a state of another architecture or training set size, or one whose
+    /// parts do not fit together.
+    pub fn resume(
+        model: &mut Mts3<f32>,
+        train: &'d Dataset,
+        val: &'d Dataset,
+        cfg: &TrainConfig,
+        state: TrainState,
+    ) -> Result<Self> {
+        check_same_run(&state.progress.config, cfg)?;
+        state.check(model)?;
+        let TrainState {
+            progress: p,
+            param_names: _,
+            param_shapes: _,
+            params,
+            best,
+            adam_m,
+            adam_v,
+        } = state;
+        let mut run = Self::new(model, train, val, cfg)?;
+        if p.batch_order.len() != train.n_sequences() {
+            return Err(SsmError::Shape {
+                what: "training state",
+                detail: format!(
+                    "taken on a training set of {} sequences, this one has {}",
+                    p.batch_order.len(),
+                    train.n_sequences()
+                ),
+            });
+        }
+        run.sampler.restore(&p.batch_order, &p.batch_rng)?;
+        run.step
+            .restore(&model.store, adam_m, adam_v, p.adam_steps, &p.mask_rngs)?;
+        set_values(&mut run.best, &best)?;
+        set_values(&mut model.store, &params)?;
+        run.logs = p.epochs;
+        run.best_epoch = p.best_epoch;
+        run.best_val_nll = p.best_val_nll;
+        run.since_best = p.since_best;
+        run.steps = p.steps;
+        run.elapsed_before = p.elapsed_s;
+        Ok(run)
+    }
+
+    /// Trains one more epoch: every batch of a fresh shuffle with new masks, then the
+    /// validation NLL and model selection. Returns the epoch's log.
+    ///
+    /// # Errors
+    /// [`SsmError::Diverged`] for a non-finite loss; any error leaves the run unusable
+    /// (continue from the last saved state instead), and so does a `model` of another
+    /// architecture.
+    pub fn run_epoch(&mut self, model: &mut Mts3<f32>) -> Result<EpochLog> {
+        self.usable(model)?;
+        let result = self.epoch(model);
+        if result.is_err() {
+            self.failed = true;
+        }
+        result
+    }
+
+    fn epoch(&mut self, model: &mut Mts3<f32>) -> Result<EpochLog> {
+        let epoch = self.logs.len();
+        let p_task = self.curriculum.p_task(epoch);
+        let batches: Vec<Vec<usize>> = self.sampler.epoch().map(<[usize]>::to_vec).collect();
+        let (mut loss_sum, mut n_batches) = (0.0, 0usize);
+        for indices in &batches {
+            let loss = self.step.run(model, self.train, indices, p_task)?;
+            if !loss.is_finite() {
+                return Err(SsmError::Diverged(format!("loss {loss} at epoch {epoch}")));
+            }
+            loss_sum += loss;
+            n_batches += 1;
+            self.steps += 1;
+        }
+        let val_nll = evaluate_nll(model, self.val, self.cfg.context_windows, self.cfg.threads)?;
+        let log = EpochLog {
+            epoch,
+            train_nll: loss_sum / n_batches.max(1) as f64,
+            val_nll,
+            elapsed_s: self.elapsed_s(),
+        };
+        if val_nll < self.best_val_nll {
+            self.best_val_nll = val_nll;
+            self.best_epoch = epoch;
+            copy_values(&mut self.best, &model.store)?;
+            self.since_best = 0;
+        } else {
+            self.since_best += 1;
+        }
+        self.logs.push(log.clone());
+        Ok(log)
+    }
+
+    /// Whether the run has ended: all `epochs` done, `patience` epochs without a better
+    /// validation NLL, the time budget spent (checked after at least one epoch, so a fresh run
+    /// trains at least one), or an epoch failed.
+    pub fn is_done(&self) -> bool {
+        let (cfg, done) = (&self.cfg, self.logs.len());
+        self.failed
+            || done >= cfg.epochs
+            || (cfg.patience > 0 && self.since_best >= cfg.patience)
+            || (cfg.time_budget_s > 0.0 && done > 0 && self.elapsed_s() >= cfg.time_budget_s)
+    }
+
+    /// Epochs completed, including those before a resume.
+    pub fn epochs_done(&self) -> usize {
+        self.logs.len()
+    }
+
+    /// The logs of the epochs completed.
+    pub fn logs(&self) -> &[EpochLog] {
+        &self.logs
+    }
+
+    /// The configuration this part of the run uses.
+    pub fn config(&self) -> &TrainConfig {
+        &self.cfg
+    }
+
+    /// Training seconds so far, over all parts of a resumed run.
+    pub fn elapsed_s(&self) -> f64 {
+        self.elapsed_before + self.start.elapsed().as_secs_f64()
+    }
+
+    /// Everything needed to continue the run later: pass it to [`resume`](Self::resume).
+    ///
+    /// # Errors
+    /// When an epoch failed, or `model` is not the one being trained.
+    pub fn state(&self, model: &Mts3<f32>) -> Result<TrainState> {
+        self.usable(model)?;
+        let (adam_m, adam_v, adam_steps) = self.step.adam_state();
+        Ok(TrainState {
+            param_names: model
+                .store
+                .ids()
+                .map(|id| model.store.name(id).map(str::to_string))
+                .collect::<std::result::Result<_, _>>()?,
+            param_shapes: model
+                .store
+                .ids()
+                .map(|id| model.store.value(id).map(|t| [t.rows(), t.cols()]))
+                .collect::<std::result::Result<_, _>>()?,
+            progress: TrainProgress {
+                config: self.cfg.clone(),
+                model_config: model.config().as_config().clone(),
+                epoch: self.logs.len(),
+                steps: self.steps,
+                adam_steps,
+                elapsed_s: self.elapsed_s(),
+                best_epoch: self.best_epoch,
+                best_val_nll: self.best_val_nll,
+                since_best: self.since_best,
+                epochs: self.logs.clone(),
+                batch_order: self.sampler.order().to_vec(),
+                batch_rng: self.sampler.rng_state(),
+                mask_rngs: self.step.mask_states(),
+            },
+            params: values(&model.store),
+            best: values(&self.best),
+            adam_m,
+            adam_v,
+        })
+    }
+
+    /// Ends the run: writes the best parameters into `model` and reports every epoch (with
+    /// those before a resume).
+    pub fn finish(self, model: &mut Mts3<f32>) -> Result<TrainReport> {
+        same_shapes(&self.best, &model.store)?;
+        copy_values(&mut model.store, &self.best)?;
+        Ok(TrainReport {
+            seconds: self.elapsed_s(),
+            epochs: self.logs,
+            best_epoch: self.best_epoch,
+            best_val_nll: self.best_val_nll,
+            steps: self.steps,
+        })
+    }
+
+    fn usable(&self, model: &Mts3<f32>) -> Result<()> {
+        if self.failed {
+            return Err(SsmError::Config {
+                field: "training",
+                reason: "an epoch of this run failed; continue from the last saved state".into(),
+            });
+        }
+        same_shapes(&self.best, &model.store)
+    }
+}

@@ -1,0 +1,239 @@
+//! One optimisation step (SPEC §6): the batch split across worker threads, each going through
+//! its slice in micro-batches on its own tape and parameter copy; their gradients summed, the
+//! norm clipped, one Adam step.
+//!
+//! Each worker records the forward pass of its slice, back-propagates, and the master sums the
+//! workers' gradients weighted by slice size, so the result is the gradient of the whole
+//! batch's mean loss. Masks are resampled every batch with the curriculum of SPEC §6 from each
+//! worker's own stream, seeded from `TrainConfig::seed`.
+
+use mts3_data::batch::RngState;
+use mts3_data::{Batch, Dataset, MaskSampler, TrainMaskConfig};
+use mts3_nn::{Adam, AdamConfig, ParamStore, Tape, Tensor, clip_grad_norm};
+
+use super::config::TrainConfig;
+use super::state::copy_values;
+use crate::error::{Result, SsmError};
+use crate::model::Mts3;
+use crate::predict::{mask_window, to_seq};
+
+/// Adds every gradient of `src` into `dst`.
+fn add_grads(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) -> Result<()> {
+    for id in src.ids() {
+        let g = src.grad(id)?.as_slice();
+        for (d, s) in dst.grad_mut(id)?.as_mut_slice().iter_mut().zip(g) {
+            *d += *s;
+        }
+    }
+    Ok(())
+}
+
+struct Worker {
+    store: ParamStore<f32>,
+    tape: Tape<f32>,
+    batch: Batch,
+    masks: MaskSampler,
+    /// The observation flags of the current micro-batch (time-major).
+    observed: Vec<bool>,
+    loss: f64,
+}
+
+/// Rows (`steps × sequences`) of a training micro-batch: a worker splits its slice of the batch
+/// into micro-batches of `max(1, MICRO_BATCH_ROWS / T)` sequences (4 for `T = 450`).
+///
+/// Why: at 14 400 rows (32 sequences of 450 steps) a 240-wide hidden layer is 13.8 MB and the
+/// products stream it from memory; at 1 800 rows faer's products ran 1.3–1.9× faster in the
+/// same runs (`docs/PERFORMANCE.md`, section `mts3-ssm`). Fewer sequences per micro-batch make
+/// the filters' per-step products smaller and their overhead larger: of 1, 2, 3, 4, 6, 8 and 16
+/// sequences per micro-batch in the Schunk setting, 2 and 4 were the fastest, within noise of
+/// each other. The split changes only the order in which floating-point gradients are summed,
+/// not the mathematics: the loss is a mean over rows and each micro-batch's gradient is weighted
+/// by its share of the batch.
+pub const MICRO_BATCH_ROWS: usize = 2048;
+
+/// One optimisation step, taken again and again: the workers, their tapes and parameter copies,
+/// and Adam's state, reused from step to step (no allocation per time step; a warmed-up step
+/// reuses every buffer of the tapes). [`Training`](super::Training) takes one per batch; the
+/// user-facing run builder is `mts3::Trainer`.
+pub struct TrainStep {
+    cfg: TrainConfig,
+    adam: Adam<f32>,
+    workers: Vec<Worker>,
+    eps: f64,
+    /// Rows per micro-batch, [`MICRO_BATCH_ROWS`] (the unit tests vary it).
+    pub(super) micro_rows: usize,
+}
+
+impl std::fmt::Debug for TrainStep {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TrainStep")
+            .field("cfg", &self.cfg)
+            .field("workers", &self.workers.len())
+            .finish()
+    }
+}
+
+impl TrainStep {
+    /// Prepares `cfg.threads` workers for `model`.
+    pub fn new(model: &Mts3<f32>, cfg: &TrainConfig) -> Result<Self> {
+        if cfg.threads == 0 || cfg.batch_size == 0 {
+            return Err(SsmError::Config {
+                field: "threads / batch_size",
+                reason: "must be positive".into(),
+            });
+        }
+        let mask_cfg = TrainMaskConfig {
+            step_observed: cfg.step_observed,
+            ..TrainMaskConfig::paper(mask_window(model, usize::MAX))
+        }
+        .check()?;
+        let adam = Adam::new(
+            AdamConfig {
+                lr: cfg.lr,
+                ..AdamConfig::default()
+            }
+            .check()?,
+        );
+        let workers = (0..cfg.threads)
+            .map(|w| Worker {
+                store: model.store.clone(),
+                tape: Tape::new(),
+                batch: Batch::default(),
+                masks: MaskSampler::new(mask_cfg, cfg.seed.wrapping_add(1 + w as u64)),
+                observed: Vec::new(),
+                loss: 0.0,
+            })
+            .collect();
+        Ok(Self {
+            cfg: cfg.clone(),
+            adam,
+            workers,
+            eps: model.config().compat.train_nll_eps(),
+            micro_rows: MICRO_BATCH_ROWS,
+        })
+    }
+
+    /// One step on the sequences `indices` of `data` (normalized) with window-mask rate
+    /// `p_task`: forward and backward split across the workers, gradient clip, Adam. Returns the
+    /// batch's mean training loss.
+    pub fn run(
+        &mut self,
+        model: &mut Mts3<f32>,
+        data: &Dataset,
+        indices: &[usize],
+        p_task: f64,
+    ) -> Result<f64> {
+        let total = indices.len();
+        if total == 0 {
+            return Err(SsmError::Shape {
+                what: "batch",
+                detail: "no sequences".into(),
+            });
+        }
+        let steps = data.seq_len();
+        let per = total.div_ceil(self.workers.len());
+        let micro_len = (self.micro_rows / steps.max(1)).max(1);
+        let eps = self.eps;
+        let model_ref: &Mts3<f32> = model;
+        let results: Vec<Result<()>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .workers
+                .iter_mut()
+                .zip(indices.chunks(per))
+                .map(|(wk, chunk)| {
+                    scope.spawn(move || -> Result<()> {
+                        copy_values(&mut wk.store, &model_ref.store)?;
+                        // One mask draw for the worker's whole slice, as without micro-batches:
+                        // the masks do not depend on the micro-batch size.
+                        let n = chunk.len();
+                        let mask = wk.masks.sample(n, steps, p_task)?;
+                        wk.store.zero_grad();
+                        wk.loss = 0.0;
+                        for (i, micro) in chunk.chunks(micro_len).enumerate() {
+                            let (s0, s1) = (i * micro_len, i * micro_len + micro.len());
+                            wk.observed.clear();
+                            for t in 0..steps {
+                                wk.observed
+                                    .extend_from_slice(&mask.observed()[t * n + s0..t * n + s1]);
+                            }
+                            wk.batch.gather_into(data, micro)?;
+                            let seq = to_seq(&wk.batch, &wk.observed)?;
+                            let targets = Tensor::from_slice(
+                                steps * micro.len(),
+                                wk.batch.obs_dim(),
+                                wk.batch.targets(),
+                            )?;
+                            wk.tape.reset();
+                            let trace = model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
+                            let loss = model_ref.nll(&mut wk.tape, &trace, &targets, eps)?;
+                            let share = micro.len() as f64 / n as f64;
+                            wk.loss += f64::from(wk.tape.value(loss)?.as_slice()[0]) * share;
+                            let weight = micro.len() as f32 / total as f32;
+                            wk.tape.backward_with(loss, &[weight])?;
+                            wk.tape.accumulate_param_grads(&mut wk.store)?;
+                        }
+                        Ok(())
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("worker panicked"))
+                .collect()
+        });
+        for r in results {
+            r?;
+        }
+        model.store.zero_grad();
+        let mut loss = 0.0;
+        for (wk, chunk) in self.workers.iter().zip(indices.chunks(per)) {
+            add_grads(&mut model.store, &wk.store)?;
+            loss += wk.loss * chunk.len() as f64 / total as f64;
+        }
+        if loss.is_finite() {
+            clip_grad_norm(&mut model.store, self.cfg.clip_norm)?;
+            self.adam.step(&mut model.store)?;
+        }
+        Ok(loss)
+    }
+
+    /// Adam's moments and step count.
+    pub(super) fn adam_state(&self) -> (Vec<Vec<f32>>, Vec<Vec<f32>>, u64) {
+        (
+            self.adam.first_moments().to_vec(),
+            self.adam.second_moments().to_vec(),
+            self.adam.steps(),
+        )
+    }
+
+    /// Each worker's mask stream.
+    pub(super) fn mask_states(&self) -> Vec<RngState> {
+        self.workers.iter().map(|w| w.masks.rng_state()).collect()
+    }
+
+    /// Continues from saved Adam moments and mask streams (one per worker).
+    pub(super) fn restore(
+        &mut self,
+        store: &ParamStore<f32>,
+        m: Vec<Vec<f32>>,
+        v: Vec<Vec<f32>>,
+        steps: u64,
+        masks: &[RngState],
+    ) -> Result<()> {
+        if masks.len() != self.workers.len() {
+            return Err(SsmError::Shape {
+                what: "training state",
+                detail: format!(
+                    "{} mask streams for {} workers",
+                    masks.len(),
+                    self.workers.len()
+                ),
+            });
+        }
+        self.adam.set_state(store, m, v, steps)?;
+        for (w, r) in self.workers.iter_mut().zip(masks) {
+            w.masks.set_rng_state(r);
+        }
+        Ok(())
+    }
+}

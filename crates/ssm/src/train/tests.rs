@@ -1,0 +1,203 @@
+//! The step, the loop and the saved state together: micro-batches give the whole slice's
+//! gradient, a resumed run is bit-identical to a straight one, a changed run is refused, and
+//! progress floats survive JSON.
+
+use std::ops::ControlFlow;
+
+use mts3_data::{Dataset, Normalizer};
+use serde::{Deserialize, Serialize};
+
+use super::state::values;
+use super::*;
+use crate::config::ModelConfig;
+use crate::error::SsmError;
+use crate::model::Mts3;
+
+fn data() -> Dataset {
+    let sim = mts3_sim::preset("switching-lds").unwrap().simulator;
+    let d = sim.simulate(6, 30, 2).unwrap().to_dataset().unwrap();
+    Normalizer::fit(&d).unwrap().normalize(&d).unwrap()
+}
+
+fn model(d: &Dataset, latent: usize, seed: u64) -> Mts3<f32> {
+    let cfg = ModelConfig {
+        obs_dim: d.obs_dim(),
+        act_dim: d.act_dim(),
+        latent,
+        strides: vec![10],
+        encoder_hidden: 8,
+        control_hidden: 8,
+        abstract_hidden: 8,
+        decoder_hidden: 8,
+        ..ModelConfig::default()
+    }
+    .check()
+    .unwrap();
+    Mts3::new(cfg, seed).unwrap()
+}
+
+fn cfg() -> TrainConfig {
+    TrainConfig {
+        epochs: 4,
+        batch_size: 2,
+        threads: 2,
+        seed: 5,
+        ..TrainConfig::default()
+    }
+}
+
+fn bits(m: &Mts3<f32>) -> Vec<u32> {
+    values(&m.store)
+        .concat()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
+}
+
+fn losses(r: &TrainReport) -> Vec<(u64, u64)> {
+    r.epochs
+        .iter()
+        .map(|e| (e.train_nll.to_bits(), e.val_nll.to_bits()))
+        .collect()
+}
+
+/// A step through micro-batches of one sequence gives the loss and the gradient of the same
+/// step on each worker's whole slice at once (up to the order of float summation).
+#[test]
+fn micro_batches_give_the_whole_slice_gradient() {
+    let d = data();
+    let cfg = TrainConfig {
+        batch_size: 5,
+        ..cfg()
+    };
+    let indices = [0, 3, 1, 5, 2];
+    let step = |micro_rows: usize| {
+        let mut m = model(&d, 3, 1);
+        let mut trainer = TrainStep::new(&m, &cfg).unwrap();
+        trainer.micro_rows = micro_rows;
+        let loss = trainer.run(&mut m, &d, &indices, 0.5).unwrap();
+        let grads: Vec<Vec<f32>> = m
+            .store
+            .ids()
+            .map(|id| m.store.grad(id).unwrap().as_slice().to_vec())
+            .collect();
+        (loss, grads)
+    };
+    // 30 steps: one sequence per micro-batch, against one micro-batch per worker slice.
+    let (loss_1, g_1) = step(1);
+    let (loss_all, g_all) = step(usize::MAX);
+    assert!((loss_1 - loss_all).abs() <= 1e-5 * loss_all.abs().max(1.0));
+    let norm: f64 = g_all
+        .concat()
+        .iter()
+        .map(|&x| f64::from(x).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        norm > 1e-3,
+        "a vanishing gradient would prove nothing ({norm})"
+    );
+    for (a, b) in g_1.concat().iter().zip(g_all.concat().iter()) {
+        assert!((a - b).abs() <= 1e-5 * norm as f32, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn a_resumed_run_is_bit_identical_to_a_straight_one() {
+    let d = data();
+    let mut straight = model(&d, 3, 1);
+    let a = train(&mut straight, &d, &d, &cfg(), |_| {}).unwrap();
+
+    let mut first = model(&d, 3, 1);
+    let mut run = Training::new(&first, &d, &d, &cfg()).unwrap();
+    for _ in 0..2 {
+        run.run_epoch(&mut first).unwrap();
+    }
+    let json = serde_json::to_string(&run.state(&first).unwrap()).unwrap();
+    drop(run);
+    let state: TrainState = serde_json::from_str(&json).unwrap();
+    assert_eq!(state.progress.epoch, 2);
+
+    // Another initialisation: every parameter must come from the state.
+    let mut resumed = model(&d, 3, 99);
+    let b = train_with(&mut resumed, &d, &d, &cfg(), Some(state), |_, _, _| {
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let (x, y) = (bits(&straight), bits(&resumed));
+    assert_eq!(x.len(), y.len());
+    let differ = x.iter().zip(&y).filter(|(a, b)| a != b).count();
+    assert_eq!(differ, 0, "{differ} of {} parameters differ", x.len());
+    assert_eq!(losses(&a), losses(&b));
+    assert_eq!((a.best_epoch, a.steps), (b.best_epoch, b.steps));
+    assert_eq!(a.best_val_nll.to_bits(), b.best_val_nll.to_bits());
+}
+
+#[test]
+fn the_callback_can_stop_and_a_changed_run_is_refused() {
+    let d = data();
+    let mut m = model(&d, 3, 1);
+    let mut saved = None;
+    let r = train_with(&mut m, &d, &d, &cfg(), None, |log, run, model| {
+        assert_eq!(run.epochs_done(), log.epoch + 1);
+        saved = Some(run.state(model).unwrap());
+        ControlFlow::Break(())
+    })
+    .unwrap();
+    assert_eq!(r.epochs.len(), 1);
+    let state = saved.unwrap();
+
+    // A different learning rate would be another run.
+    let lr = TrainConfig { lr: 1e-3, ..cfg() };
+    let err = Training::resume(&mut model(&d, 3, 0), &d, &d, &lr, state.clone()).unwrap_err();
+    assert!(matches!(err, SsmError::Config { field: "lr", .. }), "{err}");
+    // Another architecture.
+    let err = Training::resume(&mut model(&d, 4, 0), &d, &d, &cfg(), state.clone());
+    assert!(err.is_err());
+    // Same shapes, another configuration.
+    let mut other_cfg = model(&d, 3, 0).config().as_config().clone();
+    other_cfg.initial_variance = 5.0;
+    let mut other = Mts3::new(other_cfg.check().unwrap(), 0).unwrap();
+    let err = Training::resume(&mut other, &d, &d, &cfg(), state.clone()).unwrap_err();
+    assert!(err.to_string().contains("initial_variance"), "{err}");
+    // Another training set size.
+    let sim = mts3_sim::preset("switching-lds").unwrap().simulator;
+    let other = sim.simulate(5, 30, 2).unwrap().to_dataset().unwrap();
+    assert!(Training::resume(&mut model(&d, 3, 0), &other, &d, &cfg(), state.clone()).is_err());
+    // Parts that do not fit together.
+    let mut broken = state.clone();
+    broken.progress.epoch = 3;
+    assert!(Training::resume(&mut model(&d, 3, 0), &d, &d, &cfg(), broken).is_err());
+    let mut broken = state.clone();
+    broken.best[0][0] = f32::NAN;
+    assert!(Training::resume(&mut model(&d, 3, 0), &d, &d, &cfg(), broken).is_err());
+
+    // More epochs may be asked for; the time budget counts the time before the resume.
+    let longer = TrainConfig { epochs: 9, ..cfg() };
+    let run = Training::resume(&mut model(&d, 3, 0), &d, &d, &longer, state.clone()).unwrap();
+    assert!(!run.is_done());
+    let mut spent = state;
+    spent.progress.elapsed_s = 100.0;
+    let budget = TrainConfig {
+        time_budget_s: 50.0,
+        ..cfg()
+    };
+    let run = Training::resume(&mut model(&d, 3, 0), &d, &d, &budget, spent).unwrap();
+    assert!(run.is_done() && run.elapsed_s() >= 100.0);
+}
+
+#[test]
+fn progress_floats_survive_json_exactly() {
+    for v in [
+        0.1,
+        1.0 / 3.0,
+        -12.345_678_901_234_567,
+        1e-300,
+        f64::INFINITY,
+    ] {
+        #[derive(Serialize, Deserialize)]
+        struct W(#[serde(with = "super::state::exact_f64")] f64);
+        let back: W = serde_json::from_str(&serde_json::to_string(&W(v)).unwrap()).unwrap();
+        assert_eq!(back.0.to_bits(), v.to_bits());
+    }
+}
