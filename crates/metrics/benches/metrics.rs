@@ -1,13 +1,13 @@
-//! Speed of `mts3_ssm::metrics` on a HalfCheetah-sized evaluation (SPEC §8: T = 360 steps,
+//! Speed of `mts3_metrics` on a HalfCheetah-sized evaluation (SPEC §8: T = 360 steps,
 //! context 60, horizon 300) of 64 sequences × 17 channels, scored in bins of 50 horizon steps.
 //!
-//! Quick run: `cargo bench -p mts3-ssm --bench metrics -- --warm-up-time 1 --measurement-time 2`.
+//! Quick run: `cargo bench -p mts3-metrics --bench metrics -- --warm-up-time 1 --measurement-time 2`.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use mts3_ssm::metrics::{
-    Bin, Layout, MetricsParams, Prediction, Scored, evaluate, hold_last_observation,
+use mts3_metrics::{
+    Bin, Forecast, Layout, MetricsParams, Scored, evaluate, evaluate_point, hold_last_observation,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -22,6 +22,7 @@ fn bench_metrics(c: &mut Criterion) {
             .collect()
     };
     let (mean, var, target) = (draw(-2.0, 2.0), draw(0.05, 2.0), draw(-2.0, 2.0));
+    let forecast = Forecast::new(layout, context, mean.clone(), var).unwrap();
     let scored = Scored::after_context(layout, context).unwrap();
     let config = MetricsParams::paper()
         .with_bins(Bin::consecutive(50, t_len - context).unwrap())
@@ -34,8 +35,7 @@ fn bench_metrics(c: &mut Criterion) {
     group.bench_function("evaluate_gaussian", |b| {
         b.iter(|| {
             evaluate(
-                layout,
-                Prediction::gaussian(black_box(&mean), black_box(&var)),
+                black_box(&forecast),
                 black_box(&target),
                 &scored,
                 None,
@@ -46,9 +46,9 @@ fn bench_metrics(c: &mut Criterion) {
     });
     group.bench_function("evaluate_point", |b| {
         b.iter(|| {
-            evaluate(
+            evaluate_point(
                 layout,
-                Prediction::point(black_box(&mean)),
+                black_box(&mean),
                 black_box(&target),
                 &scored,
                 None,
