@@ -122,7 +122,6 @@ fn algebra_violations(text: &str) -> Vec<(usize, String)> {
 }
 
 #[test]
-#[ignore = "passes once the algebra helper's work is merged"]
 fn no_gaussian_algebra_outside_belief() {
     let mut bad = Vec::new();
     for dir in ["crates/ssm/src", "crates/mts3/src"] {
