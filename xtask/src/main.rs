@@ -30,7 +30,8 @@ mod flags {
             cmd prove {
                 /// Proptest cases per property (default 1024), passed as PROPTEST_CASES.
                 optional --cases cases: u32
-                /// Cargo profile to build them in (default `release`; `dev` builds faster).
+                /// Cargo profile to build them in (default `release`; `test` reuses the build of
+                /// a plain `cargo test`).
                 optional --profile profile: String
             }
             /// Run the workspace's tests (`cargo test --workspace`); with `--slow`, only the slow

@@ -43,12 +43,19 @@ pub(crate) const DEFAULT_CASES: u32 = 1024;
 /// fails if any suite failed (all run regardless).
 pub(crate) fn run(sh: &Shell, cases: u32, profile: &str) -> Result<(), Box<dyn std::error::Error>> {
     let cases = cases.to_string();
+    // `test` is the profile a plain `cargo test` uses: no flag, so that its build is reused
+    // (`--profile dev` names another profile and rebuilds every dependency).
+    let profile_args: Vec<&str> = if profile == "test" {
+        Vec::new()
+    } else {
+        vec!["--profile", profile]
+    };
     let mut results = Vec::new();
     for s in SUITES {
         eprintln!("==> {} (PROPTEST_CASES={cases}, profile {profile})", s.what);
-        let args = s.args;
+        let (args, profile_args) = (s.args, &profile_args);
         let start = Instant::now();
-        let ok = cmd!(sh, "cargo test --profile {profile} {args...}")
+        let ok = cmd!(sh, "cargo test {profile_args...} {args...}")
             .env("PROPTEST_CASES", &cases)
             .run()
             .is_ok();
