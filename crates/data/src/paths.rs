@@ -77,10 +77,7 @@ pub fn schunk_dir_for_test(test: &str) -> Option<PathBuf> {
             // Past the test harness's capture (which hides `eprintln!` of a passing test), so
             // that `cargo test` shows the skip.
             use std::io::Write;
-            let _ = writeln!(
-                std::io::stderr(),
-                "SKIPPED {test}: {e} (set {SCHUNK_DIR_ENV})"
-            );
+            let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {e}");
             None
         }
     }
