@@ -74,9 +74,22 @@ pub enum NnError {
         /// What went wrong.
         detail: String,
     },
-    /// Reading or writing a safetensors file failed.
-    #[error("safetensors: {0}")]
-    Safetensors(String),
+    /// Reading or writing a safetensors file failed (see [`crate::TensorFile`]).
+    #[error(transparent)]
+    TensorFile(#[from] crate::tensor_file::TensorFileError),
+    /// A parameter file holds a tensor that the store has no parameter for: a file of another
+    /// architecture.
+    #[error(
+        "the file holds tensor `{name}`, not a parameter of this store ({found} tensors in the file, {expected} parameters)"
+    )]
+    UnexpectedTensor {
+        /// The first such tensor, in name order.
+        name: String,
+        /// Tensors in the file.
+        found: usize,
+        /// Parameters of the store.
+        expected: usize,
+    },
     /// File-system error.
     #[error(transparent)]
     Io(#[from] std::io::Error),

@@ -20,6 +20,8 @@
 //!   [`LstmCell`] / [`Lstm`] with hand-fused backwards, [`layers::MultiHeadAttention`],
 //!   Transformer encoder / decoder blocks, [`layers::sinusoidal_encoding`].
 //! - Training: [`ParamStore`] (named, safetensors), [`Adam`], [`Sgd`], [`clip_grad_norm`].
+//! - Files: [`TensorFile`] / [`TensorFileWriter`], the one safetensors container of the
+//!   workspace (parameters, imported weights, checkpoints).
 //! - Checks: [`gradcheck::check_gradients`] compares any backward with central differences.
 //! - Speed: f32 [`fastmath`] with stated error bounds, AVX2 kernels chosen at run time,
 //!   [`flush_denormals`]. Measured numbers: `docs/PERFORMANCE.md`.
@@ -68,6 +70,7 @@ mod pool;
 mod simd;
 mod tape;
 mod tensor;
+pub mod tensor_file;
 
 pub use layers::{Activation, Gru, GruCell, LayerNorm, Linear, Lstm, LstmCell, Mlp};
 pub use optim::{Adam, AdamConfig, Sgd, SgdConfig, clip_grad_norm};
@@ -82,3 +85,4 @@ pub use pool::Pool;
 pub use simd::flush_denormals;
 pub use tape::{OutVars, Tape, Var};
 pub use tensor::{Tensor, TensorRef};
+pub use tensor_file::{TensorFile, TensorFileError, TensorFileWriter};

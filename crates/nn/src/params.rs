@@ -1,10 +1,11 @@
-//! The named parameter store: values, gradients, safetensors files.
+//! The named parameter store: values, gradients, safetensors files (through [`TensorFile`]).
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{NnError, Result};
 use crate::float::Float;
 use crate::tensor::Tensor;
+use crate::tensor_file::{TensorFile, TensorFileWriter};
 
 /// Handle of a parameter in a [`ParamStore`]; layers hold these instead of tensors.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -152,91 +153,32 @@ impl<T: Float> ParamStore<T> {
     }
 
     /// Serialises every value (not the gradients) to safetensors bytes, as 2-D tensors of this
-    /// store's float type.
+    /// store's float type, through the workspace's one container ([`TensorFileWriter`]).
     pub fn to_safetensors(&self) -> Result<Vec<u8>> {
-        let dtype = if T::DTYPE == "F32" {
-            safetensors::Dtype::F32
-        } else {
-            safetensors::Dtype::F64
-        };
-        let bytes: Vec<Vec<u8>> = self
-            .values
-            .iter()
-            .map(|t| {
-                let mut b = Vec::with_capacity(std::mem::size_of_val(t.as_slice()));
-                for v in t.as_slice() {
-                    if T::DTYPE == "F32" {
-                        b.extend_from_slice(&(v.to_f64() as f32).to_le_bytes());
-                    } else {
-                        b.extend_from_slice(&v.to_f64().to_le_bytes());
-                    }
-                }
-                b
-            })
-            .collect();
-        let mut views = Vec::with_capacity(self.values.len());
-        for ((name, t), b) in self.names.iter().zip(&self.values).zip(&bytes) {
-            let view = safetensors::tensor::TensorView::new(dtype, vec![t.rows(), t.cols()], b)
-                .map_err(|e| NnError::Safetensors(e.to_string()))?;
-            views.push((name.clone(), view));
+        let mut file = TensorFileWriter::new();
+        for (name, t) in self.names.iter().zip(&self.values) {
+            file.push(name.as_str(), [t.rows(), t.cols()], t.as_slice())?;
         }
-        safetensors::serialize(views, None).map_err(|e| NnError::Safetensors(e.to_string()))
+        Ok(file.to_bytes()?)
     }
 
     /// Overwrites every parameter's value with the tensor of the same name in `bytes`
     /// (F32 or F64, converted). Every parameter must be present with the same shape; extra
     /// tensors in the file are an error too, so a file from another architecture is caught.
     pub fn load_safetensors(&mut self, bytes: &[u8]) -> Result<()> {
-        let st = safetensors::SafeTensors::deserialize(bytes)
-            .map_err(|e| NnError::Safetensors(e.to_string()))?;
-        if st.len() != self.values.len() {
-            return Err(NnError::Safetensors(format!(
-                "file has {} tensors, store has {} parameters",
-                st.len(),
-                self.values.len()
-            )));
+        let file = TensorFile::parse(bytes)?;
+        if let Some(first) = file.names_not_in(&self.names).first() {
+            return Err(NnError::UnexpectedTensor {
+                name: (*first).to_string(),
+                found: file.len(),
+                expected: self.values.len(),
+            });
         }
         let mut loaded = Vec::with_capacity(self.values.len());
         for (name, t) in self.names.iter().zip(&self.values) {
-            let view = st
-                .tensor(name)
-                .map_err(|e| NnError::Safetensors(format!("{name}: {e}")))?;
-            let shape = view.shape();
-            let ok = match shape {
-                [r, c] => (*r, *c) == t.shape(),
-                [n] => t.rows() == 1 && *n == t.cols(),
-                _ => false,
-            };
-            if !ok {
-                return Err(NnError::Safetensors(format!(
-                    "{name}: shape {shape:?}, expected {:?}",
-                    t.shape()
-                )));
-            }
-            let data: Vec<T> = match view.dtype() {
-                safetensors::Dtype::F32 => view
-                    .data()
-                    .chunks_exact(4)
-                    .map(|c| T::of(f32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f64))
-                    .collect(),
-                safetensors::Dtype::F64 => view
-                    .data()
-                    .chunks_exact(8)
-                    .map(|c| T::of(f64::from_le_bytes(c.try_into().expect("chunk of 8"))))
-                    .collect(),
-                d => {
-                    return Err(NnError::Safetensors(format!(
-                        "{name}: unsupported dtype {d:?}"
-                    )));
-                }
-            };
-            let tensor = Tensor::new(t.rows(), t.cols(), data)?;
-            if !tensor.is_finite() {
-                return Err(NnError::NonFinite {
-                    what: "loaded parameter",
-                });
-            }
-            loaded.push(tensor);
+            let mut data = vec![T::ZERO; t.as_slice().len()];
+            file.read_converted_into(name, [t.rows(), t.cols()], &mut data)?;
+            loaded.push(Tensor::new(t.rows(), t.cols(), data)?);
         }
         // All checked: only now replace, so a bad file leaves the store untouched.
         for (v, t) in self.values.iter_mut().zip(loaded) {

@@ -161,7 +161,7 @@ fn safetensors_roundtrip_and_errors() {
     d.add("enc.bias", Tensor::zeros(1, 3)).unwrap();
     assert!(matches!(
         d.load_safetensors(&bytes),
-        Err(NnError::Safetensors(_))
+        Err(NnError::TensorFile(mts3_nn::TensorFileError::Shape { .. }))
     ));
     assert!(
         d.value(d.id("enc.bias").unwrap())
