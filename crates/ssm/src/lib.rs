@@ -46,11 +46,11 @@
 pub mod config;
 pub mod error;
 pub mod filter;
+pub mod interop;
 pub mod loss;
 pub mod metrics;
 pub mod model;
 pub mod presets;
-pub mod public;
 pub mod scalar;
 pub mod stream;
 pub mod train;

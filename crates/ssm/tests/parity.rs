@@ -8,10 +8,8 @@
 
 use std::path::PathBuf;
 
-use mts3_nn::{Tape, Tensor};
-use mts3_ssm::public::read_tensor;
+use mts3_nn::{Tape, Tensor, TensorFile};
 use mts3_ssm::{Compat, ModelConfig, Mts3, Scalar, SeqBatch};
-use safetensors::SafeTensors;
 
 const B: usize = 4;
 const T: usize = 450;
@@ -97,10 +95,10 @@ fn run<T: Scalar>(io_file: &str, ref_file: &str, atol: f64, rtol: f64) {
     let Some(dir) = parity_dir() else { return };
     let model = public_model::<T>(&dir);
     let io_bytes = std::fs::read(dir.join(io_file)).unwrap();
-    let io = SafeTensors::deserialize(&io_bytes).unwrap();
+    let io = TensorFile::parse(&io_bytes).unwrap();
     let ref_bytes = std::fs::read(dir.join(ref_file)).unwrap();
-    let reference = SafeTensors::deserialize(&ref_bytes).unwrap();
-    let get = |st: &SafeTensors<'_>, name: &str| read_tensor(st, name).unwrap().0;
+    let reference = TensorFile::parse(&ref_bytes).unwrap();
+    let get = |file: &TensorFile<'_>, name: &str| file.read_f64(name).unwrap().0;
     let to_t = |v: &[f64]| v.iter().map(|&x| T::of(x)).collect::<Vec<T>>();
 
     let obs = time_major(&get(&io, "obs"), T, D);
@@ -147,7 +145,7 @@ fn run<T: Scalar>(io_file: &str, ref_file: &str, atol: f64, rtol: f64) {
     };
     // Per-step arrays (only in the f32 files are the encoder outputs stored).
     let per_step = |name: &str, w: usize| time_major(&get(&reference, name), T, w);
-    if reference.names().contains(&"enc_w") {
+    if reference.contains("enc_w") {
         ck.check("enc_w", &val(trace.enc.0), &per_step("enc_w", M));
         ck.check("enc_r", &val(trace.enc.1), &per_step("enc_r", M));
         ck.check(

@@ -1,43 +1,21 @@
-//! Weights of the authors' public PyTorch code (ALRhub/MTS3): its `state_dict` names, mapped onto
-//! ours, so that a model trained there can be run here (with [`crate::Compat::public_code`]).
+//! Interop with the authors' public PyTorch code (ALRhub/MTS3): its `state_dict` names, mapped
+//! onto ours, so that a model trained there can be run here (with [`crate::Compat::public_code`]).
+//! The file is read through the workspace's one safetensors container, [`mts3_nn::TensorFile`].
 //!
 //! The public code keeps each transition as four `m × m` blocks (`.0` = M11, `.1` = M12,
 //! `.2` = M21, `.3` = M22, row index = output); we keep one `2m × 2m` matrix. Its LayerNorms
 //! `_ln_pre`, `_ln_post`, `_ln_mean`, `_ln_var` are unused by its forward pass and are ignored.
 
-use safetensors::{Dtype, SafeTensors};
+use mts3_nn::TensorFile;
 
 use crate::error::{Result, SsmError};
 use crate::model::Mts3;
 use crate::scalar::Scalar;
 
-/// Reads a tensor of a safetensors file as f64 values (F32, F64, U8 or I64), with its shape.
-pub fn read_tensor(st: &SafeTensors<'_>, name: &str) -> Result<(Vec<f64>, Vec<usize>)> {
-    let t = st
-        .tensor(name)
-        .map_err(|e| SsmError::Weights(format!("tensor `{name}`: {e}")))?;
-    let d = t.data();
-    let vals: Vec<f64> = match t.dtype() {
-        Dtype::F32 => d
-            .chunks_exact(4)
-            .map(|c| f64::from(f32::from_le_bytes([c[0], c[1], c[2], c[3]])))
-            .collect(),
-        Dtype::F64 => d
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().expect("chunks of 8")))
-            .collect(),
-        Dtype::U8 => d.iter().map(|&v| f64::from(v)).collect(),
-        Dtype::I64 => d
-            .chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().expect("chunks of 8")) as f64)
-            .collect(),
-        other => {
-            return Err(SsmError::Weights(format!(
-                "tensor `{name}`: unsupported dtype {other:?}"
-            )));
-        }
-    };
-    Ok((vals, t.shape().to_vec()))
+/// Tensor `name` of the public code's file as f64 values with its shape (it is stored as `F32`).
+fn read_tensor(file: &TensorFile<'_>, name: &str) -> Result<(Vec<f64>, Vec<usize>)> {
+    file.read_f64(name)
+        .map_err(|e| SsmError::Weights(e.to_string()))
 }
 
 /// The public code's names of a Linear layer and ours.
@@ -93,8 +71,7 @@ impl<T: Scalar> Mts3<T> {
     /// The model must be the public code's architecture: two levels and
     /// `compat.control_layer_norm`; every parameter of ours must be found with the right shape.
     pub fn load_public_state_dict(&mut self, bytes: &[u8]) -> Result<()> {
-        let st = SafeTensors::deserialize(bytes)
-            .map_err(|e| SsmError::Weights(format!("not a safetensors file: {e}")))?;
+        let st = TensorFile::parse(bytes).map_err(|e| SsmError::Weights(e.to_string()))?;
         if self.slow.len() != 1 || self.fast.control.norm.is_none() {
             return Err(SsmError::Weights(
                 "the public code's model has two levels and a control LayerNorm".into(),
