@@ -56,7 +56,7 @@ pub use hydraulic::{HydraulicArm, HydraulicArmParams};
 pub use lds::{SwitchingLds, SwitchingLdsParams};
 pub use maze2d::{BALL_RADIUS, MEDIUM_MAZE, Maze, Maze2d, Maze2dParams};
 pub use oracle::OracleForecast;
-pub use registry::{Preset, SIMULATORS, by_name, preset};
+pub use registry::{SIMULATORS, SimulatorPreset, by_name, preset};
 pub use simulator::{Simulator, trajectory_rng};
 pub use spec::{Channel, Spec};
 pub use terrain::{TERRAIN_WAVES, Terrain};

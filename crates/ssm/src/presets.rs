@@ -11,7 +11,7 @@ use crate::train::TrainConfig;
 /// The settings of one dataset.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Preset {
-    /// Name, as accepted by [`preset`].
+    /// Name, as accepted by [`preset`] (unique in [`TABLE`]).
     pub name: &'static str,
     /// Sampling rate of the data in Hz.
     pub rate_hz: f64,
@@ -29,48 +29,18 @@ pub struct Preset {
     pub epochs: usize,
 }
 
-/// Every preset name, one per dataset of SPEC §8, the Schunk arm, and the simulators that stand
-/// in for the paper's robots (`mts3-sim`).
-pub const PRESETS: &[&str] = &[
-    "half-cheetah",
-    "franka-kitchen",
-    "maze2d",
-    "panda",
-    "hydraulic",
-    "mobile-robot",
-    "schunk",
-    "switching-lds",
-    "wheeled-terrain",
-    "hydraulic-arm",
-    "payload-arm",
-];
-
-/// The preset called `name` (see [`PRESETS`]).
-pub fn preset(name: &str) -> Result<Preset> {
-    // (rate, H, T, context windows, m, batch, epochs)
-    let (rate_hz, window, seq_len, context_windows, latent, batch_size, epochs) = match name {
-        "half-cheetah" => (50.0, 15, 360, 4, 30, 1500, 1500),
-        "franka-kitchen" => (50.0, 15, 180, 2, 30, 1000, 750),
-        "maze2d" => (100.0, 30, 450, 2, 30, 1200, 1000),
-        // Panda: context 60, horizon 180 (T = 240); hydraulics: context 150, horizon 1200.
-        "panda" => (100.0, 30, 240, 2, 15, 64, 500),
-        "hydraulic" => (100.0, 30, 1350, 5, 15, 64, 500),
-        "mobile-robot" => (500.0, 75, 900, 2, 30, 1500, 2500),
-        "schunk" => (250.0, 75, 450, 2, 30, 64, 500),
-        // Simulators of mts3-sim, all at 100 Hz: H·Δt = 0.3 s.
-        "switching-lds" => (100.0, 30, 300, 2, 15, 64, 200),
-        "wheeled-terrain" => (100.0, 30, 450, 2, 30, 64, 200),
-        "hydraulic-arm" => (100.0, 30, 1350, 5, 15, 32, 200),
-        "payload-arm" => (100.0, 30, 240, 2, 15, 64, 200),
-        _ => {
-            return Err(SsmError::Config {
-                field: "preset",
-                reason: format!("unknown preset `{name}`; known: {}", PRESETS.join(", ")),
-            });
-        }
-    };
-    let name = PRESETS.iter().copied().find(|p| *p == name).unwrap_or("");
-    Ok(Preset {
+/// A row of [`TABLE`]; the fields in the order of [`Preset`].
+const fn row(
+    name: &'static str,
+    rate_hz: f64,
+    window: usize,
+    seq_len: usize,
+    context_windows: usize,
+    latent: usize,
+    batch_size: usize,
+    epochs: usize,
+) -> Preset {
+    Preset {
         name,
         rate_hz,
         window,
@@ -79,7 +49,51 @@ pub fn preset(name: &str) -> Result<Preset> {
         latent,
         batch_size,
         epochs,
-    })
+    }
+}
+
+/// The one table of dataset names and settings (SPEC §8): one row per dataset of the paper, the
+/// Schunk arm, and the simulators of `mts3-sim` that stand in for the paper's robots. A row with a
+/// simulator's name (`mts3_sim::SIMULATORS`) draws its data from that simulator; how much data
+/// a simulator generates by default is the simulator's own setting (`mts3_sim::preset`).
+pub const TABLE: &[Preset] = &[
+    //  name               rate   H     T  ctx   m  batch epochs
+    row("half-cheetah", 50.0, 15, 360, 4, 30, 1500, 1500),
+    row("franka-kitchen", 50.0, 15, 180, 2, 30, 1000, 750),
+    row("maze2d", 100.0, 30, 450, 2, 30, 1200, 1000),
+    // Panda: context 60, horizon 180 (T = 240); hydraulics: context 150, horizon 1200.
+    row("panda", 100.0, 30, 240, 2, 15, 64, 500),
+    row("hydraulic", 100.0, 30, 1350, 5, 15, 64, 500),
+    row("mobile-robot", 500.0, 75, 900, 2, 30, 1500, 2500),
+    row("schunk", 250.0, 75, 450, 2, 30, 64, 500),
+    // Simulators of mts3-sim, all at 100 Hz: H·Δt = 0.3 s.
+    row("switching-lds", 100.0, 30, 300, 2, 15, 64, 200),
+    row("wheeled-terrain", 100.0, 30, 450, 2, 30, 64, 200),
+    row("hydraulic-arm", 100.0, 30, 1350, 5, 15, 32, 200),
+    row("payload-arm", 100.0, 30, 240, 2, 15, 64, 200),
+];
+
+/// Every preset name, in the order of [`TABLE`] (taken from it, not kept a second time).
+pub const PRESETS: &[&str] = &{
+    let mut names = [""; TABLE.len()];
+    let mut i = 0;
+    while i < TABLE.len() {
+        names[i] = TABLE[i].name;
+        i += 1;
+    }
+    names
+};
+
+/// The preset called `name` (see [`TABLE`]).
+pub fn preset(name: &str) -> Result<Preset> {
+    TABLE
+        .iter()
+        .find(|p| p.name == name)
+        .cloned()
+        .ok_or_else(|| SsmError::Config {
+            field: "preset",
+            reason: format!("unknown preset `{name}`; known: {}", PRESETS.join(", ")),
+        })
 }
 
 impl Preset {
@@ -111,6 +125,37 @@ impl Preset {
             batch_size: self.batch_size,
             context_windows: self.context_windows,
             ..TrainConfig::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_unique() {
+        for (i, a) in PRESETS.iter().enumerate() {
+            assert!(!PRESETS[..i].contains(a), "{a} twice");
+        }
+        assert_eq!(PRESETS.len(), TABLE.len());
+    }
+
+    /// The rows of the simulators agree with `mts3-sim` (a dev-dependency: `mts3-ssm` itself
+    /// knows no simulator): every simulator has a row, at its own sampling rate, and its default
+    /// trajectories are long enough for the row's training sequences.
+    #[test]
+    fn every_simulator_has_a_row_at_its_rate() {
+        for name in mts3_sim::SIMULATORS {
+            let p = preset(name).unwrap();
+            let sim = mts3_sim::preset(name).unwrap();
+            assert_eq!(p.rate_hz, sim.simulator.spec().rate_hz, "{name}");
+            assert!(
+                p.seq_len <= sim.steps,
+                "{name}: T = {} > {}",
+                p.seq_len,
+                sim.steps
+            );
         }
     }
 }
