@@ -1,0 +1,251 @@
+//! What the checkpoint and the training state share on top of the safetensors container
+//! ([`mts3_nn::TensorFile`]): the header keys `format`, `format_version`, `crate_version` and
+//! `tensor_checksum`, their checks when reading, JSON metadata, and the checks of a model
+//! configuration, a normalizer and a data description against each other.
+
+use std::path::Path;
+
+use mts3_data::{ChannelStats, Normalizer};
+use mts3_nn::{TensorFile, TensorFileWriter};
+use mts3_ssm::ModelConfig;
+use serde::{Serialize, de::DeserializeOwned};
+
+use super::{CHECKPOINT_FORMAT, DataDescription, FORMAT_VERSION, TRAIN_STATE_FORMAT};
+use crate::error::{Error, Result};
+
+pub(super) fn bad(path: &Path, reason: impl Into<String>) -> Error {
+    Error::Checkpoint {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+fn to_json<T: Serialize>(path: &Path, v: &T) -> Result<String> {
+    serde_json::to_string(v).map_err(|e| bad(path, format!("cannot serialise metadata: {e}")))
+}
+
+/// A file being written: `f32` tensors and metadata, with the header keys of the format.
+pub(super) struct Writer<'a> {
+    path: &'a Path,
+    file: TensorFileWriter,
+}
+
+impl<'a> Writer<'a> {
+    /// A file of `format` stamped with this build's versions; `path` only names it in errors.
+    pub(super) fn new(path: &'a Path, format: &str) -> Self {
+        let mut file = TensorFileWriter::new();
+        file.push_metadata("format", format);
+        file.push_metadata("format_version", FORMAT_VERSION.to_string());
+        file.push_metadata("crate_version", env!("CARGO_PKG_VERSION"));
+        Self { path, file }
+    }
+
+    /// Adds an `f32` tensor (refused when it does not fill `shape` or is not finite).
+    pub(super) fn push(&mut self, name: &str, shape: [usize; 2], values: &[f32]) -> Result<()> {
+        self.file
+            .push(name, shape, values)
+            .map_err(|e| bad(self.path, e.to_string()))
+    }
+
+    /// Adds metadata entry `key` as the JSON of `v`.
+    pub(super) fn json<T: Serialize>(&mut self, key: &str, v: &T) -> Result<()> {
+        let text = to_json(self.path, v)?;
+        self.file.push_metadata(key, text);
+        Ok(())
+    }
+
+    /// The file's bytes, with the `tensor_checksum` of the tensors added.
+    pub(super) fn to_bytes(mut self) -> Result<Vec<u8>> {
+        let sum = self.file.checksum();
+        self.file.push_metadata("tensor_checksum", sum);
+        self.file
+            .to_bytes()
+            .map_err(|e| bad(self.path, e.to_string()))
+    }
+}
+
+/// A parsed file whose format and version have been checked.
+pub(super) struct Reader<'a> {
+    path: &'a Path,
+    file: TensorFile<'a>,
+}
+
+impl<'a> Reader<'a> {
+    pub(super) fn open(bytes: &'a [u8], path: &'a Path, format: &str) -> Result<Self> {
+        let file = TensorFile::parse(bytes).map_err(|e| bad(path, e.to_string()))?;
+        if file.metadata().is_none() {
+            return Err(bad(
+                path,
+                format!("no `__metadata__` in the header: not an {format} file"),
+            ));
+        }
+        let file = Self { path, file };
+        let found = file.text("format")?;
+        if found != format {
+            let hint = match found {
+                CHECKPOINT_FORMAT => " (a model checkpoint: load it with `Checkpoint::load`)",
+                TRAIN_STATE_FORMAT => " (a training state: load it with `load_train_state`)",
+                _ => "",
+            };
+            return Err(bad(
+                path,
+                format!("metadata `format` is \"{found}\", expected \"{format}\"{hint}"),
+            ));
+        }
+        let version = file.text("format_version")?;
+        let v: u32 = version.parse().map_err(|_| {
+            bad(
+                path,
+                format!("metadata `format_version` is \"{version}\", expected a number"),
+            )
+        })?;
+        if v == 0 || v > FORMAT_VERSION {
+            return Err(bad(
+                path,
+                format!(
+                    "format_version {v} (written by mts3 {}), this mts3 {} reads versions 1 to \
+                     {FORMAT_VERSION}: upgrade mts3 to read it",
+                    file.crate_version(),
+                    env!("CARGO_PKG_VERSION")
+                ),
+            ));
+        }
+        Ok(file)
+    }
+
+    /// After the tensors' names and shapes are checked (so that a missing tensor is reported
+    /// as such): the data must give the stored checksum, if there is one.
+    pub(super) fn verify_checksum(&self) -> Result<()> {
+        if let Some(stored) = self.file.metadata_value("tensor_checksum") {
+            let found = self.file.checksum();
+            if stored != found {
+                return Err(bad(
+                    self.path,
+                    format!(
+                        "tensor data corrupt: metadata `tensor_checksum` is {stored}, the \
+                         tensors give {found}"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    fn text(&self, key: &str) -> Result<&str> {
+        self.file
+            .metadata_value(key)
+            .ok_or_else(|| bad(self.path, format!("metadata key `{key}` missing")))
+    }
+
+    pub(super) fn crate_version(&self) -> String {
+        self.file
+            .metadata_value("crate_version")
+            .unwrap_or("(unknown)")
+            .to_string()
+    }
+
+    pub(super) fn json<T: DeserializeOwned>(&self, key: &str, what: &str) -> Result<T> {
+        let text = self.text(key)?;
+        serde_json::from_str(text).map_err(|e| {
+            bad(
+                self.path,
+                format!("metadata `{key}` is not {what} in JSON: {e}"),
+            )
+        })
+    }
+
+    pub(super) fn json_opt<T: DeserializeOwned>(&self, key: &str, what: &str) -> Result<Option<T>> {
+        match self.file.metadata_value(key) {
+            Some(_) => self.json(key, what).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// Reads tensor `name`, which must be `F32` of `shape` (a `[1, n]` one may be stored as
+    /// `[n]`) and finite, into `out`.
+    pub(super) fn read_into(&self, name: &str, shape: [usize; 2], out: &mut [f32]) -> Result<()> {
+        self.file
+            .read_into(name, shape, out)
+            .map_err(|e| bad(self.path, e.to_string()))
+    }
+
+    /// Every tensor of the file must be one of `expected`.
+    pub(super) fn no_other_tensors(&self, expected: &[String], what: &str) -> Result<()> {
+        let extra = self.file.names_not_in(expected);
+        if let Some(first) = extra.first() {
+            return Err(bad(
+                self.path,
+                format!(
+                    "{} unexpected tensor(s), e.g. `{first}`: the file holds {} tensors, the \
+                     {what} are {}",
+                    extra.len(),
+                    self.file.len(),
+                    expected.len()
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The normalizer and the data description must have the model's channel counts, and the
+/// normalizer finite statistics with positive scales.
+pub(super) fn check_parts(
+    path: &Path,
+    cfg: &ModelConfig,
+    normalizer: &Normalizer,
+    data: &DataDescription,
+) -> Result<()> {
+    let (d, a) = (cfg.obs_dim, cfg.act_dim);
+    for (key, stats, want) in [
+        ("normalizer.obs", &normalizer.obs, d),
+        ("normalizer.act", &normalizer.act, a),
+        ("normalizer.targets", &normalizer.targets, d),
+    ] {
+        check_stats(path, key, stats, want)?;
+    }
+    for (key, found, want) in [
+        ("data.obs_channels", data.obs_channels.len(), d),
+        ("data.act_channels", data.act_channels.len(), a),
+    ] {
+        if found != want {
+            return Err(bad(
+                path,
+                format!("{key}: {found} channels, the model (model_config) has {want}"),
+            ));
+        }
+    }
+    if !(data.rate_hz.is_finite() && data.rate_hz > 0.0) {
+        return Err(bad(
+            path,
+            format!("data.rate_hz: {}, expected a positive rate", data.rate_hz),
+        ));
+    }
+    Ok(())
+}
+
+fn check_stats(path: &Path, key: &str, stats: &ChannelStats, want: usize) -> Result<()> {
+    if stats.mean.len() != want || stats.std.len() != want {
+        return Err(bad(
+            path,
+            format!(
+                "{key}: {} means and {} scales, the model (model_config) has {want} channels",
+                stats.mean.len(),
+                stats.std.len()
+            ),
+        ));
+    }
+    if let Some(i) = stats.mean.iter().position(|m| !m.is_finite()) {
+        return Err(bad(path, format!("{key}.mean[{i}] is {}", stats.mean[i])));
+    }
+    if let Some(i) = stats.std.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(bad(
+            path,
+            format!(
+                "{key}.std[{i}] is {}, expected a positive finite scale",
+                stats.std[i]
+            ),
+        ));
+    }
+    Ok(())
+}

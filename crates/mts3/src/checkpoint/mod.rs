@@ -1,0 +1,251 @@
+//! Checkpoints: one self-describing file per trained model, and one per stopped training run.
+//!
+//! Both are [safetensors](https://github.com/huggingface/safetensors) files: the tensors in
+//! `f32`, everything else as string entries of the header's `__metadata__`, JSON where it is
+//! structured. They are written atomically ([`write_atomic`]: temporary file in the same folder,
+//! then rename), so a crash leaves the old file or the new one, never half of one.
+//!
+//! # The checkpoint (`checkpoint.safetensors`): [`Checkpoint`]
+//!
+//! | part | key | content |
+//! |---|---|---|
+//! | tensor | every parameter name of the model's `ParamStore`, e.g. `fast.A`, `fast.obs_encoder.hidden.weight` | `F32`, shape `[rows, cols]` as stored (biases `[1, n]`) |
+//! | metadata | `format` | `"mts3-checkpoint"` |
+//! | metadata | `format_version` | `"1"` |
+//! | metadata | `crate_version` | version of the `mts3` that wrote it, e.g. `"0.1.0"` |
+//! | metadata | `model_config` | JSON of [`mts3_ssm::ModelConfig`] (rebuilds the architecture) |
+//! | metadata | `normalizer` | JSON of [`mts3_data::Normalizer`] (raw units ↔ the model's) |
+//! | metadata | `data` | JSON of [`DataDescription`] (source, channels, rate, split sizes) |
+//! | metadata | `train_config` | JSON of [`mts3_ssm::TrainConfig`]; absent when unknown |
+//! | metadata | `tensor_checksum` | `"fnv1a64:"` + 16 hex digits, see below; optional when reading |
+//!
+//! # The training state (`train-state.safetensors`): [`save_train_state`], [`load_train_state`]
+//!
+//! | part | key | content |
+//! |---|---|---|
+//! | tensor | `params/<name>` | the parameters when the state was taken |
+//! | tensor | `best/<name>` | the parameters of the best epoch so far |
+//! | tensor | `adam_m/<name>`, `adam_v/<name>` | Adam's moments (absent before the first step) |
+//! | metadata | `format` | `"mts3-train-state"` |
+//! | metadata | `format_version`, `crate_version`, `tensor_checksum` | as above |
+//! | metadata | `train_progress` | JSON of [`mts3_ssm::train::TrainProgress`]: both configs, counters, epoch logs, the random streams; its floats are strings of their exact shortest decimal form |
+//!
+//! `tensor_checksum` is FNV-1a (64 bit) over the tensors in name order, each as its name, a zero
+//! byte and its little-endian data: it catches corrupted tensor data, which the safetensors
+//! format itself does not. A file rewritten by another tool without it still loads.
+//!
+//! # Loading checks everything
+//! A truncated or garbled file, a missing or unparsable metadata key, another `format`, a
+//! `format_version` newer than this build reads, a missing or extra tensor, a tensor of another
+//! dtype or shape than the stored `model_config` gives, a non-finite value, a normalizer or data
+//! description of other channel counts: each is an [`Error::Checkpoint`] naming the file and the
+//! key or tensor, with what was expected and what was found. A file of another crate version
+//! with the same `format_version` loads (the format version, not the crate version, says what
+//! the file holds).
+//!
+//! # Reading a checkpoint from Python
+//! ```python
+//! import json
+//! from safetensors import safe_open                       # pip install safetensors numpy
+//! with safe_open("checkpoint.safetensors", framework="np") as f:
+//!     config = json.loads(f.metadata()["model_config"])   # also "normalizer", "data", ...
+//!     A = f.get_tensor("fast.A")                          # float32, shape (2m, 2m)
+//! ```
+//!
+//! # Example
+//! ```
+//! use mts3::checkpoint::{Checkpoint, DataDescription};
+//! use mts3::data::Normalizer;
+//! use mts3::ssm::{ModelConfig, Mts3};
+//!
+//! # fn main() -> mts3::Result<()> {
+//! let data = mts3::sim::preset("switching-lds")?.simulator.simulate(4, 30, 0)?.to_dataset()?;
+//! let cfg = ModelConfig {
+//!     obs_dim: data.obs_dim(),
+//!     act_dim: data.act_dim(),
+//!     latent: 3,
+//!     strides: vec![10],
+//!     encoder_hidden: 8, control_hidden: 8, abstract_hidden: 8, decoder_hidden: 8,
+//!     ..ModelConfig::default()
+//! };
+//! let model = Mts3::<f32>::new(cfg.check()?, 0)?;
+//! let normalizer = Normalizer::fit(&data)?;
+//! let description = DataDescription::of("switching-lds, seed 0", &data, &data);
+//! let path = std::env::temp_dir().join(format!("mts3-doc-{}.safetensors", std::process::id()));
+//! Checkpoint::new(model, normalizer, description, None).save(&path)?;
+//! let back = Checkpoint::load(&path)?;
+//! assert_eq!(back.model.config().latent, 3);
+//! assert_eq!(back.data.seq_len, 30);
+//! # std::fs::remove_file(&path).ok();
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! # The rooms
+//! This file: the checkpoint and what it describes. [`train_state`]: the training state.
+//! `format`: what both share on top of the workspace's one safetensors container
+//! ([`mts3_nn::TensorFile`]): the header keys, the format and version checks, the checksum key,
+//! the checks of the parts against each other.
+
+use std::path::Path;
+
+use mts3_data::{Channel, Dataset, Normalizer};
+use mts3_ssm::{ModelConfig, Mts3, TrainConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::atomic::write_atomic;
+use crate::error::{Error, Result};
+
+mod format;
+pub mod train_state;
+
+use format::{Reader, Writer, bad, check_parts};
+pub use train_state::{load_train_state, save_train_state};
+
+/// `format` of a checkpoint.
+pub const CHECKPOINT_FORMAT: &str = "mts3-checkpoint";
+/// `format` of a training state.
+pub const TRAIN_STATE_FORMAT: &str = "mts3-train-state";
+/// The format version this build writes, and the newest it reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// What a model was trained on (for the record and for using it on new data).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataDescription {
+    /// Where the data came from: a path, a simulator with its seed, … Free text.
+    pub source: String,
+    /// Observation channels (their count is the model's `obs_dim`).
+    pub obs_channels: Vec<Channel>,
+    /// Action channels (their count is the model's `act_dim`).
+    pub act_channels: Vec<Channel>,
+    /// Sampling rate of a step, Hz.
+    pub rate_hz: f64,
+    /// Steps per training sequence `T`.
+    pub seq_len: usize,
+    /// Training sequences.
+    pub n_train: usize,
+    /// Validation sequences.
+    pub n_val: usize,
+}
+
+impl DataDescription {
+    /// The description of a training and a validation split from `source`.
+    pub fn of(source: impl Into<String>, train: &Dataset, val: &Dataset) -> Self {
+        Self {
+            source: source.into(),
+            obs_channels: train.obs_channels().to_vec(),
+            act_channels: train.act_channels().to_vec(),
+            rate_hz: train.rate_hz(),
+            seq_len: train.seq_len(),
+            n_train: train.n_sequences(),
+            n_val: val.n_sequences(),
+        }
+    }
+}
+
+/// A trained model with everything needed to use it: the network, its normalizer, what the data
+/// was, how it was trained, and the crate version that wrote it. See the module docs for the
+/// file layout.
+#[derive(Debug)]
+pub struct Checkpoint {
+    /// The network (it works in normalized units).
+    pub model: Mts3<f32>,
+    /// Raw units ↔ the model's.
+    pub normalizer: Normalizer,
+    /// What the model was trained on.
+    pub data: DataDescription,
+    /// How it was trained, when known.
+    pub train: Option<TrainConfig>,
+    /// The `mts3` version that wrote the file (this build's for a new checkpoint).
+    pub crate_version: String,
+}
+
+impl Checkpoint {
+    /// A checkpoint of `model`, stamped with this build's version.
+    pub fn new(
+        model: Mts3<f32>,
+        normalizer: Normalizer,
+        data: DataDescription,
+        train: Option<TrainConfig>,
+    ) -> Self {
+        Self {
+            model,
+            normalizer,
+            data,
+            train,
+            crate_version: env!("CARGO_PKG_VERSION").to_string(),
+        }
+    }
+
+    /// Writes the checkpoint to `path` atomically. The file records this build's version as
+    /// `crate_version` (the writer's), whatever `self.crate_version` says.
+    ///
+    /// # Errors
+    /// [`Error::Checkpoint`] when the parts do not fit together (normalizer or channel counts
+    /// other than the model's) or a parameter is not finite; [`Error::Io`] when the file cannot
+    /// be written (the old file, if any, is then left as it was).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_bytes(path)?;
+        write_atomic(path, &bytes)
+    }
+
+    /// The file's bytes; `path` only names the file in errors.
+    pub fn to_bytes(&self, path: &Path) -> Result<Vec<u8>> {
+        let cfg = self.model.config().as_config();
+        check_parts(path, cfg, &self.normalizer, &self.data)?;
+        let store = &self.model.store;
+        let mut file = Writer::new(path, CHECKPOINT_FORMAT);
+        for id in store.ids() {
+            let (name, t) = (store.name(id)?, store.value(id)?);
+            file.push(name, [t.rows(), t.cols()], t.as_slice())?;
+        }
+        file.json("model_config", cfg)?;
+        file.json("normalizer", &self.normalizer)?;
+        file.json("data", &self.data)?;
+        if let Some(t) = &self.train {
+            file.json("train_config", t)?;
+        }
+        file.to_bytes()
+    }
+
+    /// Reads and checks the checkpoint at `path` (see the module docs for every check).
+    pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        Self::from_bytes(&bytes, path)
+    }
+
+    /// Like [`load`](Self::load) from the file's bytes; `path` only names the file in errors.
+    pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self> {
+        let file = Reader::open(bytes, path, CHECKPOINT_FORMAT)?;
+        let cfg: ModelConfig = file.json("model_config", "a model configuration")?;
+        let cfg = cfg
+            .check()
+            .map_err(|e| bad(path, format!("metadata `model_config`: {e}")))?;
+        let normalizer: Normalizer = file.json("normalizer", "a normalizer")?;
+        let data: DataDescription = file.json("data", "a data description")?;
+        let train: Option<TrainConfig> =
+            file.json_opt("train_config", "a training configuration")?;
+        check_parts(path, &cfg, &normalizer, &data)?;
+        // The parameters' initial values are overwritten below; the seed does not matter.
+        let mut model = Mts3::<f32>::new(cfg, 0)?;
+        let ids: Vec<_> = model.store.ids().collect();
+        let mut names = Vec::with_capacity(ids.len());
+        for id in ids {
+            let name = model.store.name(id)?.to_string();
+            let t = model.store.value_mut(id)?;
+            let shape = [t.rows(), t.cols()];
+            file.read_into(&name, shape, t.as_mut_slice())?;
+            names.push(name);
+        }
+        file.no_other_tensors(&names, "parameters of the stored `model_config`")?;
+        file.verify_checksum()?;
+        Ok(Self {
+            model,
+            normalizer,
+            data,
+            train,
+            crate_version: file.crate_version(),
+        })
+    }
+}
