@@ -55,7 +55,7 @@ impl<'a> Writer<'a> {
     }
 
     /// The file's bytes, with the `tensor_checksum` of the tensors added.
-    pub(super) fn to_bytes(mut self) -> Result<Vec<u8>> {
+    pub(super) fn finish(mut self) -> Result<Vec<u8>> {
         let sum = self.file.checksum();
         self.file.push_metadata("tensor_checksum", sum);
         self.file

@@ -206,7 +206,7 @@ impl Checkpoint {
         if let Some(t) = &self.train {
             file.json("train_config", t)?;
         }
-        file.to_bytes()
+        file.finish()
     }
 
     /// Reads and checks the checkpoint at `path` (see the module docs for every check).

@@ -44,7 +44,7 @@ pub fn save_train_state(path: &Path, state: &TrainState) -> Result<()> {
         }
     }
     file.json("train_progress", &state.progress)?;
-    write_atomic(path, &file.to_bytes()?)
+    write_atomic(path, &file.finish()?)
 }
 
 /// Reads the training state at `path` for `model`, which must be built from the configuration
