@@ -48,11 +48,11 @@
 pub mod config;
 pub mod error;
 pub mod filter;
+pub mod interop;
 pub mod loss;
 pub mod model;
 pub mod predict;
 pub mod presets;
-pub mod public;
 pub mod scalar;
 pub mod stream;
 pub mod train;
