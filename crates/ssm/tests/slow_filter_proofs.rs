@@ -23,7 +23,7 @@ use std::sync::Arc;
 use common::{block_diagonals, block_matrix, check_all, flags, values};
 use mts3_belief::{BeliefMut, BeliefRef, observation_update};
 use mts3_nn::{CustomOp, Tape, Tensor};
-use mts3_ssm::SlowFilter;
+use mts3_ssm::{SlowFilter, SlowFilterInputs, SlowFilterOutputs};
 use proptest::prelude::*;
 
 /// What the slow filter op is given, by name.
@@ -55,10 +55,9 @@ struct SlowOutputs {
     action: (Vec<f64>, Vec<f64>),
 }
 
-/// Runs the slow filter op of a top level directly on a tape.
-///
-/// **Adapt here when the op's inputs change**: this is the only place in the file that builds
-/// the op, orders its inputs or reads its outputs by position.
+/// Runs the slow filter op of a top level directly on a tape, through its named inputs and
+/// outputs ([`SlowFilterInputs`], [`SlowFilterOutputs`]): the only place in the file that builds
+/// the op.
 fn run_slow_filter(i: &SlowInputs<'_>) -> SlowOutputs {
     let (tb, m) = (i.steps * i.batch, i.m);
     let mut tape = Tape::<f64>::new();
@@ -66,15 +65,16 @@ fn run_slow_filter(i: &SlowInputs<'_>) -> SlowOutputs {
         tape.input(&Tensor::from_slice(rows, cols, data).unwrap())
             .unwrap()
     };
-    let inputs = [
-        input(tb, m, i.beta),
-        input(tb, m, i.nu),
-        input(tb, 2 * m, i.alpha),
-        input(tb, 2 * m, i.rho),
-        input(2 * m, 2 * m, i.x),
-        input(2 * m, 2 * m, i.y),
-        input(1, 2 * m, i.s),
-    ];
+    let inputs = SlowFilterInputs {
+        beta: input(tb, m, i.beta),
+        nu: input(tb, m, i.nu),
+        alpha: input(tb, 2 * m, i.alpha),
+        rho: input(tb, 2 * m, i.rho),
+        x: input(2 * m, 2 * m, i.x),
+        y: input(2 * m, 2 * m, i.y),
+        s: input(1, 2 * m, i.s),
+        upper: None,
+    };
     let op: Arc<dyn CustomOp<f64>> = Arc::new(SlowFilter {
         batch: i.batch,
         steps: i.steps,
@@ -85,12 +85,12 @@ fn run_slow_filter(i: &SlowInputs<'_>) -> SlowOutputs {
         init: i.init,
         drop_action_covariance: i.drop_action_covariance,
     });
-    let outs = tape.custom(&op, &inputs).unwrap();
-    let v = |j| tape.value(outs.get(j)).unwrap().as_slice().to_vec();
+    let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec()).unwrap());
+    let v = |var| tape.value(var).unwrap().as_slice().to_vec();
     SlowOutputs {
-        prior: (v(0), v(1)),
-        post: (v(2), v(3)),
-        action: (v(4), v(5)),
+        prior: (v(outs.prior.0), v(outs.prior.1)),
+        post: (v(outs.post.0), v(outs.post.1)),
+        action: (v(outs.action.0), v(outs.action.1)),
     }
 }
 

@@ -47,8 +47,8 @@
 //! [`margin_holds_across_seeds`] asserts the same on all 15 seed pairs.
 
 use mts3_data::{Dataset, Normalizer, SplitFractions};
-use mts3_sim::{Simulator, SwitchingLdsParams};
 use mts3_metrics::{Bin, Layout, MetricsParams, Scored, evaluate};
+use mts3_sim::{Simulator, SwitchingLdsParams};
 use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
 
 /// Seed of the data of the deterministic test (simulation and split).
@@ -167,14 +167,7 @@ fn train_and_score(
         .with_bins(vec![last])
         .check()
         .unwrap();
-    let report = evaluate(
-        &p,
-        &time_major_targets(te),
-        &scored,
-        None,
-        &metrics,
-    )
-    .unwrap();
+    let report = evaluate(&p, &time_major_targets(te), &scored, None, &metrics).unwrap();
     let last = report.bins[0].scores.as_ref().unwrap();
     Outcome {
         nll: report.pooled.nll.unwrap(),
