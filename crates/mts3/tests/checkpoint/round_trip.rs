@@ -65,9 +65,14 @@ fn python_has_safetensors() -> bool {
 #[test]
 fn python_reads_the_checkpoint() {
     if !python_has_safetensors() {
-        println!(
-            "note: python3 with safetensors and numpy not found; skipped (pip install safetensors numpy)"
+        // A missing reader is a visible skip, and an error where CI says it installed one.
+        let why = "python3 with safetensors and numpy not found (pip install safetensors numpy)";
+        assert!(
+            std::env::var_os("MTS3_REQUIRE_PYTHON").is_none(),
+            "MTS3_REQUIRE_PYTHON is set but {why}"
         );
+        use std::io::Write;
+        let _ = writeln!(std::io::stderr(), "SKIPPED python_reads_the_checkpoint: {why}");
         return;
     }
     let dir = Folder::new("python");
