@@ -76,7 +76,7 @@ pub use npy::{
     Array, Mts3Npz, Npz, read_dataset_npz, read_mts3_npz, read_npy, write_dataset_npz,
     write_mts3_npz, write_npy, write_npz,
 };
-pub use paths::{resolve_path, schunk_dir, schunk_dir_for_test, schunk_split_file};
+pub use paths::{resolve_path, schunk_dir, schunk_split_file};
 pub use schunk::{SchunkSplit, SchunkSplitFile, load_schunk, load_schunk_split};
 pub use source::{Loaded, load_path};
 pub use split::{Split, SplitFractions, split_indices};

@@ -2,7 +2,29 @@
 //! in CI by `MTS3_REQUIRE_SCHUNK=1`).
 
 use mts3_data::schunk::{SCHUNK_SEQ_LEN, load_schunk, load_schunk_split};
-use mts3_data::{ChannelStats, schunk_dir_for_test, schunk_split_file};
+use std::path::PathBuf;
+
+use mts3_data::{ChannelStats, schunk_dir, schunk_split_file};
+
+/// For tests that need the Schunk data: the folder if `MTS3_SCHUNK_DIR` names an existing one;
+/// otherwise prints why `test` is skipped and returns `None` — unless `MTS3_REQUIRE_SCHUNK` is
+/// `1`, where a missing folder panics so that CI cannot silently skip.
+fn schunk_dir_for_test(test: &str) -> Option<PathBuf> {
+    let required = std::env::var("MTS3_REQUIRE_SCHUNK").is_ok_and(|v| v == "1");
+    match schunk_dir(None) {
+        Ok(p) => Some(p),
+        Err(e) if required => {
+            panic!("{test}: MTS3_REQUIRE_SCHUNK=1 but the Schunk data is unavailable: {e}")
+        }
+        Err(e) => {
+            // Past the test harness's capture (which hides `eprintln!` of a passing test), so
+            // that `cargo test` shows the skip.
+            use std::io::Write;
+            let _ = writeln!(std::io::stderr(), "SKIPPED {test}: {e}");
+            None
+        }
+    }
+}
 
 #[test]
 fn schunk_folder_loads_as_100_trajectories() {

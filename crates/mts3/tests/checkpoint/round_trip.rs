@@ -72,7 +72,10 @@ fn python_reads_the_checkpoint() {
             "MTS3_REQUIRE_PYTHON is set but {why}"
         );
         use std::io::Write;
-        let _ = writeln!(std::io::stderr(), "SKIPPED python_reads_the_checkpoint: {why}");
+        let _ = writeln!(
+            std::io::stderr(),
+            "SKIPPED python_reads_the_checkpoint: {why}"
+        );
         return;
     }
     let dir = Folder::new("python");
