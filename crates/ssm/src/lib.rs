@@ -48,6 +48,7 @@
 pub mod config;
 pub mod error;
 pub mod filter;
+pub mod forecaster;
 pub mod interop;
 pub mod loss;
 pub mod model;
@@ -63,7 +64,8 @@ pub use filter::{
     FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
     SlowFilterOutputs, TaskInputs,
 };
-pub use loss::GaussianNll;
+pub use forecaster::Forecaster;
+pub use loss::{GaussianNll, gaussian_nll_loss};
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
 pub use mts3_metrics::Forecast;
 pub use predict::{evaluate_nll, predict};

@@ -1,9 +1,27 @@
 //! The training objective: Gaussian negative log-likelihood of the next observations (SPEC §6).
 
 use mts3_metrics::gaussian::gaussian_nll;
-use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool};
+use std::sync::Arc;
 
+use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, Tape, Tensor, Var};
+
+use crate::error::Result;
 use crate::scalar::{Scalar, c};
+
+/// Records [`GaussianNll`] of the predictions `(mean, var)` (`N × D`) against `targets` (the
+/// next observations) with variance epsilon `eps` on `tape`: the training loss of every
+/// [`Forecaster`](crate::Forecaster).
+pub fn gaussian_nll_loss<T: Scalar>(
+    tape: &mut Tape<T>,
+    mean: Var,
+    var: Var,
+    targets: &Tensor<T>,
+    eps: f64,
+) -> Result<Var> {
+    let y = tape.input(targets)?;
+    let op: Arc<dyn CustomOp<T>> = Arc::new(GaussianNll { eps });
+    Ok(tape.custom(&op, &[mean, var, y])?.get(0))
+}
 
 /// `L = (1/N) Σ_rows Σ_d ½[ln(v + ε) + ln 2π + (y − μ)²/(v + ε)]` for `N × D` means `μ`,
 /// variances `v` and targets `y`: the mean over batch and steps of the per-step NLL, each term

@@ -12,7 +12,6 @@ use crate::filter::{
     FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
     SlowFilterOutputs, TaskInputs,
 };
-use crate::loss::GaussianNll;
 use crate::scalar::Scalar;
 
 /// Softplus floor of every variance head (SPEC §1).
@@ -138,6 +137,13 @@ impl<T: Scalar> SeqBatch<T> {
     /// Checks shapes and values against a model configuration.
     pub fn check(&self, cfg: &CheckedModelConfig) -> Result<()> {
         cfg.check_steps(self.steps)?;
+        self.check_dims(cfg.obs_dim, cfg.act_dim)
+    }
+
+    /// Checks shapes (`obs_dim` observation and `act_dim` action channels, one flag per row)
+    /// and that every value is finite: the part of [`check`](Self::check) every
+    /// [`Forecaster`](crate::Forecaster) shares.
+    pub fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<()> {
         let tb = self.batch * self.steps;
         if self.batch == 0 {
             return Err(SsmError::Shape {
@@ -145,16 +151,16 @@ impl<T: Scalar> SeqBatch<T> {
                 detail: "no sequences".into(),
             });
         }
-        if self.obs.shape() != (tb, cfg.obs_dim) {
+        if self.obs.shape() != (tb, obs_dim) {
             return Err(SsmError::Shape {
                 what: "observations",
-                detail: format!("expected {tb}×{}, got {:?}", cfg.obs_dim, self.obs.shape()),
+                detail: format!("expected {tb}×{obs_dim}, got {:?}", self.obs.shape()),
             });
         }
-        if self.act.shape() != (tb, cfg.act_dim) {
+        if self.act.shape() != (tb, act_dim) {
             return Err(SsmError::Shape {
                 what: "actions",
-                detail: format!("expected {tb}×{}, got {:?}", cfg.act_dim, self.act.shape()),
+                detail: format!("expected {tb}×{act_dim}, got {:?}", self.act.shape()),
             });
         }
         if self.observed.len() != tb {
@@ -527,8 +533,6 @@ impl<T: Scalar> Mts3<T> {
         targets: &Tensor<T>,
         eps: f64,
     ) -> Result<Var> {
-        let y = tape.input(targets)?;
-        let op: Arc<dyn CustomOp<T>> = Arc::new(GaussianNll { eps });
-        Ok(tape.custom(&op, &[trace.pred.0, trace.pred.1, y])?.get(0))
+        crate::loss::gaussian_nll_loss(tape, trace.pred.0, trace.pred.1, targets, eps)
     }
 }

@@ -7,7 +7,8 @@ use mts3_metrics::{Forecast, Layout, mean_nll};
 use mts3_nn::{Tape, Tensor};
 
 use crate::error::{Result, SsmError};
-use crate::model::{Mts3, SeqBatch};
+use crate::forecaster::Forecaster;
+use crate::model::SeqBatch;
 use crate::train::MICRO_BATCH_ROWS;
 
 /// Predictions of the sequences from index `.0` on: means and variances, time-major.
@@ -26,15 +27,15 @@ type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
 /// # Errors
 /// [`SsmError::Diverged`] when the open-loop prediction overflows (an unstable model over a long
 /// horizon); shape errors for data that do not fit the model.
-pub fn predict(
-    model: &Mts3<f32>,
+pub fn predict<F: Forecaster + ?Sized>(
+    model: &F,
     data: &Dataset,
     context_windows: usize,
     threads: usize,
 ) -> Result<Forecast> {
     let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
-    model.config().check_steps(steps)?;
-    let h = mask_window(model, steps);
+    model.check_steps(steps)?;
+    let h = model.window(steps);
     let context = (context_windows * h).min(steps);
     let mut mean = vec![0.0f32; steps * n * dim];
     let mut var = vec![0.0f32; steps * n * dim];
@@ -58,11 +59,11 @@ pub fn predict(
                         let observed: Vec<bool> = (0..steps * b).map(|r| r / b < context).collect();
                         let seq = to_seq(&batch, &observed)?;
                         tape.reset();
-                        let trace = model.forward(&mut tape, &seq)?;
+                        let (mean, var) = model.forward_with(model.store(), &mut tape, &seq)?;
                         out.push((
                             s,
-                            tape.value(trace.pred.0)?.as_slice().to_vec(),
-                            tape.value(trace.pred.1)?.as_slice().to_vec(),
+                            tape.value(mean)?.as_slice().to_vec(),
+                            tape.value(var)?.as_slice().to_vec(),
                         ));
                     }
                     Ok(out)
@@ -111,8 +112,8 @@ pub fn predict(
 /// # Errors
 /// [`SsmError::Metrics`] when the context covers every step (nothing to score); shape errors
 /// as [`predict`].
-pub fn evaluate_nll(
-    model: &Mts3<f32>,
+pub fn evaluate_nll<F: Forecaster + ?Sized>(
+    model: &F,
     data: &Dataset,
     context_windows: usize,
     threads: usize,
@@ -126,7 +127,7 @@ pub fn evaluate_nll(
     };
     let scored = f.horizon()?;
     let targets = time_major_targets(data);
-    let eps = model.config().compat.eval_nll_eps();
+    let eps = model.eval_nll_eps();
     Ok(mean_nll(&f, &targets, &scored, eps)?)
 }
 
@@ -154,16 +155,4 @@ pub(crate) fn to_seq(batch: &Batch, observed: &[bool]) -> Result<SeqBatch<f32>> 
         act: Tensor::from_slice(t * b, batch.act_dim(), batch.act())?,
         observed: observed.to_vec(),
     })
-}
-
-/// Window length the masks and the evaluation protocol use: the first slow level's stride, or
-/// for a one-level model its `tbptt` window (else 75 steps, capped at `T`), so that one- and
-/// two-level models of the same `H` are trained and scored alike.
-pub(crate) fn mask_window(model: &Mts3<f32>, steps: usize) -> usize {
-    let cfg = model.config();
-    match (cfg.strides.first(), cfg.tbptt) {
-        (Some(&h), _) => h,
-        (None, 0) => steps.clamp(1, 75),
-        (None, h) => h.min(steps),
-    }
 }

@@ -15,7 +15,7 @@ use super::state::{
 };
 use super::step::TrainStep;
 use crate::error::{Result, SsmError};
-use crate::model::Mts3;
+use crate::forecaster::Forecaster;
 use crate::predict::evaluate_nll;
 
 /// One epoch's record.
@@ -50,8 +50,8 @@ pub struct TrainReport {
 /// datasets must be normalized. `on_epoch` is called after every epoch (progress, logging).
 ///
 /// The same as [`train_with`] without a state to resume from and without stopping early.
-pub fn train(
-    model: &mut Mts3<f32>,
+pub fn train<F: Forecaster + ?Sized>(
+    model: &mut F,
     train: &Dataset,
     val: &Dataset,
     cfg: &TrainConfig,
@@ -69,13 +69,13 @@ pub fn train(
 /// `on_epoch` returning [`ControlFlow::Break`] stops after that epoch; the report and the
 /// parameters kept are then those of the epochs run so far. To report an error out of the
 /// callback (a failed save), keep it in a variable it captures and break.
-pub fn train_with(
-    model: &mut Mts3<f32>,
+pub fn train_with<F: Forecaster + ?Sized>(
+    model: &mut F,
     train: &Dataset,
     val: &Dataset,
     cfg: &TrainConfig,
     resume: Option<TrainState>,
-    mut on_epoch: impl FnMut(&EpochLog, &Training<'_>, &Mts3<f32>) -> ControlFlow<()>,
+    mut on_epoch: impl FnMut(&EpochLog, &Training<'_>, &F) -> ControlFlow<()>,
 ) -> Result<TrainReport> {
     let mut training = match resume {
         None => Training::new(model, train, val, cfg)?,
@@ -138,8 +138,8 @@ impl<'d> Training<'d> {
     /// # Errors
     /// [`SsmError::Config`] for zero threads, batch size or epochs, or an invalid curriculum;
     /// a shape error when `train`'s sequence length does not fit the model's strides.
-    pub fn new(
-        model: &Mts3<f32>,
+    pub fn new<F: Forecaster + ?Sized>(
+        model: &F,
         train: &'d Dataset,
         val: &'d Dataset,
         cfg: &TrainConfig,
@@ -150,7 +150,7 @@ impl<'d> Training<'d> {
                 reason: "must be positive".into(),
             });
         }
-        model.config().check_steps(train.seq_len())?;
+        model.check_steps(train.seq_len())?;
         let curriculum = Curriculum {
             start: cfg.curriculum_start,
             increment: cfg.curriculum_increment,
@@ -165,7 +165,7 @@ impl<'d> Training<'d> {
             curriculum,
             step: TrainStep::new(model, cfg)?,
             sampler: BatchSampler::new(train.n_sequences(), cfg.batch_size, true, cfg.seed)?,
-            best: model.store.clone(),
+            best: model.store().clone(),
             logs: Vec::new(),
             best_epoch: 0,
             best_val_nll: f64::INFINITY,
@@ -185,8 +185,8 @@ impl<'d> Training<'d> {
     /// (to train longer or stop sooner); any other difference would make a different run and
     /// is an error, as is a state of another architecture or training set size, or one whose
     /// parts do not fit together.
-    pub fn resume(
-        model: &mut Mts3<f32>,
+    pub fn resume<F: Forecaster + ?Sized>(
+        model: &mut F,
         train: &'d Dataset,
         val: &'d Dataset,
         cfg: &TrainConfig,
@@ -216,9 +216,9 @@ impl<'d> Training<'d> {
         }
         run.sampler.restore(&p.batch_order, &p.batch_rng)?;
         run.step
-            .restore(&model.store, adam_m, adam_v, p.adam_steps, &p.mask_rngs)?;
+            .restore(model.store(), adam_m, adam_v, p.adam_steps, &p.mask_rngs)?;
         set_values(&mut run.best, &best)?;
-        set_values(&mut model.store, &params)?;
+        set_values(model.store_mut(), &params)?;
         run.logs = p.epochs;
         run.best_epoch = p.best_epoch;
         run.best_val_nll = p.best_val_nll;
@@ -235,7 +235,7 @@ impl<'d> Training<'d> {
     /// [`SsmError::Diverged`] for a non-finite loss; any error leaves the run unusable
     /// (continue from the last saved state instead), and so does a `model` of another
     /// architecture.
-    pub fn run_epoch(&mut self, model: &mut Mts3<f32>) -> Result<EpochLog> {
+    pub fn run_epoch<F: Forecaster + ?Sized>(&mut self, model: &mut F) -> Result<EpochLog> {
         self.usable(model)?;
         let result = self.epoch(model);
         if result.is_err() {
@@ -244,7 +244,7 @@ impl<'d> Training<'d> {
         result
     }
 
-    fn epoch(&mut self, model: &mut Mts3<f32>) -> Result<EpochLog> {
+    fn epoch<F: Forecaster + ?Sized>(&mut self, model: &mut F) -> Result<EpochLog> {
         let epoch = self.logs.len();
         let p_task = self.curriculum.p_task(epoch);
         let batches: Vec<Vec<usize>> = self.sampler.epoch().map(<[usize]>::to_vec).collect();
@@ -268,7 +268,7 @@ impl<'d> Training<'d> {
         if val_nll < self.best_val_nll {
             self.best_val_nll = val_nll;
             self.best_epoch = epoch;
-            copy_values(&mut self.best, &model.store)?;
+            copy_values(&mut self.best, model.store())?;
             self.since_best = 0;
         } else {
             self.since_best += 1;
@@ -312,23 +312,24 @@ impl<'d> Training<'d> {
     ///
     /// # Errors
     /// When an epoch failed, or `model` is not the one being trained.
-    pub fn state(&self, model: &Mts3<f32>) -> Result<TrainState> {
+    pub fn state<F: Forecaster + ?Sized>(&self, model: &F) -> Result<TrainState> {
         self.usable(model)?;
         let (adam_m, adam_v, adam_steps) = self.step.adam_state();
         Ok(TrainState {
             param_names: model
-                .store
+                .store()
                 .ids()
-                .map(|id| model.store.name(id).map(str::to_string))
+                .map(|id| model.store().name(id).map(str::to_string))
                 .collect::<std::result::Result<_, _>>()?,
             param_shapes: model
-                .store
+                .store()
                 .ids()
-                .map(|id| model.store.value(id).map(|t| [t.rows(), t.cols()]))
+                .map(|id| model.store().value(id).map(|t| [t.rows(), t.cols()]))
                 .collect::<std::result::Result<_, _>>()?,
             progress: TrainProgress {
                 config: self.cfg.clone(),
-                model_config: model.config().as_config().clone(),
+                model_kind: model.kind().to_string(),
+                model_config: model.config_value(),
                 epoch: self.logs.len(),
                 steps: self.steps,
                 adam_steps,
@@ -341,7 +342,7 @@ impl<'d> Training<'d> {
                 batch_rng: self.sampler.rng_state(),
                 mask_rngs: self.step.mask_states(),
             },
-            params: values(&model.store),
+            params: values(model.store()),
             best: values(&self.best),
             adam_m,
             adam_v,
@@ -350,9 +351,9 @@ impl<'d> Training<'d> {
 
     /// Ends the run: writes the best parameters into `model` and reports every epoch (with
     /// those before a resume).
-    pub fn finish(self, model: &mut Mts3<f32>) -> Result<TrainReport> {
-        same_shapes(&self.best, &model.store)?;
-        copy_values(&mut model.store, &self.best)?;
+    pub fn finish<F: Forecaster + ?Sized>(self, model: &mut F) -> Result<TrainReport> {
+        same_shapes(&self.best, model.store())?;
+        copy_values(model.store_mut(), &self.best)?;
         Ok(TrainReport {
             seconds: self.elapsed_s(),
             epochs: self.logs,
@@ -362,13 +363,13 @@ impl<'d> Training<'d> {
         })
     }
 
-    fn usable(&self, model: &Mts3<f32>) -> Result<()> {
+    fn usable<F: Forecaster + ?Sized>(&self, model: &F) -> Result<()> {
         if self.failed {
             return Err(SsmError::Config {
                 field: "training",
                 reason: "an epoch of this run failed; continue from the last saved state".into(),
             });
         }
-        same_shapes(&self.best, &model.store)
+        same_shapes(&self.best, model.store())
     }
 }

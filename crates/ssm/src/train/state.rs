@@ -8,9 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use super::config::TrainConfig;
 use super::epochs::EpochLog;
-use crate::config::ModelConfig;
 use crate::error::{Result, SsmError};
-use crate::model::Mts3;
+use crate::forecaster::Forecaster;
 
 /// Copies every parameter value of `src` into `dst` (same names and shapes, as clones are).
 pub(super) fn copy_values(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) -> Result<()> {
@@ -19,6 +18,10 @@ pub(super) fn copy_values(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) -> R
         dst.value_mut(id)?.as_mut_slice().copy_from_slice(v);
     }
     Ok(())
+}
+
+fn mts3_kind() -> String {
+    "mts3".into()
 }
 
 /// Everything a stopped run needs to continue with the same numbers (see
@@ -53,8 +56,12 @@ pub struct TrainState {
 pub struct TrainProgress {
     /// The configuration the run was started with.
     pub config: TrainConfig,
-    /// The configuration of the model trained.
-    pub model_config: ModelConfig,
+    /// The kind of model trained ([`Forecaster::kind`]); states saved before there were other
+    /// kinds read as `"mts3"`.
+    #[serde(default = "mts3_kind")]
+    pub model_kind: String,
+    /// The configuration of the model trained ([`Forecaster::config_value`]).
+    pub model_config: serde_json::Value,
     /// Epochs completed.
     pub epoch: usize,
     /// Training steps taken.
@@ -85,7 +92,7 @@ pub struct TrainProgress {
 impl TrainState {
     /// Checks that the parts fit together and fit `model`'s parameters (number, sizes), and that
     /// every value is finite.
-    pub fn check(&self, model: &Mts3<f32>) -> Result<()> {
+    pub fn check<F: Forecaster + ?Sized>(&self, model: &F) -> Result<()> {
         let p = &self.progress;
         let bad = |detail: String| SsmError::Shape {
             what: "training state",
@@ -111,12 +118,19 @@ impl TrainState {
                 p.config.threads
             )));
         }
-        if let Some(key) = json_difference(&p.model_config, model.config().as_config()) {
+        if p.model_kind != model.kind() {
+            return Err(bad(format!(
+                "taken on a model of kind `{}`, this one is `{}`",
+                p.model_kind,
+                model.kind()
+            )));
+        }
+        if let Some(key) = json_difference(&p.model_config, &model.config_value()) {
             return Err(bad(format!(
                 "taken on a model with another configuration (`{key}` differs)"
             )));
         }
-        let store = &model.store;
+        let store = model.store();
         if self.param_names.len() != store.len() || self.param_shapes.len() != store.len() {
             return Err(bad(format!(
                 "{} parameter names and {} shapes, the model has {} parameters",

@@ -14,8 +14,9 @@ use mts3_nn::{Adam, AdamConfig, ParamStore, Tape, Tensor, clip_grad_norm};
 use super::config::TrainConfig;
 use super::state::copy_values;
 use crate::error::{Result, SsmError};
-use crate::model::Mts3;
-use crate::predict::{mask_window, to_seq};
+use crate::forecaster::Forecaster;
+use crate::loss::gaussian_nll_loss;
+use crate::predict::to_seq;
 
 /// Adds every gradient of `src` into `dst`.
 fn add_grads(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) -> Result<()> {
@@ -75,7 +76,7 @@ impl std::fmt::Debug for TrainStep {
 
 impl TrainStep {
     /// Prepares `cfg.threads` workers for `model`.
-    pub fn new(model: &Mts3<f32>, cfg: &TrainConfig) -> Result<Self> {
+    pub fn new<F: Forecaster + ?Sized>(model: &F, cfg: &TrainConfig) -> Result<Self> {
         if cfg.threads == 0 || cfg.batch_size == 0 {
             return Err(SsmError::Config {
                 field: "threads / batch_size",
@@ -84,7 +85,7 @@ impl TrainStep {
         }
         let mask_cfg = TrainMaskConfig {
             step_observed: cfg.step_observed,
-            ..TrainMaskConfig::paper(mask_window(model, usize::MAX))
+            ..TrainMaskConfig::paper(model.window(usize::MAX))
         }
         .check()?;
         let adam = Adam::new(
@@ -96,7 +97,7 @@ impl TrainStep {
         );
         let workers = (0..cfg.threads)
             .map(|w| Worker {
-                store: model.store.clone(),
+                store: model.store().clone(),
                 tape: Tape::new(),
                 batch: Batch::default(),
                 masks: MaskSampler::new(mask_cfg, cfg.seed.wrapping_add(1 + w as u64)),
@@ -108,7 +109,7 @@ impl TrainStep {
             cfg: cfg.clone(),
             adam,
             workers,
-            eps: model.config().compat.train_nll_eps(),
+            eps: model.train_nll_eps(),
             micro_rows: MICRO_BATCH_ROWS,
         })
     }
@@ -116,9 +117,9 @@ impl TrainStep {
     /// One step on the sequences `indices` of `data` (normalized) with window-mask rate
     /// `p_task`: forward and backward split across the workers, gradient clip, Adam. Returns the
     /// batch's mean training loss.
-    pub fn run(
+    pub fn run<F: Forecaster + ?Sized>(
         &mut self,
-        model: &mut Mts3<f32>,
+        model: &mut F,
         data: &Dataset,
         indices: &[usize],
         p_task: f64,
@@ -134,7 +135,7 @@ impl TrainStep {
         let per = total.div_ceil(self.workers.len());
         let micro_len = (self.micro_rows / steps.max(1)).max(1);
         let eps = self.eps;
-        let model_ref: &Mts3<f32> = model;
+        let model_ref: &F = model;
         let results: Vec<Result<()>> = std::thread::scope(|scope| {
             let handles: Vec<_> = self
                 .workers
@@ -142,7 +143,7 @@ impl TrainStep {
                 .zip(indices.chunks(per))
                 .map(|(wk, chunk)| {
                     scope.spawn(move || -> Result<()> {
-                        copy_values(&mut wk.store, &model_ref.store)?;
+                        copy_values(&mut wk.store, model_ref.store())?;
                         // One mask draw for the worker's whole slice, as without micro-batches:
                         // the masks do not depend on the micro-batch size.
                         let n = chunk.len();
@@ -164,8 +165,9 @@ impl TrainStep {
                                 wk.batch.targets(),
                             )?;
                             wk.tape.reset();
-                            let trace = model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
-                            let loss = model_ref.nll(&mut wk.tape, &trace, &targets, eps)?;
+                            let (mean, var) =
+                                model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
+                            let loss = gaussian_nll_loss(&mut wk.tape, mean, var, &targets, eps)?;
                             let share = micro.len() as f64 / n as f64;
                             wk.loss += f64::from(wk.tape.value(loss)?.as_slice()[0]) * share;
                             let weight = micro.len() as f32 / total as f32;
@@ -184,15 +186,16 @@ impl TrainStep {
         for r in results {
             r?;
         }
-        model.store.zero_grad();
+        let store = model.store_mut();
+        store.zero_grad();
         let mut loss = 0.0;
         for (wk, chunk) in self.workers.iter().zip(indices.chunks(per)) {
-            add_grads(&mut model.store, &wk.store)?;
+            add_grads(store, &wk.store)?;
             loss += wk.loss * chunk.len() as f64 / total as f64;
         }
         if loss.is_finite() {
-            clip_grad_norm(&mut model.store, self.cfg.clip_norm)?;
-            self.adam.step(&mut model.store)?;
+            clip_grad_norm(store, self.cfg.clip_norm)?;
+            self.adam.step(store)?;
         }
         Ok(loss)
     }
