@@ -124,7 +124,7 @@ fn algebra_violations(text: &str) -> Vec<(usize, String)> {
 #[test]
 fn no_gaussian_algebra_outside_belief() {
     let mut bad = Vec::new();
-    for dir in ["crates/ssm/src", "crates/mts3/src"] {
+    for dir in ["crates/ssm/src", "crates/baselines/src", "crates/mts3/src"] {
         for f in rust_files(&root().join(dir)) {
             let text = std::fs::read_to_string(&f).unwrap();
             for (line, what) in algebra_violations(&text) {
@@ -165,6 +165,16 @@ const ALLOWED: &[(&str, Option<&[&str]>)] = &[
     (
         "mts3-ssm",
         Some(&["mts3-belief", "mts3-nn", "mts3-data", "mts3-metrics"]),
+    ),
+    (
+        "mts3-baselines",
+        Some(&[
+            "mts3-belief",
+            "mts3-nn",
+            "mts3-data",
+            "mts3-metrics",
+            "mts3-ssm",
+        ]),
     ),
     ("mts3", None),
     ("xtask", None),
