@@ -6,6 +6,8 @@
 //! and names a window `H` ([`mts3_ssm::Forecaster::window`]): the unit of its imputation masks
 //! and of the evaluation context, so that models compared are trained and scored alike.
 
+pub mod hold_last;
 pub mod window;
 
+pub use hold_last::hold_last_observation;
 pub use window::Window;

@@ -6,9 +6,7 @@
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use mts3_metrics::{
-    Bin, Forecast, Layout, MetricsParams, Scored, evaluate, evaluate_point, hold_last_observation,
-};
+use mts3_metrics::{Bin, Forecast, Layout, MetricsParams, Scored, evaluate, evaluate_point};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -56,9 +54,6 @@ fn bench_metrics(c: &mut Criterion) {
             )
             .unwrap()
         })
-    });
-    group.bench_function("hold_last_observation", |b| {
-        b.iter(|| hold_last_observation(layout, black_box(&target), &observed).unwrap())
     });
     group.finish();
 }

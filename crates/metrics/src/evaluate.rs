@@ -115,7 +115,7 @@ pub fn evaluate(
     )
 }
 
-/// Scores a point prediction (`mean` only, e.g. [`crate::hold_last_observation`]) like
+/// Scores a point prediction (`mean` only, e.g. the hold-last baseline of `mts3-baselines`) like
 /// [`evaluate`]: only the RMSE; the probabilistic entries of [`Scores`] are `None`.
 ///
 /// # Errors

@@ -35,7 +35,7 @@
 //!   `σ̃ = σ · s_d`, in data units like the RMSE (for a point forecast it would be the MAE).
 //!
 //! A model's [`Forecast`] is scored by [`evaluate`]; a point prediction without variances (e.g.
-//! the [`hold_last_observation`] baseline) by [`evaluate_point`], which computes only the RMSE
+//! the hold-last baseline of `mts3-baselines`) by [`evaluate_point`], which computes only the RMSE
 //! (the probabilistic entries of [`Scores`] are `None`). [`mean_nll`] is the pooled NLL alone,
 //! for validation.
 //!
@@ -75,7 +75,6 @@ pub mod error;
 pub mod evaluate;
 pub mod forecast;
 pub mod gaussian;
-pub mod hold_last;
 pub mod layout;
 pub mod report;
 pub mod seeds;
@@ -85,7 +84,6 @@ pub use config::{MetricsConfig, MetricsParams};
 pub use error::{MetricsError, Result};
 pub use evaluate::{evaluate, evaluate_point, mean_nll};
 pub use forecast::{DataUnits, Forecast};
-pub use hold_last::hold_last_observation;
 pub use layout::{Layout, Scored};
 pub use report::{BinScores, Report, Scores};
 pub use seeds::{MeanStd, SeedSummary, SummaryRow, summarize_seeds};
