@@ -169,7 +169,7 @@ pub fn eval(
     };
     let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(8));
     let e = evaluate_model(
-        model.net(),
+        model.forecaster(),
         model.normalizer(),
         &raw,
         context,

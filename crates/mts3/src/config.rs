@@ -13,8 +13,8 @@
 //! seq_len = 300             # training windows of T steps, cut every `window_stride` steps
 //! rate_hz = 100.0           # needed when the CSV folders have no time.csv
 //!
-//! [model]                   # mts3_ssm::ModelConfig; obs_dim / act_dim come from the data
-//! latent = 30
+//! [model]                   # kind = "mts3" (default) or a baseline: crate::network
+//! latent = 30               # mts3_ssm::ModelConfig; obs_dim / act_dim come from the data
 //! strides = [30]            # H: two levels; [] = one level; [15, 75] = three levels
 //!
 //! [train]                   # mts3_ssm::TrainConfig
@@ -22,7 +22,8 @@
 //! time_budget_s = 600.0
 //! ```
 //!
-//! Fields of `[model]` and `[train]` are documented on [`ModelConfig`] and [`TrainConfig`].
+//! Fields of `[model]` and `[train]` are documented on [`ModelSpec`] (each kind's config, MTS3's
+//! is [`ModelConfig`]) and [`TrainConfig`].
 
 use std::path::{Path, PathBuf};
 
@@ -30,6 +31,7 @@ use mts3_ssm::{ModelConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::network::ModelSpec;
 
 /// A whole run: data, model, training, evaluation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -40,9 +42,10 @@ pub struct RunConfig {
     pub name: String,
     /// Where the data comes from and how it is cut and split.
     pub data: DataConfig,
-    /// The model (`obs_dim` and `act_dim` may be left out: they come from the data).
+    /// The model: its `kind` and that kind's configuration (`obs_dim` and `act_dim` may be left
+    /// out: they come from the data).
     #[serde(default)]
-    pub model: ModelConfig,
+    pub model: ModelSpec,
     /// Training.
     #[serde(default)]
     pub train: TrainConfig,
@@ -246,7 +249,7 @@ impl RunConfig {
                 rate_hz: Some(p.rate_hz),
                 ..DataConfig::default()
             },
-            model: p.model_config(0, 0),
+            model: ModelSpec::Mts3(p.model_config(0, 0)),
             train: p.train_config(),
             eval: EvalConfig::default(),
         };
@@ -300,7 +303,7 @@ impl RunConfig {
         {
             return Err(bad(path, format!("[data] rate_hz = {r}: must be positive")));
         }
-        if let Some(&top) = self.model.strides.last()
+        if let Some(top) = self.model.top_window()
             && d.seq_len > 0
             && d.seq_len % top != 0
         {
@@ -327,11 +330,23 @@ impl RunConfig {
             ));
         }
         // The model's own ranges, with placeholder sizes where they come from the data.
-        let mut m = self.model.clone();
-        m.obs_dim = m.obs_dim.max(1);
-        m.act_dim = m.act_dim.max(1);
-        m.check().map_err(|e| bad(path, format!("[model] {e}")))?;
+        self.model
+            .check()
+            .map_err(|e| bad(path, format!("[model] {e}")))?;
         Ok(())
+    }
+
+    /// The MTS3 configuration of a run of kind `mts3`, to change (presets, the demo).
+    ///
+    /// # Errors
+    /// [`Error::Usage`] for a run of another kind.
+    pub fn mts3_mut(&mut self) -> Result<&mut ModelConfig> {
+        let kind = self.model.kind();
+        self.model.as_mts3_mut().ok_or_else(|| {
+            Error::Usage(format!(
+                "[model] kind = \"{kind}\": this needs an MTS3 model (kind = \"mts3\")"
+            ))
+        })
     }
 
     /// The title used in plots and tables.

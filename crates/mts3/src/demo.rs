@@ -36,22 +36,24 @@ pub fn demo_config(simulator: &str, seed: u64, minutes: f64) -> Result<RunConfig
         c.data.trajectory_steps = p.steps;
         c.data.seq_len = 150;
         c.data.test = 0.2;
-        c.model.strides = vec![15];
-        c.model.tbptt = 15;
-        c.model.latent = 6;
-        c.model.encoder_hidden = 24;
-        c.model.control_hidden = 24;
-        c.model.abstract_hidden = 24;
-        c.model.decoder_hidden = 24;
+        let m = c.mts3_mut()?;
+        m.strides = vec![15];
+        m.tbptt = 15;
+        m.latent = 6;
+        m.encoder_hidden = 24;
+        m.control_hidden = 24;
+        m.abstract_hidden = 24;
+        m.decoder_hidden = 24;
         c.train.batch_size = 16;
         c
     } else {
         let mut c = RunConfig::from_preset(simulator, None)?;
-        c.model.latent = c.model.latent.min(8);
-        c.model.encoder_hidden = 32;
-        c.model.control_hidden = 32;
-        c.model.abstract_hidden = 64;
-        c.model.decoder_hidden = 64;
+        let m = c.mts3_mut()?;
+        m.latent = m.latent.min(8);
+        m.encoder_hidden = 32;
+        m.control_hidden = 32;
+        m.abstract_hidden = 64;
+        m.decoder_hidden = 64;
         c.train.batch_size = 32;
         c
     };
@@ -139,11 +141,13 @@ fn bin_table(models: &[(&str, &Report)]) -> String {
 /// Runs the demo into `out`; returns the summary it also writes to `out/results.md`.
 pub fn run(out: &Path, minutes: f64, simulator: &str, seed: u64, progress: bool) -> Result<String> {
     // The same data, settings and budget for both; only the levels differ.
-    let two = demo_config(simulator, seed, minutes / 2.0)?;
+    let mut two = demo_config(simulator, seed, minutes / 2.0)?;
+    let h = two.mts3_mut()?.strides.first().copied().unwrap_or(0);
     let mut one = two.clone();
     one.name = format!("{simulator} demo, one level");
-    one.model.strides = vec![];
-    one.model.tbptt = two.model.strides.first().copied().unwrap_or(0);
+    let m = one.mts3_mut()?;
+    m.strides = vec![];
+    m.tbptt = h;
     let opts = RunOptions {
         progress,
         stop_after: None,
@@ -153,7 +157,7 @@ pub fn run(out: &Path, minutes: f64, simulator: &str, seed: u64, progress: bool)
     if progress {
         eprintln!(
             "training MTS3 (two levels, H = {}) on {simulator} for up to {:.1} min …",
-            two.model.strides[0],
+            h,
             two.train.time_budget_s / 60.0
         );
     }

@@ -1,12 +1,10 @@
 //! Scoring long-horizon predictions (SPEC §7) against "hold the last observation", in tables per
 //! horizon bin.
 
+use mts3_baselines::hold_last_observation;
 use mts3_data::{Dataset, Normalizer};
-use mts3_metrics::{
-    Bin, DataUnits, Forecast, MetricsParams, Report, evaluate, evaluate_point,
-    hold_last_observation,
-};
-use mts3_ssm::Mts3;
+use mts3_metrics::{Bin, DataUnits, Forecast, MetricsParams, Report, evaluate, evaluate_point};
+use mts3_ssm::Forecaster;
 use serde::Serialize;
 
 use crate::config::EvalConfig;
@@ -53,7 +51,7 @@ pub fn time_major(data: &Dataset, buf: impl Fn(&Dataset, usize) -> &[f32], dim: 
 /// the predictions and "hold the last observation" over the horizon, in bins of
 /// `eval.bin_width` steps.
 pub fn evaluate_model(
-    net: &Mts3<f32>,
+    net: &dyn Forecaster,
     normalizer: &Normalizer,
     raw: &Dataset,
     context_windows: usize,

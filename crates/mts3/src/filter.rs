@@ -35,7 +35,13 @@ pub struct Filter {
 impl Filter {
     /// A filter of `model` whose queue holds twice the top window of planned actions.
     pub fn new(model: &Model) -> Result<Self> {
-        let inner = mts3_ssm::StreamingFilter::new(model.net())?;
+        let net = model.mts3().ok_or_else(|| {
+            Error::Usage(format!(
+                "the streaming filter runs MTS3 models; this checkpoint holds a `{}` model",
+                model.forecaster().kind()
+            ))
+        })?;
+        let inner = mts3_ssm::StreamingFilter::new(net)?;
         let (d, a) = (model.obs_dim(), model.act_dim());
         let capacity = inner.capacity();
         Ok(Self {

@@ -23,10 +23,11 @@
 //! cfg.data.trajectories = 10;
 //! cfg.data.trajectory_steps = 200;
 //! cfg.data.seq_len = 60;
-//! cfg.model.latent = 4;
-//! cfg.model.strides = vec![15];
-//! (cfg.model.encoder_hidden, cfg.model.control_hidden) = (8, 8);
-//! (cfg.model.abstract_hidden, cfg.model.decoder_hidden) = (8, 8);
+//! let m = cfg.mts3_mut()?; // the `[model]` section of kind "mts3"
+//! m.latent = 4;
+//! m.strides = vec![15];
+//! (m.encoder_hidden, m.control_hidden) = (8, 8);
+//! (m.abstract_hidden, m.decoder_hidden) = (8, 8);
 //! (cfg.train.epochs, cfg.train.batch_size) = (2, 8);
 //! let dir = std::env::temp_dir().join(format!("mts3-doc-{}", std::process::id()));
 //! let run = Trainer::new(cfg).out_dir(&dir).no_plots().train()?;
@@ -56,6 +57,7 @@ pub mod error;
 pub mod eval;
 pub mod filter;
 pub mod model;
+pub mod network;
 pub mod plot;
 pub mod report;
 pub mod reproduce;
@@ -68,8 +70,10 @@ pub use error::{Error, Result};
 pub use filter::{Filter, StepOutput};
 pub use model::Model;
 pub use mts3_metrics::Forecast;
+pub use network::{ModelSpec, Network};
 pub use run::{RunSummary, Trainer};
 
+pub use mts3_baselines as baselines;
 pub use mts3_belief as belief;
 pub use mts3_data as data;
 pub use mts3_metrics as metrics;

@@ -6,12 +6,13 @@ use std::path::Path;
 use mts3_data::Normalizer;
 use mts3_metrics::{Forecast, Layout};
 use mts3_nn::Tensor;
-use mts3_ssm::{Mts3, SeqBatch, TrainConfig};
+use mts3_ssm::{Forecaster, Mts3, SeqBatch, TrainConfig};
 
 use crate::checkpoint::{Checkpoint, DataDescription};
 use crate::error::{Error, Result};
+use crate::network::Network;
 
-/// A trained MTS3 model in the data's own units.
+/// A trained model (MTS3 or a baseline) in the data's own units.
 ///
 /// ```no_run
 /// # fn main() -> mts3::Result<()> {
@@ -33,7 +34,7 @@ pub struct Model {
 impl Model {
     /// A model of a trained network, its normalizer and a description of its data.
     pub fn new(
-        net: Mts3<f32>,
+        net: Network,
         normalizer: Normalizer,
         data: DataDescription,
         train: Option<TrainConfig>,
@@ -63,8 +64,18 @@ impl Model {
     }
 
     /// The network (it works in normalized units).
-    pub fn net(&self) -> &Mts3<f32> {
+    pub fn net(&self) -> &Network {
         &self.checkpoint.model
+    }
+
+    /// The network as a forecaster (it works in normalized units).
+    pub fn forecaster(&self) -> &dyn Forecaster {
+        self.checkpoint.model.forecaster()
+    }
+
+    /// The MTS3 network, when the model is one (the streaming filter needs it).
+    pub fn mts3(&self) -> Option<&Mts3<f32>> {
+        self.checkpoint.model.as_mts3()
     }
 
     /// The normalizer fitted on the training data.
@@ -84,12 +95,12 @@ impl Model {
 
     /// Observation channels.
     pub fn obs_dim(&self) -> usize {
-        self.net().config().obs_dim
+        self.forecaster().obs_dim()
     }
 
     /// Action channels.
     pub fn act_dim(&self) -> usize {
-        self.net().config().act_dim
+        self.forecaster().act_dim()
     }
 
     /// Predicts the observations after an observed context under planned actions.
@@ -133,7 +144,7 @@ impl Model {
                 format!("{t} steps of actions for {c} observed steps: need T ≥ C"),
             ));
         }
-        if let Some(&top) = self.net().config().strides.last()
+        if let Some(top) = self.mts3().and_then(|m| m.config().strides.last().copied())
             && t % top != 0
         {
             return Err(shape(
@@ -181,9 +192,11 @@ impl Model {
             observed,
         };
         let mut tape = mts3_nn::Tape::new();
-        let trace = self.net().forward(&mut tape, &batch)?;
-        let pm = tape.value(trace.pred.0)?.as_slice();
-        let pv = tape.value(trace.pred.1)?.as_slice();
+        let net = self.forecaster();
+        net.check_steps(t)?;
+        let (pred_mean, pred_var) = net.forward_with(net.store(), &mut tape, &batch)?;
+        let pm = tape.value(pred_mean)?.as_slice();
+        let pv = tape.value(pred_var)?.as_slice();
         let steps = t - c + 1;
         let mut mean = vec![0.0f32; n * steps * d];
         let mut var = vec![0.0f32; n * steps * d];

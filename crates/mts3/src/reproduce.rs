@@ -68,13 +68,14 @@ fn config_for(
     } else {
         RunConfig::from_preset(dataset, None)?
     };
-    let h = cfg.model.strides.first().copied().unwrap_or(0);
+    let h = cfg.mts3_mut()?.strides.first().copied().unwrap_or(0);
     if opts.quick {
-        cfg.model.latent = cfg.model.latent.min(8);
-        cfg.model.encoder_hidden = 32;
-        cfg.model.control_hidden = 32;
-        cfg.model.abstract_hidden = 64;
-        cfg.model.decoder_hidden = 64;
+        let m = cfg.mts3_mut()?;
+        m.latent = m.latent.min(8);
+        m.encoder_hidden = 32;
+        m.control_hidden = 32;
+        m.abstract_hidden = 64;
+        m.decoder_hidden = 64;
         cfg.train.batch_size = 32;
         cfg.train.curriculum_start = 0.25;
         cfg.train.curriculum_every = 3;
@@ -86,8 +87,9 @@ fn config_for(
     cfg.train.epochs = 100_000;
     cfg.train.seed = seed;
     if levels == 1 {
-        cfg.model.strides = vec![];
-        cfg.model.tbptt = h;
+        let m = cfg.mts3_mut()?;
+        m.strides = vec![];
+        m.tbptt = h;
     }
     cfg.name = dataset.to_string();
     cfg.validate(Path::new(""))?;

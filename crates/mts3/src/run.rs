@@ -19,7 +19,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use mts3_data::{Dataset, Normalizer};
 use mts3_ssm::train::{TrainState, Training};
 
-use mts3_ssm::{EpochLog, Mts3, TrainReport};
+use mts3_ssm::{EpochLog, TrainReport};
 
 use crate::atomic::write_atomic;
 use crate::checkpoint::{DataDescription, load_train_state, save_train_state};
@@ -108,10 +108,8 @@ pub fn run_training(
         normalizer,
     } = splits;
     let (d, a) = (train.obs_dim(), train.act_dim());
-    for (key, given, found) in [
-        ("obs_dim", cfg.model.obs_dim, d),
-        ("act_dim", cfg.model.act_dim, a),
-    ] {
+    let (given_d, given_a) = cfg.model.dims();
+    for (key, given, found) in [("obs_dim", given_d, d), ("act_dim", given_a, a)] {
         if given != 0 && given != found {
             return Err(Error::Config {
                 path: dir.join(CONFIG_FILE),
@@ -119,13 +117,13 @@ pub fn run_training(
             });
         }
     }
-    cfg.model.obs_dim = d;
-    cfg.model.act_dim = a;
+    cfg.model.set_dims(d, a);
     if cfg.data.seq_len == 0 {
         cfg.data.seq_len = train.seq_len();
     }
-    let checked = cfg.model.clone().check()?;
-    checked.check_steps(train.seq_len())?;
+    // Built before anything is written: a configuration the model refuses writes nothing.
+    let mut net = cfg.model.build(cfg.train.seed)?;
+    net.forecaster().check_steps(train.seq_len())?;
     let normalizer = match normalizer {
         Some(n) => n,
         None => Normalizer::fit(&train)?,
@@ -145,7 +143,6 @@ pub fn run_training(
     };
 
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let mut net = Mts3::<f32>::new(checked.clone(), cfg.train.seed)?;
     let state_path = dir.join(STATE_FILE);
     let mut training = if resume {
         if !state_path.exists() {
@@ -155,11 +152,11 @@ pub fn run_training(
                 dir.display()
             )));
         }
-        let state: TrainState = load_train_state(&state_path, &net)?;
-        Training::resume(&mut net, &tr, &va, &cfg.train, state)?
+        let state: TrainState = load_train_state(&state_path, net.forecaster())?;
+        Training::resume(net.forecaster_mut(), &tr, &va, &cfg.train, state)?
     } else {
         write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
-        Training::new(&net, &tr, &va, &cfg.train)?
+        Training::new(net.forecaster(), &tr, &va, &cfg.train)?
     };
 
     // Without a terminal (CI logs, pipes) a line every 10 epochs instead of a bar.
@@ -174,11 +171,11 @@ pub fn run_training(
                 epochs: training.epochs_done(),
             });
         }
-        let log = training.run_epoch(&mut net)?;
+        let log = training.run_epoch(net.forecaster_mut())?;
         session_epochs += 1;
         // The state first: a crash between the two writes leaves metrics one epoch behind the
         // state, which resume rewrites.
-        save_train_state(&state_path, &training.state(&net)?)?;
+        save_train_state(&state_path, &training.state(net.forecaster())?)?;
         write_text(&dir.join(METRICS_FILE), &metrics_csv(training.logs()))?;
         update_bar(
             &bar,
@@ -195,11 +192,11 @@ pub fn run_training(
         }
     }
     bar.finish_and_clear();
-    let report = training.finish(&mut net)?;
+    let report = training.finish(net.forecaster_mut())?;
     let model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
     model.save(&dir.join(CHECKPOINT_FILE))?;
     let test_eval = evaluate_model(
-        model.net(),
+        model.forecaster(),
         model.normalizer(),
         &test,
         cfg.train.context_windows,
@@ -213,10 +210,7 @@ pub fn run_training(
         report.epochs.len(),
         report.best_val_nll,
         report.seconds,
-        test_eval.to_markdown(&format!(
-            "{title} ({} levels)",
-            model.net().config().levels()
-        ))
+        test_eval.to_markdown(&format!("{title} ({})", cfg.model.describe()))
     );
     write_text(&dir.join("eval.md"), &markdown)?;
     let json = serde_json::json!({

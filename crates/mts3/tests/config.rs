@@ -18,10 +18,10 @@ fn err(text: &str) -> String {
 #[test]
 fn a_minimal_config_takes_the_papers_defaults() {
     let cfg = parse("[data]\nsimulator = \"switching-lds\"\nseq_len = 300\n").unwrap();
-    assert_eq!(cfg.model.latent, 30);
-    assert_eq!(cfg.model.strides, vec![75]);
-    assert_eq!(cfg.model.encoder_hidden, 120);
-    assert_eq!(cfg.model.abstract_hidden, 240);
+    assert_eq!(cfg.model.as_mts3().unwrap().latent, 30);
+    assert_eq!(cfg.model.as_mts3().unwrap().strides, vec![75]);
+    assert_eq!(cfg.model.as_mts3().unwrap().encoder_hidden, 120);
+    assert_eq!(cfg.model.as_mts3().unwrap().abstract_hidden, 240);
     assert_eq!(cfg.train.lr, 3e-3);
     assert_eq!(cfg.train.clip_norm, 5.0);
     assert_eq!(cfg.train.step_observed, 0.85);
@@ -70,7 +70,7 @@ fn bad_values_name_the_key() {
 #[test]
 fn configs_round_trip_through_toml() {
     let mut cfg = RunConfig::from_preset("maze2d", None).unwrap();
-    cfg.model.compat.task_posterior = true;
+    cfg.mts3_mut().unwrap().compat.task_posterior = true;
     cfg.train.time_budget_s = 12.5;
     let text = cfg.to_toml().unwrap();
     let back = parse(&text).unwrap();
@@ -89,7 +89,7 @@ fn presets_without_built_in_data_need_a_path() {
     assert!(e.contains("unknown preset"), "{e}");
     let cfg = RunConfig::from_preset("schunk", Some("data/schunk".into())).unwrap();
     assert_eq!(cfg.data.seq_len, 450);
-    assert_eq!(cfg.model.strides, vec![75]);
+    assert_eq!(cfg.model.as_mts3().unwrap().strides, vec![75]);
 }
 
 #[test]
@@ -138,6 +138,6 @@ fn the_readme_config_parses() {
     let start = doc.find("```toml\n").expect("a toml block") + 8;
     let end = start + doc[start..].find("```").unwrap();
     let cfg = parse(&doc[start..end]).unwrap();
-    assert_eq!(cfg.model.strides, vec![30]);
+    assert_eq!(cfg.model.as_mts3().unwrap().strides, vec![30]);
     assert_eq!(cfg.data.seq_len, 300);
 }

@@ -152,7 +152,7 @@ fn a_run_stopped_and_resumed_through_files_is_bit_identical() {
 
     // The selected model, written as a checkpoint and read back, predicts the same bits.
     let ck = Checkpoint::new(
-        reference.1,
+        reference.1.into(),
         norm,
         DataDescription::of("switching-lds", &tr, &va),
         Some(train_config()),

@@ -7,7 +7,6 @@ use std::path::Path;
 
 use mts3_data::{ChannelStats, Normalizer};
 use mts3_nn::{TensorFile, TensorFileWriter};
-use mts3_ssm::ModelConfig;
 use serde::{Serialize, de::DeserializeOwned};
 
 use super::{CHECKPOINT_FORMAT, DataDescription, FORMAT_VERSION, TRAIN_STATE_FORMAT};
@@ -52,6 +51,11 @@ impl<'a> Writer<'a> {
         let text = to_json(self.path, v)?;
         self.file.push_metadata(key, text);
         Ok(())
+    }
+
+    /// Adds metadata entry `key` as plain text.
+    pub(super) fn text(&mut self, key: &str, v: &str) {
+        self.file.push_metadata(key, v);
     }
 
     /// The file's bytes, with the `tensor_checksum` of the tensors added.
@@ -137,6 +141,11 @@ impl<'a> Reader<'a> {
             .ok_or_else(|| bad(self.path, format!("metadata key `{key}` missing")))
     }
 
+    /// Metadata entry `key` as text, if present.
+    pub(super) fn text_opt(&self, key: &str) -> Option<String> {
+        self.file.metadata_value(key).map(str::to_string)
+    }
+
     pub(super) fn crate_version(&self) -> String {
         self.file
             .metadata_value("crate_version")
@@ -192,11 +201,10 @@ impl<'a> Reader<'a> {
 /// normalizer finite statistics with positive scales.
 pub(super) fn check_parts(
     path: &Path,
-    cfg: &ModelConfig,
+    (d, a): (usize, usize),
     normalizer: &Normalizer,
     data: &DataDescription,
 ) -> Result<()> {
-    let (d, a) = (cfg.obs_dim, cfg.act_dim);
     for (key, stats, want) in [
         ("normalizer.obs", &normalizer.obs, d),
         ("normalizer.act", &normalizer.act, a),

@@ -13,7 +13,8 @@
 //! | metadata | `format` | `"mts3-checkpoint"` |
 //! | metadata | `format_version` | `"1"` |
 //! | metadata | `crate_version` | version of the `mts3` that wrote it, e.g. `"0.1.0"` |
-//! | metadata | `model_config` | JSON of [`mts3_ssm::ModelConfig`] (rebuilds the architecture) |
+//! | metadata | `model_kind` | the `[model] kind`, e.g. `"lstm"` ([`crate::network::KINDS`]); absent: `"mts3"` (files written before there were other kinds) |
+//! | metadata | `model_config` | JSON of that kind's configuration, e.g. [`mts3_ssm::ModelConfig`] (rebuilds the architecture) |
 //! | metadata | `normalizer` | JSON of [`mts3_data::Normalizer`] (raw units ↔ the model's) |
 //! | metadata | `data` | JSON of [`DataDescription`] (source, channels, rate, split sizes) |
 //! | metadata | `train_config` | JSON of [`mts3_ssm::TrainConfig`]; absent when unknown |
@@ -72,9 +73,9 @@
 //! let normalizer = Normalizer::fit(&data)?;
 //! let description = DataDescription::of("switching-lds, seed 0", &data, &data);
 //! let path = std::env::temp_dir().join(format!("mts3-doc-{}.safetensors", std::process::id()));
-//! Checkpoint::new(model, normalizer, description, None).save(&path)?;
+//! Checkpoint::new(model.into(), normalizer, description, None).save(&path)?;
 //! let back = Checkpoint::load(&path)?;
-//! assert_eq!(back.model.config().latent, 3);
+//! assert_eq!(back.model.as_mts3().unwrap().config().latent, 3);
 //! assert_eq!(back.data.seq_len, 30);
 //! # std::fs::remove_file(&path).ok();
 //! # Ok(())
@@ -90,11 +91,12 @@
 use std::path::Path;
 
 use mts3_data::{Channel, Dataset, Normalizer};
-use mts3_ssm::{ModelConfig, Mts3, TrainConfig};
+use mts3_ssm::TrainConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::atomic::write_atomic;
 use crate::error::{Error, Result};
+use crate::network::{ModelSpec, Network};
 
 mod format;
 pub mod train_state;
@@ -150,7 +152,7 @@ impl DataDescription {
 #[derive(Debug)]
 pub struct Checkpoint {
     /// The network (it works in normalized units).
-    pub model: Mts3<f32>,
+    pub model: Network,
     /// Raw units ↔ the model's.
     pub normalizer: Normalizer,
     /// What the model was trained on.
@@ -164,7 +166,7 @@ pub struct Checkpoint {
 impl Checkpoint {
     /// A checkpoint of `model`, stamped with this build's version.
     pub fn new(
-        model: Mts3<f32>,
+        model: Network,
         normalizer: Normalizer,
         data: DataDescription,
         train: Option<TrainConfig>,
@@ -192,15 +194,28 @@ impl Checkpoint {
 
     /// The file's bytes; `path` only names the file in errors.
     pub fn to_bytes(&self, path: &Path) -> Result<Vec<u8>> {
-        let cfg = self.model.config().as_config();
-        check_parts(path, cfg, &self.normalizer, &self.data)?;
-        let store = &self.model.store;
+        let net = self.model.forecaster();
+        check_parts(
+            path,
+            (net.obs_dim(), net.act_dim()),
+            &self.normalizer,
+            &self.data,
+        )?;
+        let store = net.store();
         let mut file = Writer::new(path, CHECKPOINT_FORMAT);
         for id in store.ids() {
             let (name, t) = (store.name(id)?, store.value(id)?);
             file.push(name, [t.rows(), t.cols()], t.as_slice())?;
         }
-        file.json("model_config", cfg)?;
+        // MTS3's files stay as they were before there were other kinds (no `model_kind`), so
+        // that older readers still read them.
+        if net.kind() != "mts3" {
+            file.text("model_kind", net.kind());
+        }
+        match self.model.as_mts3() {
+            Some(m) => file.json("model_config", m.config().as_config())?,
+            None => file.json("model_config", &net.config_value())?,
+        }
         file.json("normalizer", &self.normalizer)?;
         file.json("data", &self.data)?;
         if let Some(t) = &self.train {
@@ -218,22 +233,27 @@ impl Checkpoint {
     /// Like [`load`](Self::load) from the file's bytes; `path` only names the file in errors.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self> {
         let file = Reader::open(bytes, path, CHECKPOINT_FORMAT)?;
-        let cfg: ModelConfig = file.json("model_config", "a model configuration")?;
-        let cfg = cfg
-            .check()
+        let kind = file
+            .text_opt("model_kind")
+            .unwrap_or_else(|| "mts3".to_string());
+        let fields: serde_json::Value = file.json("model_config", "a model configuration")?;
+        let spec = ModelSpec::from_json(&kind, fields)
+            .map_err(|e| bad(path, format!("metadata `model_config`: {e}")))?;
+        spec.check()
             .map_err(|e| bad(path, format!("metadata `model_config`: {e}")))?;
         let normalizer: Normalizer = file.json("normalizer", "a normalizer")?;
         let data: DataDescription = file.json("data", "a data description")?;
         let train: Option<TrainConfig> =
             file.json_opt("train_config", "a training configuration")?;
-        check_parts(path, &cfg, &normalizer, &data)?;
+        check_parts(path, spec.dims(), &normalizer, &data)?;
         // The parameters' initial values are overwritten below; the seed does not matter.
-        let mut model = Mts3::<f32>::new(cfg, 0)?;
-        let ids: Vec<_> = model.store.ids().collect();
+        let mut model = spec.build(0)?;
+        let store = model.forecaster_mut().store_mut();
+        let ids: Vec<_> = store.ids().collect();
         let mut names = Vec::with_capacity(ids.len());
         for id in ids {
-            let name = model.store.name(id)?.to_string();
-            let t = model.store.value_mut(id)?;
+            let name = store.name(id)?.to_string();
+            let t = store.value_mut(id)?;
             let shape = [t.rows(), t.cols()];
             file.read_into(&name, shape, t.as_mut_slice())?;
             names.push(name);

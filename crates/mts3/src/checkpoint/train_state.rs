@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use mts3_ssm::Mts3;
+use mts3_ssm::Forecaster;
 use mts3_ssm::train::{TrainProgress, TrainState};
 
 use super::TRAIN_STATE_FORMAT;
@@ -51,11 +51,11 @@ pub fn save_train_state(path: &Path, state: &TrainState) -> Result<()> {
 /// of the run (its parameter values do not matter: [`mts3_ssm::train::Training::resume`] sets
 /// them from the state). Every tensor is checked against `model`'s names and shapes, and the
 /// state's parts against each other.
-pub fn load_train_state(path: &Path, model: &Mts3<f32>) -> Result<TrainState> {
+pub fn load_train_state<F: Forecaster + ?Sized>(path: &Path, model: &F) -> Result<TrainState> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let file = Reader::open(&bytes, path, TRAIN_STATE_FORMAT)?;
     let progress: TrainProgress = file.json("train_progress", "a training progress record")?;
-    let store = &model.store;
+    let store = model.store();
     let mut param_names = Vec::with_capacity(store.len());
     let mut param_shapes = Vec::with_capacity(store.len());
     for id in store.ids() {

@@ -4,7 +4,7 @@
 use mts3::Error;
 use mts3::checkpoint::{Checkpoint, load_train_state, save_train_state};
 use mts3::ssm::train::Training;
-use mts3::ssm::{Mts3, TrainConfig};
+use mts3::ssm::{Forecaster, Mts3, TrainConfig};
 use safetensors::Dtype;
 
 use crate::support::*;
@@ -92,7 +92,7 @@ fn every_corruption_is_a_checkpoint_error_that_says_what() {
     let mut p = Parts::of(&good);
     p.meta.insert(
         "model_config".into(),
-        serde_json::to_string(other.model.config().as_config()).unwrap(),
+        serde_json::to_string(other.model.as_mts3().unwrap().config().as_config()).unwrap(),
     );
     let r = reason(load(&p.bytes(true)));
     assert!(r.contains("shape [") && r.contains("expected ["), "{r}");
@@ -144,7 +144,7 @@ fn every_corruption_is_a_checkpoint_error_that_says_what() {
 
     // A training state is not a checkpoint, and the other way round.
     let (mut m, data) = (
-        Mts3::<f32>::new(ck.model.config().clone(), 1).unwrap(),
+        Mts3::<f32>::new(ck.model.as_mts3().unwrap().config().clone(), 1).unwrap(),
         checkpoint(3, 7).1,
     );
     let tc = TrainConfig {
@@ -258,8 +258,13 @@ fn a_failed_write_leaves_the_old_file_and_no_temporary_file() {
     ));
     // A checkpoint that must not be written (a non-finite parameter) fails before writing.
     let mut broken = checkpoint(3, 9).0;
-    let id = broken.model.store.ids().next().unwrap();
-    broken.model.store.value_mut(id).unwrap().as_mut_slice()[0] = f32::INFINITY;
+    let id = broken.model.store().ids().next().unwrap();
+    broken
+        .model
+        .store_mut()
+        .value_mut(id)
+        .unwrap()
+        .as_mut_slice()[0] = f32::INFINITY;
     match broken.save(&path) {
         Err(Error::Checkpoint { reason, .. }) => assert!(reason.contains("refusing"), "{reason}"),
         other => panic!("{other:?}"),

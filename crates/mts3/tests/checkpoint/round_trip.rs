@@ -4,7 +4,7 @@
 use mts3::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
 use mts3::data::{Dataset, Normalizer};
 use mts3::ssm::train::Training;
-use mts3::ssm::{ModelConfig, Mts3, TrainConfig, predict};
+use mts3::ssm::{Forecaster, ModelConfig, Mts3, TrainConfig, predict};
 
 use crate::support::*;
 
@@ -16,7 +16,7 @@ fn a_round_trip_gives_bit_identical_predictions() {
     ck.save(&path).unwrap();
     let back = Checkpoint::load(&path).unwrap();
 
-    let (a, b) = (&ck.model.store, &back.model.store);
+    let (a, b) = (&ck.model.store(), &back.model.store());
     assert_eq!(a.len(), b.len());
     for (i, j) in a.ids().zip(b.ids()) {
         assert_eq!(a.name(i).unwrap(), b.name(j).unwrap());
@@ -26,7 +26,10 @@ fn a_round_trip_gives_bit_identical_predictions() {
             bits(b.value(j).unwrap().as_slice())
         );
     }
-    assert_eq!(back.model.config(), ck.model.config());
+    assert_eq!(
+        back.model.as_mts3().unwrap().config(),
+        ck.model.as_mts3().unwrap().config()
+    );
     assert_eq!(back.normalizer, ck.normalizer);
     assert_eq!(back.data, ck.data);
     assert_eq!(back.train, ck.train);
@@ -126,8 +129,8 @@ with safe_open(sys.argv[1], framework="np") as f:
     assert_eq!(v["latent"], 3);
     assert_eq!(v["shape"], serde_json::json!([6, 6]));
     assert_eq!(v["dtype"], "float32");
-    assert_eq!(v["n"], ck.model.store.len());
-    let store = &ck.model.store;
+    assert_eq!(v["n"], ck.model.store().len());
+    let store = &ck.model.store();
     let a00 = store.value(store.id("fast.A").unwrap()).unwrap().as_slice()[0];
     assert_eq!(v["a00"].as_f64().unwrap(), f64::from(a00));
 }
@@ -154,7 +157,7 @@ fn a_paper_size_model_and_its_training_state_round_trip() {
     let mut data = DataDescription::of("Schunk arm (sizes only)", &raw, &raw);
     data.obs_channels = mts3::data::Channel::numbered("q", 4, "rad");
     data.act_channels = mts3::data::Channel::numbered("tau", 4, "N m");
-    let ck = Checkpoint::new(model, normalizer, data, Some(TrainConfig::default()));
+    let ck = Checkpoint::new(model.into(), normalizer, data, Some(TrainConfig::default()));
     let path = dir.join("checkpoint.safetensors");
     let t = std::time::Instant::now();
     ck.save(&path).unwrap();
@@ -168,10 +171,10 @@ fn a_paper_size_model_and_its_training_state_round_trip() {
         size > 4 * scalars && size < 4 * scalars + 64 * 1024,
         "{size}"
     );
-    for (i, j) in ck.model.store.ids().zip(back.model.store.ids()) {
+    for (i, j) in ck.model.store().ids().zip(back.model.store().ids()) {
         assert_eq!(
-            bits(ck.model.store.value(i).unwrap().as_slice()),
-            bits(back.model.store.value(j).unwrap().as_slice())
+            bits(ck.model.store().value(i).unwrap().as_slice()),
+            bits(back.model.store().value(j).unwrap().as_slice())
         );
     }
     println!(

@@ -69,7 +69,7 @@ pub(crate) fn checkpoint(latent: usize, seed: u64) -> (Checkpoint, Dataset) {
         ..TrainConfig::default()
     };
     (
-        Checkpoint::new(model, normalizer, description, Some(train)),
+        Checkpoint::new(model.into(), normalizer, description, Some(train)),
         data,
     )
 }

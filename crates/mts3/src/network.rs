@@ -1,0 +1,271 @@
+//! Which model a run trains: the `[model]` section ([`ModelSpec`], its `kind` and that kind's
+//! configuration) and the network it builds ([`Network`]), MTS3 or one of the paper's baselines,
+//! each an [`mts3_ssm::Forecaster`] trained, scored, saved and plotted the same way.
+//!
+//! ```toml
+//! [model]
+//! kind = "mts3"      # the default; or "lstm", "gru", "rkn", "hip-rssm", "ar-transformer",
+//! latent = 30        #   "multi-transformer": the rest of the section is that kind's config
+//! strides = [30]
+//! ```
+
+use mts3_ssm::{Forecaster, ModelConfig, Mts3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
+
+/// The `[model]` section: the kind of model and its configuration. A section without `kind` is
+/// MTS3's (`mts3_ssm::ModelConfig`), as before there were other kinds.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "kebab-case")]
+#[non_exhaustive]
+pub enum ModelSpec {
+    /// MTS3 (one level with `strides = []`: MTS3 without the slow scale).
+    Mts3(ModelConfig),
+}
+
+impl Default for ModelSpec {
+    fn default() -> Self {
+        Self::Mts3(ModelConfig::default())
+    }
+}
+
+/// Every `kind` the `[model]` section accepts, in the order of the paper's tables.
+pub const KINDS: &[&str] = &["mts3"];
+
+impl<'de> Deserialize<'de> for ModelSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        use serde::de::Error as _;
+        // Through a TOML table, whose deserializer names the key of a value that does not fit.
+        let mut table = toml::Table::deserialize(d)?;
+        let kind = match table.remove("kind") {
+            None => "mts3".to_string(),
+            Some(toml::Value::String(s)) => s,
+            Some(other) => {
+                return Err(D::Error::custom(format!(
+                    "`kind` must be a string (one of {}), not {other}",
+                    KINDS.join(", ")
+                )));
+            }
+        };
+        Self::from_fields(&kind, toml::Value::Table(table)).map_err(D::Error::custom)
+    }
+}
+
+impl ModelSpec {
+    /// The configuration of kind `kind` from its JSON fields (a checkpoint's `model_config`),
+    /// without `kind`.
+    ///
+    /// # Errors
+    /// A message naming an unknown kind (with the known ones) or the field that does not fit.
+    pub fn from_json(kind: &str, fields: serde_json::Value) -> std::result::Result<Self, String> {
+        Self::from_fields(kind, fields)
+    }
+
+    /// The configuration of kind `kind` from the fields of any self-describing format.
+    fn from_fields<'de, D>(kind: &str, fields: D) -> std::result::Result<Self, String>
+    where
+        D: serde::Deserializer<'de>,
+        D::Error: std::fmt::Display,
+    {
+        let parse = |e: D::Error| format!("[model] kind = \"{kind}\": {e}");
+        match kind {
+            "mts3" => Ok(Self::Mts3(ModelConfig::deserialize(fields).map_err(parse)?)),
+            other => Err(format!(
+                "[model] kind = \"{other}\": unknown; known kinds: {}",
+                KINDS.join(", ")
+            )),
+        }
+    }
+
+    /// The configuration's fields as JSON, without `kind`.
+    pub fn fields_json(&self) -> serde_json::Value {
+        let value = match self {
+            Self::Mts3(c) => serde_json::to_value(c),
+        };
+        value.unwrap_or(serde_json::Value::Null)
+    }
+
+    /// The kind, as the config writes it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Mts3(_) => "mts3",
+        }
+    }
+
+    /// Observation and action channels (0 where they are still to come from the data).
+    pub fn dims(&self) -> (usize, usize) {
+        match self {
+            Self::Mts3(c) => (c.obs_dim, c.act_dim),
+        }
+    }
+
+    /// Sets the observation and action channels (from the data).
+    pub fn set_dims(&mut self, obs_dim: usize, act_dim: usize) {
+        match self {
+            Self::Mts3(c) => (c.obs_dim, c.act_dim) = (obs_dim, act_dim),
+        }
+    }
+
+    /// MTS3's configuration, for a run of kind `mts3`.
+    pub fn as_mts3(&self) -> Option<&ModelConfig> {
+        match self {
+            Self::Mts3(c) => Some(c),
+        }
+    }
+
+    /// MTS3's configuration, to change, for a run of kind `mts3`.
+    pub fn as_mts3_mut(&mut self) -> Option<&mut ModelConfig> {
+        match self {
+            Self::Mts3(c) => Some(c),
+        }
+    }
+
+    /// The length every sequence must be a multiple of (MTS3's top stride), if any.
+    pub fn top_window(&self) -> Option<usize> {
+        match self {
+            Self::Mts3(c) => c.strides.last().copied(),
+        }
+    }
+
+    /// Checks the configuration's own ranges, with placeholder channel counts where they are
+    /// still to come from the data.
+    ///
+    /// # Errors
+    /// The model's typed error naming the field.
+    pub fn check(&self) -> Result<()> {
+        let mut spec = self.clone();
+        let (d, a) = spec.dims();
+        spec.set_dims(d.max(1), a.max(1));
+        match spec {
+            Self::Mts3(c) => {
+                c.check()?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A network of this configuration with parameters drawn from `seed`.
+    ///
+    /// # Errors
+    /// The model's typed error for a configuration out of range.
+    pub fn build(&self, seed: u64) -> Result<Network> {
+        Ok(match self {
+            Self::Mts3(c) => Network::Mts3(Mts3::new(c.clone().check()?, seed)?),
+        })
+    }
+
+    /// A short description for titles: `"mts3, 2 levels"`, `"lstm"`.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Mts3(c) => format!("mts3, {} levels", c.strides.len() + 1),
+        }
+    }
+}
+
+/// A built network of any kind: MTS3 (which the streaming filter and the public code's weights
+/// also know) or a baseline.
+#[non_exhaustive]
+pub enum Network {
+    /// MTS3.
+    Mts3(Mts3<f32>),
+    /// One of the paper's baselines (`mts3-baselines`).
+    Baseline(Box<dyn Forecaster>),
+}
+
+impl std::fmt::Debug for Network {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Mts3(m) => f.debug_tuple("Mts3").field(m).finish(),
+            Self::Baseline(b) => f
+                .debug_struct("Baseline")
+                .field("kind", &b.kind())
+                .field("parameters", &b.store().len())
+                .finish(),
+        }
+    }
+}
+
+impl From<Mts3<f32>> for Network {
+    fn from(m: Mts3<f32>) -> Self {
+        Self::Mts3(m)
+    }
+}
+
+impl Network {
+    /// The network as the trainer and the prediction protocol see it.
+    pub fn forecaster(&self) -> &dyn Forecaster {
+        match self {
+            Self::Mts3(m) => m,
+            Self::Baseline(b) => b.as_ref(),
+        }
+    }
+
+    /// The network to train.
+    pub fn forecaster_mut(&mut self) -> &mut dyn Forecaster {
+        match self {
+            Self::Mts3(m) => m,
+            Self::Baseline(b) => b.as_mut(),
+        }
+    }
+
+    /// The MTS3 network, when it is one.
+    pub fn as_mts3(&self) -> Option<&Mts3<f32>> {
+        match self {
+            Self::Mts3(m) => Some(m),
+            Self::Baseline(_) => None,
+        }
+    }
+}
+
+/// A network is a forecaster of its kind: every method is the one of the network it holds.
+impl Forecaster for Network {
+    fn kind(&self) -> &'static str {
+        self.forecaster().kind()
+    }
+
+    fn obs_dim(&self) -> usize {
+        self.forecaster().obs_dim()
+    }
+
+    fn act_dim(&self) -> usize {
+        self.forecaster().act_dim()
+    }
+
+    fn store(&self) -> &mts3_nn::ParamStore<f32> {
+        self.forecaster().store()
+    }
+
+    fn store_mut(&mut self) -> &mut mts3_nn::ParamStore<f32> {
+        self.forecaster_mut().store_mut()
+    }
+
+    fn window(&self, steps: usize) -> usize {
+        self.forecaster().window(steps)
+    }
+
+    fn check_steps(&self, steps: usize) -> mts3_ssm::Result<()> {
+        self.forecaster().check_steps(steps)
+    }
+
+    fn forward_with(
+        &self,
+        store: &mts3_nn::ParamStore<f32>,
+        tape: &mut mts3_nn::Tape<f32>,
+        batch: &mts3_ssm::SeqBatch<f32>,
+    ) -> mts3_ssm::Result<(mts3_nn::Var, mts3_nn::Var)> {
+        self.forecaster().forward_with(store, tape, batch)
+    }
+
+    fn config_value(&self) -> serde_json::Value {
+        self.forecaster().config_value()
+    }
+
+    fn train_nll_eps(&self) -> f64 {
+        self.forecaster().train_nll_eps()
+    }
+
+    fn eval_nll_eps(&self) -> f64 {
+        self.forecaster().eval_nll_eps()
+    }
+}
