@@ -17,7 +17,7 @@
 //!
 //! Flags: `--minutes F` training budget (checked between epochs; default 25), `--out DIR` where
 //! `<model>.json` (metrics, training log, settings) goes (default `target/schunk`), `--levels 1|2`
-//! (default 2; 1 = action-conditional RKN with truncation every 75 steps), `--seed N`,
+//! (default 2; 1 = one-level MTS3, i.e. MTS3 without the slow scale, with truncation every 75 steps), `--seed N`,
 //! `--threads N` (default 2), `--batch N` (default 64), `--epochs N` (cap, default 100000),
 //! `--patience N` (default 0 = none), `--schunk-dir DIR` (else `MTS3_SCHUNK_DIR`, else
 //! `/work/shared/data/schunk-arm`).

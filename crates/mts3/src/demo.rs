@@ -1,6 +1,7 @@
 //! `mts3 demo`: the newcomer's first run. Trains the two-level MTS3 and the one-level model
-//! (action-conditional RKN) on a built-in simulator with the same data, budget and settings,
-//! scores both and "hold the last observation" on held-out trajectories, and writes the figures,
+//! (MTS3 without the slow scale: a single linear transition, not the RKN of Becker et al., whose
+//! transition is locally linear) on a built-in simulator with the same data, budget and
+//! settings, scores both and "hold the last observation" on held-out trajectories, and writes the figures,
 //! checkpoints and tables.
 
 use std::fmt::Write as _;

@@ -1,4 +1,4 @@
-//! Trains the two-level MTS3 and the one-level model (action-conditional RKN) on the switching
+//! Trains the two-level MTS3 and the one-level model (MTS3 without the slow scale) on the switching
 //! linear system of `mts3-sim` with rare mode switches (preset `switching-lds-rare`) and compares
 //! their long-horizon predictions on held-out windows: the setting of
 //! `crates/ssm/tests/two_levels.rs` (issue 5, item 7(b)), where the two-level model's NLL over

@@ -114,7 +114,7 @@ pub struct ModelConfig {
     /// Latent observation size `m` ("lod"); states are `2m`.
     pub latent: usize,
     /// Window lengths of the slow levels in base steps, increasing, each a multiple of the one
-    /// before: `[75]` is the paper's two-level model, `[]` the one-level action-conditional RKN,
+    /// before: `[75]` is the paper's two-level model, `[]` the one-level model (MTS3 without the slow scale),
     /// `[15, 75]` three levels (SPEC §5).
     pub strides: Vec<usize>,
     /// Hidden width of the observation encoder (paper 120).

@@ -2,7 +2,8 @@
 //!
 //! * [`Mts3`]: the model — a fast time-scale SSM (level 0, per step) conditioned on the task
 //!   belief of a slow time-scale SSM (level 1, per window of `H` steps), and optionally more
-//!   levels above; one level is the action-conditional RKN.
+//!   levels above; one level is MTS3 without the slow scale (one linear transition; the RKN
+//!   baseline of `mts3-baselines` has a locally linear one).
 //! * [`FastFilter`], [`SlowFilter`]: each level's whole recurrence as one fused tape operation
 //!   with a hand-written backward built from `mts3-belief`'s adjoints.
 //! * [`ModelConfig`] / [`Compat`]: hyperparameters (defaults = the paper) and the public code's

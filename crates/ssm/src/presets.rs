@@ -110,7 +110,7 @@ impl Preset {
         }
     }
 
-    /// The one-level model (action-conditional RKN) with the same window for masks and truncation.
+    /// The one-level model (MTS3 without the slow scale) with the same window for masks and truncation.
     pub fn one_level_config(&self, obs_dim: usize, act_dim: usize) -> ModelConfig {
         ModelConfig {
             strides: vec![],

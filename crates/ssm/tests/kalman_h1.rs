@@ -322,7 +322,7 @@ fn two_levels_equal_dense_kalman(case: Case) -> Result<(), TestCaseError> {
     check_fast_level(&case, &model, &tape, &tr, |i| used[i].clone())
 }
 
-/// The one-level model (the action-conditional RKN) against the dense filter without a task.
+/// The one-level model (MTS3 without the slow scale) against the dense filter without a task.
 fn one_level_equals_dense_kalman(case: Case) -> Result<(), TestCaseError> {
     let compat = Compat {
         initial_cov_ul_one: case.flags.2,

@@ -1,5 +1,5 @@
 //! Issue 5, item 7(b): on the switching linear system of `mts3-sim`, the two-level model (MTS3)
-//! beats the one-level model (the action-conditional RKN) at long horizons by a clear, stated
+//! beats the one-level model (MTS3 without the slow scale) at long horizons by a clear, stated
 //! margin.
 //!
 //! # Setup
