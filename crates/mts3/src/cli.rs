@@ -127,6 +127,39 @@ pub fn eval(
     json: Option<&Path>,
 ) -> Result<()> {
     let model = Model::load(checkpoint)?;
+    let (raw, run_cfg) = scoring_data(checkpoint, &model, data)?;
+    let context = context_windows
+        .or_else(|| model.checkpoint().train.as_ref().map(|t| t.context_windows))
+        .unwrap_or(2);
+    let eval_cfg = EvalConfig {
+        bin_width,
+        ..run_cfg.map(|c| c.eval).unwrap_or_default()
+    };
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(8));
+    let e = evaluate_model(
+        model.forecaster(),
+        model.normalizer(),
+        &raw,
+        context,
+        &eval_cfg,
+        threads,
+    )?;
+    println!("{}", e.to_markdown(&checkpoint.display().to_string()));
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&e).map_err(|err| Error::Usage(err.to_string()))?;
+        write_atomic(path, text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// The data `mts3 eval` and `mts3 compare` score for the checkpoint at `checkpoint` (loaded as
+/// `model`): `data` whole, or else the test split of the run folder the checkpoint is in; with
+/// that run's config when there is one.
+pub(crate) fn scoring_data(
+    checkpoint: &Path,
+    model: &Model,
+    data: Option<&Path>,
+) -> Result<(mts3_data::Dataset, Option<RunConfig>)> {
     let run_dir = checkpoint.parent().unwrap_or(Path::new("."));
     let run_cfg = RunConfig::load(&run_dir.join(crate::run::CONFIG_FILE)).ok();
     let mut data_cfg = match &run_cfg {
@@ -160,28 +193,7 @@ pub fn eval(
             model.act_dim()
         )));
     }
-    let context = context_windows
-        .or_else(|| model.checkpoint().train.as_ref().map(|t| t.context_windows))
-        .unwrap_or(2);
-    let eval_cfg = EvalConfig {
-        bin_width,
-        ..run_cfg.map(|c| c.eval).unwrap_or_default()
-    };
-    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(8));
-    let e = evaluate_model(
-        model.forecaster(),
-        model.normalizer(),
-        &raw,
-        context,
-        &eval_cfg,
-        threads,
-    )?;
-    println!("{}", e.to_markdown(&checkpoint.display().to_string()));
-    if let Some(path) = json {
-        let text = serde_json::to_string_pretty(&e).map_err(|err| Error::Usage(err.to_string()))?;
-        write_atomic(path, text.as_bytes())?;
-    }
-    Ok(())
+    Ok((raw, run_cfg))
 }
 
 /// Reads a `.npy` (any rank ≥ 2) or a headerless `.csv` (2-D) of numbers.

@@ -51,6 +51,7 @@
 pub mod atomic;
 pub mod checkpoint;
 pub mod cli;
+pub mod compare;
 pub mod config;
 pub mod demo;
 pub mod error;

@@ -30,6 +30,9 @@ enum Command {
     Eval(EvalArgs),
     /// Predict future observations from an observed context under planned actions.
     Predict(PredictArgs),
+    /// Score several trained runs (MTS3 and baselines) on the same data in one table, and draw
+    /// prediction figures that overlay every model.
+    Compare(CompareArgs),
     /// Train MTS3 and the one-level model on a built-in simulator, compare them with "hold the
     /// last observation", and write plots, checkpoints and metrics.
     Demo(DemoArgs),
@@ -88,6 +91,32 @@ struct EvalArgs {
     /// Also write the tables as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+struct CompareArgs {
+    /// Run folders of `mts3 train` (or their checkpoint files); the first one's test split is
+    /// scored and its mean ± 2σ drawn as the band.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Output folder of compare.md, compare.json and the figures.
+    #[arg(long, default_value = "compare")]
+    out: PathBuf,
+    /// The data to score whole instead of the first run's test split.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Observed windows at the start of every sequence (default: the first run's setting).
+    #[arg(long)]
+    context_windows: Option<usize>,
+    /// Width of the horizon bins in steps.
+    #[arg(long, default_value_t = 50)]
+    bin_width: usize,
+    /// Test sequences drawn (one prediction figure each).
+    #[arg(long, default_value_t = 1)]
+    plot_sequences: usize,
+    /// No figures, only the tables.
+    #[arg(long)]
+    no_plots: bool,
 }
 
 #[derive(Debug, Args)]
@@ -165,6 +194,19 @@ fn run(cli: Cli) -> mts3::Result<()> {
             a.json.as_deref(),
         ),
         Command::Predict(a) => cli::predict(&a.checkpoint, &a.context, &a.actions, &a.out),
+        Command::Compare(a) => {
+            let (md, _) = mts3::compare::compare(&mts3::compare::CompareOptions {
+                runs: a.runs,
+                out: a.out.clone(),
+                data: a.data,
+                context_windows: a.context_windows,
+                bin_width: a.bin_width,
+                plot_sequences: a.plot_sequences,
+                plots: !a.no_plots,
+            })?;
+            println!("{md}\nwritten to {}", a.out.display());
+            Ok(())
+        }
         Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet),
         Command::Reproduce(a) => {
             let md = mts3::reproduce::run(&mts3::reproduce::ReproduceOptions {

@@ -33,6 +33,21 @@ impl Default for ModelSpec {
 /// Every `kind` the `[model]` section accepts, in the order of the paper's tables.
 pub const KINDS: &[&str] = &["mts3"];
 
+/// The name of kind `kind` in tables and legends, as the paper writes it ("MTS3", "LSTM", …);
+/// an unknown kind as it is.
+pub fn display_name(kind: &str) -> &str {
+    match kind {
+        "mts3" => "MTS3",
+        "lstm" => "LSTM",
+        "gru" => "GRU",
+        "rkn" => "RKN",
+        "hip-rssm" => "HiP-RSSM",
+        "ar-transformer" => "AR-Transformer",
+        "multi-transformer" => "Multi-Transformer",
+        other => other,
+    }
+}
+
 impl<'de> Deserialize<'de> for ModelSpec {
     fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
         use serde::de::Error as _;

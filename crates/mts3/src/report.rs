@@ -182,7 +182,7 @@ pub fn plot_training(dir: &Path, title: &str, report: &TrainReport) -> Result<()
 pub fn plot_run(
     dir: &Path,
     title: &str,
-    _model: &Model,
+    model: &Model,
     test: &Dataset,
     eval: &Evaluation,
     report: &TrainReport,
@@ -211,7 +211,10 @@ pub fn plot_run(
         dir,
         title,
         &[
-            ("MTS3", &eval.model),
+            (
+                crate::network::display_name(model.forecaster().kind()),
+                &eval.model,
+            ),
             ("hold last observation", &eval.hold_last),
         ],
     )?;
