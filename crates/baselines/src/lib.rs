@@ -6,6 +6,8 @@
 //! and names a window `H` ([`mts3_ssm::Forecaster::window`]): the unit of its imputation masks
 //! and of the evaluation context, so that models compared are trained and scored alike.
 
+pub mod recurrent;
 pub mod window;
 
+pub use recurrent::{CheckedRecurrentConfig, RecurrentConfig, RecurrentForecaster};
 pub use window::Window;

@@ -1,0 +1,418 @@
+//! The whole LSTM recurrence over a sequence as one fused tape operation, the LSTM counterpart
+//! of `mts3_nn::layers::GruSeqOp` (mts3-nn has a fused LSTM *cell* but runs sequences cell by
+//! cell, which records four parameter reads and a slice per step).
+//!
+//! Same equations as `mts3_nn::LstmCell` (PyTorch's formulation):
+//! `[i, f, g, o] = x W_ihᵀ + b_ih + h W_hhᵀ + b_hh`, i, f, o through σ, g through tanh,
+//! `c' = f ⊙ c + i ⊙ g`, `h' = o ⊙ tanh c'`.
+//!
+//! The schedule is GruSeqOp's: the input projections of a chunk of steps, `X W_ihᵀ`, are one
+//! large product before its recurrence, and the gradients `dX = dA W_ih`, `dW_ih = dAᵀ X`,
+//! `dW_hh = dAᵀ H_prev` one large product each after it; only `h W_hhᵀ` (forward) and
+//! `dA W_hh` (backward) stay inside the time loop. No buffer is taken per step.
+
+use mts3_nn::{BackwardCtx, CustomOp, Float, InGrads, Inputs, NnError, Outputs, Pool, Trans, gemm};
+
+/// An LSTM over a whole sequence as a [`CustomOp`]. Inputs: `X (T·B × I)` time-major (rows
+/// `t·B..(t+1)·B` are step t), `h0 (B × H)`, `c0 (B × H)`, `W_ih (4H×I)`, `W_hh (4H×H)`,
+/// `b_ih (1×4H)`, `b_hh (1×4H)`; output: all hidden states `H (T·B × H)`, time-major.
+/// Saves the gates `[i | f | g | o | tanh c']` (`T·B × 5H`) and the cell states (`T·B × H`).
+#[derive(Clone, Copy, Debug)]
+pub struct LstmSeqOp {
+    /// Rows (steps × batch) per chunk of the schedule; the numbers do not depend on it.
+    /// Default 1024, so a chunk's pre-activations (1024 × 4H) stay in cache between the
+    /// recurrence and the chunk's large products.
+    pub chunk_rows: usize,
+}
+
+impl Default for LstmSeqOp {
+    fn default() -> Self {
+        Self { chunk_rows: 1024 }
+    }
+}
+
+impl LstmSeqOp {
+    fn chunk_steps(&self, batch: usize) -> usize {
+        (self.chunk_rows / batch.max(1)).max(1)
+    }
+}
+
+fn shape_err(detail: String) -> NnError {
+    NnError::Shape {
+        op: "lstm_seq",
+        detail,
+    }
+}
+
+fn col_sums_into<T: Float>(dst: &mut [T], src: &[T]) {
+    for row in src.chunks_exact(dst.len()) {
+        for (d, s) in dst.iter_mut().zip(row) {
+            *d += *s;
+        }
+    }
+}
+
+/// One step's gates from the pre-activations `ga` (B×4H, order i, f, g, o) and the previous
+/// cell state; writes h', c' and the saved `[i | f | g | o | tanh c']`.
+fn forward_kernel<T: Float>(
+    ga: &[T],
+    c: &[T],
+    sv: &mut [T],
+    ho: &mut [T],
+    co: &mut [T],
+    hd: usize,
+) {
+    let rows = ga.chunks_exact(4 * hd).zip(c.chunks_exact(hd));
+    let rows = rows.zip(sv.chunks_exact_mut(5 * hd));
+    let rows = rows.zip(ho.chunks_exact_mut(hd).zip(co.chunks_exact_mut(hd)));
+    for (((gar, cr), svr), (hor, cor)) in rows {
+        // Exact-length slices let the compiler drop the bounds checks and vectorise.
+        let (ai, af) = (&gar[..hd], &gar[hd..2 * hd]);
+        let (ag, ao) = (&gar[2 * hd..3 * hd], &gar[3 * hd..4 * hd]);
+        let (cr, hor, cor) = (&cr[..hd], &mut hor[..hd], &mut cor[..hd]);
+        let (si, rest) = svr.split_at_mut(hd);
+        let (sf, rest) = rest.split_at_mut(hd);
+        let (sg, rest) = rest.split_at_mut(hd);
+        let (so, stc) = rest.split_at_mut(hd);
+        let stc = &mut stc[..hd];
+        for j in 0..hd {
+            let i = ai[j].sigmoid();
+            let f = af[j].sigmoid();
+            let g = ag[j].tanh();
+            let o = ao[j].sigmoid();
+            let cn = f * cr[j] + i * g;
+            let tc = cn.tanh();
+            si[j] = i;
+            sf[j] = f;
+            sg[j] = g;
+            so[j] = o;
+            stc[j] = tc;
+            cor[j] = cn;
+            hor[j] = o * tc;
+        }
+    }
+}
+
+/// One step backwards: the pre-activation gradients `da` (B×4H) from the total gradients `dh`
+/// of h' and `dc` of c' (the loss's plus the next step's), and the gradient `dc_prev = f ⊙ dc̄`
+/// of the previous cell state, where `dc̄ = dc + dh ⊙ o ⊙ (1 − tanh² c')`.
+fn backward_kernel<T: Float>(
+    sv: &[T],
+    c: &[T],
+    dh: &[T],
+    dc: &[T],
+    da: &mut [T],
+    dc_prev: &mut [T],
+    hd: usize,
+) {
+    let one = T::ONE;
+    let rows = sv.chunks_exact(5 * hd).zip(c.chunks_exact(hd));
+    let rows = rows.zip(dh.chunks_exact(hd).zip(dc.chunks_exact(hd)));
+    let rows = rows.zip(
+        da.chunks_exact_mut(4 * hd)
+            .zip(dc_prev.chunks_exact_mut(hd)),
+    );
+    for (((svr, cr), (dhr, dcr)), (dar, dcpr)) in rows {
+        let (si, sf, sg) = (&svr[..hd], &svr[hd..2 * hd], &svr[2 * hd..3 * hd]);
+        let (so, stc) = (&svr[3 * hd..4 * hd], &svr[4 * hd..5 * hd]);
+        let (cr, dhr, dcr, dcpr) = (&cr[..hd], &dhr[..hd], &dcr[..hd], &mut dcpr[..hd]);
+        let (di, rest) = dar.split_at_mut(hd);
+        let (df, rest) = rest.split_at_mut(hd);
+        let (dg, do_) = rest.split_at_mut(hd);
+        let do_ = &mut do_[..hd];
+        for j in 0..hd {
+            let (i, f, g, o, tc) = (si[j], sf[j], sg[j], so[j], stc[j]);
+            let dcn = dcr[j] + dhr[j] * o * (one - tc * tc);
+            di[j] = dcn * g * i * (one - i);
+            df[j] = dcn * cr[j] * f * (one - f);
+            dg[j] = dcn * i * (one - g * g);
+            do_[j] = dhr[j] * tc * o * (one - o);
+            dcpr[j] = dcn * f;
+        }
+    }
+}
+
+impl<T: Float> CustomOp<T> for LstmSeqOp {
+    fn name(&self) -> &'static str {
+        "lstm_seq"
+    }
+
+    fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
+        let (x, h0, c0) = (ins.get(0), ins.get(1), ins.get(2));
+        let (wih, whh, bih, bhh) = (ins.get(3), ins.get(4), ins.get(5), ins.get(6));
+        let (b, hd) = h0.shape();
+        let (tb, i_dim) = x.shape();
+        let t_len = tb.checked_div(b).unwrap_or(0);
+        let g4 = 4 * hd;
+        if t_len == 0 || hd == 0 || tb % b != 0 {
+            return Err(shape_err(format!("X {:?}, h0 {:?}", x.shape(), h0.shape())));
+        }
+        if c0.shape() != (b, hd)
+            || wih.shape() != (g4, i_dim)
+            || whh.shape() != (g4, hd)
+            || bih.shape() != (1, g4)
+            || bhh.shape() != (1, g4)
+        {
+            return Err(shape_err(format!(
+                "{t_len} steps: X {:?}, h0 {:?}, c0 {:?}, W_ih {:?}, W_hh {:?}, b_ih {:?}, b_hh {:?}",
+                x.shape(),
+                h0.shape(),
+                c0.shape(),
+                wih.shape(),
+                whh.shape(),
+                bih.shape(),
+                bhh.shape()
+            )));
+        }
+        let o = out.alloc_uninit(tb, hd);
+        let s_gates = out.save(tb, 5 * hd);
+        let s_cells = out.save(tb, hd);
+        let ch = self.chunk_steps(b).min(t_len);
+        let mut ga = out.pool().take(ch * b * g4);
+        let mut bias = out.pool().take(g4);
+        for ((d, p), q) in bias.iter_mut().zip(bih.as_slice()).zip(bhh.as_slice()) {
+            *d = *p + *q;
+        }
+        {
+            let (outs, saved) = out.buffers();
+            let hs = outs[o].as_mut_slice();
+            let (gates, cells) = saved.split_at_mut(s_cells);
+            let (sv, cs) = (gates[s_gates].as_mut_slice(), cells[0].as_mut_slice());
+            let bh = b * hd;
+            for t0 in (0..t_len).step_by(ch) {
+                let n = ch.min(t_len - t0);
+                let gac = &mut ga[..n * b * g4];
+                for row in gac.chunks_exact_mut(g4) {
+                    row.copy_from_slice(&bias);
+                }
+                let xc = &x.as_slice()[t0 * b * i_dim..(t0 + n) * b * i_dim];
+                gemm(
+                    gac,
+                    n * b,
+                    g4,
+                    true,
+                    xc,
+                    n * b,
+                    i_dim,
+                    Trans::No,
+                    wih.as_slice(),
+                    g4,
+                    i_dim,
+                    Trans::Yes,
+                    T::ONE,
+                );
+                for t in t0..t0 + n {
+                    let (h_done, h_rest) = hs.split_at_mut(t * bh);
+                    let (c_done, c_rest) = cs.split_at_mut(t * bh);
+                    let (hprev, cprev) = if t == 0 {
+                        (h0.as_slice(), c0.as_slice())
+                    } else {
+                        (&h_done[(t - 1) * bh..], &c_done[(t - 1) * bh..])
+                    };
+                    let ga_t = &mut gac[(t - t0) * b * g4..(t - t0 + 1) * b * g4];
+                    gemm(
+                        ga_t,
+                        b,
+                        g4,
+                        true,
+                        hprev,
+                        b,
+                        hd,
+                        Trans::No,
+                        whh.as_slice(),
+                        g4,
+                        hd,
+                        Trans::Yes,
+                        T::ONE,
+                    );
+                    forward_kernel(
+                        ga_t,
+                        cprev,
+                        &mut sv[t * b * 5 * hd..(t + 1) * b * 5 * hd],
+                        &mut h_rest[..bh],
+                        &mut c_rest[..bh],
+                        hd,
+                    );
+                }
+            }
+        }
+        let pool = out.pool();
+        pool.give(ga);
+        pool.give(bias);
+        Ok(())
+    }
+
+    fn backward(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        g: &mut InGrads<'_, T>,
+        ws: &mut Pool<T>,
+    ) -> mts3_nn::Result<()> {
+        let Some(dhs) = ctx.out_grad(0) else {
+            return Ok(());
+        };
+        let (x, h0, c0, wih, whh) = (
+            ctx.input(0),
+            ctx.input(1),
+            ctx.input(2),
+            ctx.input(3),
+            ctx.input(4),
+        );
+        let hs = ctx.output(0).as_slice();
+        let sv = ctx.saved(0).as_slice();
+        let cs = ctx.saved(1).as_slice();
+        let (b, hd) = h0.shape();
+        let (tb, i_dim) = x.shape();
+        let t_len = tb / b;
+        let g4 = 4 * hd;
+        let bh = b * hd;
+        let ch = self.chunk_steps(b).min(t_len);
+        let mut da = ws.take(ch * b * g4);
+        let mut dh = ws.take(bh);
+        // Gradients reaching h_t and c_t from step t + 1 (zero after the last step).
+        let mut carry_h = ws.take_zeroed(bh);
+        let mut carry_c = ws.take_zeroed(bh);
+        let mut next_c = ws.take(bh);
+        let dhs = dhs.as_slice();
+        let chunks = t_len.div_ceil(ch);
+        for k in (0..chunks).rev() {
+            let t0 = k * ch;
+            let n = ch.min(t_len - t0);
+            for t in (t0..t0 + n).rev() {
+                for ((d, a), c) in dh.iter_mut().zip(&dhs[t * bh..(t + 1) * bh]).zip(&carry_h) {
+                    *d = *a + *c;
+                }
+                let cprev = if t == 0 {
+                    c0.as_slice()
+                } else {
+                    &cs[(t - 1) * bh..t * bh]
+                };
+                let da_t = &mut da[(t - t0) * b * g4..(t - t0 + 1) * b * g4];
+                backward_kernel(
+                    &sv[t * b * 5 * hd..(t + 1) * b * 5 * hd],
+                    cprev,
+                    &dh,
+                    &carry_c,
+                    da_t,
+                    &mut next_c,
+                    hd,
+                );
+                std::mem::swap(&mut carry_c, &mut next_c);
+                gemm(
+                    &mut carry_h,
+                    b,
+                    hd,
+                    false,
+                    da_t,
+                    b,
+                    g4,
+                    Trans::No,
+                    whh.as_slice(),
+                    g4,
+                    hd,
+                    Trans::No,
+                    T::ONE,
+                );
+            }
+            // This chunk's share of the non-recurrent gradients, while its buffers are in cache.
+            let rows = n * b;
+            let dac = &da[..rows * g4];
+            let xc = &x.as_slice()[t0 * b * i_dim..(t0 + n) * b * i_dim];
+            if let Some(dx) = g.get_mut(0) {
+                let dxc = &mut dx[t0 * b * i_dim..(t0 + n) * b * i_dim];
+                gemm(
+                    dxc,
+                    rows,
+                    i_dim,
+                    true,
+                    dac,
+                    rows,
+                    g4,
+                    Trans::No,
+                    wih.as_slice(),
+                    g4,
+                    i_dim,
+                    Trans::No,
+                    T::ONE,
+                );
+            }
+            if let Some(dw) = g.get_mut(3) {
+                gemm(
+                    dw,
+                    g4,
+                    i_dim,
+                    true,
+                    dac,
+                    rows,
+                    g4,
+                    Trans::Yes,
+                    xc,
+                    rows,
+                    i_dim,
+                    Trans::No,
+                    T::ONE,
+                );
+            }
+            if let Some(dw) = g.get_mut(4) {
+                // H_prev of this chunk is H's rows from (t0 − 1)·B on (contiguous), except that
+                // step 0 starts from h0, which lives in another buffer.
+                let skip = usize::from(t0 == 0);
+                if t0 == 0 {
+                    gemm(
+                        dw,
+                        g4,
+                        hd,
+                        true,
+                        &dac[..b * g4],
+                        b,
+                        g4,
+                        Trans::Yes,
+                        h0.as_slice(),
+                        b,
+                        hd,
+                        Trans::No,
+                        T::ONE,
+                    );
+                }
+                let m = (n - skip) * b;
+                if m > 0 {
+                    let start = if t0 == 0 { 0 } else { (t0 - 1) * bh };
+                    gemm(
+                        dw,
+                        g4,
+                        hd,
+                        true,
+                        &dac[skip * b * g4..],
+                        m,
+                        g4,
+                        Trans::Yes,
+                        &hs[start..start + m * hd],
+                        m,
+                        hd,
+                        Trans::No,
+                        T::ONE,
+                    );
+                }
+            }
+            for i in [5, 6] {
+                if let Some(db) = g.get_mut(i) {
+                    col_sums_into(db, dac);
+                }
+            }
+        }
+        if let Some(dh0) = g.get_mut(1) {
+            for (d, c) in dh0.iter_mut().zip(&carry_h) {
+                *d += *c;
+            }
+        }
+        if let Some(dc0) = g.get_mut(2) {
+            for (d, c) in dc0.iter_mut().zip(&carry_c) {
+                *d += *c;
+            }
+        }
+        for v in [da, dh, carry_h, carry_c, next_c] {
+            ws.give(v);
+        }
+        Ok(())
+    }
+}
