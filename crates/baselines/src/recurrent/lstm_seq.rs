@@ -1,6 +1,7 @@
 //! The whole LSTM recurrence over a sequence as one fused tape operation, the LSTM counterpart
-//! of `mts3_nn::layers::GruSeqOp` (mts3-nn has a fused LSTM *cell* but runs sequences cell by
-//! cell, which records four parameter reads and a slice per step).
+//! of `mts3_nn::layers::GruSeqOp`: mts3-nn fuses the LSTM *cell*, but `mts3_nn::Lstm::forward_seq`
+//! records one cell per step on `B × I` inputs the caller slices out step by step, with one
+//! small input product per step.
 //!
 //! Same equations as `mts3_nn::LstmCell` (PyTorch's formulation):
 //! `[i, f, g, o] = x W_ihᵀ + b_ih + h W_hhᵀ + b_hh`, i, f, o through σ, g through tanh,

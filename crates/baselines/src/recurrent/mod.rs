@@ -18,10 +18,16 @@
 //! over the horizon the cell runs on the logged actions alone. `h_t` is the cell's output (the
 //! LSTM's hidden state, not its memory cell; the GRU's state).
 //!
+//! The authors' public code (`agent/worldModels/RNN.py` of ALRhub/MTS3) builds its RNN baseline
+//! differently: an action encoder and a second encoder before the cell, `5·lod` hidden units,
+//! and no flag input (masked observations enter as zeros only). We follow the paper's appendix
+//! E (its tables' latent state is `3·lod`) and give the cell the flag, so that it can tell a
+//! masked step from an observation of zeros.
+//!
 //! The encoder and decoder run as one product each over all `T·B` rows, outside the
 //! recurrence; the recurrence is one fused tape op (`mts3_nn::layers::GruSeqOp` for the GRU,
-//! [`LstmSeqOp`] for the LSTM). The whole sequence is back-propagated (no truncation): the
-//! paper trains its RNN baselines as plain PyTorch modules.
+//! [`LstmSeqOp`] for the LSTM). The whole sequence is back-propagated: the paper mentions no
+//! truncation for its RNN baselines.
 
 mod config;
 mod lstm_seq;
