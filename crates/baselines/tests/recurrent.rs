@@ -504,3 +504,36 @@ fn per_dataset_values_follow_the_paper() {
     assert_eq!(RecurrentConfig::paper_lr("schunk"), None);
     assert!(RecurrentConfig::for_dataset("nowhere").is_none());
 }
+
+/// A batch of other dimensions, a store of another model and an empty sequence are typed
+/// errors, not panics.
+#[test]
+fn misfits_are_typed_errors() {
+    let model = RecurrentForecaster::<f32>::new(tiny(Cell::Gru).check().unwrap(), 0).unwrap();
+    let mut tape = Tape::new();
+    let (wrong_obs, _) = random_batch::<f32>(4, 2, (3, 1), 1.0, 0);
+    let (wrong_act, _) = random_batch::<f32>(4, 2, (2, 2), 1.0, 0);
+    for batch in [wrong_obs, wrong_act] {
+        match model.forward_with(model.store(), &mut tape, &batch) {
+            Err(SsmError::Shape { .. }) => {}
+            other => panic!("{other:?}"),
+        }
+    }
+    let other = RecurrentForecaster::<f32>::new(tiny(Cell::Lstm).check().unwrap(), 0).unwrap();
+    let (batch, _) = random_batch::<f32>(4, 2, (2, 1), 1.0, 0);
+    let mut small = ParamStore::new();
+    small
+        .add("x", Tensor::zeros(1, 1))
+        .expect("a fresh store takes a name");
+    assert!(matches!(
+        other.forward_with(&small, &mut tape, &batch),
+        Err(SsmError::Weights(_))
+    ));
+    assert!(matches!(model.check_steps(0), Err(SsmError::Shape { .. })));
+    assert_eq!(
+        model.window(2),
+        2,
+        "the window is capped at the sequence length"
+    );
+    assert_eq!(model.window(100), 3);
+}
