@@ -7,7 +7,9 @@
 //! and of the evaluation context, so that models compared are trained and scored alike.
 
 pub mod hold_last;
+pub mod recurrent;
 pub mod window;
 
 pub use hold_last::hold_last_observation;
+pub use recurrent::{CheckedRecurrentConfig, RecurrentConfig, RecurrentForecaster};
 pub use window::Window;
