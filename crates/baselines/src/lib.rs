@@ -9,3 +9,8 @@
 pub mod window;
 
 pub use window::Window;
+pub mod transformer;
+
+pub use transformer::{
+    ArTransformer, ArTransformerConfig, MultiTransformer, MultiTransformerConfig,
+};
