@@ -265,45 +265,54 @@ fn multi_transformer_gradient_matches_finite_differences() {
     check_model_gradient(&mut store, &fwd, &batch, &y);
 }
 
-/// The rollout's cached one-step-at-a-time decoding feeds each unobserved step the mean that
-/// the recorded causal pass gives for it (row `t − 1`), observed steps their observation, and
-/// an unobserved first step zero.
+/// The rollout's cached block-wise decoding feeds each unobserved step the mean that the
+/// recorded causal pass gives for it (row `t − 1`), observed steps their observation, and an
+/// unobserved first step zero: under random masks (mostly one-step blocks, windows of several
+/// observed steps too) and under the protocol's mask (the context decoded as one block).
 #[test]
 fn ar_rollout_feeds_back_the_recorded_means() {
     let mut model = ArTransformer::<f64>::new(tiny_ar().check().unwrap(), 7).unwrap();
     jitter(&mut model.store, 8);
-    let (b, t_len, d) = (3, 9, 2);
-    let (mut batch, _) = random_batch::<f64>(t_len, b, 0.5, 9);
-    batch.observed[0] = false;
-    let x = model.rolled_out_tokens(&model.store, &batch).unwrap();
-    let mut tape = Tape::new();
-    let (mean, _) = model.forward_with(&model.store, &mut tape, &batch).unwrap();
-    let mean = tape.value(mean).unwrap().to_tensor();
-    let mut fed_back = 0;
-    for s in 0..b {
-        for t in 0..t_len {
-            let tok = x.row(s * t_len + t);
-            let r = t * b + s;
-            let flag = if batch.observed[r] { 1.0 } else { 0.0 };
-            assert_eq!(tok[d], flag);
-            assert_eq!(tok[d + 1..], *batch.act.row(r));
-            if batch.observed[r] {
-                assert_eq!(tok[..d], *batch.obs.row(r));
-            } else if t == 0 {
-                assert_eq!(tok[..d], [0.0, 0.0]);
-            } else {
-                let want = mean.row((t - 1) * b + s);
-                for c in 0..d {
-                    assert!(
-                        (tok[c] - want[c]).abs() < 1e-10,
-                        "s {s}, t {t}: {tok:?} vs {want:?}"
-                    );
+    let (b, t_len, d) = (3, 12, 2);
+    let (mut random, _) = random_batch::<f64>(t_len, b, 0.5, 9);
+    random.observed[0] = false;
+    // Steps 3..6 observed everywhere: a block of several steps after an unobserved one.
+    random.observed[3 * b..6 * b].fill(true);
+    let mut protocol = random.clone();
+    for (r, o) in protocol.observed.iter_mut().enumerate() {
+        *o = r / b < 5;
+    }
+    for batch in [random, protocol] {
+        let x = model.rolled_out_tokens(&model.store, &batch).unwrap();
+        let mut tape = Tape::new();
+        let (mean, _) = model.forward_with(&model.store, &mut tape, &batch).unwrap();
+        let mean = tape.value(mean).unwrap().to_tensor();
+        let mut fed_back = 0;
+        for s in 0..b {
+            for t in 0..t_len {
+                let tok = x.row(s * t_len + t);
+                let r = t * b + s;
+                let flag = if batch.observed[r] { 1.0 } else { 0.0 };
+                assert_eq!(tok[d], flag);
+                assert_eq!(tok[d + 1..], *batch.act.row(r));
+                if batch.observed[r] {
+                    assert_eq!(tok[..d], *batch.obs.row(r));
+                } else if t == 0 {
+                    assert_eq!(tok[..d], [0.0, 0.0]);
+                } else {
+                    let want = mean.row((t - 1) * b + s);
+                    for c in 0..d {
+                        assert!(
+                            (tok[c] - want[c]).abs() < 1e-10,
+                            "s {s}, t {t}: {tok:?} vs {want:?}"
+                        );
+                    }
+                    fed_back += 1;
                 }
-                fed_back += 1;
             }
         }
+        assert!(fed_back >= 10, "{fed_back} fed-back steps");
     }
-    assert!(fed_back >= 5, "{fed_back} fed-back steps");
 }
 
 // ---------------------------------------------------------------- 2. learning

@@ -181,7 +181,8 @@ pub fn batch_to_time_major<T: Scalar>(
 
 /// Multi-head attention of queries from `x` over keys and values from `memory` for `batch`
 /// sequences: `mha`'s projections around a fused [`AttentionOp`] made for this call's batch.
-/// `causal` lets query `i` see keys `j ≤ i` only (`x` and `memory` of the same length).
+/// `causal` lets query `i` see keys `j ≤ i` only (`x` and `memory` of the same length; the
+/// op's causal mask serves cross-attention as well as self-attention).
 pub(crate) fn attend<T: Scalar>(
     tape: &mut Tape<T>,
     store: &ParamStore<T>,
@@ -194,25 +195,14 @@ pub(crate) fn attend<T: Scalar>(
     let q = mha.q.forward(tape, store, x)?;
     let k = mha.k.forward(tape, store, memory)?;
     let v = mha.v.forward(tape, store, memory)?;
-    let a = attention(tape, q, k, v, batch, mha.heads, causal)?;
-    Ok(mha.out.forward(tape, store, a)?)
-}
-
-fn attention<T: Scalar>(
-    tape: &mut Tape<T>,
-    q: Var,
-    k: Var,
-    v: Var,
-    batch: usize,
-    heads: usize,
-    causal: bool,
-) -> Result<Var> {
+    // The op is two words: made per call, so the caller's batch size need not be fixed.
     let op: Arc<dyn CustomOp<T>> = Arc::new(AttentionOp {
         batch,
-        heads,
+        heads: mha.heads,
         causal,
     });
-    Ok(tape.custom(&op, &[q, k, v])?.get(0))
+    let a = tape.custom(&op, &[q, k, v])?.get(0);
+    Ok(mha.out.forward(tape, store, a)?)
 }
 
 /// One post-norm Transformer layer: causal self-attention, optionally a causal cross-attention
