@@ -25,10 +25,10 @@
 //! unobserved steps; it is skipped when every step after the first is observed. Its price is
 //! the small products of one-step blocks: at the paper's widths (96, 4 layers, 4 heads), one
 //! batch of 4 sequences × 450 steps with half the steps masked at random (so nearly every step
-//! is a block) spent about 1.5 s in the rollout against 0.5 s for the recorded forward and
-//! 1.2 s for forward + backward (`cargo test -p mts3-baselines --test transformers
-//! paper_width -- --ignored --nocapture`, the workspace's optimised debug profile, a loaded
-//! 2-core machine).
+//! is a block) added 0.8 s of rollout to 0.4 s for the recorded forward and 0.85 s for
+//! forward + backward, about twice that on a busier run (`cargo test -p mts3-baselines --test
+//! transformers paper_width -- --ignored --nocapture`, the workspace's optimised debug profile,
+//! a shared 2-core machine).
 //!
 //! # Training: the rollout is detached
 //! With the trainer's window masks, masked steps are fed the model's own means as above (the
