@@ -13,3 +13,8 @@ pub mod window;
 pub use hold_last::hold_last_observation;
 pub use recurrent::{CheckedRecurrentConfig, RecurrentConfig, RecurrentForecaster};
 pub use window::Window;
+pub mod transformer;
+
+pub use transformer::{
+    ArTransformer, ArTransformerConfig, MultiTransformer, MultiTransformerConfig,
+};
