@@ -5,16 +5,22 @@
 //! Every baseline is configured like MTS3 — an unchecked config, `check()`, a checked config —
 //! and names a window `H` ([`mts3_ssm::Forecaster::window`]): the unit of its imputation masks
 //! and of the evaluation context, so that models compared are trained and scored alike.
+//!
+//! | kind | type | module |
+//! |---|---|---|
+//! | `"lstm"`, `"gru"` | [`RecurrentForecaster`] | [`recurrent`] |
+//! | `"ar-transformer"` | [`ArTransformer`] | [`transformer`] |
+//! | `"multi-transformer"` | [`MultiTransformer`] | [`transformer`] |
+//! | hold-last (no training) | [`hold_last_observation`] | [`hold_last`] |
 
 pub mod hold_last;
 pub mod recurrent;
+pub mod transformer;
 pub mod window;
 
 pub use hold_last::hold_last_observation;
 pub use recurrent::{CheckedRecurrentConfig, RecurrentConfig, RecurrentForecaster};
-pub use window::Window;
-pub mod transformer;
-
 pub use transformer::{
     ArTransformer, ArTransformerConfig, MultiTransformer, MultiTransformerConfig,
 };
+pub use window::Window;

@@ -453,11 +453,16 @@ fn config_checks_serde_and_defaults() {
         ..ok.clone()
     };
     assert_eq!(field_of(huge), "latent_state");
-    // Serde.
+    // Serde: the cell is the kind's, not a key (the program sets it from `[model] kind`).
     let gru = ok.clone().with_cell(Cell::Gru);
     let json = serde_json::to_string(&gru).unwrap();
-    assert!(json.contains("\"cell\":\"gru\""), "{json}");
-    assert_eq!(serde_json::from_str::<RecurrentConfig>(&json).unwrap(), gru);
+    assert!(!json.contains("cell"), "{json}");
+    assert_eq!(
+        serde_json::from_str::<RecurrentConfig>(&json)
+            .unwrap()
+            .with_cell(Cell::Gru),
+        gru
+    );
     let partial: RecurrentConfig = serde_json::from_str(r#"{"obs_dim": 6, "act_dim": 2}"#).unwrap();
     assert_eq!(
         partial,
@@ -468,7 +473,7 @@ fn config_checks_serde_and_defaults() {
         }
     );
     assert!(serde_json::from_str::<RecurrentConfig>(r#"{"latent": 3}"#).is_err());
-    assert!(serde_json::from_str::<RecurrentConfig>(r#"{"cell": "rnn"}"#).is_err());
+    assert!(serde_json::from_str::<RecurrentConfig>(r#"{"cell": "gru"}"#).is_err());
     let d = RecurrentConfig::default();
     assert_eq!(
         (

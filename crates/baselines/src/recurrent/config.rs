@@ -58,7 +58,9 @@ impl Cell {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RecurrentConfig {
-    /// LSTM or GRU.
+    /// LSTM or GRU. Not a key of the config: the program's `[model] kind` (`"lstm"`, `"gru"`)
+    /// says which, and a saved model records its kind beside this config.
+    #[serde(skip)]
     pub cell: Cell,
     /// Observation channels `D`.
     pub obs_dim: usize,
