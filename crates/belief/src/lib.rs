@@ -20,6 +20,7 @@
 //! | fast predict, task term once per window | §3, §4.1 | [`TaskTerm`], [`fast_predict`] | [`task_term_backward_input`] / [`task_term_backward_params`], [`fast_predict_backward_input`] / [`fast_predict_backward_params`] |
 //! | slow (task) predict | §4, §4.2 | [`task_predict`] | [`task_predict_backward`] |
 //! | slow predict with upper coupling | §4–5 | [`task_predict_coupled`] | [`task_predict_coupled_backward`] |
+//! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
 //! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] | — |
 //!
 //! Key equations (element-wise per latent dimension):
@@ -76,6 +77,7 @@ mod belief;
 mod block_inverse;
 mod error;
 mod gemm;
+mod locally_linear;
 mod observation_update;
 mod predict;
 mod row;
@@ -91,6 +93,9 @@ pub use belief::{
 };
 pub use block_inverse::{block_inverse, block_inverse_backward};
 pub use error::{BeliefError, Result};
+pub use locally_linear::{
+    MixedGrads, MixedShape, mixed_transition_predict, mixed_transition_predict_backward,
+};
 pub use observation_update::{observation_update, observation_update_backward};
 pub use predict::{
     UpperTask, UpperTaskGrad, fast_predict, fast_predict_backward_input,
