@@ -6,6 +6,8 @@
 //! and names a window `H` ([`mts3_ssm::Forecaster::window`]): the unit of its imputation masks
 //! and of the evaluation context, so that models compared are trained and scored alike.
 
+pub mod rkn;
 pub mod window;
 
+pub use rkn::{CheckedRknConfig, HipRssm, HipRssmConfig, Rkn, RknConfig};
 pub use window::Window;

@@ -1,0 +1,577 @@
+//! The whole RKN recurrence of a batch of sequences as one tape operation (Becker et al. 2019,
+//! §3; its structure follows MTS3's `mts3_ssm::FastFilter`): per step the observation update,
+//! the mixing weights `α = softmax(W μ⁺ + b)` of the posterior mean, and the locally linear
+//! predict. Every Gaussian formula is an `mts3-belief` call; what is written here is the
+//! softmax-of-a-linear-map coefficient net and the gradient bookkeeping.
+
+use faer::{Accum, MatMut, MatRef, Par};
+use mts3_belief::{
+    Belief, BeliefMut, BeliefRef, BeliefShape, FactorizedTransition, MixedGrads, MixedShape,
+    TaskTerm, TransitionGrad, mixed_transition_predict, mixed_transition_predict_backward,
+    observation_update, observation_update_backward, task_term_backward_input,
+    task_term_backward_params,
+};
+use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
+use mts3_ssm::Scalar;
+
+const OP: &str = "rkn filter";
+
+/// Positions of the op's inputs; the optional task group (HiP-RSSM) comes last.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RknIn {
+    /// Latent observations `w` (`T·B × m`).
+    W,
+    /// Their variances `r` (`T·B × m`).
+    R,
+    /// Control terms `b(a_t)` (`T·B × 2m`).
+    Control,
+    /// Basis transitions (`K × 4m²`, each `2m × 2m` row-major).
+    Basis,
+    /// Coefficient-net weight (`K × 2m`).
+    CoefWeight,
+    /// Coefficient-net bias (`1 × K`).
+    CoefBias,
+    /// Process noise `Q` after its positivity transform (`1 × 2m`).
+    Q,
+    /// Task belief means per window (`N_w·B × 2m`).
+    TaskMean,
+    /// Task belief covariances per window (`N_w·B × 3m`).
+    TaskCov,
+    /// Task coupling `C` (`2m × 2m`).
+    C,
+}
+
+impl RknIn {
+    const ALL: [Self; 10] = [
+        Self::W,
+        Self::R,
+        Self::Control,
+        Self::Basis,
+        Self::CoefWeight,
+        Self::CoefBias,
+        Self::Q,
+        Self::TaskMean,
+        Self::TaskCov,
+        Self::C,
+    ];
+    /// Tape position.
+    pub fn at(self) -> usize {
+        self as usize
+    }
+    fn is_task(self) -> bool {
+        matches!(self, Self::TaskMean | Self::TaskCov | Self::C)
+    }
+}
+
+/// Positions of the op's outputs (`T·B` rows each).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RknOut {
+    /// Prior means (`2m`): the prediction of step `t + 1`.
+    PriorMean,
+    /// Prior covariances (`3m`).
+    PriorCov,
+    /// Posterior means (`2m`).
+    PostMean,
+    /// Posterior covariances (`3m`).
+    PostCov,
+    /// Mixing weights `α_t` (`K`).
+    Weights,
+}
+
+impl RknOut {
+    const ALL: [Self; 5] = [
+        Self::PriorMean,
+        Self::PriorCov,
+        Self::PostMean,
+        Self::PostCov,
+        Self::Weights,
+    ];
+    /// Tape position.
+    pub fn at(self) -> usize {
+        self as usize
+    }
+}
+
+/// The RKN (and, with a task, HiP-RSSM) filter over whole sequences: per step `t`, the
+/// observation update with `(w_t, r_t)` where observed (else prior = posterior), the weights
+/// `α_t = softmax(W μ⁺_t + b)`, then `μ⁻ = A_t μ⁺ + b(a_t) (+ C μ_l)`,
+/// `Σ⁻ = fact(A_t, Σ⁺) (+ fact(C, Σ_l)) + Q` with `A_t = Σ_k α_tk A⁽ᵏ⁾`. The task of step `t` is
+/// row block `t / window` of the task inputs. Back-propagation runs through the whole sequence.
+#[derive(Debug, Clone)]
+pub struct RknFilter {
+    /// Batch size `B`.
+    pub batch: usize,
+    /// Sequence length `T`.
+    pub steps: usize,
+    /// Latent size `m`.
+    pub m: usize,
+    /// Number of basis transitions `K`.
+    pub bases: usize,
+    /// Task window: step `t` uses task block `t / window` (ignored without a task).
+    pub window: usize,
+    /// `T·B` observation flags (time-major); `false` = missing.
+    pub observed: Vec<bool>,
+    /// Initial belief `N(0, [[v, s], [s, v]])`: `(v, s)`.
+    pub init: (f64, f64),
+    /// Whether the predict adds a task term (HiP-RSSM).
+    pub has_task: bool,
+}
+
+fn err(e: mts3_belief::BeliefError) -> NnError {
+    NnError::CustomOp {
+        op: OP,
+        detail: e.to_string(),
+    }
+}
+
+/// `dst (r × c) [+]= op(a) · op(b)` on row-major buffers (the coefficient net's products).
+fn gemm<T: Scalar>(
+    dst: &mut [T],
+    (r, k, c): (usize, usize, usize),
+    accum: Accum,
+    (a, a_t): (&[T], bool),
+    (b, b_t): (&[T], bool),
+) {
+    let dst = MatMut::from_row_major_slice_mut(dst, r, c);
+    let a = if a_t {
+        MatRef::from_row_major_slice(a, k, r).transpose()
+    } else {
+        MatRef::from_row_major_slice(a, r, k)
+    };
+    let b = if b_t {
+        MatRef::from_row_major_slice(b, c, k).transpose()
+    } else {
+        MatRef::from_row_major_slice(b, k, c)
+    };
+    faer::linalg::matmul::matmul(dst, accum, a, b, T::one(), Par::Seq);
+}
+
+fn add_into<T: Scalar>(dst: &mut [T], src: &[T]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d += *s;
+    }
+}
+
+/// Row-wise softmax in place (rows of `k`), with the maximum subtracted first.
+fn softmax_rows<T: Scalar>(x: &mut [T], k: usize) {
+    for row in x.chunks_exact_mut(k) {
+        let max = row.iter().fold(row[0], |a, &b| if b > a { b } else { a });
+        let mut sum = T::zero();
+        for v in row.iter_mut() {
+            *v = mts3_nn::Float::exp(*v - max);
+            sum += *v;
+        }
+        for v in row.iter_mut() {
+            *v /= sum;
+        }
+    }
+}
+
+impl RknFilter {
+    fn n_windows(&self) -> usize {
+        self.steps.div_ceil(self.window.max(1))
+    }
+
+    fn shape_of(&self, i: RknIn) -> (usize, usize) {
+        let (tb, m, k) = (self.steps * self.batch, self.m, self.bases);
+        let kb = self.n_windows() * self.batch;
+        match i {
+            RknIn::W | RknIn::R => (tb, m),
+            RknIn::Control => (tb, 2 * m),
+            RknIn::Basis => (k, 4 * m * m),
+            RknIn::CoefWeight => (k, 2 * m),
+            RknIn::CoefBias => (1, k),
+            RknIn::Q => (1, 2 * m),
+            RknIn::TaskMean => (kb, 2 * m),
+            RknIn::TaskCov => (kb, 3 * m),
+            RknIn::C => (2 * m, 2 * m),
+        }
+    }
+
+    /// How many inputs the op takes.
+    pub fn n_inputs(has_task: bool) -> usize {
+        RknIn::ALL
+            .iter()
+            .filter(|i| has_task || !i.is_task())
+            .count()
+    }
+
+    fn check<T: Scalar>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
+        let tb = self.steps * self.batch;
+        let want = Self::n_inputs(self.has_task);
+        if ins.len() != want
+            || self.observed.len() != tb
+            || self.window == 0
+            || self.bases == 0
+            || self.m == 0
+        {
+            return Err(NnError::Shape {
+                op: OP,
+                detail: format!(
+                    "{} inputs (want {want}), {} flags (want {tb}), window {}, K {}, m {}",
+                    ins.len(),
+                    self.observed.len(),
+                    self.window,
+                    self.bases,
+                    self.m
+                ),
+            });
+        }
+        for &i in RknIn::ALL.iter().filter(|i| self.has_task || !i.is_task()) {
+            let want = self.shape_of(i);
+            let got = ins.get(i.at()).shape();
+            if got != want {
+                return Err(NnError::Shape {
+                    op: OP,
+                    detail: format!("{i:?}: expected {want:?}, got {got:?}"),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn coupling<'a, T: Scalar>(
+        &self,
+        input: impl Fn(RknIn) -> TensorRef<'a, T>,
+    ) -> mts3_nn::Result<Option<FactorizedTransition<T>>> {
+        if !self.has_task {
+            return Ok(None);
+        }
+        Ok(Some(
+            FactorizedTransition::new(input(RknIn::C).as_slice(), self.m).map_err(err)?,
+        ))
+    }
+
+    fn init<T: Scalar>(&self) -> mts3_nn::Result<Belief<T>> {
+        let of = <T as mts3_nn::Float>::of;
+        Belief::isotropic(
+            self.batch,
+            self.m,
+            T::zero(),
+            of(self.init.0),
+            of(self.init.1),
+        )
+        .map_err(err)
+    }
+}
+
+impl<T: Scalar> CustomOp<T> for RknFilter {
+    fn name(&self) -> &'static str {
+        OP
+    }
+
+    fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
+        self.check(ins)?;
+        let (b, m, k, steps) = (self.batch, self.m, self.bases, self.steps);
+        let get = |i: RknIn| ins.get(i.at());
+        let (w, r, ctl, basis, cw, cb, q) = (
+            get(RknIn::W).as_slice(),
+            get(RknIn::R).as_slice(),
+            get(RknIn::Control).as_slice(),
+            get(RknIn::Basis).as_slice(),
+            get(RknIn::CoefWeight).as_slice(),
+            get(RknIn::CoefBias).as_slice(),
+            get(RknIn::Q).as_slice(),
+        );
+        let cm = self.coupling(get)?;
+        let init = self.init::<T>()?;
+        let ms = MixedShape {
+            batch: b,
+            m,
+            bases: k,
+        };
+        let mut scratch = out.pool().take(ms.scratch_len());
+        // Every element is written below: each step's predict writes its prior in full, the
+        // observation update the posterior of every row, the coefficient net every weight.
+        for (o, cols) in RknOut::ALL.iter().zip([2 * m, 3 * m, 2 * m, 3 * m, k]) {
+            let at = out.alloc_uninit(steps * b, cols);
+            debug_assert_eq!(at, o.at());
+        }
+        let (outs, _) = out.buffers();
+        let [pm, pc, qm, qc, al] = outs else {
+            unreachable!("five outputs were allocated")
+        };
+        let (pm, pc, qm, qc, al) = (
+            pm.as_mut_slice(),
+            pc.as_mut_slice(),
+            qm.as_mut_slice(),
+            qc.as_mut_slice(),
+            al.as_mut_slice(),
+        );
+        let (n1, n2, n3, nk) = (b * m, b * 2 * m, b * 3 * m, b * k);
+        let mut term = TaskTerm::zeros(BeliefShape { batch: b, m });
+        for t in 0..steps {
+            let (done_m, rest_m) = pm.split_at_mut(t * n2);
+            let (done_c, rest_c) = pc.split_at_mut(t * n3);
+            let prior_in = if t == 0 {
+                init.view()
+            } else {
+                BeliefRef::new(&done_m[(t - 1) * n2..], &done_c[(t - 1) * n3..], m).map_err(err)?
+            };
+            let (post_m, post_c) = (&mut qm[t * n2..(t + 1) * n2], &mut qc[t * n3..(t + 1) * n3]);
+            observation_update(
+                prior_in,
+                &w[t * n1..(t + 1) * n1],
+                &r[t * n1..(t + 1) * n1],
+                Some(&self.observed[t * b..(t + 1) * b]),
+                BeliefMut::new(post_m, post_c, m).map_err(err)?,
+            )
+            .map_err(err)?;
+            let post = BeliefRef::new(&qm[t * n2..(t + 1) * n2], &qc[t * n3..(t + 1) * n3], m)
+                .map_err(err)?;
+            // α_t = softmax(μ⁺_t Wᵀ + b).
+            let alpha = &mut al[t * nk..(t + 1) * nk];
+            for row in alpha.chunks_exact_mut(k) {
+                row.copy_from_slice(cb);
+            }
+            gemm(
+                alpha,
+                (b, 2 * m, k),
+                Accum::Add,
+                (post.mean, false),
+                (cw, true),
+            );
+            softmax_rows(alpha, k);
+            if let Some(cm) = &cm
+                && t % self.window == 0
+            {
+                let j = t / self.window;
+                let task = BeliefRef::new(
+                    &get(RknIn::TaskMean).as_slice()[j * n2..(j + 1) * n2],
+                    &get(RknIn::TaskCov).as_slice()[j * n3..(j + 1) * n3],
+                    m,
+                )
+                .map_err(err)?;
+                term.compute(cm, task).map_err(err)?;
+            }
+            mixed_transition_predict(
+                post,
+                &al[t * nk..(t + 1) * nk],
+                basis,
+                k,
+                &ctl[t * n2..(t + 1) * n2],
+                cm.is_some().then_some(&term),
+                q,
+                &mut scratch,
+                BeliefMut::new(&mut rest_m[..n2], &mut rest_c[..n3], m).map_err(err)?,
+            )
+            .map_err(err)?;
+        }
+        out.pool().give(scratch);
+        Ok(())
+    }
+
+    fn backward(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        grads: &mut InGrads<'_, T>,
+        ws: &mut Pool<T>,
+    ) -> mts3_nn::Result<()> {
+        let (b, m, k, steps) = (self.batch, self.m, self.bases, self.steps);
+        let (n1, n2, n3, nk) = (b * m, b * 2 * m, b * 3 * m, b * k);
+        let input = |i: RknIn| ctx.input(i.at());
+        let output = |j: RknOut| ctx.output(j.at()).as_slice();
+        let out_grad = |j: RknOut| ctx.out_grad(j.at());
+        let (w, r, basis, cw) = (
+            input(RknIn::W).as_slice(),
+            input(RknIn::R).as_slice(),
+            input(RknIn::Basis).as_slice(),
+            input(RknIn::CoefWeight).as_slice(),
+        );
+        let cm = self.coupling(input)?;
+        let init = self.init::<T>()?;
+        let (pm, pc, qm, qc, al) = (
+            output(RknOut::PriorMean),
+            output(RknOut::PriorCov),
+            output(RknOut::PostMean),
+            output(RknOut::PostCov),
+            output(RknOut::Weights),
+        );
+        let (gpm, gpc, gqm, gqc, gal) = (
+            out_grad(RknOut::PriorMean),
+            out_grad(RknOut::PriorCov),
+            out_grad(RknOut::PostMean),
+            out_grad(RknOut::PostCov),
+            out_grad(RknOut::Weights),
+        );
+        let n_task = if self.has_task { self.n_windows() } else { 0 };
+        let ms = MixedShape {
+            batch: b,
+            m,
+            bases: k,
+        };
+        // Accumulators and per-step buffers, allocated once per backward pass.
+        let mut gw = ws.take_zeroed(steps * n1);
+        let mut gr = ws.take_zeroed(steps * n1);
+        let mut gctl = ws.take_zeroed(steps * n2);
+        let mut gbasis = ws.take_zeroed(ms.basis_len());
+        let mut gcw = ws.take_zeroed(k * 2 * m);
+        let mut gcb = vec![T::zero(); k];
+        let mut gq = vec![T::zero(); 2 * m];
+        let mut gtm = ws.take_zeroed(n_task * n2);
+        let mut gtc = ws.take_zeroed(n_task * n3);
+        let mut win_all_gm = ws.take_zeroed(n_task * n2);
+        let mut win_all_gc = ws.take_zeroed(n_task * n3);
+        let mut scratch = ws.take(ms.backward_scratch_len());
+        let mut galpha = vec![T::zero(); nk];
+        let (mut tot_m, mut tot_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
+        let (mut post_m, mut post_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
+        let (mut carry_m, mut carry_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
+        let (mut win_gm, mut win_gc) = (vec![T::zero(); n2], vec![T::zero(); n3]);
+        for t in (0..steps).rev() {
+            // ∂L/∂prior_t: from the decoder, plus from step t+1's update.
+            if t + 1 == steps {
+                tot_m.fill(T::zero());
+                tot_c.fill(T::zero());
+            } else {
+                tot_m.copy_from_slice(&carry_m);
+                tot_c.copy_from_slice(&carry_c);
+            }
+            if let Some(g) = &gpm {
+                add_into(&mut tot_m, &g.as_slice()[t * n2..(t + 1) * n2]);
+            }
+            if let Some(g) = &gpc {
+                add_into(&mut tot_c, &g.as_slice()[t * n3..(t + 1) * n3]);
+            }
+            post_m.fill(T::zero());
+            post_c.fill(T::zero());
+            if let Some(g) = &gqm {
+                add_into(&mut post_m, &g.as_slice()[t * n2..(t + 1) * n2]);
+            }
+            if let Some(g) = &gqc {
+                add_into(&mut post_c, &g.as_slice()[t * n3..(t + 1) * n3]);
+            }
+            galpha.fill(T::zero());
+            if let Some(g) = &gal {
+                add_into(&mut galpha, &g.as_slice()[t * nk..(t + 1) * nk]);
+            }
+            // The task term adds linearly and is constant over its window: sum the prior's
+            // gradient over the window, one backward per window.
+            if let Some(cm) = &cm {
+                add_into(&mut win_gm, &tot_m);
+                add_into(&mut win_gc, &tot_c);
+                if t % self.window == 0 {
+                    let j = t / self.window;
+                    task_term_backward_input(
+                        cm,
+                        BeliefRef::new(&win_gm, &win_gc, m).map_err(err)?,
+                        BeliefMut::new(
+                            &mut gtm[j * n2..(j + 1) * n2],
+                            &mut gtc[j * n3..(j + 1) * n3],
+                            m,
+                        )
+                        .map_err(err)?,
+                    )
+                    .map_err(err)?;
+                    win_all_gm[j * n2..(j + 1) * n2].copy_from_slice(&win_gm);
+                    win_all_gc[j * n3..(j + 1) * n3].copy_from_slice(&win_gc);
+                    win_gm.fill(T::zero());
+                    win_gc.fill(T::zero());
+                }
+            }
+            let post = BeliefRef::new(&qm[t * n2..(t + 1) * n2], &qc[t * n3..(t + 1) * n3], m)
+                .map_err(err)?;
+            let alpha = &al[t * nk..(t + 1) * nk];
+            mixed_transition_predict_backward(
+                post,
+                alpha,
+                basis,
+                k,
+                BeliefRef::new(&tot_m, &tot_c, m).map_err(err)?,
+                &mut scratch,
+                MixedGrads {
+                    post: BeliefMut::new(&mut post_m, &mut post_c, m).map_err(err)?,
+                    weights: &mut galpha,
+                    basis: &mut gbasis,
+                    control: &mut gctl[t * n2..(t + 1) * n2],
+                    noise: &mut gq,
+                },
+            )
+            .map_err(err)?;
+            // Softmax backward: ∂z = α ∘ (∂α − ⟨α, ∂α⟩), in place.
+            for (g, a) in galpha.chunks_exact_mut(k).zip(alpha.chunks_exact(k)) {
+                let dot = g.iter().zip(a).fold(T::zero(), |s, (x, y)| s + *x * *y);
+                for (x, y) in g.iter_mut().zip(a) {
+                    *x = *y * (*x - dot);
+                }
+            }
+            for g in galpha.chunks_exact(k) {
+                add_into(&mut gcb, g);
+            }
+            // z = μ⁺ Wᵀ + b: ∂W += ∂zᵀ μ⁺, ∂μ⁺ += ∂z W.
+            gemm(
+                &mut gcw,
+                (k, b, 2 * m),
+                Accum::Add,
+                (&galpha, true),
+                (post.mean, false),
+            );
+            gemm(
+                &mut post_m,
+                (b, k, 2 * m),
+                Accum::Add,
+                (&galpha, false),
+                (cw, false),
+            );
+            let prior_in = if t == 0 {
+                init.view()
+            } else {
+                BeliefRef::new(&pm[(t - 1) * n2..t * n2], &pc[(t - 1) * n3..t * n3], m)
+                    .map_err(err)?
+            };
+            carry_m.fill(T::zero());
+            carry_c.fill(T::zero());
+            observation_update_backward(
+                prior_in,
+                &w[t * n1..(t + 1) * n1],
+                &r[t * n1..(t + 1) * n1],
+                Some(&self.observed[t * b..(t + 1) * b]),
+                BeliefRef::new(&post_m, &post_c, m).map_err(err)?,
+                BeliefMut::new(&mut carry_m, &mut carry_c, m).map_err(err)?,
+                &mut gw[t * n1..(t + 1) * n1],
+                &mut gr[t * n1..(t + 1) * n1],
+            )
+            .map_err(err)?;
+        }
+        let mut pairs: Vec<(usize, &[T])> = vec![
+            (RknIn::W.at(), &gw),
+            (RknIn::R.at(), &gr),
+            (RknIn::Control.at(), &gctl),
+            (RknIn::Basis.at(), &gbasis),
+            (RknIn::CoefWeight.at(), &gcw),
+            (RknIn::CoefBias.at(), &gcb),
+            (RknIn::Q.at(), &gq),
+        ];
+        let mut gc = TransitionGrad::zeros(m);
+        if let Some(cm) = &cm {
+            let (tm, tc) = (
+                input(RknIn::TaskMean).as_slice(),
+                input(RknIn::TaskCov).as_slice(),
+            );
+            task_term_backward_params(
+                cm,
+                BeliefRef::new(tm, tc, m).map_err(err)?,
+                BeliefRef::new(&win_all_gm, &win_all_gc, m).map_err(err)?,
+                &mut gc,
+            )
+            .map_err(err)?;
+            gc.finish(cm).map_err(err)?;
+            pairs.extend([
+                (RknIn::TaskMean.at(), &gtm[..]),
+                (RknIn::TaskCov.at(), &gtc[..]),
+                (RknIn::C.at(), gc.matrix()),
+            ]);
+        }
+        for (i, g) in pairs {
+            if let Some(dst) = grads.get_mut(i) {
+                add_into(dst, g);
+            }
+        }
+        for v in [
+            gw, gr, gctl, gbasis, gcw, gtm, gtc, win_all_gm, win_all_gc, scratch,
+        ] {
+            ws.give(v);
+        }
+        Ok(())
+    }
+}
