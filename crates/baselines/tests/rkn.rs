@@ -188,15 +188,16 @@ fn learns<M: Forecaster>(mut model: M, what: &str) {
     let train_data = sim_data(24, 60, 10);
     let norm = Normalizer::fit(&train_data).unwrap();
     let train_data = norm.normalize(&train_data).unwrap();
+    let val = norm.normalize(&sim_data(8, 60, 12)).unwrap();
     let test = norm.normalize(&sim_data(8, 60, 11)).unwrap();
     let tc = TrainConfig {
-        epochs: 12,
+        epochs: 40,
         batch_size: 8,
         lr: 3e-3,
         threads: 2,
         ..TrainConfig::default()
     };
-    let report = train(&mut model, &train_data, &test, &tc, |_| {}).unwrap();
+    let report = train(&mut model, &train_data, &val, &tc, |_| {}).unwrap();
     let f = predict(&model, &test, 2, 2).unwrap();
     assert_eq!(f.context, 30);
     assert!(f.var.iter().all(|v| *v > 0.0));

@@ -17,6 +17,9 @@ use proptest::prelude::*;
 const H: f64 = 1e-6;
 const TOL: f64 = 1e-6;
 
+/// A task belief `(mean, cov)` and its coupling `C`.
+type TaskCase = ((Vec<f64>, Vec<f64>), Vec<f64>);
+
 #[derive(Debug, Clone)]
 struct Case {
     batch: usize,
@@ -27,7 +30,7 @@ struct Case {
     basis: Vec<f64>,
     control: Vec<f64>,
     noise: Vec<f64>,
-    task: Option<((Vec<f64>, Vec<f64>), Vec<f64>)>,
+    task: Option<TaskCase>,
     grad: (Vec<f64>, Vec<f64>),
 }
 
@@ -184,7 +187,6 @@ proptest! {
             dot(p.mean(), gm) + dot(p.cov(), gc)
         };
         let numeric = finite_diff(&x, &mut |x| loss(x), H);
-        let s = shape(&k);
         let ms = MixedShape { batch: k.batch, m: k.m, bases: k.bases };
         let mut g: Vec<Vec<f64>> = x.iter().map(|v| vec![0.0; v.len()]).collect();
         let mut scratch = vec![0.0; ms.backward_scratch_len()];
@@ -217,7 +219,6 @@ proptest! {
             task_term_backward_params(&c, BeliefRef::new(&x[6], &x[7], k.m).unwrap(), grad_term, &mut gcm).unwrap();
             g8.copy_from_slice(gcm.finish(&c).unwrap());
         }
-        let _ = s;
         for (i, (a, n)) in g.iter().zip(&numeric).enumerate() {
             let e = rel_err(a, n);
             prop_assert!(e < TOL, "input {i}: relative error {e:.3e}\n analytic {a:?}\n numeric  {n:?}");
