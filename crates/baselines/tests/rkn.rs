@@ -505,3 +505,60 @@ fn bad_batches_are_typed_errors() {
     assert_eq!(Forecaster::window(&m, 2), 2);
     assert_eq!(Forecaster::window(&m, 100), 3);
 }
+
+/// With one basis (`α ≡ 1`) the RKN is MTS3's one-level model (the action-conditional RKN of
+/// `mts3_ssm`): with the same encoder, control model, `A`, `Q` and decoder, the predictions agree
+/// to rounding in f64, on random parameters and missing observations.
+#[test]
+fn one_basis_rkn_is_the_one_level_mts3() {
+    let cfg = RknConfig {
+        bases: 1,
+        ..tiny_rkn()
+    };
+    let mut rkn = Rkn::<f64>::new(cfg.clone().check().unwrap(), 11).unwrap();
+    perturb(&mut rkn.store, 12);
+    let mts3_cfg = mts3_ssm::ModelConfig {
+        obs_dim: cfg.obs_dim,
+        act_dim: cfg.act_dim,
+        latent: cfg.latent,
+        strides: vec![],
+        encoder_hidden: cfg.encoder_hidden,
+        control_hidden: cfg.control_hidden,
+        decoder_hidden: cfg.decoder_hidden,
+        initial_variance: cfg.initial_variance,
+        truncate_gradients: false,
+        ..mts3_ssm::ModelConfig::default()
+    };
+    let mut mts3 = mts3_ssm::Mts3::<f64>::new(mts3_cfg.check().unwrap(), 13).unwrap();
+    let ids: Vec<_> = mts3.store.ids().collect();
+    for id in ids {
+        let name = mts3.store.name(id).unwrap().to_string();
+        let ours = match name.as_str() {
+            "fast.A" => "rkn.basis".to_string(),
+            n => n.replacen("fast.", "rkn.", 1),
+        };
+        let src = rkn.store.value(rkn.store.id(&ours).unwrap()).unwrap();
+        let dst = mts3.store.value_mut(id).unwrap();
+        assert_eq!(src.as_slice().len(), dst.as_slice().len(), "{name}");
+        dst.as_mut_slice().copy_from_slice(src.as_slice());
+    }
+    let (batch, _) = random_batch::<f64>(8, 3, 0.6, 14);
+    let mut tape = Tape::new();
+    let ours = rkn
+        .forward_with(&rkn.store, &mut tape, &batch)
+        .unwrap()
+        .pred;
+    let (om, ov) = (
+        tape.value(ours.0).unwrap().as_slice().to_vec(),
+        tape.value(ours.1).unwrap().as_slice().to_vec(),
+    );
+    let mut tape = Tape::new();
+    let theirs = mts3.forward(&mut tape, &batch).unwrap().pred;
+    let (tm, tv) = (
+        tape.value(theirs.0).unwrap().as_slice(),
+        tape.value(theirs.1).unwrap().as_slice(),
+    );
+    for (a, b) in om.iter().zip(tm).chain(ov.iter().zip(tv)) {
+        assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
+    }
+}
