@@ -191,7 +191,7 @@ fn learns<M: Forecaster>(mut model: M, what: &str) {
     let val = norm.normalize(&sim_data(8, 60, 12)).unwrap();
     let test = norm.normalize(&sim_data(8, 60, 11)).unwrap();
     let tc = TrainConfig {
-        epochs: 40,
+        epochs: 80,
         batch_size: 8,
         lr: 3e-3,
         threads: 2,
@@ -207,8 +207,8 @@ fn learns<M: Forecaster>(mut model: M, what: &str) {
         report.epochs.last().map(|e| e.val_nll)
     );
     assert!(
-        rmse < 0.8 * hold,
-        "{what}: horizon RMSE {rmse:.4} not 20 % below hold-last {hold:.4}"
+        rmse < 0.7 * hold,
+        "{what}: horizon RMSE {rmse:.4} not 30 % below hold-last {hold:.4}"
     );
 }
 
