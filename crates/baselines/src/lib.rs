@@ -9,17 +9,21 @@
 //! | kind | type | module |
 //! |---|---|---|
 //! | `"lstm"`, `"gru"` | [`RecurrentForecaster`] | [`recurrent`] |
+//! | `"rkn"` | [`Rkn`] (locally linear transition, `mts3_belief::locally_linear`) | [`rkn`] |
+//! | `"hip-rssm"` | [`HipRssm`] (the RKN conditioned on a task inferred by the set update) | [`rkn`] |
 //! | `"ar-transformer"` | [`ArTransformer`] | [`transformer`] |
 //! | `"multi-transformer"` | [`MultiTransformer`] | [`transformer`] |
 //! | hold-last (no training) | [`hold_last_observation`] | [`hold_last`] |
 
 pub mod hold_last;
 pub mod recurrent;
+pub mod rkn;
 pub mod transformer;
 pub mod window;
 
 pub use hold_last::hold_last_observation;
 pub use recurrent::{CheckedRecurrentConfig, RecurrentConfig, RecurrentForecaster};
+pub use rkn::{CheckedRknConfig, HipRssm, HipRssmConfig, Rkn, RknConfig};
 pub use transformer::{
     ArTransformer, ArTransformerConfig, MultiTransformer, MultiTransformerConfig,
 };
