@@ -64,15 +64,17 @@ impl Overrides {
     }
 }
 
-/// The run configuration of `mts3 train`: a TOML file, or a preset (with its data).
+/// The run configuration of `mts3 train`: a TOML file, or a preset (with its data) for a model
+/// of `kind` (default MTS3).
 pub fn load_config(
     config: Option<&Path>,
     preset: Option<&str>,
     data: Option<PathBuf>,
+    kind: Option<&str>,
 ) -> Result<RunConfig> {
     match (config, preset) {
         (Some(path), _) => RunConfig::load(path),
-        (None, Some(name)) => RunConfig::from_preset(name, data),
+        (None, Some(name)) => RunConfig::from_preset_kind(name, data, kind.unwrap_or("mts3")),
         (None, None) => Err(Error::Usage(
             "give --config FILE.toml or --preset NAME (see `mts3 train --help`)".into(),
         )),

@@ -257,6 +257,29 @@ impl RunConfig {
         Ok(cfg)
     }
 
+    /// A run of the named preset like [`from_preset`](Self::from_preset), training a model of
+    /// `kind` (`[model] kind`): MTS3's preset, or the baseline's appendix-E settings for the
+    /// preset's dataset (learning rate included where the paper gives one) with the preset's
+    /// window, data and training protocol.
+    ///
+    /// # Errors
+    /// [`Error::Usage`] for an unknown kind (with the known ones), and those of
+    /// [`from_preset`](Self::from_preset).
+    pub fn from_preset_kind(name: &str, data: Option<PathBuf>, kind: &str) -> Result<Self> {
+        let mut cfg = Self::from_preset(name, data)?;
+        let p = mts3_ssm::preset(name)?;
+        cfg.model =
+            ModelSpec::for_preset(kind, &p).map_err(|e| Error::Usage(format!("--kind: {e}")))?;
+        if let Some(lr) = cfg.model.paper_lr(name) {
+            cfg.train.lr = lr;
+        }
+        if kind != "mts3" {
+            cfg.name = format!("{name}-{kind}");
+        }
+        cfg.validate(Path::new(""))?;
+        Ok(cfg)
+    }
+
     /// Checks what can be checked before the data is read.
     pub fn validate(&self, path: &Path) -> Result<()> {
         let d = &self.data;

@@ -54,6 +54,10 @@ struct TrainArgs {
     /// none).
     #[arg(long, requires = "preset")]
     data: Option<PathBuf>,
+    /// The kind of model for a preset: mts3 (default), multi-transformer, ar-transformer,
+    /// lstm, gru, rkn, hip-rssm (with the paper's settings for the preset's dataset).
+    #[arg(long, requires = "preset")]
+    kind: Option<String>,
     /// Run folder (created; default `runs/<name>`).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -182,7 +186,12 @@ struct ReproduceArgs {
 fn run(cli: Cli) -> mts3::Result<()> {
     match cli.command {
         Command::Train(a) => {
-            let cfg = cli::load_config(a.config.as_deref(), a.preset.as_deref(), a.data)?;
+            let cfg = cli::load_config(
+                a.config.as_deref(),
+                a.preset.as_deref(),
+                a.data,
+                a.kind.as_deref(),
+            )?;
             cli::train(cfg, a.out, &a.overrides)
         }
         Command::Resume(a) => cli::resume(&a.run_dir, a.stop_after, a.quiet),

@@ -9,7 +9,12 @@
 //! strides = [30]
 //! ```
 
-use mts3_ssm::{Forecaster, ModelConfig, Mts3};
+use mts3_baselines::recurrent::Cell;
+use mts3_baselines::{
+    ArTransformer, ArTransformerConfig, HipRssm, HipRssmConfig, MultiTransformer,
+    MultiTransformerConfig, RecurrentConfig, RecurrentForecaster, Rkn, RknConfig,
+};
+use mts3_ssm::{Forecaster, ModelConfig, Mts3, Preset};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
@@ -22,6 +27,18 @@ use crate::error::Result;
 pub enum ModelSpec {
     /// MTS3 (one level with `strides = []`: MTS3 without the slow scale).
     Mts3(ModelConfig),
+    /// The LSTM baseline ([`RecurrentConfig`], cell LSTM).
+    Lstm(RecurrentConfig),
+    /// The GRU baseline ([`RecurrentConfig`], cell GRU).
+    Gru(RecurrentConfig),
+    /// The RKN baseline (Becker et al. 2019), locally linear transition.
+    Rkn(RknConfig),
+    /// The HiP-RSSM baseline (Shaj et al. 2022): the RKN conditioned on an inferred task.
+    HipRssm(HipRssmConfig),
+    /// The GPT-like autoregressive Transformer baseline.
+    ArTransformer(ArTransformerConfig),
+    /// The multi-step Transformer baseline (the paper's Algorithm 1).
+    MultiTransformer(MultiTransformerConfig),
 }
 
 impl Default for ModelSpec {
@@ -31,7 +48,15 @@ impl Default for ModelSpec {
 }
 
 /// Every `kind` the `[model]` section accepts, in the order of the paper's tables.
-pub const KINDS: &[&str] = &["mts3"];
+pub const KINDS: &[&str] = &[
+    "mts3",
+    "multi-transformer",
+    "ar-transformer",
+    "lstm",
+    "gru",
+    "rkn",
+    "hip-rssm",
+];
 
 /// The name of kind `kind` in tables and legends, as the paper writes it ("MTS3", "LSTM", …);
 /// an unknown kind as it is.
@@ -67,6 +92,20 @@ impl<'de> Deserialize<'de> for ModelSpec {
     }
 }
 
+/// Applies `$body` to the configuration of any variant, bound as `$c`.
+macro_rules! each {
+    ($spec:expr, $c:ident => $body:expr) => {
+        match $spec {
+            ModelSpec::Mts3($c) => $body,
+            ModelSpec::Lstm($c) | ModelSpec::Gru($c) => $body,
+            ModelSpec::Rkn($c) => $body,
+            ModelSpec::HipRssm($c) => $body,
+            ModelSpec::ArTransformer($c) => $body,
+            ModelSpec::MultiTransformer($c) => $body,
+        }
+    };
+}
+
 impl ModelSpec {
     /// The configuration of kind `kind` from its JSON fields (a checkpoint's `model_config`),
     /// without `kind`.
@@ -84,41 +123,144 @@ impl ModelSpec {
         D::Error: std::fmt::Display,
     {
         let parse = |e: D::Error| format!("[model] kind = \"{kind}\": {e}");
-        match kind {
-            "mts3" => Ok(Self::Mts3(ModelConfig::deserialize(fields).map_err(parse)?)),
-            other => Err(format!(
-                "[model] kind = \"{other}\": unknown; known kinds: {}",
-                KINDS.join(", ")
-            )),
+        Ok(match kind {
+            "mts3" => Self::Mts3(ModelConfig::deserialize(fields).map_err(parse)?),
+            "lstm" => Self::Lstm(
+                RecurrentConfig::deserialize(fields)
+                    .map_err(parse)?
+                    .with_cell(Cell::Lstm),
+            ),
+            "gru" => Self::Gru(
+                RecurrentConfig::deserialize(fields)
+                    .map_err(parse)?
+                    .with_cell(Cell::Gru),
+            ),
+            "rkn" => Self::Rkn(RknConfig::deserialize(fields).map_err(parse)?),
+            "hip-rssm" => Self::HipRssm(HipRssmConfig::deserialize(fields).map_err(parse)?),
+            "ar-transformer" => {
+                Self::ArTransformer(ArTransformerConfig::deserialize(fields).map_err(parse)?)
+            }
+            "multi-transformer" => {
+                Self::MultiTransformer(MultiTransformerConfig::deserialize(fields).map_err(parse)?)
+            }
+            other => {
+                return Err(format!(
+                    "[model] kind = \"{other}\": unknown; known kinds: {}",
+                    KINDS.join(", ")
+                ));
+            }
+        })
+    }
+
+    /// The configuration of kind `kind` for the dataset of `preset` (SPEC §8): MTS3's preset,
+    /// or the baseline's appendix-E values for that dataset where the paper gives them, else
+    /// its defaults with the preset's latent size; always with the preset's window `H`, so
+    /// that every kind is trained and scored on the same masks and contexts.
+    ///
+    /// # Errors
+    /// A message naming an unknown kind.
+    pub fn for_preset(kind: &str, preset: &Preset) -> std::result::Result<Self, String> {
+        let (name, h, m) = (preset.name, preset.window, preset.latent);
+        let mut spec = match kind {
+            "mts3" => Self::Mts3(preset.model_config(0, 0)),
+            "lstm" | "gru" => {
+                let c = RecurrentConfig::for_dataset(name).unwrap_or_else(|| RecurrentConfig {
+                    latent_obs: m,
+                    latent_state: 3 * m,
+                    ..RecurrentConfig::default()
+                });
+                let cell = Cell::from_kind(kind).unwrap_or_default();
+                match cell {
+                    Cell::Lstm => Self::Lstm(c.with_cell(cell)),
+                    Cell::Gru => Self::Gru(c.with_cell(cell)),
+                }
+            }
+            "rkn" => Self::Rkn(RknConfig::for_dataset(name).unwrap_or_else(|| RknConfig {
+                latent: m,
+                ..RknConfig::default()
+            })),
+            "hip-rssm" => {
+                Self::HipRssm(
+                    HipRssmConfig::for_dataset(name).unwrap_or_else(|| HipRssmConfig {
+                        latent: m,
+                        ..HipRssmConfig::default()
+                    }),
+                )
+            }
+            "ar-transformer" => {
+                Self::ArTransformer(ArTransformerConfig::for_dataset(name).unwrap_or_default())
+            }
+            "multi-transformer" => Self::MultiTransformer(
+                MultiTransformerConfig::for_dataset(name).unwrap_or_default(),
+            ),
+            other => Self::from_fields(other, toml::Value::Table(toml::Table::new()))?,
+        };
+        spec.set_window(h);
+        spec.set_dims(0, 0);
+        Ok(spec)
+    }
+
+    /// The learning rate the paper's appendix E gives this kind on dataset `name`, if any.
+    pub fn paper_lr(&self, name: &str) -> Option<f64> {
+        match self {
+            Self::Mts3(_) => None,
+            Self::Lstm(_) | Self::Gru(_) => RecurrentConfig::paper_lr(name),
+            Self::Rkn(_) | Self::HipRssm(_) => mts3_baselines::rkn::paper_lr(name),
+            Self::ArTransformer(_) => ArTransformerConfig::paper_lr(name),
+            Self::MultiTransformer(_) => MultiTransformerConfig::paper_lr(name),
         }
     }
 
     /// The configuration's fields as JSON, without `kind`.
     pub fn fields_json(&self) -> serde_json::Value {
-        let value = match self {
-            Self::Mts3(c) => serde_json::to_value(c),
-        };
-        value.unwrap_or(serde_json::Value::Null)
+        each!(self, c => serde_json::to_value(c)).unwrap_or(serde_json::Value::Null)
     }
 
     /// The kind, as the config writes it.
     pub fn kind(&self) -> &'static str {
         match self {
             Self::Mts3(_) => "mts3",
+            Self::Lstm(_) => "lstm",
+            Self::Gru(_) => "gru",
+            Self::Rkn(_) => "rkn",
+            Self::HipRssm(_) => "hip-rssm",
+            Self::ArTransformer(_) => "ar-transformer",
+            Self::MultiTransformer(_) => "multi-transformer",
         }
     }
 
     /// Observation and action channels (0 where they are still to come from the data).
     pub fn dims(&self) -> (usize, usize) {
-        match self {
-            Self::Mts3(c) => (c.obs_dim, c.act_dim),
-        }
+        each!(self, c => (c.obs_dim, c.act_dim))
     }
 
     /// Sets the observation and action channels (from the data).
     pub fn set_dims(&mut self, obs_dim: usize, act_dim: usize) {
+        each!(self, c => (c.obs_dim, c.act_dim) = (obs_dim, act_dim))
+    }
+
+    /// The window `H` of the masks and the evaluation context: MTS3's first stride (or its
+    /// `tbptt` for one level), a baseline's `window`.
+    pub fn window(&self) -> usize {
         match self {
-            Self::Mts3(c) => (c.obs_dim, c.act_dim) = (obs_dim, act_dim),
+            Self::Mts3(c) => c.strides.first().copied().unwrap_or(c.tbptt),
+            Self::Lstm(c) | Self::Gru(c) => c.window,
+            Self::Rkn(c) => c.window,
+            Self::HipRssm(c) => c.window,
+            Self::ArTransformer(c) => c.window,
+            Self::MultiTransformer(c) => c.window,
+        }
+    }
+
+    /// Sets a baseline's window `H` (MTS3's is its strides and is left as it is).
+    pub fn set_window(&mut self, h: usize) {
+        match self {
+            Self::Mts3(_) => {}
+            Self::Lstm(c) | Self::Gru(c) => c.window = h,
+            Self::Rkn(c) => c.window = h,
+            Self::HipRssm(c) => c.window = h,
+            Self::ArTransformer(c) => c.window = h,
+            Self::MultiTransformer(c) => c.window = h,
         }
     }
 
@@ -126,6 +268,7 @@ impl ModelSpec {
     pub fn as_mts3(&self) -> Option<&ModelConfig> {
         match self {
             Self::Mts3(c) => Some(c),
+            _ => None,
         }
     }
 
@@ -133,6 +276,7 @@ impl ModelSpec {
     pub fn as_mts3_mut(&mut self) -> Option<&mut ModelConfig> {
         match self {
             Self::Mts3(c) => Some(c),
+            _ => None,
         }
     }
 
@@ -140,6 +284,7 @@ impl ModelSpec {
     pub fn top_window(&self) -> Option<usize> {
         match self {
             Self::Mts3(c) => c.strides.last().copied(),
+            _ => None,
         }
     }
 
@@ -152,11 +297,7 @@ impl ModelSpec {
         let mut spec = self.clone();
         let (d, a) = spec.dims();
         spec.set_dims(d.max(1), a.max(1));
-        match spec {
-            Self::Mts3(c) => {
-                c.check()?;
-            }
-        }
+        each!(spec, c => { c.check()?; });
         Ok(())
     }
 
@@ -165,15 +306,28 @@ impl ModelSpec {
     /// # Errors
     /// The model's typed error for a configuration out of range.
     pub fn build(&self, seed: u64) -> Result<Network> {
+        fn boxed<F: Forecaster + 'static>(f: F) -> Network {
+            Network::Baseline(Box::new(f))
+        }
         Ok(match self {
             Self::Mts3(c) => Network::Mts3(Mts3::new(c.clone().check()?, seed)?),
+            Self::Lstm(c) | Self::Gru(c) => {
+                boxed(RecurrentForecaster::<f32>::new(c.clone().check()?, seed)?)
+            }
+            Self::Rkn(c) => boxed(Rkn::<f32>::new(c.clone().check()?, seed)?),
+            Self::HipRssm(c) => boxed(HipRssm::<f32>::new(c.clone().check()?, seed)?),
+            Self::ArTransformer(c) => boxed(ArTransformer::<f32>::new(c.clone().check()?, seed)?),
+            Self::MultiTransformer(c) => {
+                boxed(MultiTransformer::<f32>::new(c.clone().check()?, seed)?)
+            }
         })
     }
 
-    /// A short description for titles: `"mts3, 2 levels"`, `"lstm"`.
+    /// A short description for titles: `"MTS3, 2 levels"`, `"LSTM, H = 30"`.
     pub fn describe(&self) -> String {
         match self {
-            Self::Mts3(c) => format!("mts3, {} levels", c.strides.len() + 1),
+            Self::Mts3(c) => format!("MTS3, {} levels", c.strides.len() + 1),
+            other => format!("{}, H = {}", display_name(other.kind()), other.window()),
         }
     }
 }
