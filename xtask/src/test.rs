@@ -13,11 +13,18 @@ pub(crate) struct SlowTest {
     pub(crate) name: &'static str,
 }
 
-pub(crate) const SLOW: &[SlowTest] = &[SlowTest {
-    package: "mts3-ssm",
-    target: "two_levels",
-    name: "margin_holds_across_seeds",
-}];
+pub(crate) const SLOW: &[SlowTest] = &[
+    SlowTest {
+        package: "mts3-ssm",
+        target: "two_levels",
+        name: "margin_holds_across_seeds",
+    },
+    SlowTest {
+        package: "mts3-baselines",
+        target: "transformers",
+        name: "paper_width_batch_timing",
+    },
+];
 
 /// `cargo test --workspace`, or with `slow` each test of [`SLOW`] (all run; fails if any failed).
 pub(crate) fn run(

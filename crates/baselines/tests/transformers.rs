@@ -724,7 +724,7 @@ fn configs_round_trip_through_serde_and_default_to_the_paper() {
 
 /// One training batch at the paper's widths: 4 sequences × 450 steps, forward + backward.
 #[test]
-#[ignore = "timing only: cargo test -p mts3-baselines --test transformers -- --ignored --nocapture"]
+#[ignore = "timing at the paper's widths (prints; seconds): run by cargo xtask test --slow"]
 fn paper_width_batch_timing() {
     fn time<F: Forecaster>(model: &F, p_obs: f64) -> (f64, f64) {
         let (batch, _) = random_masked(model, 450, 4, p_obs, 1);

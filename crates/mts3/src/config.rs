@@ -238,7 +238,7 @@ impl RunConfig {
                 (d.trajectories, d.trajectory_steps)
             }
         };
-        let cfg = RunConfig {
+        let mut cfg = RunConfig {
             name: name.to_string(),
             data: DataConfig {
                 simulator,
@@ -253,6 +253,17 @@ impl RunConfig {
             train: p.train_config(),
             eval: EvalConfig::default(),
         };
+        // The Schunk arm's runs use the project's fixed split (trajectories, windows and
+        // normalization) when its file is where `shared/data` keeps it.
+        if name == "schunk"
+            && let Some(dir) = &cfg.data.path
+        {
+            let split = mts3_data::schunk_split_file(dir);
+            if split.is_file() {
+                cfg.data.schunk_split = Some(split);
+                cfg.data.rate_hz = None;
+            }
+        }
         cfg.validate(Path::new(""))?;
         Ok(cfg)
     }

@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use mts3::network::{KINDS, ModelSpec, display_name};
-use mts3::ssm::Forecaster;
 use mts3::{Model, RunConfig};
 
 fn bin() -> Command {
@@ -123,10 +122,21 @@ fn every_kind_trains_resumes_evaluates_predicts_and_is_compared() {
         assert_eq!(model.forecaster().kind(), *kind);
         assert_eq!(model.mts3().is_some(), *kind == "mts3");
 
-        let o = run(bin().args(["eval", "--checkpoint"]).arg(&ckpt));
+        // The saved checkpoint scores exactly as the trained model did (a round trip of every
+        // parameter and of the normalizer).
+        let o = run(bin()
+            .args(["eval", "--bin-width", "10", "--checkpoint"])
+            .arg(&ckpt));
         assert!(o.status.success(), "{kind}: {}", stderr(&o));
         let out = String::from_utf8_lossy(&o.stdout);
+        let tables = |s: &str| -> Vec<String> {
+            s.lines()
+                .filter(|l| l.starts_with('|'))
+                .map(str::to_string)
+                .collect()
+        };
         assert!(out.contains("| horizon steps |"), "{kind}: {out}");
+        assert_eq!(tables(&out), tables(&eval_md), "{kind}: eval of the checkpoint");
 
         let npz = dir.join(format!("{kind}-pred.npz"));
         let o = run(bin()
@@ -235,4 +245,42 @@ fn the_model_section_names_its_kind() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("tcn") && e.contains("lstm"), "{e}");
+}
+
+#[test]
+fn docs_configs_lists_every_key_of_every_kind_with_its_default() {
+    let doc = include_str!("../../../docs/configs.md");
+    let kinds_at = doc.find("## Model kinds").expect("a Model kinds section");
+    let mut documented = Vec::new();
+    let mut rest = &doc[kinds_at..];
+    while let Some(start) = rest.find("```toml\n") {
+        let body = &rest[start + 8..];
+        let end = body.find("```").unwrap();
+        let block = &body[..end];
+        rest = &body[end + 3..];
+        let cfg = RunConfig::from_toml(
+            &format!("[data]\nsimulator = \"switching-lds\"\n{block}"),
+            Path::new("docs/configs.md"),
+        )
+        .unwrap_or_else(|e| panic!("{e}\n{block}"));
+        let kind = cfg.model.kind();
+        let default = ModelSpec::from_json(kind, serde_json::json!({})).unwrap();
+        assert_eq!(
+            cfg.model, default,
+            "docs/configs.md [model] of {kind} = its defaults"
+        );
+        for key in default.fields_json().as_object().unwrap().keys() {
+            assert!(
+                block.contains(&format!("\n{key} = ")),
+                "docs/configs.md does not document `{key}` of {kind}"
+            );
+        }
+        documented.push(kind);
+    }
+    for kind in KINDS.iter().filter(|k| **k != "mts3" && **k != "gru") {
+        assert!(
+            documented.contains(kind),
+            "{kind} has no block in docs/configs.md"
+        );
+    }
 }
