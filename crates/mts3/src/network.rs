@@ -334,6 +334,8 @@ impl ModelSpec {
 
 /// A built network of any kind: MTS3 (which the streaming filter and the public code's weights
 /// also know) or a baseline.
+// One per loaded model, never in a collection: the variants' size difference costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[non_exhaustive]
 pub enum Network {
     /// MTS3.
