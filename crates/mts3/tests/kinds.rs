@@ -136,7 +136,11 @@ fn every_kind_trains_resumes_evaluates_predicts_and_is_compared() {
                 .collect()
         };
         assert!(out.contains("| horizon steps |"), "{kind}: {out}");
-        assert_eq!(tables(&out), tables(&eval_md), "{kind}: eval of the checkpoint");
+        assert_eq!(
+            tables(&out),
+            tables(&eval_md),
+            "{kind}: eval of the checkpoint"
+        );
 
         let npz = dir.join(format!("{kind}-pred.npz"));
         let o = run(bin()
