@@ -200,6 +200,28 @@ fn every_kind_trains_resumes_evaluates_predicts_and_is_compared() {
         .arg(dir.join("bad")));
     assert!(!o.status.success());
     assert!(stderr(&o).contains("H = 10"), "{}", stderr(&o));
+    assert!(
+        !dir.join("bad").exists(),
+        "a refused compare writes nothing"
+    );
+    // A folder that holds no finished run is named, and nothing is written.
+    let o = run(bin()
+        .arg("compare")
+        .arg(&runs[0])
+        .arg(dir.join("no-such-run"))
+        .arg("--out")
+        .arg(dir.join("bad")));
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("no-such-run"), "{}", stderr(&o));
+    assert!(
+        !dir.join("bad").exists(),
+        "a refused compare writes nothing"
+    );
+    // The streaming filter runs MTS3 only, and says so for a baseline's checkpoint.
+    let lstm = Model::load(&runs[3].join("checkpoint.safetensors")).unwrap();
+    assert_eq!(lstm.forecaster().kind(), "lstm");
+    let e = lstm.filter().unwrap_err().to_string();
+    assert!(e.contains("streaming filter") && e.contains("lstm"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
