@@ -57,19 +57,22 @@ mod flags {
                 /// Cargo target directory holding `criterion/` (default: $CARGO_TARGET_DIR or target).
                 optional --target-dir target_dir: PathBuf
             }
-            /// Train and score the two-level MTS3 and the one-level model on every built-in
-            /// simulator (and the Schunk arm where MTS3_SCHUNK_DIR is set), seeds repeated; write
-            /// the results table into docs/RESULTS.md and the figures into docs/img/.
+            /// Run the paper's experiments on every built-in dataset (the simulators, and the
+            /// Schunk arm where MTS3_SCHUNK_DIR is set): every model kind, the ablations, the H
+            /// sweep, three levels against two and long open loops, 3 seeds each; write the
+            /// tables into docs/RESULTS.md and the figures into docs/img/. Runs live in
+            /// target/reproduce, keyed by configuration: an interrupted run resumes.
             cmd reproduce {
-                /// Small models, seconds of training per run: checks the whole pipeline in under
-                /// 15 minutes on 2 cores (the numbers are not results).
+                /// A check of the pipeline in minutes (small models, 2 epochs, 2 seeds); the
+                /// numbers are not results.
                 optional --quick
-                /// Seeds per dataset and model (default 3).
+                /// The paper's epoch counts (the default fits about two hours on 2 cores).
+                optional --full
+                /// Seeds per configuration (default 3, 2 with --quick).
                 optional --seeds seeds: usize
-                /// Training budget per run in seconds.
-                optional --seconds seconds: f64
-                /// Only this dataset (e.g. `maze2d`, `schunk`).
-                optional --only only: String
+                /// Only these datasets, model kinds or experiments (models, ablations, h-sweep,
+                /// levels, long-horizon); repeatable, or comma-separated.
+                repeated --only only: String
             }
             /// Generate a built-in simulator's dataset as `.npz` (mts3-data layout: `obs`, `act`,
             /// `targets`, `metadata_json`) plus `<name>.conditions.npy` with the hidden condition.
@@ -137,14 +140,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             if r.quick {
                 args.push("--quick".into());
             }
+            if r.full {
+                args.push("--full".into());
+            }
             if let Some(s) = r.seeds {
                 args.extend(["--seeds".into(), s.to_string()]);
             }
-            if let Some(s) = r.seconds {
-                args.extend(["--seconds".into(), s.to_string()]);
-            }
-            if let Some(o) = r.only {
+            for o in r.only {
                 args.extend(["--only".into(), o]);
+            }
+            // The tables name the commit they came from (with `-dirty` for uncommitted changes).
+            if let Ok(head) = cmd!(sh, "git rev-parse --short HEAD").quiet().read() {
+                let dirty = cmd!(sh, "git status --porcelain --untracked-files=no")
+                    .quiet()
+                    .read()
+                    .is_ok_and(|s| !s.trim().is_empty());
+                let commit = if dirty { format!("{head}-dirty") } else { head };
+                args.extend(["--commit".into(), commit]);
             }
             cmd!(sh, "cargo run --release -p mts3 -- reproduce {args...}").run()?;
         }

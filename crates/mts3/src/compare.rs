@@ -142,13 +142,7 @@ pub fn compare(opts: &CompareOptions) -> Result<(String, Vec<Compared>)> {
             label,
             kind: kind.to_string(),
             run: run.clone(),
-            parameters: m
-                .forecaster()
-                .store()
-                .ids()
-                .filter_map(|id| m.forecaster().store().value(id).ok())
-                .map(|t| t.as_slice().len())
-                .sum(),
+            parameters: m.parameters(),
             evaluation,
         });
     }

@@ -160,24 +160,28 @@ struct DemoArgs {
 
 #[derive(Debug, Args)]
 struct ReproduceArgs {
-    /// Small models, seconds of training per run: a check of the pipeline (< 15 min on 2 cores).
-    #[arg(long)]
+    /// A check of the pipeline in minutes: small models, 2 epochs per run, 2 seeds.
+    #[arg(long, conflicts_with = "full")]
     quick: bool,
-    /// Seeds per dataset and model.
-    #[arg(long, default_value_t = 3)]
-    seeds: usize,
-    /// Training budget per run in seconds (default 8 with --quick, else 120; Schunk 20 / 600).
+    /// The paper's epoch counts (for a bigger machine; the default fits about two hours on 2 cores).
     #[arg(long)]
-    seconds: Option<f64>,
-    /// Folder of the run folders.
+    full: bool,
+    /// Seeds per configuration (default 3; 2 with --quick).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Folder of the run folders (a finished run there is not trained again).
     #[arg(long, default_value = "target/reproduce")]
     out: PathBuf,
-    /// Docs folder: writes the table into DOCS/RESULTS.md and the figures into DOCS/img/.
+    /// Docs folder: writes the tables into DOCS/RESULTS.md and the figures into DOCS/img/.
     #[arg(long)]
     docs: Option<PathBuf>,
-    /// Only this dataset (repeatable).
+    /// Only these datasets, model kinds or experiments (models, ablations, h-sweep, levels,
+    /// long-horizon); repeatable or comma-separated.
     #[arg(long)]
     only: Vec<String>,
+    /// The commit the code came from, named in the tables.
+    #[arg(long)]
+    commit: Option<String>,
     /// No progress lines.
     #[arg(long)]
     quiet: bool,
@@ -218,15 +222,23 @@ fn run(cli: Cli) -> mts3::Result<()> {
         }
         Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet),
         Command::Reproduce(a) => {
-            let md = mts3::reproduce::run(&mts3::reproduce::ReproduceOptions {
-                quick: a.quick,
-                seeds: a.seeds,
-                seconds: a.seconds,
+            use mts3::reproduce::{Budget, ReproduceOptions};
+            let budget = match (a.quick, a.full) {
+                (true, _) => Budget::Quick,
+                (false, true) => Budget::Full,
+                (false, false) => Budget::Default,
+            };
+            let md = mts3::reproduce::run(&ReproduceOptions {
+                budget,
+                seeds: a
+                    .seeds
+                    .unwrap_or(if budget == Budget::Quick { 2 } else { 3 }),
                 out: a.out,
                 docs: a.docs,
                 schunk_dir: mts3::data::schunk_dir(None).ok(),
                 only: a.only,
                 progress: !a.quiet,
+                commit: a.commit,
             })?;
             println!("{md}");
             Ok(())

@@ -93,6 +93,16 @@ impl Model {
         &self.checkpoint
     }
 
+    /// Trainable parameters (every value of the parameter store).
+    pub fn parameters(&self) -> usize {
+        let store = self.forecaster().store();
+        store
+            .ids()
+            .filter_map(|id| store.value(id).ok())
+            .map(|t| t.as_slice().len())
+            .sum()
+    }
+
     /// Observation channels.
     pub fn obs_dim(&self) -> usize {
         self.forecaster().obs_dim()

@@ -371,9 +371,11 @@ fn the_demo_writes_its_plots_checkpoints_and_table() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `cargo xtask reproduce` runs `mts3 reproduce`; here on one dataset, two seeds, a second each.
+/// `cargo xtask reproduce --quick` runs `mts3 reproduce --quick`; here on one dataset (the
+/// wheeled robot: the models, the ablations, the H sweep and the long open loop run on it), two
+/// seeds, two epochs a run. A second call finds every run finished and trains nothing.
 #[test]
-fn reproduce_writes_the_results_table_and_figures() {
+fn reproduce_quick_writes_every_table_and_figure_and_resumes() {
     let dir = tmp("reproduce");
     let docs = dir.join("docs");
     std::fs::create_dir_all(&docs).unwrap();
@@ -383,29 +385,47 @@ fn reproduce_writes_the_results_table_and_figures() {
     );
     let reproduce = || {
         let o = run(bin()
-            .args([
-                "reproduce",
-                "--quick",
-                "--only",
-                "payload-arm",
-                "--seeds",
-                "2",
-            ])
-            .args(["--seconds", "1", "--quiet", "--out"])
+            .args(["reproduce", "--quick", "--only", "wheeled-terrain"])
+            .args(["--out"])
             .arg(dir.join("runs"))
             .arg("--docs")
             .arg(&docs));
         assert!(o.status.success(), "{}", stderr(&o));
+        stderr(&o)
     };
-    reproduce();
+    let first = reproduce();
+    assert!(first.contains("trained 2 epochs"), "{first}");
     let md = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
     assert!(md.contains("Hand-written text stays."), "{md}");
-    assert!(md.contains("### payload-arm") && md.contains(" ± "), "{md}");
-    assert!(docs.join("img/payload-arm-prediction.png").is_file());
-    assert!(docs.join("img/payload-arm-horizon-rmse.svg").is_file());
-    // A second run replaces the generated part instead of appending another.
-    reproduce();
-    let md = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
-    assert_eq!(md.matches("### payload-arm").count(), 1, "{md}");
+    for part in [
+        "as the paper's Table 1",
+        "### wheeled-terrain",
+        "| MTS3 |",
+        "| HiP-RSSM",
+        "| Multi-Transformer",
+        "### Ablations",
+        "| no memory",
+        "| no action abstraction",
+        "| no imputation",
+        "### The time scale",
+        "| H = 75",
+        "### Long open loops",
+        " ± ",
+    ] {
+        assert!(md.contains(part), "{part} missing:\n{md}");
+    }
+    for fig in ["rmse", "prediction", "ablation", "hsweep", "long"] {
+        let png = docs.join(format!("img/reproduce-wheeled-terrain-{fig}.png"));
+        assert!(png.is_file(), "{} missing", png.display());
+    }
+    // The second call trains nothing (every run is scored from its checkpoint) and replaces
+    // the generated part instead of appending another.
+    let second = reproduce();
+    assert!(
+        !second.contains("trained") && second.contains("finished before"),
+        "{second}"
+    );
+    let again = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
+    assert_eq!(again.matches("### wheeled-terrain").count(), 1, "{again}");
     let _ = std::fs::remove_dir_all(&dir);
 }
