@@ -19,6 +19,9 @@ pub enum Error {
     /// An error of the neural building blocks.
     #[error(transparent)]
     Nn(#[from] mts3_nn::NnError),
+    /// A long-horizon setting that cannot be evaluated ([`crate::long_horizon`]).
+    #[error(transparent)]
+    LongHorizon(#[from] crate::long_horizon::LongHorizonError),
     /// An error of a built-in simulator.
     #[error(transparent)]
     Sim(#[from] mts3_sim::SimError),

@@ -9,7 +9,9 @@
 //! * [`Model`]: a trained network with its normalizer, saved as one [`Checkpoint`] file;
 //!   [`Model::predict`] forecasts in the data's units; [`Filter`] runs it online, one step at a
 //!   time;
-//! * [`eval`], [`plot`], [`report`]: long-horizon scores and figures; [`demo`] and
+//! * [`eval`], [`plot`], [`report`]: long-horizon scores and figures; [`long_horizon`]: long
+//!   open loops (two windows observed, a hundred predicted) on fresh simulator data, with
+//!   diagnostics of why a model loses there; [`demo`] and
 //!   [`reproduce`]: the `mts3 demo` and `cargo xtask reproduce` experiments.
 //!
 //! # Example: train briefly, forecast, filter online
@@ -57,6 +59,7 @@ pub mod demo;
 pub mod error;
 pub mod eval;
 pub mod filter;
+pub mod long_horizon;
 pub mod model;
 pub mod network;
 pub mod plot;
