@@ -154,6 +154,51 @@ pub fn eval(
     Ok(())
 }
 
+/// `mts3 eval --long-horizon`: [`crate::long_horizon::evaluate_long_horizon`] of the checkpoint
+/// on its simulator, `context_windows` (default 2) observed and `windows` predicted; prints the
+/// tables and the diagnostics, and writes both as JSON to `json`.
+pub fn eval_long_horizon(
+    checkpoint: &Path,
+    context_windows: Option<usize>,
+    windows: usize,
+    json: Option<&Path>,
+) -> Result<()> {
+    use crate::long_horizon::{LongHorizon, diagnose, evaluate_long_horizon, simulator_of};
+    let model = Model::load(checkpoint)?;
+    let sim = simulator_of(&model).ok_or_else(|| {
+        Error::Usage(format!(
+            "--long-horizon: {} was not trained on a built-in simulator (its data: {})",
+            checkpoint.display(),
+            model.data().source
+        ))
+    })?;
+    let setting = LongHorizon {
+        context_windows: context_windows.unwrap_or(2),
+        horizon_windows: windows,
+        threads: std::thread::available_parallelism().map_or(2, |n| n.get().min(8)),
+        ..LongHorizon::default()
+    };
+    let e = evaluate_long_horizon(&model, &sim, &setting)?;
+    let d = diagnose(&model, &e)?;
+    println!(
+        "{}\ndiagnostics\n\n{}",
+        e.to_markdown(&format!(
+            "{} on {sim}, long open loop",
+            checkpoint.display()
+        )),
+        pretty(&d)?
+    );
+    if let Some(path) = json {
+        let both = serde_json::json!({ "setting": setting, "evaluation": e, "diagnostics": d });
+        write_atomic(path, pretty(&both)?.as_bytes())?;
+    }
+    Ok(())
+}
+
+fn pretty<T: serde::Serialize>(v: &T) -> Result<String> {
+    serde_json::to_string_pretty(v).map_err(|e| Error::Usage(e.to_string()))
+}
+
 /// The data `mts3 eval` and `mts3 compare` score for the checkpoint at `checkpoint` (loaded as
 /// `model`): `data` whole, or else the test split of the run folder the checkpoint is in; with
 /// that run's config when there is one.

@@ -301,6 +301,14 @@ fn attention_bytes(net: &dyn mts3_ssm::Forecaster, steps: usize, threads: usize)
     )
 }
 
+/// The built-in simulator `model` was trained on, from its data description
+/// (`simulator NAME: …`, as a run on a simulator records it); `None` for other data.
+pub fn simulator_of(model: &Model) -> Option<String> {
+    let rest = model.data().source.strip_prefix("simulator ")?;
+    let name = &rest[..rest.find(':')?];
+    mts3_sim::preset(name).is_ok().then(|| name.to_string())
+}
+
 /// Draws the setting's fresh trajectories from `simulator`, in the data's units: `sequences`
 /// sequences of `(context_windows + horizon_windows) · H` steps, seed `setting.seed`, after
 /// [`LongHorizon::check`].

@@ -95,6 +95,14 @@ struct EvalArgs {
     /// Also write the tables as JSON to this file.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Score a long open loop instead, on 32 fresh trajectories of the simulator the model was
+    /// trained on: the context windows observed (default 2), `--windows` predicted, in 10 bins;
+    /// prints the diagnostics (transition growth, calibration per bin) too.
+    #[arg(long, conflicts_with_all = ["data", "bin_width"])]
+    long_horizon: bool,
+    /// With --long-horizon: predicted windows.
+    #[arg(long, requires = "long_horizon", default_value_t = 100)]
+    windows: usize,
 }
 
 #[derive(Debug, Args)]
@@ -195,6 +203,12 @@ fn run(cli: Cli) -> mts3::Result<()> {
             cli::train(cfg, a.out, &a.overrides)
         }
         Command::Resume(a) => cli::resume(&a.run_dir, a.stop_after, a.quiet),
+        Command::Eval(a) if a.long_horizon => cli::eval_long_horizon(
+            &a.checkpoint,
+            a.context_windows,
+            a.windows,
+            a.json.as_deref(),
+        ),
         Command::Eval(a) => cli::eval(
             &a.checkpoint,
             a.data.as_deref(),

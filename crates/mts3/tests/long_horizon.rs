@@ -411,3 +411,50 @@ fn spectral_radius_of_known_matrices() {
     assert_eq!(spectral_radius(&[0.0, 1.0, 0.0, 0.0], 2), 0.0);
     assert!(spectral_radius(&[f64::NAN, 0.0, 0.0, 0.0], 2).is_nan());
 }
+
+#[test]
+fn cli_eval_long_horizon_prints_tables_and_diagnostics() {
+    let (mts3, _) = models();
+    assert_eq!(mts3::long_horizon::simulator_of(mts3).as_deref(), Some(SIM));
+    let dir = std::env::temp_dir().join(format!("mts3-long-cli-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let ckpt = dir.join("checkpoint.safetensors");
+    mts3.save(&ckpt).unwrap();
+    let json = dir.join("long.json");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_mts3"))
+        .args(["eval", "--long-horizon", "--windows", "10", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("32 sequences, observe 60 steps, predict 300"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("hold the last observation") && stdout.contains("spectral_radius"));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(v["evaluation"]["horizon"], 300);
+    assert_eq!(v["diagnostics"]["transitions"][0]["name"], "fast.A");
+    // --windows needs --long-horizon; --long-horizon takes no --data.
+    for args in [
+        &["--windows", "10"][..],
+        &["--long-horizon", "--data", "x.npz"],
+    ] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_mts3"))
+            .args(["eval", "--checkpoint"])
+            .arg(&ckpt)
+            .args(args)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
