@@ -75,8 +75,9 @@ pub struct Outcome {
 pub struct Trained {
     /// The test split's scores.
     pub test: Scores,
-    /// The long open loop's scores, where that experiment ran.
-    pub long: Option<Scores>,
+    /// The long open loop's scores where that experiment ran, or why the model has none (its
+    /// open loop overflowed, or it cannot take that length).
+    pub long: Option<std::result::Result<Scores, String>>,
     /// Epochs trained.
     pub epochs: usize,
     /// The epoch selected on the validation split.
@@ -290,7 +291,22 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
     let training = &json["training"];
     let rate = test_data.rate_hz();
     let long = if long {
-        Some(Scores::of(&long_open_loop(&model, &spec.dataset)?, rate))
+        use crate::long_horizon::{LongHorizon, LongHorizonError, evaluate_long_horizon};
+        let setting = LongHorizon {
+            sequences: if spec.cfg.data.trajectories <= 24 { 8 } else { 32 },
+            threads: spec.cfg.train.threads,
+            ..LongHorizon::default()
+        };
+        Some(match evaluate_long_horizon(&model, &spec.dataset, &setting) {
+            Ok(e) => Ok(Scores::of(&e, rate)),
+            Err(
+                e @ Error::LongHorizon(
+                    LongHorizonError::Diverged { .. } | LongHorizonError::ModelLimit { .. },
+                ),
+            ) => Err(e.to_string()),
+            Err(e) if is_divergence(&e) => Err(e.to_string()),
+            Err(e) => return Err(e),
+        })
     } else {
         None
     };
@@ -304,11 +320,6 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
         parameters: model.parameters(),
         first: (spec.cfg.train.seed == 0).then(|| Box::new((test, test_data))),
     })
-}
-
-/// The long open loop of `dataset` scored for `model`.
-fn long_open_loop(_model: &Model, dataset: &str) -> Result<Evaluation> {
-    Err(Error::Usage(format!("{dataset}: the long open loop is not built yet")))
 }
 
 /// Replaces the generated part of `path` (between [`BEGIN`] and [`END`]), or appends it.

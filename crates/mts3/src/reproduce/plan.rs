@@ -156,23 +156,13 @@ impl Selection {
     }
 }
 
-/// Epochs of one run of the default budget on `dataset` for `kind`.
-///
-/// Chosen so the whole default run takes about two hours on two cores (measured; see
-/// docs/RESULTS.md for the run): the recurrent and Kalman models get the same epochs, the two
-/// Transformers, whose step costs 10–17× MTS3's (docs/PERFORMANCE.md), a fifth of them.
-pub fn default_epochs(dataset: &str, kind: &str) -> usize {
-    let base = match dataset {
-        "schunk" => 60,
-        "hydraulic-arm" => 30,
-        "maze2d" => 25,
-        _ => 40,
-    };
-    if kind.ends_with("transformer") {
-        (base / 5).max(4)
-    } else {
-        base
-    }
+/// Epochs of one run of the default budget for `kind`: 15 for MTS3 and the recurrent and Kalman
+/// baselines, 2 for the two Transformers, whose epoch costs 10–25× MTS3's at the presets' sizes
+/// (and which, at the presets' learning rate, were selected at epoch 0–2 of longer runs: see
+/// docs/RESULTS.md, issue 12). Chosen from one measured epoch of every kind on the simulators,
+/// so that the whole default run takes about two hours on two cores (docs/reproduce.md).
+pub fn default_epochs(kind: &str) -> usize {
+    if kind.ends_with("transformer") { 2 } else { 15 }
 }
 
 /// The configuration of `kind` on `dataset` for `seed` under `budget`, before any experiment
@@ -203,7 +193,7 @@ pub fn base_config(
     let preset_epochs = cfg.train.epochs;
     cfg.train.epochs = match budget {
         Budget::Quick => QUICK_EPOCHS,
-        Budget::Default => default_epochs(dataset, kind),
+        Budget::Default => default_epochs(kind),
         Budget::Full => preset_epochs,
     };
     if budget == Budget::Quick {

@@ -62,7 +62,13 @@ impl Group<'_> {
         self.runs
             .iter()
             .filter_map(|o| o.result.as_ref().ok())
-            .filter_map(|t| if long { t.long.as_ref() } else { Some(&t.test) })
+            .filter_map(|t| {
+                if long {
+                    t.long.as_ref().and_then(|l| l.as_ref().ok())
+                } else {
+                    Some(&t.test)
+                }
+            })
             .collect()
     }
     /// Mean ± std over seeds, `None` where every seed diverged.
@@ -70,16 +76,30 @@ impl Group<'_> {
         let reports: Vec<Report> = self.scores(long).iter().map(|s| s.model.clone()).collect();
         summarize_seeds(&reports).ok()
     }
-    /// Seeds that diverged.
-    pub fn diverged(&self) -> usize {
-        self.runs.iter().filter(|o| o.result.is_err()).count()
+    /// Seeds that diverged in training, or (`long`) whose long open loop overflowed.
+    pub fn diverged(&self, long: bool) -> usize {
+        self.runs
+            .iter()
+            .filter(|o| match &o.result {
+                Err(_) => true,
+                Ok(t) => long && matches!(t.long, Some(Err(_))),
+            })
+            .count()
     }
     /// `"(k of n diverged)"` or nothing.
-    fn note(&self) -> String {
-        match self.diverged() {
+    fn note(&self, long: bool) -> String {
+        match self.diverged(long) {
             0 => String::new(),
             k => format!(" ({k} of {} diverged)", self.runs.len()),
         }
+    }
+    /// The first reason a seed has no scores (training diverged, or the long open loop).
+    pub fn why(&self, long: bool) -> Option<String> {
+        self.runs.iter().find_map(|o| match &o.result {
+            Err(e) => Some(e.clone()),
+            Ok(t) if long => t.long.as_ref().and_then(|l| l.as_ref().err().cloned()),
+            Ok(_) => None,
+        })
     }
 }
 
@@ -154,7 +174,7 @@ fn bin_table(
     s.push_str(&"---:|".repeat(header.len()));
     s.push('\n');
     for g in groups {
-        let _ = write!(s, "| {}{} |", g.variant, g.note());
+        let _ = write!(s, "| {}{} |", g.variant, g.note(long));
         match g.summary(long) {
             Some(sum) => {
                 for row in &sum.rows {
@@ -183,11 +203,11 @@ fn bin_table(
 /// Coverage, CRPS and training: a row per group, pooled over the horizon.
 fn calibration_table(groups: &[Group<'_>], long: bool) -> String {
     let mut s = String::from(
-        "| model | cov 50 % | cov 90 % | cov 95 % | CRPS | epochs (selected) | training s | parameters |\n\
-         |---|---:|---:|---:|---:|---:|---:|---:|\n",
+        "| model | cov 50 % | cov 90 % | cov 95 % | CRPS | lr | epochs (selected) | training s | parameters |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for g in groups {
-        let _ = write!(s, "| {}{} |", g.variant, g.note());
+        let _ = write!(s, "| {}{} |", g.variant, g.note(long));
         match g.summary(long) {
             Some(sum) => {
                 let pooled = sum.rows.last().expect("a pooled row");
@@ -199,6 +219,16 @@ fn calibration_table(groups: &[Group<'_>], long: bool) -> String {
             }
             None => s.push_str(&" ✗ |".repeat(4)),
         }
+        // The learning rate, and whether appendix E gives it for this dataset (†: it does not,
+        // the preset's 3e-3 is used).
+        let spec = &g.runs[0].spec;
+        let paper = spec.cfg.model.paper_lr(&spec.dataset).is_some() || g.kind == "mts3";
+        let _ = write!(
+            s,
+            " {}{} |",
+            spec.cfg.train.lr,
+            if paper { "" } else { " †" }
+        );
         let ok: Vec<_> = g.runs.iter().filter_map(|o| o.result.as_ref().ok()).collect();
         let epochs: Vec<String> = ok
             .iter()
@@ -222,7 +252,7 @@ fn pooled_table(groups: &[Group<'_>], long: bool, first_col: &str) -> String {
         "| {first_col} | RMSE | NLL | cov 90 % | RMSE, last bin |\n|---|---:|---:|---:|---:|\n"
     );
     for g in groups {
-        let _ = write!(s, "| {}{} |", g.variant, g.note());
+        let _ = write!(s, "| {}{} |", g.variant, g.note(long));
         match g.summary(long) {
             Some(sum) => {
                 let p = sum.rows.last().expect("a pooled row");
@@ -309,6 +339,11 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
         md.push_str(&bin_table(&gs, false, &p, |r| r.rmse.as_ref(), true));
         let _ = writeln!(md, "\nCalibration and training, pooled over the horizon:\n");
         md.push_str(&calibration_table(&gs, false));
+        md.push_str(&reasons(&gs, false));
+        md.push_str(
+            "\n† appendix E gives no learning rate for this kind on this dataset: the preset's \
+             3e-3 (MTS3's) is used.\n",
+        );
         if opts.docs.is_some() {
             let _ = writeln!(
                 md,
@@ -476,10 +511,25 @@ fn long_section(md: &mut String, done: &[Outcome], opts: &ReproduceOptions) {
                 .map_or("–".into(), |x| sig(x.rmse))
         );
         md.push('\n');
+        md.push_str(&reasons(&gs, true));
         if opts.docs.is_some() {
             let _ = writeln!(md, "![{dataset}: long open loop](img/reproduce-{dataset}-long.png)\n");
         }
     }
+}
+
+/// One line per group with a diverged seed: the first error, as the program reported it.
+fn reasons(groups: &[Group<'_>], long: bool) -> String {
+    let mut s = String::new();
+    for g in groups {
+        if let Some(why) = g.why(long) {
+            let _ = writeln!(s, "- {}, {} of {} seeds: {why}", g.variant, g.diverged(long), g.runs.len());
+        }
+    }
+    if !s.is_empty() {
+        s.insert_str(0, "\nWhere seeds diverged:\n\n");
+    }
+    s
 }
 
 fn unique_runs(done: &[Outcome]) -> usize {
