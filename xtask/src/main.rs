@@ -73,6 +73,8 @@ mod flags {
                 /// Only these datasets, model kinds or experiments (models, ablations, h-sweep,
                 /// levels, long-horizon); repeatable, or comma-separated.
                 repeated --only only: String
+                /// Train nothing: write the tables and figures from the runs already finished.
+                optional --report
             }
             /// Generate a built-in simulator's dataset as `.npz` (mts3-data layout: `obs`, `act`,
             /// `targets`, `metadata_json`) plus `<name>.conditions.npy` with the hidden condition.
@@ -148,6 +150,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             for o in r.only {
                 args.extend(["--only".into(), o]);
+            }
+            if r.report {
+                args.push("--report".into());
             }
             // The tables name the commit they came from (with `-dirty` for uncommitted changes).
             if let Ok(head) = cmd!(sh, "git rev-parse --short HEAD").quiet().read() {

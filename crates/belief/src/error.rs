@@ -43,6 +43,14 @@ pub enum BeliefError {
         /// The value, widened to f64.
         value: f64,
     },
+    /// A bound that must be positive and finite.
+    #[error("{what} must be positive and finite, got {value}")]
+    NotPositive {
+        /// Which argument.
+        what: &'static str,
+        /// The value.
+        value: f64,
+    },
     /// A variance that is zero or negative.
     #[error("{what}: variance must be positive, got {value} at index {index}")]
     NonPositiveVariance {

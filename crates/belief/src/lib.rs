@@ -21,6 +21,7 @@
 //! | slow (task) predict | §4, §4.2 | [`task_predict`] | [`task_predict_backward`] |
 //! | slow predict with upper coupling | §4–5 | [`task_predict_coupled`] | [`task_predict_coupled_backward`] |
 //! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
+//! | spectral radius of a transition, and the projection onto `ρ ≤ r` | `stable_transitions` | [`spectral_radius`], [`limit_spectral_radius`] | — |
 //! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] | — |
 //!
 //! Key equations (element-wise per latent dimension):
@@ -83,6 +84,7 @@ mod predict;
 mod row;
 mod scalar;
 mod set_update;
+mod stability;
 mod task_term;
 pub mod transition;
 
@@ -108,5 +110,6 @@ pub use row::{
 };
 pub use scalar::Real;
 pub use set_update::{set_update, set_update_backward, set_update_precision_form};
+pub use stability::{limit_spectral_radius, spectral_radius};
 pub use task_term::{TaskTerm, task_term_backward_input, task_term_backward_params};
 pub use transition::{FactorizedTransition, TransitionGrad};

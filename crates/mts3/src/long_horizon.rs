@@ -564,56 +564,15 @@ fn calibration(ev: &Evaluation) -> Result<Vec<BinCalibration>> {
     Ok(out)
 }
 
-/// `A · B` of two row-major `n × n` matrices.
-fn matmul(a: &[f64], b: &[f64], n: usize) -> Vec<f64> {
-    let mut c = vec![0.0; n * n];
-    for i in 0..n {
-        for k in 0..n {
-            let aik = a[i * n + k];
-            if aik != 0.0 {
-                for j in 0..n {
-                    c[i * n + j] += aik * b[k * n + j];
-                }
-            }
-        }
-    }
-    c
-}
-
 fn frobenius(a: &[f64]) -> f64 {
     a.iter().map(|v| v * v).sum::<f64>().sqrt()
 }
 
-/// The spectral radius `max |λ|` of the row-major `n × n` matrix `m`, by Gelfand's formula
-/// `ρ = lim ‖Mᵏ‖^{1/k}` at `k = 2⁴⁰`: forty squarings of `M`, rescaled after each so that nothing
-/// overflows (the Frobenius norm overestimates `ρᵏ` by at most a polynomial factor in `k`, which
-/// its `k`-th root takes to 1 within about 1e-10 relative for the transitions' sizes). Works for
-/// complex eigenvalues, where power iteration does not converge. 0 for a nilpotent matrix; NaN
-/// for a matrix with a non-finite entry.
+/// The spectral radius `max |λ|` of the row-major `n × n` matrix `m`
+/// ([`mts3_belief::spectral_radius`]: Gelfand's formula, forty squarings); NaN for a matrix
+/// with a non-finite entry or of the wrong size.
 pub fn spectral_radius(m: &[f64], n: usize) -> f64 {
-    assert_eq!(m.len(), n * n, "spectral_radius: not an n × n matrix");
-    if m.iter().any(|v| !v.is_finite()) {
-        return f64::NAN;
-    }
-    let norm = frobenius(m);
-    if norm == 0.0 {
-        return 0.0;
-    }
-    // M^(2^j) = exp(log_scale) · b with ‖b‖ = 1.
-    let mut b: Vec<f64> = m.iter().map(|v| v / norm).collect();
-    let mut log_scale = norm.ln();
-    let mut k = 1.0f64;
-    for _ in 0..40 {
-        b = matmul(&b, &b, n);
-        let norm = frobenius(&b);
-        if norm == 0.0 || norm < f64::MIN_POSITIVE {
-            return 0.0;
-        }
-        b.iter_mut().for_each(|v| *v /= norm);
-        log_scale = 2.0 * log_scale + norm.ln();
-        k *= 2.0;
-    }
-    (log_scale / k).exp()
+    mts3_belief::spectral_radius(m, n).unwrap_or(f64::NAN)
 }
 
 /// The largest singular value of the row-major `n × n` matrix `m`: power iteration on `MᵀM`.

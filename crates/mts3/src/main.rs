@@ -190,6 +190,9 @@ struct ReproduceArgs {
     /// The commit the code came from, named in the tables.
     #[arg(long)]
     commit: Option<String>,
+    /// Train nothing: write the tables and figures from the runs already finished.
+    #[arg(long)]
+    report: bool,
     /// No progress lines.
     #[arg(long)]
     quiet: bool,
@@ -253,6 +256,7 @@ fn run(cli: Cli) -> mts3::Result<()> {
                 only: a.only,
                 progress: !a.quiet,
                 commit: a.commit,
+                report_only: a.report,
             })?;
             println!("{md}");
             Ok(())

@@ -432,6 +432,10 @@ impl Forecaster for Network {
         self.forecaster().config_value()
     }
 
+    fn constrain(&mut self) -> mts3_ssm::Result<()> {
+        self.forecaster_mut().constrain()
+    }
+
     fn train_nll_eps(&self) -> f64 {
         self.forecaster().train_nll_eps()
     }

@@ -137,6 +137,14 @@ pub struct ModelConfig {
     pub truncate_gradients: bool,
     /// Truncation window of a one-level model in steps (0 = whole sequence).
     pub tbptt: usize,
+    /// Keep every transition stable (not in the paper; default `false`): after initialisation
+    /// and after every optimiser step, the fast transition `A` and each slow level's `X` are
+    /// rescaled so that their spectral radius is at most 1 (`mts3_belief::limit_spectral_radius`,
+    /// a projection outside the gradient). An open-loop mean then cannot grow exponentially,
+    /// however long the horizon; the paper's initial `A` has radius √1.04 ≈ 1.02 per step
+    /// (10²⁵ over 3000 steps). Written to config files only when on.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub stable_transitions: bool,
     /// Public-code behaviours.
     pub compat: Compat,
 }
@@ -157,6 +165,7 @@ impl Default for ModelConfig {
             coupling_init: CouplingInit::Zero,
             truncate_gradients: true,
             tbptt: 0,
+            stable_transitions: false,
             compat: Compat::default(),
         }
     }

@@ -74,6 +74,15 @@ pub trait Forecaster: Send + Sync {
     /// differently configured model is refused.
     fn config_value(&self) -> serde_json::Value;
 
+    /// Projects the parameters back onto the model's constraints after an optimiser step (MTS3's
+    /// `stable_transitions`); most models have none.
+    ///
+    /// # Errors
+    /// A model whose parameters cannot be projected (e.g. a non-finite transition).
+    fn constrain(&mut self) -> Result<()> {
+        Ok(())
+    }
+
     /// Variance epsilon of the training NLL (SPEC §9's `epsilons`; 0 for the paper).
     fn train_nll_eps(&self) -> f64 {
         0.0
@@ -141,5 +150,9 @@ impl crate::Forecaster for crate::Mts3<f32> {
 
     fn eval_nll_eps(&self) -> f64 {
         self.config().compat.eval_nll_eps()
+    }
+
+    fn constrain(&mut self) -> Result<()> {
+        self.limit_transitions()
     }
 }

@@ -345,7 +345,7 @@ impl<T: Scalar> Mts3<T> {
                 noise,
             });
         }
-        Ok(Self {
+        let mut model = Self {
             config,
             store,
             fast: FastLevel {
@@ -357,7 +357,31 @@ impl<T: Scalar> Mts3<T> {
                 decoder,
             },
             slow,
-        })
+        };
+        model.limit_transitions()?;
+        Ok(model)
+    }
+
+    /// With `stable_transitions`, rescales the fast `A` and every slow level's `X` in place so
+    /// that each has spectral radius at most 1 (see
+    /// [`ModelConfig::stable_transitions`](crate::ModelConfig::stable_transitions)); without
+    /// it, does nothing. Training calls it after every optimiser step.
+    ///
+    /// # Errors
+    /// [`SsmError::Belief`] for a transition with a non-finite entry.
+    pub fn limit_transitions(&mut self) -> Result<()> {
+        if !self.config.stable_transitions {
+            return Ok(());
+        }
+        let n = 2 * self.config.latent;
+        let ids: Vec<ParamId> = std::iter::once(self.fast.a)
+            .chain(self.slow.iter().map(|l| l.x))
+            .collect();
+        for id in ids {
+            let t = self.store.value_mut(id)?;
+            mts3_belief::limit_spectral_radius(t.as_mut_slice(), n, 1.0)?;
+        }
+        Ok(())
     }
 
     /// The configuration.

@@ -54,6 +54,9 @@ pub struct ReproduceOptions {
     pub only: Vec<String>,
     /// Print a line per run.
     pub progress: bool,
+    /// Train nothing: write the tables and figures from the runs already finished, and list
+    /// the others as not run.
+    pub report_only: bool,
     /// The commit the code came from, named in the generated section.
     pub commit: Option<String>,
 }
@@ -160,6 +163,7 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
     let long = sel.experiments.is_empty() || sel.experiments.iter().any(|e| e == "long-horizon");
     let start = Instant::now();
     let mut done: Vec<Outcome> = Vec::with_capacity(specs.len());
+    let mut skipped = 0usize;
     let unique = {
         let mut dirs: Vec<PathBuf> = specs
             .iter()
@@ -180,6 +184,10 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
         let n = done.iter().map(|o| &o.dir).collect::<std::collections::HashSet<_>>().len() + 1;
         let t0 = Instant::now();
         let with_long = long && spec.experiment == Experiment::Models && spec.dataset != "schunk";
+        if opts.report_only && !finished(&dir) {
+            skipped += 1;
+            continue;
+        }
         let result = execute(&spec, &dir, with_long)?;
         if opts.progress {
             let what = match &result {
@@ -203,7 +211,19 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
         }
         done.push(Outcome { spec, dir, result });
     }
-    let md = tables::markdown(&done, opts, start.elapsed().as_secs_f64())?;
+    if opts.report_only && done.is_empty() {
+        return Err(Error::Usage(format!(
+            "--report: no finished run under {}",
+            opts.out.display()
+        )));
+    }
+    let mut md = tables::markdown(&done, opts, start.elapsed().as_secs_f64())?;
+    if skipped > 0 {
+        md.push_str(&format!(
+            "\n{skipped} runs of the plan had not finished when these tables were written \
+             (`--report`); they are left out above.\n"
+        ));
+    }
     if let Some(docs) = &opts.docs {
         let img = docs.join("img");
         std::fs::create_dir_all(&img).map_err(|e| Error::io(&img, e))?;
@@ -226,6 +246,12 @@ fn is_divergence(e: &Error) -> bool {
         Error::Metrics(mts3_metrics::MetricsError::NonFinite { .. }) => true,
         _ => false,
     }
+}
+
+/// Whether the run in `dir` has finished (a checkpoint and its scores, or a recorded divergence).
+fn finished(dir: &Path) -> bool {
+    (dir.join(CHECKPOINT_FILE).is_file() && dir.join("eval.json").is_file())
+        || dir.join(DIVERGED_FILE).is_file()
 }
 
 /// Trains the run in `dir` (or resumes it, or reads it when finished) and scores it.
@@ -293,7 +319,9 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
     let long = if long {
         use crate::long_horizon::{LongHorizon, LongHorizonError, evaluate_long_horizon};
         let setting = LongHorizon {
-            sequences: if spec.cfg.data.trajectories <= 24 { 8 } else { 32 },
+            // 8 sequences of 100 windows (24 000 scored steps): a Transformer's open loop over
+            // them costs about as much as an epoch of its training.
+            sequences: 8,
             threads: spec.cfg.train.threads,
             ..LongHorizon::default()
         };

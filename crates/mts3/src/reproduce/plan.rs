@@ -156,13 +156,13 @@ impl Selection {
     }
 }
 
-/// Epochs of one run of the default budget for `kind`: 15 for MTS3 and the recurrent and Kalman
-/// baselines, 2 for the two Transformers, whose epoch costs 10–25× MTS3's at the presets' sizes
+/// Epochs of one run of the default budget for `kind`: 10 for MTS3 and the recurrent and Kalman
+/// baselines, 1 for the two Transformers, whose epoch costs 10–60× MTS3's at the presets' sizes
 /// (and which, at the presets' learning rate, were selected at epoch 0–2 of longer runs: see
-/// docs/RESULTS.md, issue 12). Chosen from one measured epoch of every kind on the simulators,
-/// so that the whole default run takes about two hours on two cores (docs/reproduce.md).
+/// docs/RESULTS.md, issue 12). Chosen from one measured epoch of every kind on every dataset so
+/// that the whole default run takes about two hours on two cores (docs/reproduce.md).
 pub fn default_epochs(kind: &str) -> usize {
-    if kind.ends_with("transformer") { 2 } else { 15 }
+    if kind.ends_with("transformer") { 1 } else { 10 }
 }
 
 /// The configuration of `kind` on `dataset` for `seed` under `budget`, before any experiment
@@ -279,6 +279,11 @@ pub const ABLATIONS: &[(&str, &[(&str, &str, Value)])] = &[
     ),
 ];
 
+/// The keys of MTS3 with stable transitions, a row of the `models` experiment.
+pub const STABLE: &[(&str, &str, Value)] = &[("model", "stable_transitions", Value::Bool(true))];
+/// Its label.
+pub const STABLE_LABEL: &str = "MTS3, stable transitions";
+
 /// A config value of [`ABLATIONS`].
 #[derive(Debug, Clone, Copy)]
 pub enum Value {
@@ -334,6 +339,15 @@ pub fn plan(
             for seed in seeds.clone() {
                 let cfg = base_config(dataset, kind, seed, budget, schunk_dir)?;
                 runs.push(spec(dataset, Experiment::Models, display_name(kind), kind, cfg));
+            }
+            // MTS3 with its transitions kept stable (`[model] stable_transitions = true`, not
+            // the paper's): the measured choice of issue 13 item 4, next to the paper's MTS3.
+            if *kind == "mts3" {
+                for seed in seeds.clone() {
+                    let base = base_config(dataset, kind, seed, budget, schunk_dir)?;
+                    let cfg = with_keys(&base, STABLE)?;
+                    runs.push(spec(dataset, Experiment::Models, STABLE_LABEL, kind, cfg));
+                }
             }
         }
     }
@@ -457,7 +471,7 @@ mod tests {
     fn the_plan_has_every_experiment_and_keys_differ() {
         let runs = plan(&sims(), &Selection::default(), 3, Budget::Default, None).unwrap();
         let count = |e: Experiment| runs.iter().filter(|r| r.experiment == e).count();
-        assert_eq!(count(Experiment::Models), 5 * KINDS.len() * 3);
+        assert_eq!(count(Experiment::Models), 5 * (KINDS.len() + 1) * 3);
         assert_eq!(count(Experiment::Ablation), 3 * (1 + ABLATIONS.len()) * 3);
         assert_eq!(count(Experiment::HSweep), 2 * H_SWEEP.len() * 3);
         assert_eq!(count(Experiment::Levels), 2 * 3);

@@ -8,7 +8,6 @@ use mts3_metrics::{MeanStd, Report, SeedSummary, summarize_seeds};
 use super::plan::{self, Budget, Experiment};
 use super::{Outcome, ReproduceOptions, Scores};
 use crate::error::Result;
-use crate::network::KINDS;
 
 /// `n` significant digits, scientific outside `[1e-3, 1e5)`.
 pub fn sig_n(x: f64, n: i32) -> String {
@@ -396,19 +395,21 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
 }
 
 /// The paper's Table 1 layout: a row per dataset, a column per model, NLL over the whole
-/// horizon.
+/// horizon; the best mean of a row in bold.
 fn summary_table(done: &[Outcome]) -> String {
-    let mut s = String::from("NLL over the whole horizon, as the paper's Table 1:\n\n| dataset | horizon |");
-    let kinds: Vec<&str> = KINDS
-        .iter()
-        .copied()
-        .filter(|k| done.iter().any(|o| o.spec.experiment == Experiment::Models && o.spec.kind == *k))
-        .collect();
-    for k in &kinds {
-        let _ = write!(s, " {} |", crate::network::display_name(k));
+    let mut s =
+        String::from("NLL over the whole horizon, as the paper's Table 1:\n\n| dataset | horizon |");
+    let mut variants: Vec<&str> = Vec::new();
+    for o in done.iter().filter(|o| o.spec.experiment == Experiment::Models) {
+        if !variants.contains(&o.spec.variant.as_str()) {
+            variants.push(&o.spec.variant);
+        }
+    }
+    for v in &variants {
+        let _ = write!(s, " {v} |");
     }
     s.push_str("\n|---|---:|");
-    s.push_str(&"---:|".repeat(kinds.len()));
+    s.push_str(&"---:|".repeat(variants.len()));
     s.push('\n');
     for dataset in datasets_of(done, Experiment::Models) {
         let gs = groups(done, Experiment::Models, dataset);
@@ -416,23 +417,21 @@ fn summary_table(done: &[Outcome]) -> String {
             continue;
         };
         let _ = write!(s, "| {dataset} | {} s |", secs(p.horizon as f64 * p.dt));
+        let nll = |g: &Group<'_>| -> Option<MeanStd> {
+            g.summary(false)
+                .and_then(|m| m.rows.last().and_then(|r| r.nll.clone()))
+        };
         let best = gs
             .iter()
-            .filter_map(|g| g.summary(false))
-            .filter_map(|m| m.rows.last().and_then(|r| r.nll.as_ref()).map(|n| n.mean))
+            .filter_map(|g| nll(g).map(|n| n.mean))
             .fold(f64::INFINITY, f64::min);
-        for k in &kinds {
-            let c = match gs.iter().find(|g| g.kind == *k) {
-                None => "".into(),
-                Some(g) => match g.summary(false) {
-                    None => "✗".into(),
-                    Some(m) => {
-                        let n = m.rows.last().and_then(|r| r.nll.as_ref());
-                        match n {
-                            Some(n) if n.mean == best => format!("**{}**", cell(Some(n))),
-                            n => cell(n),
-                        }
-                    }
+        for v in &variants {
+            let c = match gs.iter().find(|g| g.variant == *v) {
+                None => String::new(),
+                Some(g) => match (g.summary(false), nll(g)) {
+                    (None, _) => "✗".into(),
+                    (Some(_), Some(n)) if n.mean == best => format!("**{}**", cell(Some(&n))),
+                    (Some(_), n) => cell(n.as_ref()),
                 },
             };
             let _ = write!(s, " {c} |");

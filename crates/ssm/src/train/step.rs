@@ -196,6 +196,7 @@ impl TrainStep {
         if loss.is_finite() {
             clip_grad_norm(store, self.cfg.clip_norm)?;
             self.adam.step(store)?;
+            model.constrain()?;
         }
         Ok(loss)
     }

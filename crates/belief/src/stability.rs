@@ -1,0 +1,93 @@
+//! Stability of a linear transition `z ↦ M z`: its spectral radius `ρ(M) = max |λ|`, the rate at
+//! which an open loop of `M` grows (`ρ > 1`) or forgets (`ρ < 1`), and the projection that
+//! rescales `M` so that `ρ(M) ≤ r` (the `stable_transitions` option of MTS3: an open-loop mean
+//! then cannot grow exponentially, however long the horizon).
+//!
+//! The radius is Gelfand's formula `ρ = lim ‖Mᵏ‖^{1/k}` at `k = 2⁴⁰`: forty squarings of `M`,
+//! each rescaled to Frobenius norm 1 so that nothing overflows. The Frobenius norm overestimates
+//! `ρᵏ` by at most a factor polynomial in `k` (Jordan blocks), which the `k`-th root takes to 1
+//! within about 1e-10 relative at the transitions' sizes. It works for complex eigenvalues, where
+//! power iteration does not converge, and costs 40 products of `n × n`, nothing next to a
+//! training step.
+
+use crate::Real;
+use crate::error::{BeliefError, Result, check_len};
+
+/// `a · b` of row-major `n × n` matrices, in `f64`.
+fn square(a: &[f64], n: usize, out: &mut [f64]) {
+    out.fill(0.0);
+    for i in 0..n {
+        for k in 0..n {
+            let aik = a[i * n + k];
+            if aik == 0.0 {
+                continue;
+            }
+            for j in 0..n {
+                out[i * n + j] += aik * a[k * n + j];
+            }
+        }
+    }
+}
+
+fn frobenius(a: &[f64]) -> f64 {
+    a.iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
+/// The spectral radius `max |λ|` of the row-major `n × n` matrix `m` (computed in `f64`); 0 for
+/// a nilpotent matrix.
+///
+/// # Errors
+/// [`BeliefError::Shape`] unless `m.len() = n²`; [`BeliefError::NonFinite`] for a NaN or
+/// infinite entry.
+pub fn spectral_radius<T: Real>(m: &[T], n: usize) -> Result<f64> {
+    check_len("spectral_radius matrix", m.len(), n * n)?;
+    if let Some((index, v)) = m.iter().enumerate().find(|(_, v)| !v.to_f64().is_finite()) {
+        return Err(BeliefError::NonFinite {
+            what: "spectral_radius matrix",
+            value: v.to_f64(),
+            index,
+        });
+    }
+    let mut b: Vec<f64> = m.iter().map(|v| v.to_f64()).collect();
+    let norm = frobenius(&b);
+    if norm == 0.0 {
+        return Ok(0.0);
+    }
+    b.iter_mut().for_each(|v| *v /= norm);
+    // M^(2^j) = exp(log_scale) · b with ‖b‖ = 1.
+    let mut log_scale = norm.ln();
+    let mut k = 1.0f64;
+    let mut next = vec![0.0f64; n * n];
+    for _ in 0..40 {
+        square(&b, n, &mut next);
+        let norm = frobenius(&next);
+        if norm < f64::MIN_POSITIVE {
+            return Ok(0.0);
+        }
+        next.iter_mut().for_each(|v| *v /= norm);
+        std::mem::swap(&mut b, &mut next);
+        log_scale = 2.0 * log_scale + norm.ln();
+        k *= 2.0;
+    }
+    Ok((log_scale / k).exp())
+}
+
+/// Rescales the row-major `n × n` matrix `m` in place so that `ρ(m) ≤ max_radius` (by
+/// `max_radius / ρ(m)` where it is larger; unchanged otherwise). Returns the radius before.
+///
+/// # Errors
+/// Those of [`spectral_radius`]; [`BeliefError::NonPositive`] unless `max_radius > 0` and finite.
+pub fn limit_spectral_radius<T: Real>(m: &mut [T], n: usize, max_radius: f64) -> Result<f64> {
+    if !(max_radius > 0.0 && max_radius.is_finite()) {
+        return Err(BeliefError::NotPositive {
+            what: "max_radius",
+            value: max_radius,
+        });
+    }
+    let rho = spectral_radius(m, n)?;
+    if rho > max_radius {
+        let s = T::from_f64(max_radius / rho);
+        m.iter_mut().for_each(|v| *v = *v * s);
+    }
+    Ok(rho)
+}
