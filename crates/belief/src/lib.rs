@@ -20,6 +20,7 @@
 //! | fast predict, task term once per window | §3, §4.1 | [`TaskTerm`], [`fast_predict`] | [`task_term_backward_input`] / [`task_term_backward_params`], [`fast_predict_backward_input`] / [`fast_predict_backward_params`] |
 //! | slow (task) predict | §4, §4.2 | [`task_predict`] | [`task_predict_backward`] |
 //! | slow predict with upper coupling | §4–5 | [`task_predict_coupled`] | [`task_predict_coupled_backward`] |
+//! | slow predict, optional abstract action (ablation §6.3) | §4–5 | [`task_predict_general`] | [`task_predict_general_backward`] |
 //! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
 //! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] | — |
 //!
@@ -98,9 +99,10 @@ pub use locally_linear::{
 };
 pub use observation_update::{observation_update, observation_update_backward};
 pub use predict::{
-    UpperTask, UpperTaskGrad, fast_predict, fast_predict_backward_input,
-    fast_predict_backward_params, task_conditional_predict, task_conditional_predict_backward,
-    task_predict, task_predict_backward, task_predict_coupled, task_predict_coupled_backward,
+    ActionTerm, ActionTermGrad, UpperTask, UpperTaskGrad, fast_predict,
+    fast_predict_backward_input, fast_predict_backward_params, task_conditional_predict,
+    task_conditional_predict_backward, task_predict, task_predict_backward, task_predict_coupled,
+    task_predict_coupled_backward, task_predict_general, task_predict_general_backward,
 };
 pub use row::{
     AggregationSums, FastPredictTerm, SetSums, fast_predict_row, observation_update_row,

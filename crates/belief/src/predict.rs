@@ -256,6 +256,30 @@ pub struct UpperTaskGrad<'a, T> {
     pub task: BeliefMut<'a, T>,
 }
 
+/// The abstract action of a slow predict (SPEC §4): the aggregated action `N(μα, diag σα)`
+/// (`B × 2m`), the matrix `Y` that brings it in, and whether its covariance enters
+/// (`covariance = false` is compat option 2).
+#[derive(Debug, Clone, Copy)]
+pub struct ActionTerm<'a, T> {
+    /// The abstract-action matrix `Y`.
+    pub y: &'a FactorizedTransition<T>,
+    /// The abstract action (mean and variance, `B × 2m`).
+    pub action: DiagRef<'a, T>,
+    /// Whether `fact(Y, diag σα)` is added.
+    pub covariance: bool,
+}
+
+/// Gradient buffers of an [`ActionTerm`]: **added** into by [`task_predict_general_backward`].
+#[derive(Debug)]
+pub struct ActionTermGrad<'a, T> {
+    /// `∂L/∂Y` accumulator.
+    pub y: &'a mut TransitionGrad<T>,
+    /// `∂L/∂μα` (`B × 2m`).
+    pub mean: &'a mut [T],
+    /// `∂L/∂σα` (`B × 2m`; untouched without the covariance term).
+    pub var: &'a mut [T],
+}
+
 /// Slow-scale task predict of a level with the coupling to the level above (SPEC §4–5):
 /// `μ⁻ = X μ⁺ + Y μα (+ C_up μ_up)`, `Σ⁻ = fact(X, Σ⁺) [+ fact(Y, diag σα)] (+ fact(C_up, Σ_up))
 /// + diag(S)`. `action_covariance = false` leaves `fact(Y, diag σα)` out (compat option 2).
@@ -270,16 +294,42 @@ pub fn task_predict_coupled<T: Real>(
     y: &FactorizedTransition<T>,
     prior: BeliefMut<'_, T>,
 ) -> Result<()> {
-    check_common(&post, x, y, noise)?;
+    let action = ActionTerm {
+        y,
+        action,
+        covariance: action_covariance,
+    };
+    task_predict_general(post, Some(action), upper, noise, x, prior)
+}
+
+/// The slow predict with an optional abstract action: [`task_predict_coupled`] when `action`
+/// is given, and without it (the "no action abstraction" ablation of the paper's §6.3)
+/// `μ⁻ = X μ⁺ (+ C_up μ_up)`, `Σ⁻ = fact(X, Σ⁺) (+ fact(C_up, Σ_up)) + diag(S)`: the task
+/// transition sees no action at all. Writes `prior`; no allocation.
+pub fn task_predict_general<T: Real>(
+    post: BeliefRef<'_, T>,
+    action: Option<ActionTerm<'_, T>>,
+    upper: Option<UpperTask<'_, T>>,
+    noise: &[T],
+    x: &FactorizedTransition<T>,
+    prior: BeliefMut<'_, T>,
+) -> Result<()> {
     let s = post.shape();
-    check_action(&action, s.mean_len())?;
+    check_len("transition latent size", x.m(), s.m)?;
+    check_len("process noise (2m)", noise.len(), 2 * s.m)?;
     check_len("prior mean", prior.mean.len(), s.mean_len())?;
     check_len("prior covariance", prior.cov.len(), s.cov_len())?;
     x.forward_mean(post.mean, prior.mean, Accum::Replace)?;
-    y.forward_mean(action.mean, prior.mean, Accum::Add)?;
     x.forward_cov(post.cov, prior.cov, Accum::Replace)?;
-    if action_covariance {
-        y.forward_diag_cov(action.var, prior.cov, Accum::Add)?;
+    if let Some(act) = action {
+        check_len("action transition latent size", act.y.m(), s.m)?;
+        check_action(&act.action, s.mean_len())?;
+        act.y
+            .forward_mean(act.action.mean, prior.mean, Accum::Add)?;
+        if act.covariance {
+            act.y
+                .forward_diag_cov(act.action.var, prior.cov, Accum::Add)?;
+        }
     }
     if let Some(up) = upper {
         check_len("upper coupling latent size", up.c.m(), s.m)?;
@@ -310,16 +360,60 @@ pub fn task_predict_coupled_backward<T: Real>(
     grad_x: &mut TransitionGrad<T>,
     grad_y: &mut TransitionGrad<T>,
 ) -> Result<()> {
+    let action = ActionTerm {
+        y,
+        action,
+        covariance: action_covariance,
+    };
+    let grad_action = ActionTermGrad {
+        y: grad_y,
+        mean: grad_action_mean,
+        var: grad_action_var,
+    };
+    task_predict_general_backward(
+        post,
+        Some((action, grad_action)),
+        upper,
+        x,
+        grad_prior,
+        grad_post,
+        grad_upper,
+        grad_noise,
+        grad_x,
+    )
+}
+
+/// Gradients of [`task_predict_general`]: **adds** into the gradients of the task posterior,
+/// the abstract action and `Y` (when there is one: the action and its gradient buffers come
+/// together), the upper task and `C_up` (`grad_upper`, needed exactly when `upper` is given),
+/// the noise and the `X` accumulator.
+pub fn task_predict_general_backward<T: Real>(
+    post: BeliefRef<'_, T>,
+    action: Option<(ActionTerm<'_, T>, ActionTermGrad<'_, T>)>,
+    upper: Option<UpperTask<'_, T>>,
+    x: &FactorizedTransition<T>,
+    grad_prior: BeliefRef<'_, T>,
+    grad_post: BeliefMut<'_, T>,
+    grad_upper: Option<UpperTaskGrad<'_, T>>,
+    grad_noise: &mut [T],
+    grad_x: &mut TransitionGrad<T>,
+) -> Result<()> {
     let s = post.shape();
-    check_common(&post, x, y, grad_noise)?;
-    check_action(&action, s.mean_len())?;
+    check_len("transition latent size", x.m(), s.m)?;
+    check_len("process noise gradient (2m)", grad_noise.len(), 2 * s.m)?;
     check_len("prior gradient (mean)", grad_prior.mean.len(), s.mean_len())?;
     check_len("prior gradient (cov)", grad_prior.cov.len(), s.cov_len())?;
     x.backward_mean(post.mean, grad_prior.mean, grad_post.mean, grad_x)?;
     x.backward_cov(post.cov, grad_prior.cov, grad_post.cov, grad_x)?;
-    y.backward_mean(action.mean, grad_prior.mean, grad_action_mean, grad_y)?;
-    if action_covariance {
-        y.backward_diag_cov(action.var, grad_prior.cov, grad_action_var, grad_y)?;
+    if let Some((act, g)) = action {
+        check_len("action transition latent size", act.y.m(), s.m)?;
+        check_action(&act.action, s.mean_len())?;
+        act.y
+            .backward_mean(act.action.mean, grad_prior.mean, g.mean, g.y)?;
+        if act.covariance {
+            act.y
+                .backward_diag_cov(act.action.var, grad_prior.cov, g.var, g.y)?;
+        }
     }
     match (upper, grad_upper) {
         (Some(up), Some(g)) => {

@@ -445,6 +445,53 @@ proptest! {
     }
 }
 
+proptest! {
+    #![proptest_config(config(48))]
+
+    /// The slow predict without an abstract action (the ablation of the paper's §6.3) is the
+    /// coupled predict with a zero action of zero variance (`Y μα = 0`, `fact(Y, 0) = 0`),
+    /// forward and backward: the coupled op is proven against the dense reference and finite
+    /// differences above, so this proves the action-free form.
+    #[test]
+    fn task_predict_without_action_is_a_zero_action(k in slow_case(5), weights in (values(27, 1.0))) {
+        let (s, m) = (shape(k.batch, k.m), k.m);
+        let zeros = vec![0.0; s.mean_len()];
+        let want = run_slow(&k, (&k.post.0, &k.post.1), (&zeros, &zeros), (&k.upper.0, &k.upper.1), &k.noise, (&k.x, &k.y, &k.c));
+        let (x, y, c) = (FactorizedTransition::new(&k.x, m).unwrap(), FactorizedTransition::new(&k.y, m).unwrap(), FactorizedTransition::new(&k.c, m).unwrap());
+        let post = BeliefRef::new(&k.post.0, &k.post.1, m).unwrap();
+        let up = || k.coupled.then(|| UpperTask { c: &c, task: BeliefRef::new(&k.upper.0, &k.upper.1, m).unwrap() });
+        let mut got = Belief::zeros(s);
+        task_predict_general(post, None, up(), &k.noise, &x, got.view_mut()).unwrap();
+        prop_assert!(max_rel_diff(got.mean(), want.mean()) < 1e-12);
+        prop_assert!(max_rel_diff(got.cov(), want.cov()) < 1e-12);
+
+        let wm: Vec<f64> = (0..s.mean_len()).map(|i| weights[i % weights.len()] + 0.3).collect();
+        let wc: Vec<f64> = (0..s.cov_len()).map(|i| weights[(i * 7) % weights.len()] - 0.2).collect();
+        let g = BeliefRef::new(&wm, &wc, m).unwrap();
+        let run = |with_action: bool| {
+            let mut g_post = Belief::zeros(s);
+            let mut g_up = Belief::zeros(s);
+            let mut g_s = vec![0.0; 2 * m];
+            let (mut gx, mut gy, mut gc) = (TransitionGrad::zeros(m), TransitionGrad::zeros(m), TransitionGrad::zeros(m));
+            let (mut g_am, mut g_av) = (vec![0.0; s.mean_len()], vec![0.0; s.mean_len()]);
+            let g_upper = k.coupled.then(|| UpperTaskGrad { c: &mut gc, task: g_up.view_mut() });
+            let action = with_action.then(|| (
+                ActionTerm { y: &y, action: DiagRef::new(&zeros, &zeros).unwrap(), covariance: k.action_covariance },
+                ActionTermGrad { y: &mut gy, mean: &mut g_am, var: &mut g_av },
+            ));
+            task_predict_general_backward(post, action, up(), &x, g, g_post.view_mut(), g_upper, &mut g_s, &mut gx).unwrap();
+            let gx = gx.finish(&x).unwrap().to_vec();
+            let gc = gc.finish(&c).unwrap().to_vec();
+            let (gpm, gpc) = g_post.into_parts();
+            let (gum, guc) = g_up.into_parts();
+            [gpm, gpc, gum, guc, g_s, gx, gc]
+        };
+        for (a, b) in run(false).iter().zip(&run(true)) {
+            prop_assert!(max_rel_diff(a, b) < 1e-12);
+        }
+    }
+}
+
 /// An upper task without its gradient buffers (or the reverse) is a typed error, not a panic.
 #[test]
 fn coupled_backward_refuses_a_missing_upper_gradient() {

@@ -323,10 +323,11 @@ impl ModelSpec {
         })
     }
 
-    /// A short description for titles: `"MTS3, 2 levels"`, `"LSTM, H = 30"`.
+    /// A short description for titles: `"MTS3, 2 levels"` (with the ablations in effect,
+    /// `"MTS3, 2 levels, no action abstraction"`), `"LSTM, H = 30"`.
     pub fn describe(&self) -> String {
         match self {
-            Self::Mts3(c) => format!("MTS3, {} levels", c.strides.len() + 1),
+            Self::Mts3(c) => format!("MTS3, {}", c.describe()),
             other => format!("{}, H = {}", display_name(other.kind()), other.window()),
         }
     }

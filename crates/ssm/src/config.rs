@@ -139,6 +139,11 @@ pub struct ModelConfig {
     pub tbptt: usize,
     /// Public-code behaviours.
     pub compat: Compat,
+    /// Action abstraction (paper §4.2, default `true`). `false` is the paper's ablation (§6.3,
+    /// Figure 3(c)) "no action abstractions": the slow levels have no abstract-action encoder
+    /// and no `Y`, and their task predict is `X·l (+ C·upper)`, `fact(X, Σl) (+ …) + diag(S)`.
+    /// Needs a slow level (refused with `strides = []`).
+    pub action_abstraction: bool,
 }
 
 impl Default for ModelConfig {
@@ -158,6 +163,7 @@ impl Default for ModelConfig {
             truncate_gradients: true,
             tbptt: 0,
             compat: Compat::default(),
+            action_abstraction: true,
         }
     }
 }
@@ -181,6 +187,15 @@ fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
 }
 
 impl ModelConfig {
+    /// A short description of the model: `"2 levels"`, and the ablations in effect
+    /// (`"2 levels, no action abstraction"`).
+    pub fn describe(&self) -> String {
+        let mut s = format!("{} levels", self.strides.len() + 1);
+        if !self.action_abstraction {
+            s.push_str(", no action abstraction");
+        }
+        s
+    }
     /// Validates every field once.
     pub fn check(self) -> Result<CheckedModelConfig> {
         for (field, v) in [
@@ -224,6 +239,21 @@ impl ModelConfig {
                 "initial_variance",
                 "must exceed 1 with compat.initial_cov_ul_one (σu·σl > σs² = 1)",
             ));
+        }
+        if !self.action_abstraction {
+            if self.strides.is_empty() {
+                return Err(bad(
+                    "action_abstraction",
+                    "false needs a slow level: the one-level model (strides = []) has no \
+                     abstract action to leave out",
+                ));
+            }
+            if self.compat.drop_action_covariance {
+                return Err(bad(
+                    "compat.drop_action_covariance",
+                    "acts on the abstract action, which action_abstraction = false removes",
+                ));
+            }
         }
         Ok(CheckedModelConfig(self))
     }
@@ -278,6 +308,39 @@ impl CheckedModelConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn action_abstraction_defaults_on_and_its_ablation_needs_a_slow_level() {
+        // An old file without the key reads as the paper's model.
+        let cfg: ModelConfig = toml::from_str("obs_dim = 1\nact_dim = 1").unwrap();
+        assert!(cfg.action_abstraction);
+        let off = |strides: Vec<usize>, compat: Compat| {
+            ModelConfig {
+                obs_dim: 1,
+                act_dim: 1,
+                strides,
+                compat,
+                action_abstraction: false,
+                ..ModelConfig::default()
+            }
+            .check()
+        };
+        let c = off(vec![5], Compat::default()).unwrap();
+        assert_eq!(c.describe(), "2 levels, no action abstraction");
+        for (strides, compat, want) in [
+            (vec![], Compat::default(), "action_abstraction"),
+            (
+                vec![5],
+                Compat::public_code(),
+                "compat.drop_action_covariance",
+            ),
+        ] {
+            match off(strides, compat) {
+                Err(SsmError::Config { field, .. }) => assert_eq!(field, want),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
 
     fn with_strides(strides: Vec<usize>) -> Result<CheckedModelConfig> {
         ModelConfig {

@@ -62,7 +62,7 @@ pub mod train;
 pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
 pub use error::{Result, SsmError};
 pub use filter::{
-    FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
+    ActionInputs, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
     SlowFilterOutputs, TaskInputs,
 };
 pub use forecaster::Forecaster;

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::{CheckedModelConfig, CouplingInit};
 use crate::error::{Result, SsmError};
 use crate::filter::{
-    FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
+    ActionInputs, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
     SlowFilterOutputs, TaskInputs,
 };
 use crate::scalar::Scalar;
@@ -106,12 +106,12 @@ pub struct SlowLevel {
     pub stride: usize,
     /// Abstract-observation encoder on `[o, τ]`.
     pub obs_encoder: GaussianEncoder,
-    /// Abstract-action encoder on `[a, τ]`.
-    pub act_encoder: GaussianEncoder,
+    /// Abstract-action encoder on `[a, τ]` (absent without action abstraction).
+    pub act_encoder: Option<GaussianEncoder>,
     /// Task transition `X`.
     pub x: ParamId,
-    /// Abstract-action matrix `Y`.
-    pub y: ParamId,
+    /// Abstract-action matrix `Y` (absent without action abstraction).
+    pub y: Option<ParamId>,
     /// Coupling to the level above (absent at the top).
     pub c: Option<ParamId>,
     /// Process noise parameter θ_s (`1 × 2m`).
@@ -187,13 +187,14 @@ impl<T: Scalar> SeqBatch<T> {
 pub struct SlowTrace {
     /// Abstract observations `β`, `ν` (`T·B × m`).
     pub beta: (Var, Var),
-    /// Abstract-action elements `α`, `ρ` (`T·B × 2m`).
-    pub alpha: (Var, Var),
+    /// Abstract-action elements `α`, `ρ` (`T·B × 2m`; absent without action abstraction).
+    pub alpha: Option<(Var, Var)>,
     /// Task priors per window (mean `K·B × 2m`, cov `K·B × 3m`).
     pub prior: (Var, Var),
     /// Task posteriors per window.
     pub post: (Var, Var),
-    /// Abstract actions per window (row `k` drives the transition into window `k`).
+    /// Abstract actions per window (row `k` drives the transition into window `k`; zero
+    /// without action abstraction).
     pub action: (Var, Var),
 }
 
@@ -321,14 +322,22 @@ impl<T: Scalar> Mts3<T> {
             let ah = config.abstract_hidden;
             let obs_encoder =
                 GaussianEncoder::new(s, &format!("{name}.obs_encoder"), (d + 1, ah, m), &mut rng)?;
-            let act_encoder = GaussianEncoder::new(
-                s,
-                &format!("{name}.act_encoder"),
-                (a + 1, ah, 2 * m),
-                &mut rng,
-            )?;
+            let act_encoder = if config.action_abstraction {
+                Some(GaussianEncoder::new(
+                    s,
+                    &format!("{name}.act_encoder"),
+                    (a + 1, ah, 2 * m),
+                    &mut rng,
+                )?)
+            } else {
+                None
+            };
             let x = transition(s, &format!("{name}.X"), m, blocks)?;
-            let y = transition(s, &format!("{name}.Y"), m, coupling)?;
+            let y = if config.action_abstraction {
+                Some(transition(s, &format!("{name}.Y"), m, coupling)?)
+            } else {
+                None
+            };
             let c = if i + 1 < config.strides.len() {
                 Some(transition(s, &format!("{name}.C"), m, coupling)?)
             } else {
@@ -402,11 +411,20 @@ impl<T: Scalar> Mts3<T> {
             });
             let tau = tape.input(&tau)?;
             let obs_tau = tape.concat(&[obs, tau])?;
-            let act_tau = tape.concat(&[act, tau])?;
             let (beta, nu) = level.obs_encoder.forward(tape, store, obs_tau)?;
-            let (alpha, rho) = level.act_encoder.forward(tape, store, act_tau)?;
+            let action = match (&level.act_encoder, level.y) {
+                (Some(enc), Some(y)) => {
+                    let act_tau = tape.concat(&[act, tau])?;
+                    let (alpha, rho) = enc.forward(tape, store, act_tau)?;
+                    Some(ActionInputs {
+                        alpha,
+                        rho,
+                        y: tape.param(store, y)?,
+                    })
+                }
+                _ => None,
+            };
             let x = tape.param(store, level.x)?;
-            let y = tape.param(store, level.y)?;
             let theta = tape.param(store, level.noise)?;
             let s_noise = tape.elu1(theta)?;
             let (upper, upper_window) =
@@ -428,11 +446,9 @@ impl<T: Scalar> Mts3<T> {
             let inputs = SlowFilterInputs {
                 beta,
                 nu,
-                alpha,
-                rho,
                 x,
-                y,
                 s: s_noise,
+                action,
                 upper,
             };
             let op: Arc<dyn CustomOp<T>> = Arc::new(SlowFilter {
@@ -444,11 +460,12 @@ impl<T: Scalar> Mts3<T> {
                 observed: batch.observed.clone(),
                 init,
                 drop_action_covariance: cfg.compat.drop_action_covariance,
+                action_abstraction: action.is_some(),
             });
             let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec())?);
             slow[i] = Some(SlowTrace {
                 beta: (beta, nu),
-                alpha: (alpha, rho),
+                alpha: action.map(|a| (a.alpha, a.rho)),
                 prior: outs.prior,
                 post: outs.post,
                 action: outs.action,

@@ -232,7 +232,12 @@ fn two_levels_equal_dense_kalman(case: Case) -> Result<(), TestCaseError> {
     let (m, b, n) = (case.m, case.b, 2 * case.m);
     let v = |x: Var| tape.value(x).unwrap().as_slice().to_vec();
     let s = &tr.slow[0];
-    let (beta, nu, alpha, rho) = (v(s.beta.0), v(s.beta.1), v(s.alpha.0), v(s.alpha.1));
+    let (beta, nu, alpha, rho) = (
+        v(s.beta.0),
+        v(s.beta.1),
+        v(s.alpha.unwrap().0),
+        v(s.alpha.unwrap().1),
+    );
     let (tpm, tpc, tqm, tqc) = (v(s.prior.0), v(s.prior.1), v(s.post.0), v(s.post.1));
     let (am, av) = (v(s.action.0), v(s.action.1));
     let x = block_matrix(m, &case.x);

@@ -1,6 +1,7 @@
 //! Issue item 7a: the gradient of the whole model's loss with respect to every parameter
 //! matches central finite differences in f64, on tiny configurations of one, two and three
-//! levels, with every compat option off and on, and random missing observations.
+//! levels, with every compat option off and on, and random missing observations; and for the
+//! paper's model ablations (§6.3).
 
 use mts3_nn::{ParamStore, Tape, Tensor};
 use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch};
@@ -56,7 +57,12 @@ fn loss(
 }
 
 fn check(strides: Vec<usize>, compat: Compat, steps: usize, seed: u64) {
-    let cfg = tiny(strides.clone(), compat).check().unwrap();
+    check_config(tiny(strides, compat), steps, seed);
+}
+
+fn check_config(cfg: ModelConfig, steps: usize, seed: u64) {
+    let strides = cfg.strides.clone();
+    let cfg = cfg.check().unwrap();
     let mut model = Mts3::<f64>::new(cfg, seed).unwrap();
     // Move the parameters away from their structured initialisation.
     let mut rng = ChaCha8Rng::seed_from_u64(seed + 1);
@@ -129,6 +135,22 @@ fn two_level_public_code_gradient_matches_finite_differences() {
 #[test]
 fn three_level_gradient_matches_finite_differences() {
     check(vec![2, 4], Compat::default(), 8, 4);
+}
+
+/// The ablation without action abstraction (paper §6.3): the slow filter's backward without
+/// the abstract-action group, on two and three levels.
+#[test]
+fn no_action_abstraction_gradient_matches_finite_differences() {
+    for (strides, steps, seed) in [(vec![3], 9, 7), (vec![2, 4], 8, 8)] {
+        check_config(
+            ModelConfig {
+                action_abstraction: false,
+                ..tiny(strides, Compat::default())
+            },
+            steps,
+            seed,
+        );
+    }
 }
 
 /// With truncation on, a sequence of one window has the same gradient as without it, and a

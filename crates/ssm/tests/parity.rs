@@ -177,7 +177,7 @@ fn run<T: Scalar>(io_file: &str, ref_file: &str, atol: f64, rtol: f64) {
         ck.check("beta_var", &val(slow.beta.1), &per_step("beta_var", M));
         // alpha (4, 5, 75, 60): row j holds window j+1's actions.
         let alpha_ref = get(&reference, "alpha_mean");
-        let ours = val(slow.alpha.0);
+        let ours = val(slow.alpha.expect("the public code has abstract actions").0);
         let mut theirs_tm = vec![0.0; (T - H) * B * 2 * M];
         let mut ours_tm = vec![0.0; (T - H) * B * 2 * M];
         for b in 0..B {

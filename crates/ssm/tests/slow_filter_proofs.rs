@@ -23,7 +23,7 @@ use std::sync::Arc;
 use common::{block_diagonals, block_matrix, check_all, flags, values};
 use mts3_belief::{BeliefMut, BeliefRef, observation_update};
 use mts3_nn::{CustomOp, Tape, Tensor};
-use mts3_ssm::{SlowFilter, SlowFilterInputs, SlowFilterOutputs};
+use mts3_ssm::{ActionInputs, SlowFilter, SlowFilterInputs, SlowFilterOutputs};
 use proptest::prelude::*;
 
 /// What the slow filter op is given, by name.
@@ -68,11 +68,13 @@ fn run_slow_filter(i: &SlowInputs<'_>) -> SlowOutputs {
     let inputs = SlowFilterInputs {
         beta: input(tb, m, i.beta),
         nu: input(tb, m, i.nu),
-        alpha: input(tb, 2 * m, i.alpha),
-        rho: input(tb, 2 * m, i.rho),
         x: input(2 * m, 2 * m, i.x),
-        y: input(2 * m, 2 * m, i.y),
         s: input(1, 2 * m, i.s),
+        action: Some(ActionInputs {
+            alpha: input(tb, 2 * m, i.alpha),
+            rho: input(tb, 2 * m, i.rho),
+            y: input(2 * m, 2 * m, i.y),
+        }),
         upper: None,
     };
     let op: Arc<dyn CustomOp<f64>> = Arc::new(SlowFilter {
@@ -84,6 +86,7 @@ fn run_slow_filter(i: &SlowInputs<'_>) -> SlowOutputs {
         observed: i.observed.to_vec(),
         init: i.init,
         drop_action_covariance: i.drop_action_covariance,
+        action_abstraction: true,
     });
     let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec()).unwrap());
     let v = |var| tape.value(var).unwrap().as_slice().to_vec();

@@ -174,44 +174,53 @@ impl From<OutVars> for FastFilterOutputs {
     }
 }
 
-/// Inputs of the slow filter op of one level ([`crate::SlowFilter`], SPEC §4–5).
+/// The abstract-action group of the slow op's inputs: the elements `(α, ρ)` and `Y`. Absent
+/// in the "no action abstraction" ablation (`ModelConfig::action_abstraction = false`).
 #[derive(Debug, Clone, Copy)]
-pub struct SlowFilterInputs {
-    /// Abstract observations `β` (`T·B × m`).
-    pub beta: Var,
-    /// Their variances `ν` (`T·B × m`).
-    pub nu: Var,
+pub struct ActionInputs {
     /// Abstract-action elements `α` (`T·B × 2m`).
     pub alpha: Var,
     /// Their variances `ρ` (`T·B × 2m`).
     pub rho: Var,
-    /// Task transition `X` (`2m × 2m`).
-    pub x: Var,
     /// Action transition `Y` (`2m × 2m`).
     pub y: Var,
+}
+
+/// Inputs of the slow filter op of one level ([`crate::SlowFilter`], SPEC §4–5).
+#[derive(Debug, Clone, Copy)]
+pub struct SlowFilterInputs {
+    /// Abstract observations `β` (`T·B × m`, `2m` without memory).
+    pub beta: Var,
+    /// Their variances `ν` (like `β`).
+    pub nu: Var,
+    /// Task transition `X` (`2m × 2m`).
+    pub x: Var,
     /// Task process noise `S` after its positivity transform (`1 × 2m`).
     pub s: Var,
+    /// The abstract actions and `Y` (absent without action abstraction).
+    pub action: Option<ActionInputs>,
     /// The upper level's task beliefs per upper window and the coupling `C` (below the top).
     pub upper: Option<TaskInputs>,
 }
 
-/// Positions of the slow op's inputs; the optional upper group comes last.
+/// The slow op's inputs; the two optional groups (action, upper) come last, in that order.
+/// Tape positions depend on which groups are present: [`SlowIn::at`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SlowIn {
     /// `β`.
     Beta,
     /// `ν`.
     Nu,
+    /// `X`.
+    X,
+    /// `S`.
+    S,
     /// `α`.
     Alpha,
     /// `ρ`.
     Rho,
-    /// `X`.
-    X,
     /// `Y`.
     Y,
-    /// `S`.
-    S,
     /// Upper task means.
     UpperMean,
     /// Upper task covariances.
@@ -225,18 +234,27 @@ impl SlowIn {
     pub const ALL: [Self; 10] = [
         Self::Beta,
         Self::Nu,
+        Self::X,
+        Self::S,
         Self::Alpha,
         Self::Rho,
-        Self::X,
         Self::Y,
-        Self::S,
         Self::UpperMean,
         Self::UpperCov,
         Self::C,
     ];
-    /// Tape position.
-    pub fn at(self) -> usize {
-        self as usize
+    /// Whether the input is present in an op with or without the action and upper groups.
+    pub fn present(self, has_action: bool, has_upper: bool) -> bool {
+        (has_action || !self.is_action()) && (has_upper || !self.is_upper())
+    }
+    /// Tape position in an op with or without the action and upper groups (meaningful for a
+    /// present input).
+    pub fn at(self, has_action: bool, has_upper: bool) -> usize {
+        Self::ALL
+            .iter()
+            .take_while(|&&i| i != self)
+            .filter(|i| i.present(has_action, has_upper))
+            .count()
     }
     /// Name in error messages.
     pub fn name(self) -> &'static str {
@@ -253,15 +271,19 @@ impl SlowIn {
             Self::C => "C",
         }
     }
+    /// Part of the optional action group.
+    pub fn is_action(self) -> bool {
+        matches!(self, Self::Alpha | Self::Rho | Self::Y)
+    }
     /// Part of the optional upper group.
     pub fn is_upper(self) -> bool {
         matches!(self, Self::UpperMean | Self::UpperCov | Self::C)
     }
-    /// How many inputs an op with or without an upper level takes.
-    pub fn count(has_upper: bool) -> usize {
+    /// How many inputs an op with or without the action and upper groups takes.
+    pub fn count(has_action: bool, has_upper: bool) -> usize {
         Self::ALL
             .iter()
-            .filter(|i| has_upper || !i.is_upper())
+            .filter(|i| i.present(has_action, has_upper))
             .count()
     }
 }
@@ -274,11 +296,11 @@ impl SlowFilterInputs {
             .filter_map(|&i| match i {
                 SlowIn::Beta => Some(self.beta),
                 SlowIn::Nu => Some(self.nu),
-                SlowIn::Alpha => Some(self.alpha),
-                SlowIn::Rho => Some(self.rho),
                 SlowIn::X => Some(self.x),
-                SlowIn::Y => Some(self.y),
                 SlowIn::S => Some(self.s),
+                SlowIn::Alpha => self.action.map(|a| a.alpha),
+                SlowIn::Rho => self.action.map(|a| a.rho),
+                SlowIn::Y => self.action.map(|a| a.y),
                 SlowIn::UpperMean => self.upper.map(|t| t.mean),
                 SlowIn::UpperCov => self.upper.map(|t| t.cov),
                 SlowIn::C => self.upper.map(|t| t.c),
@@ -298,7 +320,8 @@ pub enum SlowOut {
     PostMean,
     /// Task posterior covariances (`3m`).
     PostCov,
-    /// Abstract action means (`2m`; row `k` drives the transition into window `k`).
+    /// Abstract action means (`2m`; row `k` drives the transition into window `k`; all zero
+    /// without action abstraction).
     ActionMean,
     /// Abstract action variances (`2m`).
     ActionVar,

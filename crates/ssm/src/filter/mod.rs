@@ -19,8 +19,8 @@ mod slow;
 
 pub use fast::FastFilter;
 pub use io::{
-    FastFilterInputs, FastFilterOutputs, FastIn, FastOut, SlowFilterInputs, SlowFilterOutputs,
-    SlowIn, SlowOut, TaskInputs,
+    ActionInputs, FastFilterInputs, FastFilterOutputs, FastIn, FastOut, SlowFilterInputs,
+    SlowFilterOutputs, SlowIn, SlowOut, TaskInputs,
 };
 pub use slow::SlowFilter;
 

@@ -1,9 +1,10 @@
 //! The slow time-scale filter of one level as one tape operation (SPEC §4–5).
 
 use mts3_belief::{
-    Belief, BeliefMut, BeliefRef, DiagMut, DiagRef, FactorizedTransition, TransitionGrad,
-    UpperTask, UpperTaskGrad, bayesian_aggregation, bayesian_aggregation_backward, set_update,
-    set_update_backward, task_predict_coupled, task_predict_coupled_backward,
+    ActionTerm, ActionTermGrad, Belief, BeliefMut, BeliefRef, DiagMut, DiagRef,
+    FactorizedTransition, TransitionGrad, UpperTask, UpperTaskGrad, bayesian_aggregation,
+    bayesian_aggregation_backward, set_update, set_update_backward, task_predict_general,
+    task_predict_general_backward,
 };
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
 
@@ -43,11 +44,20 @@ pub struct SlowFilter {
     pub init: (f64, f64),
     /// Compat option 2: leave `fact(Y, Σα)` out of the task predict.
     pub drop_action_covariance: bool,
+    /// Whether the op takes abstract actions and `Y` (the [`super::ActionInputs`] group). Without
+    /// them (the paper's "no action abstraction" ablation, §6.3) the task predict is
+    /// `X·l (+ C·upper)` and the abstract-action outputs are zero.
+    pub action_abstraction: bool,
 }
 
 impl SlowFilter {
     fn windows(&self) -> usize {
         self.steps / self.window
+    }
+
+    /// Tape position of input `i` in this op.
+    fn pos(&self, i: SlowIn) -> usize {
+        i.at(self.action_abstraction, self.upper_window.is_some())
     }
 
     /// Rows and columns input `i` must have.
@@ -67,7 +77,8 @@ impl SlowFilter {
     fn check<T: Scalar>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
         let tb = self.steps * self.batch;
         let has_upper = self.upper_window.is_some();
-        let want = SlowIn::count(has_upper);
+        let has_action = self.action_abstraction;
+        let want = SlowIn::count(has_action, has_upper);
         let bad_window = self.window == 0
             || self.steps % self.window != 0
             || self
@@ -86,25 +97,34 @@ impl SlowFilter {
                 ),
             });
         }
-        for &i in SlowIn::ALL.iter().filter(|i| has_upper || !i.is_upper()) {
+        for &i in SlowIn::ALL
+            .iter()
+            .filter(|i| i.present(has_action, has_upper))
+        {
             let (rows, cols) = self.shape_of(i);
-            check_shape(OP, i.name(), &ins.get(i.at()), rows, cols)?;
+            check_shape(OP, i.name(), &ins.get(self.pos(i)), rows, cols)?;
         }
         Ok(())
     }
 
-    /// `X`, `Y` and, below the top, `C`, from their inputs.
+    /// `X`, `Y` (with action abstraction) and, below the top, `C`, from their inputs.
     #[allow(clippy::type_complexity)]
     fn transitions<'a, T: Scalar>(
         &self,
         input: impl Fn(SlowIn) -> TensorRef<'a, T>,
     ) -> mts3_belief::Result<(
         FactorizedTransition<T>,
-        FactorizedTransition<T>,
+        Option<FactorizedTransition<T>>,
         Option<FactorizedTransition<T>>,
     )> {
         let x = FactorizedTransition::new(input(SlowIn::X).as_slice(), self.m)?;
-        let y = FactorizedTransition::new(input(SlowIn::Y).as_slice(), self.m)?;
+        let y = match self.action_abstraction {
+            true => Some(FactorizedTransition::new(
+                input(SlowIn::Y).as_slice(),
+                self.m,
+            )?),
+            false => None,
+        };
         let c = match self.upper_window {
             Some(_) => Some(FactorizedTransition::new(
                 input(SlowIn::C).as_slice(),
@@ -166,13 +186,13 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         let err = op_err(OP);
         let (b, m, h, nk) = (self.batch, self.m, self.window, self.windows());
         let (n2, n3) = (b * 2 * m, b * 3 * m);
-        let get = |i: SlowIn| ins.get(i.at());
+        let get = |i: SlowIn| ins.get(self.pos(i));
         let (x, y, cm) = self.transitions(get).map_err(&err)?;
         let s_noise = get(SlowIn::S);
         let init =
             Belief::isotropic(b, m, T::zero(), c(self.init.0), c(self.init.1)).map_err(&err)?;
         let act_prior_mean = vec![T::zero(); n2];
-        let act_prior_var = vec![T::one(); n2];
+        let act_prior_var = vec![if y.is_some() { T::one() } else { T::zero() }; n2];
         let mut set_obs = vec![T::zero(); b * h * m];
         let mut set_var = vec![T::zero(); b * h * m];
         let mut set_act = vec![T::zero(); b * h * 2 * m];
@@ -218,21 +238,23 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
             if k + 1 == nk {
                 break;
             }
-            self.gather(get(SlowIn::Alpha).as_slice(), 2 * m, k + 1, &mut set_act);
-            self.gather(get(SlowIn::Rho).as_slice(), 2 * m, k + 1, &mut set_act_var);
             let (am_k, av_k) = (
                 &mut am[(k + 1) * n2..(k + 2) * n2],
                 &mut av[(k + 1) * n2..(k + 2) * n2],
             );
-            bayesian_aggregation(
-                DiagRef::new(&act_prior_mean, &act_prior_var).map_err(&err)?,
-                &set_act,
-                &set_act_var,
-                None,
-                b,
-                DiagMut::new(am_k, av_k).map_err(&err)?,
-            )
-            .map_err(&err)?;
+            if y.is_some() {
+                self.gather(get(SlowIn::Alpha).as_slice(), 2 * m, k + 1, &mut set_act);
+                self.gather(get(SlowIn::Rho).as_slice(), 2 * m, k + 1, &mut set_act_var);
+                bayesian_aggregation(
+                    DiagRef::new(&act_prior_mean, &act_prior_var).map_err(&err)?,
+                    &set_act,
+                    &set_act_var,
+                    None,
+                    b,
+                    DiagMut::new(am_k, av_k).map_err(&err)?,
+                )
+                .map_err(&err)?;
+            }
             let post = BeliefRef::new(&qm[k * n2..(k + 1) * n2], &qc[k * n3..(k + 1) * n3], m)
                 .map_err(&err)?;
             let (_, tail_m) = pm.split_at_mut((k + 1) * n2);
@@ -258,17 +280,13 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
                 }
                 None => None,
             };
-            task_predict_coupled(
-                post,
+            let action = y.as_ref().map(|y| ActionTerm {
+                y,
                 action,
-                !self.drop_action_covariance,
-                upper,
-                s_noise.as_slice(),
-                &x,
-                &y,
-                prior,
-            )
-            .map_err(&err)?;
+                covariance: !self.drop_action_covariance,
+            });
+            task_predict_general(post, action, upper, s_noise.as_slice(), &x, prior)
+                .map_err(&err)?;
         }
         Ok(())
     }
@@ -283,7 +301,7 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         let (b, m, h, nk) = (self.batch, self.m, self.window, self.windows());
         let (n2, n3) = (b * 2 * m, b * 3 * m);
         let tb = self.steps * b;
-        let input = |i: SlowIn| ctx.input(i.at());
+        let input = |i: SlowIn| ctx.input(self.pos(i));
         let output = |j: SlowOut| ctx.output(j.at());
         let (x, y, cm) = self.transitions(input).map_err(&err)?;
         let n_up = if cm.is_some() {
@@ -385,47 +403,58 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
                     ),
                     None => (None, None),
                 };
-                task_predict_coupled_backward(
+                let action = y.as_ref().map(|y| {
+                    (
+                        ActionTerm {
+                            y,
+                            action,
+                            covariance: !self.drop_action_covariance,
+                        },
+                        ActionTermGrad {
+                            y: &mut gy,
+                            mean: &mut g_act_m,
+                            var: &mut g_act_v,
+                        },
+                    )
+                });
+                task_predict_general_backward(
                     post,
                     action,
-                    !self.drop_action_covariance,
                     upper,
                     &x,
-                    &y,
                     BeliefRef::new(&g_prior_next_m, &g_prior_next_c, m).map_err(&err)?,
                     BeliefMut::new(&mut g_post_m, &mut g_post_c, m).map_err(&err)?,
-                    &mut g_act_m,
-                    &mut g_act_v,
                     grad_upper,
                     &mut g_s,
                     &mut gx,
-                    &mut gy,
                 )
                 .map_err(&err)?;
-                // The abstract action of window k+1.
-                self.gather(input(SlowIn::Alpha).as_slice(), 2 * m, k + 1, &mut set_act);
-                self.gather(
-                    input(SlowIn::Rho).as_slice(),
-                    2 * m,
-                    k + 1,
-                    &mut set_act_var,
-                );
-                set_gact.fill(T::zero());
-                set_gact_var.fill(T::zero());
-                bayesian_aggregation_backward(
-                    DiagRef::new(&act_prior_mean, &act_prior_var).map_err(&err)?,
-                    &set_act,
-                    &set_act_var,
-                    None,
-                    b,
-                    DiagRef::new(&g_act_m, &g_act_v).map_err(&err)?,
-                    DiagMut::new(&mut g_act_prior_m, &mut g_act_prior_v).map_err(&err)?,
-                    &mut set_gact,
-                    &mut set_gact_var,
-                )
-                .map_err(&err)?;
-                self.scatter_add(&set_gact, 2 * m, k + 1, &mut g_alpha);
-                self.scatter_add(&set_gact_var, 2 * m, k + 1, &mut g_rho);
+                if y.is_some() {
+                    // The abstract action of window k+1.
+                    self.gather(input(SlowIn::Alpha).as_slice(), 2 * m, k + 1, &mut set_act);
+                    self.gather(
+                        input(SlowIn::Rho).as_slice(),
+                        2 * m,
+                        k + 1,
+                        &mut set_act_var,
+                    );
+                    set_gact.fill(T::zero());
+                    set_gact_var.fill(T::zero());
+                    bayesian_aggregation_backward(
+                        DiagRef::new(&act_prior_mean, &act_prior_var).map_err(&err)?,
+                        &set_act,
+                        &set_act_var,
+                        None,
+                        b,
+                        DiagRef::new(&g_act_m, &g_act_v).map_err(&err)?,
+                        DiagMut::new(&mut g_act_prior_m, &mut g_act_prior_v).map_err(&err)?,
+                        &mut set_gact,
+                        &mut set_gact_var,
+                    )
+                    .map_err(&err)?;
+                    self.scatter_add(&set_gact, 2 * m, k + 1, &mut g_alpha);
+                    self.scatter_add(&set_gact_var, 2 * m, k + 1, &mut g_rho);
+                }
             }
             // The task update of window k.
             self.gather(input(SlowIn::Beta).as_slice(), m, k, &mut set_obs);
@@ -455,27 +484,34 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
             self.scatter_add(&set_gvar, m, k, &mut g_nu);
         }
         let gx = gx.finish(&x).map_err(&err)?.to_vec();
-        let gy = gy.finish(&y).map_err(&err)?.to_vec();
         add_input_grads(
             grads,
             &[
-                (SlowIn::Beta.at(), &g_beta[..]),
-                (SlowIn::Nu.at(), &g_nu[..]),
-                (SlowIn::Alpha.at(), &g_alpha[..]),
-                (SlowIn::Rho.at(), &g_rho[..]),
-                (SlowIn::X.at(), &gx[..]),
-                (SlowIn::Y.at(), &gy[..]),
-                (SlowIn::S.at(), &g_s[..]),
+                (self.pos(SlowIn::Beta), &g_beta[..]),
+                (self.pos(SlowIn::Nu), &g_nu[..]),
+                (self.pos(SlowIn::X), &gx[..]),
+                (self.pos(SlowIn::S), &g_s[..]),
             ],
         );
+        if let Some(y) = &y {
+            let gy = gy.finish(y).map_err(&err)?;
+            add_input_grads(
+                grads,
+                &[
+                    (self.pos(SlowIn::Alpha), &g_alpha[..]),
+                    (self.pos(SlowIn::Rho), &g_rho[..]),
+                    (self.pos(SlowIn::Y), gy),
+                ],
+            );
+        }
         if let Some(cm) = &cm {
             let gcm = gc.finish(cm).map_err(&err)?;
             add_input_grads(
                 grads,
                 &[
-                    (SlowIn::UpperMean.at(), &g_up_m[..]),
-                    (SlowIn::UpperCov.at(), &g_up_c[..]),
-                    (SlowIn::C.at(), gcm),
+                    (self.pos(SlowIn::UpperMean), &g_up_m[..]),
+                    (self.pos(SlowIn::UpperCov), &g_up_c[..]),
+                    (self.pos(SlowIn::C), gcm),
                 ],
             );
         }

@@ -251,6 +251,14 @@ impl StreamingFilter {
                     .into(),
             });
         }
+        if !cfg.action_abstraction {
+            return Err(SsmError::Config {
+                field: "action_abstraction",
+                reason: "the streaming filter runs the paper's model only; the ablation without \
+                         action abstraction runs on the batch path (Mts3::forward)"
+                    .into(),
+            });
+        }
         let s = &model.store;
         let m = cfg.latent;
         let (n2, n3) = (2 * m, 3 * m);
@@ -268,13 +276,19 @@ impl StreamingFilter {
         let mut slow = Vec::with_capacity(model.slow.len());
         for level in &model.slow {
             let h = level.stride;
+            let (Some(act_encoder), Some(y)) = (&level.act_encoder, level.y) else {
+                return Err(SsmError::Config {
+                    field: "action_abstraction",
+                    reason: "a slow level without abstract actions".into(),
+                });
+            };
             let slots = capacity / h + 2;
             slow.push(SlowStage {
                 stride: h,
                 obs_enc: Encoder::new(s, &level.obs_encoder)?,
-                act_enc: Encoder::new(s, &level.act_encoder)?,
+                act_enc: Encoder::new(s, act_encoder)?,
                 x: transition(s, level.x, m)?,
-                y: transition(s, level.y, m)?,
+                y: transition(s, y, m)?,
                 c: level.c.map(|c| transition(s, c, m)).transpose()?,
                 noise: noise(level.noise)?,
                 prior_mean: vec![0.0; n2],
