@@ -1,6 +1,9 @@
 //! Training hyperparameters (SPEC §6); the defaults are the paper's.
 
+use mts3_data::{Curriculum, TrainMaskConfig, TrainMaskParams};
 use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
 
 /// Training hyperparameters; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -56,5 +59,49 @@ impl Default for TrainConfig {
             threads: 2,
             time_budget_s: 0.0,
         }
+    }
+}
+
+impl TrainConfig {
+    /// The paper's third ablation (§6.3, "no imputation"): trained for one-step-ahead prediction
+    /// only. Every step is observed (`step_observed = 1`) and no window is ever masked (the
+    /// curriculum holds `p_task = 0`: `curriculum_start = curriculum_increment =
+    /// curriculum_max = 0`), so every training mask is all-observed; the rest of `self` stays.
+    pub fn without_imputation(self) -> Self {
+        Self {
+            step_observed: 1.0,
+            curriculum_start: 0.0,
+            curriculum_increment: 0.0,
+            curriculum_max: 0.0,
+            ..self
+        }
+    }
+
+    /// The window-mask curriculum of these settings, validated.
+    ///
+    /// # Errors
+    /// [`crate::SsmError::Data`] for rates outside `[0, 1]`, `start > max`, a negative
+    /// increment or `curriculum_every = 0`.
+    pub fn curriculum(&self) -> Result<Curriculum> {
+        Ok(Curriculum {
+            start: self.curriculum_start,
+            increment: self.curriculum_increment,
+            every: self.curriculum_every,
+            max: self.curriculum_max,
+        }
+        .check()?)
+    }
+
+    /// The training-mask parameters of these settings for windows of `window` steps,
+    /// validated.
+    ///
+    /// # Errors
+    /// [`crate::SsmError::Data`] for `step_observed ∉ [0, 1]` or `window = 0`.
+    pub fn mask_params(&self, window: usize) -> Result<TrainMaskParams> {
+        Ok(TrainMaskConfig {
+            step_observed: self.step_observed,
+            ..TrainMaskConfig::paper(window)
+        }
+        .check()?)
     }
 }

@@ -151,13 +151,7 @@ impl<'d> Training<'d> {
             });
         }
         model.check_steps(train.seq_len())?;
-        let curriculum = Curriculum {
-            start: cfg.curriculum_start,
-            increment: cfg.curriculum_increment,
-            every: cfg.curriculum_every,
-            max: cfg.curriculum_max,
-        }
-        .check()?;
+        let curriculum = cfg.curriculum()?;
         Ok(Self {
             train,
             val,

@@ -8,7 +8,7 @@
 //! worker's own stream, seeded from `TrainConfig::seed`.
 
 use mts3_data::batch::RngState;
-use mts3_data::{Batch, Dataset, MaskSampler, TrainMaskConfig};
+use mts3_data::{Batch, Dataset, MaskSampler};
 use mts3_nn::{Adam, AdamConfig, ParamStore, Tape, Tensor, clip_grad_norm};
 
 use super::config::TrainConfig;
@@ -83,11 +83,7 @@ impl TrainStep {
                 reason: "must be positive".into(),
             });
         }
-        let mask_cfg = TrainMaskConfig {
-            step_observed: cfg.step_observed,
-            ..TrainMaskConfig::paper(model.window(usize::MAX))
-        }
-        .check()?;
+        let mask_cfg = cfg.mask_params(model.window(usize::MAX))?;
         let adam = Adam::new(
             AdamConfig {
                 lr: cfg.lr,

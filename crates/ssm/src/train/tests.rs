@@ -201,3 +201,36 @@ fn progress_floats_survive_json_exactly() {
         assert_eq!(back.0.to_bits(), v.to_bits());
     }
 }
+
+/// The paper's third ablation, "no imputation" (§6.3): the `[train]` keys
+/// `step_observed = 1.0`, `curriculum_start = 0.0`, `curriculum_increment = 0.0`,
+/// `curriculum_max = 0.0` are accepted, are [`TrainConfig::without_imputation`], hold the
+/// curriculum at `p_task = 0` for every epoch, and give all-observed training masks (the paper's
+/// defaults do not); a training step runs with them.
+#[test]
+fn no_imputation_keys_give_all_observed_masks() {
+    let toml_text = "step_observed = 1.0\ncurriculum_start = 0.0\n\
+                     curriculum_increment = 0.0\ncurriculum_max = 0.0\n";
+    let parsed: TrainConfig = toml::from_str(toml_text).unwrap();
+    assert_eq!(parsed, TrainConfig::default().without_imputation());
+    let d = data();
+    let masks_observed = |c: &TrainConfig| {
+        let curriculum = c.curriculum().unwrap();
+        let mut sampler = mts3_data::MaskSampler::new(c.mask_params(10).unwrap(), 3);
+        (0..200).all(|epoch| {
+            let mask = sampler.sample(4, 30, curriculum.p_task(epoch)).unwrap();
+            mask.observed().iter().all(|&o| o) && mask.window_observed().iter().all(|&o| o)
+        })
+    };
+    let one_step = TrainConfig {
+        epochs: 1,
+        ..cfg().without_imputation()
+    };
+    assert!(masks_observed(&one_step));
+    assert!(!masks_observed(&cfg()), "the paper's masks do hide steps");
+    assert!((0..200).all(|e| one_step.curriculum().unwrap().p_task(e) == 0.0));
+    // The trainer accepts the settings and trains with them.
+    let mut m = model(&d, 3, 1);
+    let report = train(&mut m, &d, &d, &one_step, |_| {}).unwrap();
+    assert!(report.epochs[0].train_nll.is_finite());
+}
