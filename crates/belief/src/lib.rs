@@ -21,6 +21,7 @@
 //! | slow (task) predict | §4, §4.2 | [`task_predict`] | [`task_predict_backward`] |
 //! | slow predict with upper coupling | §4–5 | [`task_predict_coupled`] | [`task_predict_coupled_backward`] |
 //! | slow predict, optional abstract action (ablation §6.3) | §4–5 | [`task_predict_general`] | [`task_predict_general_backward`] |
+//! | memoryless ablation (§6.3): `H = I`, diagonal covariance | §6.3 | [`diagonal_observation_update`], [`diagonal_set_update`], [`diagonal_projection`] | [`diagonal_observation_update_backward`], [`diagonal_set_update_backward`], [`diagonal_projection_backward`] |
 //! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
 //! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] | — |
 //!
@@ -76,6 +77,7 @@
 mod aggregation;
 mod belief;
 mod block_inverse;
+mod diagonal;
 mod error;
 mod gemm;
 mod locally_linear;
@@ -93,6 +95,10 @@ pub use belief::{
     check_finite, check_variances,
 };
 pub use block_inverse::{block_inverse, block_inverse_backward};
+pub use diagonal::{
+    diagonal_observation_update, diagonal_observation_update_backward, diagonal_projection,
+    diagonal_projection_backward, diagonal_set_update, diagonal_set_update_backward,
+};
 pub use error::{BeliefError, Result};
 pub use locally_linear::{
     MixedGrads, MixedShape, mixed_transition_predict, mixed_transition_predict_backward,
