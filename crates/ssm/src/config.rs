@@ -144,6 +144,12 @@ pub struct ModelConfig {
     /// and no `Y`, and their task predict is `X·l (+ C·upper)`, `fact(X, Σl) (+ …) + diag(S)`.
     /// Needs a slow level (refused with `strides = []`).
     pub action_abstraction: bool,
+    /// The memory half of the state (paper §4, `H = [I, 0]`; default `true`). `false` is the
+    /// paper's ablation (§6.3) "observation model `h = I` and a pure diagonal matrix
+    /// representation for the covariance matrices": the state keeps its `2m` (`u` and `l`), but
+    /// the observation encoders emit `2m` means and variances that observe all of it, the
+    /// updates are element-wise, and `σs = 0` after every update and predict.
+    pub memory: bool,
 }
 
 impl Default for ModelConfig {
@@ -164,6 +170,7 @@ impl Default for ModelConfig {
             tbptt: 0,
             compat: Compat::default(),
             action_abstraction: true,
+            memory: true,
         }
     }
 }
@@ -193,6 +200,9 @@ impl ModelConfig {
         let mut s = format!("{} levels", self.strides.len() + 1);
         if !self.action_abstraction {
             s.push_str(", no action abstraction");
+        }
+        if !self.memory {
+            s.push_str(", no memory");
         }
         s
     }
@@ -255,6 +265,12 @@ impl ModelConfig {
                 ));
             }
         }
+        if !self.memory && self.compat.initial_cov_ul_one {
+            return Err(bad(
+                "compat.initial_cov_ul_one",
+                "a diagonal belief (memory = false) has σs = 0; it cannot start at 1",
+            ));
+        }
         Ok(CheckedModelConfig(self))
     }
 }
@@ -299,6 +315,14 @@ impl CheckedModelConfig {
             [1.0, 0.2, -0.2, 1.0]
         }
     }
+    /// Width of an (abstract) observation: `m` (`H = [I, 0]`), or `2m` without memory (`H = I`).
+    pub fn obs_width(&self) -> usize {
+        if self.memory {
+            self.latent
+        } else {
+            2 * self.latent
+        }
+    }
     /// The unchecked config (e.g. to save it).
     pub fn as_config(&self) -> &ModelConfig {
         &self.0
@@ -308,6 +332,32 @@ impl CheckedModelConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn memory_defaults_on_and_its_ablation_refuses_a_correlated_start() {
+        let cfg: ModelConfig = toml::from_str("obs_dim = 1\nact_dim = 1").unwrap();
+        assert!(cfg.memory);
+        let off = |compat: Compat| {
+            ModelConfig {
+                obs_dim: 1,
+                act_dim: 1,
+                latent: 4,
+                compat,
+                memory: false,
+                ..ModelConfig::default()
+            }
+            .check()
+        };
+        let c = off(Compat::default()).unwrap();
+        assert_eq!(
+            (c.describe().as_str(), c.obs_width()),
+            ("2 levels, no memory", 8)
+        );
+        match off(Compat::public_code()) {
+            Err(SsmError::Config { field, .. }) => assert_eq!(field, "compat.initial_cov_ul_one"),
+            other => panic!("{other:?}"),
+        }
+    }
 
     #[test]
     fn action_abstraction_defaults_on_and_its_ablation_needs_a_slow_level() {

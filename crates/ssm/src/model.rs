@@ -185,7 +185,7 @@ impl<T: Scalar> SeqBatch<T> {
 /// The tape variables of one slow level's forward pass.
 #[derive(Debug, Clone, Copy)]
 pub struct SlowTrace {
-    /// Abstract observations `β`, `ν` (`T·B × m`).
+    /// Abstract observations `β`, `ν` (`T·B × m`, `2m` without memory).
     pub beta: (Var, Var),
     /// Abstract-action elements `α`, `ρ` (`T·B × 2m`; absent without action abstraction).
     pub alpha: Option<(Var, Var)>,
@@ -201,7 +201,7 @@ pub struct SlowTrace {
 /// The tape variables of a forward pass, for the loss and for inspection.
 #[derive(Debug, Clone)]
 pub struct Trace {
-    /// Observation encoder `w`, `r` (`T·B × m`).
+    /// Observation encoder `w`, `r` (`T·B × m`, `2m` without memory).
     pub enc: (Var, Var),
     /// Control term `b(a_t)` (`T·B × 2m`).
     pub control: Var,
@@ -268,10 +268,12 @@ impl<T: Scalar> Mts3<T> {
             CouplingInit::Zero => [0.0; 4],
         };
         let s = &mut store;
+        // Observations of `u` (m), or of the whole state without memory (2m).
+        let ow = config.obs_width();
         let encoder = GaussianEncoder::new(
             s,
             "fast.obs_encoder",
-            (d, config.encoder_hidden, m),
+            (d, config.encoder_hidden, ow),
             &mut rng,
         )?;
         let control = ControlModel {
@@ -321,7 +323,7 @@ impl<T: Scalar> Mts3<T> {
             let name = format!("level{}", i + 1);
             let ah = config.abstract_hidden;
             let obs_encoder =
-                GaussianEncoder::new(s, &format!("{name}.obs_encoder"), (d + 1, ah, m), &mut rng)?;
+                GaussianEncoder::new(s, &format!("{name}.obs_encoder"), (d + 1, ah, ow), &mut rng)?;
             let act_encoder = if config.action_abstraction {
                 Some(GaussianEncoder::new(
                     s,
@@ -461,6 +463,7 @@ impl<T: Scalar> Mts3<T> {
                 init,
                 drop_action_covariance: cfg.compat.drop_action_covariance,
                 action_abstraction: action.is_some(),
+                memory: cfg.memory,
             });
             let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec())?);
             slow[i] = Some(SlowTrace {
@@ -522,6 +525,7 @@ impl<T: Scalar> Mts3<T> {
             observed: batch.observed.clone(),
             init,
             has_task: inputs.task.is_some(),
+            memory: cfg.memory,
         });
         let FastFilterOutputs { prior, post } =
             FastFilterOutputs::from(tape.custom(&op, &inputs.to_vec())?);

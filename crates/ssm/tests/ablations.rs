@@ -153,3 +153,61 @@ fn without_action_abstraction_the_encoder_and_y_are_not_created() {
         );
     }
 }
+
+/// Without memory every belief of every level is diagonal (`σs = 0` in every prior and
+/// posterior, fast and slow), the observation encoders emit `2m` means and variances, every
+/// observation moves the memory half too (it is observed), and the streaming filter refuses
+/// the model by name.
+#[test]
+fn without_memory_every_belief_is_diagonal_and_the_whole_state_is_observed() {
+    let (steps, b) = (12, 2);
+    for strides in [vec![], vec![3], vec![2, 4]] {
+        let cfg = ModelConfig {
+            memory: false,
+            ..tiny(strides.clone())
+        };
+        let model = randomized(cfg.clone(), 3);
+        let m = model.config().latent;
+        let mut tape = Tape::new();
+        let trace = model.forward(&mut tape, &batch(steps, b, 4)).unwrap();
+        let v = |var| tape.value(var).unwrap().as_slice().to_vec();
+        let mut covs = vec![v(trace.prior.1), v(trace.post.1)];
+        for s in &trace.slow {
+            covs.push(v(s.prior.1));
+            covs.push(v(s.post.1));
+            assert_eq!(tape.value(s.beta.0).unwrap().shape().1, 2 * m);
+        }
+        for c in &covs {
+            for row in c.chunks_exact(3 * m) {
+                assert!(
+                    row[2 * m..].iter().all(|&x| x == 0.0),
+                    "{strides:?}: {row:?}"
+                );
+                assert!(
+                    row[..2 * m].iter().all(|&x| x > 0.0),
+                    "{strides:?}: {row:?}"
+                );
+            }
+        }
+        assert_eq!(tape.value(trace.enc.0).unwrap().shape().1, 2 * m);
+        // The memory half is observed: at an observed step the update shrinks σl as well.
+        let (prior_c, post_c) = (v(trace.prior.1), v(trace.post.1));
+        let observed = batch(steps, b, 4).observed;
+        let (t, row) = (1..steps)
+            .flat_map(|t| (0..b).map(move |r| (t, r)))
+            .find(|&(t, r)| observed[t * b + r])
+            .unwrap();
+        let (pr, po) = (
+            &prior_c[((t - 1) * b + row) * 3 * m..],
+            &post_c[(t * b + row) * 3 * m..],
+        );
+        for i in 0..2 * m {
+            assert!(po[i] < pr[i], "{strides:?}: dimension {i} is not observed");
+        }
+        let f32_model = Mts3::<f32>::new(cfg.check().unwrap(), 0).unwrap();
+        match mts3_ssm::StreamingFilter::new(&f32_model) {
+            Err(mts3_ssm::SsmError::Config { field, .. }) => assert_eq!(field, "memory"),
+            other => panic!("{other:?}"),
+        }
+    }
+}

@@ -153,6 +153,29 @@ fn no_action_abstraction_gradient_matches_finite_differences() {
     }
 }
 
+/// The memoryless ablation (paper §6.3: `H = I`, diagonal covariances): the filters' backward
+/// through the diagonal updates and the projections, on one, two and three levels, and together
+/// with the ablation of the action abstraction.
+#[test]
+fn no_memory_gradient_matches_finite_differences() {
+    for (strides, actions, steps, seed) in [
+        (vec![], true, 6, 9),
+        (vec![3], true, 9, 10),
+        (vec![2, 4], true, 8, 11),
+        (vec![3], false, 9, 12),
+    ] {
+        check_config(
+            ModelConfig {
+                memory: false,
+                action_abstraction: actions,
+                ..tiny(strides, Compat::default())
+            },
+            steps,
+            seed,
+        );
+    }
+}
+
 /// With truncation on, a sequence of one window has the same gradient as without it, and a
 /// sequence of several windows a different one (the cut does something, and only at boundaries).
 #[test]

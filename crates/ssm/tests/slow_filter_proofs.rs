@@ -87,6 +87,7 @@ fn run_slow_filter(i: &SlowInputs<'_>) -> SlowOutputs {
         init: i.init,
         drop_action_covariance: i.drop_action_covariance,
         action_abstraction: true,
+        memory: true,
     });
     let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec()).unwrap());
     let v = |var| tape.value(var).unwrap().as_slice().to_vec();

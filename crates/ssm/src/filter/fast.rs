@@ -2,8 +2,10 @@
 
 use mts3_belief::{
     Belief, BeliefMut, BeliefRef, BeliefShape, FactorizedTransition, TaskTerm, TransitionGrad,
-    fast_predict, fast_predict_backward_input, fast_predict_backward_params, observation_update,
-    observation_update_backward, task_term_backward_input, task_term_backward_params,
+    diagonal_observation_update, diagonal_observation_update_backward, diagonal_projection,
+    diagonal_projection_backward, fast_predict, fast_predict_backward_input,
+    fast_predict_backward_params, observation_update, observation_update_backward,
+    task_term_backward_input, task_term_backward_params,
 };
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
 
@@ -45,15 +47,24 @@ pub struct FastFilter {
     pub init: (f64, f64),
     /// Whether the predict is conditioned on a task.
     pub has_task: bool,
+    /// `false`: the memoryless ablation (paper §6.3): `w`, `r` are `T·B × 2m` and observe the
+    /// whole state (`H = I`, `mts3_belief::diagonal_observation_update`), and every prior is
+    /// projected to a diagonal covariance (`σs = 0`, `mts3_belief::diagonal_projection`).
+    pub memory: bool,
 }
 
 impl FastFilter {
+    /// Width of `w` and `r`: `m`, or `2m` without memory.
+    fn obs_width(&self) -> usize {
+        if self.memory { self.m } else { 2 * self.m }
+    }
+
     /// Rows and columns input `i` must have.
     fn shape_of(&self, i: FastIn) -> (usize, usize) {
         let (tb, m) = (self.steps * self.batch, self.m);
         let kb = self.steps.div_ceil(self.window.max(1)) * self.batch;
         match i {
-            FastIn::W | FastIn::R => (tb, m),
+            FastIn::W | FastIn::R => (tb, self.obs_width()),
             FastIn::Control => (tb, 2 * m),
             FastIn::A | FastIn::C => (2 * m, 2 * m),
             FastIn::Q => (1, 2 * m),
@@ -135,7 +146,7 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             qm.as_mut_slice(),
             qc.as_mut_slice(),
         );
-        let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let (n1, n2, n3) = (b * self.obs_width(), b * 2 * m, b * 3 * m);
         let mut term = TaskTerm::zeros(BeliefShape { batch: b, m });
         for t in 0..steps {
             let (done_m, rest_m) = pm.split_at_mut(t * n2);
@@ -151,10 +162,15 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
                 m,
             )
             .map_err(&err)?;
-            observation_update(
+            let update = if self.memory {
+                observation_update
+            } else {
+                diagonal_observation_update
+            };
+            update(
                 prior_in,
-                &w.as_slice()[t * b * m..(t + 1) * b * m],
-                &r.as_slice()[t * b * m..(t + 1) * b * m],
+                &w.as_slice()[t * n1..(t + 1) * n1],
+                &r.as_slice()[t * n1..(t + 1) * n1],
                 Some(&self.observed[t * b..(t + 1) * b]),
                 post,
             )
@@ -184,6 +200,9 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
                 prior,
             )
             .map_err(&err)?;
+            if !self.memory {
+                diagonal_projection(&mut rest_c[..n3], m).map_err(&err)?;
+            }
         }
         Ok(())
     }
@@ -196,7 +215,7 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
     ) -> mts3_nn::Result<()> {
         let err = op_err(OP);
         let (b, m, steps) = (self.batch, self.m, self.steps);
-        let (n1, n2, n3) = (b * m, b * 2 * m, b * 3 * m);
+        let (n1, n2, n3) = (b * self.obs_width(), b * 2 * m, b * 3 * m);
         let input = |i: FastIn| ctx.input(i.at());
         let output = |j: FastOut| ctx.output(j.at());
         let out_grad = |j: FastOut| ctx.out_grad(j.at());
@@ -258,6 +277,10 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             if let Some(g) = &gpc {
                 add_into(&mut tot_c, &g.as_slice()[t * n3..(t + 1) * n3]);
             }
+            if !self.memory {
+                // The prior was projected to σs = 0 after the predict.
+                diagonal_projection_backward(&mut tot_c, m).map_err(&err)?;
+            }
             post_m.fill(T::zero());
             post_c.fill(T::zero());
             if let Some(g) = &gqm {
@@ -312,7 +335,12 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             };
             carry_m.fill(T::zero());
             carry_c.fill(T::zero());
-            observation_update_backward(
+            let update_backward = if self.memory {
+                observation_update_backward
+            } else {
+                diagonal_observation_update_backward
+            };
+            update_backward(
                 prior_in,
                 &w.as_slice()[t * n1..(t + 1) * n1],
                 &r.as_slice()[t * n1..(t + 1) * n1],

@@ -3,8 +3,9 @@
 use mts3_belief::{
     ActionTerm, ActionTermGrad, Belief, BeliefMut, BeliefRef, DiagMut, DiagRef,
     FactorizedTransition, TransitionGrad, UpperTask, UpperTaskGrad, bayesian_aggregation,
-    bayesian_aggregation_backward, set_update, set_update_backward, task_predict_general,
-    task_predict_general_backward,
+    bayesian_aggregation_backward, diagonal_projection, diagonal_projection_backward,
+    diagonal_set_update, diagonal_set_update_backward, set_update, set_update_backward,
+    task_predict_general, task_predict_general_backward,
 };
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
 
@@ -48,11 +49,20 @@ pub struct SlowFilter {
     /// them (the paper's "no action abstraction" ablation, §6.3) the task predict is
     /// `X·l (+ C·upper)` and the abstract-action outputs are zero.
     pub action_abstraction: bool,
+    /// `false`: the memoryless ablation (paper §6.3): `β`, `ν` are `T·B × 2m` and observe the
+    /// whole task (`H = I`, `mts3_belief::diagonal_set_update`), and every task prior is
+    /// projected to a diagonal covariance (`σs = 0`, `mts3_belief::diagonal_projection`).
+    pub memory: bool,
 }
 
 impl SlowFilter {
     fn windows(&self) -> usize {
         self.steps / self.window
+    }
+
+    /// Width of `β` and `ν`: `m`, or `2m` without memory.
+    fn obs_width(&self) -> usize {
+        if self.memory { self.m } else { 2 * self.m }
     }
 
     /// Tape position of input `i` in this op.
@@ -65,7 +75,7 @@ impl SlowFilter {
         let (tb, m) = (self.steps * self.batch, self.m);
         let kb = self.steps / self.upper_window.unwrap_or(self.steps).max(1) * self.batch;
         match i {
-            SlowIn::Beta | SlowIn::Nu => (tb, m),
+            SlowIn::Beta | SlowIn::Nu => (tb, self.obs_width()),
             SlowIn::Alpha | SlowIn::Rho => (tb, 2 * m),
             SlowIn::X | SlowIn::Y | SlowIn::C => (2 * m, 2 * m),
             SlowIn::S => (1, 2 * m),
@@ -193,8 +203,9 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
             Belief::isotropic(b, m, T::zero(), c(self.init.0), c(self.init.1)).map_err(&err)?;
         let act_prior_mean = vec![T::zero(); n2];
         let act_prior_var = vec![if y.is_some() { T::one() } else { T::zero() }; n2];
-        let mut set_obs = vec![T::zero(); b * h * m];
-        let mut set_var = vec![T::zero(); b * h * m];
+        let ow = self.obs_width();
+        let mut set_obs = vec![T::zero(); b * h * ow];
+        let mut set_var = vec![T::zero(); b * h * ow];
         let mut set_act = vec![T::zero(); b * h * 2 * m];
         let mut set_act_var = vec![T::zero(); b * h * 2 * m];
         let mut set_mask = vec![false; b * h];
@@ -218,10 +229,15 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         am[..n2].copy_from_slice(&act_prior_mean);
         av[..n2].copy_from_slice(&act_prior_var);
         for k in 0..nk {
-            self.gather(get(SlowIn::Beta).as_slice(), m, k, &mut set_obs);
-            self.gather(get(SlowIn::Nu).as_slice(), m, k, &mut set_var);
+            self.gather(get(SlowIn::Beta).as_slice(), ow, k, &mut set_obs);
+            self.gather(get(SlowIn::Nu).as_slice(), ow, k, &mut set_var);
             self.gather_mask(k, &mut set_mask);
-            set_update(
+            let update = if self.memory {
+                set_update
+            } else {
+                diagonal_set_update
+            };
+            update(
                 BeliefRef::new(&pm[k * n2..(k + 1) * n2], &pc[k * n3..(k + 1) * n3], m)
                     .map_err(&err)?,
                 &set_obs,
@@ -287,6 +303,9 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
             });
             task_predict_general(post, action, upper, s_noise.as_slice(), &x, prior)
                 .map_err(&err)?;
+            if !self.memory {
+                diagonal_projection(&mut tail_c[..n3], m).map_err(&err)?;
+            }
         }
         Ok(())
     }
@@ -321,8 +340,9 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         let g_of = |j: SlowOut| &out_g[j.at()];
         let act_prior_mean = vec![T::zero(); n2];
         let act_prior_var = vec![T::one(); n2];
-        let mut g_beta = ws.take_zeroed(tb * m);
-        let mut g_nu = ws.take_zeroed(tb * m);
+        let ow = self.obs_width();
+        let mut g_beta = ws.take_zeroed(tb * ow);
+        let mut g_nu = ws.take_zeroed(tb * ow);
         let mut g_alpha = ws.take_zeroed(tb * 2 * m);
         let mut g_rho = ws.take_zeroed(tb * 2 * m);
         let mut g_s = vec![T::zero(); 2 * m];
@@ -333,10 +353,10 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
             TransitionGrad::zeros(m),
             TransitionGrad::zeros(m),
         );
-        let mut set_obs = ws.take_zeroed(b * h * m);
-        let mut set_var = ws.take_zeroed(b * h * m);
-        let mut set_gobs = ws.take_zeroed(b * h * m);
-        let mut set_gvar = ws.take_zeroed(b * h * m);
+        let mut set_obs = ws.take_zeroed(b * h * ow);
+        let mut set_var = ws.take_zeroed(b * h * ow);
+        let mut set_gobs = ws.take_zeroed(b * h * ow);
+        let mut set_gvar = ws.take_zeroed(b * h * ow);
         let mut set_act = ws.take_zeroed(b * h * 2 * m);
         let mut set_act_var = ws.take_zeroed(b * h * 2 * m);
         let mut set_gact = ws.take_zeroed(b * h * 2 * m);
@@ -364,6 +384,10 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
                 g_prior_next_c.copy_from_slice(&carry_c);
                 rows(g_of(SlowOut::PriorMean), k + 1, n2, &mut g_prior_next_m);
                 rows(g_of(SlowOut::PriorCov), k + 1, n3, &mut g_prior_next_c);
+                if !self.memory {
+                    // The prior was projected to σs = 0 after the predict.
+                    diagonal_projection_backward(&mut g_prior_next_c, m).map_err(&err)?;
+                }
                 g_act_m.fill(T::zero());
                 g_act_v.fill(T::zero());
                 rows(g_of(SlowOut::ActionMean), k + 1, n2, &mut g_act_m);
@@ -457,14 +481,19 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
                 }
             }
             // The task update of window k.
-            self.gather(input(SlowIn::Beta).as_slice(), m, k, &mut set_obs);
-            self.gather(input(SlowIn::Nu).as_slice(), m, k, &mut set_var);
+            self.gather(input(SlowIn::Beta).as_slice(), ow, k, &mut set_obs);
+            self.gather(input(SlowIn::Nu).as_slice(), ow, k, &mut set_var);
             self.gather_mask(k, &mut set_mask);
             set_gobs.fill(T::zero());
             set_gvar.fill(T::zero());
             carry_m.fill(T::zero());
             carry_c.fill(T::zero());
-            set_update_backward(
+            let update_backward = if self.memory {
+                set_update_backward
+            } else {
+                diagonal_set_update_backward
+            };
+            update_backward(
                 BeliefRef::new(
                     &pm.as_slice()[k * n2..(k + 1) * n2],
                     &pc.as_slice()[k * n3..(k + 1) * n3],
@@ -480,8 +509,8 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
                 &mut set_gvar,
             )
             .map_err(&err)?;
-            self.scatter_add(&set_gobs, m, k, &mut g_beta);
-            self.scatter_add(&set_gvar, m, k, &mut g_nu);
+            self.scatter_add(&set_gobs, ow, k, &mut g_beta);
+            self.scatter_add(&set_gvar, ow, k, &mut g_nu);
         }
         let gx = gx.finish(&x).map_err(&err)?.to_vec();
         add_input_grads(

@@ -251,6 +251,14 @@ impl StreamingFilter {
                     .into(),
             });
         }
+        if !cfg.memory {
+            return Err(SsmError::Config {
+                field: "memory",
+                reason: "the streaming filter runs the paper's model only; the memoryless \
+                         ablation (diagonal beliefs, H = I) runs on the batch path (Mts3::forward)"
+                    .into(),
+            });
+        }
         if !cfg.action_abstraction {
             return Err(SsmError::Config {
                 field: "action_abstraction",
