@@ -20,6 +20,8 @@
 //! | fast predict, task term once per window | §3, §4.1 | [`TaskTerm`], [`fast_predict`] | [`task_term_backward_input`] / [`task_term_backward_params`], [`fast_predict_backward_input`] / [`fast_predict_backward_params`] |
 //! | slow (task) predict | §4, §4.2 | [`task_predict`] | [`task_predict_backward`] |
 //! | slow predict with upper coupling | §4–5 | [`task_predict_coupled`] | [`task_predict_coupled_backward`] |
+//! | slow predict, optional abstract action (ablation §6.3) | §4–5 | [`task_predict_general`] | [`task_predict_general_backward`] |
+//! | memoryless ablation (§6.3): `H = I`, diagonal covariance | §6.3 | [`diagonal_observation_update`], [`diagonal_set_update`], [`diagonal_projection`] | [`diagonal_observation_update_backward`], [`diagonal_set_update_backward`], [`diagonal_projection_backward`] |
 //! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
 //! | spectral radius of a transition, and the projection onto `ρ ≤ r` | `stable_transitions` | [`spectral_radius`], [`limit_spectral_radius`] | — |
 //! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] | — |
@@ -76,6 +78,7 @@
 mod aggregation;
 mod belief;
 mod block_inverse;
+mod diagonal;
 mod error;
 mod gemm;
 mod locally_linear;
@@ -94,15 +97,20 @@ pub use belief::{
     check_finite, check_variances,
 };
 pub use block_inverse::{block_inverse, block_inverse_backward};
+pub use diagonal::{
+    diagonal_observation_update, diagonal_observation_update_backward, diagonal_projection,
+    diagonal_projection_backward, diagonal_set_update, diagonal_set_update_backward,
+};
 pub use error::{BeliefError, Result};
 pub use locally_linear::{
     MixedGrads, MixedShape, mixed_transition_predict, mixed_transition_predict_backward,
 };
 pub use observation_update::{observation_update, observation_update_backward};
 pub use predict::{
-    UpperTask, UpperTaskGrad, fast_predict, fast_predict_backward_input,
-    fast_predict_backward_params, task_conditional_predict, task_conditional_predict_backward,
-    task_predict, task_predict_backward, task_predict_coupled, task_predict_coupled_backward,
+    ActionTerm, ActionTermGrad, UpperTask, UpperTaskGrad, fast_predict,
+    fast_predict_backward_input, fast_predict_backward_params, task_conditional_predict,
+    task_conditional_predict_backward, task_predict, task_predict_backward, task_predict_coupled,
+    task_predict_coupled_backward, task_predict_general, task_predict_general_backward,
 };
 pub use row::{
     AggregationSums, FastPredictTerm, SetSums, fast_predict_row, observation_update_row,

@@ -147,6 +147,17 @@ pub struct ModelConfig {
     pub stable_transitions: bool,
     /// Public-code behaviours.
     pub compat: Compat,
+    /// Action abstraction (paper §4.2, default `true`). `false` is the paper's ablation (§6.3,
+    /// Figure 3(c)) "no action abstractions": the slow levels have no abstract-action encoder
+    /// and no `Y`, and their task predict is `X·l (+ C·upper)`, `fact(X, Σl) (+ …) + diag(S)`.
+    /// Needs a slow level (refused with `strides = []`).
+    pub action_abstraction: bool,
+    /// The memory half of the state (paper §4, `H = [I, 0]`; default `true`). `false` is the
+    /// paper's ablation (§6.3) "observation model `h = I` and a pure diagonal matrix
+    /// representation for the covariance matrices": the state keeps its `2m` (`u` and `l`), but
+    /// the observation encoders emit `2m` means and variances that observe all of it, the
+    /// updates are element-wise, and `σs = 0` after every update and predict.
+    pub memory: bool,
 }
 
 impl Default for ModelConfig {
@@ -167,6 +178,8 @@ impl Default for ModelConfig {
             tbptt: 0,
             stable_transitions: false,
             compat: Compat::default(),
+            action_abstraction: true,
+            memory: true,
         }
     }
 }
@@ -190,6 +203,18 @@ fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
 }
 
 impl ModelConfig {
+    /// A short description of the model: `"2 levels"`, and the ablations in effect
+    /// (`"2 levels, no action abstraction"`).
+    pub fn describe(&self) -> String {
+        let mut s = format!("{} levels", self.strides.len() + 1);
+        if !self.action_abstraction {
+            s.push_str(", no action abstraction");
+        }
+        if !self.memory {
+            s.push_str(", no memory");
+        }
+        s
+    }
     /// Validates every field once.
     pub fn check(self) -> Result<CheckedModelConfig> {
         for (field, v) in [
@@ -232,6 +257,27 @@ impl ModelConfig {
             return Err(bad(
                 "initial_variance",
                 "must exceed 1 with compat.initial_cov_ul_one (σu·σl > σs² = 1)",
+            ));
+        }
+        if !self.action_abstraction {
+            if self.strides.is_empty() {
+                return Err(bad(
+                    "action_abstraction",
+                    "false needs a slow level: the one-level model (strides = []) has no \
+                     abstract action to leave out",
+                ));
+            }
+            if self.compat.drop_action_covariance {
+                return Err(bad(
+                    "compat.drop_action_covariance",
+                    "acts on the abstract action, which action_abstraction = false removes",
+                ));
+            }
+        }
+        if !self.memory && self.compat.initial_cov_ul_one {
+            return Err(bad(
+                "compat.initial_cov_ul_one",
+                "a diagonal belief (memory = false) has σs = 0; it cannot start at 1",
             ));
         }
         Ok(CheckedModelConfig(self))
@@ -278,6 +324,14 @@ impl CheckedModelConfig {
             [1.0, 0.2, -0.2, 1.0]
         }
     }
+    /// Width of an (abstract) observation: `m` (`H = [I, 0]`), or `2m` without memory (`H = I`).
+    pub fn obs_width(&self) -> usize {
+        if self.memory {
+            self.latent
+        } else {
+            2 * self.latent
+        }
+    }
     /// The unchecked config (e.g. to save it).
     pub fn as_config(&self) -> &ModelConfig {
         &self.0
@@ -287,6 +341,65 @@ impl CheckedModelConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn memory_defaults_on_and_its_ablation_refuses_a_correlated_start() {
+        let cfg: ModelConfig = toml::from_str("obs_dim = 1\nact_dim = 1").unwrap();
+        assert!(cfg.memory);
+        let off = |compat: Compat| {
+            ModelConfig {
+                obs_dim: 1,
+                act_dim: 1,
+                latent: 4,
+                compat,
+                memory: false,
+                ..ModelConfig::default()
+            }
+            .check()
+        };
+        let c = off(Compat::default()).unwrap();
+        assert_eq!(
+            (c.describe().as_str(), c.obs_width()),
+            ("2 levels, no memory", 8)
+        );
+        match off(Compat::public_code()) {
+            Err(SsmError::Config { field, .. }) => assert_eq!(field, "compat.initial_cov_ul_one"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn action_abstraction_defaults_on_and_its_ablation_needs_a_slow_level() {
+        // An old file without the key reads as the paper's model.
+        let cfg: ModelConfig = toml::from_str("obs_dim = 1\nact_dim = 1").unwrap();
+        assert!(cfg.action_abstraction);
+        let off = |strides: Vec<usize>, compat: Compat| {
+            ModelConfig {
+                obs_dim: 1,
+                act_dim: 1,
+                strides,
+                compat,
+                action_abstraction: false,
+                ..ModelConfig::default()
+            }
+            .check()
+        };
+        let c = off(vec![5], Compat::default()).unwrap();
+        assert_eq!(c.describe(), "2 levels, no action abstraction");
+        for (strides, compat, want) in [
+            (vec![], Compat::default(), "action_abstraction"),
+            (
+                vec![5],
+                Compat::public_code(),
+                "compat.drop_action_covariance",
+            ),
+        ] {
+            match off(strides, compat) {
+                Err(SsmError::Config { field, .. }) => assert_eq!(field, want),
+                other => panic!("{other:?}"),
+            }
+        }
+    }
 
     fn with_strides(strides: Vec<usize>) -> Result<CheckedModelConfig> {
         ModelConfig {
