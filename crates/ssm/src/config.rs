@@ -103,6 +103,12 @@ impl Compat {
     }
 }
 
+/// For `skip_serializing_if`: the options that are on by default are written only when off, so
+/// the config files of the paper's model stay as they were before the option existed.
+fn is_true(b: &bool) -> bool {
+    *b
+}
+
 /// The model's shape and hyperparameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -150,13 +156,16 @@ pub struct ModelConfig {
     /// Action abstraction (paper §4.2, default `true`). `false` is the paper's ablation (§6.3,
     /// Figure 3(c)) "no action abstractions": the slow levels have no abstract-action encoder
     /// and no `Y`, and their task predict is `X·l (+ C·upper)`, `fact(X, Σl) (+ …) + diag(S)`.
-    /// Needs a slow level (refused with `strides = []`).
+    /// Needs a slow level (refused with `strides = []`). Written to config files only when off.
+    #[serde(skip_serializing_if = "is_true")]
     pub action_abstraction: bool,
     /// The memory half of the state (paper §4, `H = [I, 0]`; default `true`). `false` is the
     /// paper's ablation (§6.3) "observation model `h = I` and a pure diagonal matrix
     /// representation for the covariance matrices": the state keeps its `2m` (`u` and `l`), but
     /// the observation encoders emit `2m` means and variances that observe all of it, the
-    /// updates are element-wise, and `σs = 0` after every update and predict.
+    /// updates are element-wise, and `σs = 0` after every update and predict. Written to
+    /// config files only when off.
+    #[serde(skip_serializing_if = "is_true")]
     pub memory: bool,
 }
 
