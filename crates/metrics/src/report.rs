@@ -3,14 +3,14 @@
 
 use std::fmt::Write as _;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::bins::Bin;
 use crate::config::MetricsParams;
 use crate::layout::Layout;
 
 /// Metrics over one set of scored values.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scores {
     /// Scored `(t, n)` pairs (the NLL's denominator).
     pub steps: usize,
@@ -27,7 +27,7 @@ pub struct Scores {
 }
 
 /// [`Scores`] of one [`Bin`]; `None` where the bin holds no scored value.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BinScores {
     /// The horizon steps.
     pub bin: Bin,
@@ -36,7 +36,7 @@ pub struct BinScores {
 }
 
 /// The result of [`evaluate`]: pooled, per-channel, per-horizon-step and per-bin metrics.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// Shape of the scored buffers.
     pub layout: Layout,

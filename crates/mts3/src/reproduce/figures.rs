@@ -97,6 +97,7 @@ fn prediction_figure(dataset: &str, gs: &[Group<'_>], stem: &Path) -> Result<()>
         band: Vec<f64>,
     }
     let mut panels = Vec::new();
+    let mut ylabel = String::new();
     for g in gs {
         let Some(first) = g
             .runs
@@ -112,6 +113,15 @@ fn prediction_figure(dataset: &str, gs: &[Group<'_>], stem: &Path) -> Result<()>
         let var = sequence_of(&eval.forecast.var, t_len, n, d, 0);
         let truth = &data.sequence_targets(0)[..t_len * d];
         let dt = data.dt();
+        if ylabel.is_empty() {
+            ylabel = data.obs_channels().first().map_or(String::new(), |c| {
+                if c.unit.is_empty() {
+                    c.name.clone()
+                } else {
+                    format!("{} [{}]", c.name, c.unit)
+                }
+            });
+        }
         let clip = |v: f64| if v.is_finite() { v } else { f64::NAN };
         panels.push(Panel {
             label: g.variant.to_string(),
@@ -151,7 +161,7 @@ fn prediction_figure(dataset: &str, gs: &[Group<'_>], stem: &Path) -> Result<()>
         .map(|(p, c)| Chart {
             title: &p.label,
             x_label: "time [s]",
-            y_label: "channel 1",
+            y_label: &ylabel,
             curves: c,
             log_y: false,
         })
@@ -162,7 +172,7 @@ fn prediction_figure(dataset: &str, gs: &[Group<'_>], stem: &Path) -> Result<()>
         .filter(|c| c.curves[1].y.iter().any(|v| v.is_finite()))
         .collect();
     plot_charts(
-        &format!("{dataset}: test sequence 0, seed 0, mean ± 2σ (the first channel)"),
+        &format!("{dataset}: test sequence 0, seed 0, mean ± 2σ of the first channel"),
         &charts,
         stem,
     )?;

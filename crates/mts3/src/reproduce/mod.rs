@@ -81,6 +81,9 @@ pub struct Trained {
     /// The long open loop's scores where that experiment ran, or why the model has none (its
     /// open loop overflowed, or it cannot take that length).
     pub long: Option<std::result::Result<Scores, String>>,
+    /// What the long open loop's diagnostics say (`long_horizon::diagnose`): the variance's
+    /// behaviour, where the model falls behind hold-last, MTS3's transitions' radii.
+    pub long_diagnosis: Option<String>,
     /// Epochs trained.
     pub epochs: usize,
     /// The epoch selected on the validation split.
@@ -96,7 +99,7 @@ pub struct Trained {
 }
 
 /// The scores of an [`Evaluation`], without its forecast.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Scores {
     /// The model's.
     pub model: Report,
@@ -316,31 +319,16 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
         .map_err(|e| Error::Usage(format!("{}: {e}", eval_json.display())))?;
     let training = &json["training"];
     let rate = test_data.rate_hz();
-    let long = if long {
-        use crate::long_horizon::{LongHorizon, LongHorizonError, evaluate_long_horizon};
-        let setting = LongHorizon {
-            // 8 sequences of 100 windows (24 000 scored steps): a Transformer's open loop over
-            // them costs about as much as an epoch of its training.
-            sequences: 8,
-            threads: spec.cfg.train.threads,
-            ..LongHorizon::default()
-        };
-        Some(match evaluate_long_horizon(&model, &spec.dataset, &setting) {
-            Ok(e) => Ok(Scores::of(&e, rate)),
-            Err(
-                e @ Error::LongHorizon(
-                    LongHorizonError::Diverged { .. } | LongHorizonError::ModelLimit { .. },
-                ),
-            ) => Err(e.to_string()),
-            Err(e) if is_divergence(&e) => Err(e.to_string()),
-            Err(e) => return Err(e),
-        })
+    let (long, long_diagnosis) = if long {
+        let (l, d) = long_open_loop(&model, spec, dir, rate)?;
+        (Some(l), d)
     } else {
-        None
+        (None, None)
     };
     Ok(Trained {
         test: Scores::of(&test, rate),
         long,
+        long_diagnosis,
         epochs: training["epochs"].as_array().map_or(0, Vec::len),
         best_epoch: training["best_epoch"].as_u64().unwrap_or(0) as usize,
         seconds: training["seconds"].as_f64().unwrap_or(0.0),
@@ -348,6 +336,80 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
         parameters: model.parameters(),
         first: (spec.cfg.train.seed == 0).then(|| Box::new((test, test_data))),
     })
+}
+
+/// The file of a run's long open loop (its setting, scores and diagnosis): scored once, read
+/// again by every later `reproduce` of the same setting.
+pub const LONG_FILE: &str = "long-horizon.json";
+
+/// What [`LONG_FILE`] holds.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct LongRecord {
+    setting: serde_json::Value,
+    scores: std::result::Result<Scores, String>,
+    diagnosis: Option<String>,
+}
+
+/// The long open loop of `spec`'s simulator for `model` (2 windows observed, 100 predicted, 8
+/// sequences), from [`LONG_FILE`] where it was scored with the same setting before.
+fn long_open_loop(
+    model: &Model,
+    spec: &RunSpec,
+    dir: &Path,
+    rate: f64,
+) -> Result<(std::result::Result<Scores, String>, Option<String>)> {
+    use crate::long_horizon::{LongHorizon, LongHorizonError, diagnose, evaluate_long_horizon};
+    let setting = LongHorizon {
+        // 8 sequences of 100 windows (24 000 scored steps): a Transformer's open loop over them
+        // costs about as much as an epoch of its training.
+        sequences: 8,
+        threads: spec.cfg.train.threads,
+        ..LongHorizon::default()
+    };
+    let key = serde_json::to_value(&setting).map_err(|e| Error::Usage(e.to_string()))?;
+    let file = dir.join(LONG_FILE);
+    if let Ok(text) = std::fs::read_to_string(&file)
+        && let Ok(rec) = serde_json::from_str::<LongRecord>(&text)
+        && rec.setting == key
+    {
+        return Ok((rec.scores, rec.diagnosis));
+    }
+    let (scores, diagnosis) = match evaluate_long_horizon(model, &spec.dataset, &setting) {
+        Ok(e) => {
+            let d = diagnose(model, &e).ok().map(|d| {
+                let mut s = format!(
+                    "variance in the last bin {:?} (last/first bin {:.3e})",
+                    d.variance, d.variance_growth
+                )
+                .to_lowercase();
+                match d.loses_to_hold_last_from {
+                    Some(h) => s.push_str(&format!(", behind hold-last from step {h}")),
+                    None => s.push_str(", never behind hold-last"),
+                }
+                for t in &d.transitions {
+                    s.push_str(&format!(", {} radius {:.4}", t.name, t.spectral_radius));
+                }
+                s
+            });
+            (Ok(Scores::of(&e, rate)), d)
+        }
+        Err(
+            e @ Error::LongHorizon(
+                LongHorizonError::Diverged { .. } | LongHorizonError::ModelLimit { .. },
+            ),
+        ) => (Err(e.to_string()), None),
+        Err(e) if is_divergence(&e) => (Err(e.to_string()), None),
+        Err(e) => return Err(e),
+    };
+    let rec = LongRecord {
+        setting: key,
+        scores,
+        diagnosis,
+    };
+    // Non-finite scores do not survive JSON (they become null): such a record is scored again.
+    let text = serde_json::to_string(&rec).map_err(|e| Error::Usage(e.to_string()))?;
+    write_atomic(&file, text.as_bytes())?;
+    Ok((rec.scores, rec.diagnosis))
 }
 
 /// Replaces the generated part of `path` (between [`BEGIN`] and [`END`]), or appends it.

@@ -511,7 +511,24 @@ fn long_section(md: &mut String, done: &[Outcome], opts: &ReproduceOptions) {
         );
         md.push('\n');
         md.push_str(&reasons(&gs, true));
+        let mut notes = String::new();
+        for g in &gs {
+            let first = g.runs.iter().filter_map(|o| o.result.as_ref().ok()).find_map(|t| {
+                t.long_diagnosis
+                    .as_ref()
+                    .map(|d| (t.first.is_some(), d))
+            });
+            if let Some((seed0, d)) = first {
+                let which = if seed0 { "seed 0" } else { "first seed that scored" };
+                let _ = writeln!(notes, "- {} ({which}): {d}", g.variant);
+            }
+        }
+        if !notes.is_empty() {
+            md.push_str("\nDiagnostics of the long open loop:\n\n");
+            md.push_str(&notes);
+        }
         if opts.docs.is_some() {
+            md.push('\n');
             let _ = writeln!(md, "![{dataset}: long open loop](img/reproduce-{dataset}-long.png)\n");
         }
     }
