@@ -186,7 +186,12 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
         }
         let n = done.iter().map(|o| &o.dir).collect::<std::collections::HashSet<_>>().len() + 1;
         let t0 = Instant::now();
-        let with_long = long && spec.experiment == Experiment::Models && spec.dataset != "schunk";
+        // The long open loop of seed 0 only: a Transformer's costs about an epoch of its
+        // training, and the seeds' spread is in the test split's tables.
+        let with_long = long
+            && spec.experiment == Experiment::Models
+            && spec.dataset != "schunk"
+            && spec.cfg.train.seed == 0;
         if opts.report_only && !finished(&dir) {
             skipped += 1;
             continue;

@@ -489,8 +489,8 @@ fn long_section(md: &mut String, done: &[Outcome], opts: &ReproduceOptions) {
     let _ = writeln!(
         md,
         "\n### Long open loops\n\nThe models above, scored on fresh trajectories of each \
-         simulator: observe two windows, predict 100 windows open loop under the true actions. \
-         \"hold last observation\" in the last row.\n"
+         simulator: observe two windows, predict 100 windows open loop under the true actions; \
+         seed 0 of each model, 8 sequences. \"hold last observation\" in the last row.\n"
     );
     for dataset in sets {
         let gs = groups(done, Experiment::Models, dataset);
