@@ -87,7 +87,7 @@ pub fn limit_spectral_radius<T: Real>(m: &mut [T], n: usize, max_radius: f64) ->
     let rho = spectral_radius(m, n)?;
     if rho > max_radius {
         let s = T::from_f64(max_radius / rho);
-        m.iter_mut().for_each(|v| *v = *v * s);
+        m.iter_mut().for_each(|v| *v *= s);
     }
     Ok(rho)
 }

@@ -7,7 +7,12 @@ use mts3_belief::{limit_spectral_radius, spectral_radius};
 use proptest::prelude::*;
 
 /// `(A, ρ)`: an `n × n` matrix (`n = 2·pairs + singles`) and its spectral radius.
-fn known(pairs: &[(f64, f64)], singles: &[f64], upper: &[f64], lower: &[f64]) -> (Vec<f64>, usize, f64) {
+fn known(
+    pairs: &[(f64, f64)],
+    singles: &[f64],
+    upper: &[f64],
+    lower: &[f64],
+) -> (Vec<f64>, usize, f64) {
     let n = 2 * pairs.len() + singles.len();
     let mut b = vec![0.0; n * n];
     let mut rho: f64 = 0.0;
@@ -29,7 +34,11 @@ fn known(pairs: &[(f64, f64)], singles: &[f64], upper: &[f64], lower: &[f64]) ->
     // Strictly above the diagonal blocks: anything (it does not change the eigenvalues).
     let mut u = upper.iter().cycle();
     for i in 0..n {
-        let first = if i < 2 * pairs.len() { (i / 2) * 2 + 2 } else { i + 1 };
+        let first = if i < 2 * pairs.len() {
+            (i / 2) * 2 + 2
+        } else {
+            i + 1
+        };
         for j in first..n {
             b[i * n + j] = *u.next().unwrap();
         }

@@ -74,10 +74,20 @@ fn every_transition_stays_within_radius_one_through_training() {
     let (tr, va, long) = data(1200);
     let (d, a) = (tr.obs_dim(), tr.act_dim());
     let paper = model(false, d, a);
-    assert!(radii(&paper).iter().all(|&r| (r - 1.04f64.sqrt()).abs() < 1e-5), "{:?}", radii(&paper));
+    assert!(
+        radii(&paper)
+            .iter()
+            .all(|&r| (r - 1.04f64.sqrt()).abs() < 1e-5),
+        "{:?}",
+        radii(&paper)
+    );
     let mut stable = model(true, d, a);
     assert_eq!(radii(&stable).len(), 2);
-    assert!(radii(&stable).iter().all(|&r| r <= 1.0 + 1e-6), "{:?}", radii(&stable));
+    assert!(
+        radii(&stable).iter().all(|&r| r <= 1.0 + 1e-6),
+        "{:?}",
+        radii(&stable)
+    );
     let tc = TrainConfig {
         epochs: 3,
         batch_size: 8,
@@ -91,8 +101,16 @@ fn every_transition_stays_within_radius_one_through_training() {
     assert!(r.iter().all(|&r| r <= 1.0 + 1e-6), "{r:?}");
     // Training moved the parameters (a projection that froze them would also satisfy the bound).
     assert_ne!(
-        stable.store.value(stable.store.ids().next().unwrap()).unwrap().as_slice(),
-        model(true, d, a).store.value(stable.store.ids().next().unwrap()).unwrap().as_slice()
+        stable
+            .store
+            .value(stable.store.ids().next().unwrap())
+            .unwrap()
+            .as_slice(),
+        model(true, d, a)
+            .store
+            .value(stable.store.ids().next().unwrap())
+            .unwrap()
+            .as_slice()
     );
     // An open loop of 1170 steps after 30 observed (20× the training windows) stays finite.
     let f = predict(&stable, &long, 2, 1).unwrap();

@@ -227,7 +227,11 @@ pub fn draw(img: &Path, done: &[Outcome]) -> Result<()> {
             false,
             &img.join(format!("reproduce-{dataset}-rmse")),
         )?;
-        prediction_figure(dataset, &gs, &img.join(format!("reproduce-{dataset}-prediction")))?;
+        prediction_figure(
+            dataset,
+            &gs,
+            &img.join(format!("reproduce-{dataset}-prediction")),
+        )?;
         if gs.iter().any(|g| !g.scores(true).is_empty()) {
             horizon_figure(
                 &format!("{dataset}: long open loop, RMSE vs horizon"),
@@ -253,7 +257,11 @@ pub fn draw(img: &Path, done: &[Outcome]) -> Result<()> {
     }
     for dataset in datasets_of(done, Experiment::HSweep) {
         let gs = groups(done, Experiment::HSweep, dataset);
-        sweep_figure(dataset, &gs, &img.join(format!("reproduce-{dataset}-hsweep")))?;
+        sweep_figure(
+            dataset,
+            &gs,
+            &img.join(format!("reproduce-{dataset}-hsweep")),
+        )?;
     }
     Ok(())
 }

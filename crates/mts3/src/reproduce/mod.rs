@@ -184,7 +184,12 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
             done.push(Outcome { spec, dir, result });
             continue;
         }
-        let n = done.iter().map(|o| &o.dir).collect::<std::collections::HashSet<_>>().len() + 1;
+        let n = done
+            .iter()
+            .map(|o| &o.dir)
+            .collect::<std::collections::HashSet<_>>()
+            .len()
+            + 1;
         let t0 = Instant::now();
         // The long open loop of seed 0 only: a Transformer's costs about an epoch of its
         // training, and the seeds' spread is in the test split's tables.
@@ -201,9 +206,17 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
             let what = match &result {
                 Ok(t) => format!(
                     "{} {} epochs, test NLL {}, RMSE {:.4} ({:.0} s)",
-                    if t.trained_now { "trained" } else { "finished before, scored:" },
+                    if t.trained_now {
+                        "trained"
+                    } else {
+                        "finished before, scored:"
+                    },
                     t.epochs,
-                    t.test.model.pooled.nll.map_or("–".into(), |v| format!("{v:.3}")),
+                    t.test
+                        .model
+                        .pooled
+                        .nll
+                        .map_or("–".into(), |v| format!("{v:.3}")),
                     t.test.model.pooled.rmse,
                     t0.elapsed().as_secs_f64()
                 ),

@@ -201,7 +201,10 @@ pub fn base_config(
     }
     // About five bins over the horizon, each a whole number of windows.
     let h = cfg.model.window().max(1);
-    let horizon = cfg.data.seq_len.saturating_sub(cfg.train.context_windows * h);
+    let horizon = cfg
+        .data
+        .seq_len
+        .saturating_sub(cfg.train.context_windows * h);
     cfg.eval.bin_width = (horizon.div_ceil(5)).div_ceil(h).max(1) * h;
     cfg.train.seed = seed;
     cfg.train.time_budget_s = 0.0;
@@ -260,9 +263,12 @@ fn shrink(cfg: &mut RunConfig) {
     cfg.train.batch_size = cfg.train.batch_size.min(16);
 }
 
+/// A config key and its value: `(section, key, value)`.
+pub type Key = (&'static str, &'static str, Value);
+
 /// The ablations of §6.3: label and the config keys that make the variant, as a user would
 /// write them (`section.key = value`).
-pub const ABLATIONS: &[(&str, &[(&str, &str, Value)])] = &[
+pub const ABLATIONS: &[(&str, &[Key])] = &[
     ("no memory", &[("model", "memory", Value::Bool(false))]),
     (
         "no action abstraction",
@@ -280,7 +286,7 @@ pub const ABLATIONS: &[(&str, &[(&str, &str, Value)])] = &[
 ];
 
 /// The keys of MTS3 with stable transitions, a row of the `models` experiment.
-pub const STABLE: &[(&str, &str, Value)] = &[("model", "stable_transitions", Value::Bool(true))];
+pub const STABLE: &[Key] = &[("model", "stable_transitions", Value::Bool(true))];
 /// Its label.
 pub const STABLE_LABEL: &str = "MTS3, stable transitions";
 
@@ -295,7 +301,7 @@ pub enum Value {
 
 /// `cfg` with `keys` set, through its TOML text: the same path as a user's config file, so a
 /// key the model does not know is refused by name.
-pub fn with_keys(cfg: &RunConfig, keys: &[(&str, &str, Value)]) -> Result<RunConfig> {
+pub fn with_keys(cfg: &RunConfig, keys: &[Key]) -> Result<RunConfig> {
     let text = cfg.to_toml()?;
     let mut table: toml::Table = text
         .parse()
@@ -331,14 +337,20 @@ pub fn plan(
         // The long-horizon experiment scores the models' runs on the simulators.
         let long = mts3_sim::SIMULATORS.contains(&dataset.as_str());
         for kind in KINDS {
-            if !sel.includes(dataset, kind, "models")
-                && !(long && sel.includes(dataset, kind, "long-horizon"))
-            {
+            let wanted = sel.includes(dataset, kind, "models")
+                || (long && sel.includes(dataset, kind, "long-horizon"));
+            if !wanted {
                 continue;
             }
             for seed in seeds.clone() {
                 let cfg = base_config(dataset, kind, seed, budget, schunk_dir)?;
-                runs.push(spec(dataset, Experiment::Models, display_name(kind), kind, cfg));
+                runs.push(spec(
+                    dataset,
+                    Experiment::Models,
+                    display_name(kind),
+                    kind,
+                    cfg,
+                ));
             }
             // MTS3 with its transitions kept stable (`[model] stable_transitions = true`, not
             // the paper's): the measured choice of issue 13 item 4, next to the paper's MTS3.
@@ -351,7 +363,7 @@ pub fn plan(
             }
         }
     }
-    let full: &[(&str, &[(&str, &str, Value)])] = &[("MTS3", &[])];
+    let full: &[(&str, &[Key])] = &[("MTS3", &[])];
     for dataset in datasets
         .iter()
         .filter(|d| ABLATION_DATASETS.contains(&d.as_str()))
@@ -402,8 +414,20 @@ pub fn plan(
             let mut three = two.clone();
             let context = two.train.context_windows * two.model.window();
             set_strides(&mut three, &THREE_LEVEL_STRIDES, context)?;
-            runs.push(spec(LEVELS_DATASET, Experiment::Levels, "2 levels", "mts3", two));
-            runs.push(spec(LEVELS_DATASET, Experiment::Levels, "3 levels", "mts3", three));
+            runs.push(spec(
+                LEVELS_DATASET,
+                Experiment::Levels,
+                "2 levels",
+                "mts3",
+                two,
+            ));
+            runs.push(spec(
+                LEVELS_DATASET,
+                Experiment::Levels,
+                "3 levels",
+                "mts3",
+                three,
+            ));
         }
     }
     for r in &runs {
@@ -412,7 +436,13 @@ pub fn plan(
     Ok(runs)
 }
 
-fn spec(dataset: &str, experiment: Experiment, variant: &str, kind: &str, cfg: RunConfig) -> RunSpec {
+fn spec(
+    dataset: &str,
+    experiment: Experiment,
+    variant: &str,
+    kind: &str,
+    cfg: RunConfig,
+) -> RunSpec {
     RunSpec {
         dataset: dataset.to_string(),
         experiment,
@@ -463,8 +493,13 @@ mod tests {
         assert_eq!(s.datasets, ["maze2d"]);
         assert_eq!(s.kinds, ["gru"]);
         assert_eq!(s.experiments, ["ablations"]);
-        let e = Selection::parse(&["maze".into()], &sims()).unwrap_err().to_string();
-        assert!(e.contains("--only maze") && e.contains("MTS3_SCHUNK_DIR"), "{e}");
+        let e = Selection::parse(&["maze".into()], &sims())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--only maze") && e.contains("MTS3_SCHUNK_DIR"),
+            "{e}"
+        );
     }
 
     #[test]

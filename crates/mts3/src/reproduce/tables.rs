@@ -134,11 +134,7 @@ pub fn datasets_of(done: &[Outcome], experiment: Experiment) -> Vec<&str> {
 
 /// The first successful scores of a dataset's groups (for the protocol line and the bins).
 fn protocol(groups: &[Group<'_>], long: bool) -> Option<Scores> {
-    groups
-        .iter()
-        .flat_map(|g| g.scores(long))
-        .next()
-        .cloned()
+    groups.iter().flat_map(|g| g.scores(long)).next().cloned()
 }
 
 fn bin_header(s: &Scores) -> Vec<String> {
@@ -156,7 +152,11 @@ fn bin_header(s: &Scores) -> Vec<String> {
             )
         })
         .collect();
-    h.push(format!("all 1–{} ({} s)", s.horizon, secs(s.horizon as f64 * s.dt)));
+    h.push(format!(
+        "all 1–{} ({} s)",
+        s.horizon,
+        secs(s.horizon as f64 * s.dt)
+    ));
     h
 }
 
@@ -228,7 +228,11 @@ fn calibration_table(groups: &[Group<'_>], long: bool) -> String {
             spec.cfg.train.lr,
             if paper { "" } else { " †" }
         );
-        let ok: Vec<_> = g.runs.iter().filter_map(|o| o.result.as_ref().ok()).collect();
+        let ok: Vec<_> = g
+            .runs
+            .iter()
+            .filter_map(|o| o.result.as_ref().ok())
+            .collect();
         let epochs: Vec<String> = ok
             .iter()
             .map(|t| format!("{} ({})", t.epochs, t.best_epoch))
@@ -237,7 +241,11 @@ fn calibration_table(groups: &[Group<'_>], long: bool) -> String {
         let _ = writeln!(
             s,
             " {} | {} | {} |",
-            if epochs.is_empty() { "–".into() } else { epochs.join(", ") },
+            if epochs.is_empty() {
+                "–".into()
+            } else {
+                epochs.join(", ")
+            },
             MeanStd::of(&secs).map_or("–".into(), |m| format!("{:.0}", m.mean)),
             ok.first().map_or("–".into(), |t| t.parameters.to_string())
         );
@@ -289,7 +297,9 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
         Budget::Quick => {
             "`--quick`: small models, 2 epochs per run — a check of the pipeline, not a result"
         }
-        Budget::Default => "the default budget: the presets' paper-size models, epochs cut to fit about two hours on two cores",
+        Budget::Default => {
+            "the default budget: the presets' paper-size models, epochs cut to fit about two hours on two cores"
+        }
         Budget::Full => "`--full`: the presets' paper-size models and the paper's epochs",
     };
     let mut command = String::from("cargo xtask reproduce");
@@ -305,7 +315,10 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
         let _ = write!(command, " --only {}", opts.only.join(","));
     }
     let trained: f64 = unique_seconds(done);
-    let _ = writeln!(md, "## Every model and experiment on the built-in datasets\n");
+    let _ = writeln!(
+        md,
+        "## Every model and experiment on the built-in datasets\n"
+    );
     let _ = writeln!(
         md,
         "Produced by `{command}` ({budget}){}: {} seeds per configuration, {} runs, {:.1} min in \
@@ -397,10 +410,14 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
 /// The paper's Table 1 layout: a row per dataset, a column per model, NLL over the whole
 /// horizon; the best mean of a row in bold.
 fn summary_table(done: &[Outcome]) -> String {
-    let mut s =
-        String::from("NLL over the whole horizon, as the paper's Table 1:\n\n| dataset | horizon |");
+    let mut s = String::from(
+        "NLL over the whole horizon, as the paper's Table 1:\n\n| dataset | horizon |",
+    );
     let mut variants: Vec<&str> = Vec::new();
-    for o in done.iter().filter(|o| o.spec.experiment == Experiment::Models) {
+    for o in done
+        .iter()
+        .filter(|o| o.spec.experiment == Experiment::Models)
+    {
         if !variants.contains(&o.spec.variant.as_str()) {
             variants.push(&o.spec.variant);
         }
@@ -419,7 +436,7 @@ fn summary_table(done: &[Outcome]) -> String {
         let _ = write!(s, "| {dataset} | {} s |", secs(p.horizon as f64 * p.dt));
         let nll = |g: &Group<'_>| -> Option<MeanStd> {
             g.summary(false)
-                .and_then(|m| m.rows.last().and_then(|r| r.nll.clone()))
+                .and_then(|m| m.rows.last().and_then(|r| r.nll))
         };
         let best = gs
             .iter()
@@ -462,7 +479,11 @@ fn section(
         let Some(p) = protocol(&gs, false) else {
             continue;
         };
-        let _ = writeln!(md, "**{dataset}**: {}\n", protocol_line(&p, p.model.layout.sequences()));
+        let _ = writeln!(
+            md,
+            "**{dataset}**: {}\n",
+            protocol_line(&p, p.model.layout.sequences())
+        );
         md.push_str(&pooled_table(&gs, false, first_col));
         md.push('\n');
         if opts.docs.is_some() {
@@ -497,7 +518,11 @@ fn long_section(md: &mut String, done: &[Outcome], opts: &ReproduceOptions) {
         let Some(p) = protocol(&gs, true) else {
             continue;
         };
-        let _ = writeln!(md, "**{dataset}**: {}\n", protocol_line(&p, p.model.layout.sequences()));
+        let _ = writeln!(
+            md,
+            "**{dataset}**: {}\n",
+            protocol_line(&p, p.model.layout.sequences())
+        );
         md.push_str(&pooled_table(&gs, true, "model"));
         let h = &p.hold_last;
         let _ = writeln!(
@@ -513,13 +538,17 @@ fn long_section(md: &mut String, done: &[Outcome], opts: &ReproduceOptions) {
         md.push_str(&reasons(&gs, true));
         let mut notes = String::new();
         for g in &gs {
-            let first = g.runs.iter().filter_map(|o| o.result.as_ref().ok()).find_map(|t| {
-                t.long_diagnosis
-                    .as_ref()
-                    .map(|d| (t.first.is_some(), d))
-            });
+            let first = g
+                .runs
+                .iter()
+                .filter_map(|o| o.result.as_ref().ok())
+                .find_map(|t| t.long_diagnosis.as_ref().map(|d| (t.first.is_some(), d)));
             if let Some((seed0, d)) = first {
-                let which = if seed0 { "seed 0" } else { "first seed that scored" };
+                let which = if seed0 {
+                    "seed 0"
+                } else {
+                    "first seed that scored"
+                };
                 let _ = writeln!(notes, "- {} ({which}): {d}", g.variant);
             }
         }
@@ -529,7 +558,10 @@ fn long_section(md: &mut String, done: &[Outcome], opts: &ReproduceOptions) {
         }
         if opts.docs.is_some() {
             md.push('\n');
-            let _ = writeln!(md, "![{dataset}: long open loop](img/reproduce-{dataset}-long.png)\n");
+            let _ = writeln!(
+                md,
+                "![{dataset}: long open loop](img/reproduce-{dataset}-long.png)\n"
+            );
         }
     }
 }
@@ -539,7 +571,13 @@ fn reasons(groups: &[Group<'_>], long: bool) -> String {
     let mut s = String::new();
     for g in groups {
         if let Some(why) = g.why(long) {
-            let _ = writeln!(s, "- {}, {} of {} seeds: {why}", g.variant, g.diverged(long), g.runs.len());
+            let _ = writeln!(
+                s,
+                "- {}, {} of {} seeds: {why}",
+                g.variant,
+                g.diverged(long),
+                g.runs.len()
+            );
         }
     }
     if !s.is_empty() {
