@@ -427,5 +427,26 @@ fn reproduce_quick_writes_every_table_and_figure_and_resumes() {
     );
     let again = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
     assert_eq!(again.matches("### wheeled-terrain").count(), 1, "{again}");
+    // A run recorded as diverged is shown as such and not trained again.
+    let gru = std::fs::read_dir(dir.join("runs/wheeled-terrain"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("gru-seed1-")
+        })
+        .expect("the GRU's seed-1 run folder");
+    std::fs::remove_file(gru.join("checkpoint.safetensors")).unwrap();
+    write(
+        &gru.join("diverged.txt"),
+        "custom operation gru: forward produced NaN or infinity\n",
+    );
+    let third = reproduce();
+    assert!(!third.contains("trained"), "{third}");
+    let md = std::fs::read_to_string(docs.join("RESULTS.md")).unwrap();
+    assert!(md.contains("| GRU (1 of 2 diverged) |"), "{md}");
+    assert!(md.contains("forward produced NaN or infinity"), "{md}");
     let _ = std::fs::remove_dir_all(&dir);
 }

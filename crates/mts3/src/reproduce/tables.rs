@@ -36,8 +36,15 @@ pub fn secs(x: f64) -> String {
     s.to_string()
 }
 
-/// Mean (four digits) ± std (two).
+/// Mean (four digits) ± std (two); the mean alone where the std is exactly 0 (one seed).
 fn cell(m: Option<&MeanStd>) -> String {
+    match m {
+        Some(m) if m.std == 0.0 => sig(m.mean),
+        m => cell_pm(m),
+    }
+}
+
+fn cell_pm(m: Option<&MeanStd>) -> String {
     m.map_or_else(
         || "–".into(),
         |m| format!("{} ± {}", sig(m.mean), sig_n(m.std, 2)),
@@ -85,11 +92,19 @@ impl Group<'_> {
             })
             .count()
     }
+    /// Seeds that count: all of them, or (`long`) those whose long open loop was scored or
+    /// whose training diverged.
+    pub fn counted(&self, long: bool) -> usize {
+        self.runs
+            .iter()
+            .filter(|o| !long || o.result.as_ref().map_or(true, |t| t.long.is_some()))
+            .count()
+    }
     /// `"(k of n diverged)"` or nothing.
     fn note(&self, long: bool) -> String {
         match self.diverged(long) {
             0 => String::new(),
-            k => format!(" ({k} of {} diverged)", self.runs.len()),
+            k => format!(" ({k} of {} diverged)", self.counted(long)),
         }
     }
     /// The first reason a seed has no scores (training diverged, or the long open loop).
@@ -321,8 +336,8 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
     );
     let _ = writeln!(
         md,
-        "Produced by `{command}` ({budget}){}: {} seeds per configuration, {} runs, {:.1} min in \
-         all ({:.1} min of it training). Model selection on the validation split, scores on the \
+        "Produced by `{command}` ({budget}){}: {} seeds per configuration, {} runs, {:.1} min of \
+         training (the runs' own training time, summed; this call took {:.1} min). Model selection on the validation split, scores on the \
          test split, the protocol of SPEC §7. RMSE in the data's units, NLL on normalized values \
          (lower is better), coverage of the central 50 / 90 / 95 % intervals (calibrated: 0.50 / \
          0.90 / 0.95), CRPS in the data's units; mean ± std over the seeds that did not diverge; \
@@ -333,8 +348,8 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
             .map_or(String::new(), |c| format!(" at commit {c}")),
         opts.seeds,
         unique_runs(done),
-        seconds / 60.0,
         trained / 60.0,
+        seconds / 60.0,
         opts.out.display()
     );
     md.push_str(&summary_table(done));
