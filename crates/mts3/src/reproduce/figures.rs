@@ -82,7 +82,8 @@ fn horizon_figure(title: &str, gs: &[Group<'_>], long: bool, stem: &Path) -> Res
             band: None,
         });
     }
-    plot_curves(title, "horizon [s]", "RMSE", &curves, false, stem)?;
+    // A log axis: a diverging model (RMSE 10⁶) and a good one (0.1) are both readable.
+    plot_curves(title, "horizon [s]", "RMSE (log scale)", &curves, true, stem)?;
     Ok(())
 }
 
@@ -204,14 +205,14 @@ fn sweep_figure(dataset: &str, gs: &[Group<'_>], stem: &Path) -> Result<()> {
     plot_curves(
         &format!("{dataset}: MTS3 against its time scale (mean ± std over seeds)"),
         "H·Δt [s]",
-        "RMSE over the horizon",
+        "RMSE over the horizon (log scale)",
         &[Curve {
             label: "MTS3",
             x: &x,
             y: &y,
             band: Some(&band),
         }],
-        false,
+        true,
         stem,
     )?;
     Ok(())

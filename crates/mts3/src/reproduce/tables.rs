@@ -591,7 +591,7 @@ fn reasons(groups: &[Group<'_>], long: bool) -> String {
                 "- {}, {} of {} seeds: {why}",
                 g.variant,
                 g.diverged(long),
-                g.runs.len()
+                g.counted(long)
             );
         }
     }
