@@ -83,7 +83,14 @@ fn horizon_figure(title: &str, gs: &[Group<'_>], long: bool, stem: &Path) -> Res
         });
     }
     // A log axis: a diverging model (RMSE 10⁶) and a good one (0.1) are both readable.
-    plot_curves(title, "horizon [s]", "RMSE (log scale)", &curves, true, stem)?;
+    plot_curves(
+        title,
+        "horizon [s]",
+        "RMSE (log scale)",
+        &curves,
+        true,
+        stem,
+    )?;
     Ok(())
 }
 
