@@ -10,7 +10,7 @@ use crate::config::{EvalConfig, RunConfig};
 use crate::error::{Error, Result};
 use crate::eval::evaluate_model;
 use crate::model::Model;
-use crate::run::{RunOptions, RunOutcome, run_training};
+use crate::run::{RunMode, RunOptions, RunOutcome, run_training};
 
 /// Command-line overrides of a config's training settings.
 #[derive(Debug, Clone, Default, clap::Args)]
@@ -81,16 +81,52 @@ pub fn load_config(
     }
 }
 
-/// `mts3 train`.
-pub fn train(mut cfg: RunConfig, out: Option<PathBuf>, o: &Overrides) -> Result<()> {
+/// `mts3 train`: trains `cfg` (read from `config`, if from a file) into `out` (default
+/// `runs/NAME`); a folder that holds a run is refused unless `force`.
+pub fn train(
+    mut cfg: RunConfig,
+    config: Option<&Path>,
+    out: Option<PathBuf>,
+    force: bool,
+    o: &Overrides,
+) -> Result<()> {
     o.apply(&mut cfg)?;
-    let dir = out.unwrap_or_else(|| PathBuf::from("runs").join(cfg.title()));
+    let dir = match out {
+        Some(d) => d,
+        None => crate::run_folder::default_run_dir(&cfg)?,
+    };
+    if let Some(config) = config {
+        refuse_config_inside(config, &dir)?;
+    }
     let opts = RunOptions {
         progress: !o.quiet,
         stop_after: o.stop_after,
         ..RunOptions::default()
     };
-    report(run_training(cfg, &dir, false, &opts)?, &dir);
+    let mode = if force {
+        RunMode::Replace
+    } else {
+        RunMode::New
+    };
+    report(run_training(cfg, &dir, mode, &opts)?, &dir);
+    Ok(())
+}
+
+/// The run writes its own `config.toml`: the user's file must not be that one.
+fn refuse_config_inside(config: &Path, dir: &Path) -> Result<()> {
+    let own = dir.join(crate::run::CONFIG_FILE);
+    let same = match (config.canonicalize(), own.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same {
+        return Err(Error::Usage(format!(
+            "--config {} is the run folder's own config.toml, which training rewrites: copy it \
+             elsewhere, or continue that run with `mts3 resume {}`",
+            config.display(),
+            dir.display()
+        )));
+    }
     Ok(())
 }
 
@@ -102,7 +138,7 @@ pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> 
         stop_after,
         ..RunOptions::default()
     };
-    report(run_training(cfg, dir, true, &opts)?, dir);
+    report(run_training(cfg, dir, RunMode::Resume, &opts)?, dir);
     Ok(())
 }
 
@@ -128,6 +164,7 @@ pub fn eval(
     bin_width: usize,
     json: Option<&Path>,
 ) -> Result<()> {
+    let checkpoint = &checkpoint_of(checkpoint)?;
     let model = Model::load(checkpoint)?;
     let (raw, run_cfg) = scoring_data(checkpoint, &model, data)?;
     let context = context_windows
@@ -164,6 +201,7 @@ pub fn eval_long_horizon(
     json: Option<&Path>,
 ) -> Result<()> {
     use crate::long_horizon::{LongHorizon, diagnose, evaluate_long_horizon, simulator_of};
+    let checkpoint = &checkpoint_of(checkpoint)?;
     let model = Model::load(checkpoint)?;
     let sim = simulator_of(&model).ok_or_else(|| {
         Error::Usage(format!(
@@ -193,6 +231,58 @@ pub fn eval_long_horizon(
         write_atomic(path, pretty(&both)?.as_bytes())?;
     }
     Ok(())
+}
+
+/// The checkpoint file `--checkpoint PATH` names: `PATH`, or `PATH/checkpoint.safetensors` for a
+/// run folder. A run still training (or stopped) is named as such: without a checkpoint yet the
+/// error says so and points to `mts3 resume`; with one, a note on stderr says it is the best so
+/// far.
+pub fn checkpoint_of(path: &Path) -> Result<PathBuf> {
+    use crate::run::CHECKPOINT_FILE;
+    use crate::run_folder::RunState;
+    let (file, dir) = if path.is_dir() {
+        (path.join(CHECKPOINT_FILE), path.to_path_buf())
+    } else {
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        (path.to_path_buf(), dir)
+    };
+    let in_run = file.file_name().is_some_and(|n| n == CHECKPOINT_FILE);
+    let state = if in_run {
+        RunState::of(&dir).unwrap_or(RunState::Empty)
+    } else {
+        RunState::Empty
+    };
+    let resume = format!("`mts3 resume {}`", dir.display());
+    match (file.is_file(), state) {
+        (false, RunState::Stopped { epochs }) => Err(Error::Usage(format!(
+            "{} does not exist yet: the run in {} is unfinished ({epochs} epoch(s) so far, \
+             still training or stopped); continue a stopped run with {resume}",
+            file.display(),
+            dir.display()
+        ))),
+        (false, RunState::Partial) => Err(Error::Usage(format!(
+            "{} does not exist: the run in {} ended before its first epoch; train it again \
+             (with --force)",
+            file.display(),
+            dir.display()
+        ))),
+        (false, _) if path.is_dir() => Err(Error::Usage(format!(
+            "{} is not a run folder of `mts3 train`: it has no {CHECKPOINT_FILE}",
+            path.display()
+        ))),
+        (true, RunState::Stopped { epochs }) => {
+            eprintln!(
+                "note: the run in {} is unfinished ({epochs} epoch(s) so far): this is its best \
+                 checkpoint so far; {resume} continues a stopped run",
+                dir.display()
+            );
+            Ok(file)
+        }
+        _ => Ok(file),
+    }
 }
 
 fn pretty<T: serde::Serialize>(v: &T) -> Result<String> {
@@ -289,6 +379,7 @@ fn seq_shape(a: &Array, path: &Path, what: &str, channels: usize) -> Result<(usi
 
 /// `mts3 predict`.
 pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) -> Result<()> {
+    let checkpoint = &checkpoint_of(checkpoint)?;
     let model = Model::load(checkpoint)?;
     let ctx = read_matrix(context)?;
     let act = read_matrix(actions)?;
@@ -346,8 +437,20 @@ pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) ->
 }
 
 /// `mts3 demo`.
-pub fn demo(out: &Path, minutes: f64, simulator: &str, seed: u64, quiet: bool) -> Result<()> {
-    let summary = crate::demo::run(out, minutes, simulator, seed, !quiet)?;
+pub fn demo(
+    out: &Path,
+    minutes: f64,
+    simulator: &str,
+    seed: u64,
+    quiet: bool,
+    force: bool,
+) -> Result<()> {
+    let mode = if force {
+        RunMode::Replace
+    } else {
+        RunMode::New
+    };
+    let summary = crate::demo::run(out, minutes, simulator, seed, !quiet, mode)?;
     println!("{summary}");
     Ok(())
 }

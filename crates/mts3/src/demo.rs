@@ -13,7 +13,7 @@ use crate::atomic::write_atomic;
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::report::{Baseline, plot_horizon, plot_sequence, plot_training};
-use crate::run::{RunOptions, RunOutcome, RunSummary, run_training};
+use crate::run::{RunMode, RunOptions, RunOutcome, RunSummary, run_training};
 
 /// The demo's default simulator: the switching linear system with rare mode switches, where the
 /// slow scale has a hidden condition to infer (see `crates/ssm/tests/two_levels.rs`).
@@ -139,8 +139,17 @@ fn bin_table(models: &[(&str, &Report)]) -> String {
     s
 }
 
-/// Runs the demo into `out`; returns the summary it also writes to `out/results.md`.
-pub fn run(out: &Path, minutes: f64, simulator: &str, seed: u64, progress: bool) -> Result<String> {
+/// Runs the demo into `out`; returns the summary it also writes to `out/results.md`. Its two run
+/// folders (`out/mts3`, `out/one-level`) are refused when they hold runs, unless `mode` is
+/// [`RunMode::Replace`].
+pub fn run(
+    out: &Path,
+    minutes: f64,
+    simulator: &str,
+    seed: u64,
+    progress: bool,
+    mode: RunMode,
+) -> Result<String> {
     // The same data, settings and budget for both; only the levels differ.
     let mut two = demo_config(simulator, seed, minutes / 2.0)?;
     let h = two.mts3_mut()?.strides.first().copied().unwrap_or(0);
@@ -162,14 +171,14 @@ pub fn run(out: &Path, minutes: f64, simulator: &str, seed: u64, progress: bool)
             two.train.time_budget_s / 60.0
         );
     }
-    let mts3 = finished(run_training(two.clone(), &out.join("mts3"), false, &opts)?)?;
+    let mts3 = finished(run_training(two.clone(), &out.join("mts3"), mode, &opts)?)?;
     if progress {
         eprintln!(
             "training the one-level model for up to {:.1} min …",
             one.train.time_budget_s / 60.0
         );
     }
-    let rkn = finished(run_training(one, &out.join("one-level"), false, &opts)?)?;
+    let rkn = finished(run_training(one, &out.join("one-level"), mode, &opts)?)?;
 
     let title = simulator.to_string();
     let test = &mts3.test_data;

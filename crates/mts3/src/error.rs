@@ -49,6 +49,14 @@ pub enum Error {
         /// What is wrong.
         reason: String,
     },
+    /// A run folder that cannot be written: it holds a run, or another process writes it.
+    #[error("run folder {}: {reason}", path.display())]
+    RunFolder {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong, and what to do.
+        reason: String,
+    },
     /// A plot could not be drawn or written.
     #[error("plot {}: {reason}", path.display())]
     Plot {

@@ -66,6 +66,7 @@ pub mod plot;
 pub mod report;
 pub mod reproduce;
 pub mod run;
+pub mod run_folder;
 pub mod splits;
 
 pub use checkpoint::{Checkpoint, DataDescription};

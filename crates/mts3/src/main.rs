@@ -58,9 +58,12 @@ struct TrainArgs {
     /// lstm, gru, rkn, hip-rssm (with the paper's settings for the preset's dataset).
     #[arg(long, requires = "preset")]
     kind: Option<String>,
-    /// Run folder (created; default `runs/<name>`).
+    /// Run folder (created; default `runs/<name>`). A folder that holds a run is refused.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace the run in the folder, if it holds one (its files only; other files stay).
+    #[arg(long)]
+    force: bool,
     #[command(flatten)]
     overrides: cli::Overrides,
 }
@@ -79,7 +82,7 @@ struct ResumeArgs {
 
 #[derive(Debug, Args)]
 struct EvalArgs {
-    /// A checkpoint written by `mts3 train` (`RUN/checkpoint.safetensors`).
+    /// A checkpoint written by `mts3 train` (`RUN/checkpoint.safetensors`, or the run folder RUN).
     #[arg(long)]
     checkpoint: PathBuf,
     /// The data to score: a CSV trajectory folder or `.npz`; default: the run's own test split
@@ -133,7 +136,7 @@ struct CompareArgs {
 
 #[derive(Debug, Args)]
 struct PredictArgs {
-    /// A checkpoint written by `mts3 train`.
+    /// A checkpoint written by `mts3 train` (or its run folder).
     #[arg(long)]
     checkpoint: PathBuf,
     /// Observed context: `.npy` or `.csv`, `C × D` (one sequence) or `N × C × D` (`.npy`).
@@ -164,6 +167,9 @@ struct DemoArgs {
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
+    /// Replace the demo's runs in the output folder, if it holds them.
+    #[arg(long)]
+    force: bool,
 }
 
 #[derive(Debug, Args)]
@@ -207,7 +213,7 @@ fn run(cli: Cli) -> mts3::Result<()> {
                 a.data,
                 a.kind.as_deref(),
             )?;
-            cli::train(cfg, a.out, &a.overrides)
+            cli::train(cfg, a.config.as_deref(), a.out, a.force, &a.overrides)
         }
         Command::Resume(a) => cli::resume(&a.run_dir, a.stop_after, a.quiet),
         Command::Eval(a) if a.long_horizon => cli::eval_long_horizon(
@@ -237,7 +243,7 @@ fn run(cli: Cli) -> mts3::Result<()> {
             println!("{md}\nwritten to {}", a.out.display());
             Ok(())
         }
-        Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet),
+        Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet, a.force),
         Command::Reproduce(a) => {
             use mts3::reproduce::{Budget, ReproduceOptions};
             let budget = match (a.quick, a.full) {

@@ -5,12 +5,14 @@
 //! | `config.toml` | the run's configuration, with the data's channel counts filled in |
 //! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,elapsed_s` (rewritten atomically every epoch) |
 //! | `train-state.safetensors` | everything `mts3 resume` needs, after the last finished epoch |
-//! | `checkpoint.safetensors` | the selected model (best validation NLL), written when training ends |
+//! | `checkpoint.safetensors` | the best model so far (best validation NLL), written at each improvement; the selected one when training ends |
+//! | `.mts3.lock` | the lock of the folder's one writer ([`crate::run_folder`]) |
 //! | `eval.md`, `eval.json` | test-split scores per horizon bin, and "hold the last observation" |
 //! | `prediction.{png,svg}`, `horizon.{png,svg}`, `training.{png,svg}` | plots |
 //!
 //! Every file is written atomically, so a run killed at any moment can be resumed from its last
-//! finished epoch, and `mts3 resume` then gives the same numbers as an uninterrupted run.
+//! finished epoch, and `mts3 resume` then gives the same numbers as an uninterrupted run. A folder
+//! that holds a run is never replaced unless asked ([`RunMode`], [`crate::run_folder`]).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -22,12 +24,15 @@ use mts3_ssm::train::{TrainState, Training};
 use mts3_ssm::{EpochLog, TrainReport};
 
 use crate::atomic::write_atomic;
-use crate::checkpoint::{DataDescription, load_train_state, save_train_state};
+use crate::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::eval::{Evaluation, evaluate_model};
 use crate::model::Model;
+use crate::run_folder::{RunLock, RunState, remove_run_files};
 use crate::splits::Splits;
+
+pub use crate::run_folder::RunMode;
 
 /// The run's configuration file.
 pub const CONFIG_FILE: &str = "config.toml";
@@ -76,6 +81,13 @@ pub enum RunOutcome {
     Finished(Box<RunSummary>),
 }
 
+fn run_folder_error(dir: &Path, reason: impl Into<String>) -> Error {
+    Error::RunFolder {
+        path: dir.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
 fn write_text(path: &Path, text: &str) -> Result<()> {
     write_atomic(path, text.as_bytes())
 }
@@ -91,12 +103,19 @@ fn metrics_csv(logs: &[EpochLog]) -> String {
     s
 }
 
-/// Trains the run of `cfg` in `dir` (a fresh run, or with `resume` the continuation of the one
-/// there), then scores the selected model on the test split and draws the plots.
+/// Trains the run of `cfg` in `dir` (a fresh run, a replacement of the run there, or the
+/// continuation of the stopped one there, as `mode` says), then scores the selected model on the
+/// test split and draws the plots.
+///
+/// Everything is checked before anything is written: the data, the model and the training
+/// settings, then the folder ([`RunState`]: [`RunMode::New`] refuses a folder that holds a run,
+/// [`RunMode::Resume`] one that holds no stopped run) under its lock ([`RunLock`]). While it
+/// trains, `checkpoint.safetensors` always holds the best model so far (written at each
+/// improvement), loadable by `mts3 eval`.
 pub fn run_training(
     mut cfg: RunConfig,
     dir: &Path,
-    resume: bool,
+    mode: RunMode,
     opts: &RunOptions,
 ) -> Result<RunOutcome> {
     let splits = crate::splits::load(&cfg.data, cfg.data.seq_len)?;
@@ -141,22 +160,50 @@ pub fn run_training(
         n_train: train.n_sequences(),
         n_val: validation.n_sequences(),
     };
+    // The training settings too (a refused `lr` must not touch the folder).
+    let fresh = match mode {
+        RunMode::Resume => None,
+        RunMode::New | RunMode::Replace => {
+            Some(Training::new(net.forecaster(), &tr, &va, &cfg.train)?)
+        }
+    };
 
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let _lock = RunLock::acquire(dir)?;
+    let state = RunState::of(dir)?;
     let state_path = dir.join(STATE_FILE);
-    let mut training = if resume {
-        if !state_path.exists() {
-            return Err(Error::Usage(format!(
-                "{} has no {STATE_FILE}: not a run folder of `mts3 train`, or it finished before \
-                 its first epoch",
-                dir.display()
-            )));
+    // `fresh` is built exactly when the mode starts a run.
+    let mut training = if let Some(fresh) = fresh {
+        if mode == RunMode::New
+            && let Some(why) = state.refusal(dir)
+        {
+            return Err(run_folder_error(dir, why));
+        }
+        if state != RunState::Empty {
+            remove_run_files(dir)?;
+        }
+        write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
+        fresh
+    } else {
+        match state {
+            RunState::Stopped { .. } => {}
+            RunState::Finished => {
+                return Err(run_folder_error(
+                    dir,
+                    "holds a finished run: nothing to resume (its scores are in eval.md)",
+                ));
+            }
+            RunState::Empty | RunState::Partial => {
+                return Err(run_folder_error(
+                    dir,
+                    format!(
+                        "has no {STATE_FILE}: not a run folder of `mts3 train`, or one killed \
+                         before its first epoch ended (train it again, with --force)"
+                    ),
+                ));
+            }
         }
         let state: TrainState = load_train_state(&state_path, net.forecaster())?;
         Training::resume(net.forecaster_mut(), &tr, &va, &cfg.train, state)?
-    } else {
-        write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
-        Training::new(net.forecaster(), &tr, &va, &cfg.train)?
     };
 
     // Without a terminal (CI logs, pipes) a line every 10 epochs instead of a bar.
@@ -177,6 +224,18 @@ pub fn run_training(
         // state, which resume rewrites.
         save_train_state(&state_path, &training.state(net.forecaster())?)?;
         write_text(&dir.join(METRICS_FILE), &metrics_csv(training.logs()))?;
+        if training.best_epoch() == log.epoch {
+            // The best model so far, so that a kill leaves a loadable checkpoint; the bytes
+            // are those `finish` selects, should no later epoch improve.
+            let ck = Checkpoint::new(
+                net,
+                normalizer.clone(),
+                description.clone(),
+                Some(cfg.train.clone()),
+            );
+            ck.save(&dir.join(CHECKPOINT_FILE))?;
+            net = ck.model;
+        }
         update_bar(
             &bar,
             &log,
@@ -279,6 +338,7 @@ fn update_bar(bar: &ProgressBar, log: &EpochLog, cfg: &RunConfig, session_s: f64
 pub struct Trainer {
     cfg: RunConfig,
     dir: Option<PathBuf>,
+    mode: RunMode,
     opts: RunOptions,
 }
 
@@ -288,8 +348,16 @@ impl Trainer {
         Self {
             cfg,
             dir: None,
+            mode: RunMode::New,
             opts: RunOptions::default(),
         }
+    }
+
+    /// Replace the run in the folder, if there is one (without it, a folder that holds a run is
+    /// refused: [`Error::RunFolder`]).
+    pub fn replace_existing(mut self) -> Self {
+        self.mode = RunMode::Replace;
+        self
     }
 
     /// The run folder.
@@ -310,17 +378,22 @@ impl Trainer {
         self
     }
 
-    fn dir(&self) -> PathBuf {
-        self.dir
-            .clone()
-            .unwrap_or_else(|| PathBuf::from("runs").join(self.cfg.title()))
+    fn dir(&self) -> Result<PathBuf> {
+        match &self.dir {
+            Some(d) => Ok(d.clone()),
+            None => crate::run_folder::default_run_dir(&self.cfg),
+        }
     }
 
     /// Trains, selects the epoch with the best validation NLL, scores it on the test split and
     /// writes the run folder.
+    ///
+    /// # Errors
+    /// [`Error::RunFolder`] when the folder holds a run (see [`replace_existing`](Self::replace_existing))
+    /// or another process writes it; the errors of the data, the model and training.
     pub fn train(self) -> Result<RunSummary> {
-        let dir = self.dir();
-        match run_training(self.cfg, &dir, false, &self.opts)? {
+        let dir = self.dir()?;
+        match run_training(self.cfg, &dir, self.mode, &self.opts)? {
             RunOutcome::Finished(s) => Ok(*s),
             RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(
                 "training stopped after {epochs} epochs"
@@ -332,7 +405,7 @@ impl Trainer {
     pub fn resume(dir: impl AsRef<Path>) -> Result<RunSummary> {
         let dir = dir.as_ref();
         let cfg = RunConfig::load(&dir.join(CONFIG_FILE))?;
-        match run_training(cfg, dir, true, &RunOptions::default())? {
+        match run_training(cfg, dir, RunMode::Resume, &RunOptions::default())? {
             RunOutcome::Finished(s) => Ok(*s),
             RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(
                 "training stopped after {epochs} epochs"

@@ -24,7 +24,9 @@ use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::eval::{Evaluation, evaluate_model};
 use crate::model::Model;
-use crate::run::{CHECKPOINT_FILE, CONFIG_FILE, RunOptions, RunOutcome, STATE_FILE, run_training};
+use crate::run::{
+    CHECKPOINT_FILE, CONFIG_FILE, RunMode, RunOptions, RunOutcome, STATE_FILE, run_training,
+};
 
 pub use plan::{Budget, Experiment, RunSpec, Selection};
 
@@ -318,11 +320,12 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
     } else {
         // A folder with a training state resumes; one without (stopped before its first
         // epoch ended) starts again.
-        let resume = dir.join(STATE_FILE).is_file();
-        if !resume && dir.exists() {
-            std::fs::remove_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-        }
-        match run_training(spec.cfg.clone(), dir, resume, &quiet)? {
+        let mode = if dir.join(STATE_FILE).is_file() {
+            RunMode::Resume
+        } else {
+            RunMode::Replace
+        };
+        match run_training(spec.cfg.clone(), dir, mode, &quiet)? {
             RunOutcome::Finished(s) => (s.model, s.test_data, s.test),
             RunOutcome::Stopped { epochs } => {
                 return Err(Error::Usage(format!(

@@ -287,6 +287,11 @@ impl<'d> Training<'d> {
         self.logs.len()
     }
 
+    /// The epoch with the best validation NLL so far (the one [`finish`](Self::finish) selects).
+    pub fn best_epoch(&self) -> usize {
+        self.best_epoch
+    }
+
     /// The logs of the epochs completed.
     pub fn logs(&self) -> &[EpochLog] {
         &self.logs
