@@ -59,12 +59,7 @@ impl Default for CsvLayout {
 /// Reads a headerless or headed CSV of numbers: returns `(rows, columns, values row-major)`.
 /// Every row must have the same number of fields; every field must parse as a finite number.
 pub fn read_csv_matrix(path: &Path, has_headers: bool) -> Result<(usize, usize, Vec<f32>)> {
-    if !path.is_file() {
-        return Err(DataError::Io {
-            path: path.to_owned(),
-            source: std::io::Error::new(std::io::ErrorKind::NotFound, "missing file"),
-        });
-    }
+    check_regular_file(path)?;
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(has_headers)
         .flexible(true)
@@ -118,6 +113,33 @@ pub fn read_csv_matrix(path: &Path, has_headers: bool) -> Result<(usize, usize, 
     Ok((rows, cols.unwrap_or(0), values))
 }
 
+/// Refuses what is not a regular file (after following symbolic links), saying what it is: a
+/// missing file, a folder, a FIFO or device, a broken link or a loop of links.
+fn check_regular_file(path: &Path) -> Result<()> {
+    let not_a_file = |reason: &str| DataError::Io {
+        path: path.to_owned(),
+        source: std::io::Error::new(std::io::ErrorKind::InvalidInput, reason.to_string()),
+    };
+    match std::fs::metadata(path) {
+        Ok(m) if m.is_file() => Ok(()),
+        Ok(m) if m.is_dir() => Err(not_a_file("is a folder, not a CSV file")),
+        Ok(_) => Err(not_a_file(
+            "is not a regular file (a FIFO, socket or device), not a CSV file",
+        )),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            if std::fs::symlink_metadata(path).is_ok() {
+                Err(not_a_file("is a symbolic link to nothing"))
+            } else {
+                Err(not_a_file("missing file"))
+            }
+        }
+        Err(e) => Err(DataError::Io {
+            path: path.to_owned(),
+            source: e,
+        }),
+    }
+}
+
 fn csv_err(path: &Path, e: &csv::Error) -> DataError {
     DataError::Csv {
         path: path.to_owned(),
@@ -142,7 +164,26 @@ fn subfolders(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
     let mut out = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(io)? {
         let entry = entry.map_err(io)?;
-        if entry.file_type().map_err(io)?.is_dir() {
+        // Symbolic links to folders are followed (a folder of links to trajectories elsewhere
+        // is a layout users make); a link that leads nowhere is named, not skipped.
+        let kind = entry.file_type().map_err(io)?;
+        let is_dir = if kind.is_symlink() {
+            match std::fs::metadata(entry.path()) {
+                Ok(m) => m.is_dir(),
+                Err(source) => {
+                    return Err(DataError::Io {
+                        path: entry.path(),
+                        source: std::io::Error::new(
+                            source.kind(),
+                            format!("a symbolic link that cannot be followed ({source})"),
+                        ),
+                    });
+                }
+            }
+        } else {
+            kind.is_dir()
+        };
+        if is_dir {
             out.push((
                 entry.file_name().to_string_lossy().into_owned(),
                 entry.path(),

@@ -101,6 +101,7 @@ pub fn train(
     let opts = RunOptions {
         progress: !o.quiet,
         stop_after: o.stop_after,
+        config_file: config.map(Path::to_path_buf),
         ..RunOptions::default()
     };
     let mode = if force {

@@ -162,6 +162,7 @@ pub fn run(
         progress,
         stop_after: None,
         no_plots: true,
+        config_file: None,
     };
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     if progress {

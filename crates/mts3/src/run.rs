@@ -52,6 +52,9 @@ pub struct RunOptions {
     pub stop_after: Option<usize>,
     /// Skip the plots (tests).
     pub no_plots: bool,
+    /// The user's config file, named in errors about its keys (`None` for a preset or a config
+    /// built in code; a resumed run's is its folder's `config.toml`).
+    pub config_file: Option<PathBuf>,
 }
 
 /// What a finished run produced.
@@ -130,8 +133,13 @@ pub fn run_training(
     let (given_d, given_a) = cfg.model.dims();
     for (key, given, found) in [("obs_dim", given_d, d), ("act_dim", given_a, a)] {
         if given != 0 && given != found {
+            let path = match (mode, &opts.config_file) {
+                (RunMode::Resume, _) => dir.join(CONFIG_FILE),
+                (_, Some(file)) => file.clone(),
+                (_, None) => PathBuf::new(),
+            };
             return Err(Error::Config {
-                path: dir.join(CONFIG_FILE),
+                path,
                 reason: format!("[model] {key} = {given}, but the data has {found} channels"),
             });
         }

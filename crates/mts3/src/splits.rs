@@ -197,6 +197,9 @@ fn split_trajectories(
     };
     let split = traj.split_random(fractions, cfg.split_seed)?;
     let cut = |set: &TrajectorySet, what: &str| -> Result<Dataset> {
+        if let Some(line) = unused_short_trajectories(set, seq_len, what) {
+            eprintln!("warning: {line}");
+        }
         set.windows(seq_len, stride).map_err(|e| {
             data_error(format!(
                 "{what} split: cannot cut windows of {seq_len} steps: {e}"
@@ -210,6 +213,39 @@ fn split_trajectories(
         source,
         normalizer: Some(Normalizer::fit_trajectories(&split.train)?),
     })
+}
+
+/// The line that names the trajectories of `set` too short for one window of `seq_len` steps
+/// (they give no window, so no data), or `None` when every one is used.
+pub fn unused_short_trajectories(
+    set: &TrajectorySet,
+    seq_len: usize,
+    what: &str,
+) -> Option<String> {
+    let short: Vec<String> = set
+        .trajectories()
+        .iter()
+        .filter(|t| t.len() < seq_len + 1)
+        .map(|t| format!("{} ({} states)", t.id(), t.len()))
+        .collect();
+    if short.is_empty() {
+        return None;
+    }
+    const NAMED: usize = 5;
+    let more = short.len().saturating_sub(NAMED);
+    Some(format!(
+        "{what} split: {} of {} trajectories are shorter than a window of seq_len + 1 = {} \
+         states and are not used: {}{}",
+        short.len(),
+        set.len(),
+        seq_len + 1,
+        short[..short.len().min(NAMED)].join(", "),
+        if more > 0 {
+            format!(" and {more} more")
+        } else {
+            String::new()
+        }
+    ))
 }
 
 /// Loads all of the data of `cfg` as one dataset to score (no split): every window of every

@@ -302,6 +302,7 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
         progress: false,
         stop_after: None,
         no_plots: true,
+        config_file: None,
     };
     let finished = checkpoint.is_file() && eval_json.is_file();
     let (model, test_data, test) = if finished {
