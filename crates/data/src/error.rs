@@ -76,6 +76,13 @@ pub enum DataError {
         #[source]
         source: std::io::Error,
     },
+    /// A value far outside what its channel holds in the training split
+    /// ([`crate::outliers`]); the reason names the file and place.
+    #[error("{reason}")]
+    Implausible {
+        /// Where, what, and which setting to change.
+        reason: String,
+    },
     /// A CSV file is malformed: a ragged row, a wrong column count or an unparsable number.
     #[error("{}:{line}: {reason}", path.display())]
     Csv {

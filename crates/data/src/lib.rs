@@ -60,6 +60,7 @@ pub mod error;
 pub mod mask;
 pub mod normalize;
 pub mod npy;
+pub mod outliers;
 pub mod paths;
 pub mod schunk;
 pub mod source;
@@ -76,6 +77,7 @@ pub use npy::{
     Array, Mts3Npz, Npz, read_dataset_npz, read_mts3_npz, read_npy, write_dataset_npz,
     write_mts3_npz, write_npy, write_npz,
 };
+pub use outliers::{Outlier, RobustScale, find_outliers, robust_scales};
 pub use paths::{resolve_path, schunk_dir, schunk_split_file};
 pub use schunk::{SchunkSplit, SchunkSplitFile, load_schunk, load_schunk_split};
 pub use source::{Loaded, load_path};

@@ -89,6 +89,41 @@ pub struct DataConfig {
     pub schunk_split: Option<PathBuf>,
     /// Layout of CSV trajectory folders.
     pub csv: CsvConfig,
+    /// A value of a data file farther than this many robust spreads (`1.4826 · MAD`) from its
+    /// channel's median in the training split is implausible ([`mts3_data::outliers`]); 0: no
+    /// check. Written to a run's config only when not the default, so that older run folders'
+    /// configs stay as they were.
+    #[serde(skip_serializing_if = "is_default_outlier_spreads")]
+    pub outlier_spreads: f64,
+    /// What an implausible value does: refuse the data (naming the file, line and column), or
+    /// warn and train on it.
+    #[serde(skip_serializing_if = "OutlierAction::is_refuse")]
+    pub outliers: OutlierAction,
+}
+
+/// The default of [`DataConfig::outlier_spreads`]: far beyond anything a physical signal does
+/// between its training and test logs, near enough to catch a `1e30` or an int64 sentinel.
+pub const DEFAULT_OUTLIER_SPREADS: f64 = 1000.0;
+
+fn is_default_outlier_spreads(x: &f64) -> bool {
+    *x == DEFAULT_OUTLIER_SPREADS
+}
+
+/// What an implausible value of a data file does (`[data] outliers`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OutlierAction {
+    /// Refuse the data, naming the file, line and column.
+    #[default]
+    Refuse,
+    /// Print one warning line (the first value and how many there are) and train on the data.
+    Warn,
+}
+
+impl OutlierAction {
+    fn is_refuse(&self) -> bool {
+        *self == Self::Refuse
+    }
 }
 
 impl Default for DataConfig {
@@ -107,6 +142,8 @@ impl Default for DataConfig {
             rate_hz: None,
             schunk_split: None,
             csv: CsvConfig::default(),
+            outlier_spreads: DEFAULT_OUTLIER_SPREADS,
+            outliers: OutlierAction::Refuse,
         }
     }
 }

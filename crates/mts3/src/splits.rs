@@ -8,15 +8,15 @@
 use std::path::Path;
 
 use mts3_data::{
-    CsvLayout, Dataset, Loaded, Normalizer, SplitFractions, TrajectorySet, load_path,
-    load_schunk_split, split_indices,
+    CsvLayout, Dataset, Loaded, Normalizer, SplitFractions, TrajectorySet, find_outliers,
+    load_path, load_schunk_split, robust_scales, split_indices,
 };
 
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
-use crate::config::DataConfig;
+use crate::config::{DataConfig, OutlierAction};
 use crate::error::{Error, Result};
 
 /// The three parts of a run's data, raw (not normalized).
@@ -60,7 +60,7 @@ pub fn load(cfg: &DataConfig, default_seq_len: usize) -> Result<Splits> {
             "simulator {name}: {} trajectories × {} steps, seed {}",
             cfg.trajectories, cfg.trajectory_steps, cfg.seed
         );
-        return split_trajectories(&traj, cfg, fractions, default_seq_len, source);
+        return split_trajectories(&traj, cfg, fractions, default_seq_len, source, None);
     }
     let path = existing_path(cfg)?;
     let layout = csv_layout(cfg);
@@ -84,15 +84,21 @@ pub fn load(cfg: &DataConfig, default_seq_len: usize) -> Result<Splits> {
     }
     match load_path(path, &layout, cfg.rate_hz)? {
         Loaded::Trajectories(traj) => {
-            split_trajectories(&traj, cfg, fractions, default_seq_len, source)
+            split_trajectories(&traj, cfg, fractions, default_seq_len, source, Some(path))
         }
         Loaded::Dataset(ds) => {
             check_seq_len(cfg, &ds, path)?;
             let idx = split_indices(ds.n_sequences(), fractions, cfg.split_seed)?;
+            let (train, validation, test) = (
+                ds.subset(&idx.train)?,
+                ds.subset(&idx.validation)?,
+                ds.subset(&idx.test)?,
+            );
+            check_plausible_datasets(cfg, path, &train, &[&validation, &test])?;
             Ok(Splits {
-                train: ds.subset(&idx.train)?,
-                validation: ds.subset(&idx.validation)?,
-                test: ds.subset(&idx.test)?,
+                train,
+                validation,
+                test,
                 source,
                 normalizer: None,
             })
@@ -114,10 +120,11 @@ pub fn load(cfg: &DataConfig, default_seq_len: usize) -> Result<Splits> {
             let (mut val, mut train) = (order[..n_val].to_vec(), order[n_val..].to_vec());
             val.sort_unstable();
             train.sort_unstable();
-            let idx = (train, val);
+            let (train, validation) = (npz.train.subset(&train)?, npz.train.subset(&val)?);
+            check_plausible_datasets(cfg, path, &train, &[&validation, &npz.test])?;
             Ok(Splits {
-                train: npz.train.subset(&idx.0)?,
-                validation: npz.train.subset(&idx.1)?,
+                train,
+                validation,
                 test: npz.test,
                 source,
                 normalizer: None,
@@ -179,6 +186,7 @@ fn split_trajectories(
     fractions: SplitFractions,
     default_seq_len: usize,
     source: String,
+    file: Option<&Path>,
 ) -> Result<Splits> {
     let seq_len = if cfg.seq_len > 0 {
         cfg.seq_len
@@ -196,6 +204,9 @@ fn split_trajectories(
         (seq_len / 2).max(1)
     };
     let split = traj.split_random(fractions, cfg.split_seed)?;
+    if let Some(path) = file {
+        check_plausible_trajectories(cfg, path, &split)?;
+    }
     let cut = |set: &TrajectorySet, what: &str| -> Result<Dataset> {
         if let Some(line) = unused_short_trajectories(set, seq_len, what) {
             eprintln!("warning: {line}");
@@ -213,6 +224,177 @@ fn split_trajectories(
         source,
         normalizer: Some(Normalizer::fit_trajectories(&split.train)?),
     })
+}
+
+/// The robust scales of the training part's observations and actions, and the check of a
+/// limit (`[data] outlier_spreads`); `None` when the check is off.
+fn outlier_limit(cfg: &DataConfig) -> Result<Option<f64>> {
+    let limit = cfg.outlier_spreads;
+    if !(limit.is_finite() && limit >= 0.0) {
+        return Err(data_error(format!(
+            "outlier_spreads = {limit}: must be a number ≥ 0 (0: no check)"
+        )));
+    }
+    Ok((limit > 0.0).then_some(limit))
+}
+
+/// Refuses (or warns about) an implausible value ([`mts3_data::outliers`]) anywhere in the
+/// trajectories of a file's split, with the file, line and column where it was read.
+fn check_plausible_trajectories(
+    cfg: &DataConfig,
+    path: &Path,
+    split: &mts3_data::Split<TrajectorySet>,
+) -> Result<()> {
+    let Some(limit) = outlier_limit(cfg)? else {
+        return Ok(());
+    };
+    let parts = [&split.train, &split.validation, &split.test];
+    let meta = split.train.metadata();
+    for actions in [false, true] {
+        let channels = if actions {
+            &meta.act_channels
+        } else {
+            &meta.obs_channels
+        };
+        let scales = robust_scales(trajectory_rows(&split.train, actions), channels.len());
+        let all: Vec<&mts3_data::Trajectory> =
+            parts.iter().flat_map(|p| p.trajectories()).collect();
+        let chunks: Vec<&[f32]> = all
+            .iter()
+            .map(|t| if actions { t.actions() } else { t.states() })
+            .collect();
+        let (Some(o), count) = find_outliers(chunks, &scales, limit) else {
+            continue;
+        };
+        let id = all[o.chunk].id();
+        let (file, selection) = if actions {
+            (&cfg.csv.inputs_file, &cfg.csv.input_columns)
+        } else {
+            (&cfg.csv.states_file, &cfg.csv.state_columns)
+        };
+        let column = selection
+            .as_ref()
+            .and_then(|s| s.get(o.channel).copied())
+            .unwrap_or(o.channel)
+            + 1;
+        let place = if path.is_dir() {
+            let line = o.row + 1 + usize::from(cfg.csv.has_headers);
+            format!(
+                "{}:{line}: column {column}",
+                path.join(id).join(file).display()
+            )
+        } else {
+            format!(
+                "{}: trajectory {id}, step {}, {} channel {}",
+                path.display(),
+                o.row,
+                if actions { "action" } else { "observation" },
+                o.channel + 1
+            )
+        };
+        implausible(cfg, &place, &o, &scales, channels, count, limit)?;
+    }
+    Ok(())
+}
+
+/// [`check_plausible_trajectories`] for an `.npz` of windows: scales from `train`, every part
+/// checked, places as sequence and step of the part.
+fn check_plausible_datasets(
+    cfg: &DataConfig,
+    path: &Path,
+    train: &Dataset,
+    others: &[&Dataset],
+) -> Result<()> {
+    let Some(limit) = outlier_limit(cfg)? else {
+        return Ok(());
+    };
+    let parts: Vec<(&str, &Dataset)> = [("training", train)]
+        .into_iter()
+        .chain(
+            ["validation", "test"]
+                .into_iter()
+                .zip(others.iter().copied()),
+        )
+        .collect();
+    for actions in [false, true] {
+        let (dim, channels) = if actions {
+            (train.act_dim(), &train.metadata().act_channels)
+        } else {
+            (train.obs_dim(), &train.metadata().obs_channels)
+        };
+        let scales = robust_scales(sequence_rows(train, actions), dim);
+        for (what, part) in &parts {
+            let (Some(o), count) = find_outliers(sequence_rows(part, actions), &scales, limit)
+            else {
+                continue;
+            };
+            let place = format!(
+                "{}: {what} sequence {}, step {}, {} channel {}",
+                path.display(),
+                o.chunk,
+                o.row,
+                if actions { "action" } else { "observation" },
+                o.channel + 1
+            );
+            implausible(cfg, &place, &o, &scales, channels, count, limit)?;
+        }
+    }
+    Ok(())
+}
+
+/// The states (or the actions) of every trajectory of `set`.
+fn trajectory_rows(set: &TrajectorySet, actions: bool) -> Vec<&[f32]> {
+    set.trajectories()
+        .iter()
+        .map(|t| if actions { t.actions() } else { t.states() })
+        .collect()
+}
+
+/// The observations (or the actions) of every sequence of `d`.
+fn sequence_rows(d: &Dataset, actions: bool) -> Vec<&[f32]> {
+    let (v, dim) = if actions {
+        (d.act(), d.act_dim())
+    } else {
+        (d.obs(), d.obs_dim())
+    };
+    v.chunks((d.seq_len() * dim).max(1)).collect()
+}
+
+/// The error (or, with `outliers = "warn"`, the warning line) for the implausible value `o`.
+fn implausible(
+    cfg: &DataConfig,
+    place: &str,
+    o: &mts3_data::Outlier,
+    scales: &[mts3_data::RobustScale],
+    channels: &[mts3_data::Channel],
+    count: usize,
+    limit: f64,
+) -> Result<()> {
+    let s = scales[o.channel];
+    let name = channels
+        .get(o.channel)
+        .map_or(String::new(), |c| format!(" ({})", c.name));
+    let others = match count {
+        0 | 1 => String::new(),
+        n => format!(", and {} more such values", n - 1),
+    };
+    let what = format!(
+        "{place}: the value {} is implausible for its channel{name}: {:.3e} robust spreads from \
+         its median {:.4} in the training split (spread {:.4}; the limit is [data] \
+         outlier_spreads = {limit}){others}",
+        o.value, o.spreads, s.median, s.spread
+    );
+    match cfg.outliers {
+        OutlierAction::Refuse => Err(Error::Data(mts3_data::DataError::Implausible {
+            reason: format!(
+                "{what}; fix the file, or set [data] outliers = \"warn\" to train on it"
+            ),
+        })),
+        OutlierAction::Warn => {
+            eprintln!("warning: {what}");
+            Ok(())
+        }
+    }
 }
 
 /// The line that names the trajectories of `set` too short for one window of `seq_len` steps
