@@ -11,9 +11,20 @@
 //!
 //! Reading accepts `float32`, `float64` and integer arrays, in C or Fortran order (converted to
 //! `f32`, C order); anything else is a [`DataError::Npy`] naming the file and key.
+//!
+//! # Integrity and sizes
+//! Every `.npz` member is read whole, to its end, before it is parsed: the zip reader checks a
+//! member's CRC-32 only when it reaches the end of the member, and the `.npy` reader stops after
+//! the last value it needs, so reading value by value never checked it (a flipped byte inside a
+//! member loaded silently; Python's `zipfile` refuses the same file). A member whose CRC-32 does
+//! not match is refused naming the file and the member. Before `npyz` parses a header, the sizes
+//! it claims are checked against the bytes that are there (a header of more bytes than the
+//! member, a shape of more values than its data, a shape whose product overflows), and every
+//! large buffer is reserved fallibly, so that a damaged or made-up file is an error naming it,
+//! never an abort on an absurd allocation or an overflow panic.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Read, Seek, Write};
+use std::io::{BufReader, BufWriter, Cursor, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use npyz::WriterBuilder;
@@ -47,19 +58,152 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DataError + '_ {
     }
 }
 
-/// Reads one array from an `.npy` stream into `f32`, C order.
-fn read_array<R: Read>(npy: npyz::NpyFile<R>, path: &Path, key: &str) -> Result<Array> {
-    let shape: Vec<usize> = npy.shape().iter().map(|&s| s as usize).collect();
+/// A buffer of `n` elements reserved fallibly: a size a file claims becomes an error naming the
+/// file and key, not an abort, when the machine cannot give it.
+fn reserve<T>(n: usize, path: &Path, key: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(n).map_err(|_| {
+        npy_err(
+            path,
+            key,
+            format!(
+                "needs {} bytes of memory for {n} values, more than can be allocated",
+                n.saturating_mul(std::mem::size_of::<T>())
+            ),
+        )
+    })?;
+    Ok(v)
+}
+
+/// The sizes an `.npy` header claims, checked against `bytes` (the whole `.npy`) before `npyz`
+/// parses it, which would otherwise allocate the claimed header length, overflow on the
+/// product of the claimed shape, or reserve the claimed number of values. Returns where the
+/// data begins. Anything this does not recognise is left for `npyz` to report.
+fn check_npy_claims(bytes: &[u8]) -> std::result::Result<Option<usize>, String> {
+    if bytes.len() < 10 || !bytes.starts_with(b"\x93NUMPY") {
+        return Ok(None);
+    }
+    let (len, start): (usize, usize) = match bytes[6] {
+        1 => (usize::from(u16::from_le_bytes([bytes[8], bytes[9]])), 10),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
+        _ => return Ok(None),
+    };
+    let end = start
+        .checked_add(len)
+        .filter(|&e| e <= bytes.len())
+        .ok_or_else(|| {
+            format!(
+                "header claims {len} bytes, the array holds {} in all",
+                bytes.len()
+            )
+        })?;
+    let text = &bytes[start..end];
+    // The header is one Python dict literal, at most a few levels deep even with record
+    // dtypes; a deeper one is not an array header and would only exercise the parser's stack.
+    let mut depth = 0usize;
+    for &b in text {
+        match b {
+            b'(' | b'[' | b'{' => {
+                depth += 1;
+                if depth > 16 {
+                    return Err("header nested more than 16 levels deep".into());
+                }
+            }
+            b')' | b']' | b'}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    // numpy writes the shape as a tuple of decimal integers; refusing any other spelling keeps
+    // every shape `npyz` sees one whose size was checked here.
+    let shape = claimed_shape(text)
+        .ok_or("header has no `'shape': (…)` of decimal integers, as numpy writes it")?;
+    let data = bytes.len() - end;
+    // Every prefix product the reader forms (the strides, in either order) is at most the
+    // product of the non-zero extents.
+    let mut values: u64 = 1;
+    for &d in shape.iter().filter(|&&d| d > 0) {
+        values = values
+            .checked_mul(d)
+            .ok_or_else(|| format!("shape {shape:?} has more values than can be counted"))?;
+    }
+    if shape.contains(&0) {
+        values = 0;
+    }
+    // Every dtype read here takes at least one byte a value.
+    if values > data as u64 {
+        return Err(format!(
+            "shape {shape:?} claims {values} values, the array holds {data} bytes of data"
+        ));
+    }
+    Ok(Some(end))
+}
+
+/// The `'shape': (…)` tuple of an `.npy` header's text, if it is one of decimal integers.
+fn claimed_shape(text: &[u8]) -> Option<Vec<u64>> {
+    let text = std::str::from_utf8(text).ok()?;
+    let at = text.find("'shape'").or_else(|| text.find("\"shape\""))?;
+    let rest = text[at + 7..].trim_start().strip_prefix(':')?.trim_start();
+    let close = match rest.as_bytes().first()? {
+        b'(' => ')',
+        b'[' => ']',
+        _ => return None,
+    };
+    let inner = &rest[1..rest.find(close)?];
+    inner
+        .split(',')
+        .map(str::trim)
+        .filter(|p| !p.is_empty())
+        .map(|p| {
+            let p = p.trim_end_matches('L');
+            // `u64::from_str` takes a leading `+`, which Python's literal would too, but keep
+            // to digits only.
+            p.bytes()
+                .all(|b| b.is_ascii_digit())
+                .then(|| p.parse::<u64>().ok())
+                .flatten()
+        })
+        .collect()
+}
+
+/// Reads a whole `.npy` (a file's or a zip member's bytes) into `f32`, C order.
+fn parse_npy(bytes: &[u8], path: &Path, key: &str) -> Result<Array> {
+    let data_start = check_npy_claims(bytes).map_err(|e| npy_err(path, key, e))?;
+    let npy = npyz::NpyFile::new(bytes).map_err(|e| npy_err(path, key, e))?;
+    let shape: Vec<usize> = npy
+        .shape()
+        .iter()
+        .map(|&s| usize::try_from(s))
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| npy_err(path, key, "shape too large for this machine"))?;
+    if let (Some(start), Some(item)) = (data_start, npy.dtype().num_bytes()) {
+        let data = bytes.len() - start;
+        let need = npy.len().checked_mul(item as u64);
+        if need != Some(data as u64) {
+            return Err(npy_err(
+                path,
+                key,
+                format!(
+                    "shape {shape:?} of {item}-byte values needs {} bytes of data, the array \
+                     holds {data} (truncated or damaged)",
+                    need.map_or("more than 2^64".to_string(), |n| n.to_string())
+                ),
+            ));
+        }
+    }
+    let n = npy.len() as usize;
     let fortran = npy.order() == npyz::Order::Fortran;
     let dtype = npy.dtype();
-    let data: Vec<f32> = match npy.try_data::<f32>() {
-        Ok(r) => r.collect::<std::io::Result<_>>(),
+    let data = match npy.try_data::<f32>() {
+        Ok(r) => collect(r, n, path, key, |x| x),
         Err(npy) => match npy.try_data::<f64>() {
-            Ok(r) => r.map(|v| v.map(|x| x as f32)).collect(),
+            Ok(r) => collect(r, n, path, key, |x| x as f32),
             Err(npy) => match npy.try_data::<i64>() {
-                Ok(r) => r.map(|v| v.map(|x| x as f32)).collect(),
+                Ok(r) => collect(r, n, path, key, |x| x as f32),
                 Err(npy) => match npy.try_data::<i32>() {
-                    Ok(r) => r.map(|v| v.map(|x| x as f32)).collect(),
+                    Ok(r) => collect(r, n, path, key, |x| x as f32),
                     Err(_) => {
                         return Err(npy_err(
                             path,
@@ -70,20 +214,38 @@ fn read_array<R: Read>(npy: npyz::NpyFile<R>, path: &Path, key: &str) -> Result<
                 },
             },
         },
-    }
-    .map_err(|e| npy_err(path, key, e))?;
+    }?;
     let data = if fortran && shape.len() > 1 {
-        fortran_to_c(&data, &shape)
+        fortran_to_c(&data, &shape, path, key)?
     } else {
         data
     };
     Ok(Array { shape, data })
 }
 
+/// The `n` values of `r` converted by `f`, into a buffer reserved fallibly.
+fn collect<T, R: Read>(
+    r: npyz::NpyReader<T, R>,
+    n: usize,
+    path: &Path,
+    key: &str,
+    f: impl Fn(T) -> f32,
+) -> Result<Vec<f32>>
+where
+    T: npyz::Deserialize,
+{
+    let mut out = reserve(n, path, key)?;
+    for v in r {
+        out.push(f(v.map_err(|e| npy_err(path, key, e))?));
+    }
+    Ok(out)
+}
+
 /// Reorders a Fortran-order (first axis fastest) buffer into C order.
-fn fortran_to_c(data: &[f32], shape: &[usize]) -> Vec<f32> {
+fn fortran_to_c(data: &[f32], shape: &[usize], path: &Path, key: &str) -> Result<Vec<f32>> {
     let n = data.len();
-    let mut out = vec![0.0; n];
+    let mut out = reserve(n, path, key)?;
+    out.resize(n, 0.0);
     let mut idx = vec![0usize; shape.len()];
     for v in out.iter_mut() {
         // `idx` walks C order; its Fortran offset has stride 1 on axis 0.
@@ -102,7 +264,7 @@ fn fortran_to_c(data: &[f32], shape: &[usize]) -> Vec<f32> {
             idx[a] = 0;
         }
     }
-    out
+    Ok(out)
 }
 
 /// Reads an `.npy` file.
@@ -112,9 +274,11 @@ fn fortran_to_c(data: &[f32], shape: &[usize]) -> Vec<f32> {
 /// unsupported dtype.
 pub fn read_npy(path: impl AsRef<Path>) -> Result<Array> {
     let path = path.as_ref();
-    let file = BufReader::new(File::open(path).map_err(io_err(path))?);
-    let npy = npyz::NpyFile::new(file).map_err(|e| npy_err(path, "", e))?;
-    read_array(npy, path, "")
+    let mut file = File::open(path).map_err(io_err(path))?;
+    let len = file.metadata().map_err(io_err(path))?.len();
+    let mut bytes = reserve(usize::try_from(len).unwrap_or(usize::MAX), path, "")?;
+    file.read_to_end(&mut bytes).map_err(io_err(path))?;
+    parse_npy(&bytes, path, "")
 }
 
 /// Writes `data` with `shape` through an `npyz` builder that already has its writer (a plain
@@ -189,36 +353,104 @@ impl Npz<BufReader<File>> {
     }
 }
 
+impl Npz<Cursor<Vec<u8>>> {
+    /// An `.npz` archive from its bytes; `path` only names it in errors.
+    ///
+    /// # Errors
+    /// [`DataError::Npy`] if it is not a zip archive.
+    pub fn from_bytes(bytes: Vec<u8>, path: impl AsRef<Path>) -> Result<Self> {
+        let path = path.as_ref();
+        let archive = NpzArchive::new(Cursor::new(bytes)).map_err(|e| npy_err(path, "", e))?;
+        Ok(Self {
+            path: path.to_owned(),
+            archive,
+        })
+    }
+}
+
 impl<R: Read + Seek> Npz<R> {
     /// Names of the arrays in the archive.
     pub fn names(&self) -> Vec<String> {
         self.archive.array_names().map(str::to_owned).collect()
     }
 
+    /// The whole member of array `key` (`key.npy`), read to its end so that the zip reader
+    /// checks its CRC-32, into a buffer of the size the archive declares for it.
+    fn member(&mut self, key: &str) -> Result<Vec<u8>> {
+        let name = npyz::npz::file_name_from_array_name(key);
+        let path = &self.path;
+        if !self.archive.array_names().any(|n| n == key) {
+            return Err(npy_err(path, key, "missing from the archive"));
+        }
+        let mut member = self
+            .archive
+            .zip_archive()
+            .by_name(&name)
+            .map_err(|e| npy_err(path, key, format!("member `{name}`: {e}")))?;
+        let declared = member.size();
+        let mut bytes = reserve(usize::try_from(declared).unwrap_or(usize::MAX), path, key)?;
+        // One byte more than declared: a member longer than its entry says is seen, and the
+        // read that finds the end is the one at which the CRC-32 is compared.
+        (&mut member)
+            .take(declared.saturating_add(1))
+            .read_to_end(&mut bytes)
+            .map_err(|e| {
+                let why = if e.to_string().contains("checksum") {
+                    "its data does not match its zip CRC-32: the archive is damaged".to_string()
+                } else {
+                    format!("cannot be read (a damaged archive?): {e}")
+                };
+                npy_err(path, key, format!("member `{name}`: {why}"))
+            })?;
+        if bytes.len() as u64 != declared {
+            return Err(npy_err(
+                path,
+                key,
+                format!(
+                    "member `{name}`: {}{} bytes where the archive declares {declared}: the \
+                     archive is damaged",
+                    if bytes.len() as u64 > declared {
+                        "more than "
+                    } else {
+                        ""
+                    },
+                    bytes
+                        .len()
+                        .min(usize::try_from(declared).unwrap_or(usize::MAX))
+                ),
+            ));
+        }
+        Ok(bytes)
+    }
+
     /// Reads array `key`.
     ///
     /// # Errors
-    /// [`DataError::Npy`] if the key is missing, malformed or of an unsupported dtype.
+    /// [`DataError::Npy`] if the key is missing, its member fails its CRC-32 or is malformed,
+    /// or of an unsupported dtype.
     pub fn array(&mut self, key: &str) -> Result<Array> {
-        let path = self.path.clone();
-        let npy = self
-            .archive
-            .by_name(key)
-            .map_err(|e| npy_err(&path, key, e))?
-            .ok_or_else(|| npy_err(&path, key, "missing from the archive"))?;
-        read_array(npy, &path, key)
+        let bytes = self.member(key)?;
+        parse_npy(&bytes, &self.path, key)
     }
 
     /// Reads array `key` as raw bytes (a `uint8` / `int8` vector), e.g. `metadata_json`.
+    ///
+    /// # Errors
+    /// As [`array`](Self::array).
     pub fn bytes(&mut self, key: &str) -> Result<Vec<u8>> {
-        let path = self.path.clone();
-        let npy = self
-            .archive
-            .by_name(key)
-            .map_err(|e| npy_err(&path, key, e))?
-            .ok_or_else(|| npy_err(&path, key, "missing from the archive"))?;
-        npy.into_vec::<u8>()
-            .map_err(|e| npy_err(&path, key, format!("expected a uint8 vector: {e}")))
+        let bytes = self.member(key)?;
+        let path = &self.path;
+        check_npy_claims(&bytes).map_err(|e| npy_err(path, key, e))?;
+        let npy = npyz::NpyFile::new(&bytes[..]).map_err(|e| npy_err(path, key, e))?;
+        let n = usize::try_from(npy.len()).unwrap_or(usize::MAX);
+        let values = npy
+            .data::<u8>()
+            .map_err(|e| npy_err(path, key, format!("expected a uint8 vector: {e}")))?;
+        let mut out = reserve(n, path, key)?;
+        for v in values {
+            out.push(v.map_err(|e| npy_err(path, key, e))?);
+        }
+        Ok(out)
     }
 
     /// Whether the archive has an array called `key`.
@@ -401,11 +633,13 @@ pub fn write_dataset_npz(path: impl AsRef<Path>, data: &Dataset) -> Result<()> {
 /// wrong shape or dtype; [`DataError::Json`] for bad metadata; [`DataError::NonFinite`] naming
 /// the key, sequence, step and channel of a NaN/inf.
 pub fn read_dataset_npz(path: impl AsRef<Path>) -> Result<Dataset> {
-    let path = path.as_ref();
-    let mut npz = Npz::open(path)?;
+    read_ours(&mut Npz::open(path)?)
+}
+
+fn read_ours<R: Read + Seek>(npz: &mut Npz<R>) -> Result<Dataset> {
     let bytes = npz.bytes(METADATA_KEY)?;
     let meta: Metadata = serde_json::from_slice(&bytes).map_err(|e| DataError::Json {
-        path: path.join(METADATA_KEY),
+        path: npz.path.join(METADATA_KEY),
         reason: e.to_string(),
     })?;
     npz.dataset("", Some(meta), 0.0)
@@ -417,8 +651,11 @@ pub fn read_dataset_npz(path: impl AsRef<Path>) -> Result<Dataset> {
 /// # Errors
 /// As [`read_dataset_npz`]; also [`DataError::InvalidParam`] for a bad `rate_hz`.
 pub fn read_mts3_npz(path: impl AsRef<Path>, rate_hz: f64) -> Result<Mts3Npz> {
-    let path = path.as_ref();
-    let mut npz = Npz::open(path)?;
+    read_mts3(&mut Npz::open(path)?, rate_hz)
+}
+
+fn read_mts3<R: Read + Seek>(npz: &mut Npz<R>, rate_hz: f64) -> Result<Mts3Npz> {
+    let path = &npz.path.clone();
     let train = npz.dataset("train_", None, rate_hz)?;
     let test = npz.dataset("test_", None, rate_hz)?;
     if test.obs_dim() != train.obs_dim() || test.act_dim() != train.act_dim() {
@@ -435,6 +672,23 @@ pub fn read_mts3_npz(path: impl AsRef<Path>, rate_hz: f64) -> Result<Mts3Npz> {
         ));
     }
     Ok(Mts3Npz { train, test })
+}
+
+/// The fuzz targets' entry point (`fuzz/fuzz_targets/npz.rs`, and the stable test that replays
+/// their corpus): `bytes` as an `.npz` archive read in both layouts and member by member, and as
+/// a lone `.npy`. Every outcome is fine except a panic or an abort.
+#[doc(hidden)]
+pub fn fuzz_npz(bytes: &[u8]) {
+    let path = Path::new("fuzz.npz");
+    if let Ok(mut npz) = Npz::from_bytes(bytes.to_vec(), path) {
+        let _ = read_ours(&mut npz);
+        let _ = read_mts3(&mut npz, 1.0);
+        for name in npz.names() {
+            let _ = npz.array(&name);
+            let _ = npz.bytes(&name);
+        }
+    }
+    let _ = parse_npy(bytes, path, "");
 }
 
 /// The two parts of an original-layout MTS3 `.npz`.
