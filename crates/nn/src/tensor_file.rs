@@ -14,6 +14,10 @@
 //!   reads a tensor into a caller's buffer after its dtype and shape are checked.
 //! - [`TensorFileWriter::checksum`] / [`TensorFile::checksum`]: FNV-1a over the tensors, which
 //!   the format itself does not carry; a file format built on the container may store it.
+//!   [`TensorFileWriter::content_checksum`] / [`TensorFile::content_checksum`]: the same over
+//!   everything the file says, its metadata (but the entry that stores the sum) and every
+//!   tensor's name, dtype, shape and data, so that a flipped digit in the metadata is seen too.
+//!   Both catch accidental corruption; neither is a signature (anyone can recompute them).
 //!
 //! ```
 //! use mts3_nn::{TensorFile, TensorFileWriter};
@@ -144,6 +148,61 @@ fn checksum<'a>(tensors: impl Iterator<Item = (&'a str, &'a [u8])>) -> String {
     format!("fnv1a64:{h:016x}")
 }
 
+/// FNV-1a, 64 bit, fed piece by piece; each piece is preceded by its length, so that no two
+/// different sequences of pieces hash the same bytes.
+struct Fnv(u64);
+
+impl Fnv {
+    fn new() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+    fn piece(&mut self, bytes: &[u8]) {
+        let len = (bytes.len() as u64).to_le_bytes();
+        for &b in len.iter().chain(bytes) {
+            self.0 ^= u64::from(b);
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    fn finish(&self) -> String {
+        format!("fnv1a64:{:016x}", self.0)
+    }
+}
+
+/// One tensor as the content checksum sees it: name, dtype, shape, little-endian data.
+type TensorParts<'a> = (&'a str, Dtype, &'a [usize], &'a [u8]);
+
+/// FNV-1a (64 bit, length-prefixed pieces) over the metadata entries but `skip`, in key order,
+/// then the tensors in name order, each as name, dtype, shape and data: every byte the file's
+/// content depends on, independent of the layout the writer chose.
+fn content_checksum<'a>(
+    metadata: impl Iterator<Item = (&'a str, &'a str)>,
+    skip: &str,
+    tensors: impl Iterator<Item = TensorParts<'a>>,
+) -> String {
+    let mut h = Fnv::new();
+    let mut meta: Vec<_> = metadata.filter(|(k, _)| *k != skip).collect();
+    meta.sort_unstable();
+    h.piece(b"metadata");
+    for (k, v) in meta {
+        h.piece(k.as_bytes());
+        h.piece(v.as_bytes());
+    }
+    let mut tensors: Vec<_> = tensors.collect();
+    tensors.sort_by(|a, b| a.0.cmp(b.0));
+    h.piece(b"tensors");
+    for (name, dtype, shape, data) in tensors {
+        h.piece(name.as_bytes());
+        h.piece(dtype.to_string().as_bytes());
+        let dims: Vec<u8> = shape
+            .iter()
+            .flat_map(|&d| (d as u64).to_le_bytes())
+            .collect();
+        h.piece(&dims);
+        h.piece(data);
+    }
+    h.finish()
+}
+
 /// The safetensors dtype of a float type of this crate.
 fn dtype_of<T: Float>() -> Dtype {
     if T::DTYPE == "F32" {
@@ -246,6 +305,23 @@ impl TensorFileWriter {
             self.tensors
                 .iter()
                 .map(|t| (t.name.as_str(), t.bytes.as_slice())),
+        )
+    }
+
+    /// The content checksum (see the module docs) of the metadata but entry `skip` and of the
+    /// tensors added so far: the same as [`TensorFile::content_checksum`] of the file written.
+    pub fn content_checksum(&self, skip: &str) -> String {
+        content_checksum(
+            self.metadata.iter().map(|(k, v)| (k.as_str(), v.as_str())),
+            skip,
+            self.tensors.iter().map(|t| {
+                (
+                    t.name.as_str(),
+                    t.dtype,
+                    t.shape.as_slice(),
+                    t.bytes.as_slice(),
+                )
+            }),
         )
     }
 
@@ -370,6 +446,38 @@ impl<'a> TensorFile<'a> {
     /// The checksum of the file's tensors (see the module docs).
     pub fn checksum(&self) -> String {
         checksum(self.st.iter().map(|(n, t)| (n, t.data())))
+    }
+
+    /// The content checksum (see the module docs) of the metadata but entry `skip` and of the
+    /// tensors.
+    pub fn content_checksum(&self, skip: &str) -> String {
+        let tensors: Vec<(&str, TensorView<'a>)> = self.st.iter().collect();
+        content_checksum(
+            self.metadata
+                .iter()
+                .flatten()
+                .map(|(k, v)| (k.as_str(), v.as_str())),
+            skip,
+            tensors
+                .iter()
+                .map(|(n, t)| (*n, t.dtype(), t.shape(), t.data())),
+        )
+    }
+
+    /// The stored shape of tensor `name`, if the file holds it.
+    pub fn shape(&self, name: &str) -> Option<Vec<usize>> {
+        self.st.tensor(name).ok().map(|t| t.shape().to_vec())
+    }
+
+    /// The largest extent of any axis of any tensor (0 for a file without tensors): every size
+    /// a model's configuration claims for these tensors is at most this, which bounds what a
+    /// file can make a reader allocate before the tensors are compared with the model.
+    pub fn largest_extent(&self) -> usize {
+        self.st
+            .iter()
+            .flat_map(|(_, t)| t.shape().iter().copied().max())
+            .max()
+            .unwrap_or(0)
     }
 
     fn view(

@@ -127,6 +127,51 @@ fn the_checksum_sees_a_flipped_data_byte_and_agrees_with_the_writer() {
 }
 
 #[test]
+fn the_content_checksum_sees_the_metadata_too_and_agrees_with_the_writer() {
+    let write = |norm: &str, order_swapped: bool| {
+        let mut w = TensorFileWriter::new();
+        let mut tensors = [("a", [1, 2], [1.0f32, 2.0]), ("b", [2, 1], [3.0f32, 4.0])];
+        if order_swapped {
+            tensors.reverse();
+        }
+        for (name, shape, values) in tensors {
+            w.push(name, shape, &values).unwrap();
+        }
+        w.push_metadata("normalizer", norm);
+        w.push_metadata("format", "example");
+        let sum = w.content_checksum("checksum");
+        w.push_metadata("checksum", sum.clone());
+        (w.to_bytes().unwrap(), sum)
+    };
+    let (bytes, sum) = write("{\"std\": 1.5}", false);
+    let file = TensorFile::parse(&bytes).unwrap();
+    // The stored sum is left out of what it sums; the reader agrees with the writer.
+    assert_eq!(file.content_checksum("checksum"), sum);
+    assert!(sum.starts_with("fnv1a64:") && sum.len() == 8 + 16, "{sum}");
+    // Independent of the order of writing; a digit of the metadata changes it; so does a
+    // tensor byte, and the tensor-only checksum does not see the metadata.
+    assert_eq!(write("{\"std\": 1.5}", true).1, sum);
+    let (other, other_sum) = write("{\"std\": 1.6}", false);
+    assert_ne!(other_sum, sum);
+    assert_eq!(
+        TensorFile::parse(&other).unwrap().checksum(),
+        file.checksum()
+    );
+    let mut flipped = bytes.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 0x01;
+    assert_ne!(
+        TensorFile::parse(&flipped)
+            .unwrap()
+            .content_checksum("checksum"),
+        sum
+    );
+    assert_eq!(file.largest_extent(), 2);
+    assert_eq!(file.shape("b"), Some(vec![2, 1]));
+    assert_eq!(file.shape("c"), None);
+}
+
+#[test]
 fn each_bad_read_is_a_typed_error_that_says_what() {
     let mut w = TensorFileWriter::new();
     w.push("w", [2, 3], &[0.0f32; 6]).unwrap();

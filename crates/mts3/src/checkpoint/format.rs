@@ -1,7 +1,8 @@
 //! What the checkpoint and the training state share on top of the safetensors container
 //! ([`mts3_nn::TensorFile`]): the header keys `format`, `format_version`, `crate_version` and
-//! `tensor_checksum`, their checks when reading, JSON metadata, and the checks of a model
-//! configuration, a normalizer and a data description against each other.
+//! `checksum` (format version 1: `tensor_checksum`), their checks when reading, JSON metadata,
+//! the sizes a model configuration claims against the tensors the file holds, and the checks of
+//! a model configuration, a normalizer and a data description against each other.
 
 use std::path::Path;
 
@@ -9,7 +10,9 @@ use mts3_data::{ChannelStats, Normalizer};
 use mts3_nn::{TensorFile, TensorFileWriter};
 use serde::{Serialize, de::DeserializeOwned};
 
-use super::{CHECKPOINT_FORMAT, DataDescription, FORMAT_VERSION, TRAIN_STATE_FORMAT};
+use super::{
+    CHECKPOINT_FORMAT, DataDescription, FORMAT_VERSION, OLDEST_FORMAT_VERSION, TRAIN_STATE_FORMAT,
+};
 use crate::error::{Error, Result};
 
 pub(super) fn bad(path: &Path, reason: impl Into<String>) -> Error {
@@ -18,6 +21,13 @@ pub(super) fn bad(path: &Path, reason: impl Into<String>) -> Error {
         reason: reason.into(),
     }
 }
+
+/// Metadata key of the checksum over the whole content (format version 2 on): every other
+/// metadata entry and every tensor's name, dtype, shape and data.
+pub(super) const CHECKSUM_KEY: &str = "checksum";
+
+/// Metadata key of format version 1's checksum, over the tensors alone.
+const TENSOR_CHECKSUM_KEY: &str = "tensor_checksum";
 
 fn to_json<T: Serialize>(path: &Path, v: &T) -> Result<String> {
     serde_json::to_string(v).map_err(|e| bad(path, format!("cannot serialise metadata: {e}")))
@@ -58,10 +68,10 @@ impl<'a> Writer<'a> {
         self.file.push_metadata(key, v);
     }
 
-    /// The file's bytes, with the `tensor_checksum` of the tensors added.
+    /// The file's bytes, with the `checksum` of everything else added (the last entry set).
     pub(super) fn finish(mut self) -> Result<Vec<u8>> {
-        let sum = self.file.checksum();
-        self.file.push_metadata("tensor_checksum", sum);
+        let sum = self.file.content_checksum(CHECKSUM_KEY);
+        self.file.push_metadata(CHECKSUM_KEY, sum);
         self.file
             .to_bytes()
             .map_err(|e| bad(self.path, e.to_string()))
@@ -103,31 +113,76 @@ impl<'a> Reader<'a> {
                 format!("metadata `format_version` is \"{version}\", expected a number"),
             )
         })?;
-        if v == 0 || v > FORMAT_VERSION {
+        // The content checksum first, so that a damaged file is called damaged before any of
+        // its (possibly damaged) metadata is believed.
+        let content = file.verify_content_checksum();
+        if !(OLDEST_FORMAT_VERSION..=FORMAT_VERSION).contains(&v) {
+            // A newer format may sum its content otherwise: only when the sum fails too can
+            // the file as well be a damaged one of ours.
+            let damaged = if content.is_err() {
+                format!(
+                    " (or, if an mts3 of format versions {OLDEST_FORMAT_VERSION} to \
+                     {FORMAT_VERSION} wrote it, the file is damaged: its `{CHECKSUM_KEY}` does \
+                     not match its content)"
+                )
+            } else {
+                String::new()
+            };
             return Err(bad(
                 path,
                 format!(
-                    "format_version {v} (written by mts3 {}), this mts3 {} reads versions 1 to \
-                     {FORMAT_VERSION}: upgrade mts3 to read it",
+                    "format_version {v} (written by mts3 {}), this mts3 {} reads versions \
+                     {OLDEST_FORMAT_VERSION} to {FORMAT_VERSION}: upgrade mts3 to read it{damaged}",
                     file.crate_version(),
                     env!("CARGO_PKG_VERSION")
+                ),
+            ));
+        }
+        content?;
+        if v >= 2 && file.file.metadata_value(CHECKSUM_KEY).is_none() {
+            return Err(bad(
+                path,
+                format!(
+                    "metadata key `{CHECKSUM_KEY}` missing: every file of format_version {v} \
+                     has one, so this one was damaged or rewritten by another tool (only \
+                     format_version 1 files, written before there was one, load without it)"
                 ),
             ));
         }
         Ok(file)
     }
 
-    /// After the tensors' names and shapes are checked (so that a missing tensor is reported
-    /// as such): the data must give the stored checksum, if there is one.
+    /// The stored `checksum`, if any, must be that of the content (every other metadata entry
+    /// and every tensor).
+    fn verify_content_checksum(&self) -> Result<()> {
+        if let Some(stored) = self.file.metadata_value(CHECKSUM_KEY) {
+            let found = self.file.content_checksum(CHECKSUM_KEY);
+            if stored != found {
+                return Err(bad(
+                    self.path,
+                    format!(
+                        "file damaged: metadata `{CHECKSUM_KEY}` is {stored}, its metadata and \
+                         tensors give {found} (a byte changed after it was written; nothing in \
+                         it can be trusted)"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Format version 1's check, after the tensors' names and shapes are checked (so that a
+    /// missing tensor is reported as such): the data must give the stored `tensor_checksum`, if
+    /// there is one. (Version 2's `checksum` was checked when the file was opened.)
     pub(super) fn verify_checksum(&self) -> Result<()> {
-        if let Some(stored) = self.file.metadata_value("tensor_checksum") {
+        if let Some(stored) = self.file.metadata_value(TENSOR_CHECKSUM_KEY) {
             let found = self.file.checksum();
             if stored != found {
                 return Err(bad(
                     self.path,
                     format!(
-                        "tensor data corrupt: metadata `tensor_checksum` is {stored}, the \
-                         tensors give {found}"
+                        "tensor data corrupt: metadata `{TENSOR_CHECKSUM_KEY}` is {stored}, \
+                         the tensors give {found}"
                     ),
                 ));
             }
@@ -176,6 +231,69 @@ impl<'a> Reader<'a> {
         self.file
             .read_into(name, shape, out)
             .map_err(|e| bad(self.path, e.to_string()))
+    }
+
+    /// Before a model is built from `fields` (a `model_config` without `kind`): every size it
+    /// claims must fit the tensors the file holds, so that a damaged or made-up configuration
+    /// is refused with its key instead of building a model of absurd size (an abort, or a
+    /// capacity-overflow panic for sizes near `usize::MAX`).
+    ///
+    /// The rule holds for every kind because every size of a layer is the extent of at least
+    /// one of its tensors: a size must be at most the largest extent in the file, a count of
+    /// layers at most the number of tensors. Numbers of time steps (strides, windows, the
+    /// truncation length) size no tensor and are left to the configuration's own check. For
+    /// MTS3, whose largest tensors are the `2m × 2m` transitions, `latent` must be what the
+    /// stored `fast.A` says.
+    pub(super) fn check_claimed_sizes(&self, kind: &str, fields: &serde_json::Value) -> Result<()> {
+        const STEP_FIELDS: &[&str] = &["strides", "window", "tbptt"];
+        let largest = self.file.largest_extent();
+        let tensors = self.file.len();
+        let Some(fields) = fields.as_object() else {
+            // Not an object: the configuration's parser says so.
+            return Ok(());
+        };
+        for (key, value) in fields {
+            let Some(v) = value.as_u64() else { continue };
+            if STEP_FIELDS.contains(&key.as_str()) {
+                continue;
+            }
+            let (bound, of) = if key.ends_with("layers") {
+                (tensors, "tensors")
+            } else {
+                (largest, "the largest extent of a tensor")
+            };
+            if v > bound as u64 {
+                return Err(bad(
+                    self.path,
+                    format!(
+                        "metadata `model_config`: `{key}` is {v}, but the file holds {bound} as \
+                         {of}: the configuration does not describe this file's tensors (damaged \
+                         or edited), and a model of that size is not built"
+                    ),
+                ));
+            }
+        }
+        if kind == "mts3"
+            && let Some(m) = fields.get("latent").and_then(serde_json::Value::as_u64)
+        {
+            let want = [2 * m as usize, 2 * m as usize];
+            // Only a claim beyond the stored tensor is refused here: a missing `fast.A`, or one
+            // of another dtype or shape within it, is reported as such when the tensors are read.
+            if let Some(found) = self.file.shape("fast.A")
+                && found.iter().all(|&e| e < want[0])
+            {
+                return Err(bad(
+                    self.path,
+                    format!(
+                        "metadata `model_config`: `latent` is {m}, so tensor `fast.A` must be \
+                         {want:?} ({} bytes), but the file holds {found:?}: the configuration \
+                         does not describe this file's tensors",
+                        (2 * u128::from(m)).pow(2) * 4
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Every tensor of the file must be one of `expected`.

@@ -11,14 +11,14 @@
 //! |---|---|---|
 //! | tensor | every parameter name of the model's `ParamStore`, e.g. `fast.A`, `fast.obs_encoder.hidden.weight` | `F32`, shape `[rows, cols]` as stored (biases `[1, n]`) |
 //! | metadata | `format` | `"mts3-checkpoint"` |
-//! | metadata | `format_version` | `"1"` |
+//! | metadata | `format_version` | `"2"` (see [Format versions](#format-versions)) |
 //! | metadata | `crate_version` | version of the `mts3` that wrote it, e.g. `"0.1.0"` |
 //! | metadata | `model_kind` | the `[model] kind`, e.g. `"lstm"` ([`crate::network::KINDS`]); absent: `"mts3"` (files written before there were other kinds) |
 //! | metadata | `model_config` | JSON of that kind's configuration, e.g. [`mts3_ssm::ModelConfig`] (rebuilds the architecture) |
 //! | metadata | `normalizer` | JSON of [`mts3_data::Normalizer`] (raw units ↔ the model's) |
 //! | metadata | `data` | JSON of [`DataDescription`] (source, channels, rate, split sizes) |
 //! | metadata | `train_config` | JSON of [`mts3_ssm::TrainConfig`]; absent when unknown |
-//! | metadata | `tensor_checksum` | `"fnv1a64:"` + 16 hex digits, see below; optional when reading |
+//! | metadata | `checksum` | `"fnv1a64:"` + 16 hex digits over everything else in the file, see below |
 //!
 //! # The training state (`train-state.safetensors`): [`save_train_state`], [`load_train_state`]
 //!
@@ -28,19 +28,37 @@
 //! | tensor | `best/<name>` | the parameters of the best epoch so far |
 //! | tensor | `adam_m/<name>`, `adam_v/<name>` | Adam's moments (absent before the first step) |
 //! | metadata | `format` | `"mts3-train-state"` |
-//! | metadata | `format_version`, `crate_version`, `tensor_checksum` | as above |
+//! | metadata | `format_version`, `crate_version`, `checksum` | as above |
 //! | metadata | `train_progress` | JSON of [`mts3_ssm::train::TrainProgress`]: both configs, counters, epoch logs, the random streams; its floats are strings of their exact shortest decimal form |
 //!
-//! `tensor_checksum` is FNV-1a (64 bit) over the tensors in name order, each as its name, a zero
-//! byte and its little-endian data: it catches corrupted tensor data, which the safetensors
-//! format itself does not. A file rewritten by another tool without it still loads.
+//! `checksum` is FNV-1a (64 bit, [`mts3_nn::TensorFile::content_checksum`]) over every other
+//! metadata entry in key order, then every tensor in name order with its name, dtype, shape and
+//! little-endian data, each piece preceded by its length. It catches a flipped byte anywhere: in
+//! a tensor, which the safetensors format itself does not check, and in the metadata, where a
+//! changed digit of the stored normalizer would otherwise load and change every prediction. It
+//! is checked first, before any metadata is believed; a file of format version 2 without it is
+//! refused. It guards against accident, not against someone who edits the file on purpose and
+//! recomputes it.
+//!
+//! # Format versions
+//! | `format_version` | written by | what differs |
+//! |---|---|---|
+//! | 1 | mts3 before the content checksum | `tensor_checksum` instead of `checksum`: FNV-1a over the tensors alone (name, a zero byte, data, in name order), optional; the metadata was not covered. Still read: `tensor_checksum` is checked when present, a file without it loads (a file with a `checksum` has it checked too) |
+//! | 2 | this build | `checksum` over metadata and tensors, required |
+//!
+//! A file that claims a newer version is refused with a request to upgrade mts3 (and, when its
+//! checksum does not match either, the note that it may be a damaged file of ours).
 //!
 //! # Loading checks everything
 //! A truncated or garbled file, a missing or unparsable metadata key, another `format`, a
 //! `format_version` newer than this build reads, a missing or extra tensor, a tensor of another
 //! dtype or shape than the stored `model_config` gives, a non-finite value, a normalizer or data
 //! description of other channel counts: each is an [`Error::Checkpoint`] naming the file and the
-//! key or tensor, with what was expected and what was found. A file of another crate version
+//! key or tensor, with what was expected and what was found. Before a model is built, every size
+//! that `model_config` claims is checked against the tensors the file holds (a width at most
+//! the largest extent of a tensor, a number of layers at most the number of tensors, MTS3's
+//! `latent` as its stored `fast.A` says), so that a damaged or made-up size is refused with its
+//! key instead of allocating a model of absurd size. A file of another crate version
 //! with the same `format_version` loads (the format version, not the crate version, says what
 //! the file holds).
 //!
@@ -102,14 +120,17 @@ mod format;
 pub mod train_state;
 
 use format::{Reader, Writer, bad, check_parts};
-pub use train_state::{load_train_state, save_train_state};
+pub use train_state::{load_train_state, save_train_state, train_state_from_bytes};
 
 /// `format` of a checkpoint.
 pub const CHECKPOINT_FORMAT: &str = "mts3-checkpoint";
 /// `format` of a training state.
 pub const TRAIN_STATE_FORMAT: &str = "mts3-train-state";
-/// The format version this build writes, and the newest it reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The format version this build writes, and the newest it reads (see "Format versions" in the
+/// module docs).
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest format version this build reads.
+pub const OLDEST_FORMAT_VERSION: u32 = 1;
 
 /// What a model was trained on (for the record and for using it on new data).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -237,6 +258,7 @@ impl Checkpoint {
             .text_opt("model_kind")
             .unwrap_or_else(|| "mts3".to_string());
         let fields: serde_json::Value = file.json("model_config", "a model configuration")?;
+        file.check_claimed_sizes(&kind, &fields)?;
         let spec = ModelSpec::from_json(&kind, fields)
             .map_err(|e| bad(path, format!("metadata `model_config`: {e}")))?;
         spec.check()
@@ -267,5 +289,33 @@ impl Checkpoint {
             train,
             crate_version: file.crate_version(),
         })
+    }
+}
+
+/// The fuzz target's entry point (`fuzz/fuzz_targets/checkpoint.rs`, and the stable test that
+/// replays its corpus): `bytes` as a checkpoint, and as the training state of a small MTS3 (the
+/// model of the committed seed files). Every outcome is fine except a panic or an abort.
+#[doc(hidden)]
+pub fn fuzz_checkpoint(bytes: &[u8]) {
+    use std::sync::OnceLock;
+    static MODEL: OnceLock<Option<Network>> = OnceLock::new();
+    let path = Path::new("fuzz.safetensors");
+    let _ = Checkpoint::from_bytes(bytes, path);
+    let model = MODEL.get_or_init(|| {
+        let cfg = mts3_ssm::ModelConfig {
+            obs_dim: 2,
+            act_dim: 2,
+            latent: 3,
+            strides: vec![10],
+            encoder_hidden: 8,
+            control_hidden: 8,
+            abstract_hidden: 8,
+            decoder_hidden: 8,
+            ..mts3_ssm::ModelConfig::default()
+        };
+        ModelSpec::Mts3(cfg).build(0).ok()
+    });
+    if let Some(model) = model {
+        let _ = train_state_from_bytes(bytes, path, model.forecaster());
     }
 }

@@ -53,7 +53,16 @@ pub fn save_train_state(path: &Path, state: &TrainState) -> Result<()> {
 /// state's parts against each other.
 pub fn load_train_state<F: Forecaster + ?Sized>(path: &Path, model: &F) -> Result<TrainState> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let file = Reader::open(&bytes, path, TRAIN_STATE_FORMAT)?;
+    train_state_from_bytes(&bytes, path, model)
+}
+
+/// Like [`load_train_state`] from the file's bytes; `path` only names the file in errors.
+pub fn train_state_from_bytes<F: Forecaster + ?Sized>(
+    bytes: &[u8],
+    path: &Path,
+    model: &F,
+) -> Result<TrainState> {
+    let file = Reader::open(bytes, path, TRAIN_STATE_FORMAT)?;
     let progress: TrainProgress = file.json("train_progress", "a training progress record")?;
     let store = model.store();
     let mut param_names = Vec::with_capacity(store.len());

@@ -45,18 +45,21 @@ fn every_corruption_is_a_checkpoint_error_that_says_what() {
     let last = b.len() - 3;
     b[last] ^= 0x10;
     let r = reason(load(&b));
-    assert!(r.contains("tensor_checksum"), "{r}");
+    assert!(r.contains("file damaged: metadata `checksum`"), "{r}");
+
+    // Below, files whose content is wrong but whose checksum fits it (`sealed`): what another
+    // tool, or a hand, could write.
 
     // A tensor removed, added, or of another dtype or shape.
     let mut p = Parts::of(&good);
     p.tensors.retain(|t| t.0 != "fast.A");
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(r.contains("tensor `fast.A` (F32 [6, 6]) missing"), "{r}");
 
     let mut p = Parts::of(&good);
     p.tensors
         .push(("extra.weight".into(), Dtype::F32, vec![1, 2], vec![0; 8]));
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(
         r.contains("unexpected tensor(s), e.g. `extra.weight`"),
         "{r}"
@@ -66,7 +69,7 @@ fn every_corruption_is_a_checkpoint_error_that_says_what() {
     let t = p.tensor("fast.A");
     t.1 = Dtype::F64;
     t.2 = vec![6, 3];
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(
         r.contains("tensor `fast.A`: dtype F64, expected F32"),
         "{r}"
@@ -74,17 +77,16 @@ fn every_corruption_is_a_checkpoint_error_that_says_what() {
 
     let mut p = Parts::of(&good);
     p.tensor("fast.A").2 = vec![4, 9];
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(
         r.contains("tensor `fast.A`: shape [4, 9], expected [6, 6]"),
         "{r}"
     );
 
-    // A non-finite value (the checksum is removed, as another tool would write it).
+    // A non-finite value.
     let mut p = Parts::of(&good);
-    p.meta.remove("tensor_checksum");
     p.tensor("fast.A").3[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(r.contains("tensor `fast.A`: value 1 is NaN"), "{r}");
 
     // The tensors of a model with latent size 3 under a config that says 4.
@@ -94,39 +96,42 @@ fn every_corruption_is_a_checkpoint_error_that_says_what() {
         "model_config".into(),
         serde_json::to_string(other.model.as_mts3().unwrap().config().as_config()).unwrap(),
     );
-    let r = reason(load(&p.bytes(true)));
-    assert!(r.contains("shape [") && r.contains("expected ["), "{r}");
+    let r = reason(load(&p.sealed()));
+    assert!(
+        r.contains("`latent` is 4, so tensor `fast.A` must be [8, 8]") && r.contains("[6, 6]"),
+        "{r}"
+    );
 
     // Metadata: none at all, a key missing, unparsable JSON, another format, a newer version.
     let r = reason(load(&Parts::of(&good).bytes(false)));
     assert!(r.contains("no `__metadata__`"), "{r}");
     let mut p = Parts::of(&good);
     p.meta.remove("data");
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(r.contains("metadata key `data` missing"), "{r}");
     let mut p = Parts::of(&good);
     p.meta.insert("normalizer".into(), "{\"obs\": [1, 2".into());
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(
         r.contains("metadata `normalizer` is not a normalizer in JSON"),
         "{r}"
     );
     let mut p = Parts::of(&good);
     p.meta.insert("format".into(), "pytorch".into());
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(
         r.contains("`format` is \"pytorch\", expected \"mts3-checkpoint\""),
         "{r}"
     );
-    for v in ["2", "x", "0"] {
+    for v in ["3", "x", "0"] {
         let mut p = Parts::of(&good);
         p.meta.insert("format_version".into(), v.into());
-        let r = reason(load(&p.bytes(true)));
+        let r = reason(load(&p.sealed()));
         assert!(r.contains("format_version"), "{v}: {r}");
     }
     let mut p = Parts::of(&good);
-    p.meta.insert("format_version".into(), "2".into());
-    assert!(reason(load(&p.bytes(true))).contains("upgrade mts3"));
+    p.meta.insert("format_version".into(), "3".into());
+    assert!(reason(load(&p.sealed())).contains("upgrade mts3"));
 
     // A normalizer of other channel counts than the model.
     let mut p = Parts::of(&good);
@@ -134,13 +139,13 @@ fn every_corruption_is_a_checkpoint_error_that_says_what() {
     norm.obs.mean.pop();
     p.meta
         .insert("normalizer".into(), serde_json::to_string(&norm).unwrap());
-    let r = reason(load(&p.bytes(true)));
+    let r = reason(load(&p.sealed()));
     assert!(r.contains("normalizer.obs"), "{r}");
 
     // Another crate version of the same format version loads, and says so.
     let mut p = Parts::of(&good);
     p.meta.insert("crate_version".into(), "0.0.1".into());
-    assert_eq!(load(&p.bytes(true)).unwrap().crate_version, "0.0.1");
+    assert_eq!(load(&p.sealed()).unwrap().crate_version, "0.0.1");
 
     // A training state is not a checkpoint, and the other way round.
     let (mut m, data) = (
@@ -209,7 +214,7 @@ fn a_training_state_of_another_model_is_refused() {
     let good = std::fs::read(&path).unwrap();
     let mut p = Parts::of(&good);
     p.tensors.retain(|t| t.0 != "adam_v/fast.A");
-    std::fs::write(&path, p.bytes(true)).unwrap();
+    std::fs::write(&path, p.sealed()).unwrap();
     match load_train_state(&path, &m) {
         Err(Error::Checkpoint { reason, .. }) => {
             assert!(
@@ -227,7 +232,7 @@ fn a_training_state_of_another_model_is_refused() {
         "train_progress".into(),
         serde_json::to_string(&progress).unwrap(),
     );
-    std::fs::write(&path, p.bytes(true)).unwrap();
+    std::fs::write(&path, p.sealed()).unwrap();
     assert!(matches!(
         load_train_state(&path, &m),
         Err(Error::Checkpoint { .. })

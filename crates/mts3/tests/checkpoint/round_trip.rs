@@ -116,13 +116,13 @@ with safe_open(sys.argv[1], framework="np") as f:
     assert_eq!(
         keys,
         [
+            "checksum",
             "crate_version",
             "data",
             "format",
             "format_version",
             "model_config",
             "normalizer",
-            "tensor_checksum",
             "train_config"
         ]
     );

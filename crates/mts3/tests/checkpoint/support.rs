@@ -124,6 +124,23 @@ impl Parts {
             .collect();
         safetensors::serialize(views, with_meta.then(|| self.meta.clone())).unwrap()
     }
+    /// The bytes with the `checksum` recomputed: a file whose content is wrong but intact, as
+    /// a writer with a bug, or someone editing it on purpose, would leave it.
+    pub(crate) fn sealed(&self) -> Vec<u8> {
+        let mut meta = self.meta.clone();
+        meta.remove("checksum");
+        let unsealed = Self {
+            tensors: self.tensors.clone(),
+            meta,
+        };
+        let bytes = unsealed.bytes(true);
+        let sum = mts3::nn::TensorFile::parse(&bytes)
+            .unwrap()
+            .content_checksum("checksum");
+        let mut sealed = unsealed;
+        sealed.meta.insert("checksum".into(), sum);
+        sealed.bytes(true)
+    }
     pub(crate) fn tensor(&mut self, name: &str) -> &mut (String, Dtype, Vec<usize>, Vec<u8>) {
         self.tensors.iter_mut().find(|t| t.0 == name).unwrap()
     }
