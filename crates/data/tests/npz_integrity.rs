@@ -82,13 +82,14 @@ fn reseal(zip: &mut [u8], name: &str) {
     }
 }
 
-fn npy_reason(r: Result<impl std::fmt::Debug, DataError>, file: &Path) -> (String, String) {
+fn npy_reason<T>(r: Result<T, DataError>, file: &Path) -> (String, String) {
     match r {
         Err(DataError::Npy { path, key, reason }) => {
             assert_eq!(path, file);
             (key, reason)
         }
-        other => panic!("expected DataError::Npy, got {other:?}"),
+        Err(e) => panic!("expected DataError::Npy, got {e}"),
+        Ok(_) => panic!("expected DataError::Npy, {} loaded", file.display()),
     }
 }
 

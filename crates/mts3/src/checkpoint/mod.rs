@@ -293,29 +293,34 @@ impl Checkpoint {
 }
 
 /// The fuzz target's entry point (`fuzz/fuzz_targets/checkpoint.rs`, and the stable test that
-/// replays its corpus): `bytes` as a checkpoint, and as the training state of a small MTS3 (the
-/// model of the committed seed files). Every outcome is fine except a panic or an abort.
+/// replays its corpus): `bytes` as a checkpoint, and as the training state of the model of
+/// [`fuzz_model_config`]. Every outcome is fine except a panic or an abort.
 #[doc(hidden)]
 pub fn fuzz_checkpoint(bytes: &[u8]) {
     use std::sync::OnceLock;
     static MODEL: OnceLock<Option<Network>> = OnceLock::new();
     let path = Path::new("fuzz.safetensors");
     let _ = Checkpoint::from_bytes(bytes, path);
-    let model = MODEL.get_or_init(|| {
-        let cfg = mts3_ssm::ModelConfig {
-            obs_dim: 2,
-            act_dim: 2,
-            latent: 3,
-            strides: vec![10],
-            encoder_hidden: 8,
-            control_hidden: 8,
-            abstract_hidden: 8,
-            decoder_hidden: 8,
-            ..mts3_ssm::ModelConfig::default()
-        };
-        ModelSpec::Mts3(cfg).build(0).ok()
-    });
+    let model = MODEL.get_or_init(|| ModelSpec::Mts3(fuzz_model_config()).build(0).ok());
     if let Some(model) = model {
         let _ = train_state_from_bytes(bytes, path, model.forecaster());
+    }
+}
+
+/// The model of the fuzz corpus's seed files: the smallest MTS3 of one level on two
+/// observation and two action channels, so that a seed is a few KB.
+#[doc(hidden)]
+pub fn fuzz_model_config() -> mts3_ssm::ModelConfig {
+    mts3_ssm::ModelConfig {
+        obs_dim: 2,
+        act_dim: 2,
+        latent: 1,
+        strides: vec![],
+        tbptt: 5,
+        encoder_hidden: 2,
+        control_hidden: 2,
+        abstract_hidden: 2,
+        decoder_hidden: 2,
+        ..mts3_ssm::ModelConfig::default()
     }
 }
