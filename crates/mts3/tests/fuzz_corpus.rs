@@ -5,14 +5,7 @@
 
 use std::path::PathBuf;
 
-use mts3::ModelSpec;
-use mts3::checkpoint::{
-    Checkpoint, DataDescription, fuzz_checkpoint, fuzz_model_config, save_train_state,
-};
-use mts3::data::Normalizer;
-use mts3::nn::TensorFile;
-use mts3::ssm::train::Training;
-use mts3::ssm::{Mts3, TrainConfig};
+use mts3::checkpoint::fuzz_checkpoint;
 
 fn corpus() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/checkpoint")
