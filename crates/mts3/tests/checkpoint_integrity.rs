@@ -347,3 +347,20 @@ fn sizes_the_metadata_claims_beyond_the_tensors_are_refused_before_building() {
         }
     }
 }
+
+#[test]
+fn the_size_check_passes_every_kind_at_its_preset_sizes() {
+    // The rule (a width at most the largest extent, layers at most the tensors) must hold for
+    // every real file: each kind at the sizes of a preset, saved and loaded again.
+    let d = raw_data();
+    let preset = &mts3::ssm::presets::TABLE[0];
+    for kind in mts3::network::KINDS {
+        let mut spec = ModelSpec::for_preset(kind, preset).unwrap();
+        spec.set_dims(d.obs_dim(), d.act_dim());
+        let (ck, _) = checkpoint_of(spec);
+        let path = Path::new("checkpoint.safetensors");
+        let bytes = ck.to_bytes(path).unwrap();
+        let back = Checkpoint::from_bytes(&bytes, path).unwrap_or_else(|e| panic!("{kind}: {e}"));
+        assert_eq!(back.model.forecaster().kind(), *kind);
+    }
+}
