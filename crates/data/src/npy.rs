@@ -321,7 +321,42 @@ fn check_len(what: &str, shape: &[usize], data: &[f32]) -> Result<()> {
 /// An open `.npz` archive.
 pub struct Npz<R: Read + Seek> {
     path: PathBuf,
+    /// The archive's length in bytes: no member's compressed data is longer.
+    len: u64,
     archive: NpzArchive<R>,
+}
+
+/// Why [`read_growing`] stopped.
+enum Grow {
+    /// The buffer could not grow to this many bytes.
+    Alloc(usize),
+    /// The reader failed (for a zip member: also a CRC-32 that does not match at its end).
+    Io(std::io::Error),
+}
+
+/// Everything `r` yields, in a buffer that starts at `initial` bytes and then doubles, each
+/// step reserved fallibly: the memory follows the bytes that arrive, and a size the machine
+/// cannot give is an error.
+fn read_growing(r: &mut impl Read, initial: u64) -> std::result::Result<Vec<u8>, Grow> {
+    let mut buf: Vec<u8> = Vec::new();
+    let mut len = 0;
+    let mut grow = usize::try_from(initial).unwrap_or(usize::MAX).max(1);
+    loop {
+        if len == buf.len() {
+            let want = len.saturating_add(grow);
+            buf.try_reserve_exact(grow).map_err(|_| Grow::Alloc(want))?;
+            buf.resize(want, 0);
+            grow = want;
+        }
+        match r.read(&mut buf[len..]) {
+            Ok(0) => break,
+            Ok(n) => len += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(Grow::Io(e)),
+        }
+    }
+    buf.truncate(len);
+    Ok(buf)
 }
 
 impl<R: Read + Seek> std::fmt::Debug for Npz<R> {
@@ -345,9 +380,11 @@ impl Npz<BufReader<File>> {
                 source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
             });
         }
+        let len = std::fs::metadata(path).map_err(io_err(path))?.len();
         let archive = NpzArchive::open(path).map_err(|e| npy_err(path, "", e))?;
         Ok(Self {
             path: path.to_owned(),
+            len,
             archive,
         })
     }
@@ -360,9 +397,11 @@ impl Npz<Cursor<Vec<u8>>> {
     /// [`DataError::Npy`] if it is not a zip archive.
     pub fn from_bytes(bytes: Vec<u8>, path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
+        let len = bytes.len() as u64;
         let archive = NpzArchive::new(Cursor::new(bytes)).map_err(|e| npy_err(path, "", e))?;
         Ok(Self {
             path: path.to_owned(),
+            len,
             archive,
         })
     }
@@ -388,20 +427,36 @@ impl<R: Read + Seek> Npz<R> {
             .by_name(&name)
             .map_err(|e| npy_err(path, key, format!("member `{name}`: {e}")))?;
         let declared = member.size();
-        let mut bytes = reserve(usize::try_from(declared).unwrap_or(usize::MAX), path, key)?;
+        // The buffer grows with the data that arrives, not with the size the archive declares
+        // (which a damaged entry can put anywhere): first as much as the member's compressed
+        // bytes can inflate to (deflate expands at most about 1032-fold), then doubling,
+        // fallibly, up to the declared size.
+        let plausible = member
+            .compressed_size()
+            .min(self.len)
+            .saturating_mul(1100)
+            .saturating_add(4096);
         // One byte more than declared: a member longer than its entry says is seen, and the
         // read that finds the end is the one at which the CRC-32 is compared.
-        (&mut member)
-            .take(declared.saturating_add(1))
-            .read_to_end(&mut bytes)
-            .map_err(|e| {
+        let limit = declared.saturating_add(1);
+        let bytes = match read_growing(&mut (&mut member).take(limit), plausible.min(limit)) {
+            Ok(bytes) => bytes,
+            Err(Grow::Alloc(n)) => {
+                return Err(npy_err(
+                    path,
+                    key,
+                    format!("member `{name}`: needs more than {n} bytes of memory"),
+                ));
+            }
+            Err(Grow::Io(e)) => {
                 let why = if e.to_string().contains("checksum") {
                     "its data does not match its zip CRC-32: the archive is damaged".to_string()
                 } else {
                     format!("cannot be read (a damaged archive?): {e}")
                 };
-                npy_err(path, key, format!("member `{name}`: {why}"))
-            })?;
+                return Err(npy_err(path, key, format!("member `{name}`: {why}")));
+            }
+        };
         if bytes.len() as u64 != declared {
             return Err(npy_err(
                 path,
