@@ -74,7 +74,7 @@ pub use error::{DataError, Result};
 pub use mask::{Curriculum, Mask, MaskSampler, TrainMaskConfig, TrainMaskParams, eval_mask};
 pub use normalize::{ChannelStats, Normalizer};
 pub use npy::{
-    Array, Mts3Npz, Npz, read_dataset_npz, read_mts3_npz, read_npy, write_dataset_npz,
+    Array, Mts3Npz, Npz, npz_bytes, read_dataset_npz, read_mts3_npz, read_npy, write_dataset_npz,
     write_mts3_npz, write_npy, write_npz,
 };
 pub use outliers::{Outlier, RobustScale, find_outliers, robust_scales};

@@ -785,6 +785,28 @@ pub fn write_npz(path: impl AsRef<Path>, arrays: &[(&str, &Array)]) -> Result<()
     finish_npz(npz, path)
 }
 
+/// The bytes of an `.npz` archive of named `float32` arrays, as [`write_npz`] writes it; `path`
+/// only names the file in errors. Written by an atomic write (temporary file, rename), the archive
+/// then appears whole or not at all, and no error names the temporary file.
+///
+/// # Errors
+/// [`DataError::Shape`] if an array's data does not fill its shape.
+pub fn npz_bytes(path: impl AsRef<Path>, arrays: &[(&str, &Array)]) -> Result<Vec<u8>> {
+    let path = path.as_ref();
+    for (key, a) in arrays {
+        check_len(&format!("array `{key}`"), &a.shape, &a.data)?;
+    }
+    let mut npz = NpzWriter::new(std::io::Cursor::new(Vec::new()));
+    for (key, a) in arrays {
+        put(&mut npz, path, key, &a.shape, &a.data)?;
+    }
+    let cursor = npz
+        .zip_writer()
+        .finish()
+        .map_err(|e| npy_err(path, "", e))?;
+    Ok(cursor.into_inner())
+}
+
 /// Writes a [`Split`]'s train and test parts in the original MTS3 layout.
 pub fn write_split_mts3_npz(path: impl AsRef<Path>, split: &Split<Dataset>) -> Result<()> {
     write_mts3_npz(path, &split.train, &split.test)

@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use mts3_data::{Array, read_csv_matrix, read_npy, write_npz};
+use mts3_data::{Array, npz_bytes, read_csv_matrix, read_npy};
 
 use crate::atomic::write_atomic;
 use crate::config::{EvalConfig, RunConfig};
@@ -415,19 +415,11 @@ pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) ->
         shape: vec![1],
         data: vec![c as f32],
     };
-    // npz writers need a path: write next to the target, then rename over it.
-    let tmp = out.with_extension(format!("npz.tmp{}", std::process::id()));
-    write_npz(
-        &tmp,
+    let bytes = npz_bytes(
+        out,
         &[("mean", &mean), ("var", &var), ("first_step", &first)],
-    )
-    .inspect_err(|_| {
-        let _ = std::fs::remove_file(&tmp);
-    })?;
-    std::fs::rename(&tmp, out).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(out, e)
-    })?;
+    )?;
+    write_atomic(out, &bytes)?;
     println!(
         "predicted o_{} … o_{t} for {n} sequence(s) ({} channels) → {}",
         c,
