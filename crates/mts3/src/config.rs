@@ -164,6 +164,191 @@ impl Default for EvalConfig {
     }
 }
 
+/// What a model of a spec holds, as lower bounds for [`RunConfig::check_sizes`]: its parameters
+/// (`None`: the count overflows), the values one row of a batch makes in its layers (the hidden
+/// widths it surely materialises), and the key with its value that sizes it most, to name.
+struct Footprint {
+    params: Option<u64>,
+    width: Option<u64>,
+    key: (&'static str, usize),
+}
+
+fn footprint(spec: &ModelSpec) -> Footprint {
+    use mts3_ssm::bounds::{product, sum};
+    // A linear layer with bias, i·o + o; `k` of them.
+    let lin = |k: usize, i: usize, o: usize| product(&[k, i.saturating_add(1), o]);
+    let widths = |w: &[usize]| sum(&w.iter().map(|&x| product(&[x])).collect::<Vec<_>>());
+    let largest = |keys: &[(&'static str, usize, Option<u64>)]| {
+        keys.iter()
+            .rev()
+            .max_by_key(|k| k.2.map_or(u128::MAX, u128::from))
+            .map_or(("model", 0), |k| (k.0, k.1))
+    };
+    match spec {
+        ModelSpec::Mts3(c) => {
+            let parts = c.parameter_parts();
+            let value = |f: &str| match f {
+                "latent" => c.latent,
+                "encoder_hidden" => c.encoder_hidden,
+                "control_hidden" => c.control_hidden,
+                "abstract_hidden" => c.abstract_hidden,
+                _ => c.decoder_hidden,
+            };
+            let keys: Vec<_> = parts.iter().map(|p| (p.0, value(p.0), p.1)).collect();
+            let levels = c.strides.len();
+            let width = sum(&[
+                widths(&[
+                    c.encoder_hidden,
+                    c.control_hidden,
+                    c.decoder_hidden,
+                    c.decoder_hidden,
+                ]),
+                product(&[levels, c.abstract_hidden]),
+                // The fast priors and posteriors: 2m means and 3m covariances each.
+                product(&[10, c.latent]),
+            ]);
+            Footprint {
+                params: c.parameter_count(),
+                width,
+                key: largest(&keys),
+            }
+        }
+        ModelSpec::Lstm(c) | ModelSpec::Gru(c) => {
+            let (h, gates) = (c.latent_state, 3);
+            let cell = product(&[
+                gates,
+                h,
+                c.latent_obs.saturating_add(c.act_dim).saturating_add(h),
+            ]);
+            let keys = [
+                (
+                    "encoder_hidden",
+                    c.encoder_hidden,
+                    lin(1, c.obs_dim, c.encoder_hidden),
+                ),
+                ("latent_state", h, cell),
+                (
+                    "decoder_hidden",
+                    c.decoder_hidden,
+                    lin(1, h, c.decoder_hidden),
+                ),
+            ];
+            Footprint {
+                params: sum(&keys.map(|k| k.2)),
+                width: widths(&[c.encoder_hidden, h, c.decoder_hidden]),
+                key: largest(&keys),
+            }
+        }
+        ModelSpec::Rkn(c) => rkn_footprint(
+            c.latent,
+            c.bases,
+            [c.encoder_hidden, c.control_hidden, c.decoder_hidden],
+            None,
+        ),
+        ModelSpec::HipRssm(c) => rkn_footprint(
+            c.latent,
+            c.bases,
+            [c.encoder_hidden, c.control_hidden, c.decoder_hidden],
+            Some(c.task_hidden),
+        ),
+        ModelSpec::ArTransformer(c) => {
+            transformer_footprint(c.embed, c.layers, c.ff_hidden, ("layers", c.layers))
+        }
+        ModelSpec::MultiTransformer(c) => transformer_footprint(
+            c.embed,
+            c.encoder_layers
+                .saturating_add(c.decoder_layers.saturating_mul(2)),
+            c.ff_hidden,
+            ("encoder_layers", c.encoder_layers),
+        ),
+    }
+}
+
+/// RKN and HiP-RSSM: `K` basis transitions of `4m²` dominate, then the widths.
+fn rkn_footprint(m: usize, bases: usize, hidden: [usize; 3], task: Option<usize>) -> Footprint {
+    use mts3_ssm::bounds::{product, sum};
+    let basis = product(&[bases, m, m, 4]);
+    let mut w: Vec<Option<u64>> = hidden.iter().map(|&h| product(&[h])).collect();
+    w.push(product(&[10, m]));
+    w.push(task.and_then(|t| product(&[t])).or(Some(0)));
+    let (b, l) = (bases as u128, (m as u128).pow(2));
+    let key = if b > l {
+        ("bases", bases)
+    } else {
+        ("latent", m)
+    };
+    Footprint {
+        params: basis,
+        width: sum(&w),
+        key,
+    }
+}
+
+/// The Transformers: per layer four `embed²` projections and two `embed × ff_hidden` layers.
+fn transformer_footprint(
+    embed: usize,
+    layers: usize,
+    ff: usize,
+    layers_key: (&'static str, usize),
+) -> Footprint {
+    use mts3_ssm::bounds::{product, sum};
+    let per_layer = sum(&[product(&[4, embed, embed]), product(&[2, embed, ff])]);
+    let key = if ff > embed.saturating_mul(layers) {
+        ("ff_hidden", ff)
+    } else if embed >= layers {
+        ("embed", embed)
+    } else {
+        layers_key
+    };
+    Footprint {
+        params: per_layer.and_then(|p| p.checked_mul(layers as u64)),
+        width: sum(&[product(&[4, embed]), product(&[ff])]),
+        key,
+    }
+}
+
+/// A model's refusal in the user's words: `[model] latent = 0: must be positive` (the key, as the
+/// config writes it, with its value).
+fn model_error(spec: &ModelSpec, e: Error) -> String {
+    match e {
+        Error::Ssm(mts3_ssm::SsmError::Config { field, reason }) => {
+            format!(
+                "[model] {}: {reason}",
+                key_value(toml::Value::try_from(spec), field)
+            )
+        }
+        e => format!("[model] {e}"),
+    }
+}
+
+/// `[train]`'s refusal in the user's words: `[train] time_budget_s = -1.0: must be …`.
+fn train_error(cfg: &TrainConfig, e: mts3_ssm::SsmError) -> String {
+    match e {
+        mts3_ssm::SsmError::Config { field, reason } => {
+            format!(
+                "[train] {}: {reason}",
+                key_value(toml::Value::try_from(cfg), field)
+            )
+        }
+        e => format!("[train] {e}"),
+    }
+}
+
+/// `key = value` for a dotted `key` of `fields` (`compat.epsilons`), the value as TOML writes it
+/// (`nan`, `-1.0`, `[0]`); the key alone when it is not one field (`"threads / batch_size"`).
+fn key_value<E>(fields: std::result::Result<toml::Value, E>, key: &str) -> String {
+    let value = fields.ok().and_then(|f| {
+        key.split('.')
+            .try_fold(&f, |v, k| v.get(k))
+            .filter(|v| !v.is_table())
+            .map(|v| v.to_string())
+    });
+    match value {
+        Some(v) => format!("{key} = {v}"),
+        None => key.to_string(),
+    }
+}
+
 fn bad(path: &Path, reason: impl Into<String>) -> Error {
     Error::Config {
         path: path.to_owned(),
@@ -337,6 +522,15 @@ impl RunConfig {
         {
             return Err(bad(path, format!("[data] rate_hz = {r}: must be positive")));
         }
+        // The model's own ranges first (with placeholder sizes where they come from the data):
+        // a stride of 0 must be refused by name before `seq_len` is divided by it.
+        self.model
+            .check()
+            .map_err(|e| bad(path, model_error(&self.model, e)))?;
+        self.train
+            .check()
+            .map_err(|e| bad(path, train_error(&self.train, e)))?;
+        self.check_sizes(path, mts3_ssm::bounds::available_memory())?;
         if let Some(top) = self.model.top_window()
             && d.seq_len > 0
             && d.seq_len % top != 0
@@ -363,10 +557,80 @@ impl RunConfig {
                 format!("[eval] coverage_levels: {l} is not in (0, 1)"),
             ));
         }
-        // The model's own ranges, with placeholder sizes where they come from the data.
-        self.model
-            .check()
-            .map_err(|e| bad(path, format!("[model] {e}")))?;
+        Ok(())
+    }
+
+    /// Refuses sizes whose buffers would not fit in `available` bytes (the machine's memory;
+    /// [`mts3_ssm::bounds::HARD_CAP_BYTES`] always): a simulator's draw
+    /// (`trajectories × trajectory_steps` steps of observations, targets and actions in `f32`),
+    /// the training windows, and training itself (the parameters with their gradients in the
+    /// model, the best copy, Adam's two moments and each thread's copy; then each thread's
+    /// micro-batch of about [`mts3_ssm::MICRO_BATCH_ROWS`] rows through the widest layers).
+    /// Every count is a lower bound (checked arithmetic: an overflow is refused), so a run that
+    /// fits is never refused.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the key as written (`[data] trajectories = 100000000`) and the
+    /// bytes.
+    pub fn check_sizes(&self, path: &Path, available: Option<u64>) -> Result<()> {
+        use mts3_ssm::bounds::{check_bytes, product, sum};
+        let d = &self.data;
+        let (obs_dim, act_dim) = match d.simulator.as_deref().map(mts3_sim::preset) {
+            Some(Ok(p)) => (p.simulator.spec().obs_dim(), p.simulator.spec().act_dim()),
+            _ => {
+                let (o, a) = self.model.dims();
+                (o.max(1), a.max(1))
+            }
+        };
+        let too_large =
+            |e: mts3_ssm::SsmError, section: &str| bad(path, format!("[{section}] {e}"));
+        if d.simulator.is_some() {
+            // Observations and targets (D each) and actions (A), 4 bytes each, per step.
+            let per_step = (2 * obs_dim + act_dim) * 4;
+            let bytes = product(&[d.trajectories, d.trajectory_steps, per_step]);
+            let (field, value) = if d.trajectories >= d.trajectory_steps {
+                ("trajectories", d.trajectories)
+            } else {
+                ("trajectory_steps", d.trajectory_steps)
+            };
+            check_bytes(
+                field,
+                value,
+                &format!(
+                    "the simulated data ({} × {} steps of {obs_dim} observation and {act_dim} action channels)",
+                    d.trajectories, d.trajectory_steps
+                ),
+                bytes,
+                available,
+            )
+            .map_err(|e| too_large(e, "data"))?;
+        }
+        let mut spec = self.model.clone();
+        spec.set_dims(obs_dim, act_dim);
+        let Footprint {
+            params,
+            width,
+            key: (field, value),
+        } = footprint(&spec);
+        let t = &self.train;
+        // Model, gradients, best copy, Adam m and v: 5 copies; each thread a value and a gradient.
+        let copies = 5 + 2 * t.threads as u64;
+        let param_bytes = params.and_then(|p| p.checked_mul(4 * copies));
+        // One micro-batch per thread through the model's layers, in f32.
+        let rows = mts3_ssm::MICRO_BATCH_ROWS.max(d.seq_len);
+        let act_bytes = width.and_then(|w| product(&[rows, 4, t.threads])?.checked_mul(w));
+        check_bytes(
+            field,
+            value,
+            &format!(
+                "training ({} parameters in {copies} copies, and {} threads' activations)",
+                params.map_or_else(|| "more than 2^64".into(), |p| p.to_string()),
+                t.threads
+            ),
+            sum(&[param_bytes, act_bytes]),
+            available,
+        )
+        .map_err(|e| too_large(e, "model"))?;
         Ok(())
     }
 

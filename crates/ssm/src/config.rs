@@ -289,7 +289,110 @@ impl ModelConfig {
                 "a diagonal belief (memory = false) has σs = 0; it cannot start at 1",
             ));
         }
+        self.check_memory(crate::bounds::available_memory())?;
         Ok(CheckedModelConfig(self))
+    }
+
+    /// The parameters of the model of this configuration by the key that sizes them (`latent`:
+    /// the transitions and noises; each width: its layers), counted with checked arithmetic
+    /// (`None` where a count overflows a `u64`), exactly as [`Mts3::new`](crate::Mts3::new)
+    /// creates them.
+    pub fn parameter_parts(&self) -> [(&'static str, Option<u64>); 5] {
+        use crate::bounds::{product, sum};
+        let (d, a, m) = (self.obs_dim, self.act_dim, self.latent);
+        let m2 = m.checked_mul(2);
+        let m3 = m.checked_mul(3);
+        let ow = if self.memory { Some(m) } else { m2 };
+        // A linear layer with bias: i·o + o.
+        let lin = |i: Option<usize>, o: Option<usize>| -> Option<u64> {
+            let (i, o) = (i?, o?);
+            sum(&[product(&[i, o]), product(&[o])])
+        };
+        let levels = self.strides.len();
+        let up = |x: usize| x.checked_add(1);
+        let aa = usize::from(self.action_abstraction);
+        // Fast A, C (with a slow level) and per slow level X, Y (with action abstraction) and C
+        // (below the top): 4m² each; a noise of 2m per level.
+        let matrices = 1 + usize::from(levels > 0) + levels * (1 + aa) + levels.saturating_sub(1);
+        let latent = sum(&[product(&[matrices, m, m, 4]), product(&[levels + 1, m, 2])]);
+        let encoder = sum(&[
+            lin(Some(d), Some(self.encoder_hidden)),
+            lin(Some(self.encoder_hidden), ow).and_then(|x| x.checked_mul(2)),
+        ]);
+        let ch = self.control_hidden;
+        let norm = if self.compat.control_layer_norm {
+            product(&[ch, 2])
+        } else {
+            Some(0)
+        };
+        let control = sum(&[lin(Some(a), Some(ch)), norm, lin(Some(ch), m2)]);
+        let ah = self.abstract_hidden;
+        let per_level = sum(&[
+            lin(up(d), Some(ah)),
+            lin(Some(ah), ow).and_then(|x| x.checked_mul(2)),
+            if self.action_abstraction {
+                sum(&[
+                    lin(up(a), Some(ah)),
+                    lin(Some(ah), m2).and_then(|x| x.checked_mul(2)),
+                ])
+            } else {
+                Some(0)
+            },
+        ]);
+        let abstract_ = per_level.and_then(|p| p.checked_mul(levels as u64));
+        let dh = self.decoder_hidden;
+        let decoder = sum(&[
+            lin(m2, Some(dh)),
+            lin(Some(dh), Some(d)),
+            lin(m3, Some(dh)),
+            lin(Some(dh), Some(d)),
+        ]);
+        [
+            ("latent", latent),
+            ("encoder_hidden", encoder),
+            ("control_hidden", control),
+            ("abstract_hidden", abstract_),
+            ("decoder_hidden", decoder),
+        ]
+    }
+
+    /// Scalars of the model's parameters (`None` when the count overflows a `u64`).
+    pub fn parameter_count(&self) -> Option<u64> {
+        crate::bounds::sum(&self.parameter_parts().map(|p| p.1))
+    }
+
+    /// Bytes the model needs before it predicts anything: its parameters and their gradients in
+    /// `f32` (a parameter store holds both), 8 bytes per parameter; `None` on overflow.
+    pub fn model_bytes(&self) -> Option<u64> {
+        self.parameter_count()?.checked_mul(8)
+    }
+
+    /// Refuses a model whose parameters would not fit in `available` bytes (or the hard cap),
+    /// naming the key that contributes most.
+    ///
+    /// # Errors
+    /// [`SsmError::TooLarge`].
+    pub fn check_memory(&self, available: Option<u64>) -> Result<()> {
+        let parts = self.parameter_parts();
+        // Blame the key whose layers hold most (an overflowing count first).
+        let (field, _) = parts
+            .iter()
+            .copied()
+            .rev()
+            .max_by_key(|p| p.1.map_or(u128::MAX, u128::from))
+            .unwrap_or(parts[0]);
+        let value = match field {
+            "latent" => self.latent,
+            "encoder_hidden" => self.encoder_hidden,
+            "control_hidden" => self.control_hidden,
+            "abstract_hidden" => self.abstract_hidden,
+            _ => self.decoder_hidden,
+        };
+        let what = match self.parameter_count() {
+            Some(n) => format!("the model's {n} parameters and their gradients"),
+            None => "the model's parameters".to_string(),
+        };
+        crate::bounds::check_bytes(field, value, &what, self.model_bytes(), available)
     }
 }
 

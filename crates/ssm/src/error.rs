@@ -47,6 +47,56 @@ pub enum SsmError {
     /// Training diverged.
     #[error("training diverged: {0}")]
     Diverged(String),
+    /// A size whose buffers would not fit: more bytes than the machine has available or than
+    /// the hard cap ([`crate::bounds`]), counted before anything is allocated.
+    #[error(
+        "{field} = {value}: {what} would need {}, more than {limit}",
+        bytes.map_or_else(|| "more than 2^64 bytes".to_string(), |b| format!("{} ({b} bytes)", crate::bounds::human_bytes(b)))
+    )]
+    TooLarge {
+        /// The key as the user writes it (`latent`, `encoder_hidden`, `trajectories`).
+        field: &'static str,
+        /// Its value.
+        value: String,
+        /// What would be allocated (`"the model's parameters"`).
+        what: String,
+        /// The bytes it would need; `None` when the count overflows a `u64`.
+        bytes: Option<u64>,
+        /// What it was compared with, in words (`"the 12 GB (…) this machine has available"`).
+        limit: String,
+    },
+    /// The system refused an allocation of a large buffer.
+    #[error(
+        "out of memory allocating {what}{}",
+        bytes.map_or_else(String::new, |b| format!(" ({}, {b} bytes)", crate::bounds::human_bytes(b)))
+    )]
+    OutOfMemory {
+        /// The buffer.
+        what: &'static str,
+        /// Its size in bytes, when it fits a `u64`.
+        bytes: Option<u64>,
+    },
+    /// An open-loop prediction left the finite or plausible range (SPEC §7): the step, the
+    /// level whose belief diverged first, and the value. "Plausible" is
+    /// [`ROLLOUT_MEAN_BOUND`](crate::predict::ROLLOUT_MEAN_BOUND) for a mean and
+    /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND) for a variance, in normalized
+    /// units (the same bounds for a level's latent belief).
+    #[error(
+        "open-loop prediction diverged at step {step} of {steps} (sequence {sequence}) in {level}: \
+         {value}; the model's open-loop dynamics are unstable over this horizon"
+    )]
+    RolloutDiverged {
+        /// Where it diverged: `"the fast level"`, `"slow level 1 (H = 75)"`, `"the model's output"`.
+        level: String,
+        /// The step (row `t` of the trace: the prediction of the observation after step `t`).
+        step: usize,
+        /// Steps of the sequence.
+        steps: usize,
+        /// Index of the sequence in its batch or dataset.
+        sequence: usize,
+        /// The value and the bound it broke (`"mean 7.1e32 beyond ±1e6"`, `"NaN or infinity"`).
+        value: String,
+    },
 }
 
 impl SsmError {
@@ -54,7 +104,7 @@ impl SsmError {
     /// produced NaN or infinity), as opposed to bad input or misuse.
     pub fn is_overflow(&self) -> bool {
         match self {
-            Self::Diverged(_) => true,
+            Self::Diverged(_) | Self::RolloutDiverged { .. } => true,
             Self::Nn(e) => e.is_non_finite(),
             _ => false,
         }

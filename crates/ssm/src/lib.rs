@@ -46,6 +46,7 @@
 //! # }
 //! ```
 
+pub mod bounds;
 pub mod config;
 pub mod error;
 pub mod filter;

@@ -3,7 +3,18 @@
 use mts3_data::{Curriculum, TrainMaskConfig, TrainMaskParams};
 use serde::{Deserialize, Serialize};
 
-use crate::error::Result;
+use crate::error::{Result, SsmError};
+
+/// Most worker threads a run may ask for: each holds a copy of the parameters and its own tape,
+/// so beyond this a count is a typo, not a machine.
+pub const MAX_THREADS: usize = 1024;
+
+fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
+    SsmError::Config {
+        field,
+        reason: reason.into(),
+    }
+}
 
 /// Training hyperparameters; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -75,6 +86,62 @@ impl TrainConfig {
             curriculum_max: 0.0,
             ..self
         }
+    }
+
+    /// Validates every field once, before any data is read or anything is written: counts
+    /// positive (`threads` at most [`MAX_THREADS`]), `lr` and `clip_norm` finite and positive,
+    /// rates in `[0, 1]` and a valid curriculum, `context_windows ≥ 1` (the protocol observes
+    /// at least one window, SPEC §7) and `time_budget_s` finite and ≥ 0 (0 = no limit; a
+    /// negative budget is an error, not "no limit").
+    ///
+    /// # Errors
+    /// [`SsmError::Config`] naming the field as the config writes it (`curriculum_start`, not
+    /// the mask module's `curriculum.start`).
+    pub fn check(&self) -> Result<()> {
+        for (field, v) in [
+            ("epochs", self.epochs),
+            ("batch_size", self.batch_size),
+            ("threads", self.threads),
+            ("curriculum_every", self.curriculum_every),
+            ("context_windows", self.context_windows),
+        ] {
+            if v == 0 {
+                return Err(bad(field, "must be positive"));
+            }
+        }
+        if self.threads > MAX_THREADS {
+            return Err(bad("threads", format!("must be at most {MAX_THREADS}")));
+        }
+        for (field, v) in [("lr", self.lr), ("clip_norm", self.clip_norm)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(field, "must be finite and positive"));
+            }
+        }
+        for (field, v) in [
+            ("step_observed", self.step_observed),
+            ("curriculum_start", self.curriculum_start),
+            ("curriculum_max", self.curriculum_max),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(bad(field, "must be in [0, 1]"));
+            }
+        }
+        if !(self.curriculum_increment.is_finite() && self.curriculum_increment >= 0.0) {
+            return Err(bad("curriculum_increment", "must be finite and ≥ 0"));
+        }
+        if self.curriculum_start > self.curriculum_max {
+            return Err(bad(
+                "curriculum_start",
+                format!("exceeds curriculum_max = {}", self.curriculum_max),
+            ));
+        }
+        if !(self.time_budget_s.is_finite() && self.time_budget_s >= 0.0) {
+            return Err(bad(
+                "time_budget_s",
+                "must be finite and ≥ 0 (0 = no limit)",
+            ));
+        }
+        Ok(())
     }
 
     /// The window-mask curriculum of these settings, validated.

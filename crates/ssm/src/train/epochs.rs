@@ -144,13 +144,22 @@ impl<'d> Training<'d> {
         val: &'d Dataset,
         cfg: &TrainConfig,
     ) -> Result<Self> {
-        if cfg.threads == 0 || cfg.batch_size == 0 || cfg.epochs == 0 {
+        cfg.check()?;
+        model.check_steps(train.seq_len())?;
+        // The protocol scores the steps after the context (SPEC §7): a context that covers the
+        // validation sequences would leave nothing to select on, found only after training.
+        let (h, steps) = (model.window(val.seq_len()), val.seq_len());
+        if val.n_sequences() > 0 && cfg.context_windows.saturating_mul(h) >= steps {
             return Err(SsmError::Config {
-                field: "threads / batch_size / epochs",
-                reason: "must be positive".into(),
+                field: "context_windows",
+                reason: format!(
+                    "{} windows of {h} steps observe all {steps} steps of a validation \
+                     sequence: nothing is left to predict (at most {})",
+                    cfg.context_windows,
+                    steps.saturating_sub(1) / h.max(1)
+                ),
             });
         }
-        model.check_steps(train.seq_len())?;
         let curriculum = cfg.curriculum()?;
         Ok(Self {
             train,
