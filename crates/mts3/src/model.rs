@@ -173,8 +173,8 @@ impl Model {
             }
         }
         // Time-major, normalized model inputs.
-        let mut obs = vec![0.0f32; t * n * d];
-        let mut act = vec![0.0f32; t * n * a];
+        let mut obs = mts3_ssm::bounds::try_zeroed::<f32>(t * n * d, "the prediction's inputs")?;
+        let mut act = mts3_ssm::bounds::try_zeroed::<f32>(t * n * a, "the prediction's actions")?;
         for j in 0..n {
             for s in 0..t {
                 let row = s * n + j;
@@ -204,12 +204,16 @@ impl Model {
         let mut tape = mts3_nn::Tape::new();
         let net = self.forecaster();
         net.check_steps(t)?;
-        let (pred_mean, pred_var) = net.forward_with(net.store(), &mut tape, &batch)?;
+        // The checked prediction: a level whose belief overflows or leaves the plausible range
+        // stops it with the step and the level (`SsmError::RolloutDiverged`), before any
+        // filter op's own "NaN or infinity" and before an absurd mean reaches the user.
+        let (pred_mean, pred_var) = net.predict_with(net.store(), &mut tape, &batch)?;
         let pm = tape.value(pred_mean)?.as_slice();
         let pv = tape.value(pred_var)?.as_slice();
         let steps = t - c + 1;
-        let mut mean = vec![0.0f32; n * steps * d];
-        let mut var = vec![0.0f32; n * steps * d];
+        let len = n.saturating_mul(steps).saturating_mul(d);
+        let mut mean = mts3_ssm::bounds::try_zeroed::<f32>(len, "the predicted means")?;
+        let mut var = mts3_ssm::bounds::try_zeroed::<f32>(len, "the predicted variances")?;
         for j in 0..n {
             for k in 0..steps {
                 // Row `s` of the trace predicts `o_{s+1}`.
@@ -221,11 +225,16 @@ impl Model {
         }
         self.normalizer().targets.invert(&mut mean);
         self.normalizer().targets.invert_variance(&mut var);
+        // Inverting the normalization can still overflow `f32` for a data scale near its limit.
         if let Some(i) = mean.iter().chain(&var).position(|v| !v.is_finite()) {
-            return Err(Error::Ssm(mts3_ssm::SsmError::Diverged(format!(
-                "prediction overflowed (value {i}): the model's open-loop dynamics are unstable \
-                 over {steps} steps"
-            ))));
+            let i = i % mean.len();
+            return Err(Error::Ssm(mts3_ssm::SsmError::RolloutDiverged {
+                level: "the data's units (after inverting the normalization)".into(),
+                step: c - 1 + i / (n * d),
+                steps: t,
+                sequence: (i / d) % n,
+                value: "NaN or infinity".into(),
+            }));
         }
         Ok(Forecast::new(Layout::new(steps, n, d)?, 0, mean, var)?)
     }

@@ -429,6 +429,15 @@ impl Forecaster for Network {
         self.forecaster().forward_with(store, tape, batch)
     }
 
+    fn predict_with(
+        &self,
+        store: &mts3_nn::ParamStore<f32>,
+        tape: &mut mts3_nn::Tape<f32>,
+        batch: &mts3_ssm::SeqBatch<f32>,
+    ) -> mts3_ssm::Result<(mts3_nn::Var, mts3_nn::Var)> {
+        self.forecaster().predict_with(store, tape, batch)
+    }
+
     fn config_value(&self) -> serde_json::Value {
         self.forecaster().config_value()
     }

@@ -70,6 +70,27 @@ pub trait Forecaster: Send + Sync {
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)>;
 
+    /// Records an open-loop prediction of `batch` like [`forward_with`](Self::forward_with) and
+    /// checks it: every value finite and within
+    /// [`ROLLOUT_MEAN_BOUND`](crate::predict::ROLLOUT_MEAN_BOUND) /
+    /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND). [`predict`](crate::predict)
+    /// and `mts3::Model::predict` call this; training calls `forward_with`. MTS3 checks each
+    /// level's beliefs as well, so that its error names the level that diverged.
+    ///
+    /// # Errors
+    /// [`SsmError::RolloutDiverged`](crate::SsmError::RolloutDiverged) naming the first step
+    /// and sequence out of range; those of `forward_with`.
+    fn predict_with(
+        &self,
+        store: &ParamStore<f32>,
+        tape: &mut Tape<f32>,
+        batch: &SeqBatch<f32>,
+    ) -> Result<(Var, Var)> {
+        let out = self.forward_with(store, tape, batch)?;
+        crate::predict::check_rollout(tape, out, batch.batch, batch.steps, "the model's output")?;
+        Ok(out)
+    }
+
     /// The model's configuration as JSON, saved with a training state so that a resume onto a
     /// differently configured model is refused.
     fn config_value(&self) -> serde_json::Value;
@@ -138,6 +159,15 @@ impl crate::Forecaster for crate::Mts3<f32> {
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
         Ok(crate::Mts3::forward_with(self, store, tape, batch)?.pred)
+    }
+
+    fn predict_with(
+        &self,
+        store: &ParamStore<f32>,
+        tape: &mut Tape<f32>,
+        batch: &SeqBatch<f32>,
+    ) -> Result<(Var, Var)> {
+        Ok(crate::Mts3::predict_with(self, store, tape, batch)?.pred)
     }
 
     fn config_value(&self) -> serde_json::Value {

@@ -63,8 +63,8 @@ pub mod train;
 pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
 pub use error::{Result, SsmError};
 pub use filter::{
-    ActionInputs, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
-    SlowFilterOutputs, TaskInputs,
+    ActionInputs, Divergence, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter,
+    SlowFilterInputs, SlowFilterOutputs, TaskInputs,
 };
 pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};

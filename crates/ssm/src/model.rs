@@ -9,8 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::{CheckedModelConfig, CouplingInit};
 use crate::error::{Result, SsmError};
 use crate::filter::{
-    ActionInputs, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
-    SlowFilterOutputs, TaskInputs,
+    ActionInputs, Divergence, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter,
+    SlowFilterInputs, SlowFilterOutputs, TaskInputs,
 };
 use crate::scalar::Scalar;
 
@@ -215,6 +215,48 @@ pub struct Trace {
     pub slow: Vec<SlowTrace>,
 }
 
+/// The spectral radius below which `stable_transitions` holds every transition's mean map (and
+/// its square for the covariance map): strictly below 1, so that an open loop under bounded
+/// inputs (the control term, the task, the abstract action) stays bounded for any horizon. At
+/// radius exactly 1 a constant input is integrated (the mean grows linearly, a Jordan block
+/// polynomially); the margin 10⁻⁴ is far above the `f32` rounding of the rescaled entries
+/// (~6·10⁻⁸ relative), so rounding cannot push a radius back to 1.
+pub const STABLE_RADIUS: f64 = 0.9999;
+
+/// Rescales the transition `matrix` (row-major `2m × 2m`) in place so that its open loop is
+/// stable by construction: the mean map `μ ↦ M μ` has spectral radius at most
+/// [`STABLE_RADIUS`] `= r`, and so has the covariance map, squared: `ρ(W) ≤ r²` where
+/// `W = W(M)` is the factorized propagation (`fact(M, Σ) = cov · W`, SPEC §2.5), restricted to
+/// `[σu | σl]` when `memory = false` (the ablation projects `σs` to 0 after each predict).
+///
+/// Why both: the factorized covariance keeps only the diagonal of each block of `M Σ Mᵀ`, and
+/// that projection can grow where `M` does not. `M = diag(B, B)` with `B = [[1, 1], [−1, −0.9]]`
+/// over two latent indices has `ρ(M) ≈ 0.32`, but its variances follow `B ∘ B`, of radius ≈ 1.9:
+/// the mean forgets while the variance overflows (`crates/ssm/tests/long_rollout.rs`). Random
+/// 4 × 4 matrices rescaled to `ρ(M) = 1` reach `ρ(W) ≈ 18`. `W(sM) = s² W(M)`, so one factor
+/// `s = min(r / ρ(M), r / √ρ(W))` bounds both.
+///
+/// # Errors
+/// [`SsmError::Belief`] for a non-finite entry or a matrix of another size.
+pub fn limit_transition<T: Scalar>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
+    let r = STABLE_RADIUS;
+    mts3_belief::limit_spectral_radius(matrix, 2 * m, r)?;
+    let t = mts3_belief::FactorizedTransition::new(matrix, m)?;
+    let w = t.propagation_matrix();
+    let rho_w = if memory {
+        mts3_belief::spectral_radius(w, 3 * m)?
+    } else {
+        let n = 2 * m;
+        let sub: Vec<T> = (0..n * n).map(|k| w[(k / n) * 3 * m + k % n]).collect();
+        mts3_belief::spectral_radius(&sub, n)?
+    };
+    if rho_w > r * r {
+        let s = <T as mts3_belief::Real>::from_f64(r / rho_w.sqrt());
+        matrix.iter_mut().for_each(|v| *v *= s);
+    }
+    Ok(())
+}
+
 /// The MTS3 model with its parameters.
 #[derive(Debug)]
 pub struct Mts3<T: Scalar> {
@@ -258,7 +300,15 @@ fn noise_param<T: Scalar>(
 
 impl<T: Scalar> Mts3<T> {
     /// Builds the model with freshly initialised parameters drawn from `seed`.
+    ///
+    /// # Errors
+    /// [`SsmError::OutOfMemory`] when the system refuses the parameters' memory (asked for at
+    /// once, before any layer is built, so that it is an error and not an abort).
     pub fn new(config: CheckedModelConfig, seed: u64) -> Result<Self> {
+        let bytes = config
+            .parameter_count()
+            .and_then(|n| n.checked_mul(2 * std::mem::size_of::<T>() as u64));
+        crate::bounds::probe_allocation(bytes.unwrap_or(u64::MAX), "the model's parameters")?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut store = ParamStore::new();
         let (d, a, m) = (config.obs_dim, config.act_dim, config.latent);
@@ -374,9 +424,9 @@ impl<T: Scalar> Mts3<T> {
     }
 
     /// With `stable_transitions`, rescales the fast `A` and every slow level's `X` in place so
-    /// that each has spectral radius at most 1 (see
-    /// [`ModelConfig::stable_transitions`](crate::ModelConfig::stable_transitions)); without
-    /// it, does nothing. Training calls it after every optimiser step.
+    /// that each is stable by construction ([`limit_transition`]); without it, does nothing.
+    /// [`Mts3::new`] calls it on the initial parameters and training after every optimiser
+    /// step (see [`ModelConfig::stable_transitions`](crate::ModelConfig::stable_transitions)).
     ///
     /// # Errors
     /// [`SsmError::Belief`] for a transition with a non-finite entry.
@@ -384,13 +434,13 @@ impl<T: Scalar> Mts3<T> {
         if !self.config.stable_transitions {
             return Ok(());
         }
-        let n = 2 * self.config.latent;
+        let (m, memory) = (self.config.latent, self.config.memory);
         let ids: Vec<ParamId> = std::iter::once(self.fast.a)
             .chain(self.slow.iter().map(|l| l.x))
             .collect();
         for id in ids {
             let t = self.store.value_mut(id)?;
-            mts3_belief::limit_spectral_radius(t.as_mut_slice(), n, 1.0)?;
+            limit_transition(t.as_mut_slice(), m, memory)?;
         }
         Ok(())
     }
@@ -413,6 +463,36 @@ impl<T: Scalar> Mts3<T> {
         tape: &mut Tape<T>,
         batch: &SeqBatch<T>,
     ) -> Result<Trace> {
+        self.record(store, tape, batch, false)
+    }
+
+    /// [`Self::forward_with`] for an open-loop prediction (SPEC §7): the same forward pass, with
+    /// every level's beliefs checked as they are made — each slow level's task priors, the fast
+    /// priors, the decoded predictions — against
+    /// [`ROLLOUT_MEAN_BOUND`](crate::predict::ROLLOUT_MEAN_BOUND) and
+    /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND) (and for a NaN or infinity, at
+    /// which the filter ops stop).
+    ///
+    /// # Errors
+    /// [`SsmError::RolloutDiverged`] naming the first step out of range, its sequence and level:
+    /// levels are recorded top first, so a slow level that diverges is named even where the
+    /// faster levels it drives would diverge earlier; those of `forward_with`.
+    pub fn predict_with(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+    ) -> Result<Trace> {
+        self.record(store, tape, batch, true)
+    }
+
+    fn record(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+        rollout: bool,
+    ) -> Result<Trace> {
         batch.check(&self.config)?;
         if store.len() != self.store.len() {
             return Err(SsmError::Weights(format!(
@@ -426,6 +506,15 @@ impl<T: Scalar> Mts3<T> {
         let obs = tape.input(&batch.obs)?;
         let act = tape.input(&batch.act)?;
         let init = cfg.initial_belief();
+        // A prediction stops at the first belief beyond the rollout bounds, training only at a
+        // NaN or infinity (as the tape would, but saying where).
+        let divergence = || match rollout {
+            true => Divergence::within(
+                crate::predict::ROLLOUT_MEAN_BOUND,
+                crate::predict::ROLLOUT_VAR_BOUND,
+            ),
+            false => Divergence::default(),
+        };
 
         // Slow levels, top first: each conditions on the one above.
         let mut slow: Vec<Option<SlowTrace>> = vec![None; self.slow.len()];
@@ -477,6 +566,7 @@ impl<T: Scalar> Mts3<T> {
                 action,
                 upper,
             };
+            let divergence = divergence();
             let op: Arc<dyn CustomOp<T>> = Arc::new(SlowFilter {
                 batch: b,
                 steps,
@@ -488,8 +578,23 @@ impl<T: Scalar> Mts3<T> {
                 drop_action_covariance: cfg.compat.drop_action_covariance,
                 action_abstraction: action.is_some(),
                 memory: cfg.memory,
+                divergence: divergence.clone(),
             });
-            let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec())?);
+            let outs = match tape.custom(&op, &inputs.to_vec()) {
+                Ok(o) => SlowFilterOutputs::from(o),
+                Err(e) => {
+                    return Err(match (rollout, divergence.get()) {
+                        (true, Some((k, row, value))) => SsmError::RolloutDiverged {
+                            level: format!("slow level {} (H = {h})", i + 1),
+                            step: k * h,
+                            steps,
+                            sequence: row,
+                            value: format!("task {value}"),
+                        },
+                        _ => e.into(),
+                    });
+                }
+            };
             slow[i] = Some(SlowTrace {
                 beta: (beta, nu),
                 alpha: action.map(|a| (a.alpha, a.rho)),
@@ -540,6 +645,7 @@ impl<T: Scalar> Mts3<T> {
             (true, Some(level1)) => level1.stride,
             (true, None) => cfg.tbptt,
         };
+        let divergence = divergence();
         let op: Arc<dyn CustomOp<T>> = Arc::new(FastFilter {
             batch: b,
             steps,
@@ -550,15 +656,38 @@ impl<T: Scalar> Mts3<T> {
             init,
             has_task: inputs.task.is_some(),
             memory: cfg.memory,
+            divergence: divergence.clone(),
         });
-        let FastFilterOutputs { prior, post } =
-            FastFilterOutputs::from(tape.custom(&op, &inputs.to_vec())?);
+        let FastFilterOutputs { prior, post } = match tape.custom(&op, &inputs.to_vec()) {
+            Ok(o) => FastFilterOutputs::from(o),
+            Err(e) => {
+                return Err(match (rollout, divergence.get()) {
+                    (true, Some((t, row, value))) => SsmError::RolloutDiverged {
+                        level: "the fast level".into(),
+                        step: t,
+                        steps,
+                        sequence: row,
+                        value: format!("latent {value}"),
+                    },
+                    _ => e.into(),
+                });
+            }
+        };
         let dec = &f.decoder;
         let hm = dec.mean_hidden.forward_relu(tape, store, prior.0)?;
         let pred_mean = dec.mean_out.forward(tape, store, hm)?;
         let hv = dec.var_hidden.forward_relu(tape, store, prior.1)?;
         let pv = dec.var_out.forward(tape, store, hv)?;
         let pred_var = tape.softplus(pv, VAR_FLOOR)?;
+        if rollout {
+            crate::predict::check_rollout(
+                tape,
+                (pred_mean, pred_var),
+                b,
+                steps,
+                "the fast level's decoder",
+            )?;
+        }
         Ok(Trace {
             enc: (w, r),
             control,

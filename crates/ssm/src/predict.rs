@@ -4,12 +4,90 @@
 
 use mts3_data::{Batch, Dataset};
 use mts3_metrics::{Forecast, Layout, mean_nll};
-use mts3_nn::{Tape, Tensor};
+use mts3_nn::{Tape, Tensor, Var};
 
 use crate::error::{Result, SsmError};
 use crate::forecaster::Forecaster;
 use crate::model::SeqBatch;
+use crate::scalar::Scalar;
 use crate::train::MICRO_BATCH_ROWS;
+
+/// Largest plausible `|mean|` of an open-loop prediction, in normalized units (the data's
+/// standard deviations): a million standard deviations is no forecast of any data this model was
+/// trained on. Beyond it [`predict`] stops with [`SsmError::RolloutDiverged`] instead of
+/// returning values such as 7·10³² (issue 15). MTS3's latent beliefs are held to the same bound.
+pub const ROLLOUT_MEAN_BOUND: f64 = 1e6;
+
+/// Largest plausible variance (or, in a latent belief, `|covariance|`) of an open-loop
+/// prediction, in normalized units: [`ROLLOUT_MEAN_BOUND`] squared.
+pub const ROLLOUT_VAR_BOUND: f64 = 1e12;
+
+/// The first row of `mean` (`width_mean` values a row) or `var` (`width_var`) whose value is not
+/// finite or beyond [`ROLLOUT_MEAN_BOUND`] / [`ROLLOUT_VAR_BOUND`], with the value in words.
+pub fn first_implausible<T: Scalar>(
+    mean: &[T],
+    width_mean: usize,
+    var: &[T],
+    width_var: usize,
+) -> Option<(usize, String)> {
+    match (
+        first_beyond(mean, width_mean, ROLLOUT_MEAN_BOUND, "mean"),
+        first_beyond(var, width_var, ROLLOUT_VAR_BOUND, "variance"),
+    ) {
+        (Some(a), Some(b)) => Some(if b.0 < a.0 { b } else { a }),
+        (a, b) => a.or(b),
+    }
+}
+
+/// The first row of `buf` (`width` values a row) with a value that is NaN or whose magnitude
+/// exceeds `bound` (infinity always does), with that `what` (`"mean"`) in words.
+pub fn first_beyond<T: Scalar>(
+    buf: &[T],
+    width: usize,
+    bound: f64,
+    what: &str,
+) -> Option<(usize, String)> {
+    let to = |v: T| mts3_belief::Real::to_f64(v);
+    buf.iter()
+        .position(|&v| to(v).is_nan() || to(v).abs() > bound)
+        .map(|i| {
+            let v = to(buf[i]);
+            let words = if v.is_finite() {
+                format!("{what} {v:.2e} beyond ±{bound:e} (normalized units)")
+            } else {
+                format!("{what} {v} (NaN or infinity)")
+            };
+            (i / width.max(1), words)
+        })
+}
+
+/// Checks a forecast recorded on `tape` (`mean`, `var`: `T·B × D`, time-major) against the
+/// bounds of [`first_implausible`]: the check every forecaster's prediction passes
+/// ([`Forecaster::predict_with`]).
+///
+/// # Errors
+/// [`SsmError::RolloutDiverged`] naming the first step and sequence, `level` being where the
+/// value was seen.
+pub fn check_rollout<T: Scalar>(
+    tape: &Tape<T>,
+    (mean, var): (Var, Var),
+    batch: usize,
+    steps: usize,
+    level: &str,
+) -> Result<()> {
+    let (m, v) = (tape.value(mean)?, tape.value(var)?);
+    let d = m.cols();
+    if let Some((row, value)) = first_implausible(m.as_slice(), d, v.as_slice(), v.cols()) {
+        return Err(SsmError::RolloutDiverged {
+            level: level.to_string(),
+            step: row / batch.max(1),
+            steps,
+            sequence: row % batch.max(1),
+            value,
+        });
+    }
+    Ok(())
+}
 
 /// Predictions of the sequences from index `.0` on: means and variances, time-major.
 type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
@@ -25,8 +103,10 @@ type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
 /// prediction from the last observation, so the protocol does not score it.
 ///
 /// # Errors
-/// [`SsmError::Diverged`] when the open-loop prediction overflows (an unstable model over a long
-/// horizon); shape errors for data that do not fit the model.
+/// [`SsmError::RolloutDiverged`] when the open-loop prediction overflows or leaves the plausible
+/// range ([`ROLLOUT_MEAN_BOUND`], [`ROLLOUT_VAR_BOUND`]) — an unstable model over a long
+/// horizon — naming the step, the sequence and, for MTS3, the level; shape errors for data that
+/// do not fit the model; [`SsmError::OutOfMemory`] when the forecast cannot be allocated.
 pub fn predict<F: Forecaster + ?Sized>(
     model: &F,
     data: &Dataset,
@@ -37,8 +117,9 @@ pub fn predict<F: Forecaster + ?Sized>(
     model.check_steps(steps)?;
     let h = model.window(steps);
     let context = (context_windows * h).min(steps);
-    let mut mean = vec![0.0f32; steps * n * dim];
-    let mut var = vec![0.0f32; steps * n * dim];
+    let len = steps.saturating_mul(n).saturating_mul(dim);
+    let mut mean = crate::bounds::try_zeroed::<f32>(len, "the forecast's means")?;
+    let mut var = crate::bounds::try_zeroed::<f32>(len, "the forecast's variances")?;
     let threads = threads.max(1);
     // Micro-batches as in training (see `MICRO_BATCH_ROWS`), at least two per thread.
     let chunk = (MICRO_BATCH_ROWS / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
@@ -59,7 +140,25 @@ pub fn predict<F: Forecaster + ?Sized>(
                         let observed: Vec<bool> = (0..steps * b).map(|r| r / b < context).collect();
                         let seq = to_seq(&batch, &observed)?;
                         tape.reset();
-                        let (mean, var) = model.forward_with(model.store(), &mut tape, &seq)?;
+                        let (mean, var) = model
+                            .predict_with(model.store(), &mut tape, &seq)
+                            .map_err(|e| match e {
+                                // Name the sequence in the dataset, not in its chunk.
+                                SsmError::RolloutDiverged {
+                                    level,
+                                    step,
+                                    steps,
+                                    sequence,
+                                    value,
+                                } => SsmError::RolloutDiverged {
+                                    level,
+                                    step,
+                                    steps,
+                                    sequence: s + sequence,
+                                    value,
+                                },
+                                e => e,
+                            })?;
                         out.push((
                             s,
                             tape.value(mean)?.as_slice().to_vec(),
@@ -82,13 +181,16 @@ pub fn predict<F: Forecaster + ?Sized>(
         let (s, m, v) = r?;
         // An unstable (e.g. untrained) transition can overflow over a long open-loop horizon:
         // say so instead of returning infinities.
-        if let Some(i) = m.iter().chain(&v).position(|x| !x.is_finite()) {
+        // (`predict_with` has checked; this guards a forecaster that overrides it.)
+        if let Some((row, value)) = first_implausible(&m, dim, &v, dim) {
             let b = m.len() / (steps * dim);
-            let t = (i % m.len()) / (b * dim);
-            return Err(SsmError::Diverged(format!(
-                "prediction overflowed at step {t} of {steps} (sequences from {s}): the model's \
-                 open-loop dynamics are unstable over this horizon"
-            )));
+            return Err(SsmError::RolloutDiverged {
+                level: "the model's output".into(),
+                step: row / b.max(1),
+                steps,
+                sequence: s + row % b.max(1),
+                value,
+            });
         }
         let b = m.len() / (steps * dim);
         for t in 0..steps {

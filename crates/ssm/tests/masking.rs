@@ -207,9 +207,12 @@ fn an_unstable_open_loop_is_a_typed_error_not_a_nan() {
     let mut model = Mts3::<f32>::new(cfg, 7).unwrap();
     unstable(&mut model);
     match predict(&model, &data, 2, 1) {
-        Err(SsmError::Diverged(msg)) => assert!(msg.contains("overflowed at step"), "{msg}"),
-        // The tape's own check of every operation's output catches it first.
-        Err(SsmError::Nn(e)) => assert!(e.to_string().contains("NaN or infinity"), "{e}"),
+        // The prediction path checks every level as it goes (issue 15): the step and level of
+        // the first belief beyond the rollout bounds, before any op overflows.
+        Err(e @ SsmError::RolloutDiverged { .. }) => {
+            assert!(e.is_overflow(), "{e}");
+            assert!(e.to_string().contains("diverged at step"), "{e}");
+        }
         Ok(_) => panic!("an overflowing open loop returned a prediction"),
         Err(e) => panic!("unexpected error {e}"),
     }

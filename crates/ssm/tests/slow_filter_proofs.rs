@@ -88,6 +88,7 @@ fn run_slow_filter(i: &SlowInputs<'_>) -> SlowOutputs {
         drop_action_covariance: i.drop_action_covariance,
         action_abstraction: true,
         memory: true,
+        divergence: Default::default(),
     });
     let outs = SlowFilterOutputs::from(tape.custom(&op, &inputs.to_vec()).unwrap());
     let v = |var| tape.value(var).unwrap().as_slice().to_vec();

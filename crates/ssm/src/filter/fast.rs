@@ -10,7 +10,7 @@ use mts3_belief::{
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
 
 use super::io::{FastIn, FastOut};
-use super::{add_input_grads, add_into, check_shape, op_err};
+use super::{Divergence, add_input_grads, add_into, check_shape, op_err};
 use crate::scalar::{Scalar, c};
 
 const OP: &str = "fast filter";
@@ -51,6 +51,9 @@ pub struct FastFilter {
     /// whole state (`H = I`, `mts3_belief::diagonal_observation_update`), and every prior is
     /// projected to a diagonal covariance (`σs = 0`, `mts3_belief::diagonal_projection`).
     pub memory: bool,
+    /// Set by the forward pass to the first step whose belief is not finite, where it stops
+    /// (an open loop that overflowed); `Default` to create.
+    pub divergence: Divergence,
 }
 
 impl FastFilter {
@@ -203,6 +206,14 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
             if !self.memory {
                 diagonal_projection(&mut rest_c[..n3], m).map_err(&err)?;
             }
+            // An overflowed belief poisons every later step: stop at the first, where the
+            // model can still say which step it was.
+            self.divergence.check(
+                OP,
+                t,
+                &[(&rest_m[..n2], 2 * m), (&qm[t * n2..(t + 1) * n2], 2 * m)],
+                &[(&rest_c[..n3], 3 * m), (&qc[t * n3..(t + 1) * n3], 3 * m)],
+            )?;
         }
         Ok(())
     }

@@ -10,7 +10,7 @@ use mts3_belief::{
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
 
 use super::io::{SlowIn, SlowOut};
-use super::{add_input_grads, add_into, check_shape, op_err};
+use super::{Divergence, add_input_grads, add_into, check_shape, op_err};
 use crate::scalar::{Scalar, c};
 
 const OP: &str = "slow filter";
@@ -53,6 +53,9 @@ pub struct SlowFilter {
     /// whole task (`H = I`, `mts3_belief::diagonal_set_update`), and every task prior is
     /// projected to a diagonal covariance (`σs = 0`, `mts3_belief::diagonal_projection`).
     pub memory: bool,
+    /// Set by the forward pass to the first window whose task belief is not finite, where it
+    /// stops (an open loop that overflowed or, for a prediction, left the rollout bounds); `Default` to create.
+    pub divergence: Divergence,
 }
 
 impl SlowFilter {
@@ -251,6 +254,20 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
                 .map_err(&err)?,
             )
             .map_err(&err)?;
+            // An overflowed task belief poisons every later window: stop at the first, where
+            // the model can still say which window it was.
+            self.divergence.check(
+                OP,
+                k,
+                &[
+                    (&pm[k * n2..(k + 1) * n2], 2 * m),
+                    (&qm[k * n2..(k + 1) * n2], 2 * m),
+                ],
+                &[
+                    (&pc[k * n3..(k + 1) * n3], 3 * m),
+                    (&qc[k * n3..(k + 1) * n3], 3 * m),
+                ],
+            )?;
             if k + 1 == nk {
                 break;
             }

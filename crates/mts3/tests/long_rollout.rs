@@ -1,0 +1,80 @@
+//! `Model::predict` over a long horizon (issue 15): an unstable model's open loop stops with the
+//! typed error naming the step and the level — not a filter op's "custom operation slow filter:
+//! forward produced NaN or infinity", and never a forecast of absurd means — while a model with
+//! `stable_transitions` predicts 10 000 steps finely.
+
+use mts3::network::{ModelSpec, Network};
+use mts3::ssm::{ModelConfig, SsmError};
+use mts3::{DataDescription, Error, Model};
+
+const SIM: &str = "switching-lds";
+const STEPS: usize = 10_005;
+
+fn model(stable: bool, unstable_by: f32) -> Model {
+    let sim = mts3::sim::by_name(SIM).unwrap();
+    let ds = sim.simulate(4, 150, 1).unwrap().to_dataset().unwrap();
+    let spec = ModelSpec::Mts3(ModelConfig {
+        obs_dim: ds.obs_dim(),
+        act_dim: ds.act_dim(),
+        latent: 4,
+        strides: vec![15],
+        encoder_hidden: 16,
+        control_hidden: 16,
+        abstract_hidden: 16,
+        decoder_hidden: 16,
+        stable_transitions: stable,
+        ..ModelConfig::default()
+    });
+    let Network::Mts3(mut net) = spec.build(0).unwrap() else {
+        unreachable!("an MTS3 spec builds MTS3")
+    };
+    // The slow transition an optimiser step might leave: radius 1.02 · k.
+    let x = net.slow[0].x;
+    for v in net.store.value_mut(x).unwrap().as_mut_slice() {
+        *v *= unstable_by;
+    }
+    net.limit_transitions().unwrap();
+    let normalizer = mts3::data::Normalizer::fit(&ds).unwrap();
+    let source = format!("simulator {SIM}: 4 trajectories × 150 steps, seed 1");
+    Model::new(
+        Network::Mts3(net),
+        normalizer,
+        DataDescription::of(source, &ds, &ds),
+        None,
+    )
+}
+
+fn plan(m: &Model) -> (Vec<f32>, Vec<f32>) {
+    let (d, a) = (m.obs_dim(), m.act_dim());
+    let context = (0..30 * d).map(|i| (i as f32 * 0.1).sin()).collect();
+    let actions = (0..STEPS * a).map(|i| (i as f32 * 0.01).cos()).collect();
+    (context, actions)
+}
+
+#[test]
+fn an_unstable_model_names_the_step_and_level_where_it_diverged() {
+    let m = model(false, 8.0);
+    let (context, actions) = plan(&m);
+    match m.predict(&context, &actions, 1) {
+        Err(Error::Ssm(e @ SsmError::RolloutDiverged { .. })) => {
+            let msg = e.to_string();
+            assert!(msg.contains("in slow level 1 (H = 15)"), "{msg}");
+            assert!(msg.contains(&format!("of {STEPS}")), "{msg}");
+            assert!(e.is_overflow());
+        }
+        Err(e) => panic!("not the typed divergence: {e}"),
+        Ok(f) => panic!(
+            "an unstable open loop returned a forecast, largest mean {:e}",
+            f.mean.iter().fold(0.0f32, |a, v| a.max(v.abs()))
+        ),
+    }
+}
+
+#[test]
+fn a_stable_model_predicts_ten_thousand_steps_within_bounds() {
+    let m = model(true, 8.0);
+    let (context, actions) = plan(&m);
+    let f = m.predict(&context, &actions, 1).unwrap();
+    assert_eq!(f.layout.steps(), STEPS - 30 + 1);
+    assert!(f.mean.iter().chain(&f.var).all(|v| v.is_finite()));
+}
