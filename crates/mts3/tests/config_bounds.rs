@@ -60,6 +60,10 @@ fn absurd_model_sizes_are_refused_with_the_bytes_they_would_need() {
         "{SIM}[model]\nkind = \"rkn\"\nlatent = 1000000\nbases = 1000000\n"
     ));
     assert!(e.contains("would need"), "{e}");
+    let e = err(&format!(
+        "{SIM}[model]\nkind = \"ar-transformer\"\nembed = 1000000\nheads = 1\n"
+    ));
+    assert!(e.contains("[model] ") && e.contains("would need"), "{e}");
 }
 
 #[test]

@@ -133,6 +133,28 @@ pub(crate) fn check_positive_f64(field: &'static str, v: f64) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a basis that would not fit in memory: `bases` transitions of `2m × 2m`, in `f32`
+/// with their gradients (8 bytes a value), against the machine's memory ([`mts3_ssm::bounds`]).
+/// `latent` and `bases` pass [`check_size`] one by one at 10⁶; `K · 4m²` need not.
+pub(crate) fn check_basis_memory(latent: usize, bases: usize) -> Result<()> {
+    use mts3_ssm::bounds::{check_bytes, product};
+    let (field, value) = if bases as u128 > (latent as u128).pow(2) {
+        ("bases", bases)
+    } else {
+        ("latent", latent)
+    };
+    check_bytes(
+        field,
+        value,
+        &format!(
+            "{bases} basis transitions of {0} × {0} and their gradients",
+            2 * latent as u128
+        ),
+        product(&[bases, latent, latent, 4, 8]),
+        mts3_ssm::bounds::available_memory(),
+    )
+}
+
 impl RknConfig {
     /// The paper's values for dataset `name` (latent size and bases from appendix E, the window
     /// `H` of `mts3_ssm::preset`), with `obs_dim = act_dim = 0` to fill in; `None` for a dataset
@@ -169,6 +191,7 @@ impl RknConfig {
         check_positive_f64("initial_variance", self.initial_variance)?;
         check_positive_f64("noise_init", self.noise_init)?;
         Window::new(self.window, "window")?;
+        check_basis_memory(self.latent, self.bases)?;
         Ok(CheckedRknConfig(self))
     }
 }

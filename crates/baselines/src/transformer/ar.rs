@@ -135,6 +135,7 @@ impl ArTransformerConfig {
         ])?;
         Window::new(self.window, "window")?;
         check_heads(self.embed, self.heads)?;
+        super::check_memory(self.embed, self.layers, self.ff_hidden)?;
         Ok(CheckedArTransformerConfig(self))
     }
 }

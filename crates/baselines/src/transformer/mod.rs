@@ -60,6 +60,28 @@ pub(crate) fn check_sizes(fields: &[(&'static str, usize)]) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a Transformer whose layers would not fit in memory: per layer at least four
+/// `embed × embed` attention projections and two `embed × ff_hidden` feed-forward matrices, in
+/// `f32` with their gradients (8 bytes a parameter), against the machine's memory
+/// ([`mts3_ssm::bounds`]). Each size alone passes `check_sizes` at 10⁶; their products need not.
+pub(crate) fn check_memory(embed: usize, layers: usize, ff: usize) -> Result<()> {
+    use mts3_ssm::bounds::{check_bytes, product, sum};
+    let per_layer = sum(&[product(&[4, embed, embed]), product(&[2, embed, ff])]);
+    let bytes = per_layer.and_then(|p| p.checked_mul(layers as u64)?.checked_mul(8));
+    let (field, value) = if ff >= embed {
+        ("ff_hidden", ff)
+    } else {
+        ("embed", embed)
+    };
+    check_bytes(
+        field,
+        value,
+        &format!("the {layers} layers' parameters and their gradients"),
+        bytes,
+        mts3_ssm::bounds::available_memory(),
+    )
+}
+
 /// Checks that `heads` divides the model width `dim` (each head gets `dim / heads` columns).
 pub(crate) fn check_heads(dim: usize, heads: usize) -> Result<()> {
     if dim % heads != 0 {

@@ -143,6 +143,11 @@ impl MultiTransformerConfig {
         ])?;
         Window::new(self.window, "window")?;
         check_heads(self.embed, self.heads)?;
+        // Decoder layers attend twice (self and cross): count them twice.
+        let layers = self
+            .encoder_layers
+            .saturating_add(self.decoder_layers.saturating_mul(2));
+        super::check_memory(self.embed, layers, self.ff_hidden)?;
         Ok(CheckedMultiTransformerConfig(self))
     }
 }
