@@ -90,14 +90,12 @@ pub fn check_bytes(
     };
     let Some(b) = bytes else {
         return Err(too_large(format!(
-            "the hard cap of {}",
-            human_bytes(HARD_CAP_BYTES)
+            "the hard cap of 1 TiB ({HARD_CAP_BYTES} bytes)"
         )));
     };
     if b > HARD_CAP_BYTES {
         return Err(too_large(format!(
-            "the hard cap of {}",
-            human_bytes(HARD_CAP_BYTES)
+            "the hard cap of 1 TiB ({HARD_CAP_BYTES} bytes)"
         )));
     }
     if let Some(a) = available

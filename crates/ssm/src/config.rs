@@ -145,10 +145,12 @@ pub struct ModelConfig {
     pub tbptt: usize,
     /// Keep every transition stable (not in the paper; default `false`): after initialisation
     /// and after every optimiser step, the fast transition `A` and each slow level's `X` are
-    /// rescaled so that their spectral radius is at most 1 (`mts3_belief::limit_spectral_radius`,
-    /// a projection outside the gradient). An open-loop mean then cannot grow exponentially,
-    /// however long the horizon; the paper's initial `A` has radius √1.04 ≈ 1.02 per step
-    /// (10²⁵ over 3000 steps). Written to config files only when on.
+    /// rescaled so that their mean map has spectral radius at most
+    /// [`STABLE_RADIUS`](crate::model::STABLE_RADIUS) `< 1` and their factorized covariance map
+    /// at most its square ([`limit_transition`](crate::model::limit_transition), a projection
+    /// outside the gradient). An open loop under bounded inputs is then bounded, however long
+    /// the horizon; the paper's initial `A` has radius √1.04 ≈ 1.02 per step (10²⁵ over 3000
+    /// steps). Written to config files only when on.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub stable_transitions: bool,
     /// Public-code behaviours.
@@ -249,8 +251,7 @@ impl ModelConfig {
                 return Err(bad(
                     "strides",
                     format!(
-                        "{:?}: each stride must be ≥ 1 and exceed and be a multiple of the one below",
-                        self.strides
+                        "stride {h}: each stride must be ≥ 1 and exceed and be a multiple of the one below"
                     ),
                 ));
             }

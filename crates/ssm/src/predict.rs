@@ -113,6 +113,20 @@ pub fn predict<F: Forecaster + ?Sized>(
     context_windows: usize,
     threads: usize,
 ) -> Result<Forecast> {
+    predict_checked(model, data, context_windows, threads, true)
+}
+
+/// [`predict`], with the rollout bounds (`checked`, through [`Forecaster::predict_with`]) or,
+/// for model selection, finiteness only (through `forward_with`, as training records it): an
+/// epoch whose validation means reach 10⁷ is a bad epoch with a large NLL, not a failure, and a
+/// NaN or infinity scores +∞ either way.
+fn predict_checked<F: Forecaster + ?Sized>(
+    model: &F,
+    data: &Dataset,
+    context_windows: usize,
+    threads: usize,
+    checked: bool,
+) -> Result<Forecast> {
     let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
     model.check_steps(steps)?;
     let h = model.window(steps);
@@ -140,25 +154,28 @@ pub fn predict<F: Forecaster + ?Sized>(
                         let observed: Vec<bool> = (0..steps * b).map(|r| r / b < context).collect();
                         let seq = to_seq(&batch, &observed)?;
                         tape.reset();
-                        let (mean, var) = model
-                            .predict_with(model.store(), &mut tape, &seq)
-                            .map_err(|e| match e {
-                                // Name the sequence in the dataset, not in its chunk.
-                                SsmError::RolloutDiverged {
-                                    level,
-                                    step,
-                                    steps,
-                                    sequence,
-                                    value,
-                                } => SsmError::RolloutDiverged {
-                                    level,
-                                    step,
-                                    steps,
-                                    sequence: s + sequence,
-                                    value,
-                                },
-                                e => e,
-                            })?;
+                        let recorded = if checked {
+                            model.predict_with(model.store(), &mut tape, &seq)
+                        } else {
+                            model.forward_with(model.store(), &mut tape, &seq)
+                        };
+                        let (mean, var) = recorded.map_err(|e| match e {
+                            // Name the sequence in the dataset, not in its chunk.
+                            SsmError::RolloutDiverged {
+                                level,
+                                step,
+                                steps,
+                                sequence,
+                                value,
+                            } => SsmError::RolloutDiverged {
+                                level,
+                                step,
+                                steps,
+                                sequence: s + sequence,
+                                value,
+                            },
+                            e => e,
+                        })?;
                         out.push((
                             s,
                             tape.value(mean)?.as_slice().to_vec(),
@@ -181,8 +198,14 @@ pub fn predict<F: Forecaster + ?Sized>(
         let (s, m, v) = r?;
         // An unstable (e.g. untrained) transition can overflow over a long open-loop horizon:
         // say so instead of returning infinities.
-        // (`predict_with` has checked; this guards a forecaster that overrides it.)
-        if let Some((row, value)) = first_implausible(&m, dim, &v, dim) {
+        // (`predict_with` has checked; this guards a forecaster that overrides it, and is the
+        // finiteness check of model selection.)
+        let bad = if checked {
+            first_implausible(&m, dim, &v, dim)
+        } else {
+            first_beyond(&m, dim, f64::MAX, "mean").or(first_beyond(&v, dim, f64::MAX, "variance"))
+        };
+        if let Some((row, value)) = bad {
             let b = m.len() / (steps * dim);
             return Err(SsmError::RolloutDiverged {
                 level: "the model's output".into(),
@@ -209,7 +232,8 @@ pub fn predict<F: Forecaster + ?Sized>(
 /// Mean NLL per step (normalized, summed over channels) of the long-horizon forecast over its
 /// horizon, each variance plus the model's `Compat::eval_nll_eps`: the validation score of
 /// model selection, computed by [`mts3_metrics::mean_nll`]; `+∞` when the prediction overflows
-/// ([`SsmError::is_overflow`]).
+/// ([`SsmError::is_overflow`]). Unlike [`predict`] it does not hold the prediction to the
+/// rollout bounds: a finite NLL, however large, ranks an epoch.
 ///
 /// # Errors
 /// [`SsmError::Metrics`] when the context covers every step (nothing to score); shape errors
@@ -220,7 +244,7 @@ pub fn evaluate_nll<F: Forecaster + ?Sized>(
     context_windows: usize,
     threads: usize,
 ) -> Result<f64> {
-    let f = match predict(model, data, context_windows, threads) {
+    let f = match predict_checked(model, data, context_windows, threads, false) {
         Ok(f) => f,
         // An open-loop prediction that overflows (an unstable model early in training, over a
         // long horizon) is infinitely bad, not a failure: model selection passes it over.
