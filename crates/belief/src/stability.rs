@@ -91,3 +91,72 @@ pub fn limit_spectral_radius<T: Real>(m: &mut [T], n: usize, max_radius: f64) ->
     }
     Ok(rho)
 }
+
+/// The spectral radius of the factorized covariance map of the transition `m` (row-major
+/// `2·latent × 2·latent`): `Σ ↦ fact(M, Σ)` on `[σu | σl | σs]` (SPEC §2.5), or, for a diagonal
+/// belief (`diagonal`: `σs` is projected to 0 after every predict), on `[σu | σl]`. An open
+/// loop's covariance grows without bound when it exceeds 1, even where `ρ(M) < 1`: the
+/// factorization keeps only the diagonal of each block of `M Σ Mᵀ`.
+///
+/// # Errors
+/// Those of [`FactorizedTransition::new`](crate::FactorizedTransition::new) and
+/// [`spectral_radius`].
+pub fn covariance_map_radius<T: Real>(m: &[T], latent: usize, diagonal: bool) -> Result<f64> {
+    let t = crate::FactorizedTransition::new(m, latent)?;
+    let w = t.propagation_matrix();
+    if !diagonal {
+        return spectral_radius(w, 3 * latent);
+    }
+    // `W` is input-major (`cov · W`): its leading `2m × 2m` block maps `[σu | σl]` to itself.
+    let n = 2 * latent;
+    let sub: Vec<T> = (0..n * n)
+        .map(|k| w[(k / n) * 3 * latent + k % n])
+        .collect();
+    spectral_radius(&sub, n)
+}
+
+/// Rescales the factorized transition `m` (row-major `2·latent × 2·latent`) in place so that
+/// both its mean map and its covariance map contract: `ρ(M) ≤ max_radius` and
+/// [`covariance_map_radius`] `≤ max_radius²`, by one factor (`W(sM) = s² W(M)`). Returns the two
+/// radii before.
+///
+/// # Errors
+/// Those of [`limit_spectral_radius`] and [`covariance_map_radius`].
+pub fn limit_factorized_transition<T: Real>(
+    m: &mut [T],
+    latent: usize,
+    diagonal: bool,
+    max_radius: f64,
+) -> Result<(f64, f64)> {
+    let rho = limit_spectral_radius(m, 2 * latent, max_radius)?;
+    let rho_w = covariance_map_radius(m, latent, diagonal)?;
+    if rho_w > max_radius * max_radius {
+        let s = T::from_f64(max_radius / rho_w.sqrt());
+        m.iter_mut().for_each(|v| *v *= s);
+    }
+    Ok((rho, rho_w))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `M = [[1, 1], [−1, −0.9]]` (latent 1): `ρ(M)² = 0.1` is the radius of the exact 2 × 2
+    /// covariance map, but a diagonal belief follows `M ∘ M = [[1, 1], [1, 0.81]]`, radius
+    /// `(1.81 + √4.0361) / 2 ≈ 1.9095`; limited, both contract.
+    #[test]
+    fn the_covariance_map_can_grow_where_the_mean_map_does_not() {
+        let mut m = [1.0f64, 1.0, -1.0, -0.9];
+        let rho = spectral_radius(&m, 2).unwrap();
+        assert!((rho * rho - 0.1).abs() < 1e-6, "{rho}");
+        let full = covariance_map_radius(&m, 1, false).unwrap();
+        assert!((full - 0.1).abs() < 1e-6, "{full}");
+        let diag = covariance_map_radius(&m, 1, true).unwrap();
+        let want = (1.81 + 4.0361f64.sqrt()) / 2.0;
+        assert!((diag - want).abs() < 1e-6, "{diag}");
+        let before = limit_factorized_transition(&mut m, 1, true, 0.99).unwrap();
+        assert!((before.1 - want).abs() < 1e-6);
+        assert!(covariance_map_radius(&m, 1, true).unwrap() <= 0.99 * 0.99 + 1e-9);
+        assert!(spectral_radius(&m, 2).unwrap() < 0.99);
+    }
+}

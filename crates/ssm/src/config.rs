@@ -146,8 +146,8 @@ pub struct ModelConfig {
     /// Keep every transition stable (not in the paper; default `false`): after initialisation
     /// and after every optimiser step, the fast transition `A` and each slow level's `X` are
     /// rescaled so that their mean map has spectral radius at most
-    /// [`STABLE_RADIUS`](crate::model::STABLE_RADIUS) `< 1` and their factorized covariance map
-    /// at most its square ([`limit_transition`](crate::model::limit_transition), a projection
+    /// [`STABLE_RADIUS`](crate::stable::STABLE_RADIUS) `< 1` and their factorized covariance map
+    /// at most its square ([`limit_transition`](crate::stable::limit_transition), a projection
     /// outside the gradient). An open loop under bounded inputs is then bounded, however long
     /// the horizon; the paper's initial `A` has radius √1.04 ≈ 1.02 per step (10²⁵ over 3000
     /// steps). Written to config files only when on.

@@ -57,6 +57,7 @@ pub mod model;
 pub mod predict;
 pub mod presets;
 pub mod scalar;
+pub mod stable;
 pub mod stream;
 pub mod train;
 

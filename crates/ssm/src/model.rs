@@ -215,48 +215,6 @@ pub struct Trace {
     pub slow: Vec<SlowTrace>,
 }
 
-/// The spectral radius below which `stable_transitions` holds every transition's mean map (and
-/// its square for the covariance map): strictly below 1, so that an open loop under bounded
-/// inputs (the control term, the task, the abstract action) stays bounded for any horizon. At
-/// radius exactly 1 a constant input is integrated (the mean grows linearly, a Jordan block
-/// polynomially); the margin 10⁻⁴ is far above the `f32` rounding of the rescaled entries
-/// (~6·10⁻⁸ relative), so rounding cannot push a radius back to 1.
-pub const STABLE_RADIUS: f64 = 0.9999;
-
-/// Rescales the transition `matrix` (row-major `2m × 2m`) in place so that its open loop is
-/// stable by construction: the mean map `μ ↦ M μ` has spectral radius at most
-/// [`STABLE_RADIUS`] `= r`, and so has the covariance map, squared: `ρ(W) ≤ r²` where
-/// `W = W(M)` is the factorized propagation (`fact(M, Σ) = cov · W`, SPEC §2.5), restricted to
-/// `[σu | σl]` when `memory = false` (the ablation projects `σs` to 0 after each predict).
-///
-/// Why both: the factorized covariance keeps only the diagonal of each block of `M Σ Mᵀ`, and
-/// that projection can grow where `M` does not. `M = diag(B, B)` with `B = [[1, 1], [−1, −0.9]]`
-/// over two latent indices has `ρ(M) ≈ 0.32`, but its variances follow `B ∘ B`, of radius ≈ 1.9:
-/// the mean forgets while the variance overflows (`crates/ssm/tests/long_rollout.rs`). Random
-/// 4 × 4 matrices rescaled to `ρ(M) = 1` reach `ρ(W) ≈ 18`. `W(sM) = s² W(M)`, so one factor
-/// `s = min(r / ρ(M), r / √ρ(W))` bounds both.
-///
-/// # Errors
-/// [`SsmError::Belief`] for a non-finite entry or a matrix of another size.
-pub fn limit_transition<T: Scalar>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
-    let r = STABLE_RADIUS;
-    mts3_belief::limit_spectral_radius(matrix, 2 * m, r)?;
-    let t = mts3_belief::FactorizedTransition::new(matrix, m)?;
-    let w = t.propagation_matrix();
-    let rho_w = if memory {
-        mts3_belief::spectral_radius(w, 3 * m)?
-    } else {
-        let n = 2 * m;
-        let sub: Vec<T> = (0..n * n).map(|k| w[(k / n) * 3 * m + k % n]).collect();
-        mts3_belief::spectral_radius(&sub, n)?
-    };
-    if rho_w > r * r {
-        let s = <T as mts3_belief::Real>::from_f64(r / rho_w.sqrt());
-        matrix.iter_mut().for_each(|v| *v *= s);
-    }
-    Ok(())
-}
-
 /// The MTS3 model with its parameters.
 #[derive(Debug)]
 pub struct Mts3<T: Scalar> {
@@ -424,7 +382,8 @@ impl<T: Scalar> Mts3<T> {
     }
 
     /// With `stable_transitions`, rescales the fast `A` and every slow level's `X` in place so
-    /// that each is stable by construction ([`limit_transition`]); without it, does nothing.
+    /// that each is stable by construction ([`crate::stable::limit_transition`]); without it,
+    /// does nothing.
     /// [`Mts3::new`] calls it on the initial parameters and training after every optimiser
     /// step (see [`ModelConfig::stable_transitions`](crate::ModelConfig::stable_transitions)).
     ///
@@ -440,7 +399,7 @@ impl<T: Scalar> Mts3<T> {
             .collect();
         for id in ids {
             let t = self.store.value_mut(id)?;
-            limit_transition(t.as_mut_slice(), m, memory)?;
+            crate::stable::limit_transition(t.as_mut_slice(), m, memory)?;
         }
         Ok(())
     }

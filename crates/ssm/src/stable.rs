@@ -1,0 +1,34 @@
+//! `stable_transitions` (not in the paper): the projection that keeps a transition's open loop
+//! bounded for any horizon, applied to the fast `A` and every slow `X` after initialisation and
+//! after every optimiser step ([`crate::Mts3::limit_transitions`]).
+
+use crate::error::Result;
+use crate::scalar::Scalar;
+
+/// The spectral radius below which `stable_transitions` holds every transition's mean map (and
+/// its square for the covariance map): strictly below 1, so that an open loop under bounded
+/// inputs (the control term, the task, the abstract action) stays bounded for any horizon. At
+/// radius exactly 1 a constant input is integrated (the mean grows linearly, a Jordan block
+/// polynomially); the margin 10⁻⁴ is far above the `f32` rounding of the rescaled entries
+/// (~6·10⁻⁸ relative), so rounding cannot push a radius back to 1.
+pub const STABLE_RADIUS: f64 = 0.9999;
+
+/// Rescales the transition `matrix` (row-major `2m × 2m`) in place so that its open loop is
+/// stable by construction: the mean map `μ ↦ M μ` has spectral radius at most
+/// [`STABLE_RADIUS`] `= r`, and so has the covariance map, squared: `ρ(W) ≤ r²` where
+/// `W = W(M)` is the factorized propagation (`fact(M, Σ) = cov · W`, SPEC §2.5), restricted to
+/// `[σu | σl]` when `memory = false` (the ablation projects `σs` to 0 after each predict).
+///
+/// Why both: the factorized covariance keeps only the diagonal of each block of `M Σ Mᵀ`, and
+/// that projection can grow where `M` does not. `M = diag(B, B)` with `B = [[1, 1], [−1, −0.9]]`
+/// over two latent indices has `ρ(M) ≈ 0.32`, but its variances follow `B ∘ B`, of radius ≈ 1.9:
+/// the mean forgets while the variance overflows (`crates/ssm/tests/long_rollout.rs`). Among
+/// 20 000 random 4 × 4 matrices rescaled to `ρ(M) = 1`, `ρ(W)` reached 18. `W(sM) = s² W(M)`,
+/// so one factor `s = min(r / ρ(M), r / √ρ(W))` bounds both.
+///
+/// # Errors
+/// [`crate::SsmError::Belief`] for a non-finite entry or a matrix of another size.
+pub fn limit_transition<T: Scalar>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
+    mts3_belief::limit_factorized_transition(matrix, m, !memory, STABLE_RADIUS)?;
+    Ok(())
+}
