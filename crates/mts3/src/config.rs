@@ -364,6 +364,20 @@ impl RunConfig {
                 ),
             ));
         }
+        // The protocol scores the steps after the context (SPEC §7); found here, not after
+        // training (Training::new checks it again against the data's own length).
+        let (h, cw) = (self.model.window(), self.train.context_windows);
+        if d.seq_len > 0 && h > 0 && cw.saturating_mul(h) >= d.seq_len {
+            return Err(bad(
+                path,
+                format!(
+                    "[train] context_windows = {cw}: {cw} windows of {h} steps observe all \
+                     [data] seq_len = {} steps, nothing is left to predict (at most {})",
+                    d.seq_len,
+                    (d.seq_len - 1) / h
+                ),
+            ));
+        }
         let e = &self.eval;
         if e.bin_width == 0 {
             return Err(bad(path, "[eval] bin_width must be positive"));

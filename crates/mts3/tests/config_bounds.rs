@@ -31,6 +31,18 @@ fn zero_sizes_are_refused_by_key_not_by_a_panic() {
     // Passed validation, trained to the end and failed at scoring.
     let e = err(&format!("{SIM}[train]\ncontext_windows = 0\n"));
     assert!(e.contains("[train] context_windows = 0"), "{e}");
+    // A context that covers the windows leaves nothing to score: refused before training.
+    let e = err(&format!(
+        "{SIM}[model]\nstrides = [75]\n[train]\ncontext_windows = 4\n"
+    ));
+    assert!(
+        e.contains("[train] context_windows = 4") && e.contains("seq_len = 300"),
+        "{e}"
+    );
+    parse(&format!(
+        "{SIM}[model]\nstrides = [75]\n[train]\ncontext_windows = 3\n"
+    ))
+    .unwrap();
     let e = err(&format!("{SIM}[train]\nthreads = 0\n"));
     assert!(e.contains("[train] threads = 0"), "{e}");
     let e = err("[data]\nsimulator = \"switching-lds\"\ntrajectories = 0\n");
