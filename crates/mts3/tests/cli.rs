@@ -303,7 +303,7 @@ fn nan_in_data_is_named_with_its_place() {
     assert_error(&o, &["time_file"]);
     write(
         &cfg,
-        "[data]\npath = \"logs\"\nseq_len = 20\nrate_hz = 100.0\n[data.csv]\ntime_file = \"\"\n[model]\nstrides = [10]\n",
+        "[data]\npath = \"logs\"\nseq_len = 20\nrate_hz = 100.0\n[data.csv]\ntime_file = \"\"\n[model]\nstrides = [10]\n[train]\ncontext_windows = 1\n",
     );
     let o = run(bin()
         .args(["train", "--config"])
