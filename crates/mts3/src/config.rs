@@ -33,6 +33,12 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::network::ModelSpec;
 
+mod footprint;
+mod words;
+
+use footprint::{Footprint, footprint};
+use words::{model_error, train_error};
+
 /// A whole run: data, model, training, evaluation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -374,6 +380,15 @@ impl RunConfig {
         {
             return Err(bad(path, format!("[data] rate_hz = {r}: must be positive")));
         }
+        // The model's own ranges first (with placeholder sizes where they come from the data):
+        // a stride of 0 must be refused by name before `seq_len` is divided by it.
+        self.model
+            .check()
+            .map_err(|e| bad(path, model_error(&self.model, e)))?;
+        self.train
+            .check()
+            .map_err(|e| bad(path, train_error(&self.train, e)))?;
+        self.check_sizes(path, mts3_ssm::bounds::available_memory())?;
         if let Some(top) = self.model.top_window()
             && d.seq_len > 0
             && d.seq_len % top != 0
@@ -383,6 +398,20 @@ impl RunConfig {
                 format!(
                     "[data] seq_len = {} is not a multiple of the top stride {top} of [model] strides",
                     d.seq_len
+                ),
+            ));
+        }
+        // The protocol scores the steps after the context (SPEC §7); found here, not after
+        // training (Training::new checks it again against the data's own length).
+        let (h, cw) = (self.model.window(), self.train.context_windows);
+        if d.seq_len > 0 && h > 0 && cw.saturating_mul(h) >= d.seq_len {
+            return Err(bad(
+                path,
+                format!(
+                    "[train] context_windows = {cw}: {cw} windows of {h} steps observe all \
+                     [data] seq_len = {} steps, nothing is left to predict (at most {})",
+                    d.seq_len,
+                    (d.seq_len - 1) / h
                 ),
             ));
         }
@@ -400,10 +429,80 @@ impl RunConfig {
                 format!("[eval] coverage_levels: {l} is not in (0, 1)"),
             ));
         }
-        // The model's own ranges, with placeholder sizes where they come from the data.
-        self.model
-            .check()
-            .map_err(|e| bad(path, format!("[model] {e}")))?;
+        Ok(())
+    }
+
+    /// Refuses sizes whose buffers would not fit in `available` bytes (the machine's memory;
+    /// [`mts3_ssm::bounds::HARD_CAP_BYTES`] always): a simulator's draw
+    /// (`trajectories × trajectory_steps` steps of observations, targets and actions in `f32`),
+    /// the training windows, and training itself (the parameters with their gradients in the
+    /// model, the best copy, Adam's two moments and each thread's copy; then each thread's
+    /// micro-batch of about [`mts3_ssm::MICRO_BATCH_ROWS`] rows through the widest layers).
+    /// Every count is a lower bound (checked arithmetic: an overflow is refused), so a run that
+    /// fits is never refused.
+    ///
+    /// # Errors
+    /// [`Error::Config`] naming the key as written (`[data] trajectories = 100000000`) and the
+    /// bytes.
+    pub fn check_sizes(&self, path: &Path, available: Option<u64>) -> Result<()> {
+        use mts3_ssm::bounds::{check_bytes, product, sum};
+        let d = &self.data;
+        let (obs_dim, act_dim) = match d.simulator.as_deref().map(mts3_sim::preset) {
+            Some(Ok(p)) => (p.simulator.spec().obs_dim(), p.simulator.spec().act_dim()),
+            _ => {
+                let (o, a) = self.model.dims();
+                (o.max(1), a.max(1))
+            }
+        };
+        let too_large =
+            |e: mts3_ssm::SsmError, section: &str| bad(path, format!("[{section}] {e}"));
+        if d.simulator.is_some() {
+            // Observations and targets (D each) and actions (A), 4 bytes each, per step.
+            let per_step = (2 * obs_dim + act_dim) * 4;
+            let bytes = product(&[d.trajectories, d.trajectory_steps, per_step]);
+            let (field, value) = if d.trajectories >= d.trajectory_steps {
+                ("trajectories", d.trajectories)
+            } else {
+                ("trajectory_steps", d.trajectory_steps)
+            };
+            check_bytes(
+                field,
+                value,
+                &format!(
+                    "the simulated data ({} × {} steps of {obs_dim} observation and {act_dim} action channels)",
+                    d.trajectories, d.trajectory_steps
+                ),
+                bytes,
+                available,
+            )
+            .map_err(|e| too_large(e, "data"))?;
+        }
+        let mut spec = self.model.clone();
+        spec.set_dims(obs_dim, act_dim);
+        let Footprint {
+            params,
+            width,
+            key: (field, value),
+        } = footprint(&spec);
+        let t = &self.train;
+        // Model, gradients, best copy, Adam m and v: 5 copies; each thread a value and a gradient.
+        let copies = 5 + 2 * t.threads as u64;
+        let param_bytes = params.and_then(|p| p.checked_mul(4 * copies));
+        // One micro-batch per thread through the model's layers, in f32.
+        let rows = mts3_ssm::MICRO_BATCH_ROWS.max(d.seq_len);
+        let act_bytes = width.and_then(|w| product(&[rows, 4, t.threads])?.checked_mul(w));
+        check_bytes(
+            field,
+            value,
+            &format!(
+                "training ({} parameters in {copies} copies, and {} threads' activations)",
+                params.map_or_else(|| "more than 2^64".into(), |p| p.to_string()),
+                t.threads
+            ),
+            sum(&[param_bytes, act_bytes]),
+            available,
+        )
+        .map_err(|e| too_large(e, "model"))?;
         Ok(())
     }
 

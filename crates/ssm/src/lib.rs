@@ -46,6 +46,7 @@
 //! # }
 //! ```
 
+pub mod bounds;
 pub mod config;
 pub mod error;
 pub mod filter;
@@ -56,14 +57,15 @@ pub mod model;
 pub mod predict;
 pub mod presets;
 pub mod scalar;
+pub mod stable;
 pub mod stream;
 pub mod train;
 
 pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
 pub use error::{Result, SsmError};
 pub use filter::{
-    ActionInputs, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter, SlowFilterInputs,
-    SlowFilterOutputs, TaskInputs,
+    ActionInputs, Divergence, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter,
+    SlowFilterInputs, SlowFilterOutputs, TaskInputs,
 };
 pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};
