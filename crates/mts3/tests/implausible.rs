@@ -3,18 +3,10 @@
 //! trained on; the real Schunk arm logs pass the default limit.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mts3"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mts3-implausible-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+mod program;
+use program::{bin, stderr, tmp};
 
 /// Six trajectories of 130 steps, 3 state columns and 1 input column, at 10 Hz.
 fn logs(dir: &Path) {
@@ -58,10 +50,6 @@ fn train(cfg: &Path, out: &Path) -> Output {
         .arg(out)
         .output()
         .unwrap()
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
 /// Replaces the cell at `line` (1-based), `column` (1-based) of `file`.
@@ -142,12 +130,12 @@ fn the_schunk_arm_logs_pass_the_default_limit() {
     std::fs::write(
         &cfg,
         format!(
-            "[data]\npath = {:?}\nseq_len = 150\n",
+            "[data]\npath = {:?}\nseq_len = 450\n",
             schunk.display().to_string()
         ),
     )
     .unwrap();
     let parsed = mts3::RunConfig::load(&cfg).unwrap();
-    mts3::splits::load(&parsed.data, 150).expect("real logs are plausible");
+    mts3::splits::load(&parsed.data, 450).expect("real logs are plausible");
     let _ = std::fs::remove_dir_all(&dir);
 }

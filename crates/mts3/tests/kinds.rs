@@ -3,30 +3,14 @@
 //! kind, and `compare` of all kinds on one test split; and the `[model]` section's parsing of
 //! kinds (unknown kinds, keys of another kind, round trips).
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
+use std::process::Output;
 
 use mts3::network::{KINDS, ModelSpec, display_name};
 use mts3::{Model, RunConfig};
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mts3"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mts3-kinds-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn run(cmd: &mut Command) -> Output {
-    cmd.output().expect("the mts3 binary runs")
-}
-
-fn stderr(o: &Output) -> String {
-    String::from_utf8_lossy(&o.stderr).into_owned()
-}
+mod program;
+use program::{bin, run, stderr, tmp};
 
 /// Tiny settings of every kind (seconds in the dev profile), all with the window H = 15.
 fn model_section(kind: &str) -> &'static str {

@@ -1,19 +1,8 @@
 //! Messages in the user's words: an error about a key names the user's own config file (not the
 //! run folder's copy), and data that is read but not used is said, not silently dropped.
 
-use std::path::PathBuf;
-use std::process::Command;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_mts3"))
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("mts3-messages-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+mod program;
+use program::{bin, tmp};
 
 #[test]
 fn a_key_that_does_not_fit_the_data_names_the_users_file() {
