@@ -4,37 +4,7 @@
 use std::path::Path;
 
 mod program;
-use program::{assert_error, bin, run, stderr, tmp};
-
-/// A tiny two-level config on the switching linear system (seconds in the dev profile).
-const TINY: &str = r#"
-name = "tiny"
-
-[data]
-simulator = "switching-lds"
-trajectories = 12
-trajectory_steps = 200
-seq_len = 60
-window_stride = 30
-validation = 0.2
-test = 0.2
-
-[model]
-latent = 4
-strides = [15]
-encoder_hidden = 8
-control_hidden = 8
-abstract_hidden = 8
-decoder_hidden = 8
-
-[train]
-epochs = 4
-batch_size = 8
-threads = 2
-
-[eval]
-bin_width = 10
-"#;
+use program::{TINY, assert_error, bin, run, stderr, tmp};
 
 /// The header (as JSON, key order ignored) and the tensor bytes of a safetensors file.
 fn safetensors_parts(path: &Path) -> (serde_json::Value, Vec<u8>) {

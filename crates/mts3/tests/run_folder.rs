@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use mts3::run_folder::{RunLock, RunState};
 
 mod program;
-use program::{assert_error, bin, run, stderr, tmp};
+use program::{TINY, assert_error, bin, run, stderr, tmp};
 
 /// Every file in `dir` with its bytes, but the lock file (whose content is the last holder's
 /// process id).
@@ -38,40 +38,11 @@ fn assert_unchanged(dir: &Path, before: &BTreeMap<String, Vec<u8>>, what: &str) 
     assert!(changed.is_empty(), "{what}: {changed:?} changed");
 }
 
-/// A tiny two-level run on the switching linear system (seconds in the dev profile).
+/// [`TINY`] with `epochs` and `lr`, on one thread, without prediction figures.
 fn tiny(epochs: usize, lr: f64) -> String {
-    format!(
-        r#"
-name = "tiny"
-
-[data]
-simulator = "switching-lds"
-trajectories = 12
-trajectory_steps = 200
-seq_len = 60
-window_stride = 30
-validation = 0.2
-test = 0.2
-
-[model]
-latent = 4
-strides = [15]
-encoder_hidden = 8
-control_hidden = 8
-abstract_hidden = 8
-decoder_hidden = 8
-
-[train]
-epochs = {epochs}
-lr = {lr}
-batch_size = 8
-threads = 1
-
-[eval]
-bin_width = 10
-plot_sequences = 0
-"#
-    )
+    TINY.replace("epochs = 4\n", &format!("epochs = {epochs}\nlr = {lr}\n"))
+        .replace("threads = 2", "threads = 1")
+        .replace("bin_width = 10\n", "bin_width = 10\nplot_sequences = 0\n")
 }
 
 fn train(cfg: &Path, out: &Path, extra: &[&str]) -> Output {

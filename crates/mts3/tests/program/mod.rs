@@ -46,3 +46,33 @@ pub fn assert_error(o: &Output, needles: &[&str]) {
         assert!(lines[0].contains(n), "`{n}` missing in: {err}");
     }
 }
+
+/// A tiny two-level config on the switching linear system (seconds in the dev profile).
+pub const TINY: &str = r#"
+name = "tiny"
+
+[data]
+simulator = "switching-lds"
+trajectories = 12
+trajectory_steps = 200
+seq_len = 60
+window_stride = 30
+validation = 0.2
+test = 0.2
+
+[model]
+latent = 4
+strides = [15]
+encoder_hidden = 8
+control_hidden = 8
+abstract_hidden = 8
+decoder_hidden = 8
+
+[train]
+epochs = 4
+batch_size = 8
+threads = 2
+
+[eval]
+bin_width = 10
+"#;
