@@ -223,9 +223,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..TrainConfig::default()
     };
     println!(
-        "training {name} ({} levels, m = {}, lr {}, batch {}, clip {}, {} threads) for at most \
+        "training {name} ({} level{}, m = {}, lr {}, batch {}, clip {}, {} threads) for at most \
          {} min",
         args.levels,
+        if args.levels == 1 { "" } else { "s" },
         model_config.latent,
         train_config.lr,
         train_config.batch_size,

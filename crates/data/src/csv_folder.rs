@@ -4,10 +4,17 @@
 //! (`time.csv`, `L` rows of seconds), read with the `csv` crate.
 //!
 //! Subfolders are taken in natural order (`measurement_2` before `measurement_10`); a trajectory's
-//! id is its subfolder name. An inputs file with `L` rows is accepted too: its last row acts after
-//! the last state, so it is dropped. Any other row count is a [`DataError::LengthMismatch`].
+//! id is its subfolder name. Subfolders without any of the layout's files (`plots/`) are skipped.
+//! An inputs file with `L` rows is accepted too: its last row acts after the last state, so it is
+//! dropped. Any other row count is a [`DataError::LengthMismatch`].
 //! The sampling rate comes from the time files (every step must be within 1 % of the median step,
 //! and all trajectories must agree) or from [`CsvLayout::rate_hz`].
+//!
+//! With headers, the channels are named by the header of the first trajectory's files (unless
+//! [`CsvLayout::state_channels`] / [`CsvLayout::input_channels`] name them): a column `angle [rad]`
+//! is the channel `angle` in `rad`, an empty cell keeps the default name (`state_2`). Every
+//! trajectory's header must be the first one's (the same columns in the same order), and the kept
+//! columns' names must differ.
 
 use std::path::{Path, PathBuf};
 
@@ -59,6 +66,50 @@ impl Default for CsvLayout {
 /// Reads a headerless or headed CSV of numbers: returns `(rows, columns, values row-major)`.
 /// Every row must have the same number of fields; every field must parse as a finite number.
 pub fn read_csv_matrix(path: &Path, has_headers: bool) -> Result<(usize, usize, Vec<f32>)> {
+    let t = read_csv_table(path, has_headers)?;
+    Ok((t.rows, t.cols, t.values))
+}
+
+/// A CSV file of numbers as [`read_csv_table`] reads it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CsvTable {
+    /// Rows of numbers (the header not counted).
+    pub rows: usize,
+    /// Columns.
+    pub cols: usize,
+    /// The numbers, row-major.
+    pub values: Vec<f32>,
+    /// The header's cells, trimmed; `None` for a file read without headers.
+    pub header: Option<Vec<String>>,
+}
+
+/// Like [`read_csv_matrix`], keeping the header's cells. A header of another column count than
+/// the rows is refused (naming line 1).
+pub fn read_csv_table(path: &Path, has_headers: bool) -> Result<CsvTable> {
+    let (rows, cols, values, header) = read_csv_parts(path, has_headers)?;
+    if let Some(h) = &header
+        && h.len() != cols
+    {
+        return Err(DataError::Csv {
+            path: path.to_owned(),
+            line: 1,
+            reason: format!("the header has {} columns, the rows {cols}", h.len()),
+        });
+    }
+    Ok(CsvTable {
+        rows,
+        cols,
+        values,
+        header,
+    })
+}
+
+type CsvParts = (usize, usize, Vec<f32>, Option<Vec<String>>);
+
+/// The first trajectory's headers of states and inputs, and their files.
+type FirstHeaders = (Option<Vec<String>>, Option<Vec<String>>, PathBuf, PathBuf);
+
+fn read_csv_parts(path: &Path, has_headers: bool) -> Result<CsvParts> {
     check_regular_file(path)?;
     let mut reader = csv::ReaderBuilder::new()
         .has_headers(has_headers)
@@ -66,6 +117,12 @@ pub fn read_csv_matrix(path: &Path, has_headers: bool) -> Result<(usize, usize, 
         .trim(csv::Trim::All)
         .from_path(path)
         .map_err(|e| csv_err(path, &e))?;
+    let header = if has_headers {
+        let h = reader.headers().map_err(|e| csv_err(path, &e))?;
+        Some(h.iter().map(str::to_owned).collect())
+    } else {
+        None
+    };
     let mut values = Vec::new();
     let mut cols = None;
     let mut rows = 0;
@@ -110,7 +167,52 @@ pub fn read_csv_matrix(path: &Path, has_headers: bool) -> Result<(usize, usize, 
             what: format!("CSV file {}", path.display()),
         });
     }
-    Ok((rows, cols.unwrap_or(0), values))
+    Ok((rows, cols.unwrap_or(0), values, header))
+}
+
+/// A header cell as a channel: `angle [rad]` is `angle` in `rad`, `angle` has no unit, and an
+/// empty cell is `default` (the channel's number).
+fn channel_of_header(cell: &str, default: String) -> Channel {
+    let cell = cell.trim();
+    if let Some(open) = cell.rfind('[')
+        && cell.ends_with(']')
+        && !cell[..open].trim().is_empty()
+    {
+        return Channel::new(cell[..open].trim(), cell[open + 1..cell.len() - 1].trim());
+    }
+    if cell.is_empty() {
+        Channel::new(default, "")
+    } else {
+        Channel::new(cell, "")
+    }
+}
+
+/// The channels named by the header of the first trajectory's file (`prefix_k` for empty cells).
+fn channels_of_header(header: &[String], prefix: &str) -> Vec<Channel> {
+    header
+        .iter()
+        .enumerate()
+        .map(|(k, cell)| channel_of_header(cell, format!("{prefix}_{k}")))
+        .collect()
+}
+
+/// Refuses two kept channels of one name, naming the file whose header gave them and the
+/// selection (`selection`: `state_columns` or `input_columns`) that keeps only one.
+fn check_unique_names(channels: &[Channel], file: &Path, selection: &str) -> Result<()> {
+    for (k, c) in channels.iter().enumerate() {
+        if channels[..k].iter().any(|o| o.name == c.name) {
+            return Err(DataError::Csv {
+                path: file.to_owned(),
+                line: 1,
+                reason: format!(
+                    "the header names two columns `{}`: channels need different names \
+                     (rename one in the files, or keep one with {selection})",
+                    c.name
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// Refuses what is not a regular file (after following symbolic links), saying what it is: a
@@ -155,13 +257,30 @@ fn natural_key(name: &str) -> (String, u64, String) {
     (stem.to_owned(), num, name.to_owned())
 }
 
-/// The trajectory subfolders of `dir`, in natural order.
-fn subfolders(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+/// A trajectory subfolder: its name (the trajectory's id) and path.
+type Subfolder = (String, PathBuf);
+
+/// The trajectory subfolders of `dir` in natural order, and the names of the subfolders skipped
+/// because they hold none of the layout's files (a `plots/` or `notes/` folder beside the logs),
+/// also in natural order. A subfolder with some of the files but not the states file, or whose
+/// states file cannot be read (a broken link, a folder), is kept, so that loading names it: it
+/// is a broken trajectory, not a stray folder.
+fn subfolders(dir: &Path, layout: &CsvLayout) -> Result<(Vec<Subfolder>, Vec<String>)> {
+    let files: Vec<&str> = [
+        Some(&layout.states_file),
+        layout.inputs_file.as_ref(),
+        layout.time_file.as_ref(),
+    ]
+    .into_iter()
+    .flatten()
+    .map(String::as_str)
+    .collect();
     let io = |source| DataError::Io {
         path: dir.to_owned(),
         source,
     };
     let mut out = Vec::new();
+    let mut skipped = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(io)? {
         let entry = entry.map_err(io)?;
         // Symbolic links to folders are followed (a folder of links to trajectories elsewhere
@@ -184,14 +303,50 @@ fn subfolders(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
             kind.is_dir()
         };
         if is_dir {
-            out.push((
-                entry.file_name().to_string_lossy().into_owned(),
-                entry.path(),
-            ));
+            let name = entry.file_name().to_string_lossy().into_owned();
+            // `symlink_metadata`: a file that is a dangling link exists, and is named.
+            let path = entry.path();
+            if files
+                .iter()
+                .any(|f| std::fs::symlink_metadata(path.join(f)).is_ok())
+            {
+                out.push((name, path));
+            } else {
+                skipped.push(name);
+            }
         }
     }
     out.sort_by_cached_key(|(name, _)| natural_key(name));
-    Ok(out)
+    skipped.sort_by_cached_key(|name| natural_key(name));
+    Ok((out, skipped))
+}
+
+/// The subfolders of the CSV folder `dir` that [`load_csv_folder`] skips because they hold none
+/// of the files of `layout`, in natural order (for the caller's one warning line).
+///
+/// # Errors
+/// [`DataError::Io`] for a folder that cannot be listed or a link that cannot be followed.
+pub fn skipped_subfolders(dir: impl AsRef<Path>, layout: &CsvLayout) -> Result<Vec<String>> {
+    Ok(subfolders(dir.as_ref(), layout)?.1)
+}
+
+/// The warning line for the subfolders skipped by [`load_csv_folder`] (`None` for none):
+/// `skipped 2 subfolders without trajectory.csv: notes, plots`.
+pub fn skipped_warning(skipped: &[String], states_file: &str) -> Option<String> {
+    const NAMED: usize = 5;
+    let (n, more) = (skipped.len(), skipped.len().saturating_sub(NAMED));
+    (n > 0).then(|| {
+        format!(
+            "skipped {n} subfolder{} without {states_file}: {}{}",
+            if n == 1 { "" } else { "s" },
+            skipped[..n.min(NAMED)].join(", "),
+            if more > 0 {
+                format!(" and {more} more")
+            } else {
+                String::new()
+            }
+        )
+    })
 }
 
 /// Rate implied by a time column: `1 / median step`, every step within 1 % of the median.
@@ -240,7 +395,8 @@ fn rate_from_times(path: &Path, times: &[f32]) -> Result<f64> {
 /// ragged row, a wrong column count (against the first trajectory) or a non-number;
 /// [`DataError::NonFinite`] for NaN/inf; [`DataError::LengthMismatch`] when states, inputs and
 /// times disagree in length; [`DataError::InvalidParam`] for a bad column selection or rate;
-/// [`DataError::Empty`] for a folder without trajectory subfolders.
+/// [`DataError::Empty`] for a folder without trajectory subfolders. Subfolders without the
+/// states file are skipped ([`skipped_subfolders`] names them).
 pub fn load_csv_folder(dir: impl AsRef<Path>, layout: &CsvLayout) -> Result<TrajectorySet> {
     let dir = dir.as_ref();
     if !dir.is_dir() {
@@ -255,26 +411,55 @@ pub fn load_csv_folder(dir: impl AsRef<Path>, layout: &CsvLayout) -> Result<Traj
             "needed when the layout has no time file",
         ));
     }
-    let folders = subfolders(dir)?;
+    let (folders, skipped) = subfolders(dir, layout)?;
     if folders.is_empty() {
         return Err(DataError::Empty {
-            what: format!("trajectory folder {} (no subfolders)", dir.display()),
+            what: match skipped_warning(&skipped, &layout.states_file) {
+                None => format!("trajectory folder {} (no subfolders)", dir.display()),
+                Some(w) => format!(
+                    "trajectory folder {}: no subfolder holds {} ({w})",
+                    dir.display(),
+                    layout.states_file
+                ),
+            },
         });
     }
     let mut dims: Option<(usize, usize)> = None;
+    // The first trajectory's headers (states, inputs), which every other one must repeat.
+    let mut headers: Option<FirstHeaders> = None;
     let mut rate: Option<(f64, PathBuf)> = None;
     let mut trajectories = Vec::with_capacity(folders.len());
     for (name, path) in &folders {
         let sp = path.join(&layout.states_file);
-        let (len, ds, states) = read_csv_matrix(&sp, layout.has_headers)?;
-        let (act_rows, da, mut actions, ap) = match &layout.inputs_file {
+        let st = read_csv_table(&sp, layout.has_headers)?;
+        let (len, ds, states) = (st.rows, st.cols, st.values);
+        let (act_rows, da, mut actions, ap, act_header) = match &layout.inputs_file {
             Some(f) => {
                 let ap = path.join(f);
-                let (r, c, v) = read_csv_matrix(&ap, layout.has_headers)?;
-                (r, c, v, ap)
+                let t = read_csv_table(&ap, layout.has_headers)?;
+                (t.rows, t.cols, t.values, ap, t.header)
             }
-            None => (len.saturating_sub(1), 0, Vec::new(), sp.clone()),
+            None => (len.saturating_sub(1), 0, Vec::new(), sp.clone(), None),
         };
+        match &headers {
+            None => headers = Some((st.header, act_header, sp.clone(), ap.clone())),
+            Some((s0, a0, _, _)) => {
+                for (p, got, want) in [(&sp, &st.header, s0), (&ap, &act_header, a0)] {
+                    if got != want {
+                        return Err(DataError::Csv {
+                            path: p.clone(),
+                            line: 1,
+                            reason: format!(
+                                "header `{}` differs from the first trajectory's ({}) `{}`",
+                                got.as_deref().unwrap_or_default().join(","),
+                                folders[0].0,
+                                want.as_deref().unwrap_or_default().join(",")
+                            ),
+                        });
+                    }
+                }
+            }
+        }
         match dims {
             None => dims = Some((ds, da)),
             Some((ds0, da0)) => {
@@ -351,18 +536,36 @@ pub fn load_csv_folder(dir: impl AsRef<Path>, layout: &CsvLayout) -> Result<Traj
         (None, Some(given)) => given,
         (None, None) => unreachable!("checked above"),
     };
-    let names =
-        |given: &Option<Vec<Channel>>, prefix: &str, n: usize, what: &'static str| match given {
-            Some(c) if c.len() == n => Ok(c.clone()),
-            Some(c) => Err(invalid(
-                what,
-                format!("{} names for {n} columns in the files", c.len()),
-            )),
-            None => Ok(Channel::numbered(prefix, n, "")),
-        };
+    let (state_header, input_header, state_file, input_file) =
+        headers.unwrap_or((None, None, PathBuf::new(), PathBuf::new()));
+    let names = |given: &Option<Vec<Channel>>,
+                 header: &Option<Vec<String>>,
+                 prefix: &str,
+                 n: usize,
+                 what: &'static str| match (given, header) {
+        (Some(c), _) if c.len() == n => Ok(c.clone()),
+        (Some(c), _) => Err(invalid(
+            what,
+            format!("{} names for {n} columns in the files", c.len()),
+        )),
+        (None, Some(h)) => Ok(channels_of_header(h, prefix)),
+        (None, None) => Ok(Channel::numbered(prefix, n, "")),
+    };
     let meta = Metadata::new(
-        names(&layout.state_channels, "state", ds, "state_channels")?,
-        names(&layout.input_channels, "input", da, "input_channels")?,
+        names(
+            &layout.state_channels,
+            &state_header,
+            "state",
+            ds,
+            "state_channels",
+        )?,
+        names(
+            &layout.input_channels,
+            &input_header,
+            "input",
+            da,
+            "input_channels",
+        )?,
         rate_hz,
         format!("CSV trajectory folder {}", dir.display()),
     );
@@ -383,16 +586,44 @@ pub fn load_csv_folder(dir: impl AsRef<Path>, layout: &CsvLayout) -> Result<Traj
         }
         None => (0..da).collect(),
     };
-    if layout.state_columns.is_none() && layout.input_columns.is_none() {
-        Ok(set)
+    let set = if layout.state_columns.is_none() && layout.input_columns.is_none() {
+        set
     } else {
-        set.select_channels(&states, &inputs)
+        set.select_channels(&states, &inputs)?
+    };
+    if layout.state_channels.is_none() && state_header.is_some() {
+        check_unique_names(&set.metadata().obs_channels, &state_file, "state_columns")?;
     }
+    if layout.input_channels.is_none() && input_header.is_some() {
+        check_unique_names(&set.metadata().act_channels, &input_file, "input_columns")?;
+    }
+    Ok(set)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn header_cells_name_channels_with_units() {
+        assert_eq!(
+            channel_of_header(" shoulder [deg] ", "state_0".into()),
+            Channel::new("shoulder", "deg")
+        );
+        assert_eq!(
+            channel_of_header("force", "state_1".into()),
+            Channel::new("force", "")
+        );
+        assert_eq!(
+            channel_of_header("", "state_2".into()),
+            Channel::new("state_2", "")
+        );
+        // A bracket alone is a name, not a unit without one.
+        assert_eq!(
+            channel_of_header("[x]", "state_3".into()),
+            Channel::new("[x]", "")
+        );
+    }
 
     #[test]
     fn natural_order() {

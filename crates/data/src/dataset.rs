@@ -26,7 +26,9 @@ use crate::error::{DataError, Result, invalid};
 pub struct Channel {
     /// Name, e.g. `"angle_1"`.
     pub name: String,
-    /// Unit, e.g. `"rad"`, `"N m"`; `""` when unknown or dimensionless.
+    /// Unit, e.g. `"rad"`, `"N m"`; `""` when unknown or dimensionless (and when a file leaves
+    /// it out).
+    #[serde(default)]
     pub unit: String,
 }
 
@@ -36,6 +38,15 @@ impl Channel {
         Self {
             name: name.into(),
             unit: unit.into(),
+        }
+    }
+
+    /// `name [unit]`, or `name` without a unit: how tables and plots label the channel.
+    pub fn label(&self) -> String {
+        if self.unit.is_empty() {
+            self.name.clone()
+        } else {
+            format!("{} [{}]", self.name, self.unit)
         }
     }
 
@@ -272,6 +283,29 @@ impl Dataset {
     pub fn with_provenance(mut self, provenance: impl Into<String>) -> Self {
         self.meta.provenance = provenance.into();
         self
+    }
+
+    /// Renames the channels (a user's names and units for data that has none, or a model's for
+    /// the data it scores); the numbers stay as they are.
+    ///
+    /// # Errors
+    /// [`DataError::Shape`] when a list has another count than the data's channels.
+    pub fn with_channels(mut self, obs: Vec<Channel>, act: Vec<Channel>) -> Result<Self> {
+        for (what, given, want) in [
+            ("observation channels", obs.len(), self.obs_dim()),
+            ("action channels", act.len(), self.act_dim()),
+        ] {
+            if given != want {
+                return Err(DataError::Shape {
+                    what: what.to_owned(),
+                    expected: want,
+                    got: given,
+                });
+            }
+        }
+        self.meta.obs_channels = obs;
+        self.meta.act_channels = act;
+        Ok(self)
     }
 
     /// Takes the dataset apart: `(obs, act, targets, meta)`.

@@ -57,6 +57,7 @@ pub mod batch;
 pub mod csv_folder;
 pub mod dataset;
 pub mod error;
+pub mod human;
 pub mod mask;
 pub mod normalize;
 pub mod npy;
@@ -68,7 +69,10 @@ pub mod split;
 pub mod trajectory;
 
 pub use batch::{Batch, BatchSampler};
-pub use csv_folder::{CsvLayout, load_csv_folder, read_csv_matrix};
+pub use csv_folder::{
+    CsvLayout, CsvTable, load_csv_folder, read_csv_matrix, read_csv_table, skipped_subfolders,
+    skipped_warning,
+};
 pub use dataset::{Channel, Dataset, Metadata};
 pub use error::{DataError, Result};
 pub use mask::{Curriculum, Mask, MaskSampler, TrainMaskConfig, TrainMaskParams, eval_mask};
@@ -81,5 +85,7 @@ pub use outliers::{Outlier, RobustScale, find_outliers, robust_scales};
 pub use paths::{resolve_path, schunk_dir, schunk_split_file};
 pub use schunk::{SchunkSplit, SchunkSplitFile, load_schunk, load_schunk_split};
 pub use source::{Loaded, load_path};
-pub use split::{Split, SplitFractions, split_indices};
+pub use split::{
+    PartSize, Split, SplitFile, SplitFractions, SplitName, part_counts, split_indices, split_sizes,
+};
 pub use trajectory::{Trajectory, TrajectorySet, WindowOrigin};

@@ -11,7 +11,7 @@ use serde::Deserialize;
 
 use crate::csv_folder::{CsvLayout, load_csv_folder};
 use crate::dataset::{Channel, Dataset};
-use crate::error::{DataError, Result};
+use crate::error::Result;
 use crate::normalize::Normalizer;
 use crate::split::Split;
 use crate::trajectory::TrajectorySet;
@@ -81,15 +81,7 @@ impl SchunkSplitFile {
     /// # Errors
     /// [`DataError::Io`] if unreadable, [`DataError::Json`] if malformed.
     pub fn read(path: impl AsRef<Path>) -> Result<Self> {
-        let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| DataError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
-        serde_json::from_str(&text).map_err(|e| DataError::Json {
-            path: path.to_owned(),
-            reason: e.to_string(),
-        })
+        crate::split::read_json(path.as_ref(), |e| e.to_string())
     }
 
     fn ids(nums: &[u32]) -> Vec<String> {
