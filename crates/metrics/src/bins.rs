@@ -3,6 +3,18 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, invalid};
+use crate::report::fmt_sig;
+
+/// A number as a person writes it: four significant digits without trailing zeros (`0.5`, `12`,
+/// `0.03333`), scientific outside `[1e-3, 1e5)` like [`fmt_sig`].
+pub fn fmt_plain(x: f64) -> String {
+    let s = fmt_sig(x);
+    if s.contains('.') && !s.contains('e') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
 
 /// Horizon steps `first..=last`, counted from 1 like the paper's "steps 1–50".
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -22,6 +34,21 @@ impl Bin {
         let bin = Self { first, last };
         bin.check()?;
         Ok(bin)
+    }
+
+    /// `"1–50"`, or with the time between steps `dt` (seconds) the span of time the bin covers
+    /// after the last observation: `"1–50 (0–0.5 s)"` at 100 Hz (step `h` is `h · dt` after it).
+    pub fn label(&self, dt: Option<f64>) -> String {
+        match dt {
+            Some(dt) if dt.is_finite() && dt > 0.0 => format!(
+                "{}–{} ({}–{} s)",
+                self.first,
+                self.last,
+                fmt_plain((self.first - 1) as f64 * dt),
+                fmt_plain(self.last as f64 * dt)
+            ),
+            _ => format!("{}–{}", self.first, self.last),
+        }
     }
 
     pub(crate) fn check(&self) -> Result<()> {

@@ -15,15 +15,24 @@ struct Acc {
     steps: usize,
     values: usize,
     sq_err: f64,
+    /// Squared errors of the normalized values.
+    sq_err_norm: f64,
     nll: f64,
     crps: f64,
+    crps_norm: f64,
     hits: Vec<usize>,
+    /// Per channel: squared errors, denormalized and normalized (empty for pooled sums that do
+    /// not keep them).
+    chan_sq: Vec<f64>,
+    chan_sq_norm: Vec<f64>,
 }
 
 impl Acc {
-    fn new(levels: usize) -> Self {
+    fn new(levels: usize, channels: usize) -> Self {
         Self {
             hits: vec![0; levels],
+            chan_sq: vec![0.0; channels],
+            chan_sq_norm: vec![0.0; channels],
             ..Self::default()
         }
     }
@@ -32,11 +41,28 @@ impl Acc {
         self.steps += other.steps;
         self.values += other.values;
         self.sq_err += other.sq_err;
+        self.sq_err_norm += other.sq_err_norm;
         self.nll += other.nll;
         self.crps += other.crps;
+        self.crps_norm += other.crps_norm;
         for (a, b) in self.hits.iter_mut().zip(&other.hits) {
             *a += b;
         }
+        for (a, b) in self.chan_sq.iter_mut().zip(&other.chan_sq) {
+            *a += b;
+        }
+        for (a, b) in self.chan_sq_norm.iter_mut().zip(&other.chan_sq_norm) {
+            *a += b;
+        }
+    }
+
+    /// RMSE of each channel, denormalized and normalized; empty when nothing is scored.
+    fn channel_rmse(&self) -> (Vec<f64>, Vec<f64>) {
+        if self.steps == 0 {
+            return (Vec::new(), Vec::new());
+        }
+        let rmse = |sq: &[f64]| sq.iter().map(|&s| (s / self.steps as f64).sqrt()).collect();
+        (rmse(&self.chan_sq), rmse(&self.chan_sq_norm))
     }
 
     fn scores(&self, probabilistic: bool) -> Option<Scores> {
@@ -48,9 +74,11 @@ impl Acc {
             steps: self.steps,
             values: self.values,
             rmse: (self.sq_err / values).sqrt(),
+            rmse_normalized: Some((self.sq_err_norm / values).sqrt()),
             nll: probabilistic.then(|| self.nll / self.steps as f64),
             coverage: probabilistic.then(|| self.hits.iter().map(|&h| h as f64 / values).collect()),
             crps: probabilistic.then(|| self.crps / values),
+            crps_normalized: probabilistic.then(|| self.crps_norm / values),
         })
     }
 }
@@ -209,8 +237,7 @@ fn score(
     let probabilistic = var.is_some();
 
     let horizon = scored.horizon_len();
-    let mut per_step: Vec<Acc> = (0..horizon).map(|_| Acc::new(z.len())).collect();
-    let mut chan_sq = vec![0.0f64; d_len];
+    let mut per_step: Vec<Acc> = (0..horizon).map(|_| Acc::new(z.len(), d_len)).collect();
 
     let read = |what: &'static str, buf: &[f32], t: usize, n: usize, d: usize| -> Result<f64> {
         let v = buf[layout.index(t, n, d)];
@@ -242,7 +269,10 @@ fn score(
                 // Denormalize both, as the paper does, rather than scale the difference.
                 let e = (mu * s + m) - (y * s + m);
                 acc.sq_err += e * e;
-                chan_sq[d] += e * e;
+                acc.chan_sq[d] += e * e;
+                let e_norm = mu - y;
+                acc.sq_err_norm += e_norm * e_norm;
+                acc.chan_sq_norm[d] += e_norm * e_norm;
                 if let Some(var) = var {
                     let v = read("predicted variances", var, t, n, d)?;
                     if v <= 0.0 {
@@ -256,7 +286,9 @@ fn score(
                     let v = v + eps;
                     let sigma = v.sqrt();
                     acc.nll += gaussian_nll(y, mu, v);
-                    acc.crps += s * gaussian_crps(y, mu, sigma);
+                    let crps = gaussian_crps(y, mu, sigma);
+                    acc.crps += s * crps;
+                    acc.crps_norm += crps;
                     let err = (y - mu).abs();
                     for (hit, &zk) in acc.hits.iter_mut().zip(z) {
                         if err <= zk * sigma {
@@ -268,7 +300,7 @@ fn score(
         }
     }
 
-    let mut pooled = Acc::new(z.len());
+    let mut pooled = Acc::new(z.len(), d_len);
     for acc in &per_step {
         pooled.add(acc);
     }
@@ -276,26 +308,26 @@ fn score(
         .bins
         .iter()
         .map(|&bin| {
-            let mut acc = Acc::new(z.len());
+            let mut acc = Acc::new(z.len(), d_len);
             let end = bin.last.min(horizon);
             for h in bin.first..=end {
                 acc.add(&per_step[h - 1]);
             }
+            let (rmse_per_channel, rmse_per_channel_normalized) = acc.channel_rmse();
             BinScores {
                 bin,
                 scores: acc.scores(probabilistic),
+                rmse_per_channel,
+                rmse_per_channel_normalized,
             }
         })
         .collect();
+    let (rmse_per_channel, rmse_per_channel_normalized) = pooled.channel_rmse();
     let pooled = pooled
         .scores(probabilistic)
         .ok_or_else(|| MetricsError::Empty {
             what: "scored set".into(),
         })?;
-    let rmse_per_channel = chan_sq
-        .iter()
-        .map(|&sq| (sq / pooled.steps as f64).sqrt())
-        .collect();
     Ok(Report {
         layout,
         origin: scored.origin,
@@ -304,6 +336,7 @@ fn score(
         coverage_z: z.clone(),
         pooled,
         rmse_per_channel,
+        rmse_per_channel_normalized,
         per_step: per_step.iter().map(|a| a.scores(probabilistic)).collect(),
         bins,
     })

@@ -79,11 +79,11 @@ pub mod layout;
 pub mod report;
 pub mod seeds;
 
-pub use bins::Bin;
+pub use bins::{Bin, fmt_plain};
 pub use config::{MetricsConfig, MetricsParams};
 pub use error::{MetricsError, Result};
 pub use evaluate::{evaluate, evaluate_point, mean_nll};
 pub use forecast::{DataUnits, Forecast};
 pub use layout::{Layout, Scored};
-pub use report::{BinScores, Report, Scores};
+pub use report::{BinScores, Report, Scores, fmt_sig};
 pub use seeds::{MeanStd, SeedSummary, SummaryRow, summarize_seeds};

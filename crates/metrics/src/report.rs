@@ -16,14 +16,24 @@ pub struct Scores {
     pub steps: usize,
     /// Scored `(t, n, d)` values (`steps · D`; the RMSE's, coverage's and CRPS's denominator).
     pub values: usize,
-    /// RMSE of denormalized values.
+    /// RMSE of denormalized values (pooled over channels: in mixed units when the channels
+    /// have different units; see [`rmse_normalized`](Self::rmse_normalized)).
     pub rmse: f64,
+    /// RMSE of normalized values (each channel in its training standard deviations): unit-free,
+    /// so a pool over channels of different units means something. `None` only in reports
+    /// written before it existed.
+    #[serde(default)]
+    pub rmse_normalized: Option<f64>,
     /// NLL per step (summed over channels) of normalized values; `None` without variances.
     pub nll: Option<f64>,
     /// Coverage of each configured central interval; `None` without variances.
     pub coverage: Option<Vec<f64>>,
     /// CRPS in denormalized units; `None` without variances.
     pub crps: Option<f64>,
+    /// CRPS of normalized values (unit-free); `None` without variances (and in reports written
+    /// before it existed).
+    #[serde(default)]
+    pub crps_normalized: Option<f64>,
 }
 
 /// [`Scores`] of one [`Bin`]; `None` where the bin holds no scored value.
@@ -33,6 +43,14 @@ pub struct BinScores {
     pub bin: Bin,
     /// Their pooled metrics.
     pub scores: Option<Scores>,
+    /// RMSE of each channel over the bin's steps, denormalized (each in its channel's unit);
+    /// empty where the bin holds no scored value (and in reports written before it existed).
+    #[serde(default)]
+    pub rmse_per_channel: Vec<f64>,
+    /// RMSE of each channel over the bin's steps, normalized; empty like
+    /// [`rmse_per_channel`](Self::rmse_per_channel).
+    #[serde(default)]
+    pub rmse_per_channel_normalized: Vec<f64>,
 }
 
 /// The result of [`evaluate`]: pooled, per-channel, per-horizon-step and per-bin metrics.
@@ -50,8 +68,12 @@ pub struct Report {
     pub coverage_z: Vec<f64>,
     /// Over every scored value.
     pub pooled: Scores,
-    /// RMSE of each channel over every scored step.
+    /// RMSE of each channel over every scored step, denormalized (each in its channel's unit).
     pub rmse_per_channel: Vec<f64>,
+    /// RMSE of each channel over every scored step, normalized (empty in reports written
+    /// before it existed).
+    #[serde(default)]
+    pub rmse_per_channel_normalized: Vec<f64>,
     /// Entry `h − 1` is horizon step `h` (absolute step `origin + h − 1`); `None` where nothing
     /// is scored.
     pub per_step: Vec<Option<Scores>>,
@@ -60,7 +82,7 @@ pub struct Report {
 }
 
 /// Four significant digits, switching to scientific notation outside `[1e-3, 1e5)`.
-pub(crate) fn fmt_sig(x: f64) -> String {
+pub fn fmt_sig(x: f64) -> String {
     let ax = x.abs();
     if x == 0.0 {
         "0".into()
@@ -84,18 +106,49 @@ impl Report {
 
     /// A markdown table: one row per bin and a last row over all scored steps; columns scored
     /// values, RMSE, NLL, coverage at each level, CRPS (`–` where not computed).
+    ///
+    /// RMSE and CRPS pool the channels, so a denormalized report shows them in normalized units
+    /// (`RMSE (normalized)`): a pool of joint degrees with newtons means nothing. Per-channel
+    /// numbers in each channel's unit are [`rmse_per_channel`](Self::rmse_per_channel) and
+    /// [`BinScores::rmse_per_channel`].
     pub fn to_markdown(&self) -> String {
-        let mut out = String::from("| horizon steps | values | RMSE | NLL |");
+        self.table(None)
+    }
+
+    /// [`to_markdown`](Self::to_markdown) with each bin's span in seconds too, at `dt` seconds
+    /// per step: `1–50 (0–0.5 s)` ([`Bin::label`]).
+    pub fn to_markdown_at(&self, dt: f64) -> String {
+        self.table(Some(dt))
+    }
+
+    fn table(&self, dt: Option<f64>) -> String {
+        let (rmse_head, crps_head) = if self.denormalized {
+            ("RMSE (normalized)", "CRPS (normalized)")
+        } else {
+            ("RMSE", "CRPS")
+        };
+        let mut out = format!("| horizon steps | values | {rmse_head} | NLL |");
         for level in &self.params.coverage_levels {
             // Percent rounded to 1e-3 so that 0.95 prints as 95, not 94.99999999999999.
             let pct = (level * 1e5).round() / 1e3;
             let _ = write!(out, " cov {pct} % |");
         }
-        out.push_str(" CRPS |\n|---|---:|---:|---:|");
+        let _ = write!(out, " {crps_head} |\n|---|---:|---:|---:|");
         for _ in &self.params.coverage_levels {
             out.push_str("---:|");
         }
         out.push_str("---:|\n");
+        let denormalized = self.denormalized;
+        // The pooled numbers shown: normalized where the report is denormalized (a report
+        // read from an older file without them shows its stored ones).
+        let rmse_of = |s: &Scores| match (denormalized, s.rmse_normalized) {
+            (true, Some(r)) => r,
+            _ => s.rmse,
+        };
+        let crps_of = |s: &Scores| match (denormalized, s.crps_normalized) {
+            (true, Some(c)) => Some(c),
+            _ => s.crps,
+        };
         let dash = || "–".to_string();
         let mut row = |label: String, scores: Option<&Scores>| {
             let _ = write!(out, "| {label} |");
@@ -109,7 +162,7 @@ impl Report {
                 }
                 Some(s) => {
                     let nll = s.nll.map_or_else(dash, fmt_sig);
-                    let _ = write!(out, " {} | {} | {nll} |", s.values, fmt_sig(s.rmse));
+                    let _ = write!(out, " {} | {} | {nll} |", s.values, fmt_sig(rmse_of(s)));
                     for k in 0..self.params.coverage_levels.len() {
                         let c = s
                             .coverage
@@ -117,17 +170,22 @@ impl Report {
                             .map_or_else(dash, |c| format!("{:.3}", c[k]));
                         let _ = write!(out, " {c} |");
                     }
-                    let _ = writeln!(out, " {} |", s.crps.map_or_else(dash, fmt_sig));
+                    let _ = writeln!(out, " {} |", crps_of(s).map_or_else(dash, fmt_sig));
                 }
             }
         };
         for b in &self.bins {
-            row(format!("{}–{}", b.bin.first, b.bin.last), b.scores.as_ref());
+            row(b.bin.label(dt), b.scores.as_ref());
         }
-        row(
-            format!("all (1–{})", self.per_step.len()),
-            Some(&self.pooled),
-        );
+        let all = Bin {
+            first: 1,
+            last: self.per_step.len(),
+        };
+        let all = match dt {
+            None => format!("all ({})", all.label(None)),
+            Some(_) => format!("all, {}", all.label(dt)),
+        };
+        row(all, Some(&self.pooled));
         out
     }
 }

@@ -336,6 +336,7 @@ fn reference(
         .map(|&p| central_interval_z(p).unwrap())
         .collect();
     let (mut steps, mut sq, mut nll, mut crps) = (0usize, 0.0f64, 0.0f64, 0.0f64);
+    let (mut sq_norm, mut crps_norm) = (0.0f64, 0.0f64);
     let mut hits = [0usize; 3];
     for t in 0..tn {
         if !keep(t) {
@@ -355,8 +356,10 @@ fn reference(
                 );
                 let (m, s) = (f64::from(stats.mean[d]), f64::from(stats.std[d]));
                 sq += ((mu * s + m) - (y * s + m)).powi(2);
+                sq_norm += (mu - y).powi(2);
                 nll += 0.5 * (v.ln() + LN_2PI + (y - mu).powi(2) / v);
                 crps += s * gaussian_crps(y, mu, v.sqrt());
+                crps_norm += gaussian_crps(y, mu, v.sqrt());
                 for k in 0..3 {
                     if (y - mu).abs() <= z[k] * v.sqrt() {
                         hits[k] += 1;
@@ -373,9 +376,11 @@ fn reference(
         steps,
         values,
         rmse: (sq / values as f64).sqrt(),
+        rmse_normalized: Some((sq_norm / values as f64).sqrt()),
         nll: Some(nll / steps as f64),
         coverage: Some(hits.iter().map(|&h| h as f64 / values as f64).collect()),
         crps: Some(crps / values as f64),
+        crps_normalized: Some(crps_norm / values as f64),
     })
 }
 
@@ -388,6 +393,14 @@ fn assert_close(got: &Option<Scores>, want: &Option<Scores>) {
             assert!(close(g.rmse, w.rmse), "rmse {} vs {}", g.rmse, w.rmse);
             assert!(close(g.nll.unwrap(), w.nll.unwrap()));
             assert!(close(g.crps.unwrap(), w.crps.unwrap()));
+            assert!(close(
+                g.rmse_normalized.unwrap(),
+                w.rmse_normalized.unwrap()
+            ));
+            assert!(close(
+                g.crps_normalized.unwrap(),
+                w.crps_normalized.unwrap()
+            ));
             assert_eq!(g.coverage, w.coverage);
         }
         _ => panic!("scored sets differ: {got:?} vs {want:?}"),
