@@ -171,6 +171,22 @@ pub struct ModelConfig {
     pub memory: bool,
 }
 
+impl ModelConfig {
+    /// The window `H` of the protocol's context and of the masks, for sequences of `steps`
+    /// steps: the first slow level's stride, or for a one-level model its `tbptt` window (else a
+    /// sixth of the sequence, at least 1 and at most 75 steps: 75 for the paper's 450-step
+    /// windows, and a context of two windows still leaves two thirds of a short sequence to
+    /// predict), capped at `steps`, so that one- and two-level models of the same `H` are
+    /// trained and scored alike.
+    pub fn window(&self, steps: usize) -> usize {
+        match (self.strides.first(), self.tbptt) {
+            (Some(&h), _) => h,
+            (None, 0) => (steps / 6).clamp(1, 75),
+            (None, h) => h.min(steps),
+        }
+    }
+}
+
 impl Default for ModelConfig {
     fn default() -> Self {
         Self {
@@ -214,10 +230,11 @@ fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
 }
 
 impl ModelConfig {
-    /// A short description of the model: `"2 levels"`, and the ablations in effect
-    /// (`"2 levels, no action abstraction"`).
+    /// A short description of the model: `"2 levels"` (`"1 level"`), and the ablations in
+    /// effect (`"2 levels, no action abstraction"`).
     pub fn describe(&self) -> String {
-        let mut s = format!("{} levels", self.strides.len() + 1);
+        let levels = self.strides.len() + 1;
+        let mut s = format!("{levels} level{}", if levels == 1 { "" } else { "s" });
         if !self.action_abstraction {
             s.push_str(", no action abstraction");
         }

@@ -136,16 +136,9 @@ impl crate::Forecaster for crate::Mts3<f32> {
         &mut self.store
     }
 
-    /// The first slow level's stride, or for a one-level model its `tbptt` window (else 75
-    /// steps), capped at `steps`, so that one- and two-level models of the same `H` are trained
-    /// and scored alike.
+    /// [`ModelConfig::window`](crate::ModelConfig::window).
     fn window(&self, steps: usize) -> usize {
-        let cfg = self.config();
-        match (cfg.strides.first(), cfg.tbptt) {
-            (Some(&h), _) => h,
-            (None, 0) => steps.clamp(1, 75),
-            (None, h) => h.min(steps),
-        }
+        self.config().window(steps)
     }
 
     fn check_steps(&self, steps: usize) -> Result<()> {

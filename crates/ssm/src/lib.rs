@@ -71,7 +71,7 @@ pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
 pub use mts3_metrics::Forecast;
-pub use predict::{evaluate_nll, predict};
+pub use predict::{evaluate_nll, predict, predict_steps};
 pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
 pub use stream::{BeliefView, StepCost, StepPrediction, StreamingFilter};

@@ -113,7 +113,24 @@ pub fn predict<F: Forecaster + ?Sized>(
     context_windows: usize,
     threads: usize,
 ) -> Result<Forecast> {
-    predict_checked(model, data, context_windows, threads, true)
+    let context = context_windows.saturating_mul(model.window(data.seq_len()));
+    predict_checked(model, data, context, threads, true)
+}
+
+/// [`predict`] with the context given in steps (`[train] context_steps`): steps `0..context`
+/// observed (capped at `T`), the rest predicted open loop. The one implementation of the
+/// long-horizon protocol: [`predict`], [`evaluate_nll`] and the facade's prediction of a
+/// caller's arrays all run it.
+///
+/// # Errors
+/// As [`predict`].
+pub fn predict_steps<F: Forecaster + ?Sized>(
+    model: &F,
+    data: &Dataset,
+    context: usize,
+    threads: usize,
+) -> Result<Forecast> {
+    predict_checked(model, data, context, threads, true)
 }
 
 /// [`predict`], with the rollout bounds (`checked`, through [`Forecaster::predict_with`]) or,
@@ -123,14 +140,13 @@ pub fn predict<F: Forecaster + ?Sized>(
 fn predict_checked<F: Forecaster + ?Sized>(
     model: &F,
     data: &Dataset,
-    context_windows: usize,
+    context: usize,
     threads: usize,
     checked: bool,
 ) -> Result<Forecast> {
     let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
     model.check_steps(steps)?;
-    let h = model.window(steps);
-    let context = (context_windows * h).min(steps);
+    let context = context.min(steps);
     let len = steps.saturating_mul(n).saturating_mul(dim);
     let mut mean = crate::bounds::try_zeroed::<f32>(len, "the forecast's means")?;
     let mut var = crate::bounds::try_zeroed::<f32>(len, "the forecast's variances")?;
@@ -237,14 +253,14 @@ fn predict_checked<F: Forecaster + ?Sized>(
 ///
 /// # Errors
 /// [`SsmError::Metrics`] when the context covers every step (nothing to score); shape errors
-/// as [`predict`].
+/// as [`predict`]. The context is in steps, as for [`predict_steps`].
 pub fn evaluate_nll<F: Forecaster + ?Sized>(
     model: &F,
     data: &Dataset,
-    context_windows: usize,
+    context: usize,
     threads: usize,
 ) -> Result<f64> {
-    let f = match predict_checked(model, data, context_windows, threads, false) {
+    let f = match predict_checked(model, data, context, threads, false) {
         Ok(f) => f,
         // An open-loop prediction that overflows (an unstable model early in training, over a
         // long horizon) is infinitely bad, not a failure: model selection passes it over.

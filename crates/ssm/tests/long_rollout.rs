@@ -142,7 +142,7 @@ fn the_dataset_protocol_returns_the_typed_error_too() {
     let (level, _, steps) = diverged(e);
     assert_eq!((level.as_str(), steps), ("slow level 1 (H = 15)", 3000));
     assert_eq!(
-        mts3_ssm::evaluate_nll(&m, &data, 2, 2).unwrap(),
+        mts3_ssm::evaluate_nll(&m, &data, 2 * 15, 2).unwrap(),
         f64::INFINITY
     );
 }

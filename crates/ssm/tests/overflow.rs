@@ -31,8 +31,11 @@ fn an_overflowing_prediction_scores_infinity() {
     }
     let err = predict(&model, &data, 2, 2).unwrap_err();
     assert!(err.is_overflow(), "{err}");
-    assert_eq!(evaluate_nll(&model, &data, 2, 2).unwrap(), f64::INFINITY);
-    // Misuse is still an error, not +∞: no context window fits a sequence's 600 steps.
-    let e = evaluate_nll(&model, &data, 40, 2).unwrap_err();
+    assert_eq!(
+        evaluate_nll(&model, &data, 2 * 15, 2).unwrap(),
+        f64::INFINITY
+    );
+    // Misuse is still an error, not +∞: a context of 40 windows (600 steps) covers the whole sequence.
+    let e = evaluate_nll(&model, &data, 40 * 15, 2).unwrap_err();
     assert!(!e.is_overflow(), "{e}");
 }

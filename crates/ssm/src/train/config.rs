@@ -20,7 +20,8 @@ fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
-    /// Passes over the training set.
+    /// Passes over the training set; 0 = no epoch limit, so that the time budget (or
+    /// `patience`) ends training. Which ends first ends it: see [`TrainConfig::stop_rule`].
     pub epochs: usize,
     /// Sequences per batch.
     pub batch_size: usize,
@@ -40,9 +41,18 @@ pub struct TrainConfig {
     pub curriculum_every: usize,
     /// Curriculum cap.
     pub curriculum_max: f64,
-    /// Observed context of the validation protocol, in windows of the first slow level
-    /// (paper 2; for a one-level model, in units of `context_steps`).
+    /// Observed context of the protocol (validation for model selection, and the test), in
+    /// windows `H` of the model (paper 2): MTS3's first slow level's stride; a one-level MTS3's
+    /// `tbptt`, else a sixth of the sequence (at most 75 steps); a baseline's `window`.
     pub context_windows: usize,
+    /// Observed context in steps instead (0 = `context_windows` windows). Need not be a whole
+    /// number of windows. Written to config files only when set.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub context_steps: usize,
+    /// Width in steps of the masked windows of the imputation curriculum (0 = the model's
+    /// window `H`, as for `context_windows`). Written to config files only when set.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub mask_window: usize,
     /// Stop after this many epochs without a better validation NLL (0 = never).
     pub patience: usize,
     /// Worker threads splitting each batch.
@@ -66,6 +76,8 @@ impl Default for TrainConfig {
             curriculum_every: 10,
             curriculum_max: 0.75,
             context_windows: 2,
+            context_steps: 0,
+            mask_window: 0,
             patience: 0,
             threads: 2,
             time_budget_s: 0.0,
@@ -99,7 +111,6 @@ impl TrainConfig {
     /// the mask module's `curriculum.start`).
     pub fn check(&self) -> Result<()> {
         for (field, v) in [
-            ("epochs", self.epochs),
             ("batch_size", self.batch_size),
             ("threads", self.threads),
             ("curriculum_every", self.curriculum_every),
@@ -141,7 +152,69 @@ impl TrainConfig {
                 "must be finite and ≥ 0 (0 = no limit)",
             ));
         }
+        if self.epochs == 0 && self.time_budget_s == 0.0 && self.patience == 0 {
+            return Err(bad(
+                "epochs",
+                "is 0 (no epoch limit) but neither time_budget_s nor patience is set: \
+                 training would never end",
+            ));
+        }
         Ok(())
+    }
+
+    /// Observed steps of the protocol for a model whose window is `window`: `context_steps`, or
+    /// `context_windows · window`.
+    pub fn context(&self, window: usize) -> usize {
+        if self.context_steps > 0 {
+            self.context_steps
+        } else {
+            self.context_windows.saturating_mul(window)
+        }
+    }
+
+    /// The key that sets the context, as the config writes it, for messages:
+    /// `context_steps = 40`, or `context_windows = 2` with the window.
+    pub fn context_key(&self, window: usize) -> String {
+        if self.context_steps > 0 {
+            format!("context_steps = {}", self.context_steps)
+        } else {
+            format!(
+                "context_windows = {} (windows of {window} steps)",
+                self.context_windows
+            )
+        }
+    }
+
+    /// The masked windows' width for a model whose window is `window`.
+    pub fn mask_window_or(&self, window: usize) -> usize {
+        if self.mask_window > 0 {
+            self.mask_window
+        } else {
+            window
+        }
+    }
+
+    /// What ends training under these settings, in words for a progress line: `"100 epochs"`,
+    /// `"a time budget of 10 min"`, `"100 epochs or 10 min, whichever ends first"`, each
+    /// followed by `", or 20 epochs without a better validation NLL"` under `patience`.
+    pub fn stop_rule(&self) -> String {
+        let time = (self.time_budget_s > 0.0).then(|| duration_words(self.time_budget_s));
+        let mut s = match (self.epochs, time) {
+            (0, Some(t)) => format!("a time budget of {t}"),
+            (0, None) => String::from("early stopping"),
+            (e, None) => format!("{e} epoch{}", if e == 1 { "" } else { "s" }),
+            (e, Some(t)) => format!(
+                "{e} epoch{} or {t}, whichever ends first",
+                if e == 1 { "" } else { "s" }
+            ),
+        };
+        if self.patience > 0 {
+            s.push_str(&format!(
+                ", or {} epochs without a better validation NLL",
+                self.patience
+            ));
+        }
+        s
     }
 
     /// The window-mask curriculum of these settings, validated.
@@ -170,5 +243,36 @@ impl TrainConfig {
             ..TrainMaskConfig::paper(window)
         }
         .check()?)
+    }
+}
+
+fn is_zero(x: &usize) -> bool {
+    *x == 0
+}
+
+/// Seconds as a person writes a duration: `45 s`, `10 min`, `1 h 30 min`.
+pub fn duration_words(s: f64) -> String {
+    if s < 60.0 {
+        return format!("{} s", trim_number(s));
+    }
+    if s < 3600.0 {
+        return format!("{} min", trim_number(s / 60.0));
+    }
+    let h = (s / 3600.0).floor();
+    let min = ((s - h * 3600.0) / 60.0).round();
+    if min == 0.0 {
+        format!("{h} h")
+    } else {
+        format!("{h} h {min} min")
+    }
+}
+
+/// At most one decimal, none when whole: `10`, `2.5`.
+fn trim_number(x: f64) -> String {
+    let r = (x * 10.0).round() / 10.0;
+    if r.fract() == 0.0 {
+        format!("{r:.0}")
+    } else {
+        format!("{r:.1}")
     }
 }

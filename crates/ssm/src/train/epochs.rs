@@ -136,7 +136,7 @@ impl<'d> Training<'d> {
     /// A fresh run of `model` on `train` (model selection on `val`; both normalized).
     ///
     /// # Errors
-    /// [`SsmError::Config`] for zero threads, batch size or epochs, or an invalid curriculum;
+    /// [`SsmError::Config`] for zero threads or batch size, no way to end (epochs, time budget and patience all 0), or an invalid curriculum;
     /// a shape error when `train`'s sequence length does not fit the model's strides.
     pub fn new<F: Forecaster + ?Sized>(
         model: &F,
@@ -149,16 +149,29 @@ impl<'d> Training<'d> {
         // The protocol scores the steps after the context (SPEC §7): a context that covers the
         // validation sequences would leave nothing to select on, found only after training.
         let (h, steps) = (model.window(val.seq_len()), val.seq_len());
-        if val.n_sequences() > 0 && cfg.context_windows.saturating_mul(h) >= steps {
+        if val.n_sequences() > 0 && cfg.context(h) >= steps {
             return Err(SsmError::Config {
-                field: "context_windows",
+                field: if cfg.context_steps > 0 {
+                    "context_steps"
+                } else {
+                    "context_windows"
+                },
                 reason: format!(
-                    "{} windows of {h} steps observe all {steps} steps of a validation \
-                     sequence: nothing is left to predict (at most {})",
-                    cfg.context_windows,
-                    steps.saturating_sub(1) / h.max(1)
+                    "{} observes {} of the {steps} steps of a validation sequence: nothing is \
+                     left to predict (at most {} steps)",
+                    cfg.context_key(h),
+                    cfg.context(h),
+                    steps.saturating_sub(1)
                 ),
             });
+        }
+        // The masks' window from the training data's length (a one-level model's default
+        // depends on it), fixed for the whole run.
+        // (Resolved for the step only: the run's settings stay as given, so that a resumed
+        // run's are compared as written.)
+        let mut step_cfg = cfg.clone();
+        if step_cfg.mask_window == 0 {
+            step_cfg.mask_window = model.window(train.seq_len());
         }
         let curriculum = cfg.curriculum()?;
         Ok(Self {
@@ -166,7 +179,7 @@ impl<'d> Training<'d> {
             val,
             cfg: cfg.clone(),
             curriculum,
-            step: TrainStep::new(model, cfg)?,
+            step: TrainStep::new(model, &step_cfg)?,
             sampler: BatchSampler::new(train.n_sequences(), cfg.batch_size, true, cfg.seed)?,
             best: model.store().clone(),
             logs: Vec::new(),
@@ -261,7 +274,8 @@ impl<'d> Training<'d> {
             n_batches += 1;
             self.steps += 1;
         }
-        let val_nll = evaluate_nll(model, self.val, self.cfg.context_windows, self.cfg.threads)?;
+        let context = self.cfg.context(model.window(self.val.seq_len()));
+        let val_nll = evaluate_nll(model, self.val, context, self.cfg.threads)?;
         let log = EpochLog {
             epoch,
             train_nll: loss_sum / n_batches.max(1) as f64,
@@ -280,13 +294,13 @@ impl<'d> Training<'d> {
         Ok(log)
     }
 
-    /// Whether the run has ended: all `epochs` done, `patience` epochs without a better
+    /// Whether the run has ended: all `epochs` done (unless 0, no limit), `patience` epochs without a better
     /// validation NLL, the time budget spent (checked after at least one epoch, so a fresh run
     /// trains at least one), or an epoch failed.
     pub fn is_done(&self) -> bool {
         let (cfg, done) = (&self.cfg, self.logs.len());
         self.failed
-            || done >= cfg.epochs
+            || (cfg.epochs > 0 && done >= cfg.epochs)
             || (cfg.patience > 0 && self.since_best >= cfg.patience)
             || (cfg.time_budget_s > 0.0 && done > 0 && self.elapsed_s() >= cfg.time_budget_s)
     }

@@ -17,7 +17,7 @@ pub mod epochs;
 pub mod state;
 pub mod step;
 
-pub use config::TrainConfig;
+pub use config::{TrainConfig, duration_words};
 pub use epochs::{EpochLog, TrainReport, Training, train, train_with};
 pub use state::{TrainProgress, TrainState};
 pub use step::{MICRO_BATCH_ROWS, TrainStep};

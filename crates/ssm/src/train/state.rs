@@ -274,6 +274,16 @@ pub(super) fn check_same_run(saved: &TrainConfig, cfg: &TrainConfig) -> Result<(
             saved.context_windows as u64,
             cfg.context_windows as u64,
         ),
+        (
+            "context_steps",
+            saved.context_steps as u64,
+            cfg.context_steps as u64,
+        ),
+        (
+            "mask_window",
+            saved.mask_window as u64,
+            cfg.mask_window as u64,
+        ),
         ("threads", saved.threads as u64, cfg.threads as u64),
     ];
     let differs = floats

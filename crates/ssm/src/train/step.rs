@@ -83,7 +83,7 @@ impl TrainStep {
                 reason: "must be positive".into(),
             });
         }
-        let mask_cfg = cfg.mask_params(model.window(usize::MAX))?;
+        let mask_cfg = cfg.mask_params(cfg.mask_window_or(model.window(usize::MAX)))?;
         let adam = Adam::new(
             AdamConfig {
                 lr: cfg.lr,
