@@ -8,17 +8,19 @@ use mts3_data::{Array, npz_bytes, read_csv_matrix, read_npy};
 use crate::atomic::write_atomic;
 use crate::config::{EvalConfig, RunConfig};
 use crate::error::{Error, Result};
-use crate::eval::evaluate_model;
+use crate::eval::{evaluate_model, scoring_data};
 use crate::model::Model;
+use crate::progress::{EpochLines, EpochProgress, NotesOnly, Progress, ProgressHandle};
 use crate::run::{RunMode, RunOptions, RunOutcome, run_training};
 
 /// Command-line overrides of a config's training settings.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct Overrides {
-    /// Epochs (overrides `[train] epochs`).
+    /// Epochs (overrides `[train] epochs`; with --minutes, whichever ends first).
     #[arg(long)]
     pub epochs: Option<usize>,
-    /// Training time budget in minutes (overrides `[train] time_budget_s`).
+    /// Training time budget in minutes (overrides `[train] time_budget_s`); alone, training runs
+    /// until the budget is spent (or early stopping), whatever the config's epochs.
     #[arg(long)]
     pub minutes: Option<f64>,
     /// Seed of initialisation, shuffling and masks (overrides `[train] seed`).
@@ -50,6 +52,11 @@ impl Overrides {
                 return Err(Error::Usage(format!("--minutes {m}: must be positive")));
             }
             cfg.train.time_budget_s = m * 60.0;
+            // A budget alone: train until it is spent (or early stopping), whatever the
+            // config's or the preset's epoch count.
+            if self.epochs.is_none() {
+                cfg.train.epochs = 0;
+            }
         }
         if let Some(s) = self.seed {
             cfg.train.seed = s;
@@ -61,6 +68,49 @@ impl Overrides {
             cfg.train.threads = t;
         }
         Ok(())
+    }
+}
+
+/// Command-line choices of how `mts3 train` splits its data (override `[data]`'s keys).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct SplitOptions {
+    /// A split file (JSON `train`, `validation`, `test` lists of subfolder names); overrides
+    /// `[data] split`.
+    #[arg(long, value_name = "FILE")]
+    pub split: Option<PathBuf>,
+    /// Validation part: a fraction (0.15), a ratio (1/12) or a count of trajectories (3);
+    /// overrides `[data] validation`.
+    #[arg(long, value_name = "SIZE", conflicts_with = "split")]
+    pub validation: Option<mts3_data::PartSize>,
+    /// Test part, as --validation (0: no test part); overrides `[data] test`.
+    #[arg(long, value_name = "SIZE", conflicts_with = "split")]
+    pub test: Option<mts3_data::PartSize>,
+}
+
+impl SplitOptions {
+    /// Applies the options to `cfg` and checks the result as the config's keys are checked.
+    pub fn apply(&self, cfg: &mut RunConfig) -> Result<()> {
+        if self.split.is_none() && self.validation.is_none() && self.test.is_none() {
+            return Ok(());
+        }
+        let d = &mut cfg.data;
+        if let Some(f) = &self.split {
+            d.split = Some(f.clone());
+            d.schunk_split = None;
+        }
+        if let Some(v) = self.validation {
+            d.validation = v;
+        }
+        if let Some(t) = self.test {
+            d.test = t;
+        }
+        cfg.validate(Path::new("")).map_err(|e| match e {
+            Error::Config { reason, .. } => Error::Usage(format!(
+                "--split / --validation / --test: {}",
+                reason.trim_start_matches("[data] ")
+            )),
+            e => e,
+        })
     }
 }
 
@@ -91,7 +141,7 @@ pub fn train(
     o: &Overrides,
 ) -> Result<()> {
     o.apply(&mut cfg)?;
-    let dir = match out {
+    let dir = match out.or_else(|| cfg.run.out.clone()) {
         Some(d) => d,
         None => crate::run_folder::default_run_dir(&cfg)?,
     };
@@ -99,7 +149,7 @@ pub fn train(
         refuse_config_inside(config, &dir)?;
     }
     let opts = RunOptions {
-        progress: !o.quiet,
+        progress: terminal_progress(o.quiet),
         stop_after: o.stop_after,
         config_file: config.map(Path::to_path_buf),
         ..RunOptions::default()
@@ -135,7 +185,7 @@ fn refuse_config_inside(config: &Path, dir: &Path) -> Result<()> {
 pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> {
     let cfg = RunConfig::load(&dir.join(crate::run::CONFIG_FILE))?;
     let opts = RunOptions {
-        progress: !quiet,
+        progress: terminal_progress(quiet),
         stop_after,
         ..RunOptions::default()
     };
@@ -162,15 +212,18 @@ pub fn eval(
     checkpoint: &Path,
     data: Option<&Path>,
     context_windows: Option<usize>,
+    context_steps: Option<usize>,
     bin_width: usize,
     json: Option<&Path>,
 ) -> Result<()> {
     let checkpoint = &checkpoint_of(checkpoint)?;
     let model = Model::load(checkpoint)?;
     let (raw, run_cfg) = scoring_data(checkpoint, &model, data)?;
-    let context = context_windows
-        .or_else(|| model.checkpoint().train.as_ref().map(|t| t.context_windows))
-        .unwrap_or(2);
+    let context = match (context_steps, context_windows) {
+        (Some(c), _) => c,
+        (None, Some(w)) => w * model.forecaster().window(raw.seq_len()),
+        (None, None) => model.context_steps(raw.seq_len()),
+    };
     let eval_cfg = EvalConfig {
         bin_width,
         ..run_cfg.map(|c| c.eval).unwrap_or_default()
@@ -290,50 +343,6 @@ fn pretty<T: serde::Serialize>(v: &T) -> Result<String> {
     serde_json::to_string_pretty(v).map_err(|e| Error::Usage(e.to_string()))
 }
 
-/// The data `mts3 eval` and `mts3 compare` score for the checkpoint at `checkpoint` (loaded as
-/// `model`): `data` whole, or else the test split of the run folder the checkpoint is in; with
-/// that run's config when there is one.
-pub(crate) fn scoring_data(
-    checkpoint: &Path,
-    model: &Model,
-    data: Option<&Path>,
-) -> Result<(mts3_data::Dataset, Option<RunConfig>)> {
-    let run_dir = checkpoint.parent().unwrap_or(Path::new("."));
-    let run_cfg = RunConfig::load(&run_dir.join(crate::run::CONFIG_FILE)).ok();
-    let mut data_cfg = match &run_cfg {
-        Some(c) => c.data.clone(),
-        None => crate::config::DataConfig::default(),
-    };
-    let raw = match data {
-        Some(p) => {
-            // The user's data: scored whole, as a test set.
-            data_cfg.simulator = None;
-            data_cfg.path = Some(p.to_path_buf());
-            crate::splits::load_all(&data_cfg, model.data().seq_len)?
-        }
-        None => {
-            let Some(c) = &run_cfg else {
-                return Err(Error::Usage(format!(
-                    "no --data given and no {} next to {}: say which data to score",
-                    crate::run::CONFIG_FILE,
-                    checkpoint.display()
-                )));
-            };
-            crate::splits::load(&c.data, c.data.seq_len)?.test
-        }
-    };
-    if raw.obs_dim() != model.obs_dim() || raw.act_dim() != model.act_dim() {
-        return Err(Error::Usage(format!(
-            "the data has {} observation and {} action channels, the model {} and {}",
-            raw.obs_dim(),
-            raw.act_dim(),
-            model.obs_dim(),
-            model.act_dim()
-        )));
-    }
-    Ok((raw, run_cfg))
-}
-
 /// Reads a `.npy` (any rank ≥ 2) or a headerless `.csv` (2-D) of numbers.
 fn read_matrix(path: &Path) -> Result<Array> {
     let ext = path
@@ -443,7 +452,83 @@ pub fn demo(
     } else {
         RunMode::New
     };
-    let summary = crate::demo::run(out, minutes, simulator, seed, !quiet, mode)?;
+    let summary = crate::demo::run(
+        out,
+        minutes,
+        simulator,
+        seed,
+        terminal_progress(quiet),
+        mode,
+    )?;
     println!("{summary}");
     Ok(())
+}
+
+/// The program's progress: a bar on a terminal, a line every 10 epochs elsewhere (logs, pipes),
+/// notes and warnings only under `--quiet`.
+pub fn terminal_progress(quiet: bool) -> ProgressHandle {
+    if quiet {
+        ProgressHandle::new(NotesOnly)
+    } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        ProgressHandle::new(Bar::default())
+    } else {
+        ProgressHandle::new(EpochLines::default())
+    }
+}
+
+/// A progress bar of epochs; under a time budget its length follows the expected epoch count.
+#[derive(Debug)]
+struct Bar(indicatif::ProgressBar);
+
+impl Default for Bar {
+    fn default() -> Self {
+        Self(indicatif::ProgressBar::hidden())
+    }
+}
+
+impl Progress for Bar {
+    fn note(&self, line: &str) {
+        self.0.suspend(|| eprintln!("{line}"));
+    }
+
+    fn start(&self, epochs_done: usize, epoch_limit: Option<usize>) {
+        let bar = &self.0;
+        bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+        let template = match epoch_limit {
+            Some(_) => {
+                "{spinner} epoch {pos}/{len} {wide_bar} {msg} [{elapsed_precise}, left {eta}]"
+            }
+            None => "{spinner} epoch {pos} {wide_bar} {msg} [{elapsed_precise}]",
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(template)
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.set_length(epoch_limit.unwrap_or(0) as u64);
+        bar.set_position(epochs_done as u64);
+    }
+
+    fn epoch(&self, e: &EpochProgress<'_>) {
+        let bar = &self.0;
+        bar.set_position(e.epochs_done as u64);
+        if let Some(n) = e.expected_epochs() {
+            bar.set_length(n.max(e.epochs_done) as u64);
+        }
+        let left = match (e.budget_left_s(), e.time_budget_s) {
+            (Some(left), Some(b)) => format!(
+                ", {} left of {}",
+                mts3_ssm::train::duration_words(left),
+                mts3_ssm::train::duration_words(b)
+            ),
+            _ => String::new(),
+        };
+        bar.set_message(format!(
+            "loss {:.3} val NLL {:.3}{left}",
+            e.log.train_nll, e.log.val_nll
+        ));
+    }
+
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
 }

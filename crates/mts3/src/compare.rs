@@ -8,9 +8,9 @@ use mts3_metrics::Scores;
 use serde::Serialize;
 
 use crate::atomic::write_atomic;
-use crate::cli::scoring_data;
 use crate::config::EvalConfig;
 use crate::error::{Error, Result};
+use crate::eval::scoring_data;
 use crate::eval::{Evaluation, evaluate_model};
 use crate::model::Model;
 use crate::network::display_name;
@@ -106,16 +106,10 @@ pub fn compare(opts: &CompareOptions) -> Result<(String, Vec<Compared>)> {
             checkpoints[0].display()
         )));
     }
-    let context = opts
-        .context_windows
-        .or_else(|| {
-            models[0]
-                .checkpoint()
-                .train
-                .as_ref()
-                .map(|t| t.context_windows)
-        })
-        .unwrap_or(2);
+    let context = match opts.context_windows {
+        Some(w) => w * h0,
+        None => models[0].context_steps(steps),
+    };
     let eval_cfg = EvalConfig {
         bin_width: opts.bin_width,
         ..run_cfg.map(|c| c.eval).unwrap_or_default()
@@ -215,14 +209,16 @@ fn markdown(compared: &[Compared], steps: &usize) -> String {
     let first = &compared[0].evaluation;
     let levels = &first.model.params.coverage_levels;
     let mut out = format!(
-        "{} sequences of {steps} steps, observe {}, predict {} (pooled over the horizon; RMSE and \
-         CRPS in the data's units, NLL normalized)\n\n| model | kind | parameters | RMSE | NLL |",
+        "{} sequences of {steps} steps, observe {}, predict {} (pooled over the horizon and the \
+         channels, so RMSE and CRPS normalized: each channel in its training standard \
+         deviations; NLL of normalized values)\n\n\
+         | model | kind | parameters | RMSE (normalized) | NLL |",
         first.sequences, first.context, first.horizon
     );
     for l in levels {
         out.push_str(&format!(" cov {} % |", (l * 1e5).round() / 1e3));
     }
-    out.push_str(" CRPS | run |\n|---|---|---:|---:|---:|");
+    out.push_str(" CRPS (normalized) | run |\n|---|---|---:|---:|---:|");
     for _ in levels {
         out.push_str("---:|");
     }
@@ -231,7 +227,7 @@ fn markdown(compared: &[Compared], steps: &usize) -> String {
         let f = |v: Option<f64>| v.map_or("–".to_string(), |x| format!("{x:.4}"));
         out.push_str(&format!(
             "| {label} | {kind} | {params} | {:.4} | {} |",
-            s.rmse,
+            s.rmse_normalized.unwrap_or(s.rmse),
             f(s.nll)
         ));
         for k in 0..levels.len() {
@@ -242,7 +238,7 @@ fn markdown(compared: &[Compared], steps: &usize) -> String {
                     .map_or("–".to_string(), |c| format!("{:.3}", c[k]))
             ));
         }
-        out.push_str(&format!(" {} | {run} |\n", f(s.crps)));
+        out.push_str(&format!(" {} | {run} |\n", f(s.crps_normalized.or(s.crps))));
     };
     for c in compared {
         row(
@@ -263,11 +259,13 @@ fn markdown(compared: &[Compared], steps: &usize) -> String {
         "–",
     );
     for c in compared {
+        // Per channel (normalized and in each channel's unit), then by bin in steps and seconds.
         out.push_str(&format!(
-            "\n### {} ({})\n\n{}",
+            "\n### {} ({})\n\n{}\n{}",
             c.label,
             c.run.display(),
-            c.evaluation.model.to_markdown()
+            c.evaluation.channel_table(),
+            c.evaluation.model.to_markdown_at(c.evaluation.dt())
         ));
     }
     out

@@ -27,17 +27,18 @@
 
 use std::path::{Path, PathBuf};
 
+use mts3_data::PartSize;
 use mts3_ssm::{ModelConfig, TrainConfig};
 use serde::{Deserialize, Serialize};
 
+use crate::channels::ChannelName;
 use crate::error::{Error, Result};
 use crate::network::ModelSpec;
 
+mod checks;
 mod footprint;
+mod parts;
 mod words;
-
-use footprint::{Footprint, footprint};
-use words::{model_error, train_error};
 
 /// A whole run: data, model, training, evaluation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,6 +59,25 @@ pub struct RunConfig {
     /// Evaluation of the long-horizon predictions.
     #[serde(default)]
     pub eval: EvalConfig,
+    /// Where the run is written. Written to a run's config only when set, so that older run
+    /// folders' configs stay as they were.
+    #[serde(default, skip_serializing_if = "RunSection::is_default")]
+    pub run: RunSection,
+}
+
+/// The `[run]` section: where a run is written.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// The run folder, relative to the config file's folder like every path of a config
+    /// (default: `runs/NAME` in the current folder; `mts3 train --out` overrides it).
+    pub out: Option<PathBuf>,
+}
+
+impl RunSection {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// The `[data]` section. Exactly one of `simulator` and `path` is given.
@@ -81,10 +101,11 @@ pub struct DataConfig {
     pub seq_len: usize,
     /// Steps between the starts of consecutive windows cut from a trajectory (0 = `seq_len / 2`).
     pub window_stride: usize,
-    /// Fraction of trajectories (or sequences) held out for validation (model selection).
-    pub validation: f64,
-    /// Fraction held out for the final test.
-    pub test: f64,
+    /// Trajectories (or sequences) held out for validation (model selection), drawn with
+    /// `split_seed`: a fraction (`0.15`), a ratio (`"1/12"`) or a count (`3`).
+    pub validation: PartSize,
+    /// Held out for the final test, as `validation`; `0`: no test part.
+    pub test: PartSize,
     /// Seed of the split.
     pub split_seed: u64,
     /// Sampling rate in Hz, for CSV folders without time files and `.npz` files in the MTS3
@@ -105,6 +126,31 @@ pub struct DataConfig {
     /// warn and train on it.
     #[serde(skip_serializing_if = "OutlierAction::is_refuse")]
     pub outliers: OutlierAction,
+    /// A split file (JSON: `train`, `validation` and `test` lists of subfolder names of `path`,
+    /// or numbers; [`mts3_data::SplitFile`]) instead of the seeded `validation` / `test` sizes.
+    /// Relative to the config file's folder.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub split: Option<PathBuf>,
+    /// The training data, a CSV folder or an `.npz`, instead of `path`: each part in its own
+    /// folder. Relative to the config file's folder.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub train_path: Option<PathBuf>,
+    /// With `train_path`: the validation data (default: drawn from `train_path` by `validation`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub validation_path: Option<PathBuf>,
+    /// With `train_path`: the test data (default: drawn from `train_path` by `test`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub test_path: Option<PathBuf>,
+    /// Names (and units) of the observation channels, in the data's order (after
+    /// `[data.csv] state_columns`): `["shoulder", { name = "force", unit = "N" }]`
+    /// ([`crate::channels`]). Default: the data's own names (CSV headers, an `.npz`'s metadata,
+    /// a simulator's), else `state_0`, …. Written to a run's config only when given.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub channels: Option<Vec<ChannelName>>,
+    /// Names (and units) of the action channels, like [`channels`](Self::channels) (after
+    /// `[data.csv] input_columns`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub action_channels: Option<Vec<ChannelName>>,
 }
 
 /// The default of [`DataConfig::outlier_spreads`]: far beyond anything a physical signal does
@@ -142,14 +188,20 @@ impl Default for DataConfig {
             seed: 0,
             seq_len: 0,
             window_stride: 0,
-            validation: 0.15,
-            test: 0.15,
+            validation: PartSize::Fraction(0.15),
+            test: PartSize::Fraction(0.15),
             split_seed: 0,
             rate_hz: None,
             schunk_split: None,
             csv: CsvConfig::default(),
             outlier_spreads: DEFAULT_OUTLIER_SPREADS,
             outliers: OutlierAction::Refuse,
+            split: None,
+            train_path: None,
+            validation_path: None,
+            test_path: None,
+            channels: None,
+            action_channels: None,
         }
     }
 }
@@ -207,6 +259,15 @@ impl Default for EvalConfig {
     }
 }
 
+/// Whether the TOML `text` (already parsed once without error) sets `key` in `[section]`.
+fn has_key(text: &str, section: &str, key: &str) -> bool {
+    toml::from_str::<toml::Table>(text).is_ok_and(|t| {
+        t.get(section)
+            .and_then(toml::Value::as_table)
+            .is_some_and(|s| s.contains_key(key))
+    })
+}
+
 fn bad(path: &Path, reason: impl Into<String>) -> Error {
     Error::Config {
         path: path.to_owned(),
@@ -217,6 +278,29 @@ fn bad(path: &Path, reason: impl Into<String>) -> Error {
 impl RunConfig {
     /// Parses a TOML config; `path` names it in errors and anchors relative data paths.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
+        let cfg = Self::parse_toml(text, path)?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// [`from_toml`](Self::from_toml) for a run whose data the caller gives as arrays (the
+    /// Python package): the `[data]` section and its source may be left out
+    /// ([`validate_given_data`](Self::validate_given_data)); every other key is checked alike.
+    pub fn from_toml_given_data(text: &str, path: &Path) -> Result<Self> {
+        let has_data = toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("data"));
+        // An empty `[data]` table appended after the text's own tables is its default section;
+        // a text that does not parse is reported by `parse_toml` on its own lines.
+        let text = if has_data {
+            text.to_string()
+        } else {
+            format!("{text}\n[data]\n")
+        };
+        let cfg = Self::parse_toml(&text, path)?;
+        cfg.validate_given_data(path)?;
+        Ok(cfg)
+    }
+
+    fn parse_toml(text: &str, path: &Path) -> Result<Self> {
         let mut cfg: RunConfig = toml::from_str(text).map_err(|e| {
             // toml's message spans several lines with a source excerpt; keep its first line
             // and the key it names.
@@ -233,17 +317,36 @@ impl RunConfig {
         if let Some(dir) = path.parent()
             && !dir.as_os_str().is_empty()
         {
-            for p in [&mut cfg.data.path, &mut cfg.data.schunk_split]
-                .into_iter()
-                .flatten()
-            {
+            for p in cfg.paths_mut() {
                 if p.is_relative() {
                     *p = dir.join(&*p);
                 }
             }
         }
-        cfg.validate(path)?;
+        // A time budget alone means "train until the budget" (or early stopping), not the
+        // default epoch count: epochs = 0 is no epoch limit.
+        if cfg.train.time_budget_s > 0.0 && !has_key(text, "train", "epochs") {
+            cfg.train.epochs = 0;
+        }
         Ok(cfg)
+    }
+
+    /// Every path of the config, to resolve against its file's folder or to make canonical:
+    /// `[data] path`, `schunk_split`, `split`, `train_path`, `validation_path`, `test_path`,
+    /// and `[run] out`.
+    pub fn paths_mut(&mut self) -> impl Iterator<Item = &mut PathBuf> {
+        let d = &mut self.data;
+        [
+            &mut d.path,
+            &mut d.schunk_split,
+            &mut d.split,
+            &mut d.train_path,
+            &mut d.validation_path,
+            &mut d.test_path,
+            &mut self.run.out,
+        ]
+        .into_iter()
+        .flatten()
     }
 
     /// Reads and parses the TOML file at `path`.
@@ -295,6 +398,7 @@ impl RunConfig {
             model: ModelSpec::Mts3(p.model_config(0, 0)),
             train: p.train_config(),
             eval: EvalConfig::default(),
+            run: RunSection::default(),
         };
         // The Schunk arm's runs use the project's fixed split (trajectories, windows and
         // normalization) when its file is where `shared/data` keeps it.
@@ -332,178 +436,6 @@ impl RunConfig {
         }
         cfg.validate(Path::new(""))?;
         Ok(cfg)
-    }
-
-    /// Checks what can be checked before the data is read.
-    pub fn validate(&self, path: &Path) -> Result<()> {
-        let d = &self.data;
-        match (&d.simulator, &d.path) {
-            (Some(_), Some(_)) => {
-                return Err(bad(path, "[data]: give `simulator` or `path`, not both"));
-            }
-            (None, None) => {
-                return Err(bad(
-                    path,
-                    "[data]: missing `simulator` (a built-in simulator) or `path` (your data)",
-                ));
-            }
-            (Some(s), None) if mts3_sim::preset(s).is_err() => {
-                return Err(bad(
-                    path,
-                    format!(
-                        "[data] simulator = \"{s}\": unknown; built-in: {}",
-                        mts3_sim::SIMULATORS.join(", ")
-                    ),
-                ));
-            }
-            _ => {}
-        }
-        if d.schunk_split.is_some() && d.path.is_none() {
-            return Err(bad(
-                path,
-                "[data] schunk_split needs `path`, the Schunk arm folder",
-            ));
-        }
-        if d.simulator.is_some() && (d.trajectories == 0 || d.trajectory_steps == 0) {
-            return Err(bad(
-                path,
-                "[data] trajectories and trajectory_steps must be positive",
-            ));
-        }
-        for (key, f) in [("validation", d.validation), ("test", d.test)] {
-            if !(f.is_finite() && (0.0..1.0).contains(&f)) {
-                return Err(bad(path, format!("[data] {key} = {f}: must be in [0, 1)")));
-            }
-        }
-        if let Some(r) = d.rate_hz
-            && !(r.is_finite() && r > 0.0)
-        {
-            return Err(bad(path, format!("[data] rate_hz = {r}: must be positive")));
-        }
-        // The model's own ranges first (with placeholder sizes where they come from the data):
-        // a stride of 0 must be refused by name before `seq_len` is divided by it.
-        self.model
-            .check()
-            .map_err(|e| bad(path, model_error(&self.model, e)))?;
-        self.train
-            .check()
-            .map_err(|e| bad(path, train_error(&self.train, e)))?;
-        self.check_sizes(path, mts3_ssm::bounds::available_memory())?;
-        if let Some(top) = self.model.top_window()
-            && d.seq_len > 0
-            && d.seq_len % top != 0
-        {
-            return Err(bad(
-                path,
-                format!(
-                    "[data] seq_len = {} is not a multiple of the top stride {top} of [model] strides",
-                    d.seq_len
-                ),
-            ));
-        }
-        // The protocol scores the steps after the context (SPEC §7); found here, not after
-        // training (Training::new checks it again against the data's own length).
-        let (h, cw) = (self.model.window(), self.train.context_windows);
-        if d.seq_len > 0 && h > 0 && cw.saturating_mul(h) >= d.seq_len {
-            return Err(bad(
-                path,
-                format!(
-                    "[train] context_windows = {cw}: {cw} windows of {h} steps observe all \
-                     [data] seq_len = {} steps, nothing is left to predict (at most {})",
-                    d.seq_len,
-                    (d.seq_len - 1) / h
-                ),
-            ));
-        }
-        let e = &self.eval;
-        if e.bin_width == 0 {
-            return Err(bad(path, "[eval] bin_width must be positive"));
-        }
-        if let Some(l) = e
-            .coverage_levels
-            .iter()
-            .find(|l| !(l.is_finite() && **l > 0.0 && **l < 1.0))
-        {
-            return Err(bad(
-                path,
-                format!("[eval] coverage_levels: {l} is not in (0, 1)"),
-            ));
-        }
-        Ok(())
-    }
-
-    /// Refuses sizes whose buffers would not fit in `available` bytes (the machine's memory;
-    /// [`mts3_ssm::bounds::HARD_CAP_BYTES`] always): a simulator's draw
-    /// (`trajectories × trajectory_steps` steps of observations, targets and actions in `f32`),
-    /// the training windows, and training itself (the parameters with their gradients in the
-    /// model, the best copy, Adam's two moments and each thread's copy; then each thread's
-    /// micro-batch of about [`mts3_ssm::MICRO_BATCH_ROWS`] rows through the widest layers).
-    /// Every count is a lower bound (checked arithmetic: an overflow is refused), so a run that
-    /// fits is never refused.
-    ///
-    /// # Errors
-    /// [`Error::Config`] naming the key as written (`[data] trajectories = 100000000`) and the
-    /// bytes.
-    pub fn check_sizes(&self, path: &Path, available: Option<u64>) -> Result<()> {
-        use mts3_ssm::bounds::{check_bytes, product, sum};
-        let d = &self.data;
-        let (obs_dim, act_dim) = match d.simulator.as_deref().map(mts3_sim::preset) {
-            Some(Ok(p)) => (p.simulator.spec().obs_dim(), p.simulator.spec().act_dim()),
-            _ => {
-                let (o, a) = self.model.dims();
-                (o.max(1), a.max(1))
-            }
-        };
-        let too_large =
-            |e: mts3_ssm::SsmError, section: &str| bad(path, format!("[{section}] {e}"));
-        if d.simulator.is_some() {
-            // Observations and targets (D each) and actions (A), 4 bytes each, per step.
-            let per_step = (2 * obs_dim + act_dim) * 4;
-            let bytes = product(&[d.trajectories, d.trajectory_steps, per_step]);
-            let (field, value) = if d.trajectories >= d.trajectory_steps {
-                ("trajectories", d.trajectories)
-            } else {
-                ("trajectory_steps", d.trajectory_steps)
-            };
-            check_bytes(
-                field,
-                value,
-                &format!(
-                    "the simulated data ({} × {} steps of {obs_dim} observation and {act_dim} action channels)",
-                    d.trajectories, d.trajectory_steps
-                ),
-                bytes,
-                available,
-            )
-            .map_err(|e| too_large(e, "data"))?;
-        }
-        let mut spec = self.model.clone();
-        spec.set_dims(obs_dim, act_dim);
-        let Footprint {
-            params,
-            width,
-            key: (field, value),
-        } = footprint(&spec);
-        let t = &self.train;
-        // Model, gradients, best copy, Adam m and v: 5 copies; each thread a value and a gradient.
-        let copies = 5 + 2 * t.threads as u64;
-        let param_bytes = params.and_then(|p| p.checked_mul(4 * copies));
-        // One micro-batch per thread through the model's layers, in f32.
-        let rows = mts3_ssm::MICRO_BATCH_ROWS.max(d.seq_len);
-        let act_bytes = width.and_then(|w| product(&[rows, 4, t.threads])?.checked_mul(w));
-        check_bytes(
-            field,
-            value,
-            &format!(
-                "training ({} parameters in {copies} copies, and {} threads' activations)",
-                params.map_or_else(|| "more than 2^64".into(), |p| p.to_string()),
-                t.threads
-            ),
-            sum(&[param_bytes, act_bytes]),
-            available,
-        )
-        .map_err(|e| too_large(e, "model"))?;
-        Ok(())
     }
 
     /// The MTS3 configuration of a run of kind `mts3`, to change (presets, the demo).

@@ -12,6 +12,7 @@ use mts3_metrics::Report;
 use crate::atomic::write_atomic;
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
+use crate::progress::ProgressHandle;
 use crate::report::{Baseline, plot_horizon, plot_sequence, plot_training};
 use crate::run::{RunMode, RunOptions, RunOutcome, RunSummary, run_training};
 
@@ -36,7 +37,7 @@ pub fn demo_config(simulator: &str, seed: u64, minutes: f64) -> Result<RunConfig
         c.data.trajectories = p.trajectories;
         c.data.trajectory_steps = p.steps;
         c.data.seq_len = 150;
-        c.data.test = 0.2;
+        c.data.test = mts3_data::PartSize::Fraction(0.2);
         let m = c.mts3_mut()?;
         m.strides = vec![15];
         m.tbptt = 15;
@@ -62,7 +63,7 @@ pub fn demo_config(simulator: &str, seed: u64, minutes: f64) -> Result<RunConfig
     cfg.data.seed = seed;
     cfg.data.split_seed = seed;
     cfg.train.seed = seed;
-    cfg.train.epochs = 100_000;
+    cfg.train.epochs = 0; // until the time budget is spent
     cfg.train.curriculum_start = 0.25;
     cfg.train.curriculum_every = 3;
     cfg.train.time_budget_s = minutes * 60.0;
@@ -79,10 +80,11 @@ fn finished(outcome: RunOutcome) -> Result<Box<RunSummary>> {
     }
 }
 
+/// RMSE (pooled over channels, so normalized: never a pool of mixed units) and NLL per bin.
 fn bin_table(models: &[(&str, &Report)]) -> String {
     let mut s = String::from("| horizon steps |");
     for (name, _) in models {
-        let _ = write!(s, " {name} RMSE |");
+        let _ = write!(s, " {name} RMSE (normalized) |");
     }
     for (name, r) in models {
         if r.pooled.nll.is_some() {
@@ -119,7 +121,7 @@ fn bin_table(models: &[(&str, &Report)]) -> String {
         for (_, r) in models {
             match scores(r) {
                 Some(sc) => {
-                    let _ = write!(s, " {:.4} |", sc.rmse);
+                    let _ = write!(s, " {:.4} |", sc.rmse_normalized.unwrap_or(sc.rmse));
                 }
                 None => s.push_str(" – |"),
             }
@@ -147,7 +149,7 @@ pub fn run(
     minutes: f64,
     simulator: &str,
     seed: u64,
-    progress: bool,
+    progress: ProgressHandle,
     mode: RunMode,
 ) -> Result<String> {
     // The same data, settings and budget for both; only the levels differ.
@@ -159,38 +161,34 @@ pub fn run(
     m.strides = vec![];
     m.tbptt = h;
     let opts = RunOptions {
-        progress,
+        progress: progress.clone(),
         stop_after: None,
         no_plots: true,
         config_file: None,
     };
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    if progress {
-        eprintln!(
-            "training MTS3 (two levels, H = {}) on {simulator} for up to {:.1} min …",
-            h,
-            two.train.time_budget_s / 60.0
-        );
-    }
+    progress.note(&format!(
+        "training MTS3 (two levels, H = {h}) on {simulator} for up to {:.1} min …",
+        two.train.time_budget_s / 60.0
+    ));
     let mts3 = finished(run_training(two.clone(), &out.join("mts3"), mode, &opts)?)?;
-    if progress {
-        eprintln!(
-            "training the one-level model for up to {:.1} min …",
-            one.train.time_budget_s / 60.0
-        );
-    }
+    progress.note(&format!(
+        "training the one-level model for up to {:.1} min …",
+        one.train.time_budget_s / 60.0
+    ));
     let rkn = finished(run_training(one, &out.join("one-level"), mode, &opts)?)?;
 
     let title = simulator.to_string();
-    let test = &mts3.test_data;
+    let (mts3_test, test) = mts3.tested()?;
+    let (rkn_test, _) = rkn.tested()?;
     let baselines = [
         Baseline {
             label: "one level (RKN)",
-            mean: &rkn.test.forecast.mean,
+            mean: &rkn_test.forecast.mean,
         },
         Baseline {
             label: "hold last observation",
-            mean: &mts3.test.hold,
+            mean: &mts3_test.hold,
         },
     ];
     for j in 0..two.eval.plot_sequences.clamp(1, test.n_sequences()) {
@@ -203,15 +201,15 @@ pub fn run(
             &stem,
             &format!("{title}: MTS3 on test sequence {j}"),
             test,
-            &mts3.test,
+            mts3_test,
             &baselines,
             j,
         )?;
     }
     let models = [
-        ("MTS3", &mts3.test.model),
-        ("one level", &rkn.test.model),
-        ("hold last", &mts3.test.hold_last),
+        ("MTS3", &mts3_test.model),
+        ("one level", &rkn_test.model),
+        ("hold last", &mts3_test.hold_last),
     ];
     plot_horizon(out, &title, &models)?;
     plot_training(out, &format!("{title} MTS3"), &mts3.report)?;
@@ -220,8 +218,9 @@ pub fn run(
     let _ = writeln!(
         md,
         "# mts3 demo: {simulator}\n\n{} test sequences; observe {} steps, predict {} under the \
-         logged actions. RMSE in the data's units, NLL on normalized values (lower is better).\n",
-        mts3.test.sequences, mts3.test.context, mts3.test.horizon
+         logged actions. RMSE and NLL on normalized values (in the training data's standard \
+         deviations; lower is better).\n",
+        mts3_test.sequences, mts3_test.context, mts3_test.horizon
     );
     let _ = writeln!(
         md,

@@ -1,14 +1,26 @@
 //! Scoring long-horizon predictions (SPEC §7) against "hold the last observation", in tables per
-//! horizon bin.
+//! channel and per horizon bin.
+//!
+//! The headline is per channel: a pool of RMSEs over channels of different units (joint degrees
+//! with newtons) means nothing, so the tables that pool channels pool normalized values (each
+//! channel in its training standard deviations), and each channel's RMSE is also given in its own
+//! unit. Bins are labelled in steps and in seconds at the data's rate.
+
+use std::fmt::Write as _;
 
 use mts3_baselines::hold_last_observation;
-use mts3_data::{Dataset, Normalizer};
-use mts3_metrics::{Bin, DataUnits, Forecast, MetricsParams, Report, evaluate, evaluate_point};
+use mts3_data::{Channel, Dataset, Normalizer};
+use mts3_metrics::{
+    Bin, DataUnits, Forecast, MetricsParams, Report, evaluate, evaluate_point, fmt_plain, fmt_sig,
+};
 use mts3_ssm::Forecaster;
 use serde::Serialize;
 
-use crate::config::EvalConfig;
-use crate::error::Result;
+use std::path::Path;
+
+use crate::config::{EvalConfig, RunConfig};
+use crate::error::{Error, Result};
+use crate::model::Model;
 
 /// Scores of one model on one dataset under the long-horizon protocol.
 #[derive(Debug, Clone, Serialize)]
@@ -19,6 +31,11 @@ pub struct Evaluation {
     pub context: usize,
     /// Predicted (scored) steps after the context.
     pub horizon: usize,
+    /// The observation channels, in the order of the per-channel scores (names and units of
+    /// the tables and plots).
+    pub channels: Vec<Channel>,
+    /// Sampling rate of the steps, Hz (bins in seconds).
+    pub rate_hz: f64,
     /// The model's scores: RMSE in the data's units, NLL on normalized values, coverage, CRPS.
     pub model: Report,
     /// "Hold the last observation" on the same steps (RMSE only).
@@ -46,20 +63,21 @@ pub fn time_major(data: &Dataset, buf: impl Fn(&Dataset, usize) -> &[f32], dim: 
     out
 }
 
-/// Predicts `raw` (in the data's units) with the long-horizon protocol — the first
-/// `context_windows` windows observed, the rest open loop under the logged actions — and scores
+/// Predicts `raw` (in the data's units) with the long-horizon protocol — the first `context`
+/// steps observed, the rest open loop under the logged actions ([`mts3_ssm::predict_steps`]) —
+/// and scores
 /// the predictions and "hold the last observation" over the horizon, in bins of
 /// `eval.bin_width` steps.
 pub fn evaluate_model(
     net: &dyn Forecaster,
     normalizer: &Normalizer,
     raw: &Dataset,
-    context_windows: usize,
+    context: usize,
     eval: &EvalConfig,
     threads: usize,
 ) -> Result<Evaluation> {
     let data = normalizer.normalize(raw)?;
-    let mut forecast = mts3_ssm::predict(net, &data, context_windows, threads)?;
+    let mut forecast = mts3_ssm::predict_steps(net, &data, context, threads)?;
     let (t_len, n, d) = (data.seq_len(), data.n_sequences(), data.obs_dim());
     let (layout, context) = (forecast.layout, forecast.context);
     let scored = forecast.horizon()?;
@@ -88,6 +106,8 @@ pub fn evaluate_model(
         sequences: n,
         context,
         horizon,
+        channels: raw.obs_channels().to_vec(),
+        rate_hz: raw.rate_hz(),
         model,
         hold_last,
         forecast,
@@ -96,15 +116,156 @@ pub fn evaluate_model(
 }
 
 impl Evaluation {
-    /// Markdown: the model's table and the hold-last baseline's, with a heading line each.
+    /// Seconds per step.
+    pub fn dt(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+
+    /// Markdown: the RMSE of every channel (normalized and in its unit, the model's and
+    /// hold-last's), the model's table and hold-last's per horizon bin (channels pooled in
+    /// normalized units), and every channel's RMSE per bin in its unit.
     pub fn to_markdown(&self, name: &str) -> String {
+        let dt = self.dt();
         format!(
-            "{name}: {} sequences, observe {} steps, predict {}\n\n{}\nhold the last observation, same steps\n\n{}",
+            "{name}: {} sequences, observe {} steps, predict {} ({} s at {} Hz)\n\n\
+             RMSE per channel over the {} predicted steps: normalized (in the channel's \
+             standard deviations on the training data; comparable across channels) and in the \
+             channel's unit\n\n{}\n\
+             model by horizon bin: RMSE and CRPS normalized and pooled over channels, NLL of \
+             normalized values\n\n{}\n\
+             hold the last observation, same steps\n\n{}\n\
+             RMSE per channel and horizon bin, in the channel's unit\n\n{}",
             self.sequences,
             self.context,
             self.horizon,
-            self.model.to_markdown(),
-            self.hold_last.to_markdown()
+            fmt_plain(self.horizon as f64 * dt),
+            fmt_plain(self.rate_hz),
+            self.horizon,
+            self.channel_table(),
+            self.model.to_markdown_at(dt),
+            self.hold_last.to_markdown_at(dt),
+            self.channel_bin_table(),
         )
     }
+
+    /// One row per channel: the model's and hold-last's RMSE, normalized and in the channel's
+    /// unit; a last row pools the normalized numbers over channels.
+    pub fn channel_table(&self) -> String {
+        let mut out = String::from(
+            "| channel | unit | model (normalized) | hold last (normalized) | model | hold last |\n\
+             |---|---|---:|---:|---:|---:|\n",
+        );
+        let at = |v: &[f64], d: usize| v.get(d).map_or_else(|| "–".to_string(), |x| fmt_sig(*x));
+        let (m, h) = (&self.model, &self.hold_last);
+        for (d, c) in self.channels.iter().enumerate() {
+            let unit = if c.unit.is_empty() { "–" } else { &c.unit };
+            let _ = writeln!(
+                out,
+                "| {} | {unit} | {} | {} | {} | {} |",
+                c.name,
+                at(&m.rmse_per_channel_normalized, d),
+                at(&h.rmse_per_channel_normalized, d),
+                at(&m.rmse_per_channel, d),
+                at(&h.rmse_per_channel, d),
+            );
+        }
+        let pooled = |r: &Report| r.pooled.rmse_normalized.map_or_else(|| "–".into(), fmt_sig);
+        let _ = writeln!(
+            out,
+            "| all channels | normalized | {} | {} | – | – |",
+            pooled(m),
+            pooled(h)
+        );
+        out
+    }
+
+    /// Rows: each channel (with its unit) for the model and for hold-last; columns: the horizon
+    /// bins (steps and seconds) and all steps; RMSE in the channel's unit.
+    pub fn channel_bin_table(&self) -> String {
+        let dt = self.dt();
+        let bins: Vec<Bin> = self.model.bins.iter().map(|b| b.bin).collect();
+        let mut out = String::from("| channel | unit | predictor |");
+        for b in &bins {
+            let _ = write!(out, " {} |", b.label(Some(dt)));
+        }
+        out.push_str(" all |\n|---|---|---|");
+        for _ in &bins {
+            out.push_str("---:|");
+        }
+        out.push_str("---:|\n");
+        for (d, c) in self.channels.iter().enumerate() {
+            let unit = if c.unit.is_empty() { "–" } else { &c.unit };
+            for (label, r) in [("model", &self.model), ("hold last", &self.hold_last)] {
+                let _ = write!(out, "| {} | {unit} | {label} |", c.name);
+                for b in &r.bins {
+                    let cell = b
+                        .rmse_per_channel
+                        .get(d)
+                        .map_or_else(|| "–".to_string(), |x| fmt_sig(*x));
+                    let _ = write!(out, " {cell} |");
+                }
+                let all = r
+                    .rmse_per_channel
+                    .get(d)
+                    .map_or_else(|| "–".to_string(), |x| fmt_sig(*x));
+                let _ = writeln!(out, " {all} |");
+            }
+        }
+        out
+    }
+}
+
+/// The data `mts3 eval` and `mts3 compare` score for the checkpoint at `checkpoint` (loaded as
+/// `model`): `data` whole, or else the test split of the run folder the checkpoint is in; with
+/// that run's config when there is one.
+pub fn scoring_data(
+    checkpoint: &Path,
+    model: &Model,
+    data: Option<&Path>,
+) -> Result<(mts3_data::Dataset, Option<RunConfig>)> {
+    let run_dir = checkpoint.parent().unwrap_or(Path::new("."));
+    let run_cfg = RunConfig::load(&run_dir.join(crate::run::CONFIG_FILE)).ok();
+    let mut data_cfg = match &run_cfg {
+        Some(c) => c.data.clone(),
+        None => crate::config::DataConfig::default(),
+    };
+    let raw = match data {
+        Some(p) => {
+            // The user's data: scored whole, as a test set, in the checkpoint's windows and at
+            // its rate (for a CSV folder without time files).
+            data_cfg.simulator = None;
+            data_cfg.path = Some(p.to_path_buf());
+            (data_cfg.split, data_cfg.schunk_split) = (None, None);
+            (
+                data_cfg.train_path,
+                data_cfg.validation_path,
+                data_cfg.test_path,
+            ) = (None, None, None);
+            if data_cfg.rate_hz.is_none() {
+                data_cfg.rate_hz = Some(model.data().rate_hz);
+            }
+            crate::splits::load_all(&data_cfg, model.data().seq_len)?
+        }
+        None => {
+            let Some(c) = &run_cfg else {
+                return Err(Error::Usage(format!(
+                    "no --data given and no {} next to {}: say which data to score",
+                    crate::run::CONFIG_FILE,
+                    checkpoint.display()
+                )));
+            };
+            // The run's own test split, of the data it was trained on (not of whatever is at
+            // its paths now).
+            if let Some(saved) = crate::data_record::DataRecord::read(run_dir)? {
+                saved.check_same(&crate::data_record::record(c)?, run_dir)?;
+            }
+            crate::splits::load(&c.data, c.data.seq_len)?
+                .test
+                .ok_or_else(|| crate::splits::no_test_part(&run_dir.display().to_string()))?
+        }
+    };
+    // Scored under the model's channel names (and refused with another count).
+    let d = model.data();
+    let raw = crate::channels::as_model_channels(raw, &d.obs_channels, &d.act_channels)?;
+    Ok((raw, run_cfg))
 }

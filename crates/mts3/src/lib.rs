@@ -37,7 +37,8 @@
 //!
 //! let model = Model::load(&dir.join("checkpoint.safetensors"))?;
 //! // Observe 20 steps of a test sequence, forecast under its 60 logged actions.
-//! let (obs, act) = (run.test_data.sequence_obs(0), run.test_data.sequence_act(0));
+//! let (_, test) = run.tested()?;
+//! let (obs, act) = (test.sequence_obs(0), test.sequence_act(0));
 //! let f = model.predict(&obs[..20 * model.obs_dim()], act, 1)?;
 //! assert_eq!(f.layout.steps(), 41); // o_20 … o_60
 //!
@@ -51,10 +52,15 @@
 //! ```
 
 pub mod atomic;
+pub mod channels;
 pub mod checkpoint;
+#[cfg(feature = "cli")]
 pub mod cli;
+#[cfg(feature = "plots")]
 pub mod compare;
 pub mod config;
+pub mod data_record;
+#[cfg(feature = "plots")]
 pub mod demo;
 pub mod error;
 pub mod eval;
@@ -62,12 +68,17 @@ pub mod filter;
 pub mod long_horizon;
 pub mod model;
 pub mod network;
+#[cfg(feature = "plots")]
 pub mod plot;
+pub mod progress;
+#[cfg(feature = "plots")]
 pub mod report;
+#[cfg(feature = "plots")]
 pub mod reproduce;
 pub mod run;
 pub mod run_folder;
 pub mod splits;
+pub mod warnings;
 
 pub use checkpoint::{Checkpoint, DataDescription};
 pub use config::RunConfig;

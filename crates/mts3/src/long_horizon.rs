@@ -351,7 +351,7 @@ pub fn evaluate_long_horizon(
         model.forecaster(),
         model.normalizer(),
         &raw,
-        setting.context_windows,
+        shape.context,
         &eval,
         setting.threads.max(1),
     ) {

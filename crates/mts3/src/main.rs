@@ -58,12 +58,14 @@ struct TrainArgs {
     /// lstm, gru, rkn, hip-rssm (with the paper's settings for the preset's dataset).
     #[arg(long, requires = "preset")]
     kind: Option<String>,
-    /// Run folder (created; default `runs/<name>`). A folder that holds a run is refused.
+    /// Run folder (created; default the config's `[run] out`, else `runs/<name>`). A folder that holds a run is refused.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Replace the run in the folder, if it holds one (its files only; other files stay).
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    split: cli::SplitOptions,
     #[command(flatten)]
     overrides: cli::Overrides,
 }
@@ -92,6 +94,9 @@ struct EvalArgs {
     /// Observed windows at the start of every sequence (default: as in training).
     #[arg(long)]
     context_windows: Option<usize>,
+    /// Observed steps at the start of every sequence instead (default: as in training).
+    #[arg(long, conflicts_with = "context_windows")]
+    context_steps: Option<usize>,
     /// Width of the horizon bins in steps.
     #[arg(long, default_value_t = 50)]
     bin_width: usize,
@@ -213,6 +218,8 @@ fn run(cli: Cli) -> mts3::Result<()> {
                 a.data,
                 a.kind.as_deref(),
             )?;
+            let mut cfg = cfg;
+            a.split.apply(&mut cfg)?;
             cli::train(cfg, a.config.as_deref(), a.out, a.force, &a.overrides)
         }
         Command::Resume(a) => cli::resume(&a.run_dir, a.stop_after, a.quiet),
@@ -226,6 +233,7 @@ fn run(cli: Cli) -> mts3::Result<()> {
             &a.checkpoint,
             a.data.as_deref(),
             a.context_windows,
+            a.context_steps,
             a.bin_width,
             a.json.as_deref(),
         ),

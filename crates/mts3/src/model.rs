@@ -5,8 +5,7 @@ use std::path::Path;
 
 use mts3_data::Normalizer;
 use mts3_metrics::{Forecast, Layout};
-use mts3_nn::Tensor;
-use mts3_ssm::{Forecaster, Mts3, SeqBatch, TrainConfig};
+use mts3_ssm::{Forecaster, Mts3, TrainConfig};
 
 use crate::checkpoint::{Checkpoint, DataDescription};
 use crate::error::{Error, Result};
@@ -93,6 +92,18 @@ impl Model {
         &self.checkpoint
     }
 
+    /// Observed steps of the long-horizon protocol for sequences of `steps` steps, as this
+    /// model was trained and selected: its training settings' `context_steps`, or their
+    /// `context_windows` windows of its window `H` ([`TrainConfig::context`]; 2 windows for a
+    /// checkpoint without training settings).
+    pub fn context_steps(&self, steps: usize) -> usize {
+        let h = self.forecaster().window(steps);
+        match &self.checkpoint.train {
+            Some(t) => t.context(h),
+            None => 2 * h,
+        }
+    }
+
     /// Trainable parameters (every value of the parameter store).
     pub fn parameters(&self) -> usize {
         let store = self.forecaster().store();
@@ -172,57 +183,41 @@ impl Model {
                 ));
             }
         }
-        // Time-major, normalized model inputs.
-        let mut obs = mts3_ssm::bounds::try_zeroed::<f32>(t * n * d, "the prediction's inputs")?;
-        let mut act = mts3_ssm::bounds::try_zeroed::<f32>(t * n * a, "the prediction's actions")?;
+        // The caller's arrays as a dataset (batch-major, as given), normalized, the unobserved
+        // steps zero, through the core's protocol (`mts3_ssm::predict_steps`), the one that
+        // validation and `mts3 eval` run.
+        let mut obs = mts3_ssm::bounds::try_zeroed::<f32>(n * t * d, "the prediction's inputs")?;
         for j in 0..n {
-            for s in 0..t {
-                let row = s * n + j;
-                if s < c {
-                    obs[row * d..(row + 1) * d]
-                        .copy_from_slice(&context[(j * c + s) * d..(j * c + s + 1) * d]);
-                }
-                act[row * a..(row + 1) * a]
-                    .copy_from_slice(&actions[(j * t + s) * a..(j * t + s + 1) * a]);
-            }
+            obs[j * t * d..(j * t + c) * d].copy_from_slice(&context[j * c * d..(j + 1) * c * d]);
         }
+        let mut act = mts3_ssm::bounds::try_zeroed::<f32>(n * t * a, "the prediction's actions")?;
+        act.copy_from_slice(actions);
         self.normalizer().obs.apply(&mut obs);
         self.normalizer().act.apply(&mut act);
-        let observed: Vec<bool> = (0..t * n).map(|r| r / n < c).collect();
-        for r in 0..t * n {
-            if !observed[r] {
-                obs[r * d..(r + 1) * d].fill(0.0);
-            }
+        for j in 0..n {
+            obs[(j * t + c) * d..(j + 1) * t * d].fill(0.0);
         }
-        let batch = SeqBatch {
-            batch: n,
-            steps: t,
-            obs: Tensor::from_slice(t * n, d, &obs)?,
-            act: Tensor::from_slice(t * n, a, &act)?,
-            observed,
-        };
-        let mut tape = mts3_nn::Tape::new();
-        let net = self.forecaster();
-        net.check_steps(t)?;
+        let targets = mts3_ssm::bounds::try_zeroed::<f32>(n * t * d, "the prediction's targets")?;
+        let meta = mts3_data::Metadata::new(
+            self.data().obs_channels.clone(),
+            self.data().act_channels.clone(),
+            self.data().rate_hz,
+            "the caller's arrays",
+        );
+        let data = mts3_data::Dataset::new(n, t, obs, act, targets, meta)?;
+        let threads = std::thread::available_parallelism().map_or(1, |k| k.get().min(8));
         // The checked prediction: a level whose belief overflows or leaves the plausible range
         // stops it with the step and the level (`SsmError::RolloutDiverged`), before any
         // filter op's own "NaN or infinity" and before an absurd mean reaches the user.
-        let (pred_mean, pred_var) = net.predict_with(net.store(), &mut tape, &batch)?;
-        let pm = tape.value(pred_mean)?.as_slice();
-        let pv = tape.value(pred_var)?.as_slice();
+        let f = mts3_ssm::predict_steps(self.forecaster(), &data, c, threads)?;
         let steps = t - c + 1;
         let len = n.saturating_mul(steps).saturating_mul(d);
         let mut mean = mts3_ssm::bounds::try_zeroed::<f32>(len, "the predicted means")?;
         let mut var = mts3_ssm::bounds::try_zeroed::<f32>(len, "the predicted variances")?;
-        for j in 0..n {
-            for k in 0..steps {
-                // Row `s` of the trace predicts `o_{s+1}`.
-                let src = ((c - 1 + k) * n + j) * d;
-                let dst = (k * n + j) * d;
-                mean[dst..dst + d].copy_from_slice(&pm[src..src + d]);
-                var[dst..dst + d].copy_from_slice(&pv[src..src + d]);
-            }
-        }
+        // Row `s` of the forecast (time-major) predicts `o_{s+1}`: keep rows `c − 1 …`.
+        let from = (c - 1) * n * d;
+        mean.copy_from_slice(&f.mean[from..]);
+        var.copy_from_slice(&f.var[from..]);
         self.normalizer().targets.invert(&mut mean);
         self.normalizer().targets.invert_variance(&mut var);
         // Inverting the normalization can still overflow `f32` for a data scale near its limit.

@@ -252,6 +252,16 @@ impl ModelSpec {
         }
     }
 
+    /// The window `H` the model will use on sequences of `steps` steps (what its
+    /// [`Forecaster::window`] says once built): MTS3's [`ModelConfig::window`], a baseline's
+    /// `window` capped at `steps`.
+    pub fn window_for(&self, steps: usize) -> usize {
+        match self {
+            Self::Mts3(c) => c.window(steps),
+            other => other.window().min(steps).max(1),
+        }
+    }
+
     /// Sets a baseline's window `H` (MTS3's is its strides and is left as it is).
     pub fn set_window(&mut self, h: usize) {
         match self {

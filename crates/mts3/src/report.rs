@@ -71,16 +71,11 @@ pub fn plot_sequence(
         .zip(&others)
         .map(|(b, v)| (b.label, v.as_slice()))
         .collect();
-    let names: Vec<String> = test
-        .obs_channels()
+    // The evaluation's channels: the model's names, whatever the scored file called them.
+    let names: Vec<String> = eval
+        .channels
         .iter()
-        .map(|c| {
-            if c.unit.is_empty() {
-                c.name.clone()
-            } else {
-                format!("{} [{}]", c.name, c.unit)
-            }
-        })
+        .map(mts3_data::Channel::label)
         .collect();
     plot_prediction(
         &PredictionPlot {
@@ -98,11 +93,13 @@ pub fn plot_sequence(
     Ok(())
 }
 
-/// RMSE and NLL versus horizon step of several evaluations (label, report).
+/// RMSE and NLL versus horizon step of several evaluations (label, report). The RMSE pools the
+/// channels, so it is drawn in normalized units (a report without them, from an older file, in
+/// its stored ones).
 pub fn plot_horizon(dir: &Path, title: &str, models: &[(&str, &Report)]) -> Result<()> {
     let rmse: Vec<Series> = models
         .iter()
-        .map(|(_, r)| horizon_curve(r, |s| Some(s.rmse)))
+        .map(|(_, r)| horizon_curve(r, |s| s.rmse_normalized.or(Some(s.rmse))))
         .collect();
     let curves: Vec<Curve<'_>> = models
         .iter()
@@ -117,7 +114,7 @@ pub fn plot_horizon(dir: &Path, title: &str, models: &[(&str, &Report)]) -> Resu
     plot_curves(
         &format!("{title}: RMSE vs horizon"),
         "horizon step",
-        "RMSE",
+        "RMSE (normalized)",
         &curves,
         false,
         &dir.join("horizon-rmse"),

@@ -2,7 +2,8 @@
 //!
 //! | file | what |
 //! |---|---|
-//! | `config.toml` | the run's configuration, with the data's channel counts filled in |
+//! | `config.toml` | the run's configuration, with the data's channel counts filled in and its paths canonical |
+//! | `data.json` | the data's canonical paths and SHA-256 ([`crate::data_record`]): `resume` and `eval` refuse changed data |
 //! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,elapsed_s` (rewritten atomically every epoch) |
 //! | `train-state.safetensors` | everything `mts3 resume` needs, after the last finished epoch |
 //! | `checkpoint.safetensors` | the best model so far (best validation NLL), written at each improvement; the selected one when training ends |
@@ -17,7 +18,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use mts3_data::{Dataset, Normalizer};
 use mts3_ssm::train::{TrainState, Training};
 
@@ -26,9 +26,11 @@ use mts3_ssm::{EpochLog, TrainReport};
 use crate::atomic::write_atomic;
 use crate::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
 use crate::config::RunConfig;
+use crate::data_record::{DATA_RECORD_FILE, DataRecord};
 use crate::error::{Error, Result};
 use crate::eval::{Evaluation, evaluate_model};
 use crate::model::Model;
+use crate::progress::{EpochProgress, ProgressHandle};
 use crate::run_folder::{RunLock, RunState, remove_run_files};
 use crate::splits::Splits;
 
@@ -46,11 +48,12 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 /// How a run reports and when it stops early.
 #[derive(Debug, Clone, Default)]
 pub struct RunOptions {
-    /// Show a progress bar (on a terminal; elsewhere a line every few epochs).
-    pub progress: bool,
+    /// Where notes, warnings and epochs are reported (default: notes and warnings on standard
+    /// error, no epoch lines; [`crate::progress`]).
+    pub progress: ProgressHandle,
     /// Stop after this many epochs of this session, leaving a resumable run.
     pub stop_after: Option<usize>,
-    /// Skip the plots (tests).
+    /// Skip the plots (tests). Without the `plots` feature there are none.
     pub no_plots: bool,
     /// The user's config file, named in errors about its keys (`None` for a preset or a config
     /// built in code; a resumed run's is its folder's `config.toml`).
@@ -64,12 +67,25 @@ pub struct RunSummary {
     pub model: Model,
     /// Training record.
     pub report: TrainReport,
-    /// Test-split scores.
-    pub test: Evaluation,
+    /// Test-split scores (`None`: the run has no test part).
+    pub test: Option<Evaluation>,
     /// The tables, as printed.
     pub markdown: String,
-    /// The raw test split (for plots by callers).
-    pub test_data: Dataset,
+    /// The raw test split (for plots by callers; `None`: no test part).
+    pub test_data: Option<Dataset>,
+}
+
+impl RunSummary {
+    /// The test scores and the raw test split, for a caller that needs them.
+    ///
+    /// # Errors
+    /// [`Error::Usage`] for a run without a test part (`[data] test = 0`).
+    pub fn tested(&self) -> Result<(&Evaluation, &Dataset)> {
+        match (&self.test, &self.test_data) {
+            (Some(e), Some(d)) => Ok((e, d)),
+            _ => Err(crate::splits::no_test_part("the run")),
+        }
+    }
 }
 
 /// How [`run_training`] ended.
@@ -121,13 +137,39 @@ pub fn run_training(
     mode: RunMode,
     opts: &RunOptions,
 ) -> Result<RunOutcome> {
-    let splits = crate::splits::load(&cfg.data, cfg.data.seq_len)?;
+    // The data's warnings reach the user through the run's progress, with its other notes.
+    let (splits, warnings) =
+        crate::warnings::collect(|| crate::splits::load(&cfg.data, cfg.data.seq_len));
+    for w in &warnings {
+        opts.progress.note(&format!("warning: {w}"));
+    }
+    let splits = splits?;
+    // The run folder's config means the same files from any directory, and its data record
+    // lets `resume` and `eval` refuse data changed since (read after the loaders, whose
+    // messages name a missing path better).
+    crate::data_record::canonicalize_paths(&mut cfg)?;
+    let data_record = crate::data_record::record(&cfg)?;
+    run_training_on(cfg, splits, data_record, dir, mode, opts)
+}
+
+/// [`run_training`] on data already loaded and split: the one training path, for data that
+/// comes from no `[data]` source (the Python package's arrays, [`crate::splits::from_trajectories`]).
+/// `data_record` is what `data.json` keeps, and what a resumed run's data must equal.
+pub fn run_training_on(
+    mut cfg: RunConfig,
+    splits: Splits,
+    data_record: DataRecord,
+    dir: &Path,
+    mode: RunMode,
+    opts: &RunOptions,
+) -> Result<RunOutcome> {
     let Splits {
         train,
         validation,
         test,
         source,
         normalizer,
+        resolved,
     } = splits;
     let (d, a) = (train.obs_dim(), train.act_dim());
     let (given_d, given_a) = cfg.model.dims();
@@ -176,6 +218,13 @@ pub fn run_training(
         }
     };
 
+    // A resumed run continues on the data it started on: checked before the lock (whose file
+    // records the writer) touches the folder.
+    if mode == RunMode::Resume
+        && let Some(saved) = DataRecord::read(dir)?
+    {
+        saved.check_same(&data_record, dir)?;
+    }
     let _lock = RunLock::acquire(dir)?;
     let state = RunState::of(dir)?;
     let state_path = dir.join(STATE_FILE);
@@ -190,6 +239,11 @@ pub fn run_training(
             remove_run_files(dir)?;
         }
         write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
+        write_text(&dir.join(DATA_RECORD_FILE), &data_record.to_json())?;
+        write_text(
+            &dir.join(crate::splits::SPLIT_FILE),
+            &resolved.to_split_file().to_json(),
+        )?;
         fresh
     } else {
         match state {
@@ -214,14 +268,22 @@ pub fn run_training(
         Training::resume(net.forecaster_mut(), &tr, &va, &cfg.train, state)?
     };
 
-    // Without a terminal (CI logs, pipes) a line every 10 epochs instead of a bar.
-    let lines = opts.progress && !std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let bar = progress_bar(opts.progress && !lines, &cfg, training.epochs_done());
+    let progress = &opts.progress;
+    progress.note(&resolved.summary());
+    progress.note(&protocol_note(
+        &cfg,
+        net.forecaster().window(va.seq_len()),
+        va.seq_len(),
+    ));
+    progress.note(&format!("training until {}", cfg.train.stop_rule()));
+    let epoch_limit = (cfg.train.epochs > 0).then_some(cfg.train.epochs);
+    let time_budget_s = (cfg.train.time_budget_s > 0.0).then_some(cfg.train.time_budget_s);
+    progress.start(training.epochs_done(), epoch_limit);
     let session_start = Instant::now();
     let mut session_epochs = 0usize;
     while !training.is_done() {
-        if opts.stop_after.is_some_and(|n| session_epochs >= n) {
-            bar.finish_and_clear();
+        if opts.stop_after.is_some_and(|n| session_epochs >= n) || opts.progress.stop_requested() {
+            progress.finish();
             return Ok(RunOutcome::Stopped {
                 epochs: training.epochs_done(),
             });
@@ -232,7 +294,8 @@ pub fn run_training(
         // state, which resume rewrites.
         save_train_state(&state_path, &training.state(net.forecaster())?)?;
         write_text(&dir.join(METRICS_FILE), &metrics_csv(training.logs()))?;
-        if training.best_epoch() == log.epoch {
+        let is_best = training.best_epoch() == log.epoch;
+        if is_best {
             // The best model so far, so that a kill leaves a loadable checkpoint; the bytes
             // are those `finish` selects, should no later epoch improve.
             let ck = Checkpoint::new(
@@ -244,41 +307,55 @@ pub fn run_training(
             ck.save(&dir.join(CHECKPOINT_FILE))?;
             net = ck.model;
         }
-        update_bar(
-            &bar,
-            &log,
-            &cfg,
-            session_start.elapsed().as_secs_f64(),
+        progress.epoch(&EpochProgress {
+            log: &log,
+            epochs_done: training.epochs_done(),
+            epoch_limit,
+            time_budget_s,
+            session_s: session_start.elapsed().as_secs_f64(),
             session_epochs,
-        );
-        if lines && (log.epoch % 10 == 0 || training.is_done()) {
-            eprintln!(
-                "epoch {:5}  loss {:9.4}  val NLL {:9.4}  {:7.1} s",
-                log.epoch, log.train_nll, log.val_nll, log.elapsed_s
-            );
-        }
+            is_best,
+            is_last: training.is_done(),
+        });
     }
-    bar.finish_and_clear();
+    progress.finish();
     let report = training.finish(net.forecaster_mut())?;
     let model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
     model.save(&dir.join(CHECKPOINT_FILE))?;
-    let test_eval = evaluate_model(
-        model.forecaster(),
-        model.normalizer(),
-        &test,
-        cfg.train.context_windows,
-        &cfg.eval,
-        cfg.train.threads,
-    )?;
     let title = cfg.title();
-    let markdown = format!(
-        "## {title}: test split\n\nselected epoch {} of {} (validation NLL {:.4}), {:.1} s of training\n\n{}",
+    let selected = format!(
+        "selected epoch {} of {} (validation NLL {:.4}), {:.1} s of training",
         report.best_epoch,
         report.epochs.len(),
         report.best_val_nll,
         report.seconds,
-        test_eval.to_markdown(&format!("{title} ({})", cfg.model.describe()))
     );
+    // Without a test part (`[data] test = 0`) nothing is scored: said once, in eval.md too.
+    let test_eval = test
+        .as_ref()
+        .map(|test| {
+            evaluate_model(
+                model.forecaster(),
+                model.normalizer(),
+                test,
+                model.context_steps(test.seq_len()),
+                &cfg.eval,
+                cfg.train.threads,
+            )
+        })
+        .transpose()?;
+    let markdown = match &test_eval {
+        Some(e) => format!(
+            "## {title}: test split\n\n{selected}\n\n{}",
+            e.to_markdown(&format!("{title} ({})", cfg.model.describe()))
+        ),
+        None => format!(
+            "## {title}: no test part\n\n{selected}\n\nno test part ([data] test = {}): nothing \
+             was scored; score data with `mts3 eval --checkpoint {} --data FOLDER`\n",
+            cfg.data.test,
+            dir.display()
+        ),
+    };
     write_text(&dir.join("eval.md"), &markdown)?;
     let json = serde_json::json!({
         "name": title,
@@ -289,8 +366,12 @@ pub fn run_training(
         &dir.join("eval.json"),
         &serde_json::to_string_pretty(&json).map_err(|e| Error::Usage(e.to_string()))?,
     )?;
-    if !opts.no_plots {
-        crate::report::plot_run(dir, &title, &model, &test, &test_eval, &report, &cfg)?;
+    // The figures need the `plots` feature (on in the program); a library build writes none.
+    #[cfg(feature = "plots")]
+    if !opts.no_plots
+        && let (Some(test), Some(test_eval)) = (&test, &test_eval)
+    {
+        crate::report::plot_run(dir, &title, &model, test, test_eval, &report, &cfg)?;
     }
     Ok(RunOutcome::Finished(Box::new(RunSummary {
         model,
@@ -301,35 +382,30 @@ pub fn run_training(
     })))
 }
 
-fn progress_bar(show: bool, cfg: &RunConfig, done: usize) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(cfg.train.epochs as u64);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} epoch {pos}/{len} {wide_bar} {msg} [{elapsed_precise}, left {eta}]",
+/// The protocol in one line, with the keys that set it: what is observed and predicted of each
+/// validation and test sequence, and the masks' window.
+fn protocol_note(cfg: &RunConfig, h: usize, steps: usize) -> String {
+    let t = &cfg.train;
+    let context = t.context(h).min(steps);
+    let context_from = if t.context_steps > 0 {
+        "[train] context_steps".to_string()
+    } else {
+        format!(
+            "[train] context_windows = {} windows of {h}",
+            t.context_windows
         )
-        .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar.set_position(done as u64);
-    bar
-}
-
-fn update_bar(bar: &ProgressBar, log: &EpochLog, cfg: &RunConfig, session_s: f64, epochs: usize) {
-    bar.set_position(log.epoch as u64 + 1);
-    bar.set_message(format!(
-        "loss {:.3} val NLL {:.3}",
-        log.train_nll, log.val_nll
-    ));
-    // With a time budget the budget, not the epoch count, usually ends training.
-    let budget = cfg.train.time_budget_s;
-    if budget > 0.0 {
-        let per_epoch = session_s / epochs.max(1) as f64;
-        let left_epochs = cfg.train.epochs.saturating_sub(log.epoch + 1) as f64 * per_epoch;
-        let left = (budget - log.elapsed_s).max(0.0).min(left_epochs);
-        bar.set_length((log.epoch as f64 + 1.0 + left / per_epoch.max(1e-9)).ceil() as u64);
-    }
+    };
+    let mask = t.mask_window_or(h);
+    let mask_from = if t.mask_window > 0 {
+        "[train] mask_window"
+    } else {
+        "the model's window"
+    };
+    format!(
+        "protocol: observe {context} steps ({context_from}), predict {} of {steps}; masks in \
+         windows of {mask} steps ({mask_from})",
+        steps - context
+    )
 }
 
 /// Trains a model from a run configuration: the library form of `mts3 train`.
@@ -337,7 +413,9 @@ fn update_bar(bar: &ProgressBar, log: &EpochLog, cfg: &RunConfig, session_s: f64
 /// ```no_run
 /// # fn main() -> mts3::Result<()> {
 /// let mut cfg = mts3::RunConfig::from_preset("switching-lds", None)?;
-/// cfg.train.time_budget_s = 60.0;
+/// // A minute, however many epochs that is (a config file's `time_budget_s` without `epochs`
+/// // means the same; in code the preset's epoch count stays unless set to 0).
+/// (cfg.train.epochs, cfg.train.time_budget_s) = (0, 60.0);
 /// let run = mts3::Trainer::new(cfg).out_dir("runs/lds").train()?;
 /// println!("{}", run.markdown);
 /// # Ok(()) }
@@ -351,7 +429,8 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// A trainer of `cfg`, writing into `runs/<name>` unless told otherwise, without progress bar.
+    /// A trainer of `cfg`, writing into `[run] out` or else `runs/<name>` unless told otherwise,
+    /// without progress bar.
     pub fn new(cfg: RunConfig) -> Self {
         Self {
             cfg,
@@ -374,9 +453,10 @@ impl Trainer {
         self
     }
 
-    /// Show a progress bar.
-    pub fn progress(mut self, show: bool) -> Self {
-        self.opts.progress = show;
+    /// Where notes, warnings and epochs are reported ([`crate::progress`]; default: notes and
+    /// warnings on standard error).
+    pub fn progress(mut self, progress: impl crate::progress::Progress + 'static) -> Self {
+        self.opts.progress = ProgressHandle::new(progress);
         self
     }
 
@@ -387,7 +467,7 @@ impl Trainer {
     }
 
     fn dir(&self) -> Result<PathBuf> {
-        match &self.dir {
+        match self.dir.as_ref().or(self.cfg.run.out.as_ref()) {
             Some(d) => Ok(d.clone()),
             None => crate::run_folder::default_run_dir(&self.cfg),
         }

@@ -31,8 +31,10 @@ pub const EVAL_JSON: &str = "eval.json";
 
 /// Files a run writes besides the figures (`prediction*`, `horizon`, `training`, as `.png` and
 /// `.svg`). `diverged.txt` and `long-horizon.json` are `cargo xtask reproduce`'s.
-const RUN_FILES: [&str; 8] = [
+const RUN_FILES: [&str; 10] = [
     CONFIG_FILE,
+    crate::data_record::DATA_RECORD_FILE,
+    crate::splits::SPLIT_FILE,
     METRICS_FILE,
     STATE_FILE,
     CHECKPOINT_FILE,

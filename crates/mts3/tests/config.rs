@@ -140,4 +140,101 @@ fn the_readme_config_parses() {
     let cfg = parse(&doc[start..end]).unwrap();
     assert_eq!(cfg.model.as_mts3().unwrap().strides, vec![30]);
     assert_eq!(cfg.data.seq_len, 300);
+    // A time budget alone: no epoch limit.
+    assert_eq!((cfg.train.epochs, cfg.train.time_budget_s), (0, 1800.0));
+    assert!(cfg.run.out.is_some() && cfg.data.split.is_some());
+}
+
+/// The keys a section accepts, as serde lists them when it refuses an unknown one
+/// (`unknown field `zz`, expected one of `a`, `b`` or `expected `a``): the config types
+/// themselves, skipped-when-default keys included.
+fn accepted_keys(text: &str) -> Vec<String> {
+    let e = RunConfig::from_toml(text, Path::new("probe.toml"))
+        .unwrap_err()
+        .to_string();
+    let list = e
+        .split_once("expected ")
+        .unwrap_or_else(|| panic!("no key list in: {e}"))
+        .1;
+    let list = list.split(" (line").next().unwrap();
+    let list = list.split(['\n', '(']).next().unwrap();
+    let list = list.split(" in `").next().unwrap().trim();
+    list.trim_start_matches("one of ")
+        .split(", ")
+        .map(|k| k.trim_matches('`').to_string())
+        .collect()
+}
+
+/// docs/configs.md's block documents every key that exists (given, or commented out as
+/// `# key = `) and no key that does not: each section's keys are read from the config types'
+/// own refusal of an unknown key, and every commented-out key is uncommented and parsed.
+#[test]
+fn docs_configs_documents_exactly_the_keys_of_the_config_types() {
+    let doc = include_str!("../../../docs/configs.md");
+    let start = doc.find("```toml\n").expect("a toml block") + 8;
+    let end = start + doc[start..].find("```").unwrap();
+    let block = &doc[start..end];
+    // The block's keys per section, given or commented out.
+    let mut documented: Vec<(String, String)> = Vec::new();
+    let mut section = String::new();
+    for line in block.lines() {
+        let l = line.trim_start_matches("# ").trim();
+        if let Some(s) = l.strip_prefix('[') {
+            if !line.starts_with('#') {
+                section = s.split(']').next().unwrap().to_string();
+            }
+            continue;
+        }
+        if line.starts_with("  ") {
+            continue; // a continued comment
+        }
+        if let Some((key, _)) = l.split_once(" = ")
+            && !key.contains(' ')
+        {
+            documented.push((section.clone(), key.to_string()));
+        }
+    }
+    let sim = "[data]\nsimulator = \"switching-lds\"\n";
+    let probes = [
+        ("", format!("zz = 1\n{sim}")),
+        ("data", format!("{sim}zz = 1\n")),
+        ("data.csv", format!("{sim}[data.csv]\nzz = 1\n")),
+        ("model", format!("{sim}[model]\nzz = 1\n")),
+        ("model.compat", format!("{sim}[model.compat]\nzz = 1\n")),
+        ("train", format!("{sim}[train]\nzz = 1\n")),
+        ("eval", format!("{sim}[eval]\nzz = 1\n")),
+        ("run", format!("{sim}[run]\nzz = 1\n")),
+    ];
+    let sections: Vec<&str> = probes.iter().map(|(s, _)| *s).collect();
+    for (section, probe) in &probes {
+        for key in accepted_keys(probe) {
+            // A table key is documented by its section header.
+            let full = if section.is_empty() {
+                key.clone()
+            } else {
+                format!("{section}.{key}")
+            };
+            if sections.contains(&full.as_str()) {
+                continue;
+            }
+            assert!(
+                documented.contains(&(section.to_string(), key.clone())),
+                "docs/configs.md does not document `{key}` of [{section}]"
+            );
+        }
+    }
+    for (section, key) in &documented {
+        assert!(
+            sections.contains(&section.as_str()),
+            "docs/configs.md documents a section [{section}] that does not exist"
+        );
+        if (section.as_str(), key.as_str()) == ("model", "kind") {
+            continue; // the tag that picks the model's keys (their lists: tests/kinds.rs)
+        }
+        let probe = probes.iter().find(|(s, _)| s == section).unwrap();
+        assert!(
+            accepted_keys(&probe.1).contains(key),
+            "docs/configs.md documents `{key}` in [{section}], which has no such key"
+        );
+    }
 }

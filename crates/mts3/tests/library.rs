@@ -9,8 +9,8 @@ fn tiny() -> RunConfig {
     cfg.data.trajectories = 10;
     cfg.data.trajectory_steps = 200;
     cfg.data.seq_len = 60;
-    cfg.data.validation = 0.2;
-    cfg.data.test = 0.2;
+    cfg.data.validation = mts3::data::PartSize::Fraction(0.2);
+    cfg.data.test = mts3::data::PartSize::Fraction(0.2);
     let m = cfg.mts3_mut().unwrap();
     m.latent = 4;
     m.strides = vec![15];
@@ -40,7 +40,7 @@ fn train_load_predict_and_filter() {
     assert_eq!((d, a), (2, 2));
 
     // One test sequence in the data's units: observe 20 steps, plan all 60 actions.
-    let test = &run.test_data;
+    let (scores, test) = run.tested().unwrap();
     let (c, t) = (20, test.seq_len());
     let obs = test.sequence_obs(0);
     let act = test.sequence_act(0);
@@ -78,6 +78,32 @@ fn train_load_predict_and_filter() {
                 assert!(
                     (p.var[j] - v).abs() <= 1e-4 * v.abs().max(1e-3),
                     "step {s} channel {j}: var"
+                );
+            }
+        }
+    }
+
+    // One protocol: `Model::predict` of every test sequence equals the evaluation's forecast
+    // (the protocol `mts3 eval` and validation run) over the horizon, in the data's units.
+    let n = test.n_sequences();
+    let context = scores.context;
+    let (mut ctx, mut acts) = (Vec::new(), Vec::new());
+    for j in 0..n {
+        ctx.extend_from_slice(&test.sequence_obs(j)[..context * d]);
+        acts.extend_from_slice(test.sequence_act(j));
+    }
+    let all = model.predict(&ctx, &acts, n).unwrap();
+    let scored = &scores.forecast;
+    for k in 0..t - context {
+        for j in 0..n {
+            for ch in 0..d {
+                // The model's row k + 1 predicts o_{context+k+1}, as the evaluation's row
+                // context + k (time-major T × N × D).
+                let got = all.mean[((k + 1) * n + j) * d + ch];
+                let want = scored.mean[((context + k) * n + j) * d + ch];
+                assert!(
+                    (got - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                    "horizon step {k}, sequence {j}, channel {ch}: {got} vs {want}"
                 );
             }
         }

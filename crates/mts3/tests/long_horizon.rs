@@ -24,8 +24,8 @@ fn tiny(kind: &str) -> RunConfig {
     cfg.data.trajectories = 12;
     cfg.data.trajectory_steps = 240;
     cfg.data.seq_len = 120;
-    cfg.data.validation = 0.2;
-    cfg.data.test = 0.2;
+    cfg.data.validation = mts3::data::PartSize::Fraction(0.2);
+    cfg.data.test = mts3::data::PartSize::Fraction(0.2);
     match &mut cfg.model {
         ModelSpec::Mts3(m) => {
             m.latent = 4;

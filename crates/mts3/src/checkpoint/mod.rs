@@ -138,9 +138,14 @@ pub const OLDEST_FORMAT_VERSION: u32 = 1;
 pub struct DataDescription {
     /// Where the data came from: a path, a simulator with its seed, … Free text.
     pub source: String,
-    /// Observation channels (their count is the model's `obs_dim`).
+    /// Observation channels (their count is the model's `obs_dim`), with their names and units
+    /// as the data or `[data] channels` gave them; the names of every table and plot of the
+    /// model. A file without them loads with `state_0`, … (see [`Checkpoint::from_bytes`]).
+    #[serde(default)]
     pub obs_channels: Vec<Channel>,
-    /// Action channels (their count is the model's `act_dim`).
+    /// Action channels (their count is the model's `act_dim`); `action_0`, … when a file has
+    /// none.
+    #[serde(default)]
     pub act_channels: Vec<Channel>,
     /// Sampling rate of a step, Hz.
     pub rate_hz: f64,
@@ -251,7 +256,9 @@ impl Checkpoint {
         Self::from_bytes(&bytes, path)
     }
 
-    /// Like [`load`](Self::load) from the file's bytes; `path` only names the file in errors.
+    /// Like [`load`](Self::load) from the file's bytes; `path` only names the file in errors. A
+    /// data description without channel lists gets the numbered names (`state_0`, …,
+    /// `action_0`, …) of the model's counts.
     pub fn from_bytes(bytes: &[u8], path: &Path) -> Result<Self> {
         let file = Reader::open(bytes, path, CHECKPOINT_FORMAT)?;
         let kind = file
@@ -264,7 +271,16 @@ impl Checkpoint {
         spec.check()
             .map_err(|e| bad(path, format!("metadata `model_config`: {e}")))?;
         let normalizer: Normalizer = file.json("normalizer", "a normalizer")?;
-        let data: DataDescription = file.json("data", "a data description")?;
+        let mut data: DataDescription = file.json("data", "a data description")?;
+        // Names are optional in the file (a description written by hand or by another tool may
+        // leave them out): the numbered names of data without names.
+        let (d, a) = spec.dims();
+        if data.obs_channels.is_empty() {
+            data.obs_channels = Channel::numbered("state", d, "");
+        }
+        if data.act_channels.is_empty() {
+            data.act_channels = Channel::numbered("action", a, "");
+        }
         let train: Option<TrainConfig> =
             file.json_opt("train_config", "a training configuration")?;
         check_parts(path, spec.dims(), &normalizer, &data)?;

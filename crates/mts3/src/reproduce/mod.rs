@@ -24,6 +24,7 @@ use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::eval::{Evaluation, evaluate_model};
 use crate::model::Model;
+use crate::progress::{ProgressHandle, Silent};
 use crate::run::{
     CHECKPOINT_FILE, CONFIG_FILE, RunMode, RunOptions, RunOutcome, STATE_FILE, run_training,
 };
@@ -299,7 +300,7 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
     let checkpoint = dir.join(CHECKPOINT_FILE);
     let eval_json = dir.join("eval.json");
     let quiet = RunOptions {
-        progress: false,
+        progress: ProgressHandle::new(Silent),
         stop_after: None,
         no_plots: true,
         config_file: None,
@@ -308,12 +309,15 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
     let (model, test_data, test) = if finished {
         let cfg = RunConfig::load(&dir.join(CONFIG_FILE))?;
         let model = Model::load(&checkpoint)?;
-        let test_data = crate::splits::load(&cfg.data, cfg.data.seq_len)?.test;
+        let test_data = crate::splits::load(&cfg.data, cfg.data.seq_len)?
+            .test
+            .ok_or_else(|| crate::splits::no_test_part(&dir.display().to_string()))?;
         let test = evaluate_model(
             model.forecaster(),
             model.normalizer(),
             &test_data,
-            cfg.train.context_windows,
+            cfg.train
+                .context(model.forecaster().window(test_data.seq_len())),
             &cfg.eval,
             cfg.train.threads,
         )?;
@@ -327,7 +331,10 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
             RunMode::Replace
         };
         match run_training(spec.cfg.clone(), dir, mode, &quiet)? {
-            RunOutcome::Finished(s) => (s.model, s.test_data, s.test),
+            RunOutcome::Finished(s) => match (s.test_data, s.test) {
+                (Some(data), Some(test)) => (s.model, data, test),
+                _ => return Err(crate::splits::no_test_part(&dir.display().to_string())),
+            },
             RunOutcome::Stopped { epochs } => {
                 return Err(Error::Usage(format!(
                     "{}: stopped after {epochs} epochs",

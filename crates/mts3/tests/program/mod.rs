@@ -25,6 +25,16 @@ pub fn run(cmd: &mut Command) -> Output {
     cmd.output().expect("the mts3 binary runs")
 }
 
+/// `mts3 train --quiet --config CFG --out OUT EXTRA…`, run to its end.
+pub fn train_quiet(cfg: &std::path::Path, out: &std::path::Path, extra: &[&str]) -> Output {
+    run(bin()
+        .args(["train", "--quiet", "--config"])
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .args(extra))
+}
+
 /// What the program wrote to stderr.
 pub fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
