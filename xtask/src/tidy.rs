@@ -177,6 +177,8 @@ const ALLOWED: &[(&str, Option<&[&str]>)] = &[
         ]),
     ),
     ("mts3", None),
+    // The Python package: the facade only (it re-exports the rest).
+    ("mts3-python", Some(&["mts3"])),
     ("xtask", None),
 ];
 
