@@ -3,7 +3,8 @@
 //! forward `Y = X·W`, backward `∂X = ∂Y·Wᵀ` and `∂W = Xᵀ·∂Y`, all row-major.
 //!
 //! Why it exists: it shows how the products slow down once a layer's activations outgrow the
-//! core's L2 cache, the reason for the trainer's micro-batches (`mts3_ssm::MICRO_BATCH_ROWS`).
+//! core's L2 cache, the reason for the trainer's micro-batches (`mts3_ssm::micro_batch_rows`,
+//! sized from the detected cache, `mts3_nn::CacheSizes`).
 //! Compare a worker's whole slice (32 sequences of 450 steps) with a micro-batch of 4:
 //!
 //! ```sh

@@ -56,6 +56,7 @@
 //! # Ok::<(), mts3_nn::NnError>(())
 //! ```
 
+pub mod cache;
 mod custom;
 mod error;
 pub mod fastmath;
@@ -73,8 +74,10 @@ mod tensor;
 pub mod tensor_file;
 
 pub use layers::{Activation, Gru, GruCell, LayerNorm, Linear, Lstm, LstmCell, Mlp};
+pub use ops::RowIndex;
 pub use optim::{Adam, AdamConfig, Sgd, SgdConfig, clip_grad_norm};
 
+pub use cache::CacheSizes;
 pub use custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 pub use error::{NnError, Result};
 pub use float::Float;

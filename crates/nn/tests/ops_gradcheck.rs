@@ -371,3 +371,58 @@ fn second_backward_is_an_error() {
     t.backward(y).unwrap();
     assert_eq!(t.grad(x).unwrap().as_slice(), &[6.0]);
 }
+
+#[test]
+fn gather_and_scatter_rows() {
+    use mts3_nn::RowIndex;
+    let mut g = rng(21);
+    let keep = [true, false, false, true, true, false, true];
+    let index = RowIndex::from_mask(&keep).unwrap();
+    assert_eq!(index.rows(), &[0, 3, 4, 6]);
+    assert_eq!((index.len(), index.total(), index.is_all()), (4, 7, false));
+    let x = rand_t(&mut g, 7, 3);
+    // Gather: the kept rows in order; its backward scatters (the dropped rows get none).
+    check(std::slice::from_ref(&x), |t, v| {
+        let y = t.gather_rows(v[0], &index)?;
+        wsum(t, y)
+    });
+    let short = rand_t(&mut g, 4, 3);
+    check(std::slice::from_ref(&short), |t, v| {
+        let y = t.scatter_rows(v[0], &index)?;
+        wsum(t, y)
+    });
+    // A network on the kept rows, scattered back, through a nonlinearity: the chain the
+    // encoders on observed rows run.
+    check(std::slice::from_ref(&x), |t, v| {
+        let y = t.gather_rows(v[0], &index)?;
+        let y = t.tanh(y)?;
+        let y = t.scatter_rows(y, &index)?;
+        wsum(t, y)
+    });
+
+    let mut t = Tape::<f64>::new();
+    let xv = t.input(&x).unwrap();
+    let y = t.gather_rows(xv, &index).unwrap();
+    let z = t.scatter_rows(y, &index).unwrap();
+    let (xs, zs) = (x.as_slice(), t.value(z).unwrap().as_slice().to_vec());
+    for (row, &k) in keep.iter().enumerate() {
+        let want: &[f64] = if k {
+            &xs[row * 3..row * 3 + 3]
+        } else {
+            &[0.0; 3]
+        };
+        assert_eq!(&zs[row * 3..row * 3 + 3], want, "row {row}");
+    }
+    // Shapes are checked against the index.
+    let wrong = t.input(&Tensor::zeros(6, 3)).unwrap();
+    assert!(matches!(
+        t.gather_rows(wrong, &index),
+        Err(mts3_nn::NnError::Shape { .. })
+    ));
+    assert!(matches!(
+        t.scatter_rows(wrong, &index),
+        Err(mts3_nn::NnError::Shape { .. })
+    ));
+    let all = RowIndex::from_mask(&[true; 3]).unwrap();
+    assert!(all.is_all() && !all.is_empty());
+}

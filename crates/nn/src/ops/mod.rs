@@ -6,9 +6,11 @@ mod elementwise;
 mod layer_norm;
 mod matmul;
 mod reduce;
+mod rows;
 mod softmax;
 
 pub use elementwise::Unary;
+pub use rows::RowIndex;
 
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::Result;
