@@ -184,8 +184,8 @@ impl Model {
             }
         }
         // The caller's arrays as a dataset (batch-major, as given), normalized, the unobserved
-        // steps zero, through the core's protocol (`mts3_ssm::predict_steps`), the one that
-        // validation and `mts3 eval` run.
+        // steps zero, through the core's protocol (`mts3_ssm::predict_horizon`: `predict_steps`,
+        // the one that validation and `mts3 eval` run, reading the rows from `o_C` on).
         let mut obs = mts3_ssm::bounds::try_zeroed::<f32>(n * t * d, "the prediction's inputs")?;
         for j in 0..n {
             obs[j * t * d..(j * t + c) * d].copy_from_slice(&context[j * c * d..(j + 1) * c * d]);
@@ -209,7 +209,7 @@ impl Model {
         // The checked prediction: a level whose belief overflows or leaves the plausible range
         // stops it with the step and the level (`SsmError::RolloutDiverged`), before any
         // filter op's own "NaN or infinity" and before an absurd mean reaches the user.
-        let f = mts3_ssm::predict_steps(self.forecaster(), &data, c, threads)?;
+        let f = mts3_ssm::predict_horizon(self.forecaster(), &data, c, threads)?;
         let steps = t - c + 1;
         let len = n.saturating_mul(steps).saturating_mul(d);
         let mut mean = mts3_ssm::bounds::try_zeroed::<f32>(len, "the predicted means")?;

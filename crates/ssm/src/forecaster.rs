@@ -91,6 +91,31 @@ pub trait Forecaster: Send + Sync {
         Ok(out)
     }
 
+    /// Records a forecast of `batch` of which only the predictions of steps `read_from..` are
+    /// read (the protocol's scoring: validation, [`predict_horizon`](crate::predict_horizon)):
+    /// [`predict_with`](Self::predict_with) when `rollout`, else
+    /// [`forward_with`](Self::forward_with). A forecaster may leave the earlier rows zero and
+    /// skip their work (MTS3 does not decode them); the later rows must be those of the full
+    /// forecast. The default records every row.
+    ///
+    /// # Errors
+    /// Those of `predict_with` or `forward_with`.
+    fn forecast_from(
+        &self,
+        store: &ParamStore<f32>,
+        tape: &mut Tape<f32>,
+        batch: &SeqBatch<f32>,
+        rollout: bool,
+        read_from: usize,
+    ) -> Result<(Var, Var)> {
+        let _ = read_from;
+        if rollout {
+            self.predict_with(store, tape, batch)
+        } else {
+            self.forward_with(store, tape, batch)
+        }
+    }
+
     /// The model's configuration as JSON, saved with a training state so that a resume onto a
     /// differently configured model is refused.
     fn config_value(&self) -> serde_json::Value;
@@ -151,7 +176,7 @@ impl crate::Forecaster for crate::Mts3<f32> {
         tape: &mut Tape<f32>,
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
-        Ok(crate::Mts3::forward_with(self, store, tape, batch)?.pred)
+        Ok(self.forecast_with(store, tape, batch, false, 0)?.pred)
     }
 
     fn predict_with(
@@ -160,7 +185,21 @@ impl crate::Forecaster for crate::Mts3<f32> {
         tape: &mut Tape<f32>,
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
-        Ok(crate::Mts3::predict_with(self, store, tape, batch)?.pred)
+        Ok(self.forecast_with(store, tape, batch, true, 0)?.pred)
+    }
+
+    /// Without the decoders on the steps before `read_from`.
+    fn forecast_from(
+        &self,
+        store: &ParamStore<f32>,
+        tape: &mut Tape<f32>,
+        batch: &SeqBatch<f32>,
+        rollout: bool,
+        read_from: usize,
+    ) -> Result<(Var, Var)> {
+        Ok(self
+            .forecast_with(store, tape, batch, rollout, read_from)?
+            .pred)
     }
 
     fn config_value(&self) -> serde_json::Value {

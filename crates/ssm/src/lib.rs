@@ -71,11 +71,11 @@ pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};
 pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
 pub use mts3_metrics::Forecast;
-pub use predict::{evaluate_nll, predict, predict_steps};
+pub use predict::{evaluate_nll, predict, predict_horizon, predict_steps};
 pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
 pub use stream::{BeliefView, StepCost, StepPrediction, StreamingFilter};
 pub use train::{
-    EpochLog, MICRO_BATCH_ROWS, TrainConfig, TrainProgress, TrainReport, TrainState, TrainStep,
-    Training, train, train_with,
+    EpochLog, TrainConfig, TrainProgress, TrainReport, TrainState, TrainStep, Training,
+    micro_batch_rows, train, train_with,
 };

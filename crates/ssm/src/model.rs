@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use mts3_nn::{CustomOp, LayerNorm, Linear, ParamId, ParamStore, Tape, Tensor, Var};
+use mts3_nn::{CustomOp, LayerNorm, Linear, ParamId, ParamStore, RowIndex, Tape, Tensor, Var};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -56,6 +56,40 @@ impl GaussianEncoder {
         let var = tape.softplus(v, VAR_FLOOR)?;
         Ok((mean, var))
     }
+
+    /// [`forward`](Self::forward) on the rows `rows` of `x` only, the other rows of both outputs
+    /// zero (`None`: every row). The observation updates read an encoding only where the step
+    /// is observed (`mts3_belief::observation_update`, `set_update`), so the filters' results
+    /// are the same; the encoder's work shrinks by the fraction of missing steps.
+    fn forward_rows<T: Scalar>(
+        &self,
+        tape: &mut Tape<T>,
+        store: &ParamStore<T>,
+        x: Var,
+        rows: Option<&RowIndex>,
+    ) -> Result<(Var, Var)> {
+        let Some(rows) = rows else {
+            return self.forward(tape, store, x);
+        };
+        let x = tape.gather_rows(x, rows)?;
+        let (mean, var) = self.forward(tape, store, x)?;
+        Ok((
+            tape.scatter_rows(mean, rows)?,
+            tape.scatter_rows(var, rows)?,
+        ))
+    }
+}
+
+/// Which rows the observation encoders run on (the fast `w`, `r` and every slow level's
+/// `β`, `ν`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Encodings {
+    /// Every step: the [`Trace`] API, so that an unobserved step's encoding can be inspected
+    /// (the parity test compares them with the public code's).
+    Every,
+    /// The observed steps only, zero elsewhere: training and prediction
+    /// ([`Forecaster`](crate::Forecaster)), where nothing reads the others.
+    Observed,
 }
 
 /// The control model `b(a)`: Linear → ReLU (→ LayerNorm, public code) → Linear, deterministic.
@@ -201,7 +235,8 @@ pub struct SlowTrace {
 /// The tape variables of a forward pass, for the loss and for inspection.
 #[derive(Debug, Clone)]
 pub struct Trace {
-    /// Observation encoder `w`, `r` (`T·B × m`, `2m` without memory).
+    /// Observation encoder `w`, `r` (`T·B × m`, `2m` without memory); zero at unobserved steps
+    /// where recorded by [`Mts3::forecast_with`].
     pub enc: (Var, Var),
     /// Control term `b(a_t)` (`T·B × 2m`).
     pub control: Var,
@@ -422,7 +457,7 @@ impl<T: Scalar> Mts3<T> {
         tape: &mut Tape<T>,
         batch: &SeqBatch<T>,
     ) -> Result<Trace> {
-        self.record(store, tape, batch, false)
+        self.record(store, tape, batch, false, Encodings::Every, 0)
     }
 
     /// [`Self::forward_with`] for an open-loop prediction (SPEC §7): the same forward pass, with
@@ -442,7 +477,40 @@ impl<T: Scalar> Mts3<T> {
         tape: &mut Tape<T>,
         batch: &SeqBatch<T>,
     ) -> Result<Trace> {
-        self.record(store, tape, batch, true)
+        self.record(store, tape, batch, true, Encodings::Every, 0)
+    }
+
+    /// The forward pass training and prediction record ([`Forecaster`](crate::Forecaster)):
+    /// [`forward_with`](Self::forward_with) (`rollout = false`) or
+    /// [`predict_with`](Self::predict_with) (`true`) with the observation encoders run on the
+    /// observed steps only. Every prediction, belief and gradient is that of the full pass (the
+    /// updates skip unobserved steps' encodings) up to the rounding of products over fewer rows
+    /// (`tests/sparse_encoders.rs` bounds it). The trace's `enc` and `beta` are zero at
+    /// unobserved steps.
+    ///
+    /// With `decode_from > 0` the decoders run on steps `decode_from..` only, for a caller that
+    /// reads no earlier prediction (the protocol's scoring, `mts3::Model::predict`): `pred` is
+    /// zero, mean and variance, at the steps before (its later rows as without it, to the same
+    /// rounding).
+    ///
+    /// # Errors
+    /// As [`forward_with`](Self::forward_with) and [`predict_with`](Self::predict_with).
+    pub fn forecast_with(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+        rollout: bool,
+        decode_from: usize,
+    ) -> Result<Trace> {
+        self.record(
+            store,
+            tape,
+            batch,
+            rollout,
+            Encodings::Observed,
+            decode_from,
+        )
     }
 
     fn record(
@@ -451,6 +519,8 @@ impl<T: Scalar> Mts3<T> {
         tape: &mut Tape<T>,
         batch: &SeqBatch<T>,
         rollout: bool,
+        encodings: Encodings,
+        decode_from: usize,
     ) -> Result<Trace> {
         batch.check(&self.config)?;
         if store.len() != self.store.len() {
@@ -465,6 +535,14 @@ impl<T: Scalar> Mts3<T> {
         let obs = tape.input(&batch.obs)?;
         let act = tape.input(&batch.act)?;
         let init = cfg.initial_belief();
+        // The observed rows, where the encoders run (none or all: the dense pass).
+        let rows = match encodings {
+            Encodings::Every => None,
+            Encodings::Observed => {
+                let rows = RowIndex::from_mask(&batch.observed)?;
+                (!rows.is_all() && !rows.is_empty()).then_some(rows)
+            }
+        };
         // A prediction stops at the first belief beyond the rollout bounds, training only at a
         // NaN or infinity (as the tape would, but saying where).
         let divergence = || match rollout {
@@ -485,7 +563,9 @@ impl<T: Scalar> Mts3<T> {
             });
             let tau = tape.input(&tau)?;
             let obs_tau = tape.concat(&[obs, tau])?;
-            let (beta, nu) = level.obs_encoder.forward(tape, store, obs_tau)?;
+            let (beta, nu) = level
+                .obs_encoder
+                .forward_rows(tape, store, obs_tau, rows.as_ref())?;
             let action = match (&level.act_encoder, level.y) {
                 (Some(enc), Some(y)) => {
                     let act_tau = tape.concat(&[act, tau])?;
@@ -566,7 +646,7 @@ impl<T: Scalar> Mts3<T> {
 
         // Fast level.
         let f = &self.fast;
-        let (w, r) = f.encoder.forward(tape, store, obs)?;
+        let (w, r) = f.encoder.forward_rows(tape, store, obs, rows.as_ref())?;
         let mut h = f.control.hidden.forward_relu(tape, store, act)?;
         if let Some(norm) = &f.control.norm {
             h = norm.forward(tape, store, h)?;
@@ -633,11 +713,29 @@ impl<T: Scalar> Mts3<T> {
             }
         };
         let dec = &f.decoder;
-        let hm = dec.mean_hidden.forward_relu(tape, store, prior.0)?;
-        let pred_mean = dec.mean_out.forward(tape, store, hm)?;
-        let hv = dec.var_hidden.forward_relu(tape, store, prior.1)?;
+        // The priors of the steps whose prediction is read: time-major, so one block of rows
+        // (the last step at least).
+        let (read, decoded) = match decode_from.min(steps.saturating_sub(1)) {
+            0 => ((prior.0, prior.1), None),
+            k => {
+                let (start, len) = (k * b, (steps - k) * b);
+                let rows: Vec<bool> = (0..steps * b).map(|row| row >= start).collect();
+                let read = (
+                    tape.slice_rows(prior.0, start, len)?,
+                    tape.slice_rows(prior.1, start, len)?,
+                );
+                (read, Some(RowIndex::from_mask(&rows)?))
+            }
+        };
+        let hm = dec.mean_hidden.forward_relu(tape, store, read.0)?;
+        let mut pred_mean = dec.mean_out.forward(tape, store, hm)?;
+        let hv = dec.var_hidden.forward_relu(tape, store, read.1)?;
         let pv = dec.var_out.forward(tape, store, hv)?;
-        let pred_var = tape.softplus(pv, VAR_FLOOR)?;
+        let mut pred_var = tape.softplus(pv, VAR_FLOOR)?;
+        if let Some(rows) = &decoded {
+            pred_mean = tape.scatter_rows(pred_mean, rows)?;
+            pred_var = tape.scatter_rows(pred_var, rows)?;
+        }
         if rollout {
             crate::predict::check_rollout(
                 tape,

@@ -10,7 +10,7 @@ use crate::error::{Result, SsmError};
 use crate::forecaster::Forecaster;
 use crate::model::SeqBatch;
 use crate::scalar::Scalar;
-use crate::train::MICRO_BATCH_ROWS;
+use crate::train::micro_batch_rows;
 
 /// Largest plausible `|mean|` of an open-loop prediction, in normalized units (the data's
 /// standard deviations): a million standard deviations is no forecast of any data this model was
@@ -48,6 +48,16 @@ pub fn first_beyond<T: Scalar>(
     what: &str,
 ) -> Option<(usize, String)> {
     let to = |v: T| mts3_belief::Real::to_f64(v);
+    // The common case first, in `T` and without an early exit, so that it vectorizes (the
+    // filters check every belief they make): every value within `lo`, a finite `T` below
+    // `bound` (and below `f32::MAX`, so that a finiteness-only check stays finite in `f32`).
+    // NaN and ±∞ fail it. Only then the exact scan, in f64, for the first value beyond.
+    let lo = <T as mts3_belief::Real>::from_f64(
+        bound.min(f64::from(f32::MAX)) * (1.0 - 1.0 / 1_048_576.0),
+    );
+    if buf.iter().fold(true, |ok, &v| ok & (v <= lo) & (-v <= lo)) {
+        return None;
+    }
     buf.iter()
         .position(|&v| to(v).is_nan() || to(v).abs() > bound)
         .map(|i| {
@@ -114,7 +124,7 @@ pub fn predict<F: Forecaster + ?Sized>(
     threads: usize,
 ) -> Result<Forecast> {
     let context = context_windows.saturating_mul(model.window(data.seq_len()));
-    predict_checked(model, data, context, threads, true)
+    predict_checked(model, data, context, threads, true, 0)
 }
 
 /// [`predict`] with the context given in steps (`[train] context_steps`): steps `0..context`
@@ -130,19 +140,45 @@ pub fn predict_steps<F: Forecaster + ?Sized>(
     context: usize,
     threads: usize,
 ) -> Result<Forecast> {
-    predict_checked(model, data, context, threads, true)
+    predict_checked(model, data, context, threads, true, 0)
+}
+
+/// [`predict_steps`] for a caller that reads only the horizon and the one-step prediction
+/// before it: rows `context − 1..T` (the predictions of `o_context … o_T`) are those of
+/// `predict_steps` (to the rounding of products over fewer rows); the rows before are zero,
+/// mean and variance, as the model may skip their decoding ([`Forecaster::forecast_from`]).
+/// `mts3::Model::predict` runs it.
+///
+/// # Errors
+/// As [`predict`].
+pub fn predict_horizon<F: Forecaster + ?Sized>(
+    model: &F,
+    data: &Dataset,
+    context: usize,
+    threads: usize,
+) -> Result<Forecast> {
+    predict_checked(
+        model,
+        data,
+        context,
+        threads,
+        true,
+        context.saturating_sub(1),
+    )
 }
 
 /// [`predict`], with the rollout bounds (`checked`, through [`Forecaster::predict_with`]) or,
 /// for model selection, finiteness only (through `forward_with`, as training records it): an
 /// epoch whose validation means reach 10⁷ is a bad epoch with a large NLL, not a failure, and a
-/// NaN or infinity scores +∞ either way.
+/// NaN or infinity scores +∞ either way. Rows before `read_from` are read by nobody
+/// ([`Forecaster::forecast_from`]).
 fn predict_checked<F: Forecaster + ?Sized>(
     model: &F,
     data: &Dataset,
     context: usize,
     threads: usize,
     checked: bool,
+    read_from: usize,
 ) -> Result<Forecast> {
     let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
     model.check_steps(steps)?;
@@ -151,8 +187,9 @@ fn predict_checked<F: Forecaster + ?Sized>(
     let mut mean = crate::bounds::try_zeroed::<f32>(len, "the forecast's means")?;
     let mut var = crate::bounds::try_zeroed::<f32>(len, "the forecast's variances")?;
     let threads = threads.max(1);
-    // Micro-batches as in training (see `MICRO_BATCH_ROWS`), at least two per thread.
-    let chunk = (MICRO_BATCH_ROWS / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
+    // Micro-batches as in training (see `micro_batch_rows`), at least two per thread.
+    let rows = micro_batch_rows(model.store(), 0, mts3_nn::CacheSizes::detect());
+    let chunk = (rows / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
     let starts: Vec<usize> = (0..n).step_by(chunk).collect();
     let results: Vec<Result<ChunkPrediction>> = std::thread::scope(|scope| {
         let handles: Vec<_> = starts
@@ -170,11 +207,8 @@ fn predict_checked<F: Forecaster + ?Sized>(
                         let observed: Vec<bool> = (0..steps * b).map(|r| r / b < context).collect();
                         let seq = to_seq(&batch, &observed)?;
                         tape.reset();
-                        let recorded = if checked {
-                            model.predict_with(model.store(), &mut tape, &seq)
-                        } else {
-                            model.forward_with(model.store(), &mut tape, &seq)
-                        };
+                        let recorded =
+                            model.forecast_from(model.store(), &mut tape, &seq, checked, read_from);
                         let (mean, var) = recorded.map_err(|e| match e {
                             // Name the sequence in the dataset, not in its chunk.
                             SsmError::RolloutDiverged {
@@ -260,7 +294,8 @@ pub fn evaluate_nll<F: Forecaster + ?Sized>(
     context: usize,
     threads: usize,
 ) -> Result<f64> {
-    let f = match predict_checked(model, data, context, threads, false) {
+    // The scored targets are `context..T` (`Forecast::horizon`): nothing reads the rows before.
+    let f = match predict_checked(model, data, context, threads, false, context) {
         Ok(f) => f,
         // An open-loop prediction that overflows (an unstable model early in training, over a
         // long horizon) is infinitely bad, not a failure: model selection passes it over.

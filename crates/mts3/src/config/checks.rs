@@ -142,7 +142,8 @@ impl RunConfig {
     /// (`trajectories × trajectory_steps` steps of observations, targets and actions in `f32`),
     /// the training windows, and training itself (the parameters with their gradients in the
     /// model, the best copy, Adam's two moments and each thread's copy; then each thread's
-    /// micro-batch of about [`mts3_ssm::MICRO_BATCH_ROWS`] rows through the widest layers).
+    /// micro-batch through the widest layers: `[train] micro_batch_rows` rows, at least one
+    /// sequence; the rows sized from the cache at run time are not counted).
     /// Every count is a lower bound (checked arithmetic: an overflow is refused), so a run that
     /// fits is never refused.
     ///
@@ -194,7 +195,7 @@ impl RunConfig {
         let copies = 5 + 2 * t.threads as u64;
         let param_bytes = params.and_then(|p| p.checked_mul(4 * copies));
         // One micro-batch per thread through the model's layers, in f32.
-        let rows = mts3_ssm::MICRO_BATCH_ROWS.max(d.seq_len);
+        let rows = t.micro_batch_rows.max(d.seq_len);
         let act_bytes = width.and_then(|w| product(&[rows, 4, t.threads])?.checked_mul(w));
         check_bytes(
             field,

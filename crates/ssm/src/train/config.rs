@@ -57,6 +57,12 @@ pub struct TrainConfig {
     pub patience: usize,
     /// Worker threads splitting each batch.
     pub threads: usize,
+    /// Rows (steps × sequences) of each worker's micro-batches; 0 = from the L2 cache detected
+    /// at run time ([`micro_batch_rows`](super::micro_batch_rows)). Only the order in which
+    /// floating-point gradients are summed depends on it: set it for the same numbers to the
+    /// bit on machines whose caches differ. Written to config files only when set.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub micro_batch_rows: usize,
     /// Stop after this many seconds of training (0 = no limit); checked between epochs. A
     /// resumed run ([`Training::resume`](super::Training::resume)) counts the seconds of all its parts together.
     pub time_budget_s: f64,
@@ -80,6 +86,7 @@ impl Default for TrainConfig {
             mask_window: 0,
             patience: 0,
             threads: 2,
+            micro_batch_rows: 0,
             time_budget_s: 0.0,
         }
     }

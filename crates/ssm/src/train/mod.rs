@@ -2,7 +2,7 @@
 //!
 //! * [`config`]: [`TrainConfig`], the hyperparameters (defaults the paper's);
 //! * [`step`]: [`TrainStep`], one optimisation step — the batch split across worker threads and
-//!   micro-batches of about [`MICRO_BATCH_ROWS`] rows, gradient clip, Adam;
+//!   micro-batches sized from the L2 cache ([`micro_batch_rows`]), gradient clip, Adam;
 //! * [`epochs`]: the epoch loop — [`Training`] one epoch at a time with validation model selection,
 //!   patience and the time budget; [`train`] and [`train_with`] drive it;
 //! * [`state`]: [`TrainState`] and [`TrainProgress`], what a stopped run saves to continue with
@@ -20,7 +20,7 @@ pub mod step;
 pub use config::{TrainConfig, duration_words};
 pub use epochs::{EpochLog, TrainReport, Training, train, train_with};
 pub use state::{TrainProgress, TrainState};
-pub use step::{MICRO_BATCH_ROWS, TrainStep};
+pub use step::{TrainStep, micro_batch_rows};
 
 #[cfg(test)]
 mod tests;

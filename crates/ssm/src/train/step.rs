@@ -9,7 +9,7 @@
 
 use mts3_data::batch::RngState;
 use mts3_data::{Batch, Dataset, MaskSampler};
-use mts3_nn::{Adam, AdamConfig, ParamStore, Tape, Tensor, clip_grad_norm};
+use mts3_nn::{Adam, AdamConfig, CacheSizes, ParamStore, Tape, Tensor, clip_grad_norm};
 
 use super::config::TrainConfig;
 use super::state::copy_values;
@@ -39,18 +39,33 @@ struct Worker {
     loss: f64,
 }
 
-/// Rows (`steps × sequences`) of a training micro-batch: a worker splits its slice of the batch
-/// into micro-batches of `max(1, MICRO_BATCH_ROWS / T)` sequences (4 for `T = 450`).
+/// Rows (`steps × sequences`) of a micro-batch of training or prediction for a model with
+/// parameters `store`: `configured` ([`TrainConfig::micro_batch_rows`]) when positive, else as
+/// many rows as keep one activation of the widest layer (`f32`) within the L2 cache `cache`
+/// (`CacheSizes::detect()` in training and prediction). A worker splits its slice of the batch
+/// into micro-batches of `max(1, rows / T)` sequences: 4 at `T = 450` with the Schunk setting's
+/// 240-wide layers and a 2 MiB L2, 1 with a 512 KiB L2.
 ///
 /// Why: at 14 400 rows (32 sequences of 450 steps) a 240-wide hidden layer is 13.8 MB and the
 /// products stream it from memory; at 1 800 rows faer's products ran 1.3–1.9× faster in the
 /// same runs (`docs/PERFORMANCE.md`, section `mts3-ssm`). Fewer sequences per micro-batch make
-/// the filters' per-step products smaller and their overhead larger: of 1, 2, 3, 4, 6, 8 and 16
-/// sequences per micro-batch in the Schunk setting, 2 and 4 were the fastest, within noise of
-/// each other. The split changes only the order in which floating-point gradients are summed,
-/// not the mathematics: the loss is a mean over rows and each micro-batch's gradient is weighted
-/// by its share of the batch.
-pub const MICRO_BATCH_ROWS: usize = 2048;
+/// the filters' per-step products smaller and their overhead larger, so the micro-batch is as
+/// large as the cache allows. The split changes only the order in which floating-point
+/// gradients are summed, not the mathematics: the loss is a mean over rows and each
+/// micro-batch's gradient is weighted by its share of the batch.
+pub fn micro_batch_rows(store: &ParamStore<f32>, configured: usize, cache: CacheSizes) -> usize {
+    if configured > 0 {
+        return configured;
+    }
+    let widest = store
+        .ids()
+        .filter_map(|id| store.value(id).ok())
+        .map(|t| t.rows().max(t.cols()))
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    (cache.l2 / (widest * std::mem::size_of::<f32>())).max(1)
+}
 
 /// One optimisation step, taken again and again: the workers, their tapes and parameter copies,
 /// and Adam's state, reused from step to step (no allocation per time step; a warmed-up step
@@ -61,7 +76,7 @@ pub struct TrainStep {
     adam: Adam<f32>,
     workers: Vec<Worker>,
     eps: f64,
-    /// Rows per micro-batch, [`MICRO_BATCH_ROWS`] (the unit tests vary it).
+    /// Rows per micro-batch, [`micro_batch_rows`] (the unit tests vary it).
     pub(super) micro_rows: usize,
 }
 
@@ -106,7 +121,7 @@ impl TrainStep {
             adam,
             workers,
             eps: model.train_nll_eps(),
-            micro_rows: MICRO_BATCH_ROWS,
+            micro_rows: micro_batch_rows(model.store(), cfg.micro_batch_rows, CacheSizes::detect()),
         })
     }
 
