@@ -8,6 +8,9 @@
 //!   after a 150-step (two-window) context, for 79 sequences, on 2 threads.
 //! * `peak/matmul_f32_512`: faer's sequential f32 product 512³, the machine's matmul peak to
 //!   which the step's FLOP rate is compared (same measure as `mts3-belief`'s `bench_peak`).
+//! * `micro_batch/threads_2_sequences_{1,2,4,8}`: the 2-thread step with a fixed micro-batch
+//!   (`[train] micro_batch_rows`), to check the size chosen from the detected L2 cache, which
+//!   `train_step` runs and the setup prints.
 //!
 //! The setup prints the matrix-product FLOP count of one training step (the formula is in
 //! [`step_flops`]) and the process's resident memory (`VmRSS`, `VmHWM` from
@@ -25,81 +28,28 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use faer::{Accum, Mat, Par};
-use mts3_data::{Channel, Dataset, Metadata};
-use mts3_ssm::{ModelConfig, Mts3, TrainConfig, TrainStep, predict};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use mts3_ssm::{Mts3, TrainConfig, TrainStep, predict};
 
-/// The Schunk setting.
-const B: usize = 64;
-const T: usize = 450;
-const D: usize = 6;
-const A: usize = 6;
-const M: usize = 30;
-const H: usize = 75;
-/// Sequences of the prediction benchmark and its context in windows (2 · 75 = 150 steps).
-const N_PREDICT: usize = 79;
-const CONTEXT_WINDOWS: usize = 2;
-/// Window-mask rate of the benchmarked step: mid-curriculum (SPEC §6: 0.05 … 0.75).
-const P_TASK: f64 = 0.35;
+#[path = "common/schunk_setting.rs"]
+mod schunk_setting;
+use schunk_setting::*;
 
-fn config() -> ModelConfig {
-    ModelConfig {
-        obs_dim: D,
-        act_dim: A,
-        latent: M,
-        strides: vec![H],
-        encoder_hidden: 120,
-        control_hidden: 120,
-        abstract_hidden: 240,
-        decoder_hidden: 240,
-        ..ModelConfig::default()
-    }
-}
-
-/// `n` sequences of `T` steps: per channel a sinusoid of seeded frequency and phase plus a
-/// little noise, at the arm's 250 Hz; targets are the next observations.
-fn dataset(n: usize, seed: u64) -> Dataset {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut channels = |n_seq: usize, dim: usize| -> Vec<f32> {
-        let mut out = vec![0.0f32; n_seq * (T + 1) * dim];
-        for i in 0..n_seq {
-            for d in 0..dim {
-                let freq = rng.random_range(0.2f64..2.0);
-                let phase = rng.random_range(0.0f64..std::f64::consts::TAU);
-                for t in 0..=T {
-                    let x = (std::f64::consts::TAU * freq * t as f64 / 250.0 + phase).sin()
-                        + 0.01 * rng.random_range(-1.0f64..1.0);
-                    out[(i * (T + 1) + t) * dim + d] = x as f32;
-                }
-            }
-        }
-        out
-    };
-    let states = channels(n, D);
-    let act_full = channels(n, A);
-    let (mut obs, mut targets, mut act) = (Vec::new(), Vec::new(), Vec::new());
-    for i in 0..n {
-        let s = &states[i * (T + 1) * D..(i + 1) * (T + 1) * D];
-        obs.extend_from_slice(&s[..T * D]);
-        targets.extend_from_slice(&s[D..]);
-        act.extend_from_slice(&act_full[i * (T + 1) * A..(i * (T + 1) + T) * A]);
-    }
-    let meta = Metadata::new(
-        Channel::numbered("joint", D, ""),
-        Channel::numbered("torque", A, ""),
-        250.0,
-        "benches/training.rs: seeded sinusoids",
-    );
-    Dataset::new(n, T, obs, act, targets, meta).expect("benchmark dataset")
+/// Expected fraction of observed steps in the benchmarked step's masks (`mts3_data::mask`):
+/// each step kept with probability `step_observed` = 0.85, and every window after the first
+/// dropped with probability `p_window`, drawn uniformly from `[0, P_TASK]` per batch (mean
+/// `P_TASK / 2`).
+fn observed_fraction() -> f64 {
+    let windows = (T / H) as f64;
+    0.85 * (1.0 + (windows - 1.0) * (1.0 - P_TASK / 2.0)) / windows
 }
 
 /// Matrix-product FLOPs (2·rows·inner·cols per product; elementwise work not counted) of one
-/// training step at batch `b`:
+/// training step at batch `b`, as now computed:
 ///
 /// * networks, per row of `T·B`: forward `2·in·out` per linear layer, backward `2·in·out` for
 ///   `∂W` plus `2·in·out` for `∂x` unless `x` is data (first layer of each encoder and of the
-///   control model);
+///   control model); the two observation encoders only on the observed rows
+///   ([`observed_fraction`] of them), the others on every row;
 /// * fast filter, per step: forward `A·μ`, `fact(A, Σ)`: `2·B·(2m)² + 2·B·(3m)² = 26·B·m²`, and
 ///   per window (`T/H` of them) the task term `C·μ_task`, `fact(C, Σ_task)`, another
 ///   `26·B·m²` (it is constant over a window); backward twice that (`∂input`, `∂M` per product);
@@ -112,32 +62,36 @@ fn dataset(n: usize, seed: u64) -> Dataset {
 fn step_flops(b: usize) -> (f64, f64, f64) {
     let (d, a, m) = (D as f64, A as f64, M as f64);
     let (eh, ch, ah, dh) = (120.0, 120.0, 240.0, 240.0);
-    // (in, out, x needs a gradient)
+    // (in, out, x needs a gradient, on observed rows only)
     let layers = [
         // fast observation encoder: hidden, mean head, variance head
-        (d, eh, false),
-        (eh, m, true),
-        (eh, m, true),
+        (d, eh, false, true),
+        (eh, m, true, true),
+        (eh, m, true, true),
         // control model b(a)
-        (a, ch, false),
-        (ch, 2.0 * m, true),
+        (a, ch, false, false),
+        (ch, 2.0 * m, true, false),
         // decoder: mean MLP on μ⁻ (2m), variance MLP on Σ⁻ (3m)
-        (2.0 * m, dh, true),
-        (dh, d, true),
-        (3.0 * m, dh, true),
-        (dh, d, true),
+        (2.0 * m, dh, true, false),
+        (dh, d, true, false),
+        (3.0 * m, dh, true, false),
+        (dh, d, true, false),
         // abstract-observation encoder on [o, τ]
-        (d + 1.0, ah, false),
-        (ah, m, true),
-        (ah, m, true),
+        (d + 1.0, ah, false, true),
+        (ah, m, true, true),
+        (ah, m, true, true),
         // abstract-action encoder on [a, τ]
-        (a + 1.0, ah, false),
-        (ah, 2.0 * m, true),
-        (ah, 2.0 * m, true),
+        (a + 1.0, ah, false, false),
+        (ah, 2.0 * m, true, false),
+        (ah, 2.0 * m, true, false),
     ];
+    let observed = observed_fraction();
     let per_row: f64 = layers
         .iter()
-        .map(|&(i, o, dx)| 2.0 * i * o * if dx { 3.0 } else { 2.0 })
+        .map(|&(i, o, dx, sparse)| {
+            let share = if sparse { observed } else { 1.0 };
+            2.0 * i * o * if dx { 3.0 } else { 2.0 } * share
+        })
         .sum();
     let rows = (T * b) as f64;
     let bf = b as f64;
@@ -167,8 +121,9 @@ fn bench_train_step(c: &mut Criterion) {
     let (nets, fast, slow) = step_flops(B);
     let total = nets + fast + slow;
     eprintln!(
-        "FLOP per training step (B = {B}): networks {:.3} G + fast filter {:.3} G + slow filter \
-         {:.4} G = {:.3} G",
+        "FLOP per training step (B = {B}, {:.1} % of steps observed): networks {:.3} G + fast \
+         filter {:.3} G + slow filter {:.4} G = {:.3} G",
+        100.0 * observed_fraction(),
         nets * 1e-9,
         fast * 1e-9,
         slow * 1e-9,
@@ -192,6 +147,45 @@ fn bench_train_step(c: &mut Criterion) {
         assert!(loss.is_finite(), "first step loss {loss}");
         print_memory(&format!("threads {threads}, after the first step"));
         group.bench_function(format!("threads_{threads}"), |bch| {
+            bch.iter(|| {
+                black_box(
+                    step.run(&mut model, &data, black_box(&indices), P_TASK)
+                        .expect("step"),
+                )
+            })
+        });
+    }
+    group.finish();
+}
+
+/// The 2-thread step with 1, 2, 4 and 8 sequences per micro-batch (`[train] micro_batch_rows`),
+/// against the size chosen from the detected L2 cache, which `train_step` runs.
+fn bench_micro_batch(c: &mut Criterion) {
+    let data = dataset(B, 1);
+    let indices: Vec<usize> = (0..B).collect();
+    let cache = mts3_nn::CacheSizes::detect();
+    let probe = Mts3::<f32>::new(config().check().expect("config"), 0).expect("model");
+    let auto = mts3_ssm::micro_batch_rows(&probe.store, 0, cache);
+    eprintln!(
+        "caches ({}): L1d {} KiB, L2 {} KiB; micro-batch from the cache: {auto} rows = {} \
+         sequences of {T} steps",
+        cache.source,
+        cache.l1d >> 10,
+        cache.l2 >> 10,
+        (auto / T).max(1)
+    );
+    let mut group = c.benchmark_group("micro_batch");
+    for sequences in [1, 2, 4, 8] {
+        let mut model = Mts3::<f32>::new(config().check().expect("config"), 0).expect("model");
+        let tc = TrainConfig {
+            threads: 2,
+            batch_size: B,
+            micro_batch_rows: sequences * T,
+            ..TrainConfig::default()
+        };
+        let mut step = TrainStep::new(&model, &tc).expect("train step");
+        step.run(&mut model, &data, &indices, P_TASK).expect("step");
+        group.bench_function(format!("threads_2_sequences_{sequences}"), |bch| {
             bch.iter(|| {
                 black_box(
                     step.run(&mut model, &data, black_box(&indices), P_TASK)
@@ -241,6 +235,6 @@ criterion_group! {
         .warm_up_time(Duration::from_secs(2))
         .measurement_time(Duration::from_secs(10))
         .sample_size(20);
-    targets = bench_train_step, bench_predict, bench_peak
+    targets = bench_train_step, bench_predict, bench_peak, bench_micro_batch
 }
 criterion_main!(benches);
