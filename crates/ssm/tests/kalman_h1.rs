@@ -12,7 +12,7 @@
 //! H = 1 the slow level is the same filter for the task: update with `(β, ν)`, predict with
 //! `X`, `Y μα`, `Y diag(σα) Yᵀ`, `S`, the abstract action `(μα, σα)` aggregated from `(α, ρ)` of
 //! the window's one step (prior `N(0, 1)`). The transitions drawn have the model's block form
-//! (each `m × m` block diagonal, as `transition()` in `crates/ssm/src/model.rs` initialises
+//! (each `m × m` block diagonal, as `transition()` in `crates/ssm/src/model/mod.rs` initialises
 //! them), for which the factorized covariance is exact: the test also checks that the dense
 //! filter's covariance has no entry outside the three block diagonals.
 //!

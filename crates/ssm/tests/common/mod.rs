@@ -39,7 +39,7 @@ pub fn flags(n: usize) -> impl Strategy<Value = Vec<bool>> {
 }
 
 /// The four diagonals `[d11 | d12 | d21 | d22]` (`4m` values) of a transition in the model's
-/// block form (each `m × m` block diagonal; see `transition()` in `crates/ssm/src/model.rs`).
+/// block form (each `m × m` block diagonal; see `transition()` in `crates/ssm/src/model/mod.rs`).
 pub fn block_diagonals(m: usize) -> impl Strategy<Value = Vec<f64>> {
     values(-1.2..1.2, 4 * m)
 }

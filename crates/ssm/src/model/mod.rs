@@ -1,10 +1,19 @@
 //! The N-level MTS3 model: parameters, and the forward pass recorded on a tape (SPEC §3–5).
+//! Its building blocks are in `parts.rs`, the batch and trace types in `batch.rs`.
+
+mod batch;
+mod parts;
 
 use std::sync::Arc;
 
 use mts3_nn::{CustomOp, LayerNorm, Linear, ParamId, ParamStore, RowIndex, Tape, Tensor, Var};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+
+pub use batch::{SeqBatch, SlowTrace, Trace};
+pub(crate) use parts::Encodings;
+use parts::VAR_FLOOR;
+pub use parts::{ControlModel, Decoder, FastLevel, GaussianEncoder, SlowLevel};
 
 use crate::config::{CheckedModelConfig, CouplingInit};
 use crate::error::{Result, SsmError};
@@ -13,242 +22,6 @@ use crate::filter::{
     SlowFilterInputs, SlowFilterOutputs, TaskInputs,
 };
 use crate::scalar::Scalar;
-
-/// Softplus floor of every variance head (SPEC §1).
-const VAR_FLOOR: f64 = 1e-4;
-
-/// Linear → ReLU → two heads: a mean and a variance (`softplus + 1e-4`).
-#[derive(Debug, Clone)]
-pub struct GaussianEncoder {
-    /// Hidden layer.
-    pub hidden: Linear,
-    /// Mean head.
-    pub mean: Linear,
-    /// Variance head (before softplus).
-    pub var: Linear,
-}
-
-impl GaussianEncoder {
-    fn new<T: Scalar>(
-        store: &mut ParamStore<T>,
-        name: &str,
-        (input, hidden, out): (usize, usize, usize),
-        rng: &mut ChaCha8Rng,
-    ) -> Result<Self> {
-        Ok(Self {
-            hidden: Linear::new(store, &format!("{name}.hidden"), input, hidden, true, rng)?,
-            mean: Linear::new(store, &format!("{name}.mean"), hidden, out, true, rng)?,
-            var: Linear::new(store, &format!("{name}.var"), hidden, out, true, rng)?,
-        })
-    }
-
-    /// `(mean, variance)` of `x` (`N × input`).
-    pub fn forward<T: Scalar>(
-        &self,
-        tape: &mut Tape<T>,
-        store: &ParamStore<T>,
-        x: Var,
-    ) -> Result<(Var, Var)> {
-        // Linear + ReLU as one op: one pass over the hidden layer instead of three.
-        let h = self.hidden.forward_relu(tape, store, x)?;
-        let mean = self.mean.forward(tape, store, h)?;
-        let v = self.var.forward(tape, store, h)?;
-        let var = tape.softplus(v, VAR_FLOOR)?;
-        Ok((mean, var))
-    }
-
-    /// [`forward`](Self::forward) on the rows `rows` of `x` only, the other rows of both outputs
-    /// zero (`None`: every row). The observation updates read an encoding only where the step
-    /// is observed (`mts3_belief::observation_update`, `set_update`), so the filters' results
-    /// are the same; the encoder's work shrinks by the fraction of missing steps.
-    fn forward_rows<T: Scalar>(
-        &self,
-        tape: &mut Tape<T>,
-        store: &ParamStore<T>,
-        x: Var,
-        rows: Option<&RowIndex>,
-    ) -> Result<(Var, Var)> {
-        let Some(rows) = rows else {
-            return self.forward(tape, store, x);
-        };
-        let x = tape.gather_rows(x, rows)?;
-        let (mean, var) = self.forward(tape, store, x)?;
-        Ok((
-            tape.scatter_rows(mean, rows)?,
-            tape.scatter_rows(var, rows)?,
-        ))
-    }
-}
-
-/// Which rows the observation encoders run on (the fast `w`, `r` and every slow level's
-/// `β`, `ν`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum Encodings {
-    /// Every step: the [`Trace`] API, so that an unobserved step's encoding can be inspected
-    /// (the parity test compares them with the public code's).
-    Every,
-    /// The observed steps only, zero elsewhere: training and prediction
-    /// ([`Forecaster`](crate::Forecaster)), where nothing reads the others.
-    Observed,
-}
-
-/// The control model `b(a)`: Linear → ReLU (→ LayerNorm, public code) → Linear, deterministic.
-#[derive(Debug, Clone)]
-pub struct ControlModel {
-    /// Hidden layer.
-    pub hidden: Linear,
-    /// Optional LayerNorm after the ReLU (compat).
-    pub norm: Option<LayerNorm>,
-    /// Output layer (`2m`).
-    pub out: Linear,
-}
-
-/// Decoder of the prior: mean MLP on `μ⁻` and variance MLP on `[σu, σl, σs]⁻` (SPEC §3).
-#[derive(Debug, Clone)]
-pub struct Decoder {
-    /// Mean hidden layer (`2m → hidden`).
-    pub mean_hidden: Linear,
-    /// Mean output (`hidden → D`).
-    pub mean_out: Linear,
-    /// Variance hidden layer (`3m → hidden`).
-    pub var_hidden: Linear,
-    /// Variance output (`hidden → D`, softplus + 1e-4).
-    pub var_out: Linear,
-}
-
-/// The fast time scale (level 0).
-#[derive(Debug, Clone)]
-pub struct FastLevel {
-    /// Observation encoder `(w, r) = enc(o)`.
-    pub encoder: GaussianEncoder,
-    /// Control model.
-    pub control: ControlModel,
-    /// Transition `A` (`2m × 2m`).
-    pub a: ParamId,
-    /// Task coupling `C` (absent in a one-level model).
-    pub c: Option<ParamId>,
-    /// Process noise parameter θ (`1 × 2m`), `Q = elu(θ) + 1`.
-    pub noise: ParamId,
-    /// Decoder.
-    pub decoder: Decoder,
-}
-
-/// A slow level `i ≥ 1` with window `stride`.
-#[derive(Debug, Clone)]
-pub struct SlowLevel {
-    /// Window length in base steps.
-    pub stride: usize,
-    /// Abstract-observation encoder on `[o, τ]`.
-    pub obs_encoder: GaussianEncoder,
-    /// Abstract-action encoder on `[a, τ]` (absent without action abstraction).
-    pub act_encoder: Option<GaussianEncoder>,
-    /// Task transition `X`.
-    pub x: ParamId,
-    /// Abstract-action matrix `Y` (absent without action abstraction).
-    pub y: Option<ParamId>,
-    /// Coupling to the level above (absent at the top).
-    pub c: Option<ParamId>,
-    /// Process noise parameter θ_s (`1 × 2m`).
-    pub noise: ParamId,
-}
-
-/// A batch of sequences in the model's layout: time-major, row `t·B + b`.
-#[derive(Debug, Clone)]
-pub struct SeqBatch<T> {
-    /// Batch size `B`.
-    pub batch: usize,
-    /// Steps `T`.
-    pub steps: usize,
-    /// Observations, `T·B × D` (normalized).
-    pub obs: Tensor<T>,
-    /// Actions, `T·B × A` (normalized); `a_t` is applied after `o_t`.
-    pub act: Tensor<T>,
-    /// Observation flags, `T·B`.
-    pub observed: Vec<bool>,
-}
-
-impl<T: Scalar> SeqBatch<T> {
-    /// Checks shapes and values against a model configuration.
-    pub fn check(&self, cfg: &CheckedModelConfig) -> Result<()> {
-        cfg.check_steps(self.steps)?;
-        self.check_dims(cfg.obs_dim, cfg.act_dim)
-    }
-
-    /// Checks shapes (`obs_dim` observation and `act_dim` action channels, one flag per row)
-    /// and that every value is finite: the part of [`check`](Self::check) every
-    /// [`Forecaster`](crate::Forecaster) shares.
-    pub fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<()> {
-        let tb = self.batch * self.steps;
-        if self.batch == 0 {
-            return Err(SsmError::Shape {
-                what: "batch",
-                detail: "no sequences".into(),
-            });
-        }
-        if self.obs.shape() != (tb, obs_dim) {
-            return Err(SsmError::Shape {
-                what: "observations",
-                detail: format!("expected {tb}×{obs_dim}, got {:?}", self.obs.shape()),
-            });
-        }
-        if self.act.shape() != (tb, act_dim) {
-            return Err(SsmError::Shape {
-                what: "actions",
-                detail: format!("expected {tb}×{act_dim}, got {:?}", self.act.shape()),
-            });
-        }
-        if self.observed.len() != tb {
-            return Err(SsmError::Shape {
-                what: "observation flags",
-                detail: format!("expected {tb}, got {}", self.observed.len()),
-            });
-        }
-        for (what, t) in [("observations", &self.obs), ("actions", &self.act)] {
-            if let Some(index) = t
-                .as_slice()
-                .iter()
-                .position(|v| !mts3_nn::Float::is_finite(*v))
-            {
-                return Err(SsmError::NonFinite { what, index });
-            }
-        }
-        Ok(())
-    }
-}
-
-/// The tape variables of one slow level's forward pass.
-#[derive(Debug, Clone, Copy)]
-pub struct SlowTrace {
-    /// Abstract observations `β`, `ν` (`T·B × m`, `2m` without memory).
-    pub beta: (Var, Var),
-    /// Abstract-action elements `α`, `ρ` (`T·B × 2m`; absent without action abstraction).
-    pub alpha: Option<(Var, Var)>,
-    /// Task priors per window (mean `K·B × 2m`, cov `K·B × 3m`).
-    pub prior: (Var, Var),
-    /// Task posteriors per window.
-    pub post: (Var, Var),
-    /// Abstract actions per window (row `k` drives the transition into window `k`; zero
-    /// without action abstraction).
-    pub action: (Var, Var),
-}
-
-/// The tape variables of a forward pass, for the loss and for inspection.
-#[derive(Debug, Clone)]
-pub struct Trace {
-    /// Observation encoder `w`, `r` (`T·B × m`, `2m` without memory); zero at unobserved steps
-    /// where recorded by [`Mts3::forecast_with`].
-    pub enc: (Var, Var),
-    /// Control term `b(a_t)` (`T·B × 2m`).
-    pub control: Var,
-    /// Fast priors (the predictions into step `t+1`): mean `T·B × 2m`, cov `T·B × 3m`.
-    pub prior: (Var, Var),
-    /// Fast posteriors after step `t`'s update.
-    pub post: (Var, Var),
-    /// Decoded prediction of `o_{t+1}`: mean and variance (`T·B × D`).
-    pub pred: (Var, Var),
-    /// Slow levels, level 1 first.
-    pub slow: Vec<SlowTrace>,
-}
 
 /// The MTS3 model with its parameters.
 #[derive(Debug)]
