@@ -81,6 +81,16 @@ fn gather<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
     }
 }
 
+/// Adds row `rows[i]` of `src` (`cols` wide) into row `i` of `dst`: the backward of a scatter.
+fn gather_add<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
+    for (d, &r) in dst.chunks_exact_mut(cols).zip(rows) {
+        let r = r as usize;
+        for (d, s) in d.iter_mut().zip(&src[r * cols..(r + 1) * cols]) {
+            *d += *s;
+        }
+    }
+}
+
 /// Adds row `i` of `src` into row `rows[i]` of `dst`.
 fn scatter_add<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
     for (s, &r) in src.chunks_exact(cols).zip(rows) {
@@ -158,14 +168,7 @@ impl<T: Float> CustomOp<T> for ScatterRows {
         let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
             return Ok(());
         };
-        let cols = dy.cols();
-        let dy = dy.as_slice();
-        for (d, &r) in dx.chunks_exact_mut(cols).zip(self.0.rows()) {
-            let r = r as usize;
-            for (d, s) in d.iter_mut().zip(&dy[r * cols..(r + 1) * cols]) {
-                *d += *s;
-            }
-        }
+        gather_add(dy.as_slice(), self.0.rows(), dy.cols(), dx);
         Ok(())
     }
 }
