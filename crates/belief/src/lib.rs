@@ -24,7 +24,7 @@
 //! | memoryless ablation (§6.3): `H = I`, diagonal covariance | §6.3 | [`diagonal_observation_update`], [`diagonal_set_update`], [`diagonal_projection`] | [`diagonal_observation_update_backward`], [`diagonal_set_update_backward`], [`diagonal_projection_backward`] |
 //! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
 //! | spectral radius of a transition, and the projection onto `ρ ≤ r` | `stable_transitions` | [`spectral_radius`], [`limit_spectral_radius`] | — |
-//! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] | — |
+//! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] over [`RowTransition`]s; the packed product [`RowProduct`] | — |
 //!
 //! Key equations (element-wise per latent dimension):
 //!
@@ -85,6 +85,7 @@ mod locally_linear;
 mod observation_update;
 mod predict;
 mod row;
+mod row_product;
 mod scalar;
 mod set_update;
 mod stability;
@@ -113,9 +114,10 @@ pub use predict::{
     task_predict_coupled_backward, task_predict_general, task_predict_general_backward,
 };
 pub use row::{
-    AggregationSums, FastPredictTerm, SetSums, fast_predict_row, observation_update_row,
-    task_predict_row,
+    AggregationSums, FastPredictTerm, RowTransition, SetSums, fast_predict_row,
+    observation_update_row, task_predict_row,
 };
+pub use row_product::RowProduct;
 pub use scalar::Real;
 pub use set_update::{set_update, set_update_backward, set_update_precision_form};
 pub use stability::{

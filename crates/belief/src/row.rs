@@ -2,71 +2,73 @@
 //! runs one belief at a time (SPEC §2–5).
 //!
 //! Same formulas as the batched operations — the observation update and the set update's gain
-//! form *are* the batched ones' per-row code — but with the transition products written as
-//! input-major row sums instead of faer products, which at one row cost more in call overhead
-//! than in arithmetic. Everything is `#[inline(always)]` and generic, so it is compiled inside
-//! the caller: a caller built with `#[target_feature(enable = "avx2,fma")]` gets eight-lane
-//! loops. Rust never contracts `a * b + c` into an FMA and never reorders a float sum, so every
-//! instruction set gives the same bits.
+//! form *are* the batched ones' per-row code — but with the transition products as
+//! [`RowProduct`]s over transitions packed once ([`RowTransition`]) instead of faer products,
+//! which at one row cost more in call overhead than in arithmetic. Everything is
+//! `#[inline(always)]` and generic, so it is compiled inside the caller: a caller built with
+//! `#[target_feature(enable = "avx2,fma")]` gets eight-lane loops. The products here round each
+//! multiply–add twice (`apply::<false>`), Rust never contracts `a * b + c` into an FMA and never
+//! reorders a float sum, so every instruction set gives the same bits.
 //!
 //! Buffers are one belief's `mean` (`2m`, `[μu | μl]`) and `cov` (`3m`, `[σu | σl | σs]`);
 //! lengths are the caller's contract (checked in debug builds), and nothing allocates after
 //! construction.
 
+use faer::Accum;
+
 use crate::Real;
 use crate::aggregation::aggregate_element;
+use crate::row_product::RowProduct;
 use crate::set_update::gain_form;
 use crate::transition::FactorizedTransition;
 
-/// `y += x0·r0 + x1·r1 + x2·r2 + x3·r3`: four rows per pass over `y`, a quarter of the loads
-/// and stores of `y` of one row at a time.
-#[inline(always)]
-fn add_rows4<T: Real>(y: &mut [T], x: [T; 4], r: [&[T]; 4]) {
-    for ((((yj, &a), &b), &c), &d) in y.iter_mut().zip(r[0]).zip(r[1]).zip(r[2]).zip(r[3]) {
-        *yj += (x[0] * a + x[1] * b) + (x[2] * c + x[3] * d);
-    }
+/// A [`FactorizedTransition`] packed for the row kernels: `M μ` and `fact(M, Σ)` as
+/// [`RowProduct`]s over `Mᵀ` and the propagation matrix `W(M)` (SPEC §2 rule 5). A copy:
+/// later changes to the transition do not reach it.
+#[derive(Debug, Clone)]
+pub struct RowTransition<T> {
+    mean: RowProduct<T>,
+    cov: RowProduct<T>,
+    /// `W`'s first `2m` rows: `fact(M, diag var)`, whose `σs` inputs are zero.
+    diag_cov: RowProduct<T>,
 }
 
-#[inline(always)]
-fn add_row<T: Real>(y: &mut [T], x: T, r: &[T]) {
-    for (yj, &a) in y.iter_mut().zip(r) {
-        *yj += x * a;
+impl<T: Real> RowTransition<T> {
+    /// Packs `t`.
+    pub fn new(t: &FactorizedTransition<T>) -> Self {
+        let m = t.m();
+        let (n2, n3) = (2 * m, 3 * m);
+        let w = t.propagation_matrix();
+        let pack = |w: &[T], input, output| {
+            RowProduct::from_input_major(w, input, output)
+                .expect("a transition's matrices have the lengths of its latent size")
+        };
+        Self {
+            mean: pack(t.matrix_t(), n2, n2),
+            cov: pack(w, n3, n3),
+            diag_cov: pack(&w[..n2 * n3], n2, n3),
+        }
     }
-}
 
-/// `y += Σ_i x_i · w[i, ..]` for an input-major `w` (`len(x) × len(y)`), four rows per pass.
-#[inline(always)]
-fn add_rows<T: Real>(w: &[T], x: &[T], y: &mut [T]) {
-    let out = y.len();
-    debug_assert_eq!(w.len(), x.len() * out);
-    let mut quads = w.chunks_exact(4 * out).zip(x.chunks_exact(4));
-    for (r, x4) in &mut quads {
-        let (r0, rest) = r.split_at(out);
-        let (r1, rest) = rest.split_at(out);
-        let (r2, r3) = rest.split_at(out);
-        add_rows4(y, [x4[0], x4[1], x4[2], x4[3]], [r0, r1, r2, r3]);
+    /// Latent size `m`.
+    pub fn m(&self) -> usize {
+        self.mean.input() / 2
     }
-    let done = x.len() / 4 * 4;
-    for (i, &xi) in x.iter().enumerate().skip(done) {
-        add_row(y, xi, &w[i * out..(i + 1) * out]);
-    }
-}
 
-impl<T: Real> FactorizedTransition<T> {
     /// `y += M x` for one mean (`2m`).
     #[inline(always)]
     fn row_mean(&self, x: &[T], y: &mut [T]) {
-        add_rows(self.matrix_t(), x, y);
+        self.mean.apply::<false>(x, None, y, Accum::Add);
     }
     /// `y += fact(M, Σ)` for one covariance row (`3m`).
     #[inline(always)]
     fn row_cov(&self, cov: &[T], y: &mut [T]) {
-        add_rows(self.propagation_matrix(), cov, y);
+        self.cov.apply::<false>(cov, None, y, Accum::Add);
     }
     /// `y += fact(M, diag var)` for one diagonal covariance (`2m`, `σs = 0`).
     #[inline(always)]
     fn row_diag_cov(&self, var: &[T], y: &mut [T]) {
-        add_rows(&self.propagation_matrix()[..var.len() * y.len()], var, y);
+        self.diag_cov.apply::<false>(var, None, y, Accum::Add);
     }
 }
 
@@ -262,13 +264,7 @@ impl<T: Real> FastPredictTerm<T> {
     /// Sets the term of the task belief (`task_mean`, `task_cov`) through `c`, plus `noise`:
     /// once per window.
     #[inline(always)]
-    pub fn set(
-        &mut self,
-        c: &FactorizedTransition<T>,
-        task_mean: &[T],
-        task_cov: &[T],
-        noise: &[T],
-    ) {
+    pub fn set(&mut self, c: &RowTransition<T>, task_mean: &[T], task_cov: &[T], noise: &[T]) {
         let n2 = self.mean.len();
         self.mean.fill(T::zero());
         c.row_mean(task_mean, &mut self.mean);
@@ -294,7 +290,7 @@ impl<T: Real> FastPredictTerm<T> {
 /// `Σ⁻ = fact(A, Σ⁺) + fact(C, Σtask) + diag(Q)`, with the window's constant part in `term`.
 #[inline(always)]
 pub fn fast_predict_row<T: Real>(
-    a: &FactorizedTransition<T>,
+    a: &RowTransition<T>,
     post_mean: &[T],
     post_cov: &[T],
     control: &[T],
@@ -316,13 +312,13 @@ pub fn fast_predict_row<T: Real>(
 /// leaves the action covariance out (compat option 2); `upper` is `(C_up, μ_up, Σ_up)`.
 #[inline(always)]
 pub fn task_predict_row<T: Real>(
-    x: &FactorizedTransition<T>,
-    y: &FactorizedTransition<T>,
+    x: &RowTransition<T>,
+    y: &RowTransition<T>,
     post_mean: &[T],
     post_cov: &[T],
     action_mean: &[T],
     action_var: Option<&[T]>,
-    upper: Option<(&FactorizedTransition<T>, &[T], &[T])>,
+    upper: Option<(&RowTransition<T>, &[T], &[T])>,
     noise: &[T],
     prior_mean: &mut [T],
     prior_cov: &mut [T],

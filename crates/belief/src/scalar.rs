@@ -29,6 +29,9 @@ pub trait Real:
     fn to_f64(self) -> f64;
     /// Neither NaN nor ±∞.
     fn is_finite(self) -> bool;
+    /// `self · a + b` rounded once: one instruction in code compiled with FMA, a call to a
+    /// software routine elsewhere.
+    fn fma(self, a: Self, b: Self) -> Self;
 }
 
 impl Real for f32 {
@@ -44,6 +47,10 @@ impl Real for f32 {
     fn is_finite(self) -> bool {
         f32::is_finite(self)
     }
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        f32::mul_add(self, a, b)
+    }
 }
 
 impl Real for f64 {
@@ -58,5 +65,9 @@ impl Real for f64 {
     #[inline(always)]
     fn is_finite(self) -> bool {
         f64::is_finite(self)
+    }
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        f64::mul_add(self, a, b)
     }
 }

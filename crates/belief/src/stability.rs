@@ -76,7 +76,7 @@ pub fn spectral_radius<T: Real>(m: &[T], n: usize) -> Result<f64> {
 /// `max_radius / ρ(m)` where it is larger; unchanged otherwise). Returns the radius before.
 ///
 /// # Errors
-/// Those of [`spectral_radius`]; [`BeliefError::NonPositive`] unless `max_radius > 0` and finite.
+/// Those of [`spectral_radius`]; [`BeliefError::NotPositive`] unless `max_radius > 0` and finite.
 pub fn limit_spectral_radius<T: Real>(m: &mut [T], n: usize, max_radius: f64) -> Result<f64> {
     if !(max_radius > 0.0 && max_radius.is_finite()) {
         return Err(BeliefError::NotPositive {

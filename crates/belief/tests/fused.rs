@@ -265,7 +265,8 @@ proptest! {
 
     #[test]
     fn fast_predict_row_equals_dense(k in fast_case(17)) {
-        let (a, c) = (FactorizedTransition::new(&k.a, k.m).unwrap(), FactorizedTransition::new(&k.c, k.m).unwrap());
+        let (fa, fc) = (FactorizedTransition::new(&k.a, k.m).unwrap(), FactorizedTransition::new(&k.c, k.m).unwrap());
+        let (a, c) = (RowTransition::new(&fa), RowTransition::new(&fc));
         let (n2, n3) = (2 * k.m, 3 * k.m);
         let (mean, cov) = dense_fast(&k);
         let mut term = FastPredictTerm::without_task(&k.noise);
@@ -282,7 +283,7 @@ proptest! {
         fast_predict_row(&a, &k.post.0[..n2], &k.post.1[..n3], &k.control[..n2], &term, &mut pm, &mut pc);
         let mut want = Belief::zeros(shape(1, k.m));
         fast_predict(BeliefRef::new(&k.post.0[..n2], &k.post.1[..n3], k.m).unwrap(), &k.control[..n2],
-            None, &k.noise, &a, want.view_mut()).unwrap();
+            None, &k.noise, &fa, want.view_mut()).unwrap();
         prop_assert!(max_rel_diff(&pm, want.mean()) < 1e-12);
         prop_assert!(max_rel_diff(&pc, want.cov()) < 1e-12);
     }
@@ -295,6 +296,7 @@ proptest! {
         prop_assert!(max_rel_diff(prior.cov(), &cov) < 1e-12);
         let m = k.m;
         let (x, y, c) = (FactorizedTransition::new(&k.x, m).unwrap(), FactorizedTransition::new(&k.y, m).unwrap(), FactorizedTransition::new(&k.c, m).unwrap());
+        let (x, y, c) = (RowTransition::new(&x), RowTransition::new(&y), RowTransition::new(&c));
         let (n2, n3) = (2 * m, 3 * m);
         let (mut pm, mut pc) = (vec![0.0; n2], vec![0.0; n3]);
         for b in 0..k.batch {

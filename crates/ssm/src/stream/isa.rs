@@ -7,31 +7,34 @@ impl StreamingFilter {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn advance_avx2(&mut self, obs: Option<&[f32]>) {
-        self.advance(obs);
+        self.advance::<true>(obs);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx2,fma")]
     pub(super) fn advance_avx512(&mut self, obs: Option<&[f32]>) {
-        self.advance(obs);
+        self.advance::<true>(obs);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn push_one_avx2(&mut self, act: &[f32]) {
-        self.push_one(act);
+        self.push_one::<true>(act);
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f,avx2,fma")]
     pub(super) fn push_one_avx512(&mut self, act: &[f32]) {
-        self.push_one(act);
+        self.push_one::<true>(act);
     }
 }
 
-/// The instruction set the step runs with, chosen once at construction. Rust never contracts
-/// `a * b + c` into an FMA and never reorders float sums, so every level gives the same bits
-/// (checked by the unit test below); only the vector width differs.
+/// The instruction set the step runs with, chosen once at construction. The network layers'
+/// multiply–adds are FMAs where the CPU has them (AVX2 and AVX-512 here) and a product and a
+/// sum in the portable copy; Rust never contracts or reorders float arithmetic otherwise, and
+/// every sum runs in an order that does not depend on the vector width. So AVX2 and AVX-512
+/// give the same bits, and the portable copy agrees with them to rounding (the unit tests
+/// below).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Isa {
     /// The baseline target (SSE2 on x86-64).
@@ -83,18 +86,18 @@ mod tests {
     use crate::model::Mts3;
     use crate::{Compat, ModelConfig};
 
-    /// The portable, AVX2 and AVX-512 versions of the step give identical bits.
-    #[test]
-    fn every_instruction_set_gives_the_same_bits() {
+    fn model() -> Mts3<f32> {
         let cfg = ModelConfig {
             obs_dim: 3,
             act_dim: 2,
             latent: 9,
             strides: vec![4, 8],
+            // Hidden sizes that exercise every panel width (16, 32, 48, 64; 70 = 64 + 16) and
+            // the output-major dot products (the decoders' 3 outputs, 45 inputs).
             encoder_hidden: 21,
-            control_hidden: 19,
-            abstract_hidden: 23,
-            decoder_hidden: 25,
+            control_hidden: 70,
+            abstract_hidden: 100,
+            decoder_hidden: 45,
             compat: Compat {
                 control_layer_norm: true,
                 ..Compat::default()
@@ -104,27 +107,67 @@ mod tests {
         }
         .check()
         .unwrap();
-        let model = Mts3::<f32>::new(cfg, 4).unwrap();
-        let run = |isa: Isa| {
-            let mut f = StreamingFilter::new(&model).unwrap();
-            f.isa = isa;
-            let mut out = Vec::new();
-            for t in 0..40usize {
-                let a = [(t as f32 * 0.3).sin(), (t as f32 * 0.7).cos()];
-                f.push_actions(&a).unwrap();
-                if t >= 15 {
-                    let o = [(t as f32).sin(), 0.5, -(t as f32 * 0.2).cos()];
-                    let p = f.step((t % 3 != 0).then_some(&o[..])).unwrap();
-                    out.extend(p.mean.iter().chain(p.var).map(|v| v.to_bits()));
-                }
+        Mts3::<f32>::new(cfg, 4).unwrap()
+    }
+
+    /// The predictions (mean and variance) of 25 steps with `isa`.
+    fn run(model: &Mts3<f32>, isa: Isa) -> Vec<f32> {
+        let mut f = StreamingFilter::new(model).unwrap();
+        f.isa = isa;
+        let mut out = Vec::new();
+        for t in 0..40usize {
+            let a = [(t as f32 * 0.3).sin(), (t as f32 * 0.7).cos()];
+            f.push_actions(&a).unwrap();
+            if t >= 15 {
+                let o = [(t as f32).sin(), 0.5, -(t as f32 * 0.2).cos()];
+                let p = f.step((t % 3 != 0).then_some(&o[..])).unwrap();
+                out.extend(p.mean.iter().chain(p.var));
             }
-            out
-        };
-        let levels = Isa::available();
-        let want = run(Isa::Portable);
-        assert_eq!(want.len(), 25 * 6);
-        for isa in levels {
-            assert_eq!(run(isa), want, "{isa:?}");
+        }
+        out
+    }
+
+    /// AVX2 and AVX-512 (both with FMA) give identical bits.
+    #[test]
+    fn the_fma_instruction_sets_give_the_same_bits() {
+        let model = model();
+        let fused: Vec<_> = Isa::available()
+            .into_iter()
+            .filter(|&isa| isa != Isa::Portable)
+            .map(|isa| (isa, run(&model, isa)))
+            .collect();
+        for (isa, got) in &fused {
+            assert_eq!(got.len(), 25 * 6);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(got),
+                bits(&fused[0].1),
+                "{isa:?} against {:?}",
+                fused[0].0
+            );
+        }
+    }
+
+    /// The portable copy (a product and a sum per multiply–add) agrees with the FMA copies to
+    /// rounding, and is not the same code path in disguise: the bits differ somewhere.
+    #[test]
+    fn the_portable_copy_agrees_with_the_fma_copies_to_rounding() {
+        let model = model();
+        let portable = run(&model, Isa::Portable);
+        for isa in Isa::available() {
+            if isa == Isa::Portable {
+                continue;
+            }
+            let fused = run(&model, isa);
+            let mut worst = 0.0f32;
+            for (p, f) in portable.iter().zip(&fused) {
+                worst = worst.max((p - f).abs() / f.abs().max(1e-1));
+            }
+            assert!(worst < 1e-5, "{isa:?}: relative difference {worst:e}");
+            assert!(
+                portable != fused,
+                "{isa:?}: the FMA copy gave the portable bits"
+            );
         }
     }
 }

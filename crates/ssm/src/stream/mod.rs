@@ -33,20 +33,19 @@
 //!
 //! # Cost
 //!
-//! No allocation after construction, O(1) work per step and per pushed action: the matrix–vector
-//! products run over weights packed at construction (input-major for the wide layers, so that
-//! each input scales one contiguous row; inputs that ReLU zeroed are skipped), with AVX2 or
-//! AVX-512 chosen at run time where the CPU has it. Multiply–adds at the paper's size (D = A = 6, m = 30,
-//! hidden 120 / 240, two levels, [`StreamingFilter::cost`]): an observed step 74 580 (observation
-//! encoder 7 920, abstract-observation encoder 16 080, `A·μ` 3 600, `fact(A, Σ)` 8 100,
-//! decoder 38 880), a missing step 50 580, each pushed action 38 400 (control model 7 920,
-//! abstract-action encoder 30 480), and a window start 32 400 more. An observed step plus its
-//! action, 112 980 multiply–adds, is 0.23 MFLOP (1.65 µs at the 137 GFLOP/s faer peak of one
-//! core of the project's VM) and 452 KB of f32 weights, each used once, streamed from L2 (they
-//! do not fit L1): the 3 µs goal would need 150 GB/s. Measured there under load (`cargo bench
-//! -p mts3-ssm --bench streaming`, `docs/PERFORMANCE.md`, "Streaming filter"): two levels,
-//! `step` p50 5.4 µs / p99 8.8 µs, `push_actions` of one action p50 2.0 µs; one level, `step`
-//! p50 4.6 µs / p99 5.3 µs. The goal is not met.
+//! No allocation after construction, O(1) work per step and per pushed action: every
+//! matrix–vector product is an [`mts3_belief::RowProduct`] over weights packed at construction
+//! (panels of 64 outputs accumulated in registers, each row on a cache line; inputs that ReLU
+//! zeroed are skipped), in an AVX2 or AVX-512 copy of the step chosen at run time where the CPU
+//! has it, whose network layers use FMA. Multiply–adds at the paper's size (D = A = 6, m = 30,
+//! hidden 120 / 240, two levels, [`StreamingFilter::cost`]): an observed step 74 580
+//! (observation encoder 7 920, abstract-observation encoder 16 080, `A·μ` 3 600, `fact(A, Σ)`
+//! 8 100, decoder 38 880), a missing step 50 580, each pushed action 38 400 (control model
+//! 7 920, abstract-action encoder 30 480), and a window start 32 400 more. An observed step plus
+//! its action, 112 980 multiply–adds, reads 452 KB of f32 weights, each once: more than an L1
+//! cache holds, so the step is bound by the L2 cache's bandwidth rather than by arithmetic.
+//! Latencies measured with `cargo bench -p mts3-ssm --bench streaming` are in
+//! `docs/PERFORMANCE.md`, "Streaming filter".
 //!
 //! # Example
 //!
@@ -92,7 +91,7 @@ mod isa;
 mod layers;
 mod step;
 
-use mts3_belief::{AggregationSums, FactorizedTransition, FastPredictTerm, SetSums};
+use mts3_belief::{AggregationSums, FactorizedTransition, FastPredictTerm, RowTransition, SetSums};
 use mts3_nn::ParamId;
 
 use crate::error::{Result, SsmError};
@@ -100,13 +99,16 @@ use crate::model::Mts3;
 use isa::Isa;
 use layers::{Dense, Encoder, elu1, value};
 
-/// A transition `M` of the model (SPEC §2 rule 5), packed once: `Mᵀ` and `W(M)` input-major.
+/// A transition `M` of the model (SPEC §2 rule 5), packed once for the row kernels.
 fn transition(
     store: &mts3_nn::ParamStore<f32>,
     id: ParamId,
     m: usize,
-) -> Result<FactorizedTransition<f32>> {
-    Ok(FactorizedTransition::new(value(store, id)?, m)?)
+) -> Result<RowTransition<f32>> {
+    Ok(RowTransition::new(&FactorizedTransition::new(
+        value(store, id)?,
+        m,
+    )?))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -118,10 +120,10 @@ struct SlowStage {
     stride: usize,
     obs_enc: Encoder,
     act_enc: Encoder,
-    x: FactorizedTransition<f32>,
-    y: FactorizedTransition<f32>,
+    x: RowTransition<f32>,
+    y: RowTransition<f32>,
     /// Coupling to the level above (absent at the top).
-    c: Option<FactorizedTransition<f32>>,
+    c: Option<RowTransition<f32>>,
     /// `S = elu(θ_s) + 1` on `[u | l]`.
     noise: Vec<f32>,
     /// Task prior of the current window.
@@ -195,8 +197,8 @@ pub struct StreamingFilter {
     dec_mean_out: Dense,
     dec_var_hidden: Dense,
     dec_var_out: Dense,
-    a: FactorizedTransition<f32>,
-    c: Option<FactorizedTransition<f32>>,
+    a: RowTransition<f32>,
+    c: Option<RowTransition<f32>>,
     q: Vec<f32>,
     slow: Vec<SlowStage>,
     // State.
@@ -508,7 +510,7 @@ impl StreamingFilter {
         }
         for act in actions.chunks_exact(a) {
             match self.isa {
-                Isa::Portable => self.push_one(act),
+                Isa::Portable => self.push_one::<false>(act),
                 // SAFETY: `isa` is only set to a level the CPU has (`Isa::detect`).
                 #[cfg(target_arch = "x86_64")]
                 Isa::Avx2 => unsafe { self.push_one_avx2(act) },
@@ -567,7 +569,7 @@ impl StreamingFilter {
             });
         }
         match self.isa {
-            Isa::Portable => self.advance(obs),
+            Isa::Portable => self.advance::<false>(obs),
             // SAFETY: `isa` is only set to a level the CPU has (`Isa::detect`).
             #[cfg(target_arch = "x86_64")]
             Isa::Avx2 => unsafe { self.advance_avx2(obs) },
