@@ -5,7 +5,7 @@
 //! action — to a Gaussian (mean, variance) prediction of the next observation at every step,
 //! recorded on a [`Tape`] so the same trainer can back-propagate through it. Training
 //! ([`Training`](crate::Training)) fits it by the Gaussian NLL of the next observation under
-//! the imputation masks of SPEC §6; [`predict`](crate::predict) asks it the long-horizon
+//! the imputation masks of SPEC §6; [`predict`](crate::predict()) asks it the long-horizon
 //! question of SPEC §7 by observing the first `context_windows·H` steps only.
 
 use mts3_nn::{ParamStore, Tape, Var};
@@ -13,7 +13,7 @@ use mts3_nn::{ParamStore, Tape, Var};
 use crate::error::Result;
 use crate::model::SeqBatch;
 
-/// A model trained by [`Training`](crate::Training) and asked by [`predict`](crate::predict).
+/// A model trained by [`Training`](crate::Training) and asked by [`predict`](crate::predict()).
 ///
 /// # Contract
 /// [`forward_with`](Self::forward_with) returns `(mean, var)`, each `T·B × D` time-major (row
@@ -21,7 +21,7 @@ use crate::model::SeqBatch;
 /// training target of step `t`), with every variance positive. Row `t` may depend on
 /// every action and on the observations of steps `s ≤ t` whose flag is set; it must not depend
 /// on any observation of a step `s > t`, nor on an observation whose flag is clear (so zeroing
-/// the observations after the context of [`predict`](crate::predict) leaves its forecast
+/// the observations after the context of [`predict`](crate::predict()) leaves its forecast
 /// bit-identical). A model that rolls out on its own predictions does so inside `forward_with`.
 ///
 /// The trait is object-safe: the program holds a `Box<dyn Forecaster>` of the kind its config
@@ -73,7 +73,7 @@ pub trait Forecaster: Send + Sync {
     /// Records an open-loop prediction of `batch` like [`forward_with`](Self::forward_with) and
     /// checks it: every value finite and within
     /// [`ROLLOUT_MEAN_BOUND`](crate::predict::ROLLOUT_MEAN_BOUND) /
-    /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND). [`predict`](crate::predict)
+    /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND). [`predict`](crate::predict())
     /// and `mts3::Model::predict` call this; training calls `forward_with`. MTS3 checks each
     /// level's beliefs as well, so that its error names the level that diverged.
     ///

@@ -91,7 +91,7 @@ pub struct SlowTrace {
 #[derive(Debug, Clone)]
 pub struct Trace {
     /// Observation encoder `w`, `r` (`T·B × m`, `2m` without memory); zero at unobserved steps
-    /// where recorded by [`Mts3::forecast_with`].
+    /// where recorded by [`crate::Mts3::forecast_with`].
     pub enc: (Var, Var),
     /// Control term `b(a_t)` (`T·B × 2m`).
     pub control: Var,

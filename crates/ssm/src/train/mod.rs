@@ -9,7 +9,7 @@
 //!   bit-identical results (the `mts3` crate's `checkpoint` module writes it as a safetensors
 //!   file).
 //!
-//! The validation score and the long-horizon protocol are in [`crate::predict`]. Every random
+//! The validation score and the long-horizon protocol are in [`crate::predict`](mod@crate::predict). Every random
 //! draw comes from [`TrainConfig::seed`].
 
 pub mod config;
