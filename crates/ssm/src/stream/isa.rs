@@ -2,8 +2,39 @@
 //! push-one-action per level, compiled with that level's target features, chosen at run time.
 
 use super::StreamingFilter;
+use crate::error::{Result, SsmError};
 
 impl StreamingFilter {
+    /// The instruction set the step runs with: `"avx512"`, `"avx2"` or `"portable"` (chosen at
+    /// construction: the widest this CPU has).
+    pub fn instruction_set(&self) -> &'static str {
+        self.isa.name()
+    }
+
+    /// Runs the step with the instruction set `name` (`"avx512"`, `"avx2"` or `"portable"`)
+    /// instead, to compare them; an error names the ones this CPU has. AVX2 and AVX-512 give
+    /// the same bits, the portable copy (no FMA) the same numbers to rounding.
+    pub fn set_instruction_set(&mut self, name: &str) -> Result<()> {
+        let available = Isa::available();
+        match available.iter().find(|isa| isa.name() == name) {
+            Some(&isa) => {
+                self.isa = isa;
+                Ok(())
+            }
+            None => Err(SsmError::Config {
+                field: "instruction_set",
+                reason: format!(
+                    "`{name}` is not one this CPU runs; it runs {}",
+                    available
+                        .iter()
+                        .map(|isa| format!("`{}`", isa.name()))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            }),
+        }
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     pub(super) fn advance_avx2(&mut self, obs: Option<&[f32]>) {
@@ -63,8 +94,17 @@ impl Isa {
         Self::Portable
     }
 
+    fn name(self) -> &'static str {
+        match self {
+            Self::Portable => "portable",
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2 => "avx2",
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx512 => "avx512",
+        }
+    }
+
     /// Every level this CPU can run.
-    #[cfg(test)]
     pub(super) fn available() -> Vec<Self> {
         let mut v = vec![Self::Portable];
         #[cfg(target_arch = "x86_64")]
@@ -169,5 +209,21 @@ mod tests {
                 "{isa:?}: the FMA copy gave the portable bits"
             );
         }
+    }
+
+    /// The instruction set can be chosen by name among those the CPU has, and an unknown or
+    /// missing one is refused with the available ones named.
+    #[test]
+    fn the_instruction_set_is_chosen_by_name() {
+        let model = model();
+        let mut f = StreamingFilter::new(&model).unwrap();
+        assert_eq!(f.instruction_set(), Isa::detect().name());
+        for isa in Isa::available() {
+            f.set_instruction_set(isa.name()).unwrap();
+            assert_eq!(f.instruction_set(), isa.name());
+        }
+        let e = f.set_instruction_set("neon").unwrap_err().to_string();
+        assert!(e.contains("`neon`") && e.contains("`portable`"), "{e}");
+        assert_eq!(f.instruction_set(), Isa::available().last().unwrap().name());
     }
 }
