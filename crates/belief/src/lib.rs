@@ -24,7 +24,7 @@
 //! | memoryless ablation (§6.3): `H = I`, diagonal covariance | §6.3 | [`diagonal_observation_update`], [`diagonal_set_update`], [`diagonal_projection`] | [`diagonal_observation_update_backward`], [`diagonal_set_update_backward`], [`diagonal_projection_backward`] |
 //! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
 //! | spectral radius of a transition, and the projection onto `ρ ≤ r` | `stable_transitions` | [`spectral_radius`], [`limit_spectral_radius`] | — |
-//! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] over [`RowTransition`]s; the packed product [`RowProduct`] | — |
+//! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] (in two parts: [`task_predict_row_posterior`], [`task_predict_row_rest`]) over [`RowTransition`]s; the packed product [`RowProduct`] | — |
 //!
 //! Key equations (element-wise per latent dimension):
 //!
@@ -115,7 +115,7 @@ pub use predict::{
 };
 pub use row::{
     AggregationSums, FastPredictTerm, RowTransition, SetSums, fast_predict_row,
-    observation_update_row, task_predict_row,
+    observation_update_row, task_predict_row, task_predict_row_posterior, task_predict_row_rest,
 };
 pub use row_product::RowProduct;
 pub use scalar::Real;

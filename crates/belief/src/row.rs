@@ -310,6 +310,7 @@ pub fn fast_predict_row<T: Real>(
 /// [`crate::task_predict_coupled`] of one belief: `μ⁻ = X μ⁺ + Y μα (+ C_up μ_up)`,
 /// `Σ⁻ = fact(X, Σ⁺) [+ fact(Y, diag σα)] (+ fact(C_up, Σ_up)) + diag(S)`. `action_var = None`
 /// leaves the action covariance out (compat option 2); `upper` is `(C_up, μ_up, Σ_up)`.
+/// Exactly [`task_predict_row_posterior`] followed by [`task_predict_row_rest`].
 #[inline(always)]
 pub fn task_predict_row<T: Real>(
     x: &RowTransition<T>,
@@ -323,11 +324,49 @@ pub fn task_predict_row<T: Real>(
     prior_mean: &mut [T],
     prior_cov: &mut [T],
 ) {
+    task_predict_row_posterior(x, post_mean, post_cov, prior_mean, prior_cov);
+    task_predict_row_rest(
+        y,
+        action_mean,
+        action_var,
+        upper,
+        noise,
+        prior_mean,
+        prior_cov,
+    );
+}
+
+/// The first part of [`task_predict_row`], which needs only the last window's posterior:
+/// `μ⁻ = X μ⁺`, `Σ⁻ = fact(X, Σ⁺)`. A streaming filter runs it as soon as that posterior is
+/// known, at the window's last step, and the rest at the next window's first.
+#[inline(always)]
+pub fn task_predict_row_posterior<T: Real>(
+    x: &RowTransition<T>,
+    post_mean: &[T],
+    post_cov: &[T],
+    prior_mean: &mut [T],
+    prior_cov: &mut [T],
+) {
     prior_mean.fill(T::zero());
     x.row_mean(post_mean, prior_mean);
-    y.row_mean(action_mean, prior_mean);
     prior_cov.fill(T::zero());
     x.row_cov(post_cov, prior_cov);
+}
+
+/// The rest of [`task_predict_row`] on the output of [`task_predict_row_posterior`]: adds
+/// `Y μα (+ C_up μ_up)` to the mean and `[fact(Y, diag σα)] (+ fact(C_up, Σ_up)) + diag(S)` to
+/// the covariance.
+#[inline(always)]
+pub fn task_predict_row_rest<T: Real>(
+    y: &RowTransition<T>,
+    action_mean: &[T],
+    action_var: Option<&[T]>,
+    upper: Option<(&RowTransition<T>, &[T], &[T])>,
+    noise: &[T],
+    prior_mean: &mut [T],
+    prior_cov: &mut [T],
+) {
+    y.row_mean(action_mean, prior_mean);
     if let Some(var) = action_var {
         y.row_diag_cov(var, prior_cov);
     }

@@ -9,7 +9,8 @@
 //! `o_{t+1}`. The slow levels update at their window boundaries: each window's task update
 //! (set update, SPEC §2 rule 3) is folded in incrementally, one abstract observation per
 //! observed step, and finished when the window's last step is done; the next window's task
-//! prior `X μ⁺(k−1) + Y μα(k) (+ C · upper prior)` is formed at its first step.
+//! prior `X μ⁺(k−1) + Y μα(k) (+ C · upper prior)` is begun right after (`X μ⁺(k−1)` and its
+//! covariance need only that posterior) and finished at the next window's first step.
 //!
 //! # Planned actions
 //!
@@ -129,6 +130,11 @@ struct SlowStage {
     /// Task prior of the current window.
     prior_mean: Vec<f32>,
     prior_cov: Vec<f32>,
+    /// The next window's task prior as far as it is known at this window's end: `X μ⁺`,
+    /// `fact(X, Σ⁺)` ([`mts3_belief::task_predict_row_posterior`]), finished at the next
+    /// window's first step. Splits the boundary's work over the two steps.
+    next_mean: Vec<f32>,
+    next_cov: Vec<f32>,
     /// Task posterior of the last finished window.
     post_mean: Vec<f32>,
     post_cov: Vec<f32>,
@@ -173,7 +179,8 @@ pub struct StepCost {
     pub missing_step: usize,
     /// Each pushed action (control model and every level's abstract-action encoder).
     pub per_action: usize,
-    /// Extra work at a step that starts a window of every level (task priors, task terms).
+    /// Extra work at a window boundary of every level (task priors, task terms), split between
+    /// the window's last step (each level's `X μ⁺`, `fact(X, Σ⁺)`) and the next window's first.
     pub boundary: usize,
 }
 
@@ -303,6 +310,8 @@ impl StreamingFilter {
                 noise: noise(level.noise)?,
                 prior_mean: vec![0.0; n2],
                 prior_cov: vec![0.0; n3],
+                next_mean: vec![0.0; n2],
+                next_cov: vec![0.0; n3],
                 post_mean: vec![0.0; n2],
                 post_cov: vec![0.0; n3],
                 has_post: false,
@@ -380,6 +389,7 @@ impl StreamingFilter {
         init(&mut self.post_mean, &mut self.post_cov);
         for l in &mut self.slow {
             init(&mut l.prior_mean, &mut l.prior_cov);
+            init(&mut l.next_mean, &mut l.next_cov);
             init(&mut l.post_mean, &mut l.post_cov);
             l.has_post = false;
             l.sums.clear();

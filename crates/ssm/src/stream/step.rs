@@ -2,7 +2,9 @@
 //! (`layers.rs`) around `mts3-belief`'s row kernels, in the batch path's order. Compiled inline
 //! into each instruction set's copy (`isa.rs`).
 
-use mts3_belief::{fast_predict_row, observation_update_row, task_predict_row};
+use mts3_belief::{
+    fast_predict_row, observation_update_row, task_predict_row_posterior, task_predict_row_rest,
+};
 
 use super::StreamingFilter;
 use super::layers::{relu, softplus_floor};
@@ -75,18 +77,18 @@ impl StreamingFilter {
                 (Some(c), Some(up)) => Some((c, &up.prior_mean[..], &up.prior_cov[..])),
                 _ => None,
             };
-            task_predict_row(
-                &l.x,
+            // `X μ⁺`, `fact(X, Σ⁺)` were done at the last window's end.
+            task_predict_row_rest(
                 &l.y,
-                &l.post_mean,
-                &l.post_cov,
                 am,
                 (!self.drop_action_covariance).then_some(av),
                 coupling,
                 &l.noise,
-                &mut l.prior_mean,
-                &mut l.prior_cov,
+                &mut l.next_mean,
+                &mut l.next_cov,
             );
+            std::mem::swap(&mut l.prior_mean, &mut l.next_mean);
+            std::mem::swap(&mut l.prior_cov, &mut l.next_cov);
         }
         if let (Some(c), Some(l1)) = (&self.c, self.slow.first())
             && t % l1.stride == 0
@@ -151,7 +153,8 @@ impl StreamingFilter {
         self.dec_var_out.forward::<FMA>(h, idx, &mut self.pred_var);
         softplus_floor(&mut self.pred_var);
 
-        // 6. Window ends: the task update of each finished window (SPEC §2 rule 3).
+        // 6. Window ends: the task update of each finished window (SPEC §2 rule 3), and the
+        //    first part of the next window's task prior.
         for l in &mut self.slow {
             if (t + 1) % l.stride != 0 {
                 continue;
@@ -164,6 +167,14 @@ impl StreamingFilter {
             );
             l.has_post = true;
             l.sums.clear();
+            // The part of the next window's task prior that needs only this posterior.
+            task_predict_row_posterior(
+                &l.x,
+                &l.post_mean,
+                &l.post_cov,
+                &mut l.next_mean,
+                &mut l.next_cov,
+            );
         }
         self.t += 1;
     }
