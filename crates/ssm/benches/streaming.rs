@@ -1,10 +1,11 @@
 //! Latency of the streaming `StreamingFilter` at batch 1, the Schunk arm's shape (D = A = 6), m = 30,
 //! the paper's hidden sizes (120 / 240), two levels with H = 75 and the one-level model.
 //!
-//! Setup times every `step` and every one-action `push_actions` individually over 100 000
-//! steps (`STREAM_STEPS` overrides), observed (p = 0.85) and missing steps mixed, every tenth
-//! top window wholly missing, and prints p50 / p99 / p99.9 / max in µs; then criterion measures
-//! the mean of one step plus one push.
+//! For every copy of the step this CPU runs (AVX-512, AVX2, portable), setup times every `step`
+//! and every one-action `push_actions` individually over 100 000 steps (`STREAM_STEPS`
+//! overrides), observed (p = 0.85) and missing steps mixed, every tenth top window wholly
+//! missing, and prints p50 / p99 / p99.9 / max in µs; then criterion measures the mean of one
+//! step plus one push.
 //!
 //! `cargo bench -p mts3-ssm --bench streaming -- --warm-up-time 1 --measurement-time 2`
 
@@ -104,7 +105,7 @@ fn latency(
         Vec::with_capacity(steps),
         Vec::with_capacity(steps),
     );
-    let mut boundary_ns = Vec::new();
+    let (mut boundary_ns, mut end_ns) = (Vec::new(), Vec::new());
     let (mut missing_ns, mut observed_ns) = (Vec::new(), Vec::new());
     for t in 0..steps {
         let r = t % CYCLE;
@@ -122,6 +123,8 @@ fn latency(
         both_ns.push(dt + dp);
         if window.is_some_and(|h| t > 0 && t % h == 0) {
             boundary_ns.push(dt);
+        } else if window.is_some_and(|h| t % h == h - 1) {
+            end_ns.push(dt);
         } else if o.is_some() {
             observed_ns.push(dt);
         } else {
@@ -130,10 +133,11 @@ fn latency(
     }
     println!("{label}: {steps} steps, latency per call (Instant around each call)");
     percentiles("step", &mut step_ns);
-    percentiles("  step, observed", &mut observed_ns);
-    percentiles("  step, missing", &mut missing_ns);
+    percentiles("  step, observed (no boundary)", &mut observed_ns);
+    percentiles("  step, missing (no boundary)", &mut missing_ns);
     if !boundary_ns.is_empty() {
         percentiles("  step, window start", &mut boundary_ns);
+        percentiles("  step, window end", &mut end_ns);
     }
     percentiles("push_actions (1 action)", &mut push_ns);
     percentiles("step + push", &mut both_ns);
@@ -157,21 +161,28 @@ fn bench_streaming(c: &mut Criterion) {
             "{label}: multiply-adds: observed step {}, missing step {}, per action {}, window start {} more",
             cost.observed_step, cost.missing_step, cost.per_action, cost.boundary
         );
-        latency(label, &mut f, &x, steps, window);
-        f.reset();
-        f.push_actions(&x.act[..f.capacity() * A]).unwrap();
-        let (mut t, mut next) = (0usize, f.capacity());
-        group.bench_function(format!("step+push, {label}"), |b| {
-            b.iter(|| {
-                let r = t % CYCLE;
-                let o = x.observed[r].then_some(&x.obs[r * D..(r + 1) * D]);
-                black_box(f.step(black_box(o)).unwrap().mean[0]);
-                let n = next % CYCLE;
-                f.push_actions(&x.act[n * A..(n + 1) * A]).unwrap();
-                t += 1;
-                next += 1;
-            })
-        });
+        // Every copy of the step this CPU runs, the widest (the default) first.
+        for isa in ["avx512", "avx2", "portable"] {
+            if f.set_instruction_set(isa).is_err() {
+                continue;
+            }
+            let label = format!("{label}, {isa}");
+            latency(&label, &mut f, &x, steps, window);
+            f.reset();
+            f.push_actions(&x.act[..f.capacity() * A]).unwrap();
+            let (mut t, mut next) = (0usize, f.capacity());
+            group.bench_function(format!("step+push, {label}"), |b| {
+                b.iter(|| {
+                    let r = t % CYCLE;
+                    let o = x.observed[r].then_some(&x.obs[r * D..(r + 1) * D]);
+                    black_box(f.step(black_box(o)).unwrap().mean[0]);
+                    let n = next % CYCLE;
+                    f.push_actions(&x.act[n * A..(n + 1) * A]).unwrap();
+                    t += 1;
+                    next += 1;
+                })
+            });
+        }
     }
     group.finish();
 

@@ -5,7 +5,10 @@
 //! * `train_step/threads_{1,2}`: one [`TrainStep::run`] — forward, backward, gradient clip and
 //!   Adam — with the batch split across 1 or 2 worker threads.
 //! * `predict/79x450_context150_threads2`: long-horizon prediction ([`predict`]) of 300 steps
-//!   after a 150-step (two-window) context, for 79 sequences, on 2 threads.
+//!   after a 150-step (two-window) context, for 79 sequences, on 2 threads, every row decoded
+//!   (the run folder's plots draw the context's one-step predictions); `…_horizon_only`: the
+//!   same with [`predict_horizon`], which `mts3::Model::predict` runs, decoding only the rows
+//!   it returns.
 //! * `peak/matmul_f32_512`: faer's sequential f32 product 512³, the machine's matmul peak to
 //!   which the step's FLOP rate is compared (same measure as `mts3-belief`'s `bench_peak`).
 //! * `micro_batch/threads_2_sequences_{1,2,4,8}`: the 2-thread step with a fixed micro-batch
@@ -28,7 +31,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use faer::{Accum, Mat, Par};
-use mts3_ssm::{Mts3, TrainConfig, TrainStep, predict};
+use mts3_ssm::{Mts3, TrainConfig, TrainStep, predict, predict_horizon};
 
 #[path = "common/schunk_setting.rs"]
 mod schunk_setting;
@@ -208,6 +211,22 @@ fn bench_predict(c: &mut Criterion) {
         |bch| {
             bch.iter(|| {
                 black_box(predict(&model, black_box(&data), CONTEXT_WINDOWS, 2).expect("predict"))
+            })
+        },
+    );
+    // What `mts3::Model::predict` runs: the decoders only on the rows it reads (the horizon
+    // and the one-step prediction before it), not on the context's one-step predictions.
+    group.bench_function(
+        format!(
+            "{N_PREDICT}x{T}_context{}_threads2_horizon_only",
+            CONTEXT_WINDOWS * H
+        ),
+        |bch| {
+            bch.iter(|| {
+                black_box(
+                    predict_horizon(&model, black_box(&data), CONTEXT_WINDOWS * H, 2)
+                        .expect("predict"),
+                )
             })
         },
     );
