@@ -4,7 +4,8 @@
 //! before/after figure that the wall-clock noise of a shared 2-core VM cannot blur.
 //!
 //! `step_instructions train N` takes one warm-up step, then `N` more; `predict N` one warm-up
-//! prediction of 79 × 450 steps (150 observed), then `N` more. The difference of the totals of
+//! prediction of 79 × 450 steps (150 observed), then `N` more; `horizon N` the same with
+//! `predict_horizon`, which decodes only the rows it returns. The difference of the totals of
 //! `N = 3` and `N = 1` is two calls' instructions (docs/PERFORMANCE.md):
 //!
 //! ```sh
@@ -12,7 +13,7 @@
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/step_instructions train 1
 //! ```
 
-use mts3_ssm::{Mts3, TrainConfig, TrainStep, predict};
+use mts3_ssm::{Mts3, TrainConfig, TrainStep, predict, predict_horizon};
 
 #[path = "../benches/common/schunk_setting.rs"]
 mod schunk_setting;
@@ -48,6 +49,14 @@ fn main() {
                 assert_eq!(p.context, CONTEXT_WINDOWS * H);
             }
         }
-        other => panic!("unknown mode {other}: train or predict"),
+        "horizon" => {
+            let data = dataset(N_PREDICT, 2);
+            let model = Mts3::<f32>::new(model_config, 0).expect("model");
+            for _ in 0..=n {
+                let p = predict_horizon(&model, &data, CONTEXT_WINDOWS * H, 1).expect("predict");
+                assert_eq!(p.context, CONTEXT_WINDOWS * H);
+            }
+        }
+        other => panic!("unknown mode {other}: train, predict or horizon"),
     }
 }
