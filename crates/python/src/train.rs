@@ -284,8 +284,24 @@ fn run(
         mts3::run::run_training_on(cfg, splits, record, &run_dir, mode, &opts)
     });
     let outcome = outcome.py()?;
+    // A Ctrl-C whose signal reached another thread may not have run Python's handler yet (it
+    // runs on this, the main, thread): see it now, not after `train` has returned.
+    progress.keep(py.check_signals());
     match outcome {
-        RunOutcome::Finished(summary) => Ok(Model::trained(*summary, dir)),
+        RunOutcome::Finished(summary) => match progress.take_error() {
+            None => Ok(Model::trained(*summary, dir)),
+            // The last epoch's callback raised, or the Ctrl-C came with the last epoch: the run
+            // is finished and saved, and the caller still hears of it.
+            Some(err) if err.is_instance_of::<PyKeyboardInterrupt>(py) => {
+                Err(PyKeyboardInterrupt::new_err(format!(
+                    "training was interrupted after its last epoch; the finished run is in {} \
+                     (mts3.Model.load({:?}))",
+                    dir.display(),
+                    dir.display().to_string()
+                )))
+            }
+            Some(err) => Err(err),
+        },
         RunOutcome::Stopped { epochs } => {
             let err = progress
                 .take_error()

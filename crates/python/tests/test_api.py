@@ -3,6 +3,7 @@
 import logging
 import os
 import signal
+import threading
 
 import numpy as np
 import pytest
@@ -158,7 +159,10 @@ def test_ctrl_c_stops_resumably(data, tmp_path):
 
     def interrupt(e):
         if e["epoch"] == 2:
-            os.kill(os.getpid(), signal.SIGINT)
+            # To this (the main) thread, so that Python's handler runs before the callback
+            # returns; `os.kill` of the process may hand the signal to a worker thread, and
+            # then the handler runs whenever the main thread next runs Python.
+            signal.raise_signal(signal.SIGINT)
 
     cfg = mts3.Config(**TINY).replace(epochs=5)
     with pytest.raises(KeyboardInterrupt, match="mts3.resume"):
@@ -171,6 +175,42 @@ def test_ctrl_c_stops_resumably(data, tmp_path):
     m = mts3.resume(out, obs, act, callback=seen.append)
     assert [e["epoch"] for e in seen] == [3, 4, 5]
     assert "of 5" in m.report
+
+
+def test_an_interrupt_or_error_at_the_last_epoch_is_not_lost(data, tmp_path):
+    obs, act = data
+
+    def at_last(exc):
+        def cb(e):
+            if e["is_last"]:
+                if exc is KeyboardInterrupt:
+                    signal.raise_signal(signal.SIGINT)
+                else:
+                    raise exc("at the last epoch")
+
+        return cb
+
+    cfg = mts3.Config(**TINY).replace(epochs=2)
+    with pytest.raises(KeyboardInterrupt, match="after its last epoch"):
+        mts3.train(cfg, obs, act, out_dir=tmp_path / "a", callback=at_last(KeyboardInterrupt))
+    # The finished run is there to load.
+    assert mts3.Model.load(tmp_path / "a").obs_dim == obs.shape[2]
+    with pytest.raises(RuntimeError, match="at the last epoch"):
+        mts3.train(cfg, obs, act, out_dir=tmp_path / "b", callback=at_last(RuntimeError))
+
+
+def test_a_ctrl_c_to_another_thread_is_seen(data, tmp_path):
+    obs, act = data
+
+    def interrupt(e):
+        # Python's handler runs on the main thread whenever it next runs Python; `train` looks
+        # for it before returning.
+        if e["epoch"] == 1:
+            threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT)).start()
+
+    cfg = mts3.Config(**TINY).replace(epochs=2)
+    with pytest.raises(KeyboardInterrupt):
+        mts3.train(cfg, obs, act, out_dir=tmp_path / "run", callback=interrupt)
 
 
 def test_callback_errors_propagate(data, tmp_path):
