@@ -139,7 +139,9 @@ def train(
     ``time_budget_s`` override ``[train]`` as ``--epochs`` and ``--minutes`` do. ``callback``
     receives a dict per epoch; without one, epochs go to the ``logging`` logger ``"mts3"``.
     Ctrl-C stops after the current epoch with ``KeyboardInterrupt``, leaving a run that
-    :func:`resume` continues. The GIL is released while training."""
+    :func:`resume` continues (after the last epoch, the finished run is kept and the
+    ``KeyboardInterrupt`` still raised; so is an exception of ``callback``). The GIL is released
+    while training."""
 
 def resume(
     run_dir: PathLike,
