@@ -4,6 +4,7 @@ the `mts3` program of the workspace for the tests that compare with it."""
 import os
 import pathlib
 import shutil
+import signal
 import subprocess
 
 import numpy as np
@@ -111,3 +112,14 @@ def run_cli(cli, *args):
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+@pytest.fixture
+def ctrl_c():
+    """Python's own SIGINT handler (``KeyboardInterrupt``) for the test. A Python started in
+    the background by a non-interactive shell (``bash .ci/run &``) inherits SIGINT ignored and
+    installs none, and then a simulated Ctrl-C does nothing."""
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+

@@ -153,7 +153,7 @@ def test_progress_to_callback_and_logging(data, tmp_path, caplog):
     assert any(line.startswith("split:") for line in lines), lines
 
 
-def test_ctrl_c_stops_resumably(data, tmp_path):
+def test_ctrl_c_stops_resumably(data, tmp_path, ctrl_c):
     obs, act = data
     out = tmp_path / "run"
 
@@ -177,7 +177,7 @@ def test_ctrl_c_stops_resumably(data, tmp_path):
     assert "of 5" in m.report
 
 
-def test_an_interrupt_or_error_at_the_last_epoch_is_not_lost(data, tmp_path):
+def test_an_interrupt_or_error_at_the_last_epoch_is_not_lost(data, tmp_path, ctrl_c):
     obs, act = data
 
     def at_last(exc):
@@ -199,14 +199,15 @@ def test_an_interrupt_or_error_at_the_last_epoch_is_not_lost(data, tmp_path):
         mts3.train(cfg, obs, act, out_dir=tmp_path / "b", callback=at_last(RuntimeError))
 
 
-def test_a_ctrl_c_to_another_thread_is_seen(data, tmp_path):
+def test_a_ctrl_c_to_another_thread_is_seen(data, tmp_path, ctrl_c):
     obs, act = data
 
     def interrupt(e):
-        # Python's handler runs on the main thread whenever it next runs Python; `train` looks
-        # for it before returning.
+        # The signal is sent by another thread; Python's handler runs on the main thread.
         if e["epoch"] == 1:
-            threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT)).start()
+            t = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
+            t.start()
+            t.join()
 
     cfg = mts3.Config(**TINY).replace(epochs=2)
     with pytest.raises(KeyboardInterrupt):
