@@ -8,7 +8,7 @@
 mod common;
 
 use common::{
-    beliefs, config, dense_fact, dense_mean, dot, finite_diff, matrix, max_rel_diff, rel_err,
+    beliefs, config, dense_fact, dense_mean, dot, finite_diff, matrix, max_rel_diff, rel_err_floor,
     values, variances,
 };
 use mts3_belief::*;
@@ -219,8 +219,12 @@ proptest! {
             task_term_backward_params(&c, BeliefRef::new(&x[6], &x[7], k.m).unwrap(), grad_term, &mut gcm).unwrap();
             g8.copy_from_slice(gcm.finish(&c).unwrap());
         }
+        // Each input's error relative to its own gradient, or to 1e-3 of the largest one when
+        // its own is smaller (`rel_err_floor`): the weights enter the covariance squared, so a
+        // small weight makes the covariance's gradient tiny beside the others.
+        let largest = numeric.iter().map(|n| dot(n, n).sqrt()).fold(0.0, f64::max);
         for (i, (a, n)) in g.iter().zip(&numeric).enumerate() {
-            let e = rel_err(a, n);
+            let e = rel_err_floor(a, n, 1e-3 * largest);
             prop_assert!(e < TOL, "input {i}: relative error {e:.3e}\n analytic {a:?}\n numeric  {n:?}");
         }
     }

@@ -169,6 +169,22 @@ pub fn rel_err(a: &[f64], b: &[f64]) -> f64 {
     d / na.max(nb).max(1e-12)
 }
 
+/// [`rel_err`] with `floor` in place of its 1e-12: for a gradient that is tiny beside the other
+/// inputs' of the same function. A central difference's error is absolute (the rounding of
+/// the function's value over the step), the same for every input, so a gradient 10⁻⁴ of the
+/// largest one cannot be checked to the same relative precision.
+pub fn rel_err_floor(a: &[f64], b: &[f64], floor: f64) -> f64 {
+    assert_eq!(a.len(), b.len());
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let d: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt();
+    d / norm(a).max(norm(b)).max(floor).max(1e-12)
+}
+
 /// Central finite differences of a scalar function of several flat inputs: returns, for each
 /// input, the numerical gradient (step `h` relative to the entry's size).
 pub fn finite_diff(
