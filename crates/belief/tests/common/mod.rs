@@ -157,22 +157,13 @@ pub fn max_rel_diff(a: &[f64], b: &[f64]) -> f64 {
 
 /// Norm-wise relative error `‖a − b‖ / max(‖a‖, ‖b‖, 1e-12)`.
 pub fn rel_err(a: &[f64], b: &[f64]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    let d: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (x - y) * (x - y))
-        .sum::<f64>()
-        .sqrt();
-    let na: f64 = a.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let nb: f64 = b.iter().map(|x| x * x).sum::<f64>().sqrt();
-    d / na.max(nb).max(1e-12)
+    rel_err_floor(a, b, 1e-12)
 }
 
-/// [`rel_err`] with `floor` in place of its 1e-12: for a gradient that is tiny beside the other
-/// inputs' of the same function. A central difference's error is absolute (the rounding of
-/// the function's value over the step), the same for every input, so a gradient 10⁻⁴ of the
-/// largest one cannot be checked to the same relative precision.
+/// `‖a − b‖ / max(‖a‖, ‖b‖, floor, 1e-12)`: [`rel_err`] with a larger floor, for a gradient
+/// that is tiny beside the other inputs' of the same function. A central difference's error is
+/// absolute (the rounding of the function's value over the step), the same for every input, so
+/// a gradient 10⁻⁴ of the largest one cannot be checked to the same relative precision.
 pub fn rel_err_floor(a: &[f64], b: &[f64], floor: f64) -> f64 {
     assert_eq!(a.len(), b.len());
     let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
