@@ -20,8 +20,9 @@ mod flags {
     xflags::xflags! {
         /// Project tasks for mts3-rs.
         cmd xtask {
-            /// Run what CI runs: formatting, clippy with warnings denied, and the test suite
-            /// (which includes the tidy checks of xtask/src/tidy.rs).
+            /// Run what CI runs, `.ci/run`: formatting, clippy with warnings denied, the docs,
+            /// the feature combinations, the test suite (which includes the tidy checks of
+            /// xtask/src/tidy.rs) and the Python package's suite.
             cmd ci {}
             /// Run the proofs with many proptest cases: the belief algebra's property tests,
             /// the model-level proofs (Kalman equivalence at H = 1, the slow filter's
@@ -111,11 +112,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let sh = Shell::new()?;
     sh.change_dir(project_root());
     match flags.subcommand {
-        flags::XtaskCmd::Ci(_) => {
-            cmd!(sh, "cargo fmt --all -- --check").run()?;
-            cmd!(sh, "cargo clippy --workspace --all-targets -- -D warnings").run()?;
-            cmd!(sh, "cargo test --workspace").run()?;
-        }
+        // One definition of CI: the script CI itself runs.
+        flags::XtaskCmd::Ci(_) => cmd!(sh, "bash .ci/run").run()?,
         flags::XtaskCmd::Prove(p) => {
             let profile = p.profile.as_deref().unwrap_or("release");
             prove::run(&sh, p.cases.unwrap_or(prove::DEFAULT_CASES), profile)?;

@@ -4,7 +4,7 @@
 //!
 //! * the Gaussian belief algebra (updates, predicts, set updates, aggregations) lives in
 //!   `crates/belief` only (issue 11 item 1);
-//! * internal dependencies point one way (the table in [`ALLOWED`]);
+//! * internal dependencies point one way (the table of `docs/architecture.md`, read here);
 //! * every `#[ignore]`d test names the `cargo xtask` command that runs it, and the slow ones are
 //!   run by `cargo xtask test --slow`.
 
@@ -124,7 +124,12 @@ fn algebra_violations(text: &str) -> Vec<(usize, String)> {
 #[test]
 fn no_gaussian_algebra_outside_belief() {
     let mut bad = Vec::new();
-    for dir in ["crates/ssm/src", "crates/baselines/src", "crates/mts3/src"] {
+    for dir in [
+        "crates/train/src",
+        "crates/ssm/src",
+        "crates/baselines/src",
+        "crates/mts3/src",
+    ] {
         for f in rust_files(&root().join(dir)) {
             let text = std::fs::read_to_string(&f).unwrap();
             for (line, what) in algebra_violations(&text) {
@@ -154,36 +159,68 @@ fn the_algebra_check_sees_the_formulas_it_forbids() {
     assert_eq!(lines, [2, 3, 4, 5, 6], "{:?}", algebra_violations(inline));
 }
 
-/// Which internal crates each crate may depend on (normal and build dependencies). `None`:
-/// anything. Every crate of the workspace must be listed.
-const ALLOWED: &[(&str, Option<&[&str]>)] = &[
-    ("mts3-belief", Some(&[])),
-    ("mts3-nn", Some(&[])),
-    ("mts3-data", Some(&[])),
-    ("mts3-sim", Some(&["mts3-data"])),
-    ("mts3-metrics", Some(&[])),
-    (
-        "mts3-ssm",
-        Some(&["mts3-belief", "mts3-nn", "mts3-data", "mts3-metrics"]),
-    ),
-    (
-        "mts3-baselines",
-        Some(&[
-            "mts3-belief",
-            "mts3-nn",
-            "mts3-data",
-            "mts3-metrics",
-            "mts3-ssm",
-        ]),
-    ),
-    ("mts3", None),
-    // The Python package: the facade only (it re-exports the rest).
-    ("mts3-python", Some(&["mts3"])),
-    ("xtask", None),
-];
+/// One row of the dependency table: a package, the internal crates it may depend on (`None`:
+/// any), and those its tests, benches and examples may add.
+#[derive(Debug, PartialEq)]
+struct Allowed {
+    package: String,
+    deps: Option<Vec<String>>,
+    dev: Vec<String>,
+}
 
-/// What dev-dependencies may add to a crate's allowed list (test data from the simulators).
-const DEV_EXTRA: &[&str] = &["mts3-sim"];
+/// The backticked names of a table cell (`` `mts3-nn`, `mts3-data` ``); `None` for "anything".
+fn cell_names(cell: &str) -> Option<Vec<String>> {
+    if cell.trim().starts_with("anything") {
+        return None;
+    }
+    Some(
+        cell.split('`')
+            .skip(1)
+            .step_by(2)
+            .map(|n| n.to_string())
+            .collect(),
+    )
+}
+
+/// The dependency table of `docs/architecture.md` (the one place it is written): the rows of
+/// the table whose header has the columns `package`, `may depend on` and `tests may add`.
+fn dependency_table(md: &str) -> Vec<Allowed> {
+    let mut cols: Option<(usize, usize, usize)> = None;
+    let mut rows = Vec::new();
+    for line in md.lines() {
+        let line = line.trim();
+        if !line.starts_with('|') {
+            cols = None;
+            continue;
+        }
+        let cells: Vec<&str> = line.trim_matches('|').split('|').map(str::trim).collect();
+        let find = |word: &str| cells.iter().position(|c| c.starts_with(word));
+        if let (Some(p), Some(d), Some(t)) = (
+            find("package"),
+            find("may depend on"),
+            find("tests may add"),
+        ) {
+            cols = Some((p, d, t));
+            continue;
+        }
+        let Some((p, d, t)) = cols else { continue };
+        if cells.get(p).is_some_and(|c| c.starts_with("---")) {
+            continue;
+        }
+        let (Some(pc), Some(dc), Some(tc)) = (cells.get(p), cells.get(d), cells.get(t)) else {
+            continue;
+        };
+        let Some(package) = cell_names(pc).and_then(|n| n.into_iter().next()) else {
+            continue;
+        };
+        rows.push(Allowed {
+            package,
+            deps: cell_names(dc),
+            dev: cell_names(tc).unwrap_or_default(),
+        });
+    }
+    rows
+}
 
 /// A manifest's package name and its internal dependencies as `(name, dev)`.
 fn manifest_deps(text: &str) -> (String, Vec<(String, bool)>) {
@@ -232,20 +269,26 @@ fn internal_dependencies_point_one_way() {
         .collect();
     manifests.push(root().join("xtask/Cargo.toml"));
     manifests.sort();
+    let table =
+        dependency_table(&std::fs::read_to_string(root().join("docs/architecture.md")).unwrap());
+    assert!(
+        table.len() >= manifests.len(),
+        "docs/architecture.md: no dependency table read ({table:?})"
+    );
     let mut bad = Vec::new();
     for path in &manifests {
         let (name, deps) = manifest_deps(&std::fs::read_to_string(path).unwrap());
-        let Some((_, allowed)) = ALLOWED.iter().find(|(n, _)| *n == name) else {
+        let Some(row) = table.iter().find(|r| r.package == name) else {
             bad.push(format!(
-                "{}: crate `{name}` is not in the dependency table: add it to ALLOWED in \
-                 xtask/src/tidy.rs with the internal crates it may use",
+                "{}: crate `{name}` is not in the dependency table: add a row to the table of \
+                 docs/architecture.md with the internal crates it may use",
                 relative(path)
             ));
             continue;
         };
-        let Some(allowed) = allowed else { continue };
+        let Some(allowed) = &row.deps else { continue };
         for (dep, dev) in deps {
-            let ok = allowed.contains(&dep.as_str()) || (dev && DEV_EXTRA.contains(&dep.as_str()));
+            let ok = allowed.contains(&dep) || (dev && row.dev.contains(&dep));
             if !ok {
                 bad.push(format!(
                     "{}: `{name}` may not depend on `{dep}`{} (allowed: {allowed:?})",
@@ -256,6 +299,26 @@ fn internal_dependencies_point_one_way() {
         }
     }
     assert!(bad.is_empty(), "{}", bad.join("\n"));
+}
+
+#[test]
+fn the_table_reader_reads_every_column() {
+    let md = "text\n\n| crate | package | what | may depend on (internal) | tests may add |\n\
+              |---|---|---|---|---|\n\
+              | `crates/a` | `mts3-a` | x | nothing | `mts3-sim` |\n\
+              | `crates/b` | `mts3-b` | y | `mts3-a`, `mts3-nn` (faer) | nothing |\n\
+              | `xtask` | `xtask` | z | anything | anything |\n\nmore\n| a | b |\n| `c` | `d` |\n";
+    let want = [
+        ("mts3-a", Some(vec![]), vec!["mts3-sim"]),
+        ("mts3-b", Some(vec!["mts3-a", "mts3-nn"]), vec![]),
+        ("xtask", None, vec![]),
+    ]
+    .map(|(p, d, t)| Allowed {
+        package: p.to_string(),
+        deps: d.map(|d| d.into_iter().map(String::from).collect()),
+        dev: t.into_iter().map(String::from).collect(),
+    });
+    assert_eq!(dependency_table(md), want);
 }
 
 #[test]

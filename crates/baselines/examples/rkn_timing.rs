@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use mts3_baselines::{HipRssm, HipRssmConfig, Rkn, RknConfig};
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::{Forecaster, SeqBatch, gaussian_nll_loss};
+use mts3_train::{Forecaster, SeqBatch, gaussian_nll_loss};
 
 fn time<M: Forecaster>(model: &M, name: &str) -> Result<(), Box<dyn std::error::Error>> {
     let (b, steps, d, a) = (4, 450, model.obs_dim(), model.act_dim());

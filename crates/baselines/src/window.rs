@@ -2,7 +2,7 @@
 //! evaluation protocol's context (SPEC §7), shared with MTS3's first slow level's stride so that
 //! the models compared are trained and scored on the same masks and contexts.
 
-use mts3_ssm::{Result, SsmError};
+use mts3_train::{ModelError, Result};
 
 /// A window length `H ≥ 1` in steps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -12,10 +12,10 @@ impl Window {
     /// `h` steps; `field` names the config key in the error.
     ///
     /// # Errors
-    /// [`SsmError::Config`] for `h = 0`.
+    /// [`ModelError::Config`] for `h = 0`.
     pub fn new(h: usize, field: &'static str) -> Result<Self> {
         if h == 0 {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field,
                 reason: "the window must be at least one step".into(),
             });
@@ -40,7 +40,7 @@ impl Window {
 /// A shape error for `steps = 0`.
 pub fn check_steps(steps: usize) -> Result<()> {
     if steps == 0 {
-        return Err(SsmError::Shape {
+        return Err(ModelError::Shape {
             what: "sequence length",
             detail: "a sequence needs at least one step".into(),
         });

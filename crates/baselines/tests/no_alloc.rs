@@ -10,7 +10,7 @@ use mts3_baselines::{
     recurrent::Cell as RnnCell,
 };
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::{Forecaster, SeqBatch, gaussian_nll_loss};
+use mts3_train::{Forecaster, SeqBatch, gaussian_nll_loss};
 
 struct Counting;
 

@@ -11,7 +11,9 @@ use mts3_data::{Dataset, Normalizer};
 use mts3_metrics::Layout;
 use mts3_nn::gradcheck::{GradCheckConfig, assert_gradients};
 use mts3_nn::{CustomOp, LstmCell, ParamStore, Result as NnResult, Tape, Tensor, Var};
-use mts3_ssm::{Forecaster, SeqBatch, SsmError, TrainConfig, gaussian_nll_loss, predict, train};
+use mts3_train::{
+    Forecaster, ModelError, SeqBatch, TrainConfig, gaussian_nll_loss, predict, train,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -137,7 +139,7 @@ fn tiny(cell: Cell) -> RecurrentConfig {
     }
 }
 
-fn random_batch<T: mts3_ssm::Scalar>(
+fn random_batch<T: mts3_train::Scalar>(
     steps: usize,
     b: usize,
     (d, a): (usize, usize),
@@ -415,7 +417,7 @@ fn rebuild_by_name_is_bit_identical() {
 
 fn field_of(cfg: RecurrentConfig) -> &'static str {
     match cfg.check() {
-        Err(SsmError::Config { field, .. }) => field,
+        Err(ModelError::Config { field, .. }) => field,
         other => panic!("accepted or other error: {other:?}"),
     }
 }
@@ -494,12 +496,15 @@ fn config_checks_serde_and_defaults() {
 /// gives them (appendix E).
 #[test]
 fn per_dataset_values_follow_the_paper() {
-    for name in mts3_ssm::PRESETS {
+    for name in mts3_train::PRESETS {
         let c = RecurrentConfig::for_dataset(name).unwrap_or_else(|| panic!("{name}: no row"));
-        assert_eq!(c.window, mts3_ssm::preset(name).unwrap().window, "{name}");
+        assert_eq!(c.window, mts3_train::preset(name).unwrap().window, "{name}");
         assert_eq!(c.latent_state, 3 * c.latent_obs, "{name}");
     }
-    assert_eq!(RecurrentConfig::datasets().count(), mts3_ssm::PRESETS.len());
+    assert_eq!(
+        RecurrentConfig::datasets().count(),
+        mts3_train::PRESETS.len()
+    );
     let hc = RecurrentConfig::for_dataset("half-cheetah").unwrap();
     assert_eq!((hc.latent_obs, hc.latent_state, hc.window), (15, 45, 15));
     let maze = RecurrentConfig::for_dataset("maze2d").unwrap();
@@ -520,7 +525,7 @@ fn misfits_are_typed_errors() {
     let (wrong_act, _) = random_batch::<f32>(4, 2, (2, 2), 1.0, 0);
     for batch in [wrong_obs, wrong_act] {
         match model.forward_with(model.store(), &mut tape, &batch) {
-            Err(SsmError::Shape { .. }) => {}
+            Err(ModelError::Shape { .. }) => {}
             other => panic!("{other:?}"),
         }
     }
@@ -532,9 +537,12 @@ fn misfits_are_typed_errors() {
         .expect("a fresh store takes a name");
     assert!(matches!(
         other.forward_with(&small, &mut tape, &batch),
-        Err(SsmError::Weights(_))
+        Err(ModelError::Weights(_))
     ));
-    assert!(matches!(model.check_steps(0), Err(SsmError::Shape { .. })));
+    assert!(matches!(
+        model.check_steps(0),
+        Err(ModelError::Shape { .. })
+    ));
     assert_eq!(
         model.window(2),
         2,

@@ -7,7 +7,7 @@ use mts3_baselines::rkn::{CheckedHipRssmConfig, paper_lr};
 use mts3_baselines::{HipRssm, HipRssmConfig, Rkn, RknConfig};
 use mts3_data::{Dataset, Normalizer};
 use mts3_nn::{ParamStore, Tape, Tensor, Var};
-use mts3_ssm::{Forecaster, Scalar, SeqBatch, SsmError, TrainConfig, predict, train};
+use mts3_train::{Forecaster, ModelError, Scalar, SeqBatch, TrainConfig, predict, train};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -72,7 +72,7 @@ type Forward<'a> = dyn Fn(&ParamStore<f64>, &mut Tape<f64>) -> (Var, Var) + 'a;
 fn nll(store: &ParamStore<f64>, forward: &Forward<'_>, targets: &Tensor<f64>) -> (Tape<f64>, Var) {
     let mut tape = Tape::new();
     let (mean, var) = forward(store, &mut tape);
-    let l = mts3_ssm::gaussian_nll_loss(&mut tape, mean, var, targets, 0.0).unwrap();
+    let l = mts3_train::gaussian_nll_loss(&mut tape, mean, var, targets, 0.0).unwrap();
     (tape, l)
 }
 
@@ -166,7 +166,7 @@ fn sim_data(n: usize, steps: usize, seed: u64) -> Dataset {
 }
 
 /// RMSE over the horizon of the forecast and of holding the last context observation.
-fn horizon_rmse(data: &Dataset, f: &mts3_ssm::Forecast) -> (f64, f64) {
+fn horizon_rmse(data: &Dataset, f: &mts3_train::Forecast) -> (f64, f64) {
     let (n, t_len, d) = (data.n_sequences(), data.seq_len(), data.obs_dim());
     let (mut model, mut hold, mut count) = (0.0f64, 0.0f64, 0usize);
     for j in 0..n {
@@ -418,9 +418,9 @@ fn rebuild_by_name_gives_the_same_forecast() {
     );
 }
 
-fn field_of(r: mts3_ssm::Result<impl std::fmt::Debug>) -> &'static str {
+fn field_of(r: mts3_train::Result<impl std::fmt::Debug>) -> &'static str {
     match r {
-        Err(SsmError::Config { field, .. }) => field,
+        Err(ModelError::Config { field, .. }) => field,
         other => panic!("expected a config error, got {other:?}"),
     }
 }
@@ -499,66 +499,9 @@ fn bad_batches_are_typed_errors() {
     let mut tape = Tape::new();
     assert!(matches!(
         m.forward_with(m.store(), &mut tape, &batch),
-        Err(SsmError::Shape { .. })
+        Err(ModelError::Shape { .. })
     ));
     assert!(m.check_steps(0).is_err());
     assert_eq!(Forecaster::window(&m, 2), 2);
     assert_eq!(Forecaster::window(&m, 100), 3);
-}
-
-/// With one basis (`α ≡ 1`) the RKN is MTS3's one-level model (the action-conditional RKN of
-/// `mts3_ssm`): with the same encoder, control model, `A`, `Q` and decoder, the predictions agree
-/// to rounding in f64, on random parameters and missing observations.
-#[test]
-fn one_basis_rkn_is_the_one_level_mts3() {
-    let cfg = RknConfig {
-        bases: 1,
-        ..tiny_rkn()
-    };
-    let mut rkn = Rkn::<f64>::new(cfg.clone().check().unwrap(), 11).unwrap();
-    perturb(&mut rkn.store, 12);
-    let mts3_cfg = mts3_ssm::ModelConfig {
-        obs_dim: cfg.obs_dim,
-        act_dim: cfg.act_dim,
-        latent: cfg.latent,
-        strides: vec![],
-        encoder_hidden: cfg.encoder_hidden,
-        control_hidden: cfg.control_hidden,
-        decoder_hidden: cfg.decoder_hidden,
-        initial_variance: cfg.initial_variance,
-        truncate_gradients: false,
-        ..mts3_ssm::ModelConfig::default()
-    };
-    let mut mts3 = mts3_ssm::Mts3::<f64>::new(mts3_cfg.check().unwrap(), 13).unwrap();
-    let ids: Vec<_> = mts3.store.ids().collect();
-    for id in ids {
-        let name = mts3.store.name(id).unwrap().to_string();
-        let ours = match name.as_str() {
-            "fast.A" => "rkn.basis".to_string(),
-            n => n.replacen("fast.", "rkn.", 1),
-        };
-        let src = rkn.store.value(rkn.store.id(&ours).unwrap()).unwrap();
-        let dst = mts3.store.value_mut(id).unwrap();
-        assert_eq!(src.as_slice().len(), dst.as_slice().len(), "{name}");
-        dst.as_mut_slice().copy_from_slice(src.as_slice());
-    }
-    let (batch, _) = random_batch::<f64>(8, 3, 0.6, 14);
-    let mut tape = Tape::new();
-    let ours = rkn
-        .forward_with(&rkn.store, &mut tape, &batch)
-        .unwrap()
-        .pred;
-    let (om, ov) = (
-        tape.value(ours.0).unwrap().as_slice().to_vec(),
-        tape.value(ours.1).unwrap().as_slice().to_vec(),
-    );
-    let mut tape = Tape::new();
-    let theirs = mts3.forward(&mut tape, &batch).unwrap().pred;
-    let (tm, tv) = (
-        tape.value(theirs.0).unwrap().as_slice(),
-        tape.value(theirs.1).unwrap().as_slice(),
-    );
-    for (a, b) in om.iter().zip(tm).chain(ov.iter().zip(tv)) {
-        assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
-    }
 }

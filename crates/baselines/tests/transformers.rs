@@ -9,8 +9,8 @@ use mts3_baselines::transformer::{
 use mts3_data::{Dataset, Normalizer};
 use mts3_nn::gradcheck::{GradCheckConfig, check_gradients};
 use mts3_nn::{CustomOp, ParamStore, Tape, Tensor, Var};
-use mts3_ssm::{
-    Forecaster, Scalar, SeqBatch, SsmError, TrainConfig, gaussian_nll_loss, predict, train,
+use mts3_train::{
+    Forecaster, ModelError, Scalar, SeqBatch, TrainConfig, gaussian_nll_loss, predict, train,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -84,7 +84,7 @@ fn jitter(store: &mut ParamStore<f64>, seed: u64) {
 }
 
 type Fwd<'a> =
-    dyn Fn(&ParamStore<f64>, &mut Tape<f64>, &SeqBatch<f64>) -> mts3_ssm::Result<(Var, Var)> + 'a;
+    dyn Fn(&ParamStore<f64>, &mut Tape<f64>, &SeqBatch<f64>) -> mts3_train::Result<(Var, Var)> + 'a;
 
 fn nll(store: &ParamStore<f64>, fwd: &Fwd<'_>, batch: &SeqBatch<f64>, y: &Tensor<f64>) -> f64 {
     let mut tape = Tape::new();
@@ -554,9 +554,9 @@ fn rebuilt_models_forecast_bit_identically() {
     assert_eq!(a.window(2), 2);
 }
 
-fn field_of(e: SsmError) -> &'static str {
+fn field_of(e: ModelError) -> &'static str {
     match e {
-        SsmError::Config { field, .. } => field,
+        ModelError::Config { field, .. } => field,
         other => panic!("not a config error: {other:?}"),
     }
 }
@@ -671,7 +671,7 @@ fn configs_reject_bad_values_by_field() {
     let mut tape = Tape::new();
     assert!(matches!(
         Forecaster::forward_with(&model, model.store(), &mut tape, &batch),
-        Err(SsmError::Shape { .. })
+        Err(ModelError::Shape { .. })
     ));
 }
 

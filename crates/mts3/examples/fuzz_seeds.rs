@@ -12,8 +12,9 @@ use mts3::ModelSpec;
 use mts3::checkpoint::{Checkpoint, DataDescription, fuzz_model_config, save_train_state};
 use mts3::data::Normalizer;
 use mts3::nn::TensorFile;
-use mts3::ssm::train::Training;
-use mts3::ssm::{Mts3, TrainConfig};
+use mts3::ssm::Mts3;
+use mts3::train::TrainConfig;
+use mts3::train::Training;
 
 fn corpus() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/checkpoint")

@@ -517,8 +517,8 @@ impl Progress for Bar {
         let left = match (e.budget_left_s(), e.time_budget_s) {
             (Some(left), Some(b)) => format!(
                 ", {} left of {}",
-                mts3_ssm::train::duration_words(left),
-                mts3_ssm::train::duration_words(b)
+                mts3_train::duration_words(left),
+                mts3_train::duration_words(b)
             ),
             _ => String::new(),
         };

@@ -17,7 +17,7 @@
 //! latent = 30               # mts3_ssm::ModelConfig; obs_dim / act_dim come from the data
 //! strides = [30]            # H: two levels; [] = one level; [15, 75] = three levels
 //!
-//! [train]                   # mts3_ssm::TrainConfig
+//! [train]                   # mts3_train::TrainConfig
 //! epochs = 200
 //! time_budget_s = 600.0
 //! ```
@@ -28,7 +28,8 @@
 use std::path::{Path, PathBuf};
 
 use mts3_data::PartSize;
-use mts3_ssm::{ModelConfig, TrainConfig};
+use mts3_ssm::ModelConfig;
+use mts3_train::TrainConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::channels::ChannelName;
@@ -360,10 +361,10 @@ impl RunConfig {
         toml::to_string_pretty(self).map_err(|e| bad(Path::new(""), e.to_string()))
     }
 
-    /// A run of the named preset (SPEC §8, [`mts3_ssm::PRESETS`]) on `data` (a path), or, for a
+    /// A run of the named preset (SPEC §8, [`mts3_train::PRESETS`]) on `data` (a path), or, for a
     /// simulator preset without a path, on that simulator.
     pub fn from_preset(name: &str, data: Option<PathBuf>) -> Result<Self> {
-        let p = mts3_ssm::preset(name)?;
+        let p = mts3_train::preset(name)?;
         let simulator = match &data {
             Some(_) => None,
             None if mts3_sim::SIMULATORS.contains(&name) => Some(name.to_string()),
@@ -395,7 +396,7 @@ impl RunConfig {
                 rate_hz: Some(p.rate_hz),
                 ..DataConfig::default()
             },
-            model: ModelSpec::Mts3(p.model_config(0, 0)),
+            model: ModelSpec::Mts3(mts3_ssm::ModelConfig::from_preset(&p, 0, 0)),
             train: p.train_config(),
             eval: EvalConfig::default(),
             run: RunSection::default(),
@@ -425,7 +426,7 @@ impl RunConfig {
     /// [`from_preset`](Self::from_preset).
     pub fn from_preset_kind(name: &str, data: Option<PathBuf>, kind: &str) -> Result<Self> {
         let mut cfg = Self::from_preset(name, data)?;
-        let p = mts3_ssm::preset(name)?;
+        let p = mts3_train::preset(name)?;
         cfg.model =
             ModelSpec::for_preset(kind, &p).map_err(|e| Error::Usage(format!("--kind: {e}")))?;
         if let Some(lr) = cfg.model.paper_lr(name) {

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 pub enum Error {
     /// An error of the model, its training or evaluation.
     #[error(transparent)]
-    Ssm(#[from] mts3_ssm::SsmError),
+    Model(#[from] mts3_train::ModelError),
     /// An error of the scoring of predictions.
     #[error(transparent)]
     Metrics(#[from] mts3_metrics::MetricsError),

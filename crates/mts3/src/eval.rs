@@ -13,7 +13,7 @@ use mts3_data::{Channel, Dataset, Normalizer};
 use mts3_metrics::{
     Bin, DataUnits, Forecast, MetricsParams, Report, evaluate, evaluate_point, fmt_plain, fmt_sig,
 };
-use mts3_ssm::Forecaster;
+use mts3_train::Forecaster;
 use serde::Serialize;
 
 use std::path::Path;
@@ -64,7 +64,7 @@ pub fn time_major(data: &Dataset, buf: impl Fn(&Dataset, usize) -> &[f32], dim: 
 }
 
 /// Predicts `raw` (in the data's units) with the long-horizon protocol — the first `context`
-/// steps observed, the rest open loop under the logged actions ([`mts3_ssm::predict_steps`]) —
+/// steps observed, the rest open loop under the logged actions ([`mts3_train::predict_steps`]) —
 /// and scores
 /// the predictions and "hold the last observation" over the horizon, in bins of
 /// `eval.bin_width` steps.
@@ -77,7 +77,7 @@ pub fn evaluate_model(
     threads: usize,
 ) -> Result<Evaluation> {
     let data = normalizer.normalize(raw)?;
-    let mut forecast = mts3_ssm::predict_steps(net, &data, context, threads)?;
+    let mut forecast = mts3_train::predict_steps(net, &data, context, threads)?;
     let (t_len, n, d) = (data.seq_len(), data.n_sequences(), data.obs_dim());
     let (layout, context) = (forecast.layout, forecast.context);
     let scored = forecast.horizon()?;

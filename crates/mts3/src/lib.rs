@@ -96,6 +96,7 @@ pub use mts3_metrics as metrics;
 pub use mts3_nn as nn;
 pub use mts3_sim as sim;
 pub use mts3_ssm as ssm;
+pub use mts3_train as train;
 
 // The README's Rust example is compiled as a doctest, so it stays true.
 #[cfg(doctest)]

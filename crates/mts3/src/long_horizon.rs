@@ -282,7 +282,7 @@ impl LongHorizon {
 /// steps on each of `threads` threads: scores and softmax (`2 · T²` values of 4 bytes) per head
 /// and attention layer (the Multi-Transformer's decoder layers attend twice: to themselves and
 /// to the encoder). `None` for a model without attention.
-fn attention_bytes(net: &dyn mts3_ssm::Forecaster, steps: usize, threads: usize) -> Option<u64> {
+fn attention_bytes(net: &dyn mts3_train::Forecaster, steps: usize, threads: usize) -> Option<u64> {
     let cfg = net.config_value();
     let field = |k: &str| cfg.get(k).and_then(serde_json::Value::as_u64);
     let heads = field("heads")?;
@@ -355,7 +355,7 @@ pub fn evaluate_long_horizon(
         &eval,
         setting.threads.max(1),
     ) {
-        Err(crate::Error::Ssm(e)) if e.is_overflow() => {
+        Err(crate::Error::Model(e)) if e.is_overflow() => {
             let mut reason = e.to_string();
             for t in transition_growth(model, shape.horizon)? {
                 reason.push_str(&format!(

@@ -5,7 +5,8 @@ use std::path::Path;
 
 use mts3_data::Normalizer;
 use mts3_metrics::{Forecast, Layout};
-use mts3_ssm::{Forecaster, Mts3, TrainConfig};
+use mts3_ssm::Mts3;
+use mts3_train::{Forecaster, TrainConfig};
 
 use crate::checkpoint::{Checkpoint, DataDescription};
 use crate::error::{Error, Result};
@@ -184,20 +185,20 @@ impl Model {
             }
         }
         // The caller's arrays as a dataset (batch-major, as given), normalized, the unobserved
-        // steps zero, through the core's protocol (`mts3_ssm::predict_horizon`: `predict_steps`,
+        // steps zero, through the core's protocol (`mts3_train::predict_horizon`: `predict_steps`,
         // the one that validation and `mts3 eval` run, reading the rows from `o_C` on).
-        let mut obs = mts3_ssm::bounds::try_zeroed::<f32>(n * t * d, "the prediction's inputs")?;
+        let mut obs = mts3_train::bounds::try_zeroed::<f32>(n * t * d, "the prediction's inputs")?;
         for j in 0..n {
             obs[j * t * d..(j * t + c) * d].copy_from_slice(&context[j * c * d..(j + 1) * c * d]);
         }
-        let mut act = mts3_ssm::bounds::try_zeroed::<f32>(n * t * a, "the prediction's actions")?;
+        let mut act = mts3_train::bounds::try_zeroed::<f32>(n * t * a, "the prediction's actions")?;
         act.copy_from_slice(actions);
         self.normalizer().obs.apply(&mut obs);
         self.normalizer().act.apply(&mut act);
         for j in 0..n {
             obs[(j * t + c) * d..(j + 1) * t * d].fill(0.0);
         }
-        let targets = mts3_ssm::bounds::try_zeroed::<f32>(n * t * d, "the prediction's targets")?;
+        let targets = mts3_train::bounds::try_zeroed::<f32>(n * t * d, "the prediction's targets")?;
         let meta = mts3_data::Metadata::new(
             self.data().obs_channels.clone(),
             self.data().act_channels.clone(),
@@ -207,13 +208,13 @@ impl Model {
         let data = mts3_data::Dataset::new(n, t, obs, act, targets, meta)?;
         let threads = std::thread::available_parallelism().map_or(1, |k| k.get().min(8));
         // The checked prediction: a level whose belief overflows or leaves the plausible range
-        // stops it with the step and the level (`SsmError::RolloutDiverged`), before any
+        // stops it with the step and the level (`ModelError::RolloutDiverged`), before any
         // filter op's own "NaN or infinity" and before an absurd mean reaches the user.
-        let f = mts3_ssm::predict_horizon(self.forecaster(), &data, c, threads)?;
+        let f = mts3_train::predict_horizon(self.forecaster(), &data, c, threads)?;
         let steps = t - c + 1;
         let len = n.saturating_mul(steps).saturating_mul(d);
-        let mut mean = mts3_ssm::bounds::try_zeroed::<f32>(len, "the predicted means")?;
-        let mut var = mts3_ssm::bounds::try_zeroed::<f32>(len, "the predicted variances")?;
+        let mut mean = mts3_train::bounds::try_zeroed::<f32>(len, "the predicted means")?;
+        let mut var = mts3_train::bounds::try_zeroed::<f32>(len, "the predicted variances")?;
         // Row `s` of the forecast (time-major) predicts `o_{s+1}`: keep rows `c − 1 …`.
         let from = (c - 1) * n * d;
         mean.copy_from_slice(&f.mean[from..]);
@@ -223,7 +224,7 @@ impl Model {
         // Inverting the normalization can still overflow `f32` for a data scale near its limit.
         if let Some(i) = mean.iter().chain(&var).position(|v| !v.is_finite()) {
             let i = i % mean.len();
-            return Err(Error::Ssm(mts3_ssm::SsmError::RolloutDiverged {
+            return Err(Error::Model(mts3_train::ModelError::RolloutDiverged {
                 level: "the data's units (after inverting the normalization)".into(),
                 step: c - 1 + i / (n * d),
                 steps: t,

@@ -1,6 +1,6 @@
 //! Which model a run trains: the `[model]` section ([`ModelSpec`], its `kind` and that kind's
 //! configuration) and the network it builds ([`Network`]), MTS3 or one of the paper's baselines,
-//! each an [`mts3_ssm::Forecaster`] trained, scored, saved and plotted the same way.
+//! each an [`mts3_train::Forecaster`] trained, scored, saved and plotted the same way.
 //!
 //! ```toml
 //! [model]
@@ -14,7 +14,8 @@ use mts3_baselines::{
     ArTransformer, ArTransformerConfig, HipRssm, HipRssmConfig, MultiTransformer,
     MultiTransformerConfig, RecurrentConfig, RecurrentForecaster, Rkn, RknConfig,
 };
-use mts3_ssm::{Forecaster, ModelConfig, Mts3, Preset};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{Forecaster, Preset};
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
@@ -162,7 +163,7 @@ impl ModelSpec {
     pub fn for_preset(kind: &str, preset: &Preset) -> std::result::Result<Self, String> {
         let (name, h, m) = (preset.name, preset.window, preset.latent);
         let mut spec = match kind {
-            "mts3" => Self::Mts3(preset.model_config(0, 0)),
+            "mts3" => Self::Mts3(mts3_ssm::ModelConfig::from_preset(&preset, 0, 0)),
             "lstm" | "gru" => {
                 let c = RecurrentConfig::for_dataset(name).unwrap_or_else(|| RecurrentConfig {
                     latent_obs: m,
@@ -426,7 +427,7 @@ impl Forecaster for Network {
         self.forecaster().window(steps)
     }
 
-    fn check_steps(&self, steps: usize) -> mts3_ssm::Result<()> {
+    fn check_steps(&self, steps: usize) -> mts3_train::Result<()> {
         self.forecaster().check_steps(steps)
     }
 
@@ -434,8 +435,8 @@ impl Forecaster for Network {
         &self,
         store: &mts3_nn::ParamStore<f32>,
         tape: &mut mts3_nn::Tape<f32>,
-        batch: &mts3_ssm::SeqBatch<f32>,
-    ) -> mts3_ssm::Result<(mts3_nn::Var, mts3_nn::Var)> {
+        batch: &mts3_train::SeqBatch<f32>,
+    ) -> mts3_train::Result<(mts3_nn::Var, mts3_nn::Var)> {
         self.forecaster().forward_with(store, tape, batch)
     }
 
@@ -443,8 +444,8 @@ impl Forecaster for Network {
         &self,
         store: &mts3_nn::ParamStore<f32>,
         tape: &mut mts3_nn::Tape<f32>,
-        batch: &mts3_ssm::SeqBatch<f32>,
-    ) -> mts3_ssm::Result<(mts3_nn::Var, mts3_nn::Var)> {
+        batch: &mts3_train::SeqBatch<f32>,
+    ) -> mts3_train::Result<(mts3_nn::Var, mts3_nn::Var)> {
         self.forecaster().predict_with(store, tape, batch)
     }
 
@@ -452,7 +453,7 @@ impl Forecaster for Network {
         self.forecaster().config_value()
     }
 
-    fn constrain(&mut self) -> mts3_ssm::Result<()> {
+    fn constrain(&mut self) -> mts3_train::Result<()> {
         self.forecaster_mut().constrain()
     }
 

@@ -8,8 +8,8 @@
 use std::fmt;
 use std::sync::Arc;
 
-use mts3_ssm::EpochLog;
-use mts3_ssm::train::duration_words;
+use mts3_train::EpochLog;
+use mts3_train::duration_words;
 
 /// One finished epoch, with what is known of the rest of the run.
 #[derive(Debug, Clone, Copy)]

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use mts3_data::Dataset;
 use mts3_metrics::{Report, Scores};
-use mts3_ssm::TrainReport;
+use mts3_train::TrainReport;
 
 use crate::config::RunConfig;
 use crate::error::Result;

@@ -19,9 +19,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use mts3_data::{Dataset, Normalizer};
-use mts3_ssm::train::{TrainState, Training};
+use mts3_train::{TrainState, Training};
 
-use mts3_ssm::{EpochLog, TrainReport};
+use mts3_train::{EpochLog, TrainReport};
 
 use crate::atomic::write_atomic;
 use crate::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};

@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 use mts3::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
 use mts3::data::{Dataset, Normalizer};
 use mts3::nn::TensorFile;
-use mts3::ssm::train::Training;
-use mts3::ssm::{ModelConfig, Mts3, TrainConfig, predict};
+use mts3::ssm::{ModelConfig, Mts3};
+use mts3::train::Training;
+use mts3::train::{TrainConfig, predict};
 use mts3::{Error, ModelSpec};
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
@@ -353,7 +354,7 @@ fn the_size_check_passes_every_kind_at_its_preset_sizes() {
     // The rule (a width at most the largest extent, layers at most the tensors) must hold for
     // every real file: each kind at the sizes of a preset, saved and loaded again.
     let d = raw_data();
-    let preset = &mts3::ssm::presets::TABLE[0];
+    let preset = &mts3::train::presets::TABLE[0];
     for kind in mts3::network::KINDS {
         let mut spec = ModelSpec::for_preset(kind, preset).unwrap();
         spec.set_dims(d.obs_dim(), d.act_dim());

@@ -243,7 +243,7 @@ fn the_model_section_names_its_kind() {
         let back = RunConfig::from_toml(&cfg.to_toml().unwrap(), Path::new("run.toml")).unwrap();
         assert_eq!(back, cfg, "{kind}");
         // A preset of each kind has the preset's window.
-        let p = mts3::ssm::preset("schunk").unwrap();
+        let p = mts3::train::preset("schunk").unwrap();
         let spec = ModelSpec::for_preset(kind, &p).unwrap();
         assert_eq!(spec.kind(), *kind);
         assert_eq!(spec.window(), 75, "{kind}");

@@ -4,7 +4,8 @@
 //! `stable_transitions` predicts 10 000 steps finely.
 
 use mts3::network::{ModelSpec, Network};
-use mts3::ssm::{ModelConfig, SsmError};
+use mts3::ssm::ModelConfig;
+use mts3::train::ModelError;
 use mts3::{DataDescription, Error, Model};
 
 const SIM: &str = "switching-lds";
@@ -56,7 +57,7 @@ fn an_unstable_model_names_the_step_and_level_where_it_diverged() {
     let m = model(false, 8.0);
     let (context, actions) = plan(&m);
     match m.predict(&context, &actions, 1) {
-        Err(Error::Ssm(e @ SsmError::RolloutDiverged { .. })) => {
+        Err(Error::Model(e @ ModelError::RolloutDiverged { .. })) => {
             let msg = e.to_string();
             assert!(msg.contains("in slow level 1 (H = 15)"), "{msg}");
             assert!(msg.contains(&format!("of {STEPS}")), "{msg}");

@@ -8,8 +8,9 @@ use std::path::PathBuf;
 
 use mts3::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
 use mts3::data::{Dataset, Normalizer, SplitFractions};
-use mts3::ssm::train::{Training, train_with};
-use mts3::ssm::{ModelConfig, Mts3, TrainConfig, TrainReport, predict, train};
+use mts3::ssm::{ModelConfig, Mts3};
+use mts3::train::{TrainConfig, TrainReport, predict, train};
+use mts3::train::{Training, train_with};
 
 struct Folder(PathBuf);
 

@@ -56,6 +56,7 @@
 //! # Ok::<(), mts3_nn::NnError>(())
 //! ```
 
+pub mod blocks;
 pub mod cache;
 mod custom;
 mod error;
@@ -73,6 +74,7 @@ mod tape;
 mod tensor;
 pub mod tensor_file;
 
+pub use blocks::{ControlModel, Decoder, GaussianEncoder, VAR_FLOOR};
 pub use layers::{Activation, Gru, GruCell, LayerNorm, Linear, Lstm, LstmCell, Mlp};
 pub use ops::RowIndex;
 pub use optim::{Adam, AdamConfig, Sgd, SgdConfig, clip_grad_norm};

@@ -31,7 +31,8 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use faer::{Accum, Mat, Par};
-use mts3_ssm::{Mts3, TrainConfig, TrainStep, predict, predict_horizon};
+use mts3_ssm::Mts3;
+use mts3_train::{TrainConfig, TrainStep, predict, predict_horizon};
 
 #[path = "common/schunk_setting.rs"]
 mod schunk_setting;
@@ -168,7 +169,7 @@ fn bench_micro_batch(c: &mut Criterion) {
     let indices: Vec<usize> = (0..B).collect();
     let cache = mts3_nn::CacheSizes::detect();
     let probe = Mts3::<f32>::new(config().check().expect("config"), 0).expect("model");
-    let auto = mts3_ssm::micro_batch_rows(&probe.store, 0, cache);
+    let auto = mts3_train::micro_batch_rows(&probe.store, 0, cache);
     eprintln!(
         "caches ({}): L1d {} KiB, L2 {} KiB; micro-batch from the cache: {auto} rows = {} \
          sequences of {T} steps",

@@ -13,7 +13,8 @@
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/step_instructions train 1
 //! ```
 
-use mts3_ssm::{Mts3, TrainConfig, TrainStep, predict, predict_horizon};
+use mts3_ssm::Mts3;
+use mts3_train::{TrainConfig, TrainStep, predict, predict_horizon};
 
 #[path = "../benches/common/schunk_setting.rs"]
 mod schunk_setting;

@@ -13,7 +13,8 @@
 use mts3_data::{Dataset, Normalizer, SplitFractions};
 use mts3_metrics::{Bin, Layout, MetricsParams, Scored, evaluate};
 use mts3_sim::preset;
-use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{TrainConfig, predict, train};
 
 const T: usize = 150;
 const H: usize = 15;

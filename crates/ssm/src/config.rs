@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, SsmError};
+use mts3_train::{ModelError, Preset, Result};
 
 /// How the task-coupling matrices `C` (fast scale) and the abstract-action matrices `Y` (slow
 /// scale) start. The paper is silent (SPEC §4).
@@ -185,6 +185,29 @@ impl ModelConfig {
             (None, h) => h.min(steps),
         }
     }
+
+    /// The two-level model of the dataset setting `preset` (`mts3_train::preset`) for data with
+    /// `obs_dim` observation and `act_dim` action channels (paper hidden sizes and compat
+    /// defaults).
+    pub fn from_preset(preset: &Preset, obs_dim: usize, act_dim: usize) -> Self {
+        Self {
+            obs_dim,
+            act_dim,
+            latent: preset.latent,
+            strides: vec![preset.window],
+            tbptt: preset.window,
+            ..Self::default()
+        }
+    }
+
+    /// The one-level model (MTS3 without the slow scale) of `preset`, with the same window for
+    /// masks and truncation.
+    pub fn one_level_from_preset(preset: &Preset, obs_dim: usize, act_dim: usize) -> Self {
+        Self {
+            strides: vec![],
+            ..Self::from_preset(preset, obs_dim, act_dim)
+        }
+    }
 }
 
 impl Default for ModelConfig {
@@ -222,8 +245,8 @@ impl std::ops::Deref for CheckedModelConfig {
     }
 }
 
-fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
-    SsmError::Config {
+fn bad(field: &'static str, reason: impl Into<String>) -> ModelError {
+    ModelError::Config {
         field,
         reason: reason.into(),
     }
@@ -307,7 +330,7 @@ impl ModelConfig {
                 "a diagonal belief (memory = false) has σs = 0; it cannot start at 1",
             ));
         }
-        self.check_memory(crate::bounds::available_memory())?;
+        self.check_memory(mts3_train::bounds::available_memory())?;
         Ok(CheckedModelConfig(self))
     }
 
@@ -316,7 +339,7 @@ impl ModelConfig {
     /// (`None` where a count overflows a `u64`), exactly as [`Mts3::new`](crate::Mts3::new)
     /// creates them.
     pub fn parameter_parts(&self) -> [(&'static str, Option<u64>); 5] {
-        use crate::bounds::{product, sum};
+        use mts3_train::bounds::{product, sum};
         let (d, a, m) = (self.obs_dim, self.act_dim, self.latent);
         let m2 = m.checked_mul(2);
         let m3 = m.checked_mul(3);
@@ -376,7 +399,7 @@ impl ModelConfig {
 
     /// Scalars of the model's parameters (`None` when the count overflows a `u64`).
     pub fn parameter_count(&self) -> Option<u64> {
-        crate::bounds::sum(&self.parameter_parts().map(|p| p.1))
+        mts3_train::bounds::sum(&self.parameter_parts().map(|p| p.1))
     }
 
     /// Bytes the model needs before it predicts anything: its parameters and their gradients in
@@ -389,7 +412,7 @@ impl ModelConfig {
     /// naming the key that contributes most.
     ///
     /// # Errors
-    /// [`SsmError::TooLarge`].
+    /// [`ModelError::TooLarge`].
     pub fn check_memory(&self, available: Option<u64>) -> Result<()> {
         let parts = self.parameter_parts();
         // Blame the key whose layers hold most (an overflowing count first).
@@ -410,7 +433,7 @@ impl ModelConfig {
             Some(n) => format!("the model's {n} parameters and their gradients"),
             None => "the model's parameters".to_string(),
         };
-        crate::bounds::check_bytes(field, value, &what, self.model_bytes(), available)
+        mts3_train::bounds::check_bytes(field, value, &what, self.model_bytes(), available)
     }
 }
 
@@ -422,7 +445,7 @@ impl CheckedModelConfig {
     /// The sequence length must be a multiple of the top stride.
     pub fn check_steps(&self, steps: usize) -> Result<()> {
         if steps == 0 {
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "sequence",
                 detail: "no time steps".into(),
             });
@@ -430,7 +453,7 @@ impl CheckedModelConfig {
         if let Some(&top) = self.strides.last()
             && steps % top != 0
         {
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "sequence length",
                 detail: format!("T = {steps} is not a multiple of the top stride {top}"),
             });
@@ -493,7 +516,7 @@ mod tests {
             ("2 levels, no memory", 8)
         );
         match off(Compat::public_code()) {
-            Err(SsmError::Config { field, .. }) => assert_eq!(field, "compat.initial_cov_ul_one"),
+            Err(ModelError::Config { field, .. }) => assert_eq!(field, "compat.initial_cov_ul_one"),
             other => panic!("{other:?}"),
         }
     }
@@ -525,7 +548,7 @@ mod tests {
             ),
         ] {
             match off(strides, compat) {
-                Err(SsmError::Config { field, .. }) => assert_eq!(field, want),
+                Err(ModelError::Config { field, .. }) => assert_eq!(field, want),
                 other => panic!("{other:?}"),
             }
         }
@@ -554,7 +577,7 @@ mod tests {
             vec![6, 3],
         ] {
             match with_strides(bad.clone()) {
-                Err(SsmError::Config { field, .. }) => assert_eq!(field, "strides", "{bad:?}"),
+                Err(ModelError::Config { field, .. }) => assert_eq!(field, "strides", "{bad:?}"),
                 other => panic!("{bad:?}: {other:?}"),
             }
         }

@@ -8,14 +8,14 @@
 
 use mts3_nn::TensorFile;
 
-use crate::error::{Result, SsmError};
 use crate::model::Mts3;
 use crate::scalar::Scalar;
+use mts3_train::{ModelError, Result};
 
 /// Tensor `name` of the public code's file as f64 values with its shape (it is stored as `F32`).
 fn read_tensor(file: &TensorFile<'_>, name: &str) -> Result<(Vec<f64>, Vec<usize>)> {
     file.read_f64(name)
-        .map_err(|e| SsmError::Weights(e.to_string()))
+        .map_err(|e| ModelError::Weights(e.to_string()))
 }
 
 /// The public code's names of a Linear layer and ours.
@@ -71,9 +71,9 @@ impl<T: Scalar> Mts3<T> {
     /// The model must be the public code's architecture: two levels and
     /// `compat.control_layer_norm`; every parameter of ours must be found with the right shape.
     pub fn load_public_state_dict(&mut self, bytes: &[u8]) -> Result<()> {
-        let st = TensorFile::parse(bytes).map_err(|e| SsmError::Weights(e.to_string()))?;
+        let st = TensorFile::parse(bytes).map_err(|e| ModelError::Weights(e.to_string()))?;
         if self.slow.len() != 1 || self.fast.control.norm.is_none() {
-            return Err(SsmError::Weights(
+            return Err(ModelError::Weights(
                 "the public code's model has two levels and a control LayerNorm".into(),
             ));
         }
@@ -96,7 +96,7 @@ impl<T: Scalar> Mts3<T> {
             for blk in 0..4 {
                 let (v, shape) = read_tensor(&st, &format!("{theirs}.{blk}"))?;
                 if shape != [m, m] {
-                    return Err(SsmError::Weights(format!(
+                    return Err(ModelError::Weights(format!(
                         "`{theirs}.{blk}` has shape {shape:?}, expected [{m}, {m}]"
                     )));
                 }
@@ -111,7 +111,7 @@ impl<T: Scalar> Mts3<T> {
             assigned += 1;
         }
         if assigned != self.store.len() {
-            return Err(SsmError::Weights(format!(
+            return Err(ModelError::Weights(format!(
                 "assigned {assigned} of the model's {} parameters",
                 self.store.len()
             )));
@@ -123,7 +123,7 @@ impl<T: Scalar> Mts3<T> {
         let id = self.store.id(name)?;
         let t = self.store.value_mut(id)?;
         if t.as_slice().len() != values.len() {
-            return Err(SsmError::Weights(format!(
+            return Err(ModelError::Weights(format!(
                 "`{name}` has {} values here, {} in the file",
                 t.as_slice().len(),
                 values.len()

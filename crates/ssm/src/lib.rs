@@ -7,11 +7,12 @@
 //! * [`FastFilter`], [`SlowFilter`]: each level's whole recurrence as one fused tape operation
 //!   with a hand-written backward built from `mts3-belief`'s adjoints.
 //! * [`ModelConfig`] / [`Compat`]: hyperparameters (defaults = the paper) and the public code's
-//!   behaviours as named options; [`preset`]: per-dataset settings (SPEC §8).
-//! * [`train`](mod@train): [`train()`], [`Training`] (resumable), [`TrainStep`] — training with
-//!   imputation masks and validation model selection; [`predict`](mod@predict): the long-horizon
-//!   protocol, a [`Forecast`] scored by `mts3-metrics` (RMSE, NLL, calibration, CRPS);
-//!   [`StreamingFilter`]: the model online, one step at a time.
+//!   behaviours as named options; [`ModelConfig::from_preset`]: a dataset's settings (SPEC §8).
+//! * [`StreamingFilter`]: the model online, one step at a time.
+//!
+//! MTS3 is a `mts3_train::Forecaster` ([`forecaster`]): `mts3-train` trains it (imputation
+//! masks, validation model selection) and asks it the long-horizon question, as it does every
+//! baseline of `mts3-baselines`.
 //!
 //! `docs/model.md` describes the design and its checks.
 //!
@@ -19,7 +20,8 @@
 //!
 //! ```
 //! use mts3_data::Normalizer;
-//! use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
+//! use mts3_ssm::{ModelConfig, Mts3};
+//! use mts3_train::{TrainConfig, predict, train};
 //!
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
 //! let sim = mts3_sim::preset("switching-lds")?.simulator;
@@ -46,36 +48,20 @@
 //! # }
 //! ```
 
-pub mod bounds;
 pub mod config;
-pub mod error;
 pub mod filter;
 pub mod forecaster;
 pub mod interop;
-pub mod loss;
 pub mod model;
-pub mod predict;
-pub mod presets;
 pub mod scalar;
 pub mod stable;
 pub mod stream;
-pub mod train;
 
 pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
-pub use error::{Result, SsmError};
 pub use filter::{
     ActionInputs, Divergence, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter,
     SlowFilterInputs, SlowFilterOutputs, TaskInputs,
 };
-pub use forecaster::Forecaster;
-pub use loss::{GaussianNll, gaussian_nll_loss};
-pub use model::{Mts3, SeqBatch, SlowTrace, Trace};
-pub use mts3_metrics::Forecast;
-pub use predict::{evaluate_nll, predict, predict_horizon, predict_steps};
-pub use presets::{PRESETS, Preset, preset};
-pub use scalar::Scalar;
+pub use model::{Mts3, SlowTrace, Trace};
+
 pub use stream::{BeliefView, StepCost, StepPrediction, StreamingFilter};
-pub use train::{
-    EpochLog, TrainConfig, TrainProgress, TrainReport, TrainState, TrainStep, Training,
-    micro_batch_rows, train, train_with,
-};

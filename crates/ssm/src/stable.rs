@@ -2,8 +2,8 @@
 //! bounded for any horizon, applied to the fast `A` and every slow `X` after initialisation and
 //! after every optimiser step ([`crate::Mts3::limit_transitions`]).
 
-use crate::error::Result;
 use crate::scalar::Scalar;
+use mts3_train::Result;
 
 /// The spectral radius below which `stable_transitions` holds every transition's mean map (and
 /// its square for the covariance map): strictly below 1, so that an open loop under bounded
@@ -27,7 +27,7 @@ pub const STABLE_RADIUS: f64 = 0.9999;
 /// so one factor `s = min(r / ρ(M), r / √ρ(W))` bounds both.
 ///
 /// # Errors
-/// [`crate::SsmError::Belief`] for a non-finite entry or a matrix of another size.
+/// [`crate::ModelError::Belief`] for a non-finite entry or a matrix of another size.
 pub fn limit_transition<T: Scalar>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
     mts3_belief::limit_factorized_transition(matrix, m, !memory, STABLE_RADIUS)?;
     Ok(())

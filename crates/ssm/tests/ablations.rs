@@ -2,7 +2,8 @@
 //! the model's own outputs and parameters. Their gradients are checked in `model_gradients.rs`.
 
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch};
+use mts3_ssm::{Compat, ModelConfig, Mts3};
+use mts3_train::SeqBatch;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -206,7 +207,7 @@ fn without_memory_every_belief_is_diagonal_and_the_whole_state_is_observed() {
         }
         let f32_model = Mts3::<f32>::new(cfg.check().unwrap(), 0).unwrap();
         match mts3_ssm::StreamingFilter::new(&f32_model) {
-            Err(mts3_ssm::SsmError::Config { field, .. }) => assert_eq!(field, "memory"),
+            Err(mts3_train::ModelError::Config { field, .. }) => assert_eq!(field, "memory"),
             other => panic!("{other:?}"),
         }
     }

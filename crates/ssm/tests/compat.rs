@@ -2,7 +2,8 @@
 //! flipped on its own against the paper defaults, same seed, same data.
 
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch};
+use mts3_ssm::{Compat, ModelConfig, Mts3};
+use mts3_train::SeqBatch;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -3,7 +3,8 @@
 //! the hard cap is a typed error naming the key — not an abort, a capacity-overflow panic, or
 //! the kernel's OOM killer.
 
-use mts3_ssm::{Compat, ModelConfig, Mts3, SsmError, TrainConfig};
+use mts3_ssm::{Compat, ModelConfig, Mts3};
+use mts3_train::{ModelError, TrainConfig};
 
 fn small() -> ModelConfig {
     ModelConfig {
@@ -58,8 +59,8 @@ fn the_parameter_count_is_what_the_model_builds() {
 
 fn too_large(cfg: ModelConfig) -> (String, String) {
     match cfg.check() {
-        Err(e @ SsmError::TooLarge { .. }) => {
-            let SsmError::TooLarge { field, .. } = &e else {
+        Err(e @ ModelError::TooLarge { .. }) => {
+            let ModelError::TooLarge { field, .. } = &e else {
                 unreachable!()
             };
             (field.to_string(), e.to_string())
@@ -161,7 +162,7 @@ fn training_settings_are_checked_once_with_the_config_s_names() {
         ),
     ] {
         match cfg.check() {
-            Err(SsmError::Config { field, .. }) => assert_eq!(field, key),
+            Err(ModelError::Config { field, .. }) => assert_eq!(field, key),
             other => panic!("{key}: {other:?}"),
         }
     }

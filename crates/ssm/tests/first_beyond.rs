@@ -2,7 +2,7 @@
 //! vectorized fast path (all values within a bound in `T`) must never hide a value beyond the
 //! bound, a NaN or an infinity, and the row and words it reports are those of a plain scan.
 
-use mts3_ssm::predict::first_beyond;
+use mts3_train::predict::first_beyond;
 use proptest::prelude::*;
 
 /// The plain scan the fast path must agree with.

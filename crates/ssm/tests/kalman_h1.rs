@@ -30,7 +30,8 @@ mod common;
 
 use common::{Dense, block_diagonals, block_matrix, check_all, check_row, elu1, flags, values};
 use mts3_nn::{Tape, Tensor, Var};
-use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch};
+use mts3_ssm::{Compat, ModelConfig, Mts3};
+use mts3_train::SeqBatch;
 use proptest::prelude::*;
 
 const D: usize = 2;

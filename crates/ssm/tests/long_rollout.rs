@@ -1,12 +1,13 @@
 //! Long open-loop rollouts (issue 15): a prediction of any length either stays finite and
-//! plausible or stops with [`SsmError::RolloutDiverged`] naming the step and the level that
+//! plausible or stops with [`ModelError::RolloutDiverged`] naming the step and the level that
 //! diverged — before a filter op's anonymous "NaN or infinity", and instead of returning means
 //! of 10³²; and `stable_transitions` keeps every rollout finite by construction, the covariance
 //! map included.
 
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::predict::{ROLLOUT_MEAN_BOUND, ROLLOUT_VAR_BOUND};
-use mts3_ssm::{Forecaster, ModelConfig, Mts3, SeqBatch, SsmError};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::predict::{ROLLOUT_MEAN_BOUND, ROLLOUT_VAR_BOUND};
+use mts3_train::{Forecaster, ModelError, SeqBatch};
 
 const STEPS: usize = 10_000;
 const CONTEXT: usize = 20;
@@ -61,7 +62,7 @@ fn scale(m: &mut Mts3<f32>, name: &str, k: f32) {
     }
 }
 
-fn predict(m: &Mts3<f32>, steps: usize) -> mts3_ssm::Result<(Vec<f32>, Vec<f32>)> {
+fn predict(m: &Mts3<f32>, steps: usize) -> mts3_train::Result<(Vec<f32>, Vec<f32>)> {
     let mut tape = Tape::new();
     let (mean, var) = Forecaster::predict_with(m, &m.store, &mut tape, &batch(steps))?;
     Ok((
@@ -70,9 +71,9 @@ fn predict(m: &Mts3<f32>, steps: usize) -> mts3_ssm::Result<(Vec<f32>, Vec<f32>)
     ))
 }
 
-fn diverged(e: SsmError) -> (String, usize, usize) {
+fn diverged(e: ModelError) -> (String, usize, usize) {
     match e {
-        SsmError::RolloutDiverged {
+        ModelError::RolloutDiverged {
             level, step, steps, ..
         } => (level, step, steps),
         other => panic!("expected a typed divergence, got: {other}"),
@@ -138,11 +139,11 @@ fn the_dataset_protocol_returns_the_typed_error_too() {
     (cfg.obs_dim, cfg.act_dim) = (data.obs_dim(), data.act_dim());
     let mut m = Mts3::<f32>::new(cfg.check().unwrap(), 0).unwrap();
     scale(&mut m, "level1.X", 40.0);
-    let e = mts3_ssm::predict(&m, &data, 2, 2).unwrap_err();
+    let e = mts3_train::predict(&m, &data, 2, 2).unwrap_err();
     let (level, _, steps) = diverged(e);
     assert_eq!((level.as_str(), steps), ("slow level 1 (H = 15)", 3000));
     assert_eq!(
-        mts3_ssm::evaluate_nll(&m, &data, 2 * 15, 2).unwrap(),
+        mts3_train::evaluate_nll(&m, &data, 2 * 15, 2).unwrap(),
         f64::INFINITY
     );
 }

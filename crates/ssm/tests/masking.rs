@@ -4,7 +4,8 @@
 
 use mts3_data::{Channel, Dataset, Metadata};
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch, SsmError, predict};
+use mts3_ssm::{Compat, ModelConfig, Mts3};
+use mts3_train::{ModelError, SeqBatch, predict};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -156,7 +157,7 @@ fn ten_thousand_masked_steps_stay_finite_and_grow() {
 /// `fast.A` and `level1.X` set to `1.5 I` in both diagonal blocks: the open-loop latent variance
 /// grows by 2.25 a step, out of f32's range within about 110 unobserved steps but inside f64's
 /// for the 400 steps predicted here.
-fn unstable<T: mts3_ssm::Scalar>(model: &mut Mts3<T>) {
+fn unstable<T: mts3_train::Scalar>(model: &mut Mts3<T>) {
     let m = model.config().latent;
     for name in ["fast.A", "level1.X"] {
         let id = model.store.id(name).unwrap();
@@ -209,7 +210,7 @@ fn an_unstable_open_loop_is_a_typed_error_not_a_nan() {
     match predict(&model, &data, 2, 1) {
         // The prediction path checks every level as it goes (issue 15): the step and level of
         // the first belief beyond the rollout bounds, before any op overflows.
-        Err(e @ SsmError::RolloutDiverged { .. }) => {
+        Err(e @ ModelError::RolloutDiverged { .. }) => {
             assert!(e.is_overflow(), "{e}");
             assert!(e.to_string().contains("diverged at step"), "{e}");
         }

@@ -4,7 +4,8 @@
 //! paper's model ablations (§6.3).
 
 use mts3_nn::{ParamStore, Tape, Tensor};
-use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch};
+use mts3_ssm::{Compat, ModelConfig, Mts3};
+use mts3_train::SeqBatch;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

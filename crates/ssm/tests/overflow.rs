@@ -3,7 +3,8 @@
 //! says that the prediction overflowed.
 
 use mts3_data::Normalizer;
-use mts3_ssm::{ModelConfig, Mts3, evaluate_nll, predict};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{evaluate_nll, predict};
 
 #[test]
 fn an_overflowing_prediction_scores_infinity() {

@@ -2,15 +2,18 @@
 //! steps on their simulator's data with finite, falling losses.
 
 use mts3_data::Normalizer;
-use mts3_ssm::{Mts3, PRESETS, TrainStep, preset};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{PRESETS, TrainStep, preset};
 
 #[test]
 fn every_preset_loads_and_checks() {
     for name in PRESETS {
         let p = preset(name).unwrap();
         assert_eq!(p.seq_len % p.window, 0, "{name}");
-        p.model_config(3, 2).check().unwrap();
-        p.one_level_config(3, 2).check().unwrap();
+        ModelConfig::from_preset(&p, 3, 2).check().unwrap();
+        ModelConfig::one_level_from_preset(&p, 3, 2)
+            .check()
+            .unwrap();
         let rule = p.window as f64 / p.rate_hz;
         assert!((0.1..=0.5).contains(&rule), "{name}: H·Δt = {rule} s");
     }
@@ -35,11 +38,11 @@ fn simulator_presets_train_a_few_steps() {
             .unwrap();
         let data = Normalizer::fit(&data).unwrap().normalize(&data).unwrap();
         for cfg in [
-            p.model_config(data.obs_dim(), data.act_dim()),
-            p.one_level_config(data.obs_dim(), data.act_dim()),
+            ModelConfig::from_preset(&p, data.obs_dim(), data.act_dim()),
+            ModelConfig::one_level_from_preset(&p, data.obs_dim(), data.act_dim()),
         ] {
             let mut model = Mts3::<f32>::new(cfg.check().unwrap(), 1).unwrap();
-            let tc = mts3_ssm::TrainConfig {
+            let tc = mts3_train::TrainConfig {
                 batch_size: 3,
                 ..p.train_config()
             };

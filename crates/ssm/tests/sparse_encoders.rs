@@ -11,7 +11,9 @@
 //! `predict_horizon`, validation): those rows are the full pass's, to the same rounding.
 
 use mts3_nn::{ParamStore, Tape, Tensor};
-use mts3_ssm::{Compat, Forecaster, ModelConfig, Mts3, Scalar, SeqBatch};
+use mts3_ssm::{Compat, ModelConfig, Mts3};
+use mts3_train::Scalar;
+use mts3_train::{Forecaster, SeqBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -283,8 +285,8 @@ fn decoders_run_only_where_the_prediction_is_read() {
     )
     .unwrap();
     let context = 10;
-    let all = mts3_ssm::predict_steps(&model, &data, context, 2).unwrap();
-    let read = mts3_ssm::predict_horizon(&model, &data, context, 2).unwrap();
+    let all = mts3_train::predict_steps(&model, &data, context, 2).unwrap();
+    let read = mts3_train::predict_horizon(&model, &data, context, 2).unwrap();
     let first = (context - 1) * n * 5;
     close(
         &all.mean[first..],
@@ -313,7 +315,7 @@ fn decoders_run_only_where_the_prediction_is_read() {
         }
     }
     let full = mts3_metrics::mean_nll(&all, &targets, &all.horizon().unwrap(), 0.0).unwrap();
-    let nll = mts3_ssm::evaluate_nll(&model, &data, context, 2).unwrap();
+    let nll = mts3_train::evaluate_nll(&model, &data, context, 2).unwrap();
     assert!(
         (nll - full).abs() <= 1e-5 * full.abs(),
         "validation NLL {nll}, full {full}"

@@ -6,7 +6,8 @@
 use mts3_belief::spectral_radius;
 use mts3_data::{Normalizer, SplitFractions};
 use mts3_sim::preset;
-use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{TrainConfig, predict, train};
 
 fn data(steps: usize) -> (mts3_data::Dataset, mts3_data::Dataset, mts3_data::Dataset) {
     let p = preset("switching-lds").unwrap();

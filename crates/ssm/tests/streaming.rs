@@ -7,7 +7,8 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use mts3_nn::{Tape, Tensor};
-use mts3_ssm::{Compat, ModelConfig, Mts3, SeqBatch, SsmError, StreamingFilter};
+use mts3_ssm::{Compat, ModelConfig, Mts3, StreamingFilter};
+use mts3_train::{ModelError, SeqBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -374,7 +375,7 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
     assert!(
         matches!(
             e,
-            SsmError::Shape {
+            ModelError::Shape {
                 what: "planned actions",
                 ..
             }
@@ -383,13 +384,13 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
     );
     // Actions: ragged, NaN, more than the queue holds.
     let e = f.push_actions(&[0.0; A + 1]).unwrap_err();
-    assert!(matches!(e, SsmError::Shape { .. }), "{e}");
+    assert!(matches!(e, ModelError::Shape { .. }), "{e}");
     let e = f.push_actions(&[0.0, f32::NAN]).unwrap_err();
-    assert!(matches!(e, SsmError::NonFinite { index: 1, .. }), "{e}");
+    assert!(matches!(e, ModelError::NonFinite { index: 1, .. }), "{e}");
     let e = f
         .push_actions(&vec![0.0; (f.capacity() + 1) * A])
         .unwrap_err();
-    assert!(matches!(e, SsmError::Shape { .. }), "{e}");
+    assert!(matches!(e, ModelError::Shape { .. }), "{e}");
     assert_eq!(f.queued(), 0, "a refused push queues nothing");
 
     for g in [&mut f, &mut reference] {
@@ -398,18 +399,18 @@ fn bad_input_is_a_typed_error_and_changes_nothing() {
     // Observations: wrong length, NaN, infinity.
     assert!(matches!(
         f.step(Some(&[0.0; D + 1])).unwrap_err(),
-        SsmError::Shape {
+        ModelError::Shape {
             what: "observation",
             ..
         }
     ));
     assert!(matches!(
         f.step(Some(&[0.0, f32::NAN, 0.0])).unwrap_err(),
-        SsmError::NonFinite { index: 1, .. }
+        ModelError::NonFinite { index: 1, .. }
     ));
     assert!(matches!(
         f.step(Some(&[f32::INFINITY, 0.0, 0.0])).unwrap_err(),
-        SsmError::NonFinite { index: 0, .. }
+        ModelError::NonFinite { index: 0, .. }
     ));
     for t in 0..6 {
         let o = &s.obs[t * D..(t + 1) * D];
@@ -442,7 +443,7 @@ fn acausal_or_impossible_settings_are_refused() {
     assert!(
         matches!(
             e,
-            SsmError::Config {
+            ModelError::Config {
                 field: "compat.task_posterior",
                 ..
             }
@@ -453,7 +454,7 @@ fn acausal_or_impossible_settings_are_refused() {
     assert!(
         matches!(
             e,
-            SsmError::Config {
+            ModelError::Config {
                 field: "capacity",
                 ..
             }

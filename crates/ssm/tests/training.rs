@@ -3,7 +3,8 @@
 
 use mts3_data::{Normalizer, SplitFractions};
 use mts3_sim::preset;
-use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{TrainConfig, predict, train};
 
 fn data() -> (mts3_data::Dataset, mts3_data::Dataset) {
     let p = preset("switching-lds").unwrap();
@@ -28,7 +29,7 @@ fn data() -> (mts3_data::Dataset, mts3_data::Dataset) {
     (norm.normalize(&tr).unwrap(), norm.normalize(&va).unwrap())
 }
 
-fn run(seed: u64, strides: Vec<usize>) -> (mts3_ssm::TrainReport, Mts3<f32>) {
+fn run(seed: u64, strides: Vec<usize>) -> (mts3_train::TrainReport, Mts3<f32>) {
     let (tr, va) = data();
     let cfg = ModelConfig {
         obs_dim: tr.obs_dim(),

@@ -49,7 +49,8 @@
 use mts3_data::{Dataset, Normalizer, SplitFractions};
 use mts3_metrics::{Bin, Layout, MetricsParams, Scored, evaluate};
 use mts3_sim::{Simulator, SwitchingLdsParams};
-use mts3_ssm::{ModelConfig, Mts3, TrainConfig, predict, train};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{TrainConfig, predict, train};
 
 /// Seed of the data of the deterministic test (simulation and split).
 const DATA_SEED: u64 = 1;

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use mts3_ssm::{Result, SsmError};
+use mts3_train::{ModelError, Result};
 
 use crate::window::Window;
 
@@ -94,7 +94,7 @@ impl Default for RecurrentConfig {
     }
 }
 
-/// One row of the per-dataset table: name (as `mts3_ssm::preset` spells it), latent
+/// One row of the per-dataset table: name (as `mts3_train::preset` spells it), latent
 /// observation and latent state dimension, and the paper's learning rate where it gives one.
 struct Row {
     name: &'static str,
@@ -131,8 +131,8 @@ const TABLE: &[Row] = &[
     row("payload-arm", 15, 45, Some(3e-3)),
 ];
 
-fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
-    SsmError::Config {
+fn bad(field: &'static str, reason: impl Into<String>) -> ModelError {
+    ModelError::Config {
         field,
         reason: reason.into(),
     }
@@ -144,14 +144,14 @@ impl RecurrentConfig {
         Self { cell, ..self }
     }
 
-    /// The appendix's sizes for the dataset `name` (a name of `mts3_ssm::PRESETS`), with that
+    /// The appendix's sizes for the dataset `name` (a name of `mts3_train::PRESETS`), with that
     /// preset's window `H` so that the baseline is trained and scored on MTS3's masks and
     /// contexts; `obs_dim` and `act_dim` stay 0 (they come from the data), the cell is LSTM
     /// (both cells share the tables' values: [`with_cell`](Self::with_cell)). `None` for a
     /// name the table does not know.
     pub fn for_dataset(name: &str) -> Option<Self> {
         let row = TABLE.iter().find(|r| r.name == name)?;
-        let window = mts3_ssm::preset(name).ok()?.window;
+        let window = mts3_train::preset(name).ok()?.window;
         Some(Self {
             window,
             latent_obs: row.latent_obs,
@@ -176,7 +176,7 @@ impl RecurrentConfig {
     /// Validates every field once.
     ///
     /// # Errors
-    /// [`SsmError::Config`] naming the field: a size or window of 0 or above 1 000 000, or
+    /// [`ModelError::Config`] naming the field: a size or window of 0 or above 1 000 000, or
     /// widths whose parameters would exceed 2²⁸ scalars.
     pub fn check(self) -> Result<CheckedRecurrentConfig> {
         for (field, v) in [

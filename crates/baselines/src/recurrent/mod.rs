@@ -13,7 +13,7 @@
 //!
 //! with `f_t ∈ {0, 1}` the observation flag: a masked observation enters as zeros together with
 //! its flag, so row `t` depends on no observation whose flag is clear, nor on any of a later
-//! step, as `mts3_ssm::Forecaster`'s contract asks. The long-horizon protocol's open-loop
+//! step, as `mts3_train::Forecaster`'s contract asks. The long-horizon protocol's open-loop
 //! prediction is exactly this with the flags clear, so the model needs no rollout of its own:
 //! over the horizon the cell runs on the logged actions alone. `h_t` is the cell's output (the
 //! LSTM's hidden state, not its memory cell; the GRU's state).
@@ -38,12 +38,9 @@ pub use lstm_seq::LstmSeqOp;
 use std::sync::Arc;
 
 use mts3_nn::{CustomOp, GruCell, Linear, LstmCell, ParamStore, Tape, Tensor, Var};
-use mts3_ssm::{Forecaster, Result, Scalar, SeqBatch, SsmError};
+use mts3_train::{Forecaster, ModelError, Result, Scalar, SeqBatch};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-/// Softplus floor of the variance head, MTS3's (SPEC §1): variances stay strictly positive.
-const VAR_FLOOR: f64 = 1e-4;
 
 /// The observation encoder (appendix E: one fully connected layer with ReLU, then a linear
 /// output): `[o·f, f]` (`D + 1`) → `encoder_hidden` → `latent_obs`.
@@ -111,7 +108,7 @@ impl<T: Scalar> RecurrentForecaster<T> {
     /// name.
     ///
     /// # Errors
-    /// [`SsmError::Nn`] if a layer refuses its sizes (a checked config has none such).
+    /// [`ModelError::Nn`] if a layer refuses its sizes (a checked config has none such).
     pub fn new(config: CheckedRecurrentConfig, seed: u64) -> Result<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut store = ParamStore::new();
@@ -157,7 +154,7 @@ impl<T: Scalar> RecurrentForecaster<T> {
     ///
     /// # Errors
     /// Shape errors for a batch that does not fit the model ([`SeqBatch::check_dims`]);
-    /// [`SsmError::Weights`] for a store of another model; [`SsmError::Nn`] when a layer
+    /// [`ModelError::Weights`] for a store of another model; [`ModelError::Nn`] when a layer
     /// overflows.
     pub fn forward_with(
         &self,
@@ -170,7 +167,7 @@ impl<T: Scalar> RecurrentForecaster<T> {
         batch.check_dims(d, a)?;
         crate::window::check_steps(batch.steps)?;
         if store.len() != self.store.len() {
-            return Err(SsmError::Weights(format!(
+            return Err(ModelError::Weights(format!(
                 "parameter store with {} entries for a model of {}",
                 store.len(),
                 self.store.len()
@@ -220,7 +217,7 @@ impl<T: Scalar> RecurrentForecaster<T> {
         let u = dec.hidden.forward_relu(tape, store, states)?;
         let mean = dec.mean.forward(tape, store, u)?;
         let v = dec.var.forward(tape, store, u)?;
-        let var = tape.softplus(v, VAR_FLOOR)?;
+        let var = tape.softplus(v, mts3_nn::VAR_FLOOR)?;
         Ok((mean, var))
     }
 }

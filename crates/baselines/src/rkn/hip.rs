@@ -21,12 +21,12 @@
 use std::sync::Arc;
 
 use mts3_belief::{Belief, BeliefMut, BeliefRef, set_update, set_update_backward};
+use mts3_nn::GaussianEncoder;
 use mts3_nn::{
     BackwardCtx, CustomOp, InGrads, Inputs, Linear, NnError, Outputs, ParamId, ParamStore, Pool,
     Tape, Tensor, Var,
 };
-use mts3_ssm::model::GaussianEncoder;
-use mts3_ssm::{Forecaster, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, Result, Scalar, SeqBatch};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -116,7 +116,7 @@ impl HipRssmConfig {
     /// Validates every field once.
     ///
     /// # Errors
-    /// [`mts3_ssm::SsmError::Config`] naming the field.
+    /// [`mts3_train::ModelError::Config`] naming the field.
     pub fn check(self) -> Result<CheckedHipRssmConfig> {
         self.rkn().check()?;
         check_size("task_hidden", self.task_hidden)?;

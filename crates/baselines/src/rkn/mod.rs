@@ -32,17 +32,14 @@ pub use op::{RknFilter, RknIn, RknOut};
 
 use std::sync::Arc;
 
+use mts3_nn::{ControlModel, Decoder, GaussianEncoder};
 use mts3_nn::{CustomOp, Linear, ParamId, ParamStore, Tape, Tensor, Var};
-use mts3_ssm::model::{ControlModel, Decoder, GaussianEncoder};
-use mts3_ssm::{Forecaster, Result, Scalar, SeqBatch, SsmError};
+use mts3_train::{Forecaster, ModelError, Result, Scalar, SeqBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::window::{Window, check_steps};
-
-/// Softplus floor of every variance head (SPEC §1, as MTS3).
-const VAR_FLOOR: f64 = 1e-4;
 
 /// Largest accepted size of any width (a typo guard, not a model limit).
 const MAX_SIZE: usize = 1_000_000;
@@ -109,8 +106,8 @@ pub fn paper_lr(name: &str) -> Option<f64> {
     PAPER.iter().find(|r| r.0 == name).map(|r| r.3)
 }
 
-pub(crate) fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
-    SsmError::Config {
+pub(crate) fn bad(field: &'static str, reason: impl Into<String>) -> ModelError {
+    ModelError::Config {
         field,
         reason: reason.into(),
     }
@@ -134,10 +131,10 @@ pub(crate) fn check_positive_f64(field: &'static str, v: f64) -> Result<()> {
 }
 
 /// Refuses a basis that would not fit in memory: `bases` transitions of `2m × 2m`, in `f32`
-/// with their gradients (8 bytes a value), against the machine's memory ([`mts3_ssm::bounds`]).
+/// with their gradients (8 bytes a value), against the machine's memory ([`mts3_train::bounds`]).
 /// `latent` and `bases` pass [`check_size`] one by one at 10⁶; `K · 4m²` need not.
 pub(crate) fn check_basis_memory(latent: usize, bases: usize) -> Result<()> {
-    use mts3_ssm::bounds::{check_bytes, product};
+    use mts3_train::bounds::{check_bytes, product};
     let (field, value) = if bases as u128 > (latent as u128).pow(2) {
         ("bases", bases)
     } else {
@@ -151,17 +148,17 @@ pub(crate) fn check_basis_memory(latent: usize, bases: usize) -> Result<()> {
             2 * latent as u128
         ),
         product(&[bases, latent, latent, 4, 8]),
-        mts3_ssm::bounds::available_memory(),
+        mts3_train::bounds::available_memory(),
     )
 }
 
 impl RknConfig {
     /// The paper's values for dataset `name` (latent size and bases from appendix E, the window
-    /// `H` of `mts3_ssm::preset`), with `obs_dim = act_dim = 0` to fill in; `None` for a dataset
+    /// `H` of `mts3_train::preset`), with `obs_dim = act_dim = 0` to fill in; `None` for a dataset
     /// the tables do not list. The learning rate is [`paper_lr`].
     pub fn for_dataset(name: &str) -> Option<Self> {
         let &(_, latent, bases, _) = PAPER.iter().find(|r| r.0 == name)?;
-        let window = mts3_ssm::preset(name).ok()?.window;
+        let window = mts3_train::preset(name).ok()?.window;
         Some(Self {
             window,
             latent,
@@ -173,7 +170,7 @@ impl RknConfig {
     /// Validates every field once.
     ///
     /// # Errors
-    /// [`SsmError::Config`] naming the field: a zero or absurd (> 10⁶) size, a non-positive or
+    /// [`ModelError::Config`] naming the field: a zero or absurd (> 10⁶) size, a non-positive or
     /// non-finite variance.
     pub fn check(self) -> Result<CheckedRknConfig> {
         for (field, v) in [
@@ -337,13 +334,16 @@ impl RknParts {
         let obs = tape.input(&batch.obs)?;
         let act = tape.input(&batch.act)?;
         let (w, r) = self.encoder.forward(tape, store, obs)?;
-        let h = self.control.hidden.forward_relu(tape, store, act)?;
-        let control = self.control.out.forward(tape, store, h)?;
+        let control = self.control.forward(tape, store, act)?;
         let basis = tape.param(store, self.basis)?;
         let coef_w = tape.param(store, self.coef.weight)?;
         let coef_b = match self.coef.bias {
             Some(id) => tape.param(store, id)?,
-            None => return Err(SsmError::Weights("the coefficient net has no bias".into())),
+            None => {
+                return Err(ModelError::Weights(
+                    "the coefficient net has no bias".into(),
+                ));
+            }
         };
         let theta = tape.param(store, self.noise)?;
         let q = tape.elu1(theta)?;
@@ -369,12 +369,7 @@ impl RknParts {
         let get = |j: RknOut| o.get(j.at());
         let prior = (get(RknOut::PriorMean), get(RknOut::PriorCov));
         let post = (get(RknOut::PostMean), get(RknOut::PostCov));
-        let dec = &self.decoder;
-        let hm = dec.mean_hidden.forward_relu(tape, store, prior.0)?;
-        let pred_mean = dec.mean_out.forward(tape, store, hm)?;
-        let hv = dec.var_hidden.forward_relu(tape, store, prior.1)?;
-        let pv = dec.var_out.forward(tape, store, hv)?;
-        let pred_var = tape.softplus(pv, VAR_FLOOR)?;
+        let (pred_mean, pred_var) = self.decoder.forward(tape, store, prior)?;
         Ok(RknTrace {
             enc: (w, r),
             prior,
@@ -451,7 +446,7 @@ impl<T: Scalar> Rkn<T> {
 
 pub(crate) fn check_store<T: Scalar>(store: &ParamStore<T>, own: &ParamStore<T>) -> Result<()> {
     if store.len() != own.len() {
-        return Err(SsmError::Weights(format!(
+        return Err(ModelError::Weights(format!(
             "parameter store with {} entries for a model of {}",
             store.len(),
             own.len()

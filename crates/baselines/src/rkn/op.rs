@@ -12,7 +12,7 @@ use mts3_belief::{
     task_term_backward_params,
 };
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
-use mts3_ssm::Scalar;
+use mts3_train::Scalar;
 
 const OP: &str = "rkn filter";
 

@@ -40,7 +40,7 @@
 //! NLL of each next observation given its inputs, which is what the detached rollout gives.
 
 use mts3_nn::{Linear, ParamStore, Tape, Tensor, Var};
-use mts3_ssm::{Forecaster, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, Result, Scalar, SeqBatch};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -99,12 +99,12 @@ const PAPER: &[(&str, usize, f64)] = &[
 ];
 
 impl ArTransformerConfig {
-    /// The paper's setting for the dataset `name` (the names of `mts3_ssm::presets`:
+    /// The paper's setting for the dataset `name` (the names of `mts3_train::presets`:
     /// `half-cheetah`, `franka-kitchen`, `maze2d`, `panda`, `hydraulic`, `mobile-robot`), with
     /// the preset's window; `obs_dim` and `act_dim` are left 0 for the data to fill in.
     pub fn for_dataset(name: &str) -> Option<Self> {
         let &(_, embed, _) = PAPER.iter().find(|r| r.0 == name)?;
-        let window = mts3_ssm::preset(name).ok()?.window;
+        let window = mts3_train::preset(name).ok()?.window;
         Some(Self {
             window,
             embed,
@@ -121,7 +121,7 @@ impl ArTransformerConfig {
     /// Validates every field.
     ///
     /// # Errors
-    /// [`mts3_ssm::SsmError::Config`] naming the field: a size of 0 or above 1 000 000, or
+    /// [`mts3_train::ModelError::Config`] naming the field: a size of 0 or above 1 000 000, or
     /// `heads` not dividing `embed`.
     pub fn check(self) -> Result<CheckedArTransformerConfig> {
         check_sizes(&[
@@ -174,7 +174,7 @@ impl<T: Scalar> ArTransformer<T> {
     /// Registers the parameters, initialised from `seed` (PyTorch's default initialisation).
     ///
     /// # Errors
-    /// [`mts3_ssm::SsmError::Nn`] if a layer refuses its sizes (not for a checked config).
+    /// [`mts3_train::ModelError::Nn`] if a layer refuses its sizes (not for a checked config).
     pub fn new(config: CheckedArTransformerConfig, seed: u64) -> Result<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut store = ParamStore::new();
@@ -215,7 +215,7 @@ impl<T: Scalar> ArTransformer<T> {
     /// every row's `(mean, var)`, `T·B × D` time-major.
     ///
     /// # Errors
-    /// Shape errors for a batch that does not fit; [`mts3_ssm::SsmError::Nn`] when the
+    /// Shape errors for a batch that does not fit; [`mts3_train::ModelError::Nn`] when the
     /// rollout or a layer overflows.
     pub fn forward_with(
         &self,

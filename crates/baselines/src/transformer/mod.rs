@@ -28,20 +28,17 @@ use mts3_nn::{
     BackwardCtx, CustomOp, InGrads, Inputs, LayerNorm, Linear, Outputs, ParamStore, Pool, Tape,
     Tensor, Var,
 };
-use mts3_ssm::{Result, Scalar, SeqBatch, SsmError};
+use mts3_train::{ModelError, Result, Scalar, SeqBatch};
 use rand::Rng;
 
 pub use ar::{ArTransformer, ArTransformerConfig, CheckedArTransformerConfig};
 pub use multi::{CheckedMultiTransformerConfig, MultiTransformer, MultiTransformerConfig};
 
-/// The variance floor of the Gaussian head (as MTS3's decoder, `softplus + 1e-4`).
-pub(crate) const VAR_FLOOR: f64 = 1e-4;
-
 /// Largest size any architecture field may take: beyond it a config is a typo, not a model.
 pub(crate) const MAX_SIZE: usize = 1_000_000;
 
-pub(crate) fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
-    SsmError::Config {
+pub(crate) fn bad(field: &'static str, reason: impl Into<String>) -> ModelError {
+    ModelError::Config {
         field,
         reason: reason.into(),
     }
@@ -63,9 +60,9 @@ pub(crate) fn check_sizes(fields: &[(&'static str, usize)]) -> Result<()> {
 /// Refuses a Transformer whose layers would not fit in memory: per layer at least four
 /// `embed × embed` attention projections and two `embed × ff_hidden` feed-forward matrices, in
 /// `f32` with their gradients (8 bytes a parameter), against the machine's memory
-/// ([`mts3_ssm::bounds`]). Each size alone passes `check_sizes` at 10⁶; their products need not.
+/// ([`mts3_train::bounds`]). Each size alone passes `check_sizes` at 10⁶; their products need not.
 pub(crate) fn check_memory(embed: usize, layers: usize, ff: usize) -> Result<()> {
-    use mts3_ssm::bounds::{check_bytes, product, sum};
+    use mts3_train::bounds::{check_bytes, product, sum};
     let per_layer = sum(&[product(&[4, embed, embed]), product(&[2, embed, ff])]);
     let bytes = per_layer.and_then(|p| p.checked_mul(layers as u64)?.checked_mul(8));
     let (field, value) = if ff >= embed {
@@ -78,7 +75,7 @@ pub(crate) fn check_memory(embed: usize, layers: usize, ff: usize) -> Result<()>
         value,
         &format!("the {layers} layers' parameters and their gradients"),
         bytes,
-        mts3_ssm::bounds::available_memory(),
+        mts3_train::bounds::available_memory(),
     )
 }
 
@@ -299,7 +296,7 @@ impl<T: Scalar> Layer<T> {
         let a = attend(tape, store, &self.self_attn, x, x, batch, true)?;
         let mut x = self.residual_norm(tape, store, x, a, self.norm_self)?;
         if let Some((mha, norm)) = &self.cross {
-            let memory = memory.ok_or_else(|| SsmError::Shape {
+            let memory = memory.ok_or_else(|| ModelError::Shape {
                 what: "decoder layer",
                 detail: "a decoder layer needs the encoder's memory".into(),
             })?;
@@ -477,7 +474,7 @@ impl GaussianHead {
     ) -> Result<(Var, Var)> {
         let mean = self.mean.forward(tape, store, h)?;
         let v = self.var.forward(tape, store, h)?;
-        let var = tape.softplus(v, VAR_FLOOR)?;
+        let var = tape.softplus(v, mts3_nn::VAR_FLOOR)?;
         Ok((mean, var))
     }
 

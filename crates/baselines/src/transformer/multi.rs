@@ -16,7 +16,7 @@
 //!   token of `X_inp` (plus its flag), an unobserved one is a token of `X_pred` — zeros and its
 //!   action. The flag tells the two apart wherever they fall. Encoder and decoder read the same
 //!   `T` tokens through one embedding (Algorithm 1's `Embed`, lines 5 and 9) plus the
-//!   positional encoding; under the protocol of `mts3_ssm::predict` (the first
+//!   positional encoding; under the protocol of `mts3_train::predict` (the first
 //!   `context_windows·H` steps observed) this is exactly `X_enc = X_inp` followed by `X_pred`.
 //! * **Masks.** Every attention is causal: encoder self-attention, decoder self-attention and
 //!   decoder-to-encoder cross-attention all let row `t` see rows `≤ t` only. In training an
@@ -37,7 +37,7 @@
 //! action) are attended too, which adds action information and no observation.
 
 use mts3_nn::{Linear, ParamStore, Tape, Var};
-use mts3_ssm::{Forecaster, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, Result, Scalar, SeqBatch};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -102,12 +102,12 @@ const PAPER: &[(&str, usize, usize, usize, f64)] = &[
 ];
 
 impl MultiTransformerConfig {
-    /// The paper's setting for the dataset `name` (the names of `mts3_ssm::presets`:
+    /// The paper's setting for the dataset `name` (the names of `mts3_train::presets`:
     /// `half-cheetah`, `franka-kitchen`, `maze2d`, `panda`, `hydraulic`, `mobile-robot`), with
     /// the preset's window; `obs_dim` and `act_dim` are left 0 for the data to fill in.
     pub fn for_dataset(name: &str) -> Option<Self> {
         let &(_, embed, enc, dec, _) = PAPER.iter().find(|r| r.0 == name)?;
-        let window = mts3_ssm::preset(name).ok()?.window;
+        let window = mts3_train::preset(name).ok()?.window;
         Some(Self {
             window,
             embed,
@@ -127,7 +127,7 @@ impl MultiTransformerConfig {
     /// Validates every field.
     ///
     /// # Errors
-    /// [`mts3_ssm::SsmError::Config`] naming the field: a size of 0 or above 1 000 000, or
+    /// [`mts3_train::ModelError::Config`] naming the field: a size of 0 or above 1 000 000, or
     /// `heads` not dividing `embed`.
     pub fn check(self) -> Result<CheckedMultiTransformerConfig> {
         check_sizes(&[
@@ -188,7 +188,7 @@ impl<T: Scalar> MultiTransformer<T> {
     /// Registers the parameters, initialised from `seed` (PyTorch's default initialisation).
     ///
     /// # Errors
-    /// [`mts3_ssm::SsmError::Nn`] if a layer refuses its sizes (not for a checked config).
+    /// [`mts3_train::ModelError::Nn`] if a layer refuses its sizes (not for a checked config).
     pub fn new(config: CheckedMultiTransformerConfig, seed: u64) -> Result<Self> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut store = ParamStore::new();
@@ -248,7 +248,7 @@ impl<T: Scalar> MultiTransformer<T> {
     /// the tokens, every row's `(mean, var)`, `T·B × D` time-major.
     ///
     /// # Errors
-    /// Shape errors for a batch that does not fit; [`mts3_ssm::SsmError::Nn`] when a layer
+    /// Shape errors for a batch that does not fit; [`mts3_train::ModelError::Nn`] when a layer
     /// overflows.
     pub fn forward_with(
         &self,

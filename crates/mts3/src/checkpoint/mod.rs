@@ -17,7 +17,7 @@
 //! | metadata | `model_config` | JSON of that kind's configuration, e.g. [`mts3_ssm::ModelConfig`] (rebuilds the architecture) |
 //! | metadata | `normalizer` | JSON of [`mts3_data::Normalizer`] (raw units ↔ the model's) |
 //! | metadata | `data` | JSON of [`DataDescription`] (source, channels, rate, split sizes) |
-//! | metadata | `train_config` | JSON of [`mts3_ssm::TrainConfig`]; absent when unknown |
+//! | metadata | `train_config` | JSON of [`mts3_train::TrainConfig`]; absent when unknown |
 //! | metadata | `checksum` | `"fnv1a64:"` + 16 hex digits over everything else in the file, see below |
 //!
 //! # The training state (`train-state.safetensors`): [`save_train_state`], [`load_train_state`]
@@ -29,7 +29,7 @@
 //! | tensor | `adam_m/<name>`, `adam_v/<name>` | Adam's moments (absent before the first step) |
 //! | metadata | `format` | `"mts3-train-state"` |
 //! | metadata | `format_version`, `crate_version`, `checksum` | as above |
-//! | metadata | `train_progress` | JSON of [`mts3_ssm::train::TrainProgress`]: both configs, counters, epoch logs, the random streams; its floats are strings of their exact shortest decimal form |
+//! | metadata | `train_progress` | JSON of [`mts3_train::TrainProgress`]: both configs, counters, epoch logs, the random streams; its floats are strings of their exact shortest decimal form |
 //!
 //! `checksum` is FNV-1a (64 bit, [`mts3_nn::TensorFile::content_checksum`]) over every other
 //! metadata entry in key order, then every tensor in name order with its name, dtype, shape and
@@ -109,7 +109,7 @@
 use std::path::Path;
 
 use mts3_data::{Channel, Dataset, Normalizer};
-use mts3_ssm::TrainConfig;
+use mts3_train::TrainConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::atomic::write_atomic;

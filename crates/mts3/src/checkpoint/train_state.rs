@@ -1,18 +1,18 @@
 //! The training state (`train-state.safetensors`, see the table in [`super`]): the parameters,
 //! the best parameters so far, Adam's moments and the progress record of a stopped run, so that
-//! [`mts3_ssm::train::Training::resume`] continues it with the same numbers.
+//! [`mts3_train::Training::resume`] continues it with the same numbers.
 
 use std::path::Path;
 
-use mts3_ssm::Forecaster;
-use mts3_ssm::train::{TrainProgress, TrainState};
+use mts3_train::Forecaster;
+use mts3_train::{TrainProgress, TrainState};
 
 use super::TRAIN_STATE_FORMAT;
 use super::format::{Reader, Writer, bad};
 use crate::atomic::write_atomic;
 use crate::error::{Error, Result};
 
-/// Writes a training state (see [`mts3_ssm::train::Training::state`]) to `path` atomically.
+/// Writes a training state (see [`mts3_train::Training::state`]) to `path` atomically.
 ///
 /// # Errors
 /// [`Error::Checkpoint`] when the state's tensors do not fit its names and shapes or hold a
@@ -48,7 +48,7 @@ pub fn save_train_state(path: &Path, state: &TrainState) -> Result<()> {
 }
 
 /// Reads the training state at `path` for `model`, which must be built from the configuration
-/// of the run (its parameter values do not matter: [`mts3_ssm::train::Training::resume`] sets
+/// of the run (its parameter values do not matter: [`mts3_train::Training::resume`] sets
 /// them from the state). Every tensor is checked against `model`'s names and shapes, and the
 /// state's parts against each other.
 pub fn load_train_state<F: Forecaster + ?Sized>(path: &Path, model: &F) -> Result<TrainState> {

@@ -71,7 +71,7 @@ impl RunConfig {
         self.train
             .check()
             .map_err(|e| bad(path, train_error(&self.train, e)))?;
-        self.check_sizes(path, mts3_ssm::bounds::available_memory())?;
+        self.check_sizes(path, mts3_train::bounds::available_memory())?;
         if let Some(top) = self.model.top_window()
             && d.seq_len > 0
             && d.seq_len % top != 0
@@ -138,7 +138,7 @@ impl RunConfig {
     }
 
     /// Refuses sizes whose buffers would not fit in `available` bytes (the machine's memory;
-    /// [`mts3_ssm::bounds::HARD_CAP_BYTES`] always): a simulator's draw
+    /// [`mts3_train::bounds::HARD_CAP_BYTES`] always): a simulator's draw
     /// (`trajectories × trajectory_steps` steps of observations, targets and actions in `f32`),
     /// the training windows, and training itself (the parameters with their gradients in the
     /// model, the best copy, Adam's two moments and each thread's copy; then each thread's
@@ -151,7 +151,7 @@ impl RunConfig {
     /// [`Error::Config`] naming the key as written (`[data] trajectories = 100000000`) and the
     /// bytes.
     pub fn check_sizes(&self, path: &Path, available: Option<u64>) -> Result<()> {
-        use mts3_ssm::bounds::{check_bytes, product, sum};
+        use mts3_train::bounds::{check_bytes, product, sum};
         let d = &self.data;
         let (obs_dim, act_dim) = match d.simulator.as_deref().map(mts3_sim::preset) {
             Some(Ok(p)) => (p.simulator.spec().obs_dim(), p.simulator.spec().act_dim()),
@@ -161,7 +161,7 @@ impl RunConfig {
             }
         };
         let too_large =
-            |e: mts3_ssm::SsmError, section: &str| bad(path, format!("[{section}] {e}"));
+            |e: mts3_train::ModelError, section: &str| bad(path, format!("[{section}] {e}"));
         if d.simulator.is_some() {
             // Observations and targets (D each) and actions (A), 4 bytes each, per step.
             let per_step = (2 * obs_dim + act_dim) * 4;

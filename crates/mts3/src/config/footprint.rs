@@ -15,7 +15,7 @@ pub(super) struct Footprint {
 }
 
 pub(super) fn footprint(spec: &ModelSpec) -> Footprint {
-    use mts3_ssm::bounds::{product, sum};
+    use mts3_train::bounds::{product, sum};
     // A linear layer with bias, i·o + o; `k` of them.
     let lin = |k: usize, i: usize, o: usize| product(&[k, i.saturating_add(1), o]);
     let widths = |w: &[usize]| sum(&w.iter().map(|&x| product(&[x])).collect::<Vec<_>>());
@@ -107,7 +107,7 @@ pub(super) fn footprint(spec: &ModelSpec) -> Footprint {
 
 /// RKN and HiP-RSSM: `K` basis transitions of `4m²` dominate, then the widths.
 fn rkn_footprint(m: usize, bases: usize, hidden: [usize; 3], task: Option<usize>) -> Footprint {
-    use mts3_ssm::bounds::{product, sum};
+    use mts3_train::bounds::{product, sum};
     let basis = product(&[bases, m, m, 4]);
     let mut w: Vec<Option<u64>> = hidden.iter().map(|&h| product(&[h])).collect();
     w.push(product(&[10, m]));
@@ -132,7 +132,7 @@ fn transformer_footprint(
     ff: usize,
     layers_key: (&'static str, usize),
 ) -> Footprint {
-    use mts3_ssm::bounds::{product, sum};
+    use mts3_train::bounds::{product, sum};
     let per_layer = sum(&[product(&[4, embed, embed]), product(&[2, embed, ff])]);
     let key = if ff > embed.saturating_mul(layers) {
         ("ff_hidden", ff)

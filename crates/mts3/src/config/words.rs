@@ -2,7 +2,7 @@
 //! config writes it and its value (`[model] latent = 0: must be positive`), not the field name of
 //! a lower crate.
 
-use mts3_ssm::TrainConfig;
+use mts3_train::TrainConfig;
 
 use crate::error::Error;
 use crate::network::ModelSpec;
@@ -11,7 +11,7 @@ use crate::network::ModelSpec;
 /// config writes it, with its value).
 pub(super) fn model_error(spec: &ModelSpec, e: Error) -> String {
     match e {
-        Error::Ssm(mts3_ssm::SsmError::Config { field, reason }) => {
+        Error::Model(mts3_train::ModelError::Config { field, reason }) => {
             format!(
                 "[model] {}: {reason}",
                 key_value(toml::Value::try_from(spec), field)
@@ -22,9 +22,9 @@ pub(super) fn model_error(spec: &ModelSpec, e: Error) -> String {
 }
 
 /// `[train]`'s refusal in the user's words: `[train] time_budget_s = -1.0: must be …`.
-pub(super) fn train_error(cfg: &TrainConfig, e: mts3_ssm::SsmError) -> String {
+pub(super) fn train_error(cfg: &TrainConfig, e: mts3_train::ModelError) -> String {
     match e {
-        mts3_ssm::SsmError::Config { field, reason } => {
+        mts3_train::ModelError::Config { field, reason } => {
             format!(
                 "[train] {}: {reason}",
                 key_value(toml::Value::try_from(cfg), field)

@@ -265,7 +265,7 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
 /// rather than a fault of the program or the machine.
 fn is_divergence(e: &Error) -> bool {
     match e {
-        Error::Ssm(e) => e.is_overflow(),
+        Error::Model(e) => e.is_overflow(),
         Error::Nn(e) => e.is_non_finite(),
         Error::Metrics(mts3_metrics::MetricsError::NonFinite { .. }) => true,
         _ => false,

@@ -1,6 +1,6 @@
 //! What `cargo xtask reproduce` trains: the paper's experiments as a list of run
 //! specifications ([`RunSpec`]), each an ordinary [`RunConfig`] built from the one preset table
-//! (`mts3_ssm::presets::TABLE` and, per kind, [`ModelSpec::for_preset`] with the paper's
+//! (`mts3_train::presets::TABLE` and, per kind, [`ModelSpec::for_preset`] with the paper's
 //! appendix-E values), then changed only where the experiment says so.
 //!
 //! | experiment | paper | datasets | runs |

@@ -3,8 +3,9 @@
 
 use mts3::Error;
 use mts3::checkpoint::{Checkpoint, load_train_state, save_train_state};
-use mts3::ssm::train::Training;
-use mts3::ssm::{Forecaster, Mts3, TrainConfig};
+use mts3::ssm::Mts3;
+use mts3::train::Training;
+use mts3::train::{Forecaster, TrainConfig};
 use safetensors::Dtype;
 
 use crate::support::*;

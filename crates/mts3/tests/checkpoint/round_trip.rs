@@ -3,8 +3,9 @@
 
 use mts3::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
 use mts3::data::{Dataset, Normalizer};
-use mts3::ssm::train::Training;
-use mts3::ssm::{Forecaster, ModelConfig, Mts3, TrainConfig, predict};
+use mts3::ssm::{ModelConfig, Mts3};
+use mts3::train::Training;
+use mts3::train::{Forecaster, TrainConfig, predict};
 
 use crate::support::*;
 

@@ -7,7 +7,8 @@ use std::path::PathBuf;
 use mts3::Error;
 use mts3::checkpoint::{Checkpoint, DataDescription};
 use mts3::data::{Dataset, Normalizer};
-use mts3::ssm::{ModelConfig, Mts3, TrainConfig};
+use mts3::ssm::{ModelConfig, Mts3};
+use mts3::train::TrainConfig;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 
 /// A fresh folder for one test (removed by [`Folder::drop`]).

@@ -1,75 +1,7 @@
-//! What goes in and what comes out of a forward pass: the batch in the model's layout, and the
-//! tape variables the pass records.
+//! What comes out of a forward pass: the tape variables the pass records (the batch that goes
+//! in is `mts3_train::SeqBatch`).
 
-use mts3_nn::{Tensor, Var};
-
-use crate::config::CheckedModelConfig;
-use crate::error::{Result, SsmError};
-use crate::scalar::Scalar;
-
-/// A batch of sequences in the model's layout: time-major, row `t·B + b`.
-#[derive(Debug, Clone)]
-pub struct SeqBatch<T> {
-    /// Batch size `B`.
-    pub batch: usize,
-    /// Steps `T`.
-    pub steps: usize,
-    /// Observations, `T·B × D` (normalized).
-    pub obs: Tensor<T>,
-    /// Actions, `T·B × A` (normalized); `a_t` is applied after `o_t`.
-    pub act: Tensor<T>,
-    /// Observation flags, `T·B`.
-    pub observed: Vec<bool>,
-}
-
-impl<T: Scalar> SeqBatch<T> {
-    /// Checks shapes and values against a model configuration.
-    pub fn check(&self, cfg: &CheckedModelConfig) -> Result<()> {
-        cfg.check_steps(self.steps)?;
-        self.check_dims(cfg.obs_dim, cfg.act_dim)
-    }
-
-    /// Checks shapes (`obs_dim` observation and `act_dim` action channels, one flag per row)
-    /// and that every value is finite: the part of [`check`](Self::check) every
-    /// [`Forecaster`](crate::Forecaster) shares.
-    pub fn check_dims(&self, obs_dim: usize, act_dim: usize) -> Result<()> {
-        let tb = self.batch * self.steps;
-        if self.batch == 0 {
-            return Err(SsmError::Shape {
-                what: "batch",
-                detail: "no sequences".into(),
-            });
-        }
-        if self.obs.shape() != (tb, obs_dim) {
-            return Err(SsmError::Shape {
-                what: "observations",
-                detail: format!("expected {tb}×{obs_dim}, got {:?}", self.obs.shape()),
-            });
-        }
-        if self.act.shape() != (tb, act_dim) {
-            return Err(SsmError::Shape {
-                what: "actions",
-                detail: format!("expected {tb}×{act_dim}, got {:?}", self.act.shape()),
-            });
-        }
-        if self.observed.len() != tb {
-            return Err(SsmError::Shape {
-                what: "observation flags",
-                detail: format!("expected {tb}, got {}", self.observed.len()),
-            });
-        }
-        for (what, t) in [("observations", &self.obs), ("actions", &self.act)] {
-            if let Some(index) = t
-                .as_slice()
-                .iter()
-                .position(|v| !mts3_nn::Float::is_finite(*v))
-            {
-                return Err(SsmError::NonFinite { what, index });
-            }
-        }
-        Ok(())
-    }
-}
+use mts3_nn::Var;
 
 /// The tape variables of one slow level's forward pass.
 #[derive(Debug, Clone, Copy)]

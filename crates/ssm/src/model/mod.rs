@@ -6,22 +6,25 @@ mod parts;
 
 use std::sync::Arc;
 
-use mts3_nn::{CustomOp, LayerNorm, Linear, ParamId, ParamStore, RowIndex, Tape, Tensor, Var};
+use mts3_nn::{
+    ControlModel, CustomOp, Decoder, GaussianEncoder, LayerNorm, Linear, ParamId, ParamStore,
+    RowIndex, Tape, Tensor, Var,
+};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-pub use batch::{SeqBatch, SlowTrace, Trace};
+pub use batch::{SlowTrace, Trace};
+use mts3_train::SeqBatch;
 pub(crate) use parts::Encodings;
-use parts::VAR_FLOOR;
-pub use parts::{ControlModel, Decoder, FastLevel, GaussianEncoder, SlowLevel};
+pub use parts::{FastLevel, SlowLevel};
 
 use crate::config::{CheckedModelConfig, CouplingInit};
-use crate::error::{Result, SsmError};
 use crate::filter::{
     ActionInputs, Divergence, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter,
     SlowFilterInputs, SlowFilterOutputs, TaskInputs,
 };
 use crate::scalar::Scalar;
+use mts3_train::{ModelError, Result};
 
 /// The MTS3 model with its parameters.
 #[derive(Debug)]
@@ -68,13 +71,13 @@ impl<T: Scalar> Mts3<T> {
     /// Builds the model with freshly initialised parameters drawn from `seed`.
     ///
     /// # Errors
-    /// [`SsmError::OutOfMemory`] when the system refuses the parameters' memory (asked for at
+    /// [`ModelError::OutOfMemory`] when the system refuses the parameters' memory (asked for at
     /// once, before any layer is built, so that it is an error and not an abort).
     pub fn new(config: CheckedModelConfig, seed: u64) -> Result<Self> {
         let bytes = config
             .parameter_count()
             .and_then(|n| n.checked_mul(2 * std::mem::size_of::<T>() as u64));
-        crate::bounds::probe_allocation(bytes.unwrap_or(u64::MAX), "the model's parameters")?;
+        mts3_train::bounds::probe_allocation(bytes.unwrap_or(u64::MAX), "the model's parameters")?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut store = ParamStore::new();
         let (d, a, m) = (config.obs_dim, config.act_dim, config.latent);
@@ -196,7 +199,7 @@ impl<T: Scalar> Mts3<T> {
     /// step (see [`ModelConfig::stable_transitions`](crate::ModelConfig::stable_transitions)).
     ///
     /// # Errors
-    /// [`SsmError::Belief`] for a transition with a non-finite entry.
+    /// [`ModelError::Belief`] for a transition with a non-finite entry.
     pub fn limit_transitions(&mut self) -> Result<()> {
         if !self.config.stable_transitions {
             return Ok(());
@@ -236,12 +239,12 @@ impl<T: Scalar> Mts3<T> {
     /// [`Self::forward_with`] for an open-loop prediction (SPEC §7): the same forward pass, with
     /// every level's beliefs checked as they are made — each slow level's task priors, the fast
     /// priors, the decoded predictions — against
-    /// [`ROLLOUT_MEAN_BOUND`](crate::predict::ROLLOUT_MEAN_BOUND) and
-    /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND) (and for a NaN or infinity, at
+    /// [`ROLLOUT_MEAN_BOUND`](mts3_train::predict::ROLLOUT_MEAN_BOUND) and
+    /// [`ROLLOUT_VAR_BOUND`](mts3_train::predict::ROLLOUT_VAR_BOUND) (and for a NaN or infinity, at
     /// which the filter ops stop).
     ///
     /// # Errors
-    /// [`SsmError::RolloutDiverged`] naming the first step out of range, its sequence and level:
+    /// [`ModelError::RolloutDiverged`] naming the first step out of range, its sequence and level:
     /// levels are recorded top first, so a slow level that diverges is named even where the
     /// faster levels it drives would diverge earlier; those of `forward_with`.
     pub fn predict_with(
@@ -253,7 +256,7 @@ impl<T: Scalar> Mts3<T> {
         self.record(store, tape, batch, true, Encodings::Every, 0)
     }
 
-    /// The forward pass training and prediction record ([`Forecaster`](crate::Forecaster)):
+    /// The forward pass training and prediction record ([`Forecaster`](mts3_train::Forecaster)):
     /// [`forward_with`](Self::forward_with) (`rollout = false`) or
     /// [`predict_with`](Self::predict_with) (`true`) with the observation encoders run on the
     /// observed steps only. Every prediction, belief and gradient is that of the full pass (the
@@ -295,9 +298,10 @@ impl<T: Scalar> Mts3<T> {
         encodings: Encodings,
         decode_from: usize,
     ) -> Result<Trace> {
-        batch.check(&self.config)?;
+        self.config.check_steps(batch.steps)?;
+        batch.check_dims(self.config.obs_dim, self.config.act_dim)?;
         if store.len() != self.store.len() {
-            return Err(SsmError::Weights(format!(
+            return Err(ModelError::Weights(format!(
                 "parameter store with {} entries for a model of {}",
                 store.len(),
                 self.store.len()
@@ -320,8 +324,8 @@ impl<T: Scalar> Mts3<T> {
         // NaN or infinity (as the tape would, but saying where).
         let divergence = || match rollout {
             true => Divergence::within(
-                crate::predict::ROLLOUT_MEAN_BOUND,
-                crate::predict::ROLLOUT_VAR_BOUND,
+                mts3_train::predict::ROLLOUT_MEAN_BOUND,
+                mts3_train::predict::ROLLOUT_VAR_BOUND,
             ),
             false => Divergence::default(),
         };
@@ -396,7 +400,7 @@ impl<T: Scalar> Mts3<T> {
                 Ok(o) => SlowFilterOutputs::from(o),
                 Err(e) => {
                     return Err(match (rollout, divergence.get()) {
-                        (true, Some((k, row, value))) => SsmError::RolloutDiverged {
+                        (true, Some((k, row, value))) => ModelError::RolloutDiverged {
                             level: format!("slow level {} (H = {h})", i + 1),
                             step: k * h,
                             steps,
@@ -420,11 +424,7 @@ impl<T: Scalar> Mts3<T> {
         // Fast level.
         let f = &self.fast;
         let (w, r) = f.encoder.forward_rows(tape, store, obs, rows.as_ref())?;
-        let mut h = f.control.hidden.forward_relu(tape, store, act)?;
-        if let Some(norm) = &f.control.norm {
-            h = norm.forward(tape, store, h)?;
-        }
-        let control = f.control.out.forward(tape, store, h)?;
+        let control = f.control.forward(tape, store, act)?;
         let a = tape.param(store, f.a)?;
         let theta = tape.param(store, f.noise)?;
         let q = tape.elu1(theta)?;
@@ -474,7 +474,7 @@ impl<T: Scalar> Mts3<T> {
             Ok(o) => FastFilterOutputs::from(o),
             Err(e) => {
                 return Err(match (rollout, divergence.get()) {
-                    (true, Some((t, row, value))) => SsmError::RolloutDiverged {
+                    (true, Some((t, row, value))) => ModelError::RolloutDiverged {
                         level: "the fast level".into(),
                         step: t,
                         steps,
@@ -500,17 +500,13 @@ impl<T: Scalar> Mts3<T> {
                 (read, Some(RowIndex::from_mask(&rows)?))
             }
         };
-        let hm = dec.mean_hidden.forward_relu(tape, store, read.0)?;
-        let mut pred_mean = dec.mean_out.forward(tape, store, hm)?;
-        let hv = dec.var_hidden.forward_relu(tape, store, read.1)?;
-        let pv = dec.var_out.forward(tape, store, hv)?;
-        let mut pred_var = tape.softplus(pv, VAR_FLOOR)?;
+        let (mut pred_mean, mut pred_var) = dec.forward(tape, store, read)?;
         if let Some(rows) = &decoded {
             pred_mean = tape.scatter_rows(pred_mean, rows)?;
             pred_var = tape.scatter_rows(pred_var, rows)?;
         }
         if rollout {
-            crate::predict::check_rollout(
+            mts3_train::predict::check_rollout(
                 tape,
                 (pred_mean, pred_var),
                 b,
@@ -537,6 +533,6 @@ impl<T: Scalar> Mts3<T> {
         targets: &Tensor<T>,
         eps: f64,
     ) -> Result<Var> {
-        crate::loss::gaussian_nll_loss(tape, trace.pred.0, trace.pred.1, targets, eps)
+        mts3_train::loss::gaussian_nll_loss(tape, trace.pred.0, trace.pred.1, targets, eps)
     }
 }

@@ -2,7 +2,7 @@
 //! push-one-action per level, compiled with that level's target features, chosen at run time.
 
 use super::StreamingFilter;
-use crate::error::{Result, SsmError};
+use mts3_train::{ModelError, Result};
 
 impl StreamingFilter {
     /// The instruction set the step runs with: `"avx512"`, `"avx2"` or `"portable"` (chosen at
@@ -21,7 +21,7 @@ impl StreamingFilter {
                 self.isa = isa;
                 Ok(())
             }
-            None => Err(SsmError::Config {
+            None => Err(ModelError::Config {
                 field: "instruction_set",
                 reason: format!(
                     "`{name}` is not one this CPU runs; it runs {}",

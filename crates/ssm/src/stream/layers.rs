@@ -6,13 +6,13 @@
 
 use faer::Accum;
 use mts3_belief::RowProduct;
-use mts3_nn::{Float, Linear, ParamId, ParamStore};
+use mts3_nn::{Float, GaussianEncoder, Linear, ParamId, ParamStore};
 
-use crate::error::{Result, SsmError};
-use crate::model::GaussianEncoder;
+use mts3_train::{ModelError, Result};
 
 /// Softplus floor of every variance head (SPEC §1), as in the batch path.
-pub(super) const VAR_FLOOR: f32 = 1e-4;
+/// [`mts3_nn::VAR_FLOOR`] in the step's precision.
+pub(super) const VAR_FLOOR: f32 = mts3_nn::VAR_FLOOR as f32;
 
 pub(super) fn value(store: &ParamStore<f32>, id: ParamId) -> Result<&[f32]> {
     Ok(store.value(id)?.as_slice())
@@ -61,14 +61,14 @@ impl Dense {
         );
         for l in heads {
             if l.in_dim != input {
-                return Err(SsmError::Weights(format!(
+                return Err(ModelError::Weights(format!(
                     "stacked heads with inputs {} and {input}",
                     l.in_dim
                 )));
             }
             let w = value(store, l.weight)?;
             if w.len() != l.in_dim * l.out_dim {
-                return Err(SsmError::Weights(format!(
+                return Err(ModelError::Weights(format!(
                     "linear weight of {} values for {}×{}",
                     w.len(),
                     l.out_dim,

@@ -23,11 +23,11 @@
 //! window's aggregation is finished as soon as its last action arrives. A step that starts a
 //! window of level `i` needs that whole level-`i` window queued (with several levels the top
 //! window dominates: its boundaries are boundaries of every level); otherwise `step` returns
-//! an [`SsmError::Shape`] error that says which steps are missing, and changes nothing.
+//! an [`ModelError::Shape`] error that says which steps are missing, and changes nothing.
 //!
 //! `compat.task_posterior` (the fast level of window `k` conditions on window `k`'s task
 //! *posterior*, which has seen the window's later observations) cannot be run causally and
-//! [`StreamingFilter::new`] refuses it with [`SsmError::Config`]. Every other option that affects
+//! [`StreamingFilter::new`] refuses it with [`ModelError::Config`]. Every other option that affects
 //! inference is supported: `drop_action_covariance`, `initial_cov_ul_one`,
 //! `control_layer_norm`, `transition_init`/coupling init (through the weights), any number of
 //! levels.
@@ -99,10 +99,10 @@ pub use cost::StepCost;
 use mts3_belief::{AggregationSums, FactorizedTransition, FastPredictTerm, RowTransition, SetSums};
 use mts3_nn::ParamId;
 
-use crate::error::{Result, SsmError};
 use crate::model::Mts3;
 use isa::Isa;
 use layers::{Dense, Encoder, elu1, value};
+use mts3_train::{ModelError, Result};
 
 /// A transition `M` of the model (SPEC §2 rule 5), packed once for the row kernels.
 fn transition(
@@ -234,7 +234,7 @@ impl StreamingFilter {
         let cfg = model.config();
         let top = cfg.strides.last().copied().unwrap_or(1);
         if capacity < top {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field: "capacity",
                 reason: format!(
                     "{capacity} queued actions cannot hold a whole top window of {top} steps"
@@ -242,7 +242,7 @@ impl StreamingFilter {
             });
         }
         if cfg.compat.task_posterior {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field: "compat.task_posterior",
                 reason: "the task posterior of window k includes observations that arrive later \
                          in the window, so a causal streaming filter cannot condition on it; use \
@@ -251,7 +251,7 @@ impl StreamingFilter {
             });
         }
         if !cfg.memory {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field: "memory",
                 reason: "the streaming filter runs the paper's model only; the memoryless \
                          ablation (diagonal beliefs, H = I) runs on the batch path (Mts3::forward)"
@@ -259,7 +259,7 @@ impl StreamingFilter {
             });
         }
         if !cfg.action_abstraction {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field: "action_abstraction",
                 reason: "the streaming filter runs the paper's model only; the ablation without \
                          action abstraction runs on the batch path (Mts3::forward)"
@@ -284,7 +284,7 @@ impl StreamingFilter {
         for level in &model.slow {
             let h = level.stride;
             let (Some(act_encoder), Some(y)) = (&level.act_encoder, level.y) else {
-                return Err(SsmError::Config {
+                return Err(ModelError::Config {
                     field: "action_abstraction",
                     reason: "a slow level without abstract actions".into(),
                 });
@@ -454,20 +454,20 @@ impl StreamingFilter {
     pub fn push_actions(&mut self, actions: &[f32]) -> Result<()> {
         let a = self.act_dim;
         if actions.len() % a != 0 {
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "planned actions",
                 detail: format!("{} values are not whole actions of {a}", actions.len()),
             });
         }
         if let Some(index) = actions.iter().position(|v| !v.is_finite()) {
-            return Err(SsmError::NonFinite {
+            return Err(ModelError::NonFinite {
                 what: "planned actions",
                 index,
             });
         }
         let n = actions.len() / a;
         if self.queued() + n > self.capacity {
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "planned actions",
                 detail: format!(
                     "{n} more actions overflow the queue ({} of {} queued)",
@@ -498,13 +498,13 @@ impl StreamingFilter {
     pub fn step(&mut self, obs: Option<&[f32]>) -> Result<StepPrediction<'_>> {
         if let Some(o) = obs {
             if o.len() != self.obs_dim {
-                return Err(SsmError::Shape {
+                return Err(ModelError::Shape {
                     what: "observation",
                     detail: format!("expected {} values, got {}", self.obs_dim, o.len()),
                 });
             }
             if let Some(index) = o.iter().position(|v| !v.is_finite()) {
-                return Err(SsmError::NonFinite {
+                return Err(ModelError::NonFinite {
                     what: "observation",
                     index,
                 });
@@ -531,7 +531,7 @@ impl StreamingFilter {
                 ),
                 None => format!("no planned action queued for step {t}: push_actions first"),
             };
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "planned actions",
                 detail,
             });
@@ -551,7 +551,7 @@ impl StreamingFilter {
             .chain(&self.pred_var)
             .position(|v| !v.is_finite())
         {
-            return Err(SsmError::NonFinite {
+            return Err(ModelError::NonFinite {
                 what: "prediction (the state overflowed; reset the filter)",
                 index,
             });

@@ -6,15 +6,15 @@ use mts3_data::{Batch, Dataset};
 use mts3_metrics::{Forecast, Layout, mean_nll};
 use mts3_nn::{Tape, Tensor, Var};
 
-use crate::error::{Result, SsmError};
+use crate::batch::SeqBatch;
+use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
-use crate::model::SeqBatch;
-use crate::scalar::Scalar;
-use crate::train::micro_batch_rows;
+use crate::micro_batch_rows;
+use mts3_nn::Float;
 
 /// Largest plausible `|mean|` of an open-loop prediction, in normalized units (the data's
 /// standard deviations): a million standard deviations is no forecast of any data this model was
-/// trained on. Beyond it [`predict`] stops with [`SsmError::RolloutDiverged`] instead of
+/// trained on. Beyond it [`predict`] stops with [`ModelError::RolloutDiverged`] instead of
 /// returning values such as 7·10³² (issue 15). MTS3's latent beliefs are held to the same bound.
 pub const ROLLOUT_MEAN_BOUND: f64 = 1e6;
 
@@ -24,7 +24,7 @@ pub const ROLLOUT_VAR_BOUND: f64 = 1e12;
 
 /// The first row of `mean` (`width_mean` values a row) or `var` (`width_var`) whose value is not
 /// finite or beyond [`ROLLOUT_MEAN_BOUND`] / [`ROLLOUT_VAR_BOUND`], with the value in words.
-pub fn first_implausible<T: Scalar>(
+pub fn first_implausible<T: Float>(
     mean: &[T],
     width_mean: usize,
     var: &[T],
@@ -41,20 +41,18 @@ pub fn first_implausible<T: Scalar>(
 
 /// The first row of `buf` (`width` values a row) with a value that is NaN or whose magnitude
 /// exceeds `bound` (infinity always does), with that `what` (`"mean"`) in words.
-pub fn first_beyond<T: Scalar>(
+pub fn first_beyond<T: Float>(
     buf: &[T],
     width: usize,
     bound: f64,
     what: &str,
 ) -> Option<(usize, String)> {
-    let to = |v: T| mts3_belief::Real::to_f64(v);
+    let to = |v: T| v.to_f64();
     // The common case first, in `T` and without an early exit, so that it vectorizes (the
     // filters check every belief they make): every value within `lo`, a finite `T` below
     // `bound` (and below `f32::MAX`, so that a finiteness-only check stays finite in `f32`).
     // NaN and ±∞ fail it. Only then the exact scan, in f64, for the first value beyond.
-    let lo = <T as mts3_belief::Real>::from_f64(
-        bound.min(f64::from(f32::MAX)) * (1.0 - 1.0 / 1_048_576.0),
-    );
+    let lo = T::of(bound.min(f64::from(f32::MAX)) * (1.0 - 1.0 / 1_048_576.0));
     if buf.iter().fold(true, |ok, &v| ok & (v <= lo) & (-v <= lo)) {
         return None;
     }
@@ -76,9 +74,9 @@ pub fn first_beyond<T: Scalar>(
 /// ([`Forecaster::predict_with`]).
 ///
 /// # Errors
-/// [`SsmError::RolloutDiverged`] naming the first step and sequence, `level` being where the
+/// [`ModelError::RolloutDiverged`] naming the first step and sequence, `level` being where the
 /// value was seen.
-pub fn check_rollout<T: Scalar>(
+pub fn check_rollout<T: Float>(
     tape: &Tape<T>,
     (mean, var): (Var, Var),
     batch: usize,
@@ -88,7 +86,7 @@ pub fn check_rollout<T: Scalar>(
     let (m, v) = (tape.value(mean)?, tape.value(var)?);
     let d = m.cols();
     if let Some((row, value)) = first_implausible(m.as_slice(), d, v.as_slice(), v.cols()) {
-        return Err(SsmError::RolloutDiverged {
+        return Err(ModelError::RolloutDiverged {
             level: level.to_string(),
             step: row / batch.max(1),
             steps,
@@ -113,10 +111,10 @@ type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
 /// prediction from the last observation, so the protocol does not score it.
 ///
 /// # Errors
-/// [`SsmError::RolloutDiverged`] when the open-loop prediction overflows or leaves the plausible
+/// [`ModelError::RolloutDiverged`] when the open-loop prediction overflows or leaves the plausible
 /// range ([`ROLLOUT_MEAN_BOUND`], [`ROLLOUT_VAR_BOUND`]) — an unstable model over a long
 /// horizon — naming the step, the sequence and, for MTS3, the level; shape errors for data that
-/// do not fit the model; [`SsmError::OutOfMemory`] when the forecast cannot be allocated.
+/// do not fit the model; [`ModelError::OutOfMemory`] when the forecast cannot be allocated.
 pub fn predict<F: Forecaster + ?Sized>(
     model: &F,
     data: &Dataset,
@@ -211,13 +209,13 @@ fn predict_checked<F: Forecaster + ?Sized>(
                             model.forecast_from(model.store(), &mut tape, &seq, checked, read_from);
                         let (mean, var) = recorded.map_err(|e| match e {
                             // Name the sequence in the dataset, not in its chunk.
-                            SsmError::RolloutDiverged {
+                            ModelError::RolloutDiverged {
                                 level,
                                 step,
                                 steps,
                                 sequence,
                                 value,
-                            } => SsmError::RolloutDiverged {
+                            } => ModelError::RolloutDiverged {
                                 level,
                                 step,
                                 steps,
@@ -257,7 +255,7 @@ fn predict_checked<F: Forecaster + ?Sized>(
         };
         if let Some((row, value)) = bad {
             let b = m.len() / (steps * dim);
-            return Err(SsmError::RolloutDiverged {
+            return Err(ModelError::RolloutDiverged {
                 level: "the model's output".into(),
                 step: row / b.max(1),
                 steps,
@@ -282,11 +280,11 @@ fn predict_checked<F: Forecaster + ?Sized>(
 /// Mean NLL per step (normalized, summed over channels) of the long-horizon forecast over its
 /// horizon, each variance plus the model's `Compat::eval_nll_eps`: the validation score of
 /// model selection, computed by [`mts3_metrics::mean_nll`]; `+∞` when the prediction overflows
-/// ([`SsmError::is_overflow`]). Unlike [`predict`] it does not hold the prediction to the
+/// ([`ModelError::is_overflow`]). Unlike [`predict`] it does not hold the prediction to the
 /// rollout bounds: a finite NLL, however large, ranks an epoch.
 ///
 /// # Errors
-/// [`SsmError::Metrics`] when the context covers every step (nothing to score); shape errors
+/// [`ModelError::Metrics`] when the context covers every step (nothing to score); shape errors
 /// as [`predict`]. The context is in steps, as for [`predict_steps`].
 pub fn evaluate_nll<F: Forecaster + ?Sized>(
     model: &F,

@@ -5,7 +5,7 @@
 //! [`TrainStep::run`]: forward, backward, gradient clip and Adam — with the imputation masks of
 //! mid-curriculum, MTS3 beside the baselines in the same run.
 //!
-//! `cargo bench -p mts3-baselines --bench training_step -- --warm-up-time 1 --measurement-time 2
+//! `cargo bench -p mts3-ssm --bench baseline_training_step -- --warm-up-time 1 --measurement-time 2
 //! --sample-size 10`. Numbers: `docs/PERFORMANCE.md`, section `mts3-baselines`.
 
 use std::time::Duration;
@@ -17,7 +17,8 @@ use mts3_baselines::{
     MultiTransformerConfig, RecurrentConfig, RecurrentForecaster, Rkn, RknConfig,
 };
 use mts3_data::{Channel, Dataset, Metadata};
-use mts3_ssm::{Forecaster, ModelConfig, Mts3, TrainConfig, TrainStep};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{Forecaster, TrainConfig, TrainStep};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -58,7 +59,7 @@ fn dataset() -> Dataset {
         Channel::numbered("joint", D, ""),
         Channel::numbered("torque", A, ""),
         250.0,
-        "benches/training_step.rs: seeded sinusoids",
+        "benches/baseline_training_step.rs: seeded sinusoids",
     );
     Dataset::new(B, T, obs, act, targets, meta).expect("benchmark dataset")
 }

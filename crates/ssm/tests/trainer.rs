@@ -1,17 +1,26 @@
-//! The step, the loop and the saved state together: micro-batches give the whole slice's
-//! gradient, a resumed run is bit-identical to a straight one, a changed run is refused, and
-//! progress floats survive JSON.
+//! The trainer of `mts3-train` on MTS3: micro-batches give the whole slice's gradient, a
+//! resumed run is bit-identical to a straight one, a changed run is refused, and the
+//! no-imputation settings give all-observed masks.
 
 use std::ops::ControlFlow;
 
 use mts3_data::{Dataset, Normalizer};
-use serde::{Deserialize, Serialize};
+use mts3_nn::ParamStore;
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::*;
 
-use super::state::values;
-use super::*;
-use crate::config::ModelConfig;
-use crate::error::SsmError;
-use crate::model::Mts3;
+/// Every value of `store`, one buffer per parameter.
+fn values(store: &ParamStore<f32>) -> Vec<Vec<f32>> {
+    store
+        .ids()
+        .map(|id| {
+            store
+                .value(id)
+                .map(|t| t.as_slice().to_vec())
+                .unwrap_or_default()
+        })
+        .collect()
+}
 
 fn data() -> Dataset {
     let sim = mts3_sim::preset("switching-lds").unwrap().simulator;
@@ -71,10 +80,13 @@ fn micro_batches_give_the_whole_slice_gradient() {
         ..cfg()
     };
     let indices = [0, 3, 1, 5, 2];
-    let step = |micro_rows: usize| {
+    let step = |micro_batch_rows: usize| {
         let mut m = model(&d, 3, 1);
+        let cfg = TrainConfig {
+            micro_batch_rows,
+            ..cfg.clone()
+        };
         let mut trainer = TrainStep::new(&m, &cfg).unwrap();
-        trainer.micro_rows = micro_rows;
         let loss = trainer.run(&mut m, &d, &indices, 0.5).unwrap();
         let grads: Vec<Vec<f32>> = m
             .store
@@ -150,7 +162,10 @@ fn the_callback_can_stop_and_a_changed_run_is_refused() {
     // A different learning rate would be another run.
     let lr = TrainConfig { lr: 1e-3, ..cfg() };
     let err = Training::resume(&mut model(&d, 3, 0), &d, &d, &lr, state.clone()).unwrap_err();
-    assert!(matches!(err, SsmError::Config { field: "lr", .. }), "{err}");
+    assert!(
+        matches!(err, ModelError::Config { field: "lr", .. }),
+        "{err}"
+    );
     // Another architecture.
     let err = Training::resume(&mut model(&d, 4, 0), &d, &d, &cfg(), state.clone());
     assert!(err.is_err());
@@ -184,22 +199,6 @@ fn the_callback_can_stop_and_a_changed_run_is_refused() {
     };
     let run = Training::resume(&mut model(&d, 3, 0), &d, &d, &budget, spent).unwrap();
     assert!(run.is_done() && run.elapsed_s() >= 100.0);
-}
-
-#[test]
-fn progress_floats_survive_json_exactly() {
-    for v in [
-        0.1,
-        1.0 / 3.0,
-        -12.345_678_901_234_567,
-        1e-300,
-        f64::INFINITY,
-    ] {
-        #[derive(Serialize, Deserialize)]
-        struct W(#[serde(with = "super::state::exact_f64")] f64);
-        let back: W = serde_json::from_str(&serde_json::to_string(&W(v)).unwrap()).unwrap();
-        assert_eq!(back.0.to_bits(), v.to_bits());
-    }
 }
 
 /// The paper's third ablation, "no imputation" (§6.3): the `[train]` keys

@@ -6,12 +6,12 @@ use std::sync::Arc;
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, Tape, Tensor, Var};
 
 use crate::error::Result;
-use crate::scalar::{Scalar, c};
+use mts3_nn::Float;
 
 /// Records [`GaussianNll`] of the predictions `(mean, var)` (`N × D`) against `targets` (the
 /// next observations) with variance epsilon `eps` on `tape`: the training loss of every
 /// [`Forecaster`](crate::Forecaster).
-pub fn gaussian_nll_loss<T: Scalar>(
+pub fn gaussian_nll_loss<T: Float>(
     tape: &mut Tape<T>,
     mean: Var,
     var: Var,
@@ -35,7 +35,7 @@ pub struct GaussianNll {
     pub eps: f64,
 }
 
-impl<T: Scalar> CustomOp<T> for GaussianNll {
+impl<T: Float> CustomOp<T> for GaussianNll {
     fn name(&self) -> &'static str {
         "gaussian nll"
     }
@@ -63,7 +63,7 @@ impl<T: Scalar> CustomOp<T> for GaussianNll {
         }
         let o = out.alloc(1, 1);
         let (outs, _) = out.buffers();
-        outs[o].as_mut_slice()[0] = c(total / mu.rows() as f64);
+        outs[o].as_mut_slice()[0] = T::of(total / mu.rows() as f64);
         Ok(())
     }
 
@@ -77,8 +77,8 @@ impl<T: Scalar> CustomOp<T> for GaussianNll {
             return Ok(());
         };
         let (mu, var, y) = (ctx.input(0), ctx.input(1), ctx.input(2));
-        let scale = g.as_slice()[0] / c::<T>(mu.rows() as f64);
-        let (eps, half) = (c::<T>(self.eps), c::<T>(0.5));
+        let scale = g.as_slice()[0] / T::of(mu.rows() as f64);
+        let (eps, half) = (T::of(self.eps), T::of(0.5));
         if let Some(gm) = grads.get_mut(0) {
             for (((d, &m), &v), &t) in gm
                 .iter_mut()

@@ -12,7 +12,7 @@
 //!
 //! ```text
 //! MTS3_SCHUNK_DIR=/work/shared/data/schunk-arm \
-//!   cargo run --release -p mts3-baselines --example schunk -- --minutes 25 --out target/schunk
+//!   cargo run --release -p mts3-ssm --example schunk -- --minutes 25 --out target/schunk
 //! ```
 //!
 //! Flags: `--minutes F` training budget (checked between epochs; default 25), `--out DIR` where
@@ -28,7 +28,8 @@ use std::time::Instant;
 use mts3_baselines::hold_last_observation;
 use mts3_data::{Dataset, load_schunk_split, schunk_split_file};
 use mts3_metrics::{Bin, DataUnits, MetricsParams, Report, evaluate, evaluate_point};
-use mts3_ssm::{EpochLog, ModelConfig, Mts3, TrainConfig, predict, train};
+use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::{EpochLog, TrainConfig, predict, train};
 use serde::Serialize;
 
 /// Window length `H` (250 Hz · 0.3 s) and observed windows of the protocol.

@@ -11,12 +11,12 @@ use mts3_data::batch::RngState;
 use mts3_data::{Batch, Dataset, MaskSampler};
 use mts3_nn::{Adam, AdamConfig, CacheSizes, ParamStore, Tape, Tensor, clip_grad_norm};
 
-use super::config::TrainConfig;
-use super::state::copy_values;
-use crate::error::{Result, SsmError};
+use crate::config::TrainConfig;
+use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
 use crate::loss::gaussian_nll_loss;
 use crate::predict::to_seq;
+use crate::state::copy_values;
 
 /// Adds every gradient of `src` into `dst`.
 fn add_grads(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) -> Result<()> {
@@ -76,8 +76,8 @@ pub struct TrainStep {
     adam: Adam<f32>,
     workers: Vec<Worker>,
     eps: f64,
-    /// Rows per micro-batch, [`micro_batch_rows`] (the unit tests vary it).
-    pub(super) micro_rows: usize,
+    /// Rows per micro-batch, [`micro_batch_rows`].
+    micro_rows: usize,
 }
 
 impl std::fmt::Debug for TrainStep {
@@ -93,7 +93,7 @@ impl TrainStep {
     /// Prepares `cfg.threads` workers for `model`.
     pub fn new<F: Forecaster + ?Sized>(model: &F, cfg: &TrainConfig) -> Result<Self> {
         if cfg.threads == 0 || cfg.batch_size == 0 {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field: "threads / batch_size",
                 reason: "must be positive".into(),
             });
@@ -137,7 +137,7 @@ impl TrainStep {
     ) -> Result<f64> {
         let total = indices.len();
         if total == 0 {
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "batch",
                 detail: "no sequences".into(),
             });
@@ -236,7 +236,7 @@ impl TrainStep {
         masks: &[RngState],
     ) -> Result<()> {
         if masks.len() != self.workers.len() {
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "training state",
                 detail: format!(
                     "{} mask streams for {} workers",

@@ -6,9 +6,9 @@ use mts3_data::batch::RngState;
 use mts3_nn::{ParamStore, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::config::TrainConfig;
-use super::epochs::EpochLog;
-use crate::error::{Result, SsmError};
+use crate::config::TrainConfig;
+use crate::epochs::EpochLog;
+use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
 
 /// Copies every parameter value of `src` into `dst` (same names and shapes, as clones are).
@@ -94,7 +94,7 @@ impl TrainState {
     /// every value is finite.
     pub fn check<F: Forecaster + ?Sized>(&self, model: &F) -> Result<()> {
         let p = &self.progress;
-        let bad = |detail: String| SsmError::Shape {
+        let bad = |detail: String| ModelError::Shape {
             what: "training state",
             detail,
         };
@@ -176,7 +176,7 @@ impl TrainState {
                     )));
                 }
                 if let Some(i) = buf.iter().position(|v| !v.is_finite()) {
-                    return Err(SsmError::NonFinite {
+                    return Err(ModelError::NonFinite {
                         what: "training state tensor",
                         index: i,
                     });
@@ -297,7 +297,7 @@ pub(super) fn check_same_run(saved: &TrainConfig, cfg: &TrainConfig) -> Result<(
         });
     match differs {
         None => Ok(()),
-        Some((field, a, b)) => Err(SsmError::Config {
+        Some((field, a, b)) => Err(ModelError::Config {
             field,
             reason: format!(
                 "the saved run used {a}, resuming with {b}; a resumed run continues the same \
@@ -337,7 +337,7 @@ pub(super) fn same_shapes(a: &ParamStore<f32>, b: &ParamStore<f32>) -> Result<()
                 || a.value(i).map(Tensor::shape).ok() != b.value(j).map(Tensor::shape).ok()
         });
     if differs {
-        return Err(SsmError::Weights(
+        return Err(ModelError::Weights(
             "the model is not the one this run trains (other parameters or shapes)".into(),
         ));
     }
@@ -348,11 +348,11 @@ pub(super) fn same_shapes(a: &ParamStore<f32>, b: &ParamStore<f32>) -> Result<()
 pub(super) mod exact_f64 {
     use serde::{Deserialize, Deserializer, Serializer, de::Error};
 
-    pub(in crate::train) fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    pub(crate) fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
         s.serialize_str(&format!("{v:?}"))
     }
 
-    pub(in crate::train) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
         let s = String::deserialize(d)?;
         s.parse()
             .map_err(|_| D::Error::custom(format!("`{s}` is not a number")))
@@ -363,7 +363,7 @@ pub(super) mod exact_f64 {
 mod exact_logs {
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-    use super::super::epochs::EpochLog;
+    use crate::epochs::EpochLog;
 
     #[derive(Serialize, Deserialize)]
     #[serde(deny_unknown_fields)]
@@ -396,5 +396,26 @@ mod exact_logs {
                 elapsed_s: e.elapsed_s,
             })
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use serde::{Deserialize, Serialize};
+
+    #[test]
+    fn progress_floats_survive_json_exactly() {
+        for v in [
+            0.1,
+            1.0 / 3.0,
+            -12.345_678_901_234_567,
+            1e-300,
+            f64::INFINITY,
+        ] {
+            #[derive(Serialize, Deserialize)]
+            struct W(#[serde(with = "super::exact_f64")] f64);
+            let back: W = serde_json::from_str(&serde_json::to_string(&W(v)).unwrap()).unwrap();
+            assert_eq!(back.0.to_bits(), v.to_bits());
+        }
     }
 }

@@ -11,7 +11,7 @@
 //! refused; the machine's memory is Linux's `MemAvailable` (`/proc/meminfo`), and elsewhere only
 //! the hard cap [`HARD_CAP_BYTES`] applies.
 
-use crate::error::{Result, SsmError};
+use crate::error::{ModelError, Result};
 
 /// The most bytes any one configuration may ask for, whatever the machine says: 1 TiB. Beyond it
 /// a size is a typo, not a model, on every machine this project targets.
@@ -73,7 +73,7 @@ pub fn sum(terms: &[Option<u64>]) -> Option<u64> {
 /// user wrote it (`field = value`).
 ///
 /// # Errors
-/// [`SsmError::TooLarge`].
+/// [`ModelError::TooLarge`].
 pub fn check_bytes(
     field: &'static str,
     value: impl std::fmt::Display,
@@ -81,7 +81,7 @@ pub fn check_bytes(
     bytes: Option<u64>,
     available: Option<u64>,
 ) -> Result<()> {
-    let too_large = |limit: String| SsmError::TooLarge {
+    let too_large = |limit: String| ModelError::TooLarge {
         field,
         value: value.to_string(),
         what: what.to_string(),
@@ -110,14 +110,14 @@ pub fn check_bytes(
 }
 
 /// A zeroed buffer of `len` values, allocated fallibly: an allocation the system refuses (an
-/// address-space limit, no memory) is [`SsmError::OutOfMemory`] naming `what`, not an abort.
+/// address-space limit, no memory) is [`ModelError::OutOfMemory`] naming `what`, not an abort.
 ///
 /// # Errors
-/// [`SsmError::OutOfMemory`].
+/// [`ModelError::OutOfMemory`].
 pub fn try_zeroed<T: Copy + Default>(len: usize, what: &'static str) -> Result<Vec<T>> {
     let mut v = Vec::new();
     v.try_reserve_exact(len)
-        .map_err(|_| SsmError::OutOfMemory {
+        .map_err(|_| ModelError::OutOfMemory {
             what,
             bytes: product(&[len, std::mem::size_of::<T>()]),
         })?;
@@ -126,15 +126,15 @@ pub fn try_zeroed<T: Copy + Default>(len: usize, what: &'static str) -> Result<V
 }
 
 /// Asks the allocator for `bytes` at once and gives them back, so that a model whose parameters
-/// the system cannot hold fails with [`SsmError::OutOfMemory`] before its layers are built one
+/// the system cannot hold fails with [`ModelError::OutOfMemory`] before its layers are built one
 /// infallible allocation at a time. It proves nothing under overcommit (the pages are never
 /// touched), but it catches what aborts: an address-space limit (`ulimit -v`) or a request
 /// larger than the allocator can map.
 ///
 /// # Errors
-/// [`SsmError::OutOfMemory`].
+/// [`ModelError::OutOfMemory`].
 pub fn probe_allocation(bytes: u64, what: &'static str) -> Result<()> {
-    let oom = || SsmError::OutOfMemory {
+    let oom = || ModelError::OutOfMemory {
         what,
         bytes: Some(bytes),
     };
@@ -184,7 +184,7 @@ mod tests {
     fn a_refused_allocation_is_an_error_not_an_abort() {
         // Half the address space: no allocator grants it, and `vec!` would abort the process.
         let e = try_zeroed::<f32>(usize::MAX / 8, "prediction means").unwrap_err();
-        assert!(matches!(e, SsmError::OutOfMemory { .. }), "{e}");
+        assert!(matches!(e, ModelError::OutOfMemory { .. }), "{e}");
         assert!(e.to_string().contains("prediction means"), "{e}");
         assert!(probe_allocation(u64::MAX / 2, "parameters").is_err());
         assert_eq!(try_zeroed::<f32>(3, "x").unwrap(), vec![0.0; 3]);

@@ -1,12 +1,11 @@
 //! Named per-dataset settings (SPEC §8): window `H`, sequence length, context and latent size
-//! of the paper and the public code, as a starting [`ModelConfig`] and [`TrainConfig`].
+//! of the paper and the public code, as a starting [`TrainConfig`] (and, in `mts3-ssm`, a starting MTS3 `ModelConfig`).
 //!
 //! A preset fixes the time scales and the protocol; the data-dependent sizes (`obs_dim`,
 //! `act_dim`) come from the dataset with [`Preset::model_config`].
 
-use crate::config::ModelConfig;
-use crate::error::{Result, SsmError};
-use crate::train::TrainConfig;
+use crate::config::TrainConfig;
+use crate::error::{ModelError, Result};
 
 /// The settings of one dataset.
 #[derive(Debug, Clone, PartialEq)]
@@ -90,34 +89,13 @@ pub fn preset(name: &str) -> Result<Preset> {
         .iter()
         .find(|p| p.name == name)
         .cloned()
-        .ok_or_else(|| SsmError::Config {
+        .ok_or_else(|| ModelError::Config {
             field: "preset",
             reason: format!("unknown preset `{name}`; known: {}", PRESETS.join(", ")),
         })
 }
 
 impl Preset {
-    /// The two-level model of this preset for data with `obs_dim` observation and `act_dim`
-    /// action channels (paper hidden sizes and compat defaults).
-    pub fn model_config(&self, obs_dim: usize, act_dim: usize) -> ModelConfig {
-        ModelConfig {
-            obs_dim,
-            act_dim,
-            latent: self.latent,
-            strides: vec![self.window],
-            tbptt: self.window,
-            ..ModelConfig::default()
-        }
-    }
-
-    /// The one-level model (MTS3 without the slow scale) with the same window for masks and truncation.
-    pub fn one_level_config(&self, obs_dim: usize, act_dim: usize) -> ModelConfig {
-        ModelConfig {
-            strides: vec![],
-            ..self.model_config(obs_dim, act_dim)
-        }
-    }
-
     /// Training settings: paper optimiser and curriculum, this preset's batch size and epochs.
     pub fn train_config(&self) -> TrainConfig {
         TrainConfig {

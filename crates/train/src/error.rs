@@ -1,9 +1,11 @@
-//! The crate's error type.
+//! The error of a model and of its training: one type for MTS3 and every baseline, so the
+//! trainer, the prediction protocol and the program match on it alike.
 
-/// Why the model refused a configuration, data, or weights.
+/// Why a model (any [`Forecaster`](crate::Forecaster)) or its training refused a
+/// configuration, data, or weights, or diverged.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
-pub enum SsmError {
+pub enum ModelError {
     /// A configuration value out of its valid range.
     #[error("invalid config `{field}`: {reason}")]
     Config {
@@ -31,7 +33,7 @@ pub enum SsmError {
     /// Weights that do not fit the model (missing or extra names, wrong shapes).
     #[error("weights: {0}")]
     Weights(String),
-    /// An error of the belief algebra.
+    /// An error of the belief algebra (a model's transition or belief refused).
     #[error(transparent)]
     Belief(#[from] mts3_belief::BeliefError),
     /// An error of the neural building blocks.
@@ -99,7 +101,7 @@ pub enum SsmError {
     },
 }
 
-impl SsmError {
+impl ModelError {
     /// Whether this is a numeric overflow of the model (its open-loop prediction or a layer
     /// produced NaN or infinity), as opposed to bad input or misuse.
     pub fn is_overflow(&self) -> bool {
@@ -112,4 +114,4 @@ impl SsmError {
 }
 
 /// Result alias of this crate.
-pub type Result<T, E = SsmError> = std::result::Result<T, E>;
+pub type Result<T, E = ModelError> = std::result::Result<T, E>;

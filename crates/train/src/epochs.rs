@@ -9,14 +9,14 @@ use mts3_data::{BatchSampler, Curriculum, Dataset};
 use mts3_nn::ParamStore;
 use serde::{Deserialize, Serialize};
 
-use super::config::TrainConfig;
-use super::state::{
-    TrainProgress, TrainState, check_same_run, copy_values, same_shapes, set_values, values,
-};
-use super::step::TrainStep;
-use crate::error::{Result, SsmError};
+use crate::config::TrainConfig;
+use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
 use crate::predict::evaluate_nll;
+use crate::state::{
+    TrainProgress, TrainState, check_same_run, copy_values, same_shapes, set_values, values,
+};
+use crate::step::TrainStep;
 
 /// One epoch's record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -136,7 +136,7 @@ impl<'d> Training<'d> {
     /// A fresh run of `model` on `train` (model selection on `val`; both normalized).
     ///
     /// # Errors
-    /// [`SsmError::Config`] for zero threads or batch size, no way to end (epochs, time budget and patience all 0), or an invalid curriculum;
+    /// [`ModelError::Config`] for zero threads or batch size, no way to end (epochs, time budget and patience all 0), or an invalid curriculum;
     /// a shape error when `train`'s sequence length does not fit the model's strides.
     pub fn new<F: Forecaster + ?Sized>(
         model: &F,
@@ -150,7 +150,7 @@ impl<'d> Training<'d> {
         // validation sequences would leave nothing to select on, found only after training.
         let (h, steps) = (model.window(val.seq_len()), val.seq_len());
         if val.n_sequences() > 0 && cfg.context(h) >= steps {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field: if cfg.context_steps > 0 {
                     "context_steps"
                 } else {
@@ -221,7 +221,7 @@ impl<'d> Training<'d> {
         } = state;
         let mut run = Self::new(model, train, val, cfg)?;
         if p.batch_order.len() != train.n_sequences() {
-            return Err(SsmError::Shape {
+            return Err(ModelError::Shape {
                 what: "training state",
                 detail: format!(
                     "taken on a training set of {} sequences, this one has {}",
@@ -248,7 +248,7 @@ impl<'d> Training<'d> {
     /// validation NLL and model selection. Returns the epoch's log.
     ///
     /// # Errors
-    /// [`SsmError::Diverged`] for a non-finite loss; any error leaves the run unusable
+    /// [`ModelError::Diverged`] for a non-finite loss; any error leaves the run unusable
     /// (continue from the last saved state instead), and so does a `model` of another
     /// architecture.
     pub fn run_epoch<F: Forecaster + ?Sized>(&mut self, model: &mut F) -> Result<EpochLog> {
@@ -268,7 +268,9 @@ impl<'d> Training<'d> {
         for indices in &batches {
             let loss = self.step.run(model, self.train, indices, p_task)?;
             if !loss.is_finite() {
-                return Err(SsmError::Diverged(format!("loss {loss} at epoch {epoch}")));
+                return Err(ModelError::Diverged(format!(
+                    "loss {loss} at epoch {epoch}"
+                )));
             }
             loss_sum += loss;
             n_batches += 1;
@@ -387,7 +389,7 @@ impl<'d> Training<'d> {
 
     fn usable<F: Forecaster + ?Sized>(&self, model: &F) -> Result<()> {
         if self.failed {
-            return Err(SsmError::Config {
+            return Err(ModelError::Config {
                 field: "training",
                 reason: "an epoch of this run failed; continue from the last saved state".into(),
             });

@@ -3,14 +3,14 @@
 use mts3_data::{Curriculum, TrainMaskConfig, TrainMaskParams};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{Result, SsmError};
+use crate::error::{ModelError, Result};
 
 /// Most worker threads a run may ask for: each holds a copy of the parameters and its own tape,
 /// so beyond this a count is a typo, not a machine.
 pub const MAX_THREADS: usize = 1024;
 
-fn bad(field: &'static str, reason: impl Into<String>) -> SsmError {
-    SsmError::Config {
+fn bad(field: &'static str, reason: impl Into<String>) -> ModelError {
+    ModelError::Config {
         field,
         reason: reason.into(),
     }
@@ -114,7 +114,7 @@ impl TrainConfig {
     /// negative budget is an error, not "no limit").
     ///
     /// # Errors
-    /// [`SsmError::Config`] naming the field as the config writes it (`curriculum_start`, not
+    /// [`ModelError::Config`] naming the field as the config writes it (`curriculum_start`, not
     /// the mask module's `curriculum.start`).
     pub fn check(&self) -> Result<()> {
         for (field, v) in [
@@ -227,7 +227,7 @@ impl TrainConfig {
     /// The window-mask curriculum of these settings, validated.
     ///
     /// # Errors
-    /// [`crate::SsmError::Data`] for rates outside `[0, 1]`, `start > max`, a negative
+    /// [`crate::ModelError::Data`] for rates outside `[0, 1]`, `start > max`, a negative
     /// increment or `curriculum_every = 0`.
     pub fn curriculum(&self) -> Result<Curriculum> {
         Ok(Curriculum {
@@ -243,7 +243,7 @@ impl TrainConfig {
     /// validated.
     ///
     /// # Errors
-    /// [`crate::SsmError::Data`] for `step_observed ∉ [0, 1]` or `window = 0`.
+    /// [`crate::ModelError::Data`] for `step_observed ∉ [0, 1]` or `window = 0`.
     pub fn mask_params(&self, window: usize) -> Result<TrainMaskParams> {
         Ok(TrainMaskConfig {
             step_observed: self.step_observed,
