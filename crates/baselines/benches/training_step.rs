@@ -1,4 +1,4 @@
-//! One training step of every model at the Schunk shape (SPEC §8): `B = 64` sequences of
+//! One training step of every model at the Schunk shape (docs/math.md §16): `B = 64` sequences of
 //! `T = 450` steps, `D = A = 6`, window `H = 75`, each model at the paper's appendix-E sizes
 //! (the Schunk arm has no table of its own: each baseline's defaults, with latent sizes from
 //! MTS3's Schunk preset `m = 30` where a baseline takes one), split across 2 worker threads —

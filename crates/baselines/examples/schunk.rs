@@ -2,10 +2,10 @@
 //! or the one-level model on the project's split of the real Schunk 6-DoF arm data and scores
 //! the long-horizon predictions on the test split.
 //!
-//! Protocol (SPEC §7, `shared/data/schunk-split.json`): windows of T = 450 steps at 250 Hz; the 6
-//! joint angles observed (velocities hidden), the 6 motor torques as actions; observe the first
-//! 2 windows (150 steps), predict the remaining 300 open loop under the true torques. Scored are
-//! the targets `t = 150 … 449` (horizon steps 1–300, `Scored::horizon(layout, 2H..T)`), RMSE in
+//! Protocol (docs/math.md (M49), `shared/data/schunk-split.json`): windows of T = 450 steps at 250
+//! Hz; the 6 joint angles observed (velocities hidden), the 6 motor torques as actions; observe the
+//! first 2 windows (150 steps), predict the remaining 300 open loop under the true torques. Scored
+//! are the targets `t = 150 … 449` (horizon steps 1–300, `Scored::horizon(layout, 2H..T)`), RMSE in
 //! rad (denormalized), NLL on normalized values, coverage of the 50/90/95 % central intervals and
 //! CRPS (rad). Model selection on the validation split's long-horizon NLL; the test split is only
 //! scored once at the end. "Hold the last observation" is scored on the same steps.

@@ -1,6 +1,6 @@
-//! The window `H` every baseline names: the unit of the imputation masks (SPEC §6) and of the
-//! evaluation protocol's context (SPEC §7), shared with MTS3's first slow level's stride so that
-//! the models compared are trained and scored on the same masks and contexts.
+//! The window `H` every baseline names: the unit of the imputation masks (docs/math.md §13) and of
+//! the evaluation protocol's context (docs/math.md §15), shared with MTS3's first slow level's
+//! stride so that the models compared are trained and scored on the same masks and contexts.
 
 use mts3_ssm::{Result, SsmError};
 

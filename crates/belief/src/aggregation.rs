@@ -1,5 +1,5 @@
 //! Bayesian aggregation of a set into one diagonal Gaussian: the abstract action
-//! (SPEC §2 rule 4; paper §4.2, following Volpp et al. 2021).
+//! (docs/math.md (M13); paper §4.2, following Volpp et al. 2021).
 //!
 //! A diagonal prior `N(μ0, σ0)` (paper and public code: `N(0, 1)`) and set elements `α_n` with
 //! variances `ρ_n`, each an independent noisy view of one latent variable, give
@@ -132,7 +132,7 @@ pub fn bayesian_aggregation<T: Real>(
 }
 
 /// Vector–Jacobian product of [`bayesian_aggregation`]: **adds** the gradients with respect to
-/// the prior, the elements and their variances (docs/math.md §4).
+/// the prior, the elements and their variances (docs/math.md (M14)).
 pub fn bayesian_aggregation_backward<T: Real>(
     prior: DiagRef<'_, T>,
     elems: &[T],

@@ -1,4 +1,4 @@
-//! The factorized Gaussian belief and the diagonal Gaussian, owned and as views (SPEC §1).
+//! The factorized Gaussian belief and the diagonal Gaussian, owned and as views (docs/math.md §1).
 //!
 //! A belief over a `2m`-dim latent `z = [u; l]` (observed upper half, memory lower half) keeps
 //! its covariance as three diagonals: `σu = diag Σuu`, `σl = diag Σll`, `σs = diag Σul`; every
@@ -177,8 +177,9 @@ impl<T: Real> Belief<T> {
         validate_belief(&mean, &cov, shape)?;
         Ok(Self { mean, cov, shape })
     }
-    /// The isotropic belief `N(mean, diag)` with `σu = σl = var`, `σs = cov_ul` (paper and SPEC §4:
-    /// mean 0, `σu = σl = 10`, `σs = 0`; the public code's `σs = 1` is compat option 4).
+    /// The isotropic belief `N(mean, diag)` with `σu = σl = var`, `σs = cov_ul`
+    /// (docs/math.md (M36): mean 0, `σu = σl = 10`, `σs = 0`; the public code's `σs = 1` is compat
+    /// option 4).
     pub fn isotropic(batch: usize, m: usize, mean: T, var: T, cov_ul: T) -> Result<Self> {
         check_positive("batch", batch)?;
         check_positive("latent size m", m)?;

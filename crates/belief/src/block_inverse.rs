@@ -1,4 +1,4 @@
-//! Inverse of a symmetric matrix made of diagonal blocks (SPEC §2 rule 1; paper appendix A).
+//! Inverse of a symmetric matrix made of diagonal blocks (docs/math.md (M5); paper appendix A).
 //!
 //! `[[diag a_u, diag a_s], [diag a_s, diag a_l]]⁻¹ = [[diag b_u, diag b_s], [diag b_s, diag b_l]]`
 //! with `d = a_u a_l − a_s²`, `b_u = a_l / d`, `b_s = −a_s / d`, `b_l = a_u / d`, element-wise.
@@ -46,7 +46,7 @@ pub fn block_inverse<T: Real>(a: &[T], m: usize, b: &mut [T]) -> Result<()> {
 ///
 /// With `d = a_u a_l − a_s²` and `ḡ_d = −(ḡ_u b_u + ḡ_l b_l + ḡ_s b_s)/d`:
 /// `ḡ_{a_u} = ḡ_l/d + ḡ_d a_l`, `ḡ_{a_l} = ḡ_u/d + ḡ_d a_u`, `ḡ_{a_s} = −ḡ_s/d − 2 ḡ_d a_s`
-/// (docs/math.md §1).
+/// (docs/math.md (M6)).
 pub fn block_inverse_backward<T: Real>(
     a: &[T],
     m: usize,

@@ -19,7 +19,7 @@
 //! `(A11∘A11)σu + (A12∘A12)σl + q_u` and `(A21∘A21)σu + (A22∘A22)σl + q_l`, i.e. the diagonal of
 //! `A Σ Aᵀ + Q`; [`diagonal_projection`] then drops the cross term `σs` it also produced.
 //! The updates read only `σu`, `σl` (a prior's `σs` is taken as zero and receives no gradient).
-//! Backward passes are in `docs/math.md` §7. A masked row (or an empty set) gives the prior with
+//! Backward passes are in docs/math.md (M60). A masked row (or an empty set) gives the prior with
 //! `σs = 0`.
 
 use crate::Real;

@@ -9,7 +9,7 @@
 //! without allocating and a backward pass (vector–Jacobian product) that adds the gradient with
 //! respect to every input, so that a training framework can use them as fused operations.
 //!
-//! | operation | equation (SPEC §2 / paper) | forward | backward |
+//! | operation | equation (docs/math.md / paper) | forward | backward |
 //! |---|---|---|---|
 //! | block inverse | rule 1, app. A | [`block_inverse`] | [`block_inverse_backward`] |
 //! | observation update | rule 2, app. A | [`observation_update`] | [`observation_update_backward`] |

@@ -1,4 +1,4 @@
-//! The RKN observation update (SPEC §2 rule 2; paper appendix A, eq. of the factorized update).
+//! The RKN observation update (docs/math.md (M7); paper appendix A, eq. of the factorized update).
 //!
 //! With observation model `H = [I, 0]`, an observation `w` (m) of `μu` with variance `r` gives,
 //! element-wise, `q_u = σu/(σu + r)`, `q_l = σs/(σu + r)`, `e = w − μu` and
@@ -74,7 +74,7 @@ pub fn observation_update<T: Real>(
 /// with respect to the posterior, **adds** the loss's gradients with respect to the prior, the
 /// observation and the observation variance to `grad_prior`, `grad_obs`, `grad_obs_var`.
 ///
-/// Recomputes the gains from the prior instead of saving them (docs/math.md §2).
+/// Recomputes the gains from the prior instead of saving them (docs/math.md (M9)).
 pub fn observation_update_backward<T: Real>(
     prior: BeliefRef<'_, T>,
     obs: &[T],

@@ -1,4 +1,4 @@
-//! The two predict steps of MTS3, built from [`FactorizedTransition`] (SPEC §3–4).
+//! The two predict steps of MTS3, built from [`FactorizedTransition`] (docs/math.md §7–§8).
 //!
 //! * [`task_conditional_predict`], fast time scale (paper §4.1, the task-conditional marginal
 //!   transition): `μ⁻ = A μ⁺ + b(a) + C μ_l`, `Σ⁻ = fact(A, Σ⁺) + fact(C, Σ_l) + diag(Q)`, where
@@ -10,7 +10,7 @@
 //! * [`task_predict`], slow time scale (paper §4.2): `μ_l⁻ = X μ_l⁺ + Y μ_α`,
 //!   `Σ_l⁻ = fact(X, Σ_l⁺) + fact(Y, diag σ_α) + diag(S)`, where `N(μ_α, diag σ_α)` is the
 //!   abstract action (`2m`-dim diagonal Gaussian). [`task_predict_coupled`] adds the coupling to
-//!   the level above, `+ C_up μ_up`, `+ fact(C_up, Σ_up)` (SPEC §5), and can leave out
+//!   the level above, `+ C_up μ_up`, `+ fact(C_up, Σ_up)` (docs/math.md (M30)), and can leave out
 //!   `fact(Y, diag σ_α)` (compat option 2, "drop the action covariance").
 //!
 //! Both are marginalisations of a linear Gaussian over an independent Gaussian input, so the
@@ -237,8 +237,8 @@ pub fn fast_predict_backward_params<T: Real>(
     grad_a.accumulate_cov(a, post.cov, grad_prior.cov)
 }
 
-/// The coupling of a slow level to the level above (SPEC §5): `C_up` and the upper level's task
-/// belief of the current upper window.
+/// The coupling of a slow level to the level above (docs/math.md (M30), (M33)): `C_up` and the
+/// upper level's task belief of the current upper window.
 #[derive(Debug, Clone, Copy)]
 pub struct UpperTask<'a, T> {
     /// The coupling transition `C_up`.
@@ -256,8 +256,8 @@ pub struct UpperTaskGrad<'a, T> {
     pub task: BeliefMut<'a, T>,
 }
 
-/// The abstract action of a slow predict (SPEC §4): the aggregated action `N(μα, diag σα)`
-/// (`B × 2m`), the matrix `Y` that brings it in, and whether its covariance enters
+/// The abstract action of a slow predict (docs/math.md (M29)): the aggregated action
+/// `N(μα, diag σα)` (`B × 2m`), the matrix `Y` that brings it in, and whether its covariance enters
 /// (`covariance = false` is compat option 2).
 #[derive(Debug, Clone, Copy)]
 pub struct ActionTerm<'a, T> {
@@ -280,7 +280,7 @@ pub struct ActionTermGrad<'a, T> {
     pub var: &'a mut [T],
 }
 
-/// Slow-scale task predict of a level with the coupling to the level above (SPEC §4–5):
+/// Slow-scale task predict of a level with the coupling to the level above (docs/math.md (M30)):
 /// `μ⁻ = X μ⁺ + Y μα (+ C_up μ_up)`, `Σ⁻ = fact(X, Σ⁺) [+ fact(Y, diag σα)] (+ fact(C_up, Σ_up))
 /// + diag(S)`. `action_covariance = false` leaves `fact(Y, diag σα)` out (compat option 2).
 /// Writes `prior`; no allocation.

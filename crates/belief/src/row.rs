@@ -1,5 +1,5 @@
 //! Batch-1 row kernels: the per-step forms of the belief algebra for a streaming filter that
-//! runs one belief at a time (SPEC §2–5).
+//! runs one belief at a time (docs/math.md §2–§8).
 //!
 //! Same formulas as the batched operations — the observation update and the set update's gain
 //! form *are* the batched ones' per-row code — but with the transition products as
@@ -23,7 +23,7 @@ use crate::set_update::gain_form;
 use crate::transition::FactorizedTransition;
 
 /// A [`FactorizedTransition`] packed for the row kernels: `M μ` and `fact(M, Σ)` as
-/// [`RowProduct`]s over `Mᵀ` and the propagation matrix `W(M)` (SPEC §2 rule 5). A copy:
+/// [`RowProduct`]s over `Mᵀ` and the propagation matrix `W(M)` (docs/math.md (M16)). A copy:
 /// later changes to the transition do not reach it.
 #[derive(Debug, Clone)]
 pub struct RowTransition<T> {
@@ -103,7 +103,7 @@ pub fn observation_update_row<T: Real>(
     }
 }
 
-/// The running sums of a set update (SPEC §2 rule 3) folded in one observation at a time:
+/// The running sums of a set update (docs/math.md (M11)) folded in one observation at a time:
 /// `S = Σ 1/ν_n`, `P = Σ β_n/ν_n` over the window's observed steps so far.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SetSums<T> {
@@ -163,7 +163,7 @@ impl<T: Real> SetSums<T> {
     }
 }
 
-/// The running sums of a Bayesian aggregation (SPEC §2 rule 4) folded in one element at a time,
+/// The running sums of a Bayesian aggregation (docs/math.md (M13)) folded in one element at a time,
 /// with its diagonal prior `N(μ0, σ0)`: `S = Σ 1/ρ_n`, `P = Σ (α_n − μ0)/ρ_n`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AggregationSums<T> {
@@ -233,8 +233,8 @@ impl<T: Real> AggregationSums<T> {
 }
 
 /// The part of a fast predict that is constant over a window: the task term plus the process
-/// noise, `C μtask` and `fact(C, Σtask) + diag(Q)` (SPEC §3; the one-level model's is `0`,
-/// `diag(Q)`). The row form of [`crate::TaskTerm`].
+/// noise, `C μtask` and `fact(C, Σtask) + diag(Q)` (docs/math.md (M21); the one-level model's is
+/// `0`, `diag(Q)`). The row form of [`crate::TaskTerm`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct FastPredictTerm<T> {
     mean: Vec<T>,

@@ -1,5 +1,5 @@
 //! The task update: a factorized belief conditioned on a *set* of observations of its upper half
-//! (SPEC §2 rule 3; paper §4.2 and appendix B, the slow time scale's "observation update").
+//! (docs/math.md §4; paper §4.2 and appendix B, the slow time scale's "observation update").
 //!
 //! The paper writes it in precision form: invert the prior (rule 1), add `Σ_n 1/ν_n` to the
 //! upper precision, invert back, and move the mean by `Σ⁺ Hᵀ Σ_n (β_n − μu)/ν_n`. With
@@ -12,7 +12,7 @@
 //!                          σl⁺ = σl − σs² S g = (σl + d S) g,   d = σu σl − σs²
 //! ```
 //!
-//! (docs/math.md §3 derives it). [`set_update`] runs this gain form: it needs no inversion of a
+//! (docs/math.md (M11) derives it). [`set_update`] runs this gain form: it needs no inversion of a
 //! near-singular precision in `f32`, an empty or fully masked set gives `S = 0` and returns the
 //! prior bit for bit, and `σl⁺` has no cancellation. [`set_update_precision_form`] runs the
 //! paper's steps literally, as a reference and for parity with the public code.
@@ -176,7 +176,7 @@ pub fn set_update_precision_form<T: Real>(
 
 /// Vector–Jacobian product of [`set_update`]: **adds** the gradients with respect to the prior,
 /// the set's observations and their variances to `grad_prior`, `grad_obs`, `grad_obs_var`
-/// (docs/math.md §3). Masked elements receive no gradient.
+/// (docs/math.md (M12)). Masked elements receive no gradient.
 pub fn set_update_backward<T: Real>(
     prior: BeliefRef<'_, T>,
     obs: &[T],

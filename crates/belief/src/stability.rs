@@ -93,9 +93,9 @@ pub fn limit_spectral_radius<T: Real>(m: &mut [T], n: usize, max_radius: f64) ->
 }
 
 /// The spectral radius of the factorized covariance map of the transition `m` (row-major
-/// `2·latent × 2·latent`): `Σ ↦ fact(M, Σ)` on `[σu | σl | σs]` (SPEC §2.5), or, for a diagonal
-/// belief (`diagonal`: `σs` is projected to 0 after every predict), on `[σu | σl]`. An open
-/// loop's covariance grows without bound when it exceeds 1, even where `ρ(M) < 1`: the
+/// `2·latent × 2·latent`): `Σ ↦ fact(M, Σ)` on `[σu | σl | σs]` (docs/math.md (M16)), or, for a
+/// diagonal belief (`diagonal`: `σs` is projected to 0 after every predict), on `[σu | σl]`. An
+/// open loop's covariance grows without bound when it exceeds 1, even where `ρ(M) < 1`: the
 /// factorization keeps only the diagonal of each block of `M Σ Mᵀ`.
 ///
 /// # Errors

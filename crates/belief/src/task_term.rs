@@ -1,4 +1,5 @@
-//! The task term of the fast predict, `C μtask` and `fact(C, Σtask)` (SPEC §3, paper §4.1).
+//! The task term of the fast predict, `C μtask` and `fact(C, Σtask)` (docs/math.md (M21), paper
+//! §4.1).
 //!
 //! The fast time scale's predict adds the task belief of window `k` through the coupling `C`.
 //! The task belief is constant over the window's `H` steps, so the term is computed once per

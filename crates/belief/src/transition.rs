@@ -1,5 +1,5 @@
 //! A linear transition `z ↦ M z` on factorized beliefs: the mean product and the factorized
-//! propagation `fact(M, Σ)` (SPEC §2 rule 5; paper appendix A).
+//! propagation `fact(M, Σ)` (docs/math.md (M15); paper appendix A).
 //!
 //! `M` is `2m × 2m` in four dense `m × m` blocks `[[M11, M12], [M21, M22]]`. The propagated
 //! covariance `M Σ Mᵀ` is dense; MTS3 and RKN keep only its three block diagonals
@@ -372,7 +372,7 @@ impl<T: Real> TransitionGrad<T> {
         self.w.fill(T::zero());
     }
 
-    /// Folds the accumulated `∂L/∂W` into `∂L/∂M` through `W = W(M)` (docs/math.md §5), clears
+    /// Folds the accumulated `∂L/∂W` into `∂L/∂M` through `W = W(M)` (docs/math.md (M18)), clears
     /// `∂L/∂W`, and returns `∂L/∂M` (row-major `2m × 2m`). Call once after the last backward.
     pub fn finish(&mut self, t: &FactorizedTransition<T>) -> Result<&[T]> {
         self.check(t)?;

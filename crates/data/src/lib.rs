@@ -10,7 +10,7 @@
 //! | variable length | [`Trajectory`], [`TrajectorySet`]: channel selection, splits by trajectory ([`TrajectorySet::split_random`], [`TrajectorySet::split_by_ids`]), windowing ([`TrajectorySet::windows`]) |
 //! | fixed length | [`Dataset`]: `N × T × D` contiguous `f32` observations, actions, targets |
 //! | normalize | [`Normalizer`] fitted on training data only, serde-serializable |
-//! | mask | [`MaskSampler`] + [`Curriculum`] for training (SPEC §6), [`eval_mask`] (SPEC §7) |
+//! | mask | [`MaskSampler`] + [`Curriculum`] for training (docs/math.md §13), [`eval_mask`] (docs/math.md (M49)) |
 //! | batch | [`BatchSampler`] (seeded shuffle), [`Batch`] (time-major `T × B × D`) |
 //! | write | [`write_dataset_npz`], [`write_mts3_npz`], [`write_npy`], [`write_npz`] |
 //!

@@ -5,7 +5,7 @@
 //! stored **time-major** like [`crate::Batch`]: step `t` of all sequences is the contiguous `B`-slice
 //! [`Mask::step`], which is what a recurrence over `t` reads.
 //!
-//! # Training (SPEC §6, paper §"Imputation Based Training")
+//! # Training (docs/math.md §13, paper §"Imputation Based Training")
 //! Resampled for every batch by a seeded [`MaskSampler`]:
 //! 1. one window rate `p ~ U(0, p_task)` is drawn for the batch;
 //! 2. every window except the first of every sequence is masked whole with probability `p` —
@@ -16,7 +16,7 @@
 //!
 //! `p_task` follows the [`Curriculum`]: 0.05, raised by 0.1 every 10 epochs, capped at 0.75.
 //!
-//! # Evaluation (SPEC §7)
+//! # Evaluation (docs/math.md (M49))
 //! [`eval_mask`]: the first `k` windows observed, everything after masked (no randomness).
 
 use rand::{Rng, SeedableRng};
@@ -159,7 +159,7 @@ pub struct Curriculum {
 }
 
 impl Default for Curriculum {
-    /// The paper's curriculum (SPEC §6).
+    /// The curriculum of docs/math.md (M46).
     fn default() -> Self {
         Self {
             start: 0.05,
@@ -279,7 +279,7 @@ impl MaskSampler {
 }
 
 /// Evaluation mask: the first `context_windows` windows of every sequence observed, the rest
-/// masked (SPEC §7 uses 2 context windows, horizon `T − 2H`).
+/// masked (docs/math.md (M49) uses 2 context windows, horizon `T − 2H`).
 ///
 /// # Errors
 /// [`crate::DataError::InvalidParam`] for zero sizes or `context_windows · H > T`.

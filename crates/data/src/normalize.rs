@@ -1,4 +1,5 @@
-//! Per-channel zero-mean / unit-std normalization (SPEC §6), fitted on training data only.
+//! Per-channel zero-mean / unit-std normalization (docs/math.md (M48)), fitted on training data
+//! only.
 //!
 //! Statistics are accumulated in `f64` and use the population standard deviation (ddof 0), as the
 //! Schunk split file prescribes. A channel that is constant on the training data (std 0, e.g. an

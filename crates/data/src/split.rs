@@ -1,4 +1,5 @@
-//! Train / validation / test splits by trajectory (SPEC §7: never select on the test set).
+//! Train / validation / test splits by trajectory (docs/math.md (M57): never select on the test
+//! set).
 //!
 //! A split assigns whole trajectories, so no trajectory's windows appear in two parts. Random
 //! splits are drawn from an explicit seed with ChaCha8: same seed, same split.

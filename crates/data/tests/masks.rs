@@ -1,4 +1,4 @@
-//! Statistical and reproducibility properties of the training masks (SPEC §6).
+//! Statistical and reproducibility properties of the training masks (docs/math.md §13).
 //!
 //! Bounds are 5 standard errors of the binomial estimate, so a correct sampler fails with
 //! probability below 1e-6 per assertion, while a wrong rate (e.g. 0.80 instead of 0.85 per step,

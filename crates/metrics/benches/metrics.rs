@@ -1,4 +1,4 @@
-//! Speed of `mts3_metrics` on a HalfCheetah-sized evaluation (SPEC §8: T = 360 steps,
+//! Speed of `mts3_metrics` on a HalfCheetah-sized evaluation (docs/math.md §16: T = 360 steps,
 //! context 60, horizon 300) of 64 sequences × 17 channels, scored in bins of 50 horizon steps.
 //!
 //! Quick run: `cargo bench -p mts3-metrics --bench metrics -- --warm-up-time 1 --measurement-time 2`.

@@ -10,9 +10,10 @@ use crate::gaussian;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MetricsParams {
     /// `ε` added to every predicted variance in NLL, coverage and CRPS: paper 0, public code 1e-8
-    /// in evaluation (SPEC §9.6).
+    /// in evaluation (docs/math.md §17, option 6).
     pub var_epsilon: f64,
-    /// Added to the normalizer's std when denormalizing: paper 0, public code 1e-10 (SPEC §9.6).
+    /// Added to the normalizer's std when denormalizing: paper 0, public code 1e-10
+    /// (docs/math.md (M48)).
     pub std_epsilon: f64,
     /// Central-interval levels whose coverage is reported, each in (0, 1).
     pub coverage_levels: Vec<f64>,

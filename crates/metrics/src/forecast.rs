@@ -15,7 +15,8 @@ pub struct Forecast {
     /// Shape `T × N × D`.
     pub layout: Layout,
     /// Rows `0..context` are the observed context: each was predicted with observations up to
-    /// its step. Row `context` is horizon step 1, the first row the protocol scores (SPEC §7).
+    /// its step. Row `context` is horizon step 1, the first row the protocol scores
+    /// (docs/math.md (M49)).
     pub context: usize,
     /// Means `μ`, time-major (element `(t, n, d)` at [`Layout::index`]).
     pub mean: Vec<f32>,

@@ -253,8 +253,8 @@ pub fn central_interval_z(level: f64) -> Result<f64> {
 }
 
 /// Negative log-likelihood of `y` under `N(mean, var)`: `½[ln var + ln 2π + (y − mean)²/var]`
-/// (one channel of the SPEC §6 loss). Needs `var > 0`; callers add their variance epsilon to
-/// `var` first (SPEC §9.6).
+/// (one channel of the loss, docs/math.md (M43)). Needs `var > 0`; callers add their variance
+/// epsilon to `var` first (docs/math.md §17, option 6).
 ///
 /// `ln 2π` is the correctly rounded constant. Before this function was the one NLL, training and
 /// validation computed `(2π).ln()`, which the platform's `ln` returns one ulp lower: their values

@@ -1,5 +1,5 @@
-//! Evaluation metrics of probabilistic multi-step predictions (SPEC §7, the paper's §"Experiments"),
-//! and the workspace's one Gaussian NLL ([`gaussian::gaussian_nll`]).
+//! Evaluation metrics of probabilistic multi-step predictions (docs/math.md §15, the paper's
+//! §"Experiments"), and the workspace's one Gaussian NLL ([`gaussian::gaussian_nll`]).
 //!
 //! This crate knows nothing of models: it scores buffers of numbers. It is what the training
 //! loss, validation, evaluation and reports of `mts3-ssm` and `mts3` share.
@@ -27,7 +27,7 @@
 //! - **RMSE** `= sqrt(mean over scored (t, n, d) of (μ̃ − ỹ)²)` on denormalized values
 //!   `x̃ = x · s_d + mean_d` (data units; without statistics, in the units given);
 //! - **NLL** `= mean over scored (t, n) of Σ_d ½[ln σ² + ln 2π + (y − μ)²/σ²]` on normalized values
-//!   (SPEC §6 loss; per step, summed over channels);
+//!   (the loss, docs/math.md (M43); per step, summed over channels);
 //! - **coverage** at level `p`: fraction of scored `(t, n, d)` with `|y − μ| ≤ z_p σ`,
 //!   `z_p = Φ⁻¹((1 + p)/2)` computed by [`gaussian::central_interval_z`] (0.6745, 1.6449, 1.9600
 //!   for 50 / 90 / 95 %); a calibrated model covers `p`;

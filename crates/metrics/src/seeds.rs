@@ -1,5 +1,4 @@
-//! Mean ± std over seeds of every pooled and per-bin metric (SPEC §7: "Report mean ± std over
-//! seeds").
+//! Mean ± std over seeds of every pooled and per-bin metric (docs/math.md (M56)).
 
 use std::fmt::Write as _;
 
@@ -60,7 +59,7 @@ pub struct SummaryRow {
     pub crps: Option<MeanStd>,
 }
 
-/// Metrics as mean ± std over seeds (SPEC §7: "Report mean ± std over seeds"), one row per bin and
+/// Metrics as mean ± std over seeds (docs/math.md (M56)), one row per bin and
 /// a last pooled row, from [`summarize_seeds`].
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct SeedSummary {

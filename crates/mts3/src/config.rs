@@ -1,9 +1,9 @@
 //! Run configurations in TOML: where the data comes from, the model, training and evaluation.
 //!
 //! Every section and key is optional except `[data]`'s source; a missing key takes the paper's
-//! value (SPEC §3–8), and an unknown key is an error naming it. A run folder keeps the config it
-//! was started with (`config.toml`), so `mts3 resume` and readers of the results know exactly
-//! what ran.
+//! value (docs/math.md §7–§16), and an unknown key is an error naming it. A run folder keeps the
+//! config it was started with (`config.toml`), so `mts3 resume` and readers of the results know
+//! exactly what ran.
 //!
 //! ```toml
 //! name = "my-robot"
@@ -237,7 +237,7 @@ impl Default for CsvConfig {
     }
 }
 
-/// The `[eval]` section: how long-horizon predictions are scored (SPEC §7).
+/// The `[eval]` section: how long-horizon predictions are scored (docs/math.md §15).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
@@ -360,8 +360,8 @@ impl RunConfig {
         toml::to_string_pretty(self).map_err(|e| bad(Path::new(""), e.to_string()))
     }
 
-    /// A run of the named preset (SPEC §8, [`mts3_ssm::PRESETS`]) on `data` (a path), or, for a
-    /// simulator preset without a path, on that simulator.
+    /// A run of the named preset (docs/math.md §16, [`mts3_ssm::PRESETS`]) on `data` (a path), or,
+    /// for a simulator preset without a path, on that simulator.
     pub fn from_preset(name: &str, data: Option<PathBuf>) -> Result<Self> {
         let p = mts3_ssm::preset(name)?;
         let simulator = match &data {

@@ -23,7 +23,7 @@ pub const DEFAULT_SIMULATOR: &str = "switching-lds-rare";
 /// The demo's run configuration of `simulator` for the two-level model with a training budget of
 /// `minutes`: small models that learn in minutes on two cores. For the default simulator the
 /// setting of `crates/ssm/tests/two_levels.rs` (T = 150, H = 15, observe 30 steps, predict 120);
-/// for another, its preset's time scales (SPEC §8).
+/// for another, its preset's time scales (docs/math.md §16).
 pub fn demo_config(simulator: &str, seed: u64, minutes: f64) -> Result<RunConfig> {
     if !(minutes.is_finite() && minutes > 0.0) {
         return Err(Error::Usage(format!(

@@ -1,5 +1,5 @@
-//! Scoring long-horizon predictions (SPEC §7) against "hold the last observation", in tables per
-//! channel and per horizon bin.
+//! Scoring long-horizon predictions (docs/math.md §15) against "hold the last observation", in
+//! tables per channel and per horizon bin.
 //!
 //! The headline is per channel: a pool of RMSEs over channels of different units (joint degrees
 //! with newtons) means nothing, so the tables that pool channels pool normalized values (each

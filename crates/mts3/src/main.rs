@@ -46,8 +46,8 @@ struct TrainArgs {
     /// Run configuration (TOML; see `docs/configs.md`).
     #[arg(long, conflicts_with = "preset")]
     config: Option<PathBuf>,
-    /// A named preset (SPEC §8: half-cheetah, maze2d, schunk, switching-lds, …) instead of a
-    /// config file.
+    /// A named preset (docs/math.md §16: half-cheetah, maze2d, schunk, switching-lds, …) instead of
+    /// a config file.
     #[arg(long)]
     preset: Option<String>,
     /// Data for a preset: a folder of CSV trajectories or an `.npz` (built-in simulators need

@@ -152,9 +152,9 @@ impl ModelSpec {
         })
     }
 
-    /// The configuration of kind `kind` for the dataset of `preset` (SPEC §8): MTS3's preset,
-    /// or the baseline's appendix-E values for that dataset where the paper gives them, else
-    /// its defaults with the preset's latent size; always with the preset's window `H`, so
+    /// The configuration of kind `kind` for the dataset of `preset` (docs/math.md §16): MTS3's
+    /// preset, or the baseline's appendix-E values for that dataset where the paper gives them,
+    /// else its defaults with the preset's latent size; always with the preset's window `H`, so
     /// that every kind is trained and scored on the same masks and contexts.
     ///
     /// # Errors

@@ -1,6 +1,6 @@
-//! faer's f32 products of the MTS3 model's linear layers (Schunk setting, SPEC §8: `D = A = 6`,
-//! `m = 30`, hidden 120 / 120 / 240 / 240) at a given number of rows, as `Linear` runs them:
-//! forward `Y = X·W`, backward `∂X = ∂Y·Wᵀ` and `∂W = Xᵀ·∂Y`, all row-major.
+//! faer's f32 products of the MTS3 model's linear layers (Schunk setting, docs/math.md §16:
+//! `D = A = 6`, `m = 30`, hidden 120 / 120 / 240 / 240) at a given number of rows, as `Linear` runs
+//! them: forward `Y = X·W`, backward `∂X = ∂Y·Wᵀ` and `∂W = Xᵀ·∂Y`, all row-major.
 //!
 //! Why it exists: it shows how the products slow down once a layer's activations outgrow the
 //! core's L2 cache, the reason for the trainer's micro-batches (`mts3_ssm::micro_batch_rows`,

@@ -1,10 +1,11 @@
 //! The exact one-step predictions of the switching linear system given its true modes: a Kalman
 //! filter with the ground-truth matrices, the best any model can do on `switching-lds` data.
 //!
-//! Per step `t` (the order of SPEC §3): update with `y_t`, then predict with `A_{k(t)}` and `u_t`;
-//! the predicted observation `N(C m⁻_{t+1}, C P⁻_{t+1} Cᵀ + r² I)` is the forecast of target `t`
-//! (`= y_{t+1}`). The prior before `y_0` is the simulator's `x_0 ~ N(0, I)`. Computed in f64;
-//! buffers are allocated once per call, except the Cholesky factor (one small `d × d` per step).
+//! Per step `t` (the order of docs/math.md (M23)): update with `y_t`, then predict with `A_{k(t)}`
+//! and `u_t`; the predicted observation `N(C m⁻_{t+1}, C P⁻_{t+1} Cᵀ + r² I)` is the forecast of
+//! target `t` (`= y_{t+1}`). The prior before `y_0` is the simulator's `x_0 ~ N(0, I)`. Computed in
+//! f64; buffers are allocated once per call, except the Cholesky factor (one small `d × d` per
+//! step).
 
 use crate::error::{Result, invalid};
 use crate::lds::SwitchingLds;

@@ -2,8 +2,8 @@
 //! table, of which [`SIMULATORS`] lists the names.
 //!
 //! This is the registry of what can be simulated, not the table of experiment settings: those
-//! (window, sequence length, latent size, …; SPEC §8) are `mts3_ssm::presets::TABLE`, one row
-//! per dataset, with a row of the same name for each simulator here.
+//! (window, sequence length, latent size, …; docs/math.md §16) are `mts3_ssm::presets::TABLE`, one
+//! row per dataset, with a row of the same name for each simulator here.
 
 use crate::error::{Result, SimError};
 use crate::{
@@ -56,8 +56,8 @@ const fn entry(
 
 /// Every built-in simulator, in the order of the docs.
 ///
-/// Sizes follow SPEC §8 where the paper gives them (Maze2D: sequences of 450 steps; hydraulics:
-/// 150-step context and 1200-step horizon), otherwise 10 s of data per trajectory.
+/// Sizes follow docs/math.md §16 where the paper gives them (Maze2D: sequences of 450 steps;
+/// hydraulics: 150-step context and 1200-step horizon), otherwise 10 s of data per trajectory.
 ///
 /// `"switching-lds-rare"` is the switching linear system with rarer mode switches
 /// ([`SwitchingLdsParams::rare_switches`]), 40 trajectories of 1200 steps: the setting in which

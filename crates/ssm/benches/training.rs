@@ -1,4 +1,4 @@
-//! Speed of the MTS3 model in the Schunk setting (SPEC §8; paper appendix, Schunk arm):
+//! Speed of the MTS3 model in the Schunk setting (docs/math.md §16; paper appendix, Schunk arm):
 //! `B = 64` sequences of `T = 450` steps, `D = A = 6`, latent `m = 30`, two levels with window
 //! `H = 75`, hidden widths 120 / 120 / 240 / 240.
 //!

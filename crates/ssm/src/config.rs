@@ -1,12 +1,12 @@
 //! Model hyperparameters, validated once (`ModelConfig` → [`ModelConfig::check`] →
-//! [`CheckedModelConfig`]); defaults are the paper's (SPEC §3–5, §8).
+//! [`CheckedModelConfig`]); defaults are the paper's (docs/math.md §7–§10, §16).
 
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SsmError};
 
 /// How the task-coupling matrices `C` (fast scale) and the abstract-action matrices `Y` (slow
-/// scale) start. The paper is silent (SPEC §4).
+/// scale) start. The paper is silent (docs/math.md (M38)).
 ///
 /// We start them at zero (default): with the public code's choice (the same near-identity
 /// blocks as `A`), every fast step adds the task mean to the state, so an unobserved horizon
@@ -24,13 +24,13 @@ pub enum CouplingInit {
     SameAsTransition,
 }
 
-/// Behaviours of the authors' public PyTorch code that differ from the paper (SPEC §9). Every
-/// field defaults to `false` (= the paper); [`Compat::public_code`] turns all on.
+/// Behaviours of the authors' public PyTorch code that differ from the paper (docs/math.md §17).
+/// Every field defaults to `false` (= the paper); [`Compat::public_code`] turns all on.
 ///
-/// SPEC §9 option 5 (a fixed per-step drop rate of 0.15, the curriculum acting on window masks
-/// only) has no field: it is exactly what SPEC §6 prescribes for the paper (steps observed with
-/// p = 0.85, the curriculum on whole windows), so a flag for it could change nothing. Files
-/// written while it existed still load: the key `fixed_obs_mask_rate` is accepted and ignored
+/// docs/math.md §17, option 5 (a fixed per-step drop rate of 0.15, the curriculum acting on window
+/// masks only) has no field: it is exactly what docs/math.md (M45) prescribes for the paper (steps
+/// observed with p = 0.85, the curriculum on whole windows), so a flag for it could change nothing.
+/// Files written while it existed still load: the key `fixed_obs_mask_rate` is accepted and ignored
 /// (the private `CompatFile` reads it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(from = "CompatFile")]
@@ -52,8 +52,8 @@ pub struct Compat {
 }
 
 /// What a config file or checkpoint may hold under `compat`: [`Compat`]'s fields plus the
-/// retired `fixed_obs_mask_rate` key of SPEC §9 option 5, read and dropped (unknown keys are
-/// still refused).
+/// retired `fixed_obs_mask_rate` key of docs/math.md §17, option 5, read and dropped (unknown keys
+/// are still refused).
 #[derive(Debug, Clone, Copy, Default, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct CompatFile {
@@ -121,7 +121,7 @@ pub struct ModelConfig {
     pub latent: usize,
     /// Window lengths of the slow levels in base steps, increasing, each a multiple of the one
     /// before: `[75]` is the paper's two-level model, `[]` the one-level model (MTS3 without the slow scale),
-    /// `[15, 75]` three levels (SPEC §5).
+    /// `[15, 75]` three levels (docs/math.md (M32)).
     pub strides: Vec<usize>,
     /// Hidden width of the observation encoder (paper 120).
     pub encoder_hidden: usize,
@@ -137,7 +137,7 @@ pub struct ModelConfig {
     pub noise_init: f64,
     /// Initialisation of `C` and `Y`.
     pub coupling_init: CouplingInit,
-    /// Truncated back-propagation (SPEC §3): the fast state's gradient is cut at window
+    /// Truncated back-propagation (docs/math.md (M25)): the fast state's gradient is cut at window
     /// boundaries (the first slow level's stride; for a one-level model, every `tbptt` steps).
     /// `false` back-propagates through the whole sequence (used by the gradient checks).
     pub truncate_gradients: bool,

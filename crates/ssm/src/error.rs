@@ -76,8 +76,8 @@ pub enum SsmError {
         /// Its size in bytes, when it fits a `u64`.
         bytes: Option<u64>,
     },
-    /// An open-loop prediction left the finite or plausible range (SPEC §7): the step, the
-    /// level whose belief diverged first, and the value. "Plausible" is
+    /// An open-loop prediction left the finite or plausible range (docs/math.md (M50)): the step,
+    /// the level whose belief diverged first, and the value. "Plausible" is
     /// [`ROLLOUT_MEAN_BOUND`](crate::predict::ROLLOUT_MEAN_BOUND) for a mean and
     /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND) for a variance, in normalized
     /// units (the same bounds for a level's latent belief).

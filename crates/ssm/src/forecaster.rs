@@ -5,8 +5,8 @@
 //! action — to a Gaussian (mean, variance) prediction of the next observation at every step,
 //! recorded on a [`Tape`] so the same trainer can back-propagate through it. Training
 //! ([`Training`](crate::Training)) fits it by the Gaussian NLL of the next observation under
-//! the imputation masks of SPEC §6; [`predict`](crate::predict()) asks it the long-horizon
-//! question of SPEC §7 by observing the first `context_windows·H` steps only.
+//! the imputation masks of docs/math.md §13; [`predict`](crate::predict()) asks it the long-horizon
+//! question of docs/math.md (M49) by observing the first `context_windows·H` steps only.
 
 use mts3_nn::{ParamStore, Tape, Var};
 
@@ -43,9 +43,9 @@ pub trait Forecaster: Send + Sync {
     fn store_mut(&mut self) -> &mut ParamStore<f32>;
 
     /// The window length `H` for sequences of `steps` steps: the unit of the imputation masks
-    /// (SPEC §6: whole windows are masked) and of the evaluation protocol's context
-    /// (`context_windows·H` observed steps, SPEC §7). MTS3 uses its first slow level's stride;
-    /// a baseline uses the window its config names, so that models compared are trained and
+    /// (docs/math.md (M45): whole windows are masked) and of the evaluation protocol's context
+    /// (`context_windows·H` observed steps, docs/math.md (M49)). MTS3 uses its first slow level's
+    /// stride; a baseline uses the window its config names, so that models compared are trained and
     /// scored on the same masks and contexts.
     fn window(&self, steps: usize) -> usize;
 
@@ -129,7 +129,8 @@ pub trait Forecaster: Send + Sync {
         Ok(())
     }
 
-    /// Variance epsilon of the training NLL (SPEC §9's `epsilons`; 0 for the paper).
+    /// Variance epsilon of the training NLL (docs/math.md §17, option 6 `epsilons`; 0 for the
+    /// paper).
     fn train_nll_eps(&self) -> f64 {
         0.0
     }

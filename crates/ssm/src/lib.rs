@@ -1,4 +1,4 @@
-//! The trainable N-level MTS3 world model (Shaj et al., NeurIPS 2023; SPEC §3–7).
+//! The trainable N-level MTS3 world model (Shaj et al., NeurIPS 2023; docs/math.md §7–§15).
 //!
 //! * [`Mts3`]: the model — a fast time-scale SSM (level 0, per step) conditioned on the task
 //!   belief of a slow time-scale SSM (level 1, per window of `H` steps), and optionally more
@@ -7,7 +7,7 @@
 //! * [`FastFilter`], [`SlowFilter`]: each level's whole recurrence as one fused tape operation
 //!   with a hand-written backward built from `mts3-belief`'s adjoints.
 //! * [`ModelConfig`] / [`Compat`]: hyperparameters (defaults = the paper) and the public code's
-//!   behaviours as named options; [`preset`]: per-dataset settings (SPEC §8).
+//!   behaviours as named options; [`preset`]: per-dataset settings (docs/math.md §16).
 //! * [`train`](mod@train): [`train()`], [`Training`] (resumable), [`TrainStep`] — training with
 //!   imputation masks and validation model selection; [`predict`](mod@predict): the long-horizon
 //!   protocol, a [`Forecast`] scored by `mts3-metrics` (RMSE, NLL, calibration, CRPS);

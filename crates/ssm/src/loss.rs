@@ -1,4 +1,5 @@
-//! The training objective: Gaussian negative log-likelihood of the next observations (SPEC §6).
+//! The training objective: Gaussian negative log-likelihood of the next observations
+//! (docs/math.md (M43)).
 
 use mts3_metrics::gaussian::gaussian_nll;
 use std::sync::Arc;

@@ -1,6 +1,6 @@
-//! The long-horizon prediction protocol (SPEC §7), the one way the workspace predicts a dataset:
-//! [`predict`] a [`Forecast`] (`mts3_metrics`' forecast type) with the first windows observed and
-//! the rest open loop, and [`evaluate_nll`], its validation score.
+//! The long-horizon prediction protocol (docs/math.md §15), the one way the workspace predicts a
+//! dataset: [`predict`] a [`Forecast`] (`mts3_metrics`' forecast type) with the first windows
+//! observed and the rest open loop, and [`evaluate_nll`], its validation score.
 
 use mts3_data::{Batch, Dataset};
 use mts3_metrics::{Forecast, Layout, mean_nll};
@@ -102,15 +102,15 @@ pub fn check_rollout<T: Scalar>(
 /// Predictions of the sequences from index `.0` on: means and variances, time-major.
 type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
 
-/// Predicts every sequence of `data` (normalized) with the long-horizon protocol (SPEC §7): the
-/// first `context_windows` windows observed, the rest predicted open loop under the logged
-/// actions, in batches split across `threads`.
+/// Predicts every sequence of `data` (normalized) with the long-horizon protocol
+/// (docs/math.md (M49)): the first `context_windows` windows observed, the rest predicted open loop
+/// under the logged actions, in batches split across `threads`.
 ///
 /// The forecast is time-major `T × N × D` in normalized units; row `t` predicts target `t` (the
 /// observation after step `t`). Its `context` is `context_windows·H` (capped at `T`): steps
-/// `0..context` are observed, and targets `context..T` (`T − context` steps, SPEC §7's horizon)
-/// are scored. Target `context − 1`, i.e. `o_context`, is unobserved too but is the one-step
-/// prediction from the last observation, so the protocol does not score it.
+/// `0..context` are observed, and targets `context..T` (`T − context` steps, the horizon of
+/// docs/math.md (M49)) are scored. Target `context − 1`, i.e. `o_context`, is unobserved too but is
+/// the one-step prediction from the last observation, so the protocol does not score it.
 ///
 /// # Errors
 /// [`SsmError::RolloutDiverged`] when the open-loop prediction overflows or leaves the plausible

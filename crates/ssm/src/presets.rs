@@ -1,5 +1,5 @@
-//! Named per-dataset settings (SPEC §8): window `H`, sequence length, context and latent size
-//! of the paper and the public code, as a starting [`ModelConfig`] and [`TrainConfig`].
+//! Named per-dataset settings (docs/math.md §16): window `H`, sequence length, context and latent
+//! size of the paper and the public code, as a starting [`ModelConfig`] and [`TrainConfig`].
 //!
 //! A preset fixes the time scales and the protocol; the data-dependent sizes (`obs_dim`,
 //! `act_dim`) come from the dataset with [`Preset::model_config`].
@@ -52,10 +52,10 @@ const fn row(
     }
 }
 
-/// The one table of dataset names and settings (SPEC §8): one row per dataset of the paper, the
-/// Schunk arm, and the simulators of `mts3-sim` that stand in for the paper's robots. A row with a
-/// simulator's name (`mts3_sim::SIMULATORS`) draws its data from that simulator; how much data
-/// a simulator generates by default is the simulator's own setting (`mts3_sim::preset`).
+/// The one table of dataset names and settings (docs/math.md §16): one row per dataset of the
+/// paper, the Schunk arm, and the simulators of `mts3-sim` that stand in for the paper's robots. A
+/// row with a simulator's name (`mts3_sim::SIMULATORS`) draws its data from that simulator; how
+/// much data a simulator generates by default is the simulator's own setting (`mts3_sim::preset`).
 pub const TABLE: &[Preset] = &[
     //  name               rate   H     T  ctx   m  batch epochs
     row("half-cheetah", 50.0, 15, 360, 4, 30, 1500, 1500),

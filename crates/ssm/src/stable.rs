@@ -16,8 +16,9 @@ pub const STABLE_RADIUS: f64 = 0.9999;
 /// Rescales the transition `matrix` (row-major `2m × 2m`) in place so that its open loop is
 /// stable by construction: the mean map `μ ↦ M μ` has spectral radius at most
 /// [`STABLE_RADIUS`] `= r`, and so has the covariance map, squared: `ρ(W) ≤ r²` where
-/// `W = W(M)` is the factorized propagation (`fact(M, Σ) = cov · W`, SPEC §2.5), restricted to
-/// `[σu | σl]` when `memory = false` (the ablation projects `σs` to 0 after each predict).
+/// `W = W(M)` is the factorized propagation (`fact(M, Σ) = cov · W`, docs/math.md (M16)),
+/// restricted to `[σu | σl]` when `memory = false` (the ablation projects `σs` to 0 after each
+/// predict).
 ///
 /// Why both: the factorized covariance keeps only the diagonal of each block of `M Σ Mᵀ`, and
 /// that projection can grow where `M` does not. `M = diag(B, B)` with `B = [[1, 1], [−1, −0.9]]`

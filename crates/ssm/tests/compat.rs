@@ -237,11 +237,11 @@ fn epsilons_change_only_the_nll() {
     assert!(changed_params(&a, &b).is_empty());
 }
 
-/// SPEC §9 option 5 (a fixed per-step drop rate of 0.15, the curriculum on window masks only)
-/// is what SPEC §6 prescribes for the paper, so it has no flag (a flag for it could change
-/// nothing, and the old one was read by nothing). The paper's mask settings are that rate, and
-/// config files and checkpoints written with the old `fixed_obs_mask_rate` key still load, to
-/// the same settings as without it; other unknown keys are still refused.
+/// docs/math.md §17, option 5 (a fixed per-step drop rate of 0.15, the curriculum on window masks
+/// only) is what docs/math.md (M45) prescribes for the paper, so it has no flag (a flag for it
+/// could change nothing, and the old one was read by nothing). The paper's mask settings are that
+/// rate, and config files and checkpoints written with the old `fixed_obs_mask_rate` key still
+/// load, to the same settings as without it; other unknown keys are still refused.
 #[test]
 fn the_retired_fixed_obs_mask_rate_key_still_loads_and_the_paper_masks_are_option_5() {
     let paper = mts3_data::TrainMaskConfig::paper(H);

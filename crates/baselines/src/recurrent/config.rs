@@ -66,8 +66,8 @@ pub struct RecurrentConfig {
     pub obs_dim: usize,
     /// Action channels `A`.
     pub act_dim: usize,
-    /// The window `H` of the imputation masks and of the evaluation context (SPEC §6–7); the
-    /// model itself has no time scale.
+    /// The window `H` of the imputation masks and of the evaluation context (docs/math.md (M45),
+    /// (M49)); the model itself has no time scale.
     pub window: usize,
     /// Hidden width of the observation encoder (paper 120).
     pub encoder_hidden: usize,

@@ -42,7 +42,8 @@ use mts3_ssm::{Forecaster, Result, Scalar, SeqBatch, SsmError};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-/// Softplus floor of the variance head, MTS3's (SPEC §1): variances stay strictly positive.
+/// Softplus floor of the variance head, MTS3's (docs/math.md (M4)): variances stay strictly
+/// positive.
 const VAR_FLOOR: f64 = 1e-4;
 
 /// The observation encoder (appendix E: one fully connected layer with ReLU, then a linear

@@ -9,14 +9,14 @@
 //! `H` steps (the config's `window`); each step `t` yields a context element `(β_t, ν_t)` =
 //! `enc([o_t, a_t])` (a Gaussian encoder of the observation with the action taken after it; the
 //! element counts only where `o_t`'s flag is set), and the task of window `k` is the posterior
-//! of the set update (SPEC §2.3, `mts3_belief::set_update`) from the prior `N(0, I)` on every
-//! element of windows `0 … k − 1` — computed window by window, `task_k = set_update(task_{k−1},
-//! window k−1)`, which is the same Gaussian conditioning. Window 0 uses the prior. So the task of
-//! row `t` uses only observations of steps `< ⌊t/H⌋·H ≤ t` whose flag is set (no information
-//! from the future, tested), and in the long-horizon protocol (context `c·H` observed steps) the
-//! horizon's task is the posterior of the whole context, as HiP-RSSM conditions its prediction
-//! on the context set. The latent task is a factorized belief of the state's size `2m` (paper:
-//! latent task 30 = latent state 30).
+//! of the set update (docs/math.md (M11), `mts3_belief::set_update`) from the prior `N(0, I)` on
+//! every element of windows `0 … k − 1` — computed window by window,
+//! `task_k = set_update(task_{k−1}, window k−1)`, which is the same Gaussian conditioning. Window 0
+//! uses the prior. So the task of row `t` uses only observations of steps `< ⌊t/H⌋·H ≤ t` whose
+//! flag is set (no information from the future, tested), and in the long-horizon protocol (context
+//! `c·H` observed steps) the horizon's task is the posterior of the whole context, as HiP-RSSM
+//! conditions its prediction on the context set. The latent task is a factorized belief of the
+//! state's size `2m` (paper: latent task 30 = latent state 30).
 
 use std::sync::Arc;
 

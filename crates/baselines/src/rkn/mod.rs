@@ -2,12 +2,12 @@
 //! "Baseline Dynamics Models", kind `"rkn"`), action-conditional as in the paper's comparison.
 //!
 //! The latent state `z = [u; l]` (`2m`) carries MTS3's factorized belief (mean `2m`, covariance
-//! the three diagonals `σu, σl, σs`, SPEC §1). Per step `t`:
+//! the three diagonals `σu, σl, σs`, docs/math.md (M2)). Per step `t`:
 //!
-//! 1. **Observation update** (SPEC §2.2, `mts3_belief::observation_update`) with the encoder's
-//!    `(w_t, r_t)` — the same encoder as MTS3's fast level (one hidden layer of 120 ReLU units,
-//!    linear mean head, `softplus + 1e-4` variance head). A step whose flag is clear skips the
-//!    update (prior = posterior), as in MTS3's fast filter.
+//! 1. **Observation update** (docs/math.md (M7), `mts3_belief::observation_update`) with the
+//!    encoder's `(w_t, r_t)` — the same encoder as MTS3's fast level (one hidden layer of 120 ReLU
+//!    units, linear mean head, `softplus + 1e-4` variance head). A step whose flag is clear skips
+//!    the update (prior = posterior), as in MTS3's fast filter.
 //! 2. **Locally linear transition** (RKN §3.2): `K` basis matrices `A⁽ᵏ⁾` (`2m × 2m`, MTS3's
 //!    four-block form, each initialised as MTS3's `A`, `[[I, 0.2I], [−0.2I, I]]`, plus a uniform
 //!    ±0.01 perturbation drawn from the seed so that the bases are not identical), mixed by
@@ -41,7 +41,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::window::{Window, check_steps};
 
-/// Softplus floor of every variance head (SPEC §1, as MTS3).
+/// Softplus floor of every variance head (docs/math.md (M4), as MTS3).
 const VAR_FLOOR: f64 = 1e-4;
 
 /// Largest accepted size of any width (a typo guard, not a model limit).

@@ -84,8 +84,8 @@ impl RunConfig {
                 ),
             ));
         }
-        // The protocol scores the steps after the context (SPEC §7); found here, not after
-        // training (Training::new checks it again against the data's own length).
+        // The protocol scores the steps after the context (docs/math.md (M49)); found here, not
+        // after training (Training::new checks it again against the data's own length).
         let t = &self.train;
         if d.seq_len > 0 {
             let h = self.model.window_for(d.seq_len);

@@ -338,7 +338,7 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
         md,
         "Produced by `{command}` ({budget}){}: {} seeds per configuration, {} runs, {:.1} min of \
          training (the runs' own training time, summed; this call took {:.1} min). Model selection on the validation split, scores on the \
-         test split, the protocol of SPEC §7. RMSE in the data's units, NLL on normalized values \
+         test split, the protocol of docs/math.md §15. RMSE in the data's units, NLL on normalized values \
          (lower is better), coverage of the central 50 / 90 / 95 % intervals (calibrated: 0.50 / \
          0.90 / 0.95), CRPS in the data's units; mean ± std over the seeds that did not diverge; \
          ✗ where every seed diverged (NaN or infinity), as the paper's ✗. The run folders are \

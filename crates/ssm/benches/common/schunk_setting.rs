@@ -20,7 +20,7 @@ pub const H: usize = 75;
 /// Sequences of the prediction benchmark and its context in windows (2 · 75 = 150 steps).
 pub const N_PREDICT: usize = 79;
 pub const CONTEXT_WINDOWS: usize = 2;
-/// Window-mask rate of the benchmarked step: mid-curriculum (SPEC §6: 0.05 … 0.75).
+/// Window-mask rate of the benchmarked step: mid-curriculum (docs/math.md (M46): 0.05 … 0.75).
 pub const P_TASK: f64 = 0.35;
 
 pub fn config() -> ModelConfig {

@@ -1,4 +1,4 @@
-//! The fast time-scale filter of a whole sequence as one tape operation (SPEC §3).
+//! The fast time-scale filter of a whole sequence as one tape operation (docs/math.md §7).
 
 use mts3_belief::{
     Belief, BeliefMut, BeliefRef, BeliefShape, FactorizedTransition, TaskTerm, TransitionGrad,
@@ -15,9 +15,9 @@ use crate::scalar::{Scalar, c};
 
 const OP: &str = "fast filter";
 
-/// The fast time-scale filter over a whole sequence (SPEC §3): per step `t`, the observation
-/// update with `(w_t, r_t)` where observed, then the task-conditional predict with the control
-/// term `b(a_t)` and the task belief of window `⌊t/H⌋`. The prediction is the prior of step
+/// The fast time-scale filter over a whole sequence (docs/math.md (M23)): per step `t`, the
+/// observation update with `(w_t, r_t)` where observed, then the task-conditional predict with the
+/// control term `b(a_t)` and the task belief of window `⌊t/H⌋`. The prediction is the prior of step
 /// `t + 1` and is what the decoder reads for target `t`.
 ///
 /// Inputs are [`FastIn`] (built from [`super::FastFilterInputs`]): `w`, `r` (`T·B × m`), `b`
@@ -26,9 +26,9 @@ const OP: &str = "fast filter";
 /// Outputs are [`FastOut`] (read back as [`super::FastFilterOutputs`]): the priors and
 /// posteriors of every step.
 ///
-/// Truncated back-propagation (SPEC §3): the gradient reaching the prior of a window's first step
-/// from that step's update is not passed on to the previous window's last predict; the previous
-/// window still receives gradients through its own outputs and through the slow scale.
+/// Truncated back-propagation (docs/math.md (M25)): the gradient reaching the prior of a window's
+/// first step from that step's update is not passed on to the previous window's last predict; the
+/// previous window still receives gradients through its own outputs and through the slow scale.
 #[derive(Debug, Clone)]
 pub struct FastFilter {
     /// Batch size `B`.

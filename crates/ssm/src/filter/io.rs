@@ -22,7 +22,7 @@ pub struct TaskInputs {
     pub c: Var,
 }
 
-/// Inputs of the fast filter op ([`crate::FastFilter`], SPEC §3).
+/// Inputs of the fast filter op ([`crate::FastFilter`], docs/math.md §7).
 #[derive(Debug, Clone, Copy)]
 pub struct FastFilterInputs {
     /// Latent observations `w` (`T·B × m`).
@@ -186,7 +186,7 @@ pub struct ActionInputs {
     pub y: Var,
 }
 
-/// Inputs of the slow filter op of one level ([`crate::SlowFilter`], SPEC §4–5).
+/// Inputs of the slow filter op of one level ([`crate::SlowFilter`], docs/math.md §8–§9).
 #[derive(Debug, Clone, Copy)]
 pub struct SlowFilterInputs {
     /// Abstract observations `β` (`T·B × m`, `2m` without memory).

@@ -1,7 +1,7 @@
 //! The recurrences of MTS3 as fused tape operations: the whole fast-scale filter of a sequence
-//! ([`FastFilter`], SPEC §3, in `fast.rs`) and the whole slow-scale filter of one level
-//! ([`SlowFilter`], SPEC §4–5, in `slow.rs`), each one [`mts3_nn::CustomOp`] whose forward and
-//! hand-written backward are sequences of `mts3-belief` operations and their adjoints: no
+//! ([`FastFilter`], docs/math.md §7, in `fast.rs`) and the whole slow-scale filter of one level
+//! ([`SlowFilter`], docs/math.md §8–§9, in `slow.rs`), each one [`mts3_nn::CustomOp`] whose forward
+//! and hand-written backward are sequences of `mts3-belief` operations and their adjoints: no
 //! Gaussian formula is written here. Their inputs and outputs are named in `io.rs`.
 //!
 //! Fusing the recurrence into one operation keeps the tape small (a few dozen nodes per training

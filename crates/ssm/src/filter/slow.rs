@@ -1,4 +1,4 @@
-//! The slow time-scale filter of one level as one tape operation (SPEC §4–5).
+//! The slow time-scale filter of one level as one tape operation (docs/math.md §8–§9).
 
 use mts3_belief::{
     ActionTerm, ActionTermGrad, Belief, BeliefMut, BeliefRef, DiagMut, DiagRef,
@@ -15,8 +15,8 @@ use crate::scalar::{Scalar, c};
 
 const OP: &str = "slow filter";
 
-/// The slow time-scale filter of one level over a whole sequence (SPEC §4–5): per window `k` of
-/// `H` steps, the task update (set update) with the abstract observations `(β, ν)` of the
+/// The slow time-scale filter of one level over a whole sequence (docs/math.md §8): per window `k`
+/// of `H` steps, the task update (set update) with the abstract observations `(β, ν)` of the
 /// window's observed steps, then, for the next window, the abstract action (Bayesian aggregation
 /// of `(α, ρ)` over the next window's actions from the prior `N(0, 1)`) and the task predict
 /// `X·l + Y·α (+ C·upper)`.

@@ -1,5 +1,6 @@
-//! The N-level MTS3 model: parameters, and the forward pass recorded on a tape (SPEC §3–5).
-//! Its building blocks are in `parts.rs`, the batch and trace types in `batch.rs`.
+//! The N-level MTS3 model: parameters, and the forward pass recorded on a tape
+//! (docs/math.md §7–§9). Its building blocks are in `parts.rs`, the batch and trace types in
+//! `batch.rs`.
 
 mod batch;
 mod parts;
@@ -217,7 +218,8 @@ impl<T: Scalar> Mts3<T> {
         &self.config
     }
 
-    /// Records the forward pass of `batch` on `tape` (SPEC §3–5) and returns its variables.
+    /// Records the forward pass of `batch` on `tape` (docs/math.md §7–§9) and returns its
+    /// variables.
     pub fn forward(&self, tape: &mut Tape<T>, batch: &SeqBatch<T>) -> Result<Trace> {
         self.forward_with(&self.store, tape, batch)
     }
@@ -233,9 +235,9 @@ impl<T: Scalar> Mts3<T> {
         self.record(store, tape, batch, false, Encodings::Every, 0)
     }
 
-    /// [`Self::forward_with`] for an open-loop prediction (SPEC §7): the same forward pass, with
-    /// every level's beliefs checked as they are made — each slow level's task priors, the fast
-    /// priors, the decoded predictions — against
+    /// [`Self::forward_with`] for an open-loop prediction (docs/math.md (M49)): the same forward
+    /// pass, with every level's beliefs checked as they are made — each slow level's task priors,
+    /// the fast priors, the decoded predictions — against
     /// [`ROLLOUT_MEAN_BOUND`](crate::predict::ROLLOUT_MEAN_BOUND) and
     /// [`ROLLOUT_VAR_BOUND`](crate::predict::ROLLOUT_VAR_BOUND) (and for a NaN or infinity, at
     /// which the filter ops stop).

@@ -1,4 +1,4 @@
-//! The model's building blocks (SPEC §3–5): the Gaussian encoders, the control model, the
+//! The model's building blocks (docs/math.md §7–§9): the Gaussian encoders, the control model, the
 //! decoder, and the parameters of the fast level and of each slow level.
 
 use mts3_nn::{LayerNorm, Linear, ParamId, ParamStore, RowIndex, Tape, Var};
@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::error::Result;
 use crate::scalar::Scalar;
 
-/// Softplus floor of every variance head (SPEC §1).
+/// Softplus floor of every variance head (docs/math.md (M4)).
 pub(super) const VAR_FLOOR: f64 = 1e-4;
 
 /// Linear → ReLU → two heads: a mean and a variance (`softplus + 1e-4`).
@@ -96,7 +96,7 @@ pub struct ControlModel {
     pub out: Linear,
 }
 
-/// Decoder of the prior: mean MLP on `μ⁻` and variance MLP on `[σu, σl, σs]⁻` (SPEC §3).
+/// Decoder of the prior: mean MLP on `μ⁻` and variance MLP on `[σu, σl, σs]⁻` (docs/math.md (M24)).
 #[derive(Debug, Clone)]
 pub struct Decoder {
     /// Mean hidden layer (`2m → hidden`).

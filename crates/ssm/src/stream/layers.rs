@@ -1,6 +1,6 @@
-//! The streaming filter's network layers (SPEC §1, §3–4): `Linear` layers and Gaussian encoders
-//! packed for batch-1 products (`mts3-belief`'s [`RowProduct`]), all `#[inline(always)]`, so
-//! that the AVX2 and AVX-512 copies of the step (`isa.rs`) compile them wide, with their
+//! The streaming filter's network layers (docs/math.md (M4), §7–§8): `Linear` layers and Gaussian
+//! encoders packed for batch-1 products (`mts3-belief`'s [`RowProduct`]), all `#[inline(always)]`,
+//! so that the AVX2 and AVX-512 copies of the step (`isa.rs`) compile them wide, with their
 //! multiply–adds fused (`FMA`). The Gaussian algebra of the step is not here: it is
 //! `mts3-belief`'s row kernels.
 
@@ -11,14 +11,14 @@ use mts3_nn::{Float, Linear, ParamId, ParamStore};
 use crate::error::{Result, SsmError};
 use crate::model::GaussianEncoder;
 
-/// Softplus floor of every variance head (SPEC §1), as in the batch path.
+/// Softplus floor of every variance head (docs/math.md (M4)), as in the batch path.
 pub(super) const VAR_FLOOR: f32 = 1e-4;
 
 pub(super) fn value(store: &ParamStore<f32>, id: ParamId) -> Result<&[f32]> {
     Ok(store.value(id)?.as_slice())
 }
 
-/// ELU + 1, the positivity transform of the process noise (SPEC §1).
+/// ELU + 1, the positivity transform of the process noise (docs/math.md (M4)).
 pub(super) fn elu1(v: f32) -> f32 {
     if v > 0.0 { v + 1.0 } else { Float::exp(v) }
 }
@@ -108,8 +108,8 @@ impl Dense {
     }
 }
 
-/// A Gaussian encoder (SPEC §3–4): hidden ReLU layer, then the mean and variance heads as one
-/// stacked layer; `y = [mean | softplus(v) + 1e-4]`.
+/// A Gaussian encoder (docs/math.md (M19), (M27)): hidden ReLU layer, then the mean and variance
+/// heads as one stacked layer; `y = [mean | softplus(v) + 1e-4]`.
 #[derive(Debug, Clone)]
 pub(super) struct Encoder {
     hidden: Dense,

@@ -1,13 +1,13 @@
 //! The streaming filter: the trained model run one time step at a time, for a robot that
-//! observes, plans and acts online (SPEC §3–5): the numbers of [`Mts3::forward`] to f32
+//! observes, plans and acts online (docs/math.md §7–§9): the numbers of [`Mts3::forward`] to f32
 //! rounding (tested to 1e-5).
 //!
 //! A [`StreamingFilter`] owns a packed copy of a model's weights and the filter state of every level.
-//! Per step `t` of window `k` it does what the batch path does, in the same order (SPEC §3):
-//! the observation update with `o_t` (if observed), the task-conditional predict with `a_t` and
-//! window `k`'s task **prior**, and the decoder on that prior, which is the prediction of
-//! `o_{t+1}`. The slow levels update at their window boundaries: each window's task update
-//! (set update, SPEC §2 rule 3) is folded in incrementally, one abstract observation per
+//! Per step `t` of window `k` it does what the batch path does, in the same order
+//! (docs/math.md (M23)): the observation update with `o_t` (if observed), the task-conditional
+//! predict with `a_t` and window `k`'s task **prior**, and the decoder on that prior, which is the
+//! prediction of `o_{t+1}`. The slow levels update at their window boundaries: each window's task
+//! update (set update, docs/math.md (M11)) is folded in incrementally, one abstract observation per
 //! observed step, and finished when the window's last step is done; the next window's task
 //! prior `X μ⁺(k−1) + Y μα(k) (+ C · upper prior)` is begun right after (`X μ⁺(k−1)` and its
 //! covariance need only that posterior) and finished at the next window's first step.
@@ -104,7 +104,7 @@ use crate::model::Mts3;
 use isa::Isa;
 use layers::{Dense, Encoder, elu1, value};
 
-/// A transition `M` of the model (SPEC §2 rule 5), packed once for the row kernels.
+/// A transition `M` of the model (docs/math.md (M15)), packed once for the row kernels.
 fn transition(
     store: &mts3_nn::ParamStore<f32>,
     id: ParamId,
@@ -119,7 +119,7 @@ fn transition(
 // ---------------------------------------------------------------------------------------------
 // The levels.
 
-/// A slow level `i ≥ 1` (SPEC §4–5): its packed weights and its filter state.
+/// A slow level `i ≥ 1` (docs/math.md §8–§9): its packed weights and its filter state.
 #[derive(Debug, Clone)]
 struct SlowStage {
     stride: usize,
@@ -153,7 +153,7 @@ struct SlowStage {
     slots: usize,
 }
 
-/// The mean and covariance `[σu | σl | σs]` of one factorized belief (SPEC §1).
+/// The mean and covariance `[σu | σl | σs]` of one factorized belief (docs/math.md (M2)).
 #[derive(Debug, Clone, Copy)]
 pub struct BeliefView<'a> {
     /// `[μu | μl]`, `2m`.
@@ -163,7 +163,7 @@ pub struct BeliefView<'a> {
 }
 
 /// The prediction of the next observation made by one [`StreamingFilter::step`]: the decoded fast prior
-/// (SPEC §3), in the model's normalized units.
+/// (docs/math.md (M24)), in the model's normalized units.
 #[derive(Debug, Clone, Copy)]
 pub struct StepPrediction<'a> {
     /// Index `t` of the step just taken; the prediction is of `o_{t+1}`.
@@ -366,7 +366,8 @@ impl StreamingFilter {
         Ok(filter)
     }
 
-    /// Starts a new sequence: initial beliefs on every level (SPEC §4), empty action queue.
+    /// Starts a new sequence: initial beliefs on every level (docs/math.md (M36)), empty action
+    /// queue.
     pub fn reset(&mut self) {
         let (v, s) = self.init;
         let m = self.m;

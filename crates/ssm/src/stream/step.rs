@@ -1,6 +1,6 @@
-//! One step and one pushed action of the [`StreamingFilter`] (SPEC §3–5): the network layers
-//! (`layers.rs`) around `mts3-belief`'s row kernels, in the batch path's order. Compiled inline
-//! into each instruction set's copy (`isa.rs`).
+//! One step and one pushed action of the [`StreamingFilter`] (docs/math.md §7–§9): the network
+//! layers (`layers.rs`) around `mts3-belief`'s row kernels, in the batch path's order. Compiled
+//! inline into each instruction set's copy (`isa.rs`).
 
 use mts3_belief::{
     fast_predict_row, observation_update_row, task_predict_row_posterior, task_predict_row_rest,
@@ -11,7 +11,8 @@ use super::layers::{relu, softplus_floor};
 
 impl StreamingFilter {
     /// One planned action: its control term into the ring, its abstract-action elements into
-    /// each level's aggregation (SPEC §2 rule 4, prior `N(0, 1)`), finished at the window's end.
+    /// each level's aggregation (docs/math.md (M13), prior `N(0, 1)`), finished at the window's
+    /// end.
     #[inline(always)]
     pub(super) fn push_one<const FMA: bool>(&mut self, act: &[f32]) {
         let s = self.pushed;
@@ -53,7 +54,7 @@ impl StreamingFilter {
         self.pushed += 1;
     }
 
-    /// One step (SPEC §3–5); the caller checked the inputs and the queue.
+    /// One step (docs/math.md §7–§9); the caller checked the inputs and the queue.
     #[inline(always)]
     pub(super) fn advance<const FMA: bool>(&mut self, obs: Option<&[f32]>) {
         let t = self.t;
@@ -96,7 +97,7 @@ impl StreamingFilter {
             self.term.set(c, &l1.prior_mean, &l1.prior_cov, &self.q);
         }
 
-        // 2. Observation update (SPEC §2 rule 2), and 3. the abstract observations' sums.
+        // 2. Observation update (docs/math.md (M7)), and 3. the abstract observations' sums.
         match obs {
             None => {
                 self.post_mean.copy_from_slice(&self.prior_mean);
@@ -153,7 +154,7 @@ impl StreamingFilter {
         self.dec_var_out.forward::<FMA>(h, idx, &mut self.pred_var);
         softplus_floor(&mut self.pred_var);
 
-        // 6. Window ends: the task update of each finished window (SPEC §2 rule 3), and the
+        // 6. Window ends: the task update of each finished window (docs/math.md (M28)), and the
         //    first part of the next window's task prior.
         for l in &mut self.slow {
             if (t + 1) % l.stride != 0 {

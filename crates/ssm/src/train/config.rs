@@ -1,4 +1,4 @@
-//! Training hyperparameters (SPEC §6); the defaults are the paper's.
+//! Training hyperparameters (docs/math.md §12–§13); the defaults are the paper's.
 
 use mts3_data::{Curriculum, TrainMaskConfig, TrainMaskParams};
 use serde::{Deserialize, Serialize};
@@ -110,7 +110,7 @@ impl TrainConfig {
     /// Validates every field once, before any data is read or anything is written: counts
     /// positive (`threads` at most [`MAX_THREADS`]), `lr` and `clip_norm` finite and positive,
     /// rates in `[0, 1]` and a valid curriculum, `context_windows ≥ 1` (the protocol observes
-    /// at least one window, SPEC §7) and `time_budget_s` finite and ≥ 0 (0 = no limit; a
+    /// at least one window, docs/math.md (M49)) and `time_budget_s` finite and ≥ 0 (0 = no limit; a
     /// negative budget is an error, not "no limit").
     ///
     /// # Errors

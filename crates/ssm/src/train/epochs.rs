@@ -146,8 +146,9 @@ impl<'d> Training<'d> {
     ) -> Result<Self> {
         cfg.check()?;
         model.check_steps(train.seq_len())?;
-        // The protocol scores the steps after the context (SPEC §7): a context that covers the
-        // validation sequences would leave nothing to select on, found only after training.
+        // The protocol scores the steps after the context (docs/math.md (M49)): a context that
+        // covers the validation sequences would leave nothing to select on, found only after
+        // training.
         let (h, steps) = (model.window(val.seq_len()), val.seq_len());
         if val.n_sequences() > 0 && cfg.context(h) >= steps {
             return Err(SsmError::Config {

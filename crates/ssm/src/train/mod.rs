@@ -1,4 +1,4 @@
-//! Training (SPEC §6), in four rooms:
+//! Training (docs/math.md §12–§13), in four rooms:
 //!
 //! * [`config`]: [`TrainConfig`], the hyperparameters (defaults the paper's);
 //! * [`step`]: [`TrainStep`], one optimisation step — the batch split across worker threads and

@@ -1,11 +1,11 @@
-//! One optimisation step (SPEC §6): the batch split across worker threads, each going through
-//! its slice in micro-batches on its own tape and parameter copy; their gradients summed, the
-//! norm clipped, one Adam step.
+//! One optimisation step (docs/math.md §12): the batch split across worker threads, each going
+//! through its slice in micro-batches on its own tape and parameter copy; their gradients summed,
+//! the norm clipped, one Adam step.
 //!
 //! Each worker records the forward pass of its slice, back-propagates, and the master sums the
 //! workers' gradients weighted by slice size, so the result is the gradient of the whole
-//! batch's mean loss. Masks are resampled every batch with the curriculum of SPEC §6 from each
-//! worker's own stream, seeded from `TrainConfig::seed`.
+//! batch's mean loss. Masks are resampled every batch with the curriculum of docs/math.md (M46)
+//! from each worker's own stream, seeded from `TrainConfig::seed`.
 
 use mts3_data::batch::RngState;
 use mts3_data::{Batch, Dataset, MaskSampler};
