@@ -1,7 +1,7 @@
 //! The `config` fuzz target's body, shared with its stable replay test
 //! (`crates/mts3/tests/fuzz_replay.rs`): arbitrary text through the real TOML parse and
 //! validation of a run configuration. It must return `Ok` or a typed error, never panic, abort
-//! or allocate without bound (every size is checked before allocation, issue 15).
+//! or allocate without bound (every size is checked before allocation).
 
 use std::path::Path;
 

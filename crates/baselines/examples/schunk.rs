@@ -1,4 +1,4 @@
-//! The Schunk arm result (issue 5, item 9; `docs/RESULTS.md`): trains MTS3 (two levels, H = 75)
+//! The Schunk arm result (`docs/RESULTS.md`): trains MTS3 (two levels, H = 75)
 //! or the one-level model on the project's split of the real Schunk 6-DoF arm data and scores
 //! the long-horizon predictions on the test split.
 //!

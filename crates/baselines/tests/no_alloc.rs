@@ -1,4 +1,4 @@
-//! No allocation per time step (issue 12, item 5): after warm-up, a training pass — forward,
+//! No allocation per time step: after warm-up, a training pass — forward,
 //! loss, backward — of every recurrent baseline makes as many heap allocations for a sequence
 //! of 120 steps as for one of 30, so none of them happens per step.
 

@@ -1,4 +1,4 @@
-//! The RKN and HiP-RSSM baselines (issue 12): model-level gradients against central finite
+//! The RKN and HiP-RSSM baselines: model-level gradients against central finite
 //! differences in f64 (the belief algebra's own adjoints are checked in
 //! `crates/belief/tests/locally_linear.rs`), learning on a small simulator against hold-last,
 //! no information from the future, rebuild by parameter name, config checks and serde.

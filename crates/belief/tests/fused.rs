@@ -1,5 +1,5 @@
-//! The operations the model's filter ops and the streaming filter are built from (issue 11,
-//! item 1): the window's task term, the fast predict that takes it, the slow predict with the
+//! The operations the model's filter ops and the streaming filter are built from: the window's
+//! task term, the fast predict that takes it, the slow predict with the
 //! upper coupling and without the action covariance, and the batch-1 row kernels.
 //!
 //! Each forward against a dense f64 reference (`M Σ Mᵀ` in `faer`, its three block diagonals

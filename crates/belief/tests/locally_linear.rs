@@ -1,4 +1,4 @@
-//! The locally linear (RKN / HiP-RSSM) predict with per-row mixing weights (issue 12):
+//! The locally linear (RKN / HiP-RSSM) predict with per-row mixing weights:
 //! the forward against a dense f64 reference (the `2m × 2m` mixed matrix built in `faer`,
 //! `A Σ Aᵀ` on the block-diagonal covariance, its three block diagonals and the mean compared),
 //! and the backward (posterior, weights, basis, control, noise and, through the task term, the

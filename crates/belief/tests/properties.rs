@@ -1,4 +1,4 @@
-//! Property tests of the belief algebra against dense references (issue items 4a–4h, 4k).
+//! Property tests of the belief algebra against dense references.
 //!
 //! Each case's inputs are read from a tape of uniforms that proptest draws and shrinks
 //! (`common::tape`; failures are persisted, `PROPTEST_CASES` sets the count): valid beliefs

@@ -1,4 +1,4 @@
-//! Bounds before allocation (issue 15): every size of a run configuration is checked — zero,
+//! Bounds before allocation: every size of a run configuration is checked — zero,
 //! absurd, or more bytes than the machine has — before anything is read, built or written, and
 //! the refusal names the key as the user wrote it. Each test was seen failing on the code before
 //! (a panic, an abort, or a config that passed validation).

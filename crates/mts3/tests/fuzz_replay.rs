@@ -1,4 +1,4 @@
-//! The `config` and `csv_folder` fuzz targets on stable Rust (issue 15, item 6): every file of
+//! The `config` and `csv_folder` fuzz targets on stable Rust: every file of
 //! their committed corpus (`fuzz/corpus/{config,csv_folder}/`), then a bounded run of seeded
 //! mutations of it (byte flips, insertions, deletions, splices and the sizes that used to
 //! crash), through exactly the bodies `cargo fuzz run` runs (`fuzz/harness/*.rs`). A panic, an

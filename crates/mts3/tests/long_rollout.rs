@@ -1,4 +1,4 @@
-//! `Model::predict` over a long horizon (issue 15): an unstable model's open loop stops with the
+//! `Model::predict` over a long horizon: an unstable model's open loop stops with the
 //! typed error naming the step and the level — not a filter op's "custom operation slow filter:
 //! forward produced NaN or infinity", and never a forecast of absurd means — while a model with
 //! `stable_transitions` predicts 10 000 steps finely.

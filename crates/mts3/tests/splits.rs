@@ -1,4 +1,4 @@
-//! Splits the user chooses (issue 14, points 1 and 5): a split file of folder names or numbers,
+//! Splits the user chooses: a split file of folder names or numbers,
 //! a folder per part, sizes as fractions, ratios or counts, no test part, the resolved split
 //! kept in the run folder and given back, `mts3 eval --data FOLDER`, stray subfolders skipped
 //! with one warning, and messages that name the part and the key to change.

@@ -1,7 +1,7 @@
 //! Trains the two-level MTS3 and the one-level model (MTS3 without the slow scale) on the switching
 //! linear system of `mts3-sim` with rare mode switches (preset `switching-lds-rare`) and compares
 //! their long-horizon predictions on held-out windows: the setting of
-//! `crates/ssm/tests/two_levels.rs` (issue 5, item 7(b)), where the two-level model's NLL over
+//! `crates/ssm/tests/two_levels.rs`, where the two-level model's NLL over
 //! the unobserved horizon is lower by 0.7–4.5 nats per step (see that test's docs).
 //!
 //! Run: `cargo run --release -p mts3-ssm --example switching_lds [epochs] [data seed] [model seed]`

@@ -1,4 +1,4 @@
-//! Sizes checked before they are allocated (issue 15): what a configuration's buffers would
+//! Sizes checked before they are allocated: what a configuration's buffers would
 //! need, in bytes and with checked arithmetic, against what the machine has; and allocations of
 //! the large buffers that fail with an error instead of aborting the process.
 //!

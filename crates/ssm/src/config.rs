@@ -259,8 +259,8 @@ impl ModelConfig {
             }
         }
         // A stride of 1 (H = 1: one observation per window) is allowed: it is the model the
-        // Kalman-equivalence proof compares with a dense filter (issue 11). `below` starts at
-        // `None` so that no stride is ever divided by zero.
+        // Kalman-equivalence proof compares with a dense filter (`tests/kalman_h1.rs`). `below`
+        // starts at `None` so that no stride is ever divided by zero.
         let mut below: Option<usize> = None;
         for &h in &self.strides {
             let fits = h >= 1 && below.is_none_or(|b| h > b && h % b == 0);

@@ -1,5 +1,5 @@
 //! [`Forecaster`]: what the trainer, the prediction protocol and the program ask of a model —
-//! MTS3 and every baseline of `mts3-baselines` alike (issue 12).
+//! MTS3 and every baseline of `mts3-baselines` alike.
 //!
 //! A forecaster maps a batch of sequences — observations with their observed flags, and every
 //! action — to a Gaussian (mean, variance) prediction of the next observation at every step,

@@ -15,7 +15,8 @@ use crate::train::micro_batch_rows;
 /// Largest plausible `|mean|` of an open-loop prediction, in normalized units (the data's
 /// standard deviations): a million standard deviations is no forecast of any data this model was
 /// trained on. Beyond it [`predict`] stops with [`SsmError::RolloutDiverged`] instead of
-/// returning values such as 7·10³² (issue 15). MTS3's latent beliefs are held to the same bound.
+/// returning values such as 7·10³² (docs/math.md (M50)). MTS3's latent beliefs are held to the same
+/// bound.
 pub const ROLLOUT_MEAN_BOUND: f64 = 1e6;
 
 /// Largest plausible variance (or, in a latent belief, `|covariance|`) of an open-loop

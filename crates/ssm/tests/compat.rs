@@ -1,4 +1,4 @@
-//! Issue item 4: each `compat` option changes what it should and nothing else. Every option is
+//! Each `compat` option changes what it should and nothing else. Every option is
 //! flipped on its own against the paper defaults, same seed, same data.
 
 use mts3_nn::{Tape, Tensor};

@@ -1,4 +1,4 @@
-//! The model's sizes are counted before anything is allocated (issue 15): the count is exactly
+//! The model's sizes are counted before anything is allocated: the count is exactly
 //! what `Mts3::new` builds, is done with checked arithmetic, and a model beyond the machine or
 //! the hard cap is a typed error naming the key — not an abort, a capacity-overflow panic, or
 //! the kernel's OOM killer.

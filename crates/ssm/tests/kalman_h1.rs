@@ -1,4 +1,4 @@
-//! Issue 11 item 4, Kalman equivalence: MTS3 with one observation per window (`strides = [1]`,
+//! Kalman equivalence: MTS3 with one observation per window (`strides = [1]`,
 //! H = 1) and, separately, the one-level model (`strides = []`) equal a dense Kalman filter in
 //! f64 with the same block transitions, noise and observation model, on random parameters,
 //! observations and masks.
@@ -19,7 +19,7 @@
 //! The Compat options that touch the filters are drawn too (task posterior instead of prior,
 //! dropped action covariance, `σs = 1` initially); with all off it is the paper's model.
 //!
-//! Shown once to fail (issue 11 item 4e, by hand, reverted, never committed): with `σu⁺` of
+//! Shown once to fail (by hand, reverted, never committed): with `σu⁺` of
 //! `mts3_belief::observation_update` and the set update's weight `1/ν` of a window's first
 //! element each scaled by `1 + 1e-6`, 16 cases, both proofs failed and shrank (to zero
 //! transitions): the two-level one with "task posterior (window 0, row 0): mean[0]

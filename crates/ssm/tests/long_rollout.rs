@@ -1,4 +1,4 @@
-//! Long open-loop rollouts (issue 15): a prediction of any length either stays finite and
+//! Long open-loop rollouts: a prediction of any length either stays finite and
 //! plausible or stops with [`SsmError::RolloutDiverged`] naming the step and the level that
 //! diverged — before a filter op's anonymous "NaN or infinity", and instead of returning means
 //! of 10³²; and `stable_transitions` keeps every rollout finite by construction, the covariance

@@ -1,4 +1,4 @@
-//! Issue item 7c: a masked step leaves the belief at its prior (and a fully masked window the
+//! A masked step leaves the belief at its prior (and a fully masked window the
 //! task at its prior), and an all-masked horizon of 10 000 steps gives finite variances that grow
 //! from the last observation, or else a typed error, never a NaN.
 
@@ -207,8 +207,8 @@ fn an_unstable_open_loop_is_a_typed_error_not_a_nan() {
     let mut model = Mts3::<f32>::new(cfg, 7).unwrap();
     unstable(&mut model);
     match predict(&model, &data, 2, 1) {
-        // The prediction path checks every level as it goes (issue 15): the step and level of
-        // the first belief beyond the rollout bounds, before any op overflows.
+        // The prediction path checks every level as it goes (docs/math.md (M50)): the step and
+        // level of the first belief beyond the rollout bounds, before any op overflows.
         Err(e @ SsmError::RolloutDiverged { .. }) => {
             assert!(e.is_overflow(), "{e}");
             assert!(e.to_string().contains("diverged at step"), "{e}");

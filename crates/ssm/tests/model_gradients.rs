@@ -1,4 +1,4 @@
-//! Issue item 7a: the gradient of the whole model's loss with respect to every parameter
+//! The gradient of the whole model's loss with respect to every parameter
 //! matches central finite differences in f64, on tiny configurations of one, two and three
 //! levels, with every compat option off and on, and random missing observations; and for the
 //! paper's model ablations (§6.3).

@@ -1,4 +1,4 @@
-//! Issue item 7d: every preset loads, and the presets of the built-in simulators train a few
+//! Every preset loads, and the presets of the built-in simulators train a few
 //! steps on their simulator's data with finite, falling losses.
 
 use mts3_data::Normalizer;

@@ -1,4 +1,4 @@
-//! Issue 11 item 4, proofs on the slow filter op itself ([`mts3_ssm::SlowFilter`], SPEC §4):
+//! Proofs on the slow filter op itself ([`mts3_ssm::SlowFilter`], docs/math.md §8):
 //!
 //! * **permutation invariance**: permuting, within each window, the abstract observations
 //!   (`β`, `ν` rows with their observed flags — in the model they are encoded from `[o, τ]`, so
@@ -9,7 +9,7 @@
 //!   (H = 1, or H > 1 with all but one step masked) the task posterior is
 //!   `mts3_belief::observation_update` of the op's own task prior.
 //!
-//! Shown once to fail (issue 11 item 4e, by hand, reverted, never committed): with the set
+//! Shown once to fail (by hand, reverted, never committed): with the set
 //! update's weight `1/ν` of a window's first element and `σu⁺` of `observation_update` each
 //! scaled by `1 + 1e-6`, 16 cases, both failed and shrank: the permutation proof with "task
 //! posterior mean[12]: -0.9724985942260765 against -0.9724979866996394" (the first element's

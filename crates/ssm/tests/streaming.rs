@@ -1,4 +1,4 @@
-//! Issue 6, item 4: the streaming `StreamingFilter` gives the batch path's numbers (`Mts3::forward`) step
+//! The streaming `StreamingFilter` gives the batch path's numbers (`Mts3::forward`) step
 //! by step — predictions, fast priors and posteriors, task priors and posteriors — on 1, 2 and 3
 //! levels with compat options, observed and missing steps; typed errors for bad input; `reset`
 //! repeats a run exactly; a warmed-up step allocates nothing.

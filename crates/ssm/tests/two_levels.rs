@@ -1,4 +1,4 @@
-//! Issue 5, item 7(b): on the switching linear system of `mts3-sim`, the two-level model (MTS3)
+//! On the switching linear system of `mts3-sim`, the two-level model (MTS3)
 //! beats the one-level model (MTS3 without the slow scale) at long horizons by a clear, stated
 //! margin.
 //!

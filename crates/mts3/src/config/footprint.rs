@@ -1,6 +1,6 @@
 //! What a model of each kind holds, counted from its configuration with checked arithmetic:
 //! the lower bounds [`RunConfig::check_sizes`](super::RunConfig::check_sizes) compares with the
-//! machine's memory (issue 15).
+//! machine's memory.
 
 use crate::network::ModelSpec;
 

@@ -9,7 +9,7 @@
 //! | `ablations` | Figure 3(c), §6.3 | [`ABLATION_DATASETS`] | no memory, no action abstraction, no imputation |
 //! | `h-sweep` | Figure 4(a), appendix D | [`H_SWEEP_DATASETS`] | MTS3 at every H of [`H_SWEEP`] |
 //! | `levels` | §3.4 | [`LEVELS_DATASET`] (the longest horizon) | 3 levels against 2 |
-//! | `long-horizon` | — (issue 13, item 4) | every simulator | the `models` runs, scored on 100 windows |
+//! | `long-horizon` | — (not in the paper) | every simulator | the `models` runs, scored on 100 windows |
 //!
 //! A run's folder is keyed by its configuration (a hash of its `config.toml`): a run already
 //! finished is scored again from its checkpoint instead of trained, an interrupted one resumes,
@@ -159,8 +159,9 @@ impl Selection {
 /// Epochs of one run of the default budget for `kind`: 10 for MTS3 and the recurrent and Kalman
 /// baselines, 1 for the two Transformers, whose epoch costs 10–60× MTS3's at the presets' sizes
 /// (and which, at the presets' learning rate, were selected at epoch 0–2 of longer runs: see
-/// docs/RESULTS.md, issue 12). Chosen from one measured epoch of every kind on every dataset so
-/// that the whole default run takes about two hours on two cores (docs/reproduce.md).
+/// docs/RESULTS.md, "All models at a fixed wall-clock budget"). Chosen from one measured epoch of
+/// every kind on every dataset so that the whole default run takes about two hours on two cores
+/// (docs/reproduce.md).
 pub fn default_epochs(kind: &str) -> usize {
     if kind.ends_with("transformer") { 1 } else { 10 }
 }
@@ -353,7 +354,8 @@ pub fn plan(
                 ));
             }
             // MTS3 with its transitions kept stable (`[model] stable_transitions = true`, not
-            // the paper's): the measured choice of issue 13 item 4, next to the paper's MTS3.
+            // the paper's): the measured fix of the long open loops (docs/RESULTS.md), next to the
+            // paper's MTS3.
             if *kind == "mts3" {
                 for seed in seeds.clone() {
                     let base = base_config(dataset, kind, seed, budget, schunk_dir)?;

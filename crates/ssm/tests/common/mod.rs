@@ -1,4 +1,4 @@
-//! Shared pieces of the model-level proofs (issue 11 item 4): the proptest configuration and a
+//! Shared pieces of the model-level proofs: the proptest configuration and a
 //! dense f64 Kalman filter written the straightforward way (full `2m × 2m` covariances, no
 //! factorization), which the model's factorized filters are compared with.
 //!
