@@ -1,5 +1,5 @@
 //! `cargo xtask prove`: the project's proofs with many more proptest cases than `cargo test`
-//! runs (issue 11 item 4) — the belief algebra's property tests, the model-level proofs (Kalman
+//! runs — the belief algebra's property tests, the model-level proofs (Kalman
 //! equivalence at H = 1, the slow filter's permutation invariance and its one-observation RKN
 //! update) and the streaming filter against the batch path.
 //!

@@ -3,7 +3,7 @@
 //! remember.
 //!
 //! * the Gaussian belief algebra (updates, predicts, set updates, aggregations) lives in
-//!   `crates/belief` only (issue 11 item 1);
+//!   `crates/belief` only;
 //! * internal dependencies point one way (the table of `docs/architecture.md`, read here);
 //! * every `#[ignore]`d test names the `cargo xtask` command that runs it, and the slow ones are
 //!   run by `cargo xtask test --slow`.
@@ -50,8 +50,8 @@ const TRANSITION_CALLS: &[&str] = &[
     ".backward_diag_cov(",
 ];
 
-/// Shapes of the formulas found inline in `crates/ssm/src/{filter,stream}.rs` before issue 11,
-/// matched with all whitespace removed:
+/// Shapes of the formulas once found inline in `crates/ssm/src/{filter,stream}.rs`, before
+/// they moved into `mts3-belief`, matched with all whitespace removed:
 const FORMULA_SHAPES: &[(&str, &str)] = &[
     // qmu = mu + su·e/(su + r): the observation gain.
     ("/(su", "an observation-update gain σu/(σu + r)"),

@@ -1,6 +1,6 @@
 //! The one forecast type of the workspace: a Gaussian per value of a time-major buffer.
 //!
-//! `mts3_ssm::predict` returns it (normalized units, row `t` predicting target `t`, the
+//! `mts3_train::predict` returns it (normalized units, row `t` predicting target `t`, the
 //! observation after step `t`), `mts3::Model::predict` returns it in the data's units, and
 //! [`crate::evaluate`] scores it. A point prediction (the hold-last baseline) is only a buffer
 //! of means, scored by [`crate::evaluate_point`].
@@ -15,7 +15,8 @@ pub struct Forecast {
     /// Shape `T × N × D`.
     pub layout: Layout,
     /// Rows `0..context` are the observed context: each was predicted with observations up to
-    /// its step. Row `context` is horizon step 1, the first row the protocol scores (SPEC §7).
+    /// its step. Row `context` is horizon step 1, the first row the protocol scores
+    /// (docs/math.md (M49)).
     pub context: usize,
     /// Means `μ`, time-major (element `(t, n, d)` at [`Layout::index`]).
     pub mean: Vec<f32>,

@@ -208,7 +208,7 @@ fn an_unstable_open_loop_is_a_typed_error_not_a_nan() {
     let mut model = Mts3::<f32>::new(cfg, 7).unwrap();
     unstable(&mut model);
     match predict(&model, &data, 2, 1) {
-        // The prediction path checks every level as it goes (issue 15): the step and level of
+        // The prediction path checks every level as it goes: the step and level of
         // the first belief beyond the rollout bounds, before any op overflows.
         Err(e @ ModelError::RolloutDiverged { .. }) => {
             assert!(e.is_overflow(), "{e}");

@@ -1,4 +1,4 @@
-//! The long-horizon prediction protocol (SPEC §7), the one way the workspace predicts a dataset:
+//! The long-horizon prediction protocol (docs/math.md §15), the one way the workspace predicts a dataset:
 //! [`predict`] a [`Forecast`] (`mts3_metrics`' forecast type) with the first windows observed and
 //! the rest open loop, and [`evaluate_nll`], its validation score.
 
@@ -15,7 +15,7 @@ use mts3_nn::Float;
 /// Largest plausible `|mean|` of an open-loop prediction, in normalized units (the data's
 /// standard deviations): a million standard deviations is no forecast of any data this model was
 /// trained on. Beyond it [`predict`] stops with [`ModelError::RolloutDiverged`] instead of
-/// returning values such as 7·10³² (issue 15). MTS3's latent beliefs are held to the same bound.
+/// returning values such as 7·10³² (docs/math.md (M50)). MTS3's latent beliefs are held to the same bound.
 pub const ROLLOUT_MEAN_BOUND: f64 = 1e6;
 
 /// Largest plausible variance (or, in a latent belief, `|covariance|`) of an open-loop
@@ -100,13 +100,13 @@ pub fn check_rollout<T: Float>(
 /// Predictions of the sequences from index `.0` on: means and variances, time-major.
 type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
 
-/// Predicts every sequence of `data` (normalized) with the long-horizon protocol (SPEC §7): the
+/// Predicts every sequence of `data` (normalized) with the long-horizon protocol (docs/math.md §15): the
 /// first `context_windows` windows observed, the rest predicted open loop under the logged
 /// actions, in batches split across `threads`.
 ///
 /// The forecast is time-major `T × N × D` in normalized units; row `t` predicts target `t` (the
 /// observation after step `t`). Its `context` is `context_windows·H` (capped at `T`): steps
-/// `0..context` are observed, and targets `context..T` (`T − context` steps, SPEC §7's horizon)
+/// `0..context` are observed, and targets `context..T` (`T − context` steps, docs/math.md §15's horizon)
 /// are scored. Target `context − 1`, i.e. `o_context`, is unobserved too but is the one-step
 /// prediction from the last observation, so the protocol does not score it.
 ///

@@ -1,4 +1,4 @@
-//! Named per-dataset settings (SPEC §8): window `H`, sequence length, context and latent size
+//! Named per-dataset settings (docs/math.md §16): window `H`, sequence length, context and latent size
 //! of the paper and the public code, as a starting [`TrainConfig`] (and, in `mts3-ssm`, a starting MTS3 `ModelConfig`).
 //!
 //! A preset fixes the time scales and the protocol; the data-dependent sizes (`obs_dim`,
@@ -51,7 +51,7 @@ const fn row(
     }
 }
 
-/// The one table of dataset names and settings (SPEC §8): one row per dataset of the paper, the
+/// The one table of dataset names and settings (docs/math.md §16): one row per dataset of the paper, the
 /// Schunk arm, and the simulators of `mts3-sim` that stand in for the paper's robots. A row with a
 /// simulator's name (`mts3_sim::SIMULATORS`) draws its data from that simulator; how much data
 /// a simulator generates by default is the simulator's own setting (`mts3_sim::preset`).

@@ -2,9 +2,9 @@
 //! "Baseline Dynamics Models", kind `"rkn"`), action-conditional as in the paper's comparison.
 //!
 //! The latent state `z = [u; l]` (`2m`) carries MTS3's factorized belief (mean `2m`, covariance
-//! the three diagonals `σu, σl, σs`, SPEC §1). Per step `t`:
+//! the three diagonals `σu, σl, σs`, docs/math.md §1). Per step `t`:
 //!
-//! 1. **Observation update** (SPEC §2.2, `mts3_belief::observation_update`) with the encoder's
+//! 1. **Observation update** (docs/math.md (M7), `mts3_belief::observation_update`) with the encoder's
 //!    `(w_t, r_t)` — the same encoder as MTS3's fast level (one hidden layer of 120 ReLU units,
 //!    linear mean head, `softplus + 1e-4` variance head). A step whose flag is clear skips the
 //!    update (prior = posterior), as in MTS3's fast filter.

@@ -1,4 +1,4 @@
-//! The parameters of the fast level and of each slow level (SPEC §3–5), built of the shared
+//! The parameters of the fast level and of each slow level (docs/math.md §7–§9), built of the shared
 //! blocks of `mts3_nn::blocks` (the Gaussian encoders, the control model, the decoder).
 
 use mts3_nn::{ControlModel, Decoder, GaussianEncoder, ParamId};
