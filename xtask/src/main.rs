@@ -161,7 +161,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let commit = if dirty { format!("{head}-dirty") } else { head };
                 args.extend(["--commit".into(), commit]);
             }
-            cmd!(sh, "cargo run --release -p mts3 -- reproduce {args...}").run()?;
+            cmd!(sh, "cargo run --release -p mts3-cli -- reproduce {args...}").run()?;
         }
         flags::XtaskCmd::Data(d) => {
             if let Err(e) = data::run(&project_root(), d) {

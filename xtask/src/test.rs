@@ -7,24 +7,20 @@ use xshell::{Shell, cmd};
 /// A test that is `#[ignore]`d because it is slow.
 pub(crate) struct SlowTest {
     pub(crate) package: &'static str,
-    /// Integration-test target (the file name under `tests/`).
+    /// The package's integration-test binary (`[[test]] name`).
+    pub(crate) binary: &'static str,
+    /// The test's file under `tests/` (without `.rs`), its module in that binary.
     pub(crate) target: &'static str,
     /// The test function's name.
     pub(crate) name: &'static str,
 }
 
-pub(crate) const SLOW: &[SlowTest] = &[
-    SlowTest {
-        package: "mts3-ssm",
-        target: "two_levels",
-        name: "margin_holds_across_seeds",
-    },
-    SlowTest {
-        package: "mts3-baselines",
-        target: "transformers",
-        name: "paper_width_batch_timing",
-    },
-];
+pub(crate) const SLOW: &[SlowTest] = &[SlowTest {
+    package: "mts3-ssm",
+    binary: "ssm",
+    target: "two_levels",
+    name: "margin_holds_across_seeds",
+}];
 
 /// `cargo test --workspace`, or with `slow` each test of [`SLOW`] (all run; fails if any failed).
 pub(crate) fn run(
@@ -41,16 +37,16 @@ pub(crate) fn run(
     }
     let mut failed = Vec::new();
     for t in SLOW {
-        let (package, target, name) = (t.package, t.target, t.name);
+        let (package, binary, name) = (t.package, t.binary, format!("{}::{}", t.target, t.name));
         let profile_args = &profile;
-        eprintln!("==> slow test {package} {target}::{name}");
+        eprintln!("==> slow test {package} {name}");
         let run = cmd!(
             sh,
-            "cargo test {profile_args...} -p {package} --test {target} -- --ignored --exact {name}"
+            "cargo test {profile_args...} -p {package} --test {binary} -- --ignored --exact {name}"
         )
         .run();
         if run.is_err() {
-            failed.push(format!("{package} {target}::{name}"));
+            failed.push(format!("{package} {name}"));
         }
     }
     if !failed.is_empty() {

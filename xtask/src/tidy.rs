@@ -128,6 +128,10 @@ fn no_gaussian_algebra_outside_belief() {
         "crates/train/src",
         "crates/ssm/src",
         "crates/baselines/src",
+        "crates/run/src",
+        "crates/plots/src",
+        "crates/reproduce/src",
+        "crates/cli/src",
         "crates/mts3/src",
     ] {
         for f in rust_files(&root().join(dir)) {

@@ -53,6 +53,7 @@
 //! }
 //! # Ok::<(), mts3_data::DataError>(())
 //! ```
+pub mod atomic;
 pub mod batch;
 pub mod csv_folder;
 pub mod dataset;

@@ -79,7 +79,7 @@ impl SchunkSplitFile {
     /// Reads and parses a split file.
     ///
     /// # Errors
-    /// [`DataError::Io`] if unreadable, [`DataError::Json`] if malformed.
+    /// [`DataError::Io`](crate::DataError::Io) if unreadable, [`DataError::Json`](crate::DataError::Json) if malformed.
     pub fn read(path: impl AsRef<Path>) -> Result<Self> {
         crate::split::read_json(path.as_ref(), |e| e.to_string())
     }
@@ -107,9 +107,9 @@ pub struct SchunkSplit {
 /// (shorter trajectories give none), normalization fitted on the training trajectories.
 ///
 /// # Errors
-/// As [`load_schunk`] and [`SchunkSplitFile::read`]; [`DataError::InvalidParam`] for a
-/// measurement number not in the folder or listed twice; [`DataError::Empty`] /
-/// [`DataError::TooShort`] for a part without any window.
+/// As [`load_schunk`] and [`SchunkSplitFile::read`]; [`DataError::InvalidParam`](crate::DataError::InvalidParam) for a
+/// measurement number not in the folder or listed twice; [`DataError::Empty`](crate::DataError::Empty) /
+/// [`DataError::TooShort`](crate::DataError::TooShort) for a part without any window.
 pub fn load_schunk_split(
     dir: impl AsRef<Path>,
     split_file: impl AsRef<Path>,

@@ -29,7 +29,7 @@ impl Bin {
     /// Horizon steps `first..=last`.
     ///
     /// # Errors
-    /// [`MetricsError::InvalidParam`] unless `1 ≤ first ≤ last`.
+    /// [`MetricsError::InvalidParam`](crate::MetricsError::InvalidParam) unless `1 ≤ first ≤ last`.
     pub fn new(first: usize, last: usize) -> Result<Self> {
         let bin = Self { first, last };
         bin.check()?;
@@ -65,7 +65,7 @@ impl Bin {
     /// remainder.
     ///
     /// # Errors
-    /// [`MetricsError::InvalidParam`] if `width` or `len` is 0.
+    /// [`MetricsError::InvalidParam`](crate::MetricsError::InvalidParam) if `width` or `len` is 0.
     pub fn consecutive(width: usize, len: usize) -> Result<Vec<Self>> {
         Self::sliding_inner(width, width, len, true)
     }
@@ -73,7 +73,7 @@ impl Bin {
     /// Sliding bins of `width` steps, starting every `stride` steps, all inside `1..=len`.
     ///
     /// # Errors
-    /// [`MetricsError::InvalidParam`] if `width`, `stride` or `len` is 0 or `width > len`.
+    /// [`MetricsError::InvalidParam`](crate::MetricsError::InvalidParam) if `width`, `stride` or `len` is 0 or `width > len`.
     pub fn sliding(width: usize, stride: usize, len: usize) -> Result<Vec<Self>> {
         if width > len {
             return Err(invalid(

@@ -63,7 +63,7 @@ impl MetricsParams {
     /// Validates once and computes the interval half-widths `z`.
     ///
     /// # Errors
-    /// [`MetricsError::InvalidParam`] for a negative or non-finite epsilon, a level outside
+    /// [`MetricsError::InvalidParam`](crate::MetricsError::InvalidParam) for a negative or non-finite epsilon, a level outside
     /// (0, 1) or a bin with `first = 0` or `last < first`.
     pub fn check(self) -> Result<MetricsConfig> {
         for (name, eps) in [

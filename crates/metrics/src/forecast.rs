@@ -2,7 +2,7 @@
 //!
 //! `mts3_train::predict` returns it (normalized units, row `t` predicting target `t`, the
 //! observation after step `t`), `mts3::Model::predict` returns it in the data's units, and
-//! [`crate::evaluate`] scores it. A point prediction (the hold-last baseline) is only a buffer
+//! [`crate::evaluate()`] scores it. A point prediction (the hold-last baseline) is only a buffer
 //! of means, scored by [`crate::evaluate_point`].
 
 use crate::error::{Result, check_len, invalid};

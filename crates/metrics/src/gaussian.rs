@@ -2,7 +2,7 @@
 //! CRPS the metrics are built from.
 //!
 //! [`gaussian_nll`] is the workspace's one Gaussian negative log-likelihood: the training loss
-//! (`mts3_ssm::GaussianNll`), validation (`mts3_ssm::evaluate_nll`) and [`crate::evaluate`] all
+//! (`mts3_train::GaussianNll`), validation (`mts3_train::evaluate_nll`) and [`crate::evaluate()`] all
 //! compute their values with it.
 
 use crate::error::{Result, invalid};

@@ -34,12 +34,12 @@
 //! - **CRPS** `= mean over scored (t, n, d) of σ̃[z(2Φ(z) − 1) + 2φ(z) − 1/√π]`, `z = (y − μ)/σ`,
 //!   `σ̃ = σ · s_d`, in data units like the RMSE (for a point forecast it would be the MAE).
 //!
-//! A model's [`Forecast`] is scored by [`evaluate`]; a point prediction without variances (e.g.
+//! A model's [`Forecast`] is scored by [`evaluate`](crate::evaluate()); a point prediction without variances (e.g.
 //! the hold-last baseline of `mts3-baselines`) by [`evaluate_point`], which computes only the RMSE
 //! (the probabilistic entries of [`Scores`] are `None`). [`mean_nll`] is the pooled NLL alone,
 //! for validation.
 //!
-//! [`evaluate`] returns a [`Report`] (serde-serializable, [`Report::to_markdown`] renders its
+//! [`evaluate`](crate::evaluate()) returns a [`Report`] (serde-serializable, [`Report::to_markdown`] renders its
 //! bins as a table); [`summarize_seeds`] turns one report per seed into mean ± std.
 //!
 //! # Speed

@@ -1,4 +1,4 @@
-//! What [`crate::evaluate`] returns: [`Scores`] pooled, per channel, per horizon step and per
+//! What [`crate::evaluate()`] returns: [`Scores`] pooled, per channel, per horizon step and per
 //! bin, in a serializable [`Report`] with a markdown table.
 
 use std::fmt::Write as _;
@@ -53,7 +53,7 @@ pub struct BinScores {
     pub rmse_per_channel_normalized: Vec<f64>,
 }
 
-/// The result of [`evaluate`]: pooled, per-channel, per-horizon-step and per-bin metrics.
+/// The result of [`evaluate`](crate::evaluate()): pooled, per-channel, per-horizon-step and per-bin metrics.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     /// Shape of the scored buffers.

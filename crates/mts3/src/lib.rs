@@ -1,18 +1,20 @@
 //! MTS3, the Multi Time Scale State Space world model (Shaj et al., NeurIPS 2023), in Rust.
 //!
 //! This crate is the one dependency a user adds: it re-exports the workspace's crates
-//! ([`belief`], [`nn`], [`data`], [`sim`], [`metrics`], [`ssm`]) and adds what a user of the
-//! model needs:
+//! ([`belief`], [`nn`], [`data`], [`sim`], [`metrics`], [`train`], [`ssm`], [`baselines`], and
+//! the rooms of a run from `mts3-run`) and holds the small user API on top:
 //!
 //! * [`RunConfig`] (TOML, [`config`]), [`Trainer`] and run folders ([`run`]): train with model
 //!   selection on validation data, score on test data, resume exactly;
 //! * [`Model`]: a trained network with its normalizer, saved as one [`Checkpoint`] file;
 //!   [`Model::predict`] forecasts in the data's units; [`Filter`] runs it online, one step at a
 //!   time;
-//! * [`eval`], [`plot`], [`report`]: long-horizon scores and figures; [`long_horizon`]: long
-//!   open loops (two windows observed, a hundred predicted) on fresh simulator data, with
-//!   diagnostics of why a model loses there; [`demo`] and
-//!   [`reproduce`]: the `mts3 demo` and `cargo xtask reproduce` experiments.
+//! * [`eval`]: long-horizon scores; [`long_horizon`]: long open loops (two windows observed, a
+//!   hundred predicted) on fresh simulator data, with diagnostics of why a model loses there;
+//! * with the default feature `plots`: `plot` and `report` (figures), `demo`, `compare` and
+//!   `reproduce` (the `mts3 demo` and `cargo xtask reproduce` experiments).
+//!
+//! The `mts3` program is the crate `mts3-cli`.
 //!
 //! # Example: train briefly, forecast, filter online
 //!
@@ -51,44 +53,29 @@
 //! # }
 //! ```
 
-pub mod atomic;
-pub mod channels;
-pub mod checkpoint;
-#[cfg(feature = "cli")]
-pub mod cli;
-#[cfg(feature = "plots")]
-pub mod compare;
-pub mod config;
-pub mod data_record;
-#[cfg(feature = "plots")]
-pub mod demo;
-pub mod error;
-pub mod eval;
-pub mod filter;
-pub mod long_horizon;
-pub mod model;
-pub mod network;
-#[cfg(feature = "plots")]
-pub mod plot;
-pub mod progress;
-#[cfg(feature = "plots")]
-pub mod report;
-#[cfg(feature = "plots")]
-pub mod reproduce;
-pub mod run;
-pub mod run_folder;
-pub mod splits;
-pub mod warnings;
-
-pub use checkpoint::{Checkpoint, DataDescription};
-pub use config::RunConfig;
-pub use error::{Error, Result};
-pub use filter::{Filter, StepOutput};
-pub use model::Model;
 pub use mts3_metrics::Forecast;
-pub use network::{ModelSpec, Network};
-pub use run::{RunSummary, Trainer};
+pub use mts3_run::{
+    Checkpoint, DataDescription, Error, Filter, Model, ModelSpec, Network, Result, RunConfig,
+    RunSummary, StepOutput, Trainer,
+};
 
+// The rooms of a run, at the paths users and the program know them by (`mts3::config`, …).
+#[cfg(feature = "plots")]
+pub use mts3_run::report;
+pub use mts3_run::{
+    atomic, channels, checkpoint, config, data_record, error, eval, filter, long_horizon, model,
+    network, progress, run, run_folder, splits, warnings,
+};
+
+// Figures and experiments.
+#[cfg(feature = "plots")]
+pub use mts3_plots as plot;
+#[cfg(feature = "plots")]
+pub use mts3_reproduce as reproduce;
+#[cfg(feature = "plots")]
+pub use mts3_reproduce::{compare, demo};
+
+// The workspace's crates.
 pub use mts3_baselines as baselines;
 pub use mts3_belief as belief;
 pub use mts3_data as data;

@@ -1,6 +1,6 @@
-//! The library apart from the program: `mts3` without its default `cli` feature depends on none
-//! of the program's crates (argument parsing, progress bars, figures and image codecs), so a
-//! user's build of the model does not compile them.
+//! The library apart from the program: `mts3` without its default `plots` feature depends on
+//! none of the program's crates (argument parsing, progress bars, figures and image codecs), so
+//! a user's build of the model does not compile them; the program itself is `mts3-cli`.
 
 use std::process::Command;
 
@@ -48,7 +48,8 @@ fn the_library_without_default_features_has_none_of_the_programs_dependencies() 
             "the library pulls in {program_only}:\n{tree}"
         );
     }
-    // With the default features (the program) they are there: the test can tell.
+    // With the default features (the figures) the plotting crates are there: the test can
+    // tell; the program's own crates never are, they belong to `mts3-cli`.
     let full = Command::new(env!("CARGO"))
         .args(["tree", "-p", "mts3", "-e", "normal", "--prefix", "none"])
         .args(["--offline", "--locked"])
@@ -56,5 +57,6 @@ fn the_library_without_default_features_has_none_of_the_programs_dependencies() 
         .output()
         .expect("cargo runs");
     let full = String::from_utf8_lossy(&full.stdout);
-    assert!(full.lines().any(|l| l.starts_with("clap ")), "{full}");
+    assert!(full.lines().any(|l| l.starts_with("plotters ")), "{full}");
+    assert!(!full.lines().any(|l| l.starts_with("clap ")), "{full}");
 }

@@ -81,7 +81,7 @@ def _cli():
 def cli():
     exe = _cli()
     if exe is None:
-        why = "SKIPPED: no `mts3` program (build it with `cargo build -p mts3`, or set MTS3_BIN)"
+        why = "SKIPPED: no `mts3` program (build it with `cargo build -p mts3-cli`, or set MTS3_BIN)"
         if os.environ.get("MTS3_REQUIRE_CLI"):
             pytest.fail(why + "; MTS3_REQUIRE_CLI is set")
         print(why)

@@ -28,7 +28,7 @@ pub const STABLE_RADIUS: f64 = 0.9999;
 /// so one factor `s = min(r / ρ(M), r / √ρ(W))` bounds both.
 ///
 /// # Errors
-/// [`crate::ModelError::Belief`] for a non-finite entry or a matrix of another size.
+/// [`ModelError::Belief`](mts3_train::ModelError::Belief) for a non-finite entry or a matrix of another size.
 pub fn limit_transition<T: Scalar>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
     mts3_belief::limit_factorized_transition(matrix, m, !memory, STABLE_RADIUS)?;
     Ok(())

@@ -26,7 +26,7 @@
 //! 0.014081029078481156 against dense 0.014081024191999721", the one-level one with "fast
 //! posterior (step 0, row 0): σu[0] 0.6353674131140125 against dense 0.6353667777472349".
 
-mod common;
+use crate::common;
 
 use common::{Dense, block_diagonals, block_matrix, check_all, check_row, elu1, flags, values};
 use mts3_nn::{Tape, Tensor, Var};

@@ -16,7 +16,7 @@
 //! weight moved with the permutation), the RKN proof with "task posterior cov (window 0)[0]:
 //! 0.5419984705572357 against 0.5419995215400438".
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

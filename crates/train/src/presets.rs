@@ -1,8 +1,9 @@
-//! Named per-dataset settings (docs/math.md §16): window `H`, sequence length, context and latent size
-//! of the paper and the public code, as a starting [`TrainConfig`] (and, in `mts3-ssm`, a starting MTS3 `ModelConfig`).
+//! Named per-dataset settings (docs/math.md §16): window `H`, sequence length, context and
+//! latent size of the paper and the public code, as a starting [`TrainConfig`] (and, in
+//! `mts3-ssm`, a starting MTS3 model: `ModelConfig::from_preset`).
 //!
 //! A preset fixes the time scales and the protocol; the data-dependent sizes (`obs_dim`,
-//! `act_dim`) come from the dataset with [`Preset::model_config`].
+//! `act_dim`) come from the dataset when the model is built.
 
 use crate::config::TrainConfig;
 use crate::error::{ModelError, Result};

@@ -8,7 +8,7 @@ use mts3::train::Training;
 use mts3::train::{Forecaster, TrainConfig};
 use safetensors::Dtype;
 
-use crate::support::*;
+use super::support::*;
 
 #[test]
 fn every_corruption_is_a_checkpoint_error_that_says_what() {

@@ -7,7 +7,7 @@ use mts3::ssm::{ModelConfig, Mts3};
 use mts3::train::Training;
 use mts3::train::{Forecaster, TrainConfig, predict};
 
-use crate::support::*;
+use super::support::*;
 
 #[test]
 fn a_round_trip_gives_bit_identical_predictions() {

@@ -33,7 +33,7 @@ use crate::scalar::Scalar;
 /// Where a filter op's recurrence first produced a NaN or infinity — or, for a prediction, a
 /// belief beyond the rollout bounds ([`Divergence::within`]) — and stopped: the window (slow op)
 /// or step (fast op), the batch row and the value in words; read by the model to name the step
-/// and level in its error ([`crate::ModelError::RolloutDiverged`]). The tape's own check would
+/// and level in its error ([`ModelError::RolloutDiverged`](mts3_train::ModelError::RolloutDiverged)). The tape's own check would
 /// only say which op, and only at the end of the recurrence. Clones share the record.
 #[derive(Debug, Clone, Default)]
 pub struct Divergence {

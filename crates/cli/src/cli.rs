@@ -1,0 +1,534 @@
+//! The subcommands of the `mts3` program, as library functions (so tests and `cargo xtask` call
+//! the same code the program runs).
+
+use std::path::{Path, PathBuf};
+
+use mts3_data::{Array, npz_bytes, read_csv_matrix, read_npy};
+
+use mts3_run::atomic::write_atomic;
+use mts3_run::config::{EvalConfig, RunConfig};
+use mts3_run::error::{Error, Result};
+use mts3_run::eval::{evaluate_model, scoring_data};
+use mts3_run::model::Model;
+use mts3_run::progress::{EpochLines, EpochProgress, NotesOnly, Progress, ProgressHandle};
+use mts3_run::run::{RunMode, RunOptions, RunOutcome, run_training};
+
+/// Command-line overrides of a config's training settings.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct Overrides {
+    /// Epochs (overrides `[train] epochs`; with --minutes, whichever ends first).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Training time budget in minutes (overrides `[train] time_budget_s`); alone, training runs
+    /// until the budget is spent (or early stopping), whatever the config's epochs.
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Seed of initialisation, shuffling and masks (overrides `[train] seed`).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Worker threads splitting each batch (overrides `[train] threads`).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Stop after this many epochs of this session, leaving a run that `mts3 resume` continues
+    /// (for job schedulers with time limits).
+    #[arg(long)]
+    pub stop_after: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl Overrides {
+    /// Applies the training overrides to `cfg`.
+    pub fn apply(&self, cfg: &mut RunConfig) -> Result<()> {
+        if let Some(e) = self.epochs {
+            if e == 0 {
+                return Err(Error::Usage("--epochs must be positive".into()));
+            }
+            cfg.train.epochs = e;
+        }
+        if let Some(m) = self.minutes {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(Error::Usage(format!("--minutes {m}: must be positive")));
+            }
+            cfg.train.time_budget_s = m * 60.0;
+            // A budget alone: train until it is spent (or early stopping), whatever the
+            // config's or the preset's epoch count.
+            if self.epochs.is_none() {
+                cfg.train.epochs = 0;
+            }
+        }
+        if let Some(s) = self.seed {
+            cfg.train.seed = s;
+        }
+        if let Some(t) = self.threads {
+            if t == 0 {
+                return Err(Error::Usage("--threads must be positive".into()));
+            }
+            cfg.train.threads = t;
+        }
+        Ok(())
+    }
+}
+
+/// Command-line choices of how `mts3 train` splits its data (override `[data]`'s keys).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct SplitOptions {
+    /// A split file (JSON `train`, `validation`, `test` lists of subfolder names); overrides
+    /// `[data] split`.
+    #[arg(long, value_name = "FILE")]
+    pub split: Option<PathBuf>,
+    /// Validation part: a fraction (0.15), a ratio (1/12) or a count of trajectories (3);
+    /// overrides `[data] validation`.
+    #[arg(long, value_name = "SIZE", conflicts_with = "split")]
+    pub validation: Option<mts3_data::PartSize>,
+    /// Test part, as --validation (0: no test part); overrides `[data] test`.
+    #[arg(long, value_name = "SIZE", conflicts_with = "split")]
+    pub test: Option<mts3_data::PartSize>,
+}
+
+impl SplitOptions {
+    /// Applies the options to `cfg` and checks the result as the config's keys are checked.
+    pub fn apply(&self, cfg: &mut RunConfig) -> Result<()> {
+        if self.split.is_none() && self.validation.is_none() && self.test.is_none() {
+            return Ok(());
+        }
+        let d = &mut cfg.data;
+        if let Some(f) = &self.split {
+            d.split = Some(f.clone());
+            d.schunk_split = None;
+        }
+        if let Some(v) = self.validation {
+            d.validation = v;
+        }
+        if let Some(t) = self.test {
+            d.test = t;
+        }
+        cfg.validate(Path::new("")).map_err(|e| match e {
+            Error::Config { reason, .. } => Error::Usage(format!(
+                "--split / --validation / --test: {}",
+                reason.trim_start_matches("[data] ")
+            )),
+            e => e,
+        })
+    }
+}
+
+/// The run configuration of `mts3 train`: a TOML file, or a preset (with its data) for a model
+/// of `kind` (default MTS3).
+pub fn load_config(
+    config: Option<&Path>,
+    preset: Option<&str>,
+    data: Option<PathBuf>,
+    kind: Option<&str>,
+) -> Result<RunConfig> {
+    match (config, preset) {
+        (Some(path), _) => RunConfig::load(path),
+        (None, Some(name)) => RunConfig::from_preset_kind(name, data, kind.unwrap_or("mts3")),
+        (None, None) => Err(Error::Usage(
+            "give --config FILE.toml or --preset NAME (see `mts3 train --help`)".into(),
+        )),
+    }
+}
+
+/// `mts3 train`: trains `cfg` (read from `config`, if from a file) into `out` (default
+/// `runs/NAME`); a folder that holds a run is refused unless `force`.
+pub fn train(
+    mut cfg: RunConfig,
+    config: Option<&Path>,
+    out: Option<PathBuf>,
+    force: bool,
+    o: &Overrides,
+) -> Result<()> {
+    o.apply(&mut cfg)?;
+    let dir = match out.or_else(|| cfg.run.out.clone()) {
+        Some(d) => d,
+        None => mts3_run::run_folder::default_run_dir(&cfg)?,
+    };
+    if let Some(config) = config {
+        refuse_config_inside(config, &dir)?;
+    }
+    let opts = RunOptions {
+        progress: terminal_progress(o.quiet),
+        stop_after: o.stop_after,
+        config_file: config.map(Path::to_path_buf),
+        ..RunOptions::default()
+    };
+    let mode = if force {
+        RunMode::Replace
+    } else {
+        RunMode::New
+    };
+    report(run_training(cfg, &dir, mode, &opts)?, &dir);
+    Ok(())
+}
+
+/// The run writes its own `config.toml`: the user's file must not be that one.
+fn refuse_config_inside(config: &Path, dir: &Path) -> Result<()> {
+    let own = dir.join(mts3_run::run::CONFIG_FILE);
+    let same = match (config.canonicalize(), own.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same {
+        return Err(Error::Usage(format!(
+            "--config {} is the run folder's own config.toml, which training rewrites: copy it \
+             elsewhere, or continue that run with `mts3 resume {}`",
+            config.display(),
+            dir.display()
+        )));
+    }
+    Ok(())
+}
+
+/// `mts3 resume`.
+pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> {
+    let cfg = RunConfig::load(&dir.join(mts3_run::run::CONFIG_FILE))?;
+    let opts = RunOptions {
+        progress: terminal_progress(quiet),
+        stop_after,
+        ..RunOptions::default()
+    };
+    report(run_training(cfg, dir, RunMode::Resume, &opts)?, dir);
+    Ok(())
+}
+
+fn report(outcome: RunOutcome, dir: &Path) {
+    match outcome {
+        RunOutcome::Stopped { epochs } => println!(
+            "stopped after epoch {epochs}; continue with `mts3 resume {}`",
+            dir.display()
+        ),
+        RunOutcome::Finished(s) => {
+            println!("{}", s.markdown);
+            println!("run folder: {}", dir.display());
+        }
+    }
+}
+
+/// `mts3 eval`: scores `checkpoint` on `data` (default: the run's test split) and prints the
+/// tables.
+pub fn eval(
+    checkpoint: &Path,
+    data: Option<&Path>,
+    context_windows: Option<usize>,
+    context_steps: Option<usize>,
+    bin_width: usize,
+    json: Option<&Path>,
+) -> Result<()> {
+    let checkpoint = &checkpoint_of(checkpoint)?;
+    let model = Model::load(checkpoint)?;
+    let (raw, run_cfg) = scoring_data(checkpoint, &model, data)?;
+    let context = match (context_steps, context_windows) {
+        (Some(c), _) => c,
+        (None, Some(w)) => w * model.forecaster().window(raw.seq_len()),
+        (None, None) => model.context_steps(raw.seq_len()),
+    };
+    let eval_cfg = EvalConfig {
+        bin_width,
+        ..run_cfg.map(|c| c.eval).unwrap_or_default()
+    };
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(8));
+    let e = evaluate_model(
+        model.forecaster(),
+        model.normalizer(),
+        &raw,
+        context,
+        &eval_cfg,
+        threads,
+    )?;
+    println!("{}", e.to_markdown(&checkpoint.display().to_string()));
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&e).map_err(|err| Error::Usage(err.to_string()))?;
+        write_atomic(path, text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// `mts3 eval --long-horizon`: [`mts3_run::long_horizon::evaluate_long_horizon`] of the checkpoint
+/// on its simulator, `context_windows` (default 2) observed and `windows` predicted; prints the
+/// tables and the diagnostics, and writes both as JSON to `json`.
+pub fn eval_long_horizon(
+    checkpoint: &Path,
+    context_windows: Option<usize>,
+    windows: usize,
+    json: Option<&Path>,
+) -> Result<()> {
+    use mts3_run::long_horizon::{LongHorizon, diagnose, evaluate_long_horizon, simulator_of};
+    let checkpoint = &checkpoint_of(checkpoint)?;
+    let model = Model::load(checkpoint)?;
+    let sim = simulator_of(&model).ok_or_else(|| {
+        Error::Usage(format!(
+            "--long-horizon: {} was not trained on a built-in simulator (its data: {})",
+            checkpoint.display(),
+            model.data().source
+        ))
+    })?;
+    let setting = LongHorizon {
+        context_windows: context_windows.unwrap_or(2),
+        horizon_windows: windows,
+        threads: std::thread::available_parallelism().map_or(2, |n| n.get().min(8)),
+        ..LongHorizon::default()
+    };
+    let e = evaluate_long_horizon(&model, &sim, &setting)?;
+    let d = diagnose(&model, &e)?;
+    println!(
+        "{}\ndiagnostics\n\n{}",
+        e.to_markdown(&format!(
+            "{} on {sim}, long open loop",
+            checkpoint.display()
+        )),
+        pretty(&d)?
+    );
+    if let Some(path) = json {
+        let both = serde_json::json!({ "setting": setting, "evaluation": e, "diagnostics": d });
+        write_atomic(path, pretty(&both)?.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// The checkpoint file `--checkpoint PATH` names: `PATH`, or `PATH/checkpoint.safetensors` for a
+/// run folder. A run still training (or stopped) is named as such: without a checkpoint yet the
+/// error says so and points to `mts3 resume`; with one, a note on stderr says it is the best so
+/// far.
+pub fn checkpoint_of(path: &Path) -> Result<PathBuf> {
+    use mts3_run::run::CHECKPOINT_FILE;
+    use mts3_run::run_folder::RunState;
+    let (file, dir) = if path.is_dir() {
+        (path.join(CHECKPOINT_FILE), path.to_path_buf())
+    } else {
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        (path.to_path_buf(), dir)
+    };
+    let in_run = file.file_name().is_some_and(|n| n == CHECKPOINT_FILE);
+    let state = if in_run {
+        RunState::of(&dir).unwrap_or(RunState::Empty)
+    } else {
+        RunState::Empty
+    };
+    let resume = format!("`mts3 resume {}`", dir.display());
+    match (file.is_file(), state) {
+        (false, RunState::Stopped { epochs }) => Err(Error::Usage(format!(
+            "{} does not exist yet: the run in {} is unfinished ({epochs} epoch(s) so far, \
+             still training or stopped); continue a stopped run with {resume}",
+            file.display(),
+            dir.display()
+        ))),
+        (false, RunState::Partial) => Err(Error::Usage(format!(
+            "{} does not exist: the run in {} ended before its first epoch; train it again \
+             (with --force)",
+            file.display(),
+            dir.display()
+        ))),
+        (false, _) if path.is_dir() => Err(Error::Usage(format!(
+            "{} is not a run folder of `mts3 train`: it has no {CHECKPOINT_FILE}",
+            path.display()
+        ))),
+        (true, RunState::Stopped { epochs }) => {
+            eprintln!(
+                "note: the run in {} is unfinished ({epochs} epoch(s) so far): this is its best \
+                 checkpoint so far; {resume} continues a stopped run",
+                dir.display()
+            );
+            Ok(file)
+        }
+        _ => Ok(file),
+    }
+}
+
+fn pretty<T: serde::Serialize>(v: &T) -> Result<String> {
+    serde_json::to_string_pretty(v).map_err(|e| Error::Usage(e.to_string()))
+}
+
+/// Reads a `.npy` (any rank ≥ 2) or a headerless `.csv` (2-D) of numbers.
+fn read_matrix(path: &Path) -> Result<Array> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "npy" => Ok(read_npy(path)?),
+        "csv" => {
+            let (rows, cols, data) = read_csv_matrix(path, false)?;
+            Ok(Array {
+                shape: vec![rows, cols],
+                data,
+            })
+        }
+        _ => Err(Error::Usage(format!(
+            "{}: expected a .npy or .csv file",
+            path.display()
+        ))),
+    }
+}
+
+/// `(N, steps, channels)` of a 2-D (one sequence) or 3-D array.
+fn seq_shape(a: &Array, path: &Path, what: &str, channels: usize) -> Result<(usize, usize)> {
+    let (n, t, c) = match a.shape[..] {
+        [t, c] => (1, t, c),
+        [n, t, c] => (n, t, c),
+        _ => {
+            return Err(Error::Usage(format!(
+                "{}: {what} must be steps × channels or sequences × steps × channels, got shape {:?}",
+                path.display(),
+                a.shape
+            )));
+        }
+    };
+    if c != channels {
+        return Err(Error::Usage(format!(
+            "{}: {what} have {c} channels, the model expects {channels}",
+            path.display()
+        )));
+    }
+    Ok((n, t))
+}
+
+/// `mts3 predict`.
+pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) -> Result<()> {
+    let checkpoint = &checkpoint_of(checkpoint)?;
+    let model = Model::load(checkpoint)?;
+    let ctx = read_matrix(context)?;
+    let act = read_matrix(actions)?;
+    let (n, c) = seq_shape(&ctx, context, "observations", model.obs_dim())?;
+    let (na, t) = seq_shape(&act, actions, "actions", model.act_dim())?;
+    if n != na {
+        return Err(Error::Usage(format!(
+            "{} has {n} sequences but {} has {na}",
+            context.display(),
+            actions.display()
+        )));
+    }
+    let f = model.predict(&ctx.data, &act.data, n)?;
+    let (steps, d) = (f.layout.steps(), f.layout.channels());
+    // The file keeps its layout, sequence-major `N × steps × D`; the forecast is time-major.
+    let sequence_major = |buf: &[f32]| -> Vec<f32> {
+        (0..n)
+            .flat_map(|j| (0..steps).map(move |k| f.layout.index(k, j, 0)))
+            .flat_map(|i| buf[i..i + d].iter().copied())
+            .collect()
+    };
+    let shape = vec![n, steps, d];
+    let mean = Array {
+        shape: shape.clone(),
+        data: sequence_major(&f.mean),
+    };
+    let var = Array {
+        shape,
+        data: sequence_major(&f.var),
+    };
+    let first = Array {
+        shape: vec![1],
+        data: vec![c as f32],
+    };
+    let bytes = npz_bytes(
+        out,
+        &[("mean", &mean), ("var", &var), ("first_step", &first)],
+    )?;
+    write_atomic(out, &bytes)?;
+    println!(
+        "predicted o_{} … o_{t} for {n} sequence(s) ({} channels) → {}",
+        c,
+        model.obs_dim(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// `mts3 demo`.
+pub fn demo(
+    out: &Path,
+    minutes: f64,
+    simulator: &str,
+    seed: u64,
+    quiet: bool,
+    force: bool,
+) -> Result<()> {
+    let mode = if force {
+        RunMode::Replace
+    } else {
+        RunMode::New
+    };
+    let summary = mts3_reproduce::demo::run(
+        out,
+        minutes,
+        simulator,
+        seed,
+        terminal_progress(quiet),
+        mode,
+    )?;
+    println!("{summary}");
+    Ok(())
+}
+
+/// The program's progress: a bar on a terminal, a line every 10 epochs elsewhere (logs, pipes),
+/// notes and warnings only under `--quiet`.
+pub fn terminal_progress(quiet: bool) -> ProgressHandle {
+    if quiet {
+        ProgressHandle::new(NotesOnly)
+    } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        ProgressHandle::new(Bar::default())
+    } else {
+        ProgressHandle::new(EpochLines::default())
+    }
+}
+
+/// A progress bar of epochs; under a time budget its length follows the expected epoch count.
+#[derive(Debug)]
+struct Bar(indicatif::ProgressBar);
+
+impl Default for Bar {
+    fn default() -> Self {
+        Self(indicatif::ProgressBar::hidden())
+    }
+}
+
+impl Progress for Bar {
+    fn note(&self, line: &str) {
+        self.0.suspend(|| eprintln!("{line}"));
+    }
+
+    fn start(&self, epochs_done: usize, epoch_limit: Option<usize>) {
+        let bar = &self.0;
+        bar.set_draw_target(indicatif::ProgressDrawTarget::stderr());
+        let template = match epoch_limit {
+            Some(_) => {
+                "{spinner} epoch {pos}/{len} {wide_bar} {msg} [{elapsed_precise}, left {eta}]"
+            }
+            None => "{spinner} epoch {pos} {wide_bar} {msg} [{elapsed_precise}]",
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(template)
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.set_length(epoch_limit.unwrap_or(0) as u64);
+        bar.set_position(epochs_done as u64);
+    }
+
+    fn epoch(&self, e: &EpochProgress<'_>) {
+        let bar = &self.0;
+        bar.set_position(e.epochs_done as u64);
+        if let Some(n) = e.expected_epochs() {
+            bar.set_length(n.max(e.epochs_done) as u64);
+        }
+        let left = match (e.budget_left_s(), e.time_budget_s) {
+            (Some(left), Some(b)) => format!(
+                ", {} left of {}",
+                mts3_train::duration_words(left),
+                mts3_train::duration_words(b)
+            ),
+            _ => String::new(),
+        };
+        bar.set_message(format!(
+            "loss {:.3} val NLL {:.3}{left}",
+            e.log.train_nll, e.log.val_nll
+        ));
+    }
+
+    fn finish(&self) {
+        self.0.finish_and_clear();
+    }
+}

@@ -1,0 +1,296 @@
+//! The `mts3` program: train, evaluate and use MTS3 world models from the command line.
+//!
+//! Every error ends the program with one line on stderr (`error: …`, naming the file, key or
+//! value at fault) and exit code 1; usage errors exit with 2 (clap's convention).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+mod cli;
+
+/// MTS3: a multi time scale world model that predicts a robot's future observations under
+/// planned actions, with calibrated uncertainty (Shaj et al., NeurIPS 2023).
+#[derive(Debug, Parser)]
+#[command(name = "mts3", version, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Train a model; writes a run folder (config, metrics.csv, checkpoint, evaluation, plots).
+    Train(TrainArgs),
+    /// Continue a stopped `mts3 train` run where it stopped, with the same results as an
+    /// uninterrupted run.
+    Resume(ResumeArgs),
+    /// Score a checkpoint's long-horizon predictions on a dataset, per horizon bin.
+    Eval(EvalArgs),
+    /// Predict future observations from an observed context under planned actions.
+    Predict(PredictArgs),
+    /// Score several trained runs (MTS3 and baselines) on the same data in one table, and draw
+    /// prediction figures that overlay every model.
+    Compare(CompareArgs),
+    /// Train MTS3 and the one-level model on a built-in simulator, compare them with "hold the
+    /// last observation", and write plots, checkpoints and metrics.
+    Demo(DemoArgs),
+    /// Run the experiments behind docs/RESULTS.md: MTS3 and the one-level model on every built-in
+    /// simulator (and the Schunk arm where MTS3_SCHUNK_DIR is set), seeds repeated.
+    Reproduce(ReproduceArgs),
+}
+
+#[derive(Debug, Args)]
+struct TrainArgs {
+    /// Run configuration (TOML; see `docs/configs.md`).
+    #[arg(long, conflicts_with = "preset")]
+    config: Option<PathBuf>,
+    /// A named preset (docs/math.md §16: half-cheetah, maze2d, schunk, switching-lds, …) instead of
+    /// a config file.
+    #[arg(long)]
+    preset: Option<String>,
+    /// Data for a preset: a folder of CSV trajectories or an `.npz` (built-in simulators need
+    /// none).
+    #[arg(long, requires = "preset")]
+    data: Option<PathBuf>,
+    /// The kind of model for a preset: mts3 (default), multi-transformer, ar-transformer,
+    /// lstm, gru, rkn, hip-rssm (with the paper's settings for the preset's dataset).
+    #[arg(long, requires = "preset")]
+    kind: Option<String>,
+    /// Run folder (created; default the config's `[run] out`, else `runs/<name>`). A folder that holds a run is refused.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replace the run in the folder, if it holds one (its files only; other files stay).
+    #[arg(long)]
+    force: bool,
+    #[command(flatten)]
+    split: cli::SplitOptions,
+    #[command(flatten)]
+    overrides: cli::Overrides,
+}
+
+#[derive(Debug, Args)]
+struct ResumeArgs {
+    /// The run folder of a stopped `mts3 train`.
+    run_dir: PathBuf,
+    /// Stop again after this many more epochs (leaves a resumable run).
+    #[arg(long)]
+    stop_after: Option<usize>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Debug, Args)]
+struct EvalArgs {
+    /// A checkpoint written by `mts3 train` (`RUN/checkpoint.safetensors`, or the run folder RUN).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The data to score: a CSV trajectory folder or `.npz`; default: the run's own test split
+    /// (`RUN/config.toml` next to the checkpoint).
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Observed windows at the start of every sequence (default: as in training).
+    #[arg(long)]
+    context_windows: Option<usize>,
+    /// Observed steps at the start of every sequence instead (default: as in training).
+    #[arg(long, conflicts_with = "context_windows")]
+    context_steps: Option<usize>,
+    /// Width of the horizon bins in steps.
+    #[arg(long, default_value_t = 50)]
+    bin_width: usize,
+    /// Also write the tables as JSON to this file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Score a long open loop instead, on 32 fresh trajectories of the simulator the model was
+    /// trained on: the context windows observed (default 2), `--windows` predicted, in 10 bins;
+    /// prints the diagnostics (transition growth, calibration per bin) too.
+    #[arg(long, conflicts_with_all = ["data", "bin_width"])]
+    long_horizon: bool,
+    /// With --long-horizon: predicted windows.
+    #[arg(long, requires = "long_horizon", default_value_t = 100)]
+    windows: usize,
+}
+
+#[derive(Debug, Args)]
+struct CompareArgs {
+    /// Run folders of `mts3 train` (or their checkpoint files); the first one's test split is
+    /// scored and its mean ± 2σ drawn as the band.
+    #[arg(required = true)]
+    runs: Vec<PathBuf>,
+    /// Output folder of compare.md, compare.json and the figures.
+    #[arg(long, default_value = "compare")]
+    out: PathBuf,
+    /// The data to score whole instead of the first run's test split.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// Observed windows at the start of every sequence (default: the first run's setting).
+    #[arg(long)]
+    context_windows: Option<usize>,
+    /// Width of the horizon bins in steps.
+    #[arg(long, default_value_t = 50)]
+    bin_width: usize,
+    /// Test sequences drawn (one prediction figure each).
+    #[arg(long, default_value_t = 1)]
+    plot_sequences: usize,
+    /// No figures, only the tables.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+#[derive(Debug, Args)]
+struct PredictArgs {
+    /// A checkpoint written by `mts3 train` (or its run folder).
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Observed context: `.npy` or `.csv`, `C × D` (one sequence) or `N × C × D` (`.npy`).
+    #[arg(long)]
+    context: PathBuf,
+    /// Planned actions: `.npy` or `.csv`, `T × A` or `N × T × A`, `T ≥ C`, `a_t` after `o_t`.
+    #[arg(long)]
+    actions: PathBuf,
+    /// Output `.npz` with `mean` and `var` (`N × (T − C + 1) × D`, predictions of `o_C … o_T`).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+struct DemoArgs {
+    /// Output folder.
+    #[arg(long, default_value = "mts3-demo")]
+    out: PathBuf,
+    /// Training minutes in all, half for each model.
+    #[arg(long, default_value_t = 3.0)]
+    minutes: f64,
+    /// The built-in simulator (default: the switching linear system with rare mode switches).
+    #[arg(long, default_value = mts3_reproduce::demo::DEFAULT_SIMULATOR)]
+    simulator: String,
+    /// Seed of data, initialisation and training.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+    /// Replace the demo's runs in the output folder, if it holds them.
+    #[arg(long)]
+    force: bool,
+}
+
+#[derive(Debug, Args)]
+struct ReproduceArgs {
+    /// A check of the pipeline in minutes: small models, 2 epochs per run, 2 seeds.
+    #[arg(long, conflicts_with = "full")]
+    quick: bool,
+    /// The paper's epoch counts (for a bigger machine; the default fits about two hours on 2 cores).
+    #[arg(long)]
+    full: bool,
+    /// Seeds per configuration (default 3; 2 with --quick).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Folder of the run folders (a finished run there is not trained again).
+    #[arg(long, default_value = "target/reproduce")]
+    out: PathBuf,
+    /// Docs folder: writes the tables into DOCS/RESULTS.md and the figures into DOCS/img/.
+    #[arg(long)]
+    docs: Option<PathBuf>,
+    /// Only these datasets, model kinds or experiments (models, ablations, h-sweep, levels,
+    /// long-horizon); repeatable or comma-separated.
+    #[arg(long)]
+    only: Vec<String>,
+    /// The commit the code came from, named in the tables.
+    #[arg(long)]
+    commit: Option<String>,
+    /// Train nothing: write the tables and figures from the runs already finished.
+    #[arg(long)]
+    report: bool,
+    /// No progress lines.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn run(cli: Cli) -> mts3_run::Result<()> {
+    match cli.command {
+        Command::Train(a) => {
+            let cfg = cli::load_config(
+                a.config.as_deref(),
+                a.preset.as_deref(),
+                a.data,
+                a.kind.as_deref(),
+            )?;
+            let mut cfg = cfg;
+            a.split.apply(&mut cfg)?;
+            cli::train(cfg, a.config.as_deref(), a.out, a.force, &a.overrides)
+        }
+        Command::Resume(a) => cli::resume(&a.run_dir, a.stop_after, a.quiet),
+        Command::Eval(a) if a.long_horizon => cli::eval_long_horizon(
+            &a.checkpoint,
+            a.context_windows,
+            a.windows,
+            a.json.as_deref(),
+        ),
+        Command::Eval(a) => cli::eval(
+            &a.checkpoint,
+            a.data.as_deref(),
+            a.context_windows,
+            a.context_steps,
+            a.bin_width,
+            a.json.as_deref(),
+        ),
+        Command::Predict(a) => cli::predict(&a.checkpoint, &a.context, &a.actions, &a.out),
+        Command::Compare(a) => {
+            let (md, _) =
+                mts3_reproduce::compare::compare(&mts3_reproduce::compare::CompareOptions {
+                    runs: a.runs,
+                    out: a.out.clone(),
+                    data: a.data,
+                    context_windows: a.context_windows,
+                    bin_width: a.bin_width,
+                    plot_sequences: a.plot_sequences,
+                    plots: !a.no_plots,
+                })?;
+            println!("{md}\nwritten to {}", a.out.display());
+            Ok(())
+        }
+        Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet, a.force),
+        Command::Reproduce(a) => {
+            use mts3_reproduce::{Budget, ReproduceOptions};
+            let budget = match (a.quick, a.full) {
+                (true, _) => Budget::Quick,
+                (false, true) => Budget::Full,
+                (false, false) => Budget::Default,
+            };
+            let md = mts3_reproduce::run(&ReproduceOptions {
+                budget,
+                seeds: a
+                    .seeds
+                    .unwrap_or(if budget == Budget::Quick { 2 } else { 3 }),
+                out: a.out,
+                docs: a.docs,
+                schunk_dir: mts3_data::schunk_dir(None).ok(),
+                only: a.only,
+                progress: !a.quiet,
+                commit: a.commit,
+                report_only: a.report,
+            })?;
+            println!("{md}");
+            Ok(())
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {}", one_line(&e.to_string()));
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Messages of lower layers may span lines (e.g. TOML excerpts): keep them on one.
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}

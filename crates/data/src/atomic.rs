@@ -1,0 +1,50 @@
+//! Atomic file writes: results, checkpoints and figures are written to a temporary file in the
+//! same folder and renamed over the target, so a crash leaves either the old file or the new one,
+//! never half; the folder is synced after the rename, so that the new name survives a power loss
+//! too.
+//!
+//! The temporary file is `.NAME.tmpPID` beside the target (a run folder's clean-up recognises
+//! it by that name).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Writes `bytes` to `path` atomically (temp file in the same folder, `fsync`, rename, `fsync` of
+/// the folder). A `path` without a file name is [`std::io::ErrorKind::InvalidInput`]; on any
+/// failure the temporary file is removed. The caller names `path` in its error, never the
+/// temporary file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"))?;
+    let mut tmp_name = std::ffi::OsString::from(".");
+    tmp_name.push(name);
+    tmp_name.push(format!(".tmp{}", std::process::id()));
+    let tmp = dir.join(tmp_name);
+    let result = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        std::fs::rename(&tmp, path)
+    })();
+    if let Err(e) = result {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    sync_dir(&dir)
+}
+
+/// `fsync` of a folder, so that a rename or removal in it survives a power loss (a no-op where
+/// the platform has no such call).
+pub fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    #[cfg(unix)]
+    std::fs::File::open(dir)?.sync_all()?;
+    #[cfg(not(unix))]
+    let _ = dir;
+    Ok(())
+}

@@ -1,0 +1,618 @@
+//! The generated section of `docs/RESULTS.md`: per experiment and dataset, mean ± std over seeds
+//! of the test scores, laid out as the paper's Table 1 where it has one.
+
+use std::fmt::Write as _;
+
+use mts3_metrics::{MeanStd, Report, SeedSummary, summarize_seeds};
+
+use super::plan::{self, Budget, Experiment};
+use super::{Outcome, ReproduceOptions, Scores};
+use mts3_run::error::Result;
+
+/// `n` significant digits, scientific outside `[1e-3, 1e5)`.
+pub fn sig_n(x: f64, n: i32) -> String {
+    let a = x.abs();
+    if !x.is_finite() {
+        format!("{x}")
+    } else if x == 0.0 {
+        "0".into()
+    } else if !(1e-3..1e5).contains(&a) {
+        format!("{x:.prec$e}", prec = (n - 1).max(0) as usize)
+    } else {
+        let digits = (n - 1 - a.log10().floor() as i32).max(0) as usize;
+        format!("{x:.digits$}")
+    }
+}
+
+/// Four significant digits.
+pub fn sig(x: f64) -> String {
+    sig_n(x, 4)
+}
+
+/// Seconds with at most two decimals, trailing zeros dropped.
+pub fn secs(x: f64) -> String {
+    let s = format!("{x:.2}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    s.to_string()
+}
+
+/// Mean (four digits) ± std (two); the mean alone where the std is exactly 0 (one seed).
+fn cell(m: Option<&MeanStd>) -> String {
+    match m {
+        Some(m) if m.std == 0.0 => sig(m.mean),
+        m => cell_pm(m),
+    }
+}
+
+fn cell_pm(m: Option<&MeanStd>) -> String {
+    m.map_or_else(
+        || "–".into(),
+        |m| format!("{} ± {}", sig(m.mean), sig_n(m.std, 2)),
+    )
+}
+
+/// The runs of one group (experiment, dataset, variant), in seed order.
+#[derive(Debug)]
+pub struct Group<'a> {
+    /// Variant label.
+    pub variant: &'a str,
+    /// Kind.
+    pub kind: &'a str,
+    /// The outcomes.
+    pub runs: Vec<&'a Outcome>,
+}
+
+impl Group<'_> {
+    /// The scores of the seeds that did not diverge (test split, or the long open loop).
+    pub fn scores(&self, long: bool) -> Vec<&Scores> {
+        self.runs
+            .iter()
+            .filter_map(|o| o.result.as_ref().ok())
+            .filter_map(|t| {
+                if long {
+                    t.long.as_ref().and_then(|l| l.as_ref().ok())
+                } else {
+                    Some(&t.test)
+                }
+            })
+            .collect()
+    }
+    /// Mean ± std over seeds, `None` where every seed diverged.
+    pub fn summary(&self, long: bool) -> Option<SeedSummary> {
+        let reports: Vec<Report> = self.scores(long).iter().map(|s| s.model.clone()).collect();
+        summarize_seeds(&reports).ok()
+    }
+    /// Seeds that diverged in training, or (`long`) whose long open loop overflowed.
+    pub fn diverged(&self, long: bool) -> usize {
+        self.runs
+            .iter()
+            .filter(|o| match &o.result {
+                Err(_) => true,
+                Ok(t) => long && matches!(t.long, Some(Err(_))),
+            })
+            .count()
+    }
+    /// Seeds that count: all of them, or (`long`) those whose long open loop was scored or
+    /// whose training diverged.
+    pub fn counted(&self, long: bool) -> usize {
+        self.runs
+            .iter()
+            .filter(|o| !long || o.result.as_ref().map_or(true, |t| t.long.is_some()))
+            .count()
+    }
+    /// `"(k of n diverged)"` or nothing.
+    fn note(&self, long: bool) -> String {
+        match self.diverged(long) {
+            0 => String::new(),
+            k => format!(" ({k} of {} diverged)", self.counted(long)),
+        }
+    }
+    /// The first reason a seed has no scores (training diverged, or the long open loop).
+    pub fn why(&self, long: bool) -> Option<String> {
+        self.runs.iter().find_map(|o| match &o.result {
+            Err(e) => Some(e.clone()),
+            Ok(t) if long => t.long.as_ref().and_then(|l| l.as_ref().err().cloned()),
+            Ok(_) => None,
+        })
+    }
+}
+
+/// The groups of `experiment` on `dataset`, in plan order.
+pub fn groups<'a>(done: &'a [Outcome], experiment: Experiment, dataset: &str) -> Vec<Group<'a>> {
+    let mut out: Vec<Group<'a>> = Vec::new();
+    for o in done
+        .iter()
+        .filter(|o| o.spec.experiment == experiment && o.spec.dataset == dataset)
+    {
+        match out.iter_mut().find(|g| g.variant == o.spec.variant) {
+            Some(g) => g.runs.push(o),
+            None => out.push(Group {
+                variant: &o.spec.variant,
+                kind: &o.spec.kind,
+                runs: vec![o],
+            }),
+        }
+    }
+    out
+}
+
+/// Datasets of `experiment` in `done`, in plan order.
+pub fn datasets_of(done: &[Outcome], experiment: Experiment) -> Vec<&str> {
+    let mut out: Vec<&str> = Vec::new();
+    for o in done.iter().filter(|o| o.spec.experiment == experiment) {
+        if !out.contains(&o.spec.dataset.as_str()) {
+            out.push(&o.spec.dataset);
+        }
+    }
+    out
+}
+
+/// The first successful scores of a dataset's groups (for the protocol line and the bins).
+fn protocol(groups: &[Group<'_>], long: bool) -> Option<Scores> {
+    groups.iter().flat_map(|g| g.scores(long)).next().cloned()
+}
+
+fn bin_header(s: &Scores) -> Vec<String> {
+    let mut h: Vec<String> = s
+        .model
+        .bins
+        .iter()
+        .map(|b| {
+            format!(
+                "{}–{} ({}–{} s)",
+                b.bin.first,
+                b.bin.last,
+                secs((b.bin.first - 1) as f64 * s.dt),
+                secs(b.bin.last as f64 * s.dt)
+            )
+        })
+        .collect();
+    h.push(format!(
+        "all 1–{} ({} s)",
+        s.horizon,
+        secs(s.horizon as f64 * s.dt)
+    ));
+    h
+}
+
+/// One metric per bin: a row per group, `metric` picking mean ± std from a summary row.
+fn bin_table(
+    groups: &[Group<'_>],
+    long: bool,
+    proto: &Scores,
+    metric: fn(&mts3_metrics::SummaryRow) -> Option<&MeanStd>,
+    hold_last: bool,
+) -> String {
+    let header = bin_header(proto);
+    let mut s = format!("| model | {} |\n|---|", header.join(" | "));
+    s.push_str(&"---:|".repeat(header.len()));
+    s.push('\n');
+    for g in groups {
+        let _ = write!(s, "| {}{} |", g.variant, g.note(long));
+        match g.summary(long) {
+            Some(sum) => {
+                for row in &sum.rows {
+                    let _ = write!(s, " {} |", cell(metric(row)));
+                }
+            }
+            None => s.push_str(&" ✗ |".repeat(header.len())),
+        }
+        s.push('\n');
+    }
+    if hold_last {
+        s.push_str("| hold last observation |");
+        let h = &proto.hold_last;
+        for b in &h.bins {
+            let _ = write!(
+                s,
+                " {} |",
+                b.scores.as_ref().map_or("–".into(), |x| sig(x.rmse))
+            );
+        }
+        let _ = writeln!(s, " {} |", sig(h.pooled.rmse));
+    }
+    s
+}
+
+/// Coverage, CRPS and training: a row per group, pooled over the horizon.
+fn calibration_table(groups: &[Group<'_>], long: bool) -> String {
+    let mut s = String::from(
+        "| model | cov 50 % | cov 90 % | cov 95 % | CRPS | lr | epochs (selected) | training s | parameters |\n\
+         |---|---:|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for g in groups {
+        let _ = write!(s, "| {}{} |", g.variant, g.note(long));
+        match g.summary(long) {
+            Some(sum) => {
+                let pooled = sum.rows.last().expect("a pooled row");
+                for k in 0..3 {
+                    let c = pooled.coverage.as_ref().and_then(|c| c.get(k));
+                    let _ = write!(s, " {} |", cell(c));
+                }
+                let _ = write!(s, " {} |", cell(pooled.crps.as_ref()));
+            }
+            None => s.push_str(&" ✗ |".repeat(4)),
+        }
+        // The learning rate, and whether appendix E gives it for this dataset (†: it does not,
+        // the preset's 3e-3 is used).
+        let spec = &g.runs[0].spec;
+        let paper = spec.cfg.model.paper_lr(&spec.dataset).is_some() || g.kind == "mts3";
+        let _ = write!(
+            s,
+            " {}{} |",
+            spec.cfg.train.lr,
+            if paper { "" } else { " †" }
+        );
+        let ok: Vec<_> = g
+            .runs
+            .iter()
+            .filter_map(|o| o.result.as_ref().ok())
+            .collect();
+        let epochs: Vec<String> = ok
+            .iter()
+            .map(|t| format!("{} ({})", t.epochs, t.best_epoch))
+            .collect();
+        let secs: Vec<f64> = ok.iter().map(|t| t.seconds).collect();
+        let _ = writeln!(
+            s,
+            " {} | {} | {} |",
+            if epochs.is_empty() {
+                "–".into()
+            } else {
+                epochs.join(", ")
+            },
+            MeanStd::of(&secs).map_or("–".into(), |m| format!("{:.0}", m.mean)),
+            ok.first().map_or("–".into(), |t| t.parameters.to_string())
+        );
+    }
+    s
+}
+
+/// A compact row per group: pooled RMSE, NLL and 90 % coverage.
+fn pooled_table(groups: &[Group<'_>], long: bool, first_col: &str) -> String {
+    let mut s = format!(
+        "| {first_col} | RMSE | NLL | cov 90 % | RMSE, last bin |\n|---|---:|---:|---:|---:|\n"
+    );
+    for g in groups {
+        let _ = write!(s, "| {}{} |", g.variant, g.note(long));
+        match g.summary(long) {
+            Some(sum) => {
+                let p = sum.rows.last().expect("a pooled row");
+                let last = sum.rows.len().checked_sub(2).map(|k| &sum.rows[k]);
+                let cov = p.coverage.as_ref().and_then(|c| c.get(1));
+                let _ = writeln!(
+                    s,
+                    " {} | {} | {} | {} |",
+                    cell(p.rmse.as_ref()),
+                    cell(p.nll.as_ref()),
+                    cell(cov),
+                    cell(last.and_then(|r| r.rmse.as_ref()))
+                );
+            }
+            None => s.push_str(" ✗ | ✗ | ✗ | ✗ |\n"),
+        }
+    }
+    s
+}
+
+fn protocol_line(p: &Scores, sequences: usize) -> String {
+    format!(
+        "{sequences} test sequences; observe {} steps ({} s), predict {} ({} s).",
+        p.context,
+        secs(p.context as f64 * p.dt),
+        p.horizon,
+        secs(p.horizon as f64 * p.dt)
+    )
+}
+
+/// The whole generated section.
+pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Result<String> {
+    let mut md = String::new();
+    let budget = match opts.budget {
+        Budget::Quick => {
+            "`--quick`: small models, 2 epochs per run — a check of the pipeline, not a result"
+        }
+        Budget::Default => {
+            "the default budget: the presets' paper-size models, epochs cut to fit about two hours on two cores"
+        }
+        Budget::Full => "`--full`: the presets' paper-size models and the paper's epochs",
+    };
+    let mut command = String::from("cargo xtask reproduce");
+    match opts.budget {
+        Budget::Quick => command.push_str(" --quick"),
+        Budget::Full => command.push_str(" --full"),
+        Budget::Default => {}
+    }
+    if opts.seeds != if opts.budget == Budget::Quick { 2 } else { 3 } {
+        let _ = write!(command, " --seeds {}", opts.seeds);
+    }
+    if !opts.only.is_empty() {
+        let _ = write!(command, " --only {}", opts.only.join(","));
+    }
+    let trained: f64 = unique_seconds(done);
+    let _ = writeln!(
+        md,
+        "## Every model and experiment on the built-in datasets\n"
+    );
+    let _ = writeln!(
+        md,
+        "Produced by `{command}` ({budget}){}: {} seeds per configuration, {} runs, {:.1} min of \
+         training (the runs' own training time, summed; this call took {:.1} min). Model selection on the validation split, scores on the \
+         test split, the protocol of docs/math.md §15. RMSE in the data's units, NLL on normalized values \
+         (lower is better), coverage of the central 50 / 90 / 95 % intervals (calibrated: 0.50 / \
+         0.90 / 0.95), CRPS in the data's units; mean ± std over the seeds that did not diverge; \
+         ✗ where every seed diverged (NaN or infinity), as the paper's ✗. The run folders are \
+         under `{}`.\n",
+        opts.commit
+            .as_ref()
+            .map_or(String::new(), |c| format!(" at commit {c}")),
+        opts.seeds,
+        unique_runs(done),
+        trained / 60.0,
+        seconds / 60.0,
+        opts.out.display()
+    );
+    md.push_str(&summary_table(done));
+    for dataset in datasets_of(done, Experiment::Models) {
+        let gs = groups(done, Experiment::Models, dataset);
+        let Some(p) = protocol(&gs, false) else {
+            continue;
+        };
+        let seqs = p.model.layout.sequences();
+        let _ = writeln!(md, "\n### {dataset}\n\n{}\n", protocol_line(&p, seqs));
+        let _ = writeln!(md, "NLL per horizon bin (steps, seconds):\n");
+        md.push_str(&bin_table(&gs, false, &p, |r| r.nll.as_ref(), false));
+        let _ = writeln!(md, "\nRMSE per horizon bin:\n");
+        md.push_str(&bin_table(&gs, false, &p, |r| r.rmse.as_ref(), true));
+        let _ = writeln!(md, "\nCalibration and training, pooled over the horizon:\n");
+        md.push_str(&calibration_table(&gs, false));
+        md.push_str(&reasons(&gs, false));
+        md.push_str(
+            "\n† appendix E gives no learning rate for this kind on this dataset: the preset's \
+             3e-3 (MTS3's) is used.\n",
+        );
+        if opts.docs.is_some() {
+            let _ = writeln!(
+                md,
+                "\n![{dataset}: RMSE vs horizon](img/reproduce-{dataset}-rmse.png)\n\
+                 ![{dataset}: predictions](img/reproduce-{dataset}-prediction.png)"
+            );
+        }
+    }
+    section(
+        &mut md,
+        done,
+        opts,
+        Experiment::Ablation,
+        "Ablations (Figure 3(c), §6.3)",
+        "The full model and the three variants of §6.3: no memory (`[model] memory = false`: \
+         observation model H = I, diagonal covariances), no action abstraction \
+         (`[model] action_abstraction = false`), no imputation (`[train] step_observed = 1`, no \
+         window masks: trained for one-step prediction).",
+        "variant",
+        "ablation",
+    );
+    section(
+        &mut md,
+        done,
+        opts,
+        Experiment::HSweep,
+        "The time scale H·Δt (Figure 4(a), appendix D)",
+        &format!(
+            "MTS3 with windows of H steps; every H observes the same {} steps.",
+            plan::H_SWEEP_CONTEXT
+        ),
+        "H (steps)",
+        "hsweep",
+    );
+    section(
+        &mut md,
+        done,
+        opts,
+        Experiment::Levels,
+        "Three levels against two (§3.4)",
+        &format!(
+            "Strides [30] against {:?} (the rule H_i = (T^(1/N))^i gives 11 and 122 for T = 1350).",
+            plan::THREE_LEVEL_STRIDES
+        ),
+        "model",
+        "levels",
+    );
+    long_section(&mut md, done, opts);
+    Ok(md)
+}
+
+/// The paper's Table 1 layout: a row per dataset, a column per model, NLL over the whole
+/// horizon; the best mean of a row in bold.
+fn summary_table(done: &[Outcome]) -> String {
+    let mut s = String::from(
+        "NLL over the whole horizon, as the paper's Table 1:\n\n| dataset | horizon |",
+    );
+    let mut variants: Vec<&str> = Vec::new();
+    for o in done
+        .iter()
+        .filter(|o| o.spec.experiment == Experiment::Models)
+    {
+        if !variants.contains(&o.spec.variant.as_str()) {
+            variants.push(&o.spec.variant);
+        }
+    }
+    for v in &variants {
+        let _ = write!(s, " {v} |");
+    }
+    s.push_str("\n|---|---:|");
+    s.push_str(&"---:|".repeat(variants.len()));
+    s.push('\n');
+    for dataset in datasets_of(done, Experiment::Models) {
+        let gs = groups(done, Experiment::Models, dataset);
+        let Some(p) = protocol(&gs, false) else {
+            continue;
+        };
+        let _ = write!(s, "| {dataset} | {} s |", secs(p.horizon as f64 * p.dt));
+        let nll = |g: &Group<'_>| -> Option<MeanStd> {
+            g.summary(false)
+                .and_then(|m| m.rows.last().and_then(|r| r.nll))
+        };
+        let best = gs
+            .iter()
+            .filter_map(|g| nll(g).map(|n| n.mean))
+            .fold(f64::INFINITY, f64::min);
+        for v in &variants {
+            let c = match gs.iter().find(|g| g.variant == *v) {
+                None => String::new(),
+                Some(g) => match (g.summary(false), nll(g)) {
+                    (None, _) => "✗".into(),
+                    (Some(_), Some(n)) if n.mean == best => format!("**{}**", cell(Some(&n))),
+                    (Some(_), n) => cell(n.as_ref()),
+                },
+            };
+            let _ = write!(s, " {c} |");
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[allow(clippy::too_many_arguments)]
+fn section(
+    md: &mut String,
+    done: &[Outcome],
+    opts: &ReproduceOptions,
+    experiment: Experiment,
+    title: &str,
+    what: &str,
+    first_col: &str,
+    figure: &str,
+) {
+    let sets = datasets_of(done, experiment);
+    if sets.is_empty() {
+        return;
+    }
+    let _ = writeln!(md, "\n### {title}\n\n{what}\n");
+    for dataset in sets {
+        let gs = groups(done, experiment, dataset);
+        let Some(p) = protocol(&gs, false) else {
+            continue;
+        };
+        let _ = writeln!(
+            md,
+            "**{dataset}**: {}\n",
+            protocol_line(&p, p.model.layout.sequences())
+        );
+        md.push_str(&pooled_table(&gs, false, first_col));
+        md.push('\n');
+        if opts.docs.is_some() {
+            let _ = writeln!(
+                md,
+                "![{dataset}: {figure}](img/reproduce-{dataset}-{figure}.png)\n"
+            );
+        }
+    }
+}
+
+fn long_section(md: &mut String, done: &[Outcome], opts: &ReproduceOptions) {
+    let sets: Vec<&str> = datasets_of(done, Experiment::Models)
+        .into_iter()
+        .filter(|d| {
+            groups(done, Experiment::Models, d)
+                .iter()
+                .any(|g| !g.scores(true).is_empty())
+        })
+        .collect();
+    if sets.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "\n### Long open loops\n\nThe models above, scored on fresh trajectories of each \
+         simulator: observe two windows, predict 100 windows open loop under the true actions; \
+         seed 0 of each model, 8 sequences. \"hold last observation\" in the last row.\n"
+    );
+    for dataset in sets {
+        let gs = groups(done, Experiment::Models, dataset);
+        let Some(p) = protocol(&gs, true) else {
+            continue;
+        };
+        let _ = writeln!(
+            md,
+            "**{dataset}**: {}\n",
+            protocol_line(&p, p.model.layout.sequences())
+        );
+        md.push_str(&pooled_table(&gs, true, "model"));
+        let h = &p.hold_last;
+        let _ = writeln!(
+            md,
+            "| hold last observation | {} | – | – | {} |",
+            sig(h.pooled.rmse),
+            h.bins
+                .last()
+                .and_then(|b| b.scores.as_ref())
+                .map_or("–".into(), |x| sig(x.rmse))
+        );
+        md.push('\n');
+        md.push_str(&reasons(&gs, true));
+        let mut notes = String::new();
+        for g in &gs {
+            let first = g
+                .runs
+                .iter()
+                .filter_map(|o| o.result.as_ref().ok())
+                .find_map(|t| t.long_diagnosis.as_ref().map(|d| (t.first.is_some(), d)));
+            if let Some((seed0, d)) = first {
+                let which = if seed0 {
+                    "seed 0"
+                } else {
+                    "first seed that scored"
+                };
+                let _ = writeln!(notes, "- {} ({which}): {d}", g.variant);
+            }
+        }
+        if !notes.is_empty() {
+            md.push_str("\nDiagnostics of the long open loop:\n\n");
+            md.push_str(&notes);
+        }
+        if opts.docs.is_some() {
+            md.push('\n');
+            let _ = writeln!(
+                md,
+                "![{dataset}: long open loop](img/reproduce-{dataset}-long.png)\n"
+            );
+        }
+    }
+}
+
+/// One line per group with a diverged seed: the first error, as the program reported it.
+fn reasons(groups: &[Group<'_>], long: bool) -> String {
+    let mut s = String::new();
+    for g in groups {
+        if let Some(why) = g.why(long) {
+            let _ = writeln!(
+                s,
+                "- {}, {} of {} seeds: {why}",
+                g.variant,
+                g.diverged(long),
+                g.counted(long)
+            );
+        }
+    }
+    if !s.is_empty() {
+        s.insert_str(0, "\nWhere seeds diverged:\n\n");
+    }
+    s
+}
+
+fn unique_runs(done: &[Outcome]) -> usize {
+    let mut dirs: Vec<_> = done.iter().map(|o| &o.dir).collect();
+    dirs.sort();
+    dirs.dedup();
+    dirs.len()
+}
+
+fn unique_seconds(done: &[Outcome]) -> f64 {
+    let mut seen = std::collections::HashSet::new();
+    done.iter()
+        .filter(|o| seen.insert(&o.dir))
+        .filter_map(|o| o.result.as_ref().ok())
+        .map(|t| t.seconds)
+        .sum()
+}

@@ -1,0 +1,105 @@
+//! The error of a run: every lower crate's error, plus files, configs, checkpoints and figures.
+
+use std::path::PathBuf;
+
+/// Why an `mts3` operation failed. Every variant's message names the file, key or value at fault,
+/// so the command-line program can print it as one line.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum Error {
+    /// An error of the model, its training or evaluation.
+    #[error(transparent)]
+    Model(#[from] mts3_train::ModelError),
+    /// An error of the scoring of predictions.
+    #[error(transparent)]
+    Metrics(#[from] mts3_metrics::MetricsError),
+    /// An error of the data pipeline (loading, shapes, NaN in data).
+    #[error(transparent)]
+    Data(#[from] mts3_data::DataError),
+    /// An error of the neural building blocks.
+    #[error(transparent)]
+    Nn(#[from] mts3_nn::NnError),
+    /// A long-horizon setting that cannot be evaluated ([`crate::long_horizon`]).
+    #[error(transparent)]
+    LongHorizon(#[from] crate::long_horizon::LongHorizonError),
+    /// An error of a built-in simulator.
+    #[error(transparent)]
+    Sim(#[from] mts3_sim::SimError),
+    /// A file could not be read or written.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The system's reason.
+        source: std::io::Error,
+    },
+    /// A run configuration that cannot be used.
+    #[error("{}{reason}", place("config", path))]
+    Config {
+        /// The config file (empty for a config built in code).
+        path: PathBuf,
+        /// What is wrong, naming the key.
+        reason: String,
+    },
+    /// A checkpoint that cannot be used: corrupt, of another format version, or of another model.
+    #[error("checkpoint {}: {reason}", path.display())]
+    Checkpoint {
+        /// The checkpoint file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A run folder that cannot be written: it holds a run, or another process writes it.
+    #[error("run folder {}: {reason}", path.display())]
+    RunFolder {
+        /// The folder.
+        path: PathBuf,
+        /// What is wrong, and what to do.
+        reason: String,
+    },
+    /// A plot could not be drawn or written.
+    #[error("plot {}: {reason}", path.display())]
+    Plot {
+        /// The image file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
+    /// Arguments that do not fit together (e.g. neither a config nor a preset).
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// `"what path: "`, or `"what: "` when there is no path.
+fn place(what: &str, path: &std::path::Path) -> String {
+    if path.as_os_str().is_empty() {
+        format!("{what}: ")
+    } else {
+        format!("{what} {}: ", path.display())
+    }
+}
+
+/// Result alias of this crate.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// An [`Error::Io`] for `path`.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+}
+
+/// A figure that could not be drawn or written (`mts3-plots`) is [`Error::Plot`], with the same
+/// file and reason.
+#[cfg(feature = "plots")]
+impl From<mts3_plots::PlotError> for Error {
+    fn from(e: mts3_plots::PlotError) -> Self {
+        Self::Plot {
+            path: e.path,
+            reason: e.reason,
+        }
+    }
+}

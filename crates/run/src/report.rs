@@ -1,0 +1,219 @@
+//! The figures of a run: long-horizon predictions of test sequences, error versus horizon, and
+//! training curves (PNG and SVG each).
+
+use std::path::Path;
+
+use mts3_data::Dataset;
+use mts3_metrics::{Report, Scores};
+use mts3_train::TrainReport;
+
+use crate::config::RunConfig;
+use crate::error::Result;
+use crate::eval::Evaluation;
+use crate::model::Model;
+use mts3_plots::{Curve, PredictionPlot, plot_curves, plot_prediction};
+
+/// `(x, y)` points of a curve.
+type Series = (Vec<f64>, Vec<f64>);
+
+/// Sequence `j` of a time-major `T × N × D` buffer, as `T × D`.
+pub fn sequence_of(buf: &[f32], steps: usize, n: usize, d: usize, j: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(steps * d);
+    for t in 0..steps {
+        out.extend_from_slice(&buf[(t * n + j) * d..(t * n + j + 1) * d]);
+    }
+    out
+}
+
+/// A per-horizon-step curve of `metric` from a report (steps 1, 2, …; missing steps skipped).
+pub fn horizon_curve(report: &Report, metric: impl Fn(&Scores) -> Option<f64>) -> Series {
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    for (k, s) in report.per_step.iter().enumerate() {
+        if let Some(v) = s.as_ref().and_then(&metric)
+            && v.is_finite()
+        {
+            x.push((k + 1) as f64);
+            y.push(v);
+        }
+    }
+    (x, y)
+}
+
+/// One model's predictions to draw next to the main model's.
+#[derive(Debug, Clone, Copy)]
+pub struct Baseline<'a> {
+    /// Legend label.
+    pub label: &'a str,
+    /// Means in the data's units, time-major `T × N × D` like [`Evaluation::forecast`].
+    pub mean: &'a [f32],
+}
+
+/// Draws the prediction of test sequence `j`: ground truth, the model's mean ± 2σ, the baselines'
+/// means, and the observed context.
+pub fn plot_sequence(
+    stem: &Path,
+    title: &str,
+    test: &Dataset,
+    eval: &Evaluation,
+    baselines: &[Baseline<'_>],
+    j: usize,
+) -> Result<()> {
+    let (t_len, n, d) = (test.seq_len(), test.n_sequences(), test.obs_dim());
+    let truth = test.sequence_targets(j)[..t_len * d].to_vec();
+    let mean = sequence_of(&eval.forecast.mean, t_len, n, d, j);
+    let var = sequence_of(&eval.forecast.var, t_len, n, d, j);
+    let others: Vec<Vec<f32>> = baselines
+        .iter()
+        .map(|b| sequence_of(b.mean, t_len, n, d, j))
+        .collect();
+    let named: Vec<(&str, &[f32])> = baselines
+        .iter()
+        .zip(&others)
+        .map(|(b, v)| (b.label, v.as_slice()))
+        .collect();
+    // The evaluation's channels: the model's names, whatever the scored file called them.
+    let names: Vec<String> = eval
+        .channels
+        .iter()
+        .map(mts3_data::Channel::label)
+        .collect();
+    plot_prediction(
+        &PredictionPlot {
+            title,
+            channel_names: &names,
+            dt: test.dt(),
+            context: eval.context,
+            truth: &truth,
+            mean: &mean,
+            var: &var,
+            baselines: &named,
+        },
+        stem,
+    )?;
+    Ok(())
+}
+
+/// RMSE and NLL versus horizon step of several evaluations (label, report). The RMSE pools the
+/// channels, so it is drawn in normalized units (a report without them, from an older file, in
+/// its stored ones).
+pub fn plot_horizon(dir: &Path, title: &str, models: &[(&str, &Report)]) -> Result<()> {
+    let rmse: Vec<Series> = models
+        .iter()
+        .map(|(_, r)| horizon_curve(r, |s| s.rmse_normalized.or(Some(s.rmse))))
+        .collect();
+    let curves: Vec<Curve<'_>> = models
+        .iter()
+        .zip(&rmse)
+        .map(|((label, _), (x, y))| Curve {
+            label,
+            x,
+            y,
+            band: None,
+        })
+        .collect();
+    plot_curves(
+        &format!("{title}: RMSE vs horizon"),
+        "horizon step",
+        "RMSE (normalized)",
+        &curves,
+        false,
+        &dir.join("horizon-rmse"),
+    )?;
+    let nll: Vec<(&str, Series)> = models
+        .iter()
+        .map(|(label, r)| (*label, horizon_curve(r, |s| s.nll)))
+        .filter(|(_, (x, _))| !x.is_empty())
+        .collect();
+    if !nll.is_empty() {
+        let curves: Vec<Curve<'_>> = nll
+            .iter()
+            .map(|(label, (x, y))| Curve {
+                label,
+                x,
+                y,
+                band: None,
+            })
+            .collect();
+        plot_curves(
+            &format!("{title}: NLL vs horizon"),
+            "horizon step",
+            "NLL (normalized)",
+            &curves,
+            false,
+            &dir.join("horizon-nll"),
+        )?;
+    }
+    Ok(())
+}
+
+/// Training and validation NLL per epoch.
+pub fn plot_training(dir: &Path, title: &str, report: &TrainReport) -> Result<()> {
+    let x: Vec<f64> = report.epochs.iter().map(|e| e.epoch as f64).collect();
+    let train: Vec<f64> = report.epochs.iter().map(|e| e.train_nll).collect();
+    let val: Vec<f64> = report.epochs.iter().map(|e| e.val_nll).collect();
+    plot_curves(
+        &format!("{title}: training"),
+        "epoch",
+        "NLL (normalized)",
+        &[
+            Curve {
+                label: "training loss (masked)",
+                x: &x,
+                y: &train,
+                band: None,
+            },
+            Curve {
+                label: "validation long-horizon NLL",
+                x: &x,
+                y: &val,
+                band: None,
+            },
+        ],
+        false,
+        &dir.join("training"),
+    )?;
+    Ok(())
+}
+
+/// Every figure of a finished run.
+pub fn plot_run(
+    dir: &Path,
+    title: &str,
+    model: &Model,
+    test: &Dataset,
+    eval: &Evaluation,
+    report: &TrainReport,
+    cfg: &RunConfig,
+) -> Result<()> {
+    let hold = [Baseline {
+        label: "hold last observation",
+        mean: &eval.hold,
+    }];
+    for j in 0..cfg.eval.plot_sequences.min(test.n_sequences()) {
+        let stem = if j == 0 {
+            dir.join("prediction")
+        } else {
+            dir.join(format!("prediction-{j}"))
+        };
+        plot_sequence(
+            &stem,
+            &format!("{title}: test sequence {j}"),
+            test,
+            eval,
+            &hold,
+            j,
+        )?;
+    }
+    plot_horizon(
+        dir,
+        title,
+        &[
+            (
+                crate::network::display_name(model.forecaster().kind()),
+                &eval.model,
+            ),
+            ("hold last observation", &eval.hold_last),
+        ],
+    )?;
+    plot_training(dir, title, report)
+}

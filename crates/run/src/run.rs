@@ -1,0 +1,503 @@
+//! A training run in a folder: what `mts3 train` and `mts3 resume` do.
+//!
+//! | file | what |
+//! |---|---|
+//! | `config.toml` | the run's configuration, with the data's channel counts filled in and its paths canonical |
+//! | `data.json` | the data's canonical paths and SHA-256 ([`crate::data_record`]): `resume` and `eval` refuse changed data |
+//! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,elapsed_s` (rewritten atomically every epoch) |
+//! | `train-state.safetensors` | everything `mts3 resume` needs, after the last finished epoch |
+//! | `checkpoint.safetensors` | the best model so far (best validation NLL), written at each improvement; the selected one when training ends |
+//! | `.mts3.lock` | the lock of the folder's one writer ([`crate::run_folder`]) |
+//! | `eval.md`, `eval.json` | test-split scores per horizon bin, and "hold the last observation" |
+//! | `prediction.{png,svg}`, `horizon.{png,svg}`, `training.{png,svg}` | plots |
+//!
+//! Every file is written atomically, so a run killed at any moment can be resumed from its last
+//! finished epoch, and `mts3 resume` then gives the same numbers as an uninterrupted run. A folder
+//! that holds a run is never replaced unless asked ([`RunMode`], [`crate::run_folder`]).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use mts3_data::{Dataset, Normalizer};
+use mts3_train::{TrainState, Training};
+
+use mts3_train::{EpochLog, TrainReport};
+
+use crate::atomic::write_atomic;
+use crate::checkpoint::{Checkpoint, DataDescription, load_train_state, save_train_state};
+use crate::config::RunConfig;
+use crate::data_record::{DATA_RECORD_FILE, DataRecord};
+use crate::error::{Error, Result};
+use crate::eval::{Evaluation, evaluate_model};
+use crate::model::Model;
+use crate::progress::{EpochProgress, ProgressHandle};
+use crate::run_folder::{RunLock, RunState, remove_run_files};
+use crate::splits::Splits;
+
+pub use crate::run_folder::RunMode;
+
+/// The run's configuration file.
+pub const CONFIG_FILE: &str = "config.toml";
+/// Per-epoch metrics.
+pub const METRICS_FILE: &str = "metrics.csv";
+/// State for `mts3 resume`.
+pub const STATE_FILE: &str = "train-state.safetensors";
+/// The selected model.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+
+/// How a run reports and when it stops early.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Where notes, warnings and epochs are reported (default: notes and warnings on standard
+    /// error, no epoch lines; [`crate::progress`]).
+    pub progress: ProgressHandle,
+    /// Stop after this many epochs of this session, leaving a resumable run.
+    pub stop_after: Option<usize>,
+    /// Skip the plots (tests). Without the `plots` feature there are none.
+    pub no_plots: bool,
+    /// The user's config file, named in errors about its keys (`None` for a preset or a config
+    /// built in code; a resumed run's is its folder's `config.toml`).
+    pub config_file: Option<PathBuf>,
+}
+
+/// What a finished run produced.
+#[derive(Debug)]
+pub struct RunSummary {
+    /// The selected model.
+    pub model: Model,
+    /// Training record.
+    pub report: TrainReport,
+    /// Test-split scores (`None`: the run has no test part).
+    pub test: Option<Evaluation>,
+    /// The tables, as printed.
+    pub markdown: String,
+    /// The raw test split (for plots by callers; `None`: no test part).
+    pub test_data: Option<Dataset>,
+}
+
+impl RunSummary {
+    /// The test scores and the raw test split, for a caller that needs them.
+    ///
+    /// # Errors
+    /// [`Error::Usage`] for a run without a test part (`[data] test = 0`).
+    pub fn tested(&self) -> Result<(&Evaluation, &Dataset)> {
+        match (&self.test, &self.test_data) {
+            (Some(e), Some(d)) => Ok((e, d)),
+            _ => Err(crate::splits::no_test_part("the run")),
+        }
+    }
+}
+
+/// How [`run_training`] ended.
+#[derive(Debug)]
+pub enum RunOutcome {
+    /// Stopped by [`RunOptions::stop_after`] after this many epochs in all.
+    Stopped {
+        /// Epochs finished so far.
+        epochs: usize,
+    },
+    /// Trained to the end, scored and plotted.
+    Finished(Box<RunSummary>),
+}
+
+fn run_folder_error(dir: &Path, reason: impl Into<String>) -> Error {
+    Error::RunFolder {
+        path: dir.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+fn write_text(path: &Path, text: &str) -> Result<()> {
+    write_atomic(path, text.as_bytes())
+}
+
+fn metrics_csv(logs: &[EpochLog]) -> String {
+    let mut s = String::from("epoch,train_nll,val_nll,elapsed_s\n");
+    for e in logs {
+        s.push_str(&format!(
+            "{},{},{},{:.3}\n",
+            e.epoch, e.train_nll, e.val_nll, e.elapsed_s
+        ));
+    }
+    s
+}
+
+/// Trains the run of `cfg` in `dir` (a fresh run, a replacement of the run there, or the
+/// continuation of the stopped one there, as `mode` says), then scores the selected model on the
+/// test split and draws the plots.
+///
+/// Everything is checked before anything is written: the data, the model and the training
+/// settings, then the folder ([`RunState`]: [`RunMode::New`] refuses a folder that holds a run,
+/// [`RunMode::Resume`] one that holds no stopped run) under its lock ([`RunLock`]). While it
+/// trains, `checkpoint.safetensors` always holds the best model so far (written at each
+/// improvement), loadable by `mts3 eval`.
+pub fn run_training(
+    mut cfg: RunConfig,
+    dir: &Path,
+    mode: RunMode,
+    opts: &RunOptions,
+) -> Result<RunOutcome> {
+    // The data's warnings reach the user through the run's progress, with its other notes.
+    let (splits, warnings) =
+        crate::warnings::collect(|| crate::splits::load(&cfg.data, cfg.data.seq_len));
+    for w in &warnings {
+        opts.progress.note(&format!("warning: {w}"));
+    }
+    let splits = splits?;
+    // The run folder's config means the same files from any directory, and its data record
+    // lets `resume` and `eval` refuse data changed since (read after the loaders, whose
+    // messages name a missing path better).
+    crate::data_record::canonicalize_paths(&mut cfg)?;
+    let data_record = crate::data_record::record(&cfg)?;
+    run_training_on(cfg, splits, data_record, dir, mode, opts)
+}
+
+/// [`run_training`] on data already loaded and split: the one training path, for data that
+/// comes from no `[data]` source (the Python package's arrays, [`crate::splits::from_trajectories`]).
+/// `data_record` is what `data.json` keeps, and what a resumed run's data must equal.
+pub fn run_training_on(
+    mut cfg: RunConfig,
+    splits: Splits,
+    data_record: DataRecord,
+    dir: &Path,
+    mode: RunMode,
+    opts: &RunOptions,
+) -> Result<RunOutcome> {
+    let Splits {
+        train,
+        validation,
+        test,
+        source,
+        normalizer,
+        resolved,
+    } = splits;
+    let (d, a) = (train.obs_dim(), train.act_dim());
+    let (given_d, given_a) = cfg.model.dims();
+    for (key, given, found) in [("obs_dim", given_d, d), ("act_dim", given_a, a)] {
+        if given != 0 && given != found {
+            let path = match (mode, &opts.config_file) {
+                (RunMode::Resume, _) => dir.join(CONFIG_FILE),
+                (_, Some(file)) => file.clone(),
+                (_, None) => PathBuf::new(),
+            };
+            return Err(Error::Config {
+                path,
+                reason: format!("[model] {key} = {given}, but the data has {found} channels"),
+            });
+        }
+    }
+    cfg.model.set_dims(d, a);
+    if cfg.data.seq_len == 0 {
+        cfg.data.seq_len = train.seq_len();
+    }
+    // Built before anything is written: a configuration the model refuses writes nothing.
+    let mut net = cfg.model.build(cfg.train.seed)?;
+    net.forecaster().check_steps(train.seq_len())?;
+    let normalizer = match normalizer {
+        Some(n) => n,
+        None => Normalizer::fit(&train)?,
+    };
+    let (tr, va) = (
+        normalizer.normalize(&train)?,
+        normalizer.normalize(&validation)?,
+    );
+    let description = DataDescription {
+        source,
+        obs_channels: train.obs_channels().to_vec(),
+        act_channels: train.act_channels().to_vec(),
+        rate_hz: train.rate_hz(),
+        seq_len: train.seq_len(),
+        n_train: train.n_sequences(),
+        n_val: validation.n_sequences(),
+    };
+    // The training settings too (a refused `lr` must not touch the folder).
+    let fresh = match mode {
+        RunMode::Resume => None,
+        RunMode::New | RunMode::Replace => {
+            Some(Training::new(net.forecaster(), &tr, &va, &cfg.train)?)
+        }
+    };
+
+    // A resumed run continues on the data it started on: checked before the lock (whose file
+    // records the writer) touches the folder.
+    if mode == RunMode::Resume
+        && let Some(saved) = DataRecord::read(dir)?
+    {
+        saved.check_same(&data_record, dir)?;
+    }
+    let _lock = RunLock::acquire(dir)?;
+    let state = RunState::of(dir)?;
+    let state_path = dir.join(STATE_FILE);
+    // `fresh` is built exactly when the mode starts a run.
+    let mut training = if let Some(fresh) = fresh {
+        if mode == RunMode::New
+            && let Some(why) = state.refusal(dir)
+        {
+            return Err(run_folder_error(dir, why));
+        }
+        if state != RunState::Empty {
+            remove_run_files(dir)?;
+        }
+        write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
+        write_text(&dir.join(DATA_RECORD_FILE), &data_record.to_json())?;
+        write_text(
+            &dir.join(crate::splits::SPLIT_FILE),
+            &resolved.to_split_file().to_json(),
+        )?;
+        fresh
+    } else {
+        match state {
+            RunState::Stopped { .. } => {}
+            RunState::Finished => {
+                return Err(run_folder_error(
+                    dir,
+                    "holds a finished run: nothing to resume (its scores are in eval.md)",
+                ));
+            }
+            RunState::Empty | RunState::Partial => {
+                return Err(run_folder_error(
+                    dir,
+                    format!(
+                        "has no {STATE_FILE}: not a run folder of `mts3 train`, or one killed \
+                         before its first epoch ended (train it again, with --force)"
+                    ),
+                ));
+            }
+        }
+        let state: TrainState = load_train_state(&state_path, net.forecaster())?;
+        Training::resume(net.forecaster_mut(), &tr, &va, &cfg.train, state)?
+    };
+
+    let progress = &opts.progress;
+    progress.note(&resolved.summary());
+    progress.note(&protocol_note(
+        &cfg,
+        net.forecaster().window(va.seq_len()),
+        va.seq_len(),
+    ));
+    progress.note(&format!("training until {}", cfg.train.stop_rule()));
+    let epoch_limit = (cfg.train.epochs > 0).then_some(cfg.train.epochs);
+    let time_budget_s = (cfg.train.time_budget_s > 0.0).then_some(cfg.train.time_budget_s);
+    progress.start(training.epochs_done(), epoch_limit);
+    let session_start = Instant::now();
+    let mut session_epochs = 0usize;
+    while !training.is_done() {
+        if opts.stop_after.is_some_and(|n| session_epochs >= n) || opts.progress.stop_requested() {
+            progress.finish();
+            return Ok(RunOutcome::Stopped {
+                epochs: training.epochs_done(),
+            });
+        }
+        let log = training.run_epoch(net.forecaster_mut())?;
+        session_epochs += 1;
+        // The state first: a crash between the two writes leaves metrics one epoch behind the
+        // state, which resume rewrites.
+        save_train_state(&state_path, &training.state(net.forecaster())?)?;
+        write_text(&dir.join(METRICS_FILE), &metrics_csv(training.logs()))?;
+        let is_best = training.best_epoch() == log.epoch;
+        if is_best {
+            // The best model so far, so that a kill leaves a loadable checkpoint; the bytes
+            // are those `finish` selects, should no later epoch improve.
+            let ck = Checkpoint::new(
+                net,
+                normalizer.clone(),
+                description.clone(),
+                Some(cfg.train.clone()),
+            );
+            ck.save(&dir.join(CHECKPOINT_FILE))?;
+            net = ck.model;
+        }
+        progress.epoch(&EpochProgress {
+            log: &log,
+            epochs_done: training.epochs_done(),
+            epoch_limit,
+            time_budget_s,
+            session_s: session_start.elapsed().as_secs_f64(),
+            session_epochs,
+            is_best,
+            is_last: training.is_done(),
+        });
+    }
+    progress.finish();
+    let report = training.finish(net.forecaster_mut())?;
+    let model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
+    model.save(&dir.join(CHECKPOINT_FILE))?;
+    let title = cfg.title();
+    let selected = format!(
+        "selected epoch {} of {} (validation NLL {:.4}), {:.1} s of training",
+        report.best_epoch,
+        report.epochs.len(),
+        report.best_val_nll,
+        report.seconds,
+    );
+    // Without a test part (`[data] test = 0`) nothing is scored: said once, in eval.md too.
+    let test_eval = test
+        .as_ref()
+        .map(|test| {
+            evaluate_model(
+                model.forecaster(),
+                model.normalizer(),
+                test,
+                model.context_steps(test.seq_len()),
+                &cfg.eval,
+                cfg.train.threads,
+            )
+        })
+        .transpose()?;
+    let markdown = match &test_eval {
+        Some(e) => format!(
+            "## {title}: test split\n\n{selected}\n\n{}",
+            e.to_markdown(&format!("{title} ({})", cfg.model.describe()))
+        ),
+        None => format!(
+            "## {title}: no test part\n\n{selected}\n\nno test part ([data] test = {}): nothing \
+             was scored; score data with `mts3 eval --checkpoint {} --data FOLDER`\n",
+            cfg.data.test,
+            dir.display()
+        ),
+    };
+    write_text(&dir.join("eval.md"), &markdown)?;
+    let json = serde_json::json!({
+        "name": title,
+        "training": &report,
+        "test": &test_eval,
+    });
+    write_text(
+        &dir.join("eval.json"),
+        &serde_json::to_string_pretty(&json).map_err(|e| Error::Usage(e.to_string()))?,
+    )?;
+    // The figures need the `plots` feature (on in the program); a library build writes none.
+    #[cfg(feature = "plots")]
+    if !opts.no_plots
+        && let (Some(test), Some(test_eval)) = (&test, &test_eval)
+    {
+        crate::report::plot_run(dir, &title, &model, test, test_eval, &report, &cfg)?;
+    }
+    Ok(RunOutcome::Finished(Box::new(RunSummary {
+        model,
+        report,
+        test: test_eval,
+        markdown,
+        test_data: test,
+    })))
+}
+
+/// The protocol in one line, with the keys that set it: what is observed and predicted of each
+/// validation and test sequence, and the masks' window.
+fn protocol_note(cfg: &RunConfig, h: usize, steps: usize) -> String {
+    let t = &cfg.train;
+    let context = t.context(h).min(steps);
+    let context_from = if t.context_steps > 0 {
+        "[train] context_steps".to_string()
+    } else {
+        format!(
+            "[train] context_windows = {} windows of {h}",
+            t.context_windows
+        )
+    };
+    let mask = t.mask_window_or(h);
+    let mask_from = if t.mask_window > 0 {
+        "[train] mask_window"
+    } else {
+        "the model's window"
+    };
+    format!(
+        "protocol: observe {context} steps ({context_from}), predict {} of {steps}; masks in \
+         windows of {mask} steps ({mask_from})",
+        steps - context
+    )
+}
+
+/// Trains a model from a run configuration: the library form of `mts3 train`.
+///
+/// ```no_run
+/// # fn main() -> mts3_run::Result<()> {
+/// let mut cfg = mts3_run::RunConfig::from_preset("switching-lds", None)?;
+/// // A minute, however many epochs that is (a config file's `time_budget_s` without `epochs`
+/// // means the same; in code the preset's epoch count stays unless set to 0).
+/// (cfg.train.epochs, cfg.train.time_budget_s) = (0, 60.0);
+/// let run = mts3_run::Trainer::new(cfg).out_dir("runs/lds").train()?;
+/// println!("{}", run.markdown);
+/// # Ok(()) }
+/// ```
+#[derive(Debug, Clone)]
+pub struct Trainer {
+    cfg: RunConfig,
+    dir: Option<PathBuf>,
+    mode: RunMode,
+    opts: RunOptions,
+}
+
+impl Trainer {
+    /// A trainer of `cfg`, writing into `[run] out` or else `runs/<name>` unless told otherwise,
+    /// without progress bar.
+    pub fn new(cfg: RunConfig) -> Self {
+        Self {
+            cfg,
+            dir: None,
+            mode: RunMode::New,
+            opts: RunOptions::default(),
+        }
+    }
+
+    /// Replace the run in the folder, if there is one (without it, a folder that holds a run is
+    /// refused: [`Error::RunFolder`]).
+    pub fn replace_existing(mut self) -> Self {
+        self.mode = RunMode::Replace;
+        self
+    }
+
+    /// The run folder.
+    pub fn out_dir(mut self, dir: impl Into<PathBuf>) -> Self {
+        self.dir = Some(dir.into());
+        self
+    }
+
+    /// Where notes, warnings and epochs are reported ([`crate::progress`]; default: notes and
+    /// warnings on standard error).
+    pub fn progress(mut self, progress: impl crate::progress::Progress + 'static) -> Self {
+        self.opts.progress = ProgressHandle::new(progress);
+        self
+    }
+
+    /// Skip the figures.
+    pub fn no_plots(mut self) -> Self {
+        self.opts.no_plots = true;
+        self
+    }
+
+    fn dir(&self) -> Result<PathBuf> {
+        match self.dir.as_ref().or(self.cfg.run.out.as_ref()) {
+            Some(d) => Ok(d.clone()),
+            None => crate::run_folder::default_run_dir(&self.cfg),
+        }
+    }
+
+    /// Trains, selects the epoch with the best validation NLL, scores it on the test split and
+    /// writes the run folder.
+    ///
+    /// # Errors
+    /// [`Error::RunFolder`] when the folder holds a run (see [`replace_existing`](Self::replace_existing))
+    /// or another process writes it; the errors of the data, the model and training.
+    pub fn train(self) -> Result<RunSummary> {
+        let dir = self.dir()?;
+        match run_training(self.cfg, &dir, self.mode, &self.opts)? {
+            RunOutcome::Finished(s) => Ok(*s),
+            RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(
+                "training stopped after {epochs} epochs"
+            ))),
+        }
+    }
+
+    /// Continues the stopped run in `dir` (its `config.toml` and `train-state.safetensors`).
+    pub fn resume(dir: impl AsRef<Path>) -> Result<RunSummary> {
+        let dir = dir.as_ref();
+        let cfg = RunConfig::load(&dir.join(CONFIG_FILE))?;
+        match run_training(cfg, dir, RunMode::Resume, &RunOptions::default())? {
+            RunOutcome::Finished(s) => Ok(*s),
+            RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(
+                "training stopped after {epochs} epochs"
+            ))),
+        }
+    }
+}
