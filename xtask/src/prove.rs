@@ -24,11 +24,11 @@ const SUITES: &[Suite] = &[
     },
     Suite {
         what: "model: Kalman equivalence at H = 1 and of the one-level model",
-        args: &["-p", "mts3-ssm", "--test", "ssm", "kalman_h1::"],
+        args: &["-p", "mts3-ssm", "--test", "integration", "kalman_h1::"],
     },
     Suite {
         what: "slow filter: permutation invariance, one observation = one RKN update",
-        args: &["-p", "mts3-ssm", "--test", "ssm", "slow_filter_proofs::"],
+        args: &["-p", "mts3-ssm", "--test", "integration", "slow_filter_proofs::"],
     },
     Suite {
         what: "streaming filter = batch path",

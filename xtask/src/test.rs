@@ -17,7 +17,7 @@ pub(crate) struct SlowTest {
 
 pub(crate) const SLOW: &[SlowTest] = &[SlowTest {
     package: "mts3-ssm",
-    binary: "ssm",
+    binary: "integration",
     target: "two_levels",
     name: "margin_holds_across_seeds",
 }];

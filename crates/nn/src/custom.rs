@@ -14,7 +14,10 @@ use crate::tensor::{Tensor, TensorRef};
 /// A differentiable operation with a hand-written backward.
 ///
 /// Implementations must be deterministic and must write every element of each output they
-/// allocate. Shape errors are reported from `forward` as [`crate::NnError::Shape`].
+/// allocate. An op states how many inputs it reads ([`arity`](Self::arity)), and
+/// [`Tape::custom`](crate::Tape::custom) refuses any other count before `forward` runs, so
+/// `forward` and `backward` may read `ins.get(i)` for every `i < arity()`. Shape errors are
+/// reported from `forward` as [`crate::NnError::Shape`].
 ///
 /// ```
 /// use std::sync::Arc;
@@ -24,6 +27,7 @@ use crate::tensor::{Tensor, TensorRef};
 /// struct Square;
 /// impl CustomOp<f64> for Square {
 ///     fn name(&self) -> &'static str { "square" }
+///     fn arity(&self) -> usize { 1 }
 ///     fn forward(&self, ins: &Inputs<'_, f64>, out: &mut Outputs<'_, f64>) -> Result<()> {
 ///         let x = ins.get(0);
 ///         let y = out.alloc(x.rows(), x.cols());
@@ -52,6 +56,9 @@ use crate::tensor::{Tensor, TensorRef};
 pub trait CustomOp<T: Float>: Send + Sync {
     /// Short name for errors and debugging.
     fn name(&self) -> &'static str;
+    /// The number of inputs the op reads (for an op with optional inputs, this instance's
+    /// count): the tape checks it before [`forward`](Self::forward).
+    fn arity(&self) -> usize;
     /// Computes the outputs (allocated with [`Outputs::alloc`]) and saves what the backward
     /// needs (with [`Outputs::save`]). Inputs are always available again in the backward.
     fn forward(&self, inputs: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()>;

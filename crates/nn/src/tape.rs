@@ -326,7 +326,17 @@ impl<T: Float> Tape<T> {
     }
 
     /// Records a user-defined operation on `inputs`; returns its outputs.
+    ///
+    /// # Errors
+    /// [`NnError::Shape`] naming the op when `inputs` are not [`CustomOp::arity`] many (before
+    /// the op sees any of them); the op's own errors.
     pub fn custom(&mut self, op: &Arc<dyn CustomOp<T>>, inputs: &[Var]) -> Result<OutVars> {
+        if inputs.len() != op.arity() {
+            return Err(NnError::Shape {
+                op: op.name(),
+                detail: format!("{} inputs, expected {}", inputs.len(), op.arity()),
+            });
+        }
         self.record(Op::Custom(Arc::clone(op)), inputs)
     }
 

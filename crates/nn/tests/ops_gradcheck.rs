@@ -282,6 +282,10 @@ fn gradcheck_detects_a_wrong_backward() {
         fn name(&self) -> &'static str {
             "cube"
         }
+
+        fn arity(&self) -> usize {
+            1
+        }
         fn forward(&self, ins: &Inputs<'_, f64>, out: &mut Outputs<'_, f64>) -> Result<()> {
             let x = ins.get(0);
             let o = out.alloc(x.rows(), x.cols());

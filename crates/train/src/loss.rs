@@ -41,10 +41,14 @@ impl<T: Float> CustomOp<T> for GaussianNll {
         "gaussian nll"
     }
 
+    fn arity(&self) -> usize {
+        3
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
+        // Three inputs: `Tape::custom` checked `arity` before this runs.
         let (mu, var, y) = (ins.get(0), ins.get(1), ins.get(2));
-        if ins.len() != 3 || mu.shape() != var.shape() || mu.shape() != y.shape() || mu.rows() == 0
-        {
+        if mu.shape() != var.shape() || mu.shape() != y.shape() || mu.rows() == 0 {
             return Err(NnError::Shape {
                 op: "gaussian nll",
                 detail: format!(
@@ -113,5 +117,33 @@ impl<T: Float> CustomOp<T> for GaussianNll {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use mts3_nn::{CustomOp, NnError, Tape, Tensor};
+
+    use super::GaussianNll;
+
+    /// A wrong number of inputs is a shape error naming the op, not a panic in `forward`.
+    #[test]
+    fn a_wrong_input_count_is_refused_before_forward() {
+        let mut tape = Tape::<f64>::new();
+        let x = tape.input(&Tensor::zeros(2, 1)).unwrap();
+        let op: Arc<dyn CustomOp<f64>> = Arc::new(GaussianNll { eps: 0.0 });
+        for inputs in [vec![x], vec![x, x], vec![x, x, x, x]] {
+            match tape.custom(&op, &inputs) {
+                Err(NnError::Shape { op, detail }) => {
+                    assert_eq!(op, "gaussian nll");
+                    assert!(detail.contains("expected 3"), "{detail}");
+                }
+                other => panic!("{} inputs: {:?}", inputs.len(), other.map(|_| ())),
+            }
+        }
+        let y = tape.input(&Tensor::from_slice(2, 1, &[1.0, 2.0]).unwrap()).unwrap();
+        assert!(tape.custom(&op, &[y, y, y]).is_ok());
     }
 }

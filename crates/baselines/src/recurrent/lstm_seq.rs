@@ -138,6 +138,10 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
         "lstm_seq"
     }
 
+    fn arity(&self) -> usize {
+        7
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
         let (x, h0, c0) = (ins.get(0), ins.get(1), ins.get(2));
         let (wih, whh, bih, bhh) = (ins.get(3), ins.get(4), ins.get(5), ins.get(6));

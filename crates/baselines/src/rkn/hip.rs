@@ -227,6 +227,10 @@ impl<T: Scalar> CustomOp<T> for HipTaskOp {
         OP
     }
 
+    fn arity(&self) -> usize {
+        2
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
         self.check(ins)?;
         let (b, m, h, nw) = (self.batch, self.m, self.window, self.n_windows());

@@ -260,6 +260,10 @@ impl<T: Scalar> CustomOp<T> for RknFilter {
         OP
     }
 
+    fn arity(&self) -> usize {
+        Self::n_inputs(self.has_task)
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
         self.check(ins)?;
         let (b, m, k, steps) = (self.batch, self.m, self.bases, self.steps);

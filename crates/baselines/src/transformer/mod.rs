@@ -139,6 +139,10 @@ impl<T: Scalar> CustomOp<T> for BatchToTimeMajor {
         "batch_to_time_major"
     }
 
+    fn arity(&self) -> usize {
+        1
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
         let x = ins.get(0);
         let (rows, cols) = x.shape();

@@ -45,6 +45,10 @@ impl<T: Float> CustomOp<T> for AttentionOp {
         "attention"
     }
 
+    fn arity(&self) -> usize {
+        3
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
         let (q, k, v) = (ins.get(0), ins.get(1), ins.get(2));
         let (bq, d) = q.shape();

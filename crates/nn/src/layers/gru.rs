@@ -34,6 +34,10 @@ impl<T: Float> CustomOp<T> for GruCellOp {
         "gru_cell"
     }
 
+    fn arity(&self) -> usize {
+        6
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
         let (x, h, wih, whh, bih, bhh) = (
             ins.get(0),

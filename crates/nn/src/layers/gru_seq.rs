@@ -55,6 +55,10 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
         "gru_seq"
     }
 
+    fn arity(&self) -> usize {
+        6
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
         let (x, h0, wih, whh, bih, bhh) = (
             ins.get(0),

@@ -31,6 +31,10 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
         "lstm_cell"
     }
 
+    fn arity(&self) -> usize {
+        7
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
         let (x, h, c, wih, whh, bih, bhh) = (
             ins.get(0),

@@ -108,6 +108,10 @@ impl<T: Float> CustomOp<T> for GatherRows {
         "gather_rows"
     }
 
+    fn arity(&self) -> usize {
+        1
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
         let x = ins.get(0);
         let (rows, cols) = x.shape();
@@ -142,6 +146,10 @@ struct ScatterRows(RowIndex);
 impl<T: Float> CustomOp<T> for ScatterRows {
     fn name(&self) -> &'static str {
         "scatter_rows"
+    }
+
+    fn arity(&self) -> usize {
+        1
     }
 
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {

@@ -120,6 +120,10 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         OP
     }
 
+    fn arity(&self) -> usize {
+        FastIn::count(self.has_task)
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
         self.check(ins)?;
         let err = op_err(OP);

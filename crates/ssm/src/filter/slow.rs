@@ -194,6 +194,10 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         OP
     }
 
+    fn arity(&self) -> usize {
+        SlowIn::count(self.action_abstraction, self.upper_window.is_some())
+    }
+
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
         self.check(ins)?;
         let err = op_err(OP);

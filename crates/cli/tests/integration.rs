@@ -1,0 +1,16 @@
+//! The integration tests of `mts3-cli` as one binary
+//! (`cargo test -p mts3-cli --test integration`): each former test file is a module, kept at
+//! its path, so proptest's persisted failures beside it are still read (the root is not
+//! `main.rs`: proptest would then look for them under `proptest-regressions/` instead).
+
+mod channels;
+mod cli;
+mod foreign_layout;
+mod implausible;
+mod kinds;
+mod long_horizon;
+mod messages;
+mod own_logs;
+mod program;
+mod run_folder;
+mod splits;
