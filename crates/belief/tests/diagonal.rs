@@ -3,9 +3,9 @@
 //! `properties.rs`), and each backward against central finite differences (the style of
 //! `gradients.rs`, norm-wise relative error below 1e-6).
 
-mod common;
-
-use common::{Rng, dense_inverse, dot, finite_diff, max_rel_diff, random_belief, rel_err};
+use crate::common::{
+    self, Rng, dense_inverse, dot, finite_diff, max_rel_diff, random_belief, rel_err,
+};
 use faer::Mat;
 use mts3_belief::*;
 use proptest::prelude::*;

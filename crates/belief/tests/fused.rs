@@ -7,9 +7,7 @@
 //! differences (norm-wise relative error below 1e-6). Inputs come from structured strategies
 //! (`common`), so failures shrink and are persisted; `PROPTEST_CASES` raises the case count.
 
-mod common;
-
-use common::{
+use crate::common::{
     beliefs, config, dense_fact, dense_mean, dot, finite_diff, flags, matrix, max_rel_diff,
     rel_err, values, variances,
 };

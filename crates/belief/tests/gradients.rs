@@ -5,9 +5,7 @@
 //! The loss is `L = ⟨c, outputs⟩` for random `c`; its gradient from a backward pass seeded with
 //! `c` must match the finite differences of `L` with respect to every input.
 
-mod common;
-
-use common::{Rng, dot, finite_diff, random_belief, rel_err};
+use crate::common::{self, Rng, dot, finite_diff, random_belief, rel_err};
 use faer::Accum;
 use mts3_belief::*;
 use proptest::prelude::*;

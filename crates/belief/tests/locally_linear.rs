@@ -5,9 +5,7 @@
 //! task belief and `C`) against central finite differences. Structured strategies as in
 //! `fused.rs`: failures shrink and are persisted; `PROPTEST_CASES` raises the case count.
 
-mod common;
-
-use common::{
+use crate::common::{
     beliefs, config, dense_fact, dense_mean, dot, finite_diff, matrix, max_rel_diff, rel_err_floor,
     values, variances,
 };

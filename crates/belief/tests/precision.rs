@@ -7,11 +7,10 @@
 //! `3m`-term products of `fact` (≤ 90 terms at m = 30), whose forward error is bounded by about
 //! `k·u·κ` with `k ≤ 100` terms and a condition factor `κ ≤ 1/(1 − ρ²) ≈ 5` for correlations
 //! |ρ| ≤ 0.9, i.e. ≈ 3e-5 in the worst case; measured worst cases over the cases below are
-//! printed by `cargo test -p mts3-belief --test precision -- --nocapture` (≈ 1e-6).
+//! printed by `cargo test -p mts3-belief --test integration precision:: -- --nocapture`
+//! (≈ 1e-6).
 
-mod common;
-
-use common::{Rng, random_belief};
+use crate::common::{Rng, random_belief};
 use faer::Accum;
 use mts3_belief::*;
 

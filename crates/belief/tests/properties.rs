@@ -5,9 +5,9 @@
 //! (variances in [0.05, 10], correlation of the halves in (−0.9, 0.9)), observation variances in
 //! [0.01, 10] and sets of 1–100 observations.
 
-mod common;
-
-use common::{Rng, dense_cov, dense_inverse, factor_dense, max_rel_diff, random_belief};
+use crate::common::{
+    self, Rng, dense_cov, dense_inverse, factor_dense, max_rel_diff, random_belief,
+};
 use faer::Mat;
 use mts3_belief::*;
 use proptest::prelude::*;
