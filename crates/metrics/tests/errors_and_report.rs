@@ -1,8 +1,6 @@
 //! Every refused input of the metrics is a typed error; the report serializes and renders.
 
-mod common;
-
-use common::{Stats, calibration_case, gauss, paper};
+use crate::common::{Stats, calibration_case, gauss, paper};
 use mts3_metrics::{
     Bin, Layout, MetricsError, MetricsParams, Report, Scored, evaluate, evaluate_point,
 };

@@ -1,9 +1,7 @@
 //! `mts3_metrics::evaluate`: every metric against a brute-force reference and known values,
 //! calibration against seeded samples, masks and bins.
 
-mod common;
-
-use common::{LN_2PI, Stats, calibration_case, gauss, paper};
+use crate::common::{LN_2PI, Stats, calibration_case, gauss, paper};
 use mts3_metrics::gaussian::{central_interval_z, gaussian_crps, normal_cdf};
 use mts3_metrics::{
     Bin, DataUnits, Layout, MetricsError, MetricsParams, Scored, Scores, evaluate, evaluate_point,

@@ -1,9 +1,7 @@
 //! Per-channel scores: the RMSE of each channel per horizon bin, in its own unit and normalized,
 //! and the pooled numbers of a table in normalized units (never a pool of mixed units).
 
-mod common;
-
-use common::{Stats, gauss};
+use crate::common::{Stats, gauss};
 use mts3_metrics::{Bin, Layout, MetricsParams, Scored, evaluate, evaluate_point};
 
 /// Channel 0 is off by 1 normalized unit in horizon steps 1–2 and 3 units in steps 3–4; channel

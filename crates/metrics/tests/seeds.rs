@@ -1,8 +1,6 @@
 //! The summaries over seeds (the hold-last baseline's tests moved with it to `mts3-baselines`).
 
-mod common;
-
-use common::{LN_2PI, gauss};
+use crate::common::{LN_2PI, gauss};
 use mts3_metrics::{
     Bin, Layout, MeanStd, MetricsError, MetricsParams, Report, Scored, evaluate, evaluate_point,
     summarize_seeds,
