@@ -28,7 +28,13 @@ const SUITES: &[Suite] = &[
     },
     Suite {
         what: "slow filter: permutation invariance, one observation = one RKN update",
-        args: &["-p", "mts3-ssm", "--test", "integration", "slow_filter_proofs::"],
+        args: &[
+            "-p",
+            "mts3-ssm",
+            "--test",
+            "integration",
+            "slow_filter_proofs::",
+        ],
     },
     Suite {
         what: "streaming filter = batch path",

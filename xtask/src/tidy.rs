@@ -391,3 +391,51 @@ fn ignored_tests_name_the_command_that_runs_them() {
     }
     assert!(bad.is_empty(), "{}", bad.join("\n"));
 }
+
+/// With `autotests = false` a test file runs only if a test binary declares it: every
+/// `tests/NAME.rs` (and `tests/NAME/mod.rs`) of a crate is a `[[test]]` root or a `mod NAME;`
+/// of one, so a new test file cannot be silently left out of `cargo test`.
+#[test]
+fn every_test_file_is_in_a_test_binary() {
+    let mut bad = Vec::new();
+    for entry in std::fs::read_dir(root().join("crates")).unwrap().flatten() {
+        let (manifest, tests) = (entry.path().join("Cargo.toml"), entry.path().join("tests"));
+        let Ok(text) = std::fs::read_to_string(&manifest) else {
+            continue;
+        };
+        if !text.contains("autotests = false") || !tests.is_dir() {
+            continue;
+        }
+        let roots: Vec<String> = text
+            .lines()
+            .filter_map(|l| l.trim().strip_prefix("path = \"tests/"))
+            .map(|p| p.trim_end_matches('"').to_string())
+            .collect();
+        let declared: String = roots
+            .iter()
+            .filter_map(|r| std::fs::read_to_string(tests.join(r)).ok())
+            .collect();
+        for f in std::fs::read_dir(&tests).unwrap().flatten() {
+            let p = f.path();
+            let name = if p.is_dir() && p.join("mod.rs").is_file() {
+                f.file_name().to_string_lossy().into_owned()
+            } else if p.extension().is_some_and(|x| x == "rs") {
+                let file = f.file_name().to_string_lossy().into_owned();
+                if roots.contains(&file) {
+                    continue;
+                }
+                file.trim_end_matches(".rs").to_string()
+            } else {
+                continue;
+            };
+            let listed = declared.lines().any(|l| l.trim() == format!("mod {name};"));
+            if !listed {
+                bad.push(format!(
+                    "{}: not declared by any test binary (add `mod {name};` to a `[[test]]` root)",
+                    relative(&p)
+                ));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{}", bad.join("\n"));
+}

@@ -11,7 +11,7 @@ use crate::error::{Result, invalid};
 // an error below 2^-57 on each of their intervals; the result is within about 1 ulp.
 // Measured against mpmath (40 digits) on the table in tests/gaussian.rs: max absolute error of
 // erf 1.1e-16, max relative error of erfc 2.4e-16 (down to erfc(26) ≈ 6e-296)
-// (`cargo test -p mts3-metrics --test gaussian erf_and -- --nocapture`).
+// (`cargo test -p mts3-metrics --test integration gaussian::erf_and -- --nocapture`).
 //
 // ====================================================
 // Copyright (C) 1993 by Sun Microsystems, Inc. All rights reserved.

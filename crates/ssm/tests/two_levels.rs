@@ -17,7 +17,7 @@
 //!
 //! # Measured
 //! 15 runs, data seeds 1–5 × model seeds 0–2 (`cargo xtask test --slow` runs it; by hand
-//! `cargo test -p mts3-ssm --test two_levels -- --ignored --nocapture`), dev profile, 2
+//! `cargo test -p mts3-ssm --test integration two_levels:: -- --ignored --nocapture`), dev profile, 2
 //! threads; repeated runs on this machine give the same numbers. The lead is one level − two
 //! levels, the ratio two levels / one level:
 //!
@@ -36,7 +36,7 @@
 //! to be worse by more than 10 % over the whole horizon. On the fixed seeds of the test: horizon
 //! NLL 3.620 (one level) vs 1.664 (two levels), last third 5.223 vs 2.758, horizon RMSE 1.127 vs
 //! 0.549. On the shared 2-core machine the test takes 26 s (both models; `cargo test -p
-//! mts3-ssm --test two_levels -- --nocapture`), the ignored one 278 s.
+//! mts3-ssm --test integration two_levels:: -- --nocapture`), the ignored one 278 s.
 //!
 //! # Assertion
 //! On the fixed seeds ([`DATA_SEED`], [`MODEL_SEED`]), so the test is deterministic: the

@@ -143,7 +143,9 @@ mod tests {
                 other => panic!("{} inputs: {:?}", inputs.len(), other.map(|_| ())),
             }
         }
-        let y = tape.input(&Tensor::from_slice(2, 1, &[1.0, 2.0]).unwrap()).unwrap();
+        let y = tape
+            .input(&Tensor::from_slice(2, 1, &[1.0, 2.0]).unwrap())
+            .unwrap();
         assert!(tape.custom(&op, &[y, y, y]).is_ok());
     }
 }

@@ -215,7 +215,9 @@ use proptest::test_runner::{Config as ProptestConfig, FileFailurePersistence};
 
 /// The proptest configuration of this crate's tests: `default_cases` cases unless
 /// `PROPTEST_CASES` says otherwise (`cargo xtask prove --cases N` sets it), failures persisted
-/// under `proptest-regressions/` next to `tests/`.
+/// beside the test's file as `tests/<file>.proptest-regressions` (proptest's `SourceParallel`
+/// falls back to that because no `lib.rs` or `main.rs` is above the test file: the test
+/// binary's root is `tests/integration.rs`).
 pub fn config(default_cases: u32) -> ProptestConfig {
     let cases = std::env::var("PROPTEST_CASES")
         .ok()
