@@ -411,7 +411,10 @@ fn rebuild_by_name_is_bit_identical() {
         }
         let b = predict(&rebuilt, &data, 1, 1).unwrap();
         assert_eq!((a.mean, a.var), (b.mean, b.var), "{cell:?}");
-        assert_eq!(rebuilt.config_value(), original.config_value());
+        assert_eq!(
+            rebuilt.config_value().unwrap(),
+            original.config_value().unwrap()
+        );
     }
 }
 

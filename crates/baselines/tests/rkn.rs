@@ -481,12 +481,12 @@ fn configs_are_checked_by_field_and_round_trip() {
     // The model's config as JSON is the config.
     let m = Rkn::<f32>::new(tiny_rkn().check().unwrap(), 0).unwrap();
     assert_eq!(
-        serde_json::from_value::<RknConfig>(m.config_value()).unwrap(),
+        serde_json::from_value::<RknConfig>(m.config_value().unwrap()).unwrap(),
         tiny_rkn()
     );
     let m = HipRssm::<f32>::new(tiny_hip().check().unwrap(), 0).unwrap();
     assert_eq!(
-        serde_json::from_value::<HipRssmConfig>(m.config_value()).unwrap(),
+        serde_json::from_value::<HipRssmConfig>(m.config_value().unwrap()).unwrap(),
         tiny_hip()
     );
 }

@@ -524,7 +524,7 @@ fn rebuilds<F: Forecaster>(a: &F, b: &mut F) {
     assert_ne!(forecast(b, &batch), fa, "other seeds give other parameters");
     copy_by_name(a.store(), b.store_mut());
     assert_eq!(forecast(b, &batch), fa);
-    assert_eq!(a.config_value(), b.config_value());
+    assert_eq!(a.config_value().unwrap(), b.config_value().unwrap());
 }
 
 #[test]
@@ -718,4 +718,34 @@ fn configs_round_trip_through_serde_and_default_to_the_paper() {
     assert_eq!(MultiTransformerConfig::paper_lr("panda"), Some(2e-5));
     assert!(ArTransformerConfig::for_dataset("switching-lds").is_none());
     assert!(MultiTransformerConfig::paper_lr("nope").is_none());
+}
+
+/// The attention memory the long-horizon check sizes a prediction with comes from the typed
+/// config: `2·T²` values of 4 bytes per head and attention (the Multi-Transformer's decoder
+/// layers attend twice), saturating.
+#[test]
+fn attention_bytes_follow_the_config() {
+    let ar = ArTransformerConfig {
+        obs_dim: 2,
+        act_dim: 1,
+        heads: 2,
+        layers: 3,
+        ..ArTransformerConfig::default()
+    };
+    let ar = ArTransformer::<f32>::new(ar.check().unwrap(), 0).unwrap();
+    assert_eq!(ar.attention_bytes(100), Some(100 * 100 * 8 * 2 * 3));
+    let mt = MultiTransformerConfig {
+        obs_dim: 2,
+        act_dim: 1,
+        heads: 2,
+        encoder_layers: 1,
+        decoder_layers: 2,
+        ..MultiTransformerConfig::default()
+    };
+    let mt = MultiTransformer::<f32>::new(mt.check().unwrap(), 0).unwrap();
+    assert_eq!(
+        mt.attention_bytes(100),
+        Some(100 * 100 * 8 * 2 * (1 + 2 * 2))
+    );
+    assert_eq!(ar.attention_bytes(usize::MAX), Some(u64::MAX));
 }

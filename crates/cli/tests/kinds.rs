@@ -279,7 +279,7 @@ fn docs_configs_lists_every_key_of_every_kind_with_its_default() {
             cfg.model, default,
             "docs/configs.md [model] of {kind} = its defaults"
         );
-        for key in default.fields_json().as_object().unwrap().keys() {
+        for key in default.fields_json().unwrap().as_object().unwrap().keys() {
             assert!(
                 block.contains(&format!("\n{key} = ")),
                 "docs/configs.md does not document `{key}` of {kind}"

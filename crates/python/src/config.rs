@@ -25,33 +25,6 @@ pub struct Config {
     pub(crate) path: PathBuf,
 }
 
-/// The keys serde knows for `[section]` (of `kind` for `[model]`), from the deserializer's own
-/// list: an unknown probe key is refused with "expected one of `a`, `b`, …".
-fn section_keys(section: &str, kind: &str) -> Vec<String> {
-    let probe = match section {
-        "model" => format!("[model]\nkind = \"{kind}\"\nzz_probe_ = 0\n"),
-        s => format!("[{s}]\nzz_probe_ = 0\n"),
-    };
-    let text = if section == "data" {
-        probe
-    } else {
-        format!("[data]\n{probe}")
-    };
-    let Err(e) = toml::from_str::<RunConfig>(&text) else {
-        return Vec::new();
-    };
-    let msg = e.message().to_string();
-    let Some((_, list)) = msg.split_once("expected one of") else {
-        return Vec::new();
-    };
-    list.split('`')
-        .skip(1)
-        .step_by(2)
-        .map(str::to_string)
-        .filter(|k| k != "kind")
-        .collect()
-}
-
 /// A Python value as a TOML value.
 fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
     if v.is_instance_of::<PyBool>() {
@@ -185,9 +158,13 @@ impl Config {
                 .map_err(|_| value_error("kind: must be a string, e.g. \"mts3\" or \"lstm\""))?,
             None => "mts3".to_string(),
         };
+        // The keys each section's config type declares (`mts3::config::section_keys`).
         let keys: Vec<(&str, Vec<String>)> = SECTIONS
             .iter()
-            .map(|s| (*s, section_keys(s, &kind)))
+            .map(|s| {
+                let names = mts3::config::section_keys(s, &kind);
+                (*s, names.into_iter().map(str::to_string).collect())
+            })
             .collect();
         let mut root = toml::Table::new();
         fn put(root: &mut toml::Table, section: &str, key: String, value: toml::Value) {

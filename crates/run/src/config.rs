@@ -38,8 +38,11 @@ use crate::network::ModelSpec;
 
 mod checks;
 mod footprint;
+mod keys;
 mod parts;
 mod words;
+
+pub use keys::section_keys;
 
 /// A whole run: data, model, training, evaluation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -255,7 +255,9 @@ impl LongHorizon {
         }
         net.check_steps(steps)
             .map_err(|e| limit(steps, e.to_string()))?;
-        if let Some(bytes) = attention_bytes(net, steps, self.threads.max(1))
+        if let Some(bytes) = net
+            .attention_bytes(steps)
+            .map(|b| b.saturating_mul(self.threads.max(1) as u64))
             && bytes > MAX_ATTENTION_BYTES
         {
             return Err(limit(
@@ -276,29 +278,6 @@ impl LongHorizon {
             bin_width: horizon.div_ceil(self.bins).max(1),
         })
     }
-}
-
-/// Bytes of attention weights a Transformer baseline records predicting one sequence of `steps`
-/// steps on each of `threads` threads: scores and softmax (`2 · T²` values of 4 bytes) per head
-/// and attention layer (the Multi-Transformer's decoder layers attend twice: to themselves and
-/// to the encoder). `None` for a model without attention.
-fn attention_bytes(net: &dyn mts3_train::Forecaster, steps: usize, threads: usize) -> Option<u64> {
-    let cfg = net.config_value();
-    let field = |k: &str| cfg.get(k).and_then(serde_json::Value::as_u64);
-    let heads = field("heads")?;
-    let attentions = match net.kind() {
-        "ar-transformer" => field("layers")?,
-        "multi-transformer" => field("encoder_layers")? + 2 * field("decoder_layers")?,
-        _ => return None,
-    };
-    let t = steps as u64;
-    Some(
-        t.saturating_mul(t)
-            .saturating_mul(2 * 4)
-            .saturating_mul(heads)
-            .saturating_mul(attentions)
-            .saturating_mul(threads as u64),
-    )
 }
 
 /// The built-in simulator `model` was trained on, from its data description

@@ -119,7 +119,7 @@ impl ModelSpec {
     }
 
     /// The configuration of kind `kind` from the fields of any self-describing format.
-    fn from_fields<'de, D>(kind: &str, fields: D) -> std::result::Result<Self, String>
+    pub(crate) fn from_fields<'de, D>(kind: &str, fields: D) -> std::result::Result<Self, String>
     where
         D: serde::Deserializer<'de>,
         D::Error: std::fmt::Display,
@@ -214,8 +214,11 @@ impl ModelSpec {
     }
 
     /// The configuration's fields as JSON, without `kind`.
-    pub fn fields_json(&self) -> serde_json::Value {
-        each!(self, c => serde_json::to_value(c)).unwrap_or(serde_json::Value::Null)
+    ///
+    /// # Errors
+    /// [`ModelError::Config`](mts3_train::ModelError::Config) if they cannot be written as JSON.
+    pub fn fields_json(&self) -> mts3_train::Result<serde_json::Value> {
+        each!(self, c => serde_json::to_value(c)).map_err(mts3_train::ModelError::config_json)
     }
 
     /// The kind, as the config writes it.
@@ -449,8 +452,12 @@ impl Forecaster for Network {
         self.forecaster().predict_with(store, tape, batch)
     }
 
-    fn config_value(&self) -> serde_json::Value {
+    fn config_value(&self) -> mts3_train::Result<serde_json::Value> {
         self.forecaster().config_value()
+    }
+
+    fn attention_bytes(&self, steps: usize) -> Option<u64> {
+        self.forecaster().attention_bytes(steps)
     }
 
     fn constrain(&mut self) -> mts3_train::Result<()> {

@@ -68,8 +68,8 @@ impl Forecaster for Mts3<f32> {
             .pred)
     }
 
-    fn config_value(&self) -> serde_json::Value {
-        serde_json::to_value(self.config().as_config()).unwrap_or(serde_json::Value::Null)
+    fn config_value(&self) -> Result<serde_json::Value> {
+        serde_json::to_value(self.config().as_config()).map_err(mts3_train::ModelError::config_json)
     }
 
     fn train_nll_eps(&self) -> f64 {

@@ -354,7 +354,7 @@ impl<'d> Training<'d> {
             progress: TrainProgress {
                 config: self.cfg.clone(),
                 model_kind: model.kind().to_string(),
-                model_config: model.config_value(),
+                model_config: model.config_value()?,
                 epoch: self.logs.len(),
                 steps: self.steps,
                 adam_steps,

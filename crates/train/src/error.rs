@@ -102,6 +102,14 @@ pub enum ModelError {
 }
 
 impl ModelError {
+    /// A model configuration that cannot be written as JSON (`serde_json`'s reason).
+    pub fn config_json(e: serde_json::Error) -> Self {
+        Self::Config {
+            field: "model",
+            reason: format!("the configuration cannot be written as JSON: {e}"),
+        }
+    }
+
     /// Whether this is a numeric overflow of the model (its open-loop prediction or a layer
     /// produced NaN or infinity), as opposed to bad input or misuse.
     pub fn is_overflow(&self) -> bool {

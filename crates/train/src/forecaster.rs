@@ -118,7 +118,19 @@ pub trait Forecaster: Send + Sync {
 
     /// The model's configuration as JSON, saved with a training state so that a resume onto a
     /// differently configured model is refused.
-    fn config_value(&self) -> serde_json::Value;
+    ///
+    /// # Errors
+    /// [`ModelError::Config`](crate::ModelError::Config) if the configuration cannot be written
+    /// as JSON (never a silent `null`: it is compared on resume).
+    fn config_value(&self) -> Result<serde_json::Value>;
+
+    /// Bytes of attention weights (scores and their softmax) the model records predicting one
+    /// sequence of `steps` steps, for the memory checks before a long prediction; `None` for a
+    /// model without attention. Saturates instead of overflowing.
+    fn attention_bytes(&self, steps: usize) -> Option<u64> {
+        let _ = steps;
+        None
+    }
 
     /// Projects the parameters back onto the model's constraints after an optimiser step (MTS3's
     /// `stable_transitions`); most models have none.

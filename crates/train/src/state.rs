@@ -125,7 +125,7 @@ impl TrainState {
                 model.kind()
             )));
         }
-        if let Some(key) = json_difference(&p.model_config, &model.config_value()) {
+        if let Some(key) = json_difference(&p.model_config, &model.config_value()?) {
             return Err(bad(format!(
                 "taken on a model with another configuration (`{key}` differs)"
             )));

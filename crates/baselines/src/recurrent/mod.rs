@@ -262,7 +262,7 @@ impl Forecaster for RecurrentForecaster<f32> {
         RecurrentForecaster::forward_with(self, store, tape, batch)
     }
 
-    fn config_value(&self) -> serde_json::Value {
-        serde_json::to_value(self.config.as_config()).unwrap_or(serde_json::Value::Null)
+    fn config_value(&self) -> Result<serde_json::Value> {
+        serde_json::to_value(self.config.as_config()).map_err(ModelError::config_json)
     }
 }

@@ -464,7 +464,7 @@ impl Forecaster for HipRssm<f32> {
         Ok(HipRssm::forward_with(self, store, tape, batch)?.0.pred)
     }
 
-    fn config_value(&self) -> serde_json::Value {
-        serde_json::to_value(&self.config.0).unwrap_or(serde_json::Value::Null)
+    fn config_value(&self) -> Result<serde_json::Value> {
+        serde_json::to_value(&self.config.0).map_err(mts3_train::ModelError::config_json)
     }
 }

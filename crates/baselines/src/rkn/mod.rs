@@ -495,7 +495,7 @@ impl Forecaster for Rkn<f32> {
         Ok(Rkn::forward_with(self, store, tape, batch)?.pred)
     }
 
-    fn config_value(&self) -> serde_json::Value {
-        serde_json::to_value(self.config.as_config()).unwrap_or(serde_json::Value::Null)
+    fn config_value(&self) -> Result<serde_json::Value> {
+        serde_json::to_value(self.config.as_config()).map_err(ModelError::config_json)
     }
 }

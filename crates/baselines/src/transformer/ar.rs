@@ -349,7 +349,12 @@ impl Forecaster for ArTransformer<f32> {
         ArTransformer::forward_with(self, store, tape, batch)
     }
 
-    fn config_value(&self) -> serde_json::Value {
-        serde_json::to_value(self.config.as_config()).unwrap_or(serde_json::Value::Null)
+    fn config_value(&self) -> Result<serde_json::Value> {
+        serde_json::to_value(self.config.as_config()).map_err(mts3_train::ModelError::config_json)
+    }
+
+    fn attention_bytes(&self, steps: usize) -> Option<u64> {
+        let c = self.config.as_config();
+        Some(super::attention_bytes(steps, c.heads, c.layers))
     }
 }

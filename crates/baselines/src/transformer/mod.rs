@@ -506,3 +506,13 @@ pub(crate) fn embed<T: Scalar>(
     let p = tape.input(pe)?;
     Ok(tape.add(e, p)?)
 }
+
+/// Bytes of attention weights recorded for one sequence of `steps` steps: scores and softmax
+/// (`2 · T²` values of 4 bytes) per head and per attention, saturating.
+pub(crate) fn attention_bytes(steps: usize, heads: usize, attentions: usize) -> u64 {
+    let t = steps as u64;
+    t.saturating_mul(t)
+        .saturating_mul(2 * 4)
+        .saturating_mul(heads as u64)
+        .saturating_mul(attentions as u64)
+}

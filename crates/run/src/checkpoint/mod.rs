@@ -240,7 +240,7 @@ impl Checkpoint {
         }
         match self.model.as_mts3() {
             Some(m) => file.json("model_config", m.config().as_config())?,
-            None => file.json("model_config", &net.config_value())?,
+            None => file.json("model_config", &net.config_value()?)?,
         }
         file.json("normalizer", &self.normalizer)?;
         file.json("data", &self.data)?;
