@@ -7,121 +7,16 @@
 //! used: a CSV folder's headers ([`mts3_data::load_csv_folder`]), an `.npz` file's metadata, a
 //! simulator's channels, or `state_0`, `input_0`, ….
 
-use std::fmt;
-
 use mts3_data::{Channel, Dataset};
-use serde::de::{self, MapAccess, Visitor};
-use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-use crate::config::DataConfig;
+use crate::config::{ChannelName, DataConfig};
 use crate::error::{Error, Result};
-use crate::splits::Splits;
-
-/// One entry of `[data] channels` / `action_channels`: `"name"` or `{ name = "…", unit = "…" }`.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ChannelName {
-    /// The name, e.g. `"shoulder"`.
-    pub name: String,
-    /// The unit, e.g. `"deg"`; `""` when not given.
-    pub unit: String,
-}
-
-impl ChannelName {
-    /// The data's [`Channel`] of this name and unit.
-    pub fn channel(&self) -> Channel {
-        Channel::new(self.name.clone(), self.unit.clone())
-    }
-}
-
-impl Serialize for ChannelName {
-    /// As written: a string without a unit, a table with one.
-    fn serialize<S: Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
-        use serde::ser::SerializeStruct;
-        if self.unit.is_empty() {
-            s.serialize_str(&self.name)
-        } else {
-            let mut t = s.serialize_struct("ChannelName", 2)?;
-            t.serialize_field("name", &self.name)?;
-            t.serialize_field("unit", &self.unit)?;
-            t.end()
-        }
-    }
-}
-
-impl<'de> Deserialize<'de> for ChannelName {
-    // By hand rather than `#[serde(untagged)]`, whose error ("did not match any variant") names
-    // neither the key nor what is wrong.
-    fn deserialize<D: Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
-        struct V;
-        impl<'de> Visitor<'de> for V {
-            type Value = ChannelName;
-            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-                f.write_str(r#"a name ("shoulder") or a table { name = "shoulder", unit = "deg" }"#)
-            }
-            fn visit_str<E: de::Error>(self, v: &str) -> std::result::Result<ChannelName, E> {
-                Ok(ChannelName {
-                    name: v.to_string(),
-                    unit: String::new(),
-                })
-            }
-            fn visit_map<A: MapAccess<'de>>(
-                self,
-                mut map: A,
-            ) -> std::result::Result<ChannelName, A::Error> {
-                let (mut name, mut unit) = (None, None);
-                while let Some(key) = map.next_key::<String>()? {
-                    match key.as_str() {
-                        "name" => name = Some(map.next_value::<String>()?),
-                        "unit" => unit = Some(map.next_value::<String>()?),
-                        other => return Err(de::Error::unknown_field(other, &["name", "unit"])),
-                    }
-                }
-                Ok(ChannelName {
-                    name: name.ok_or_else(|| de::Error::missing_field("name"))?,
-                    unit: unit.unwrap_or_default(),
-                })
-            }
-        }
-        d.deserialize_any(V)
-    }
-}
 
 fn config_error(reason: String) -> Error {
     Error::Config {
         path: Default::default(),
         reason,
     }
-}
-
-/// Checks what can be checked before the data is read: every name non-empty, no name twice in a
-/// list, no empty list. The message names the key (`[data] channels`); `bad` adds the config file.
-pub fn check_names(data: &DataConfig, bad: impl Fn(String) -> Error) -> Result<()> {
-    for (key, names) in [
-        ("channels", &data.channels),
-        ("action_channels", &data.action_channels),
-    ] {
-        let Some(names) = names else { continue };
-        if names.is_empty() && key == "channels" {
-            return Err(bad(format!(
-                "[data] {key} = []: name every observation channel, or leave the key out"
-            )));
-        }
-        for (k, c) in names.iter().enumerate() {
-            if c.name.trim().is_empty() {
-                return Err(bad(format!(
-                    "[data] {key}: entry {} has an empty name",
-                    k + 1
-                )));
-            }
-            if names[..k].iter().any(|o| o.name == c.name) {
-                return Err(bad(format!(
-                    "[data] {key}: `{}` is named twice; channels need different names",
-                    c.name
-                )));
-            }
-        }
-    }
-    Ok(())
 }
 
 /// `ds` with the channels `[data] channels` / `action_channels` name (each list, where given,
@@ -168,19 +63,6 @@ pub fn name_dataset(data: &DataConfig, ds: Dataset) -> Result<Dataset> {
     let act = lists.pop().unwrap_or_default();
     let obs = lists.pop().unwrap_or_default();
     Ok(ds.with_channels(obs, act)?)
-}
-
-/// Every part of `s` named by [`name_dataset`].
-///
-/// # Errors
-/// As [`name_dataset`].
-pub fn name_splits(data: &DataConfig, s: Splits) -> Result<Splits> {
-    Ok(Splits {
-        train: name_dataset(data, s.train)?,
-        validation: name_dataset(data, s.validation)?,
-        test: s.test.map(|t| name_dataset(data, t)).transpose()?,
-        ..s
-    })
 }
 
 /// The data a model scores, named as the model's channels (its checkpoint's): the model predicts

@@ -32,16 +32,17 @@ use mts3_ssm::ModelConfig;
 use mts3_train::TrainConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::channels::ChannelName;
 use crate::error::{Error, Result};
 use crate::network::ModelSpec;
 
+mod channel_name;
 mod checks;
 mod footprint;
 mod keys;
 mod parts;
 mod words;
 
+pub use channel_name::ChannelName;
 pub use keys::section_keys;
 
 /// A whole run: data, model, training, evaluation.

@@ -21,7 +21,7 @@ pub enum Error {
     Nn(#[from] mts3_nn::NnError),
     /// A long-horizon setting that cannot be evaluated ([`crate::long_horizon`]).
     #[error(transparent)]
-    LongHorizon(#[from] crate::long_horizon::LongHorizonError),
+    LongHorizon(#[from] LongHorizonError),
     /// An error of a built-in simulator.
     #[error(transparent)]
     Sim(#[from] mts3_sim::SimError),
@@ -102,4 +102,54 @@ impl From<mts3_plots::PlotError> for Error {
             reason: e.reason,
         }
     }
+}
+
+/// Why a long-horizon setting cannot be evaluated. Returned inside
+/// [`Error::LongHorizon`](crate::Error::LongHorizon).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LongHorizonError {
+    /// The setting does not fit the model or the simulator (a zero count, another simulator, the
+    /// training data's seed, …).
+    #[error("long-horizon setting: {0}")]
+    Setting(String),
+    /// The setting would draw more than [`MAX_VALUES`](crate::long_horizon::MAX_VALUES) values (`None`: the count overflows).
+    #[error(
+        "long-horizon setting too large: {steps} steps × {sequences} sequences × {channels} \
+         channels = {} values, over the limit of {limit}",
+        values.map_or("more than usize::MAX".to_string(), |v| v.to_string())
+    )]
+    TooLarge {
+        /// Steps per sequence.
+        steps: usize,
+        /// Sequences.
+        sequences: usize,
+        /// Observation, action and condition channels together.
+        channels: usize,
+        /// Their product.
+        values: Option<usize>,
+        /// [`MAX_VALUES`](crate::long_horizon::MAX_VALUES).
+        limit: usize,
+    },
+    /// The model's open-loop prediction overflowed (NaN or infinity) over the horizon; for MTS3
+    /// the reason names the growth of its transitions ([`transition_growth`](crate::long_horizon::transition_growth)).
+    #[error("the {kind} model's open loop overflowed over {horizon} predicted steps: {reason}")]
+    Diverged {
+        /// The model's kind (`[model] kind`).
+        kind: &'static str,
+        /// Predicted steps.
+        horizon: usize,
+        /// The model's error, and for MTS3 the spectral radii of its transitions.
+        reason: String,
+    },
+    /// The model cannot predict sequences this long.
+    #[error("a {kind} model cannot predict {steps} steps: {reason}")]
+    ModelLimit {
+        /// The model's kind (`[model] kind`).
+        kind: &'static str,
+        /// Steps per sequence asked for.
+        steps: usize,
+        /// Why, and what would fit where there is an answer.
+        reason: String,
+    },
 }

@@ -36,14 +36,7 @@ use crate::splits::Splits;
 
 pub use crate::run_folder::RunMode;
 
-/// The run's configuration file.
-pub const CONFIG_FILE: &str = "config.toml";
-/// Per-epoch metrics.
-pub const METRICS_FILE: &str = "metrics.csv";
-/// State for `mts3 resume`.
-pub const STATE_FILE: &str = "train-state.safetensors";
-/// The selected model.
-pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
+pub use crate::run_folder::{CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, STATE_FILE};
 
 /// How a run reports and when it stops early.
 #[derive(Debug, Clone, Default)]

@@ -22,7 +22,15 @@ use std::path::{Component, Path, PathBuf};
 
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
-use crate::run::{CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, STATE_FILE};
+
+/// The run's configuration file.
+pub const CONFIG_FILE: &str = "config.toml";
+/// Per-epoch metrics.
+pub const METRICS_FILE: &str = "metrics.csv";
+/// State for `mts3 resume`.
+pub const STATE_FILE: &str = "train-state.safetensors";
+/// The selected model.
+pub const CHECKPOINT_FILE: &str = "checkpoint.safetensors";
 
 /// The lock file of a run folder.
 pub const LOCK_FILE: &str = ".mts3.lock";

@@ -6,8 +6,8 @@ use std::path::Path;
 
 use super::footprint::{Footprint, footprint};
 use super::words::{model_error, train_error};
-use super::{RunConfig, bad};
-use crate::error::Result;
+use super::{DataConfig, RunConfig, bad};
+use crate::error::{Error, Result};
 
 impl RunConfig {
     /// Checks what can be checked before the data is read.
@@ -62,7 +62,7 @@ impl RunConfig {
         {
             return Err(bad(path, format!("[data] rate_hz = {r}: must be positive")));
         }
-        crate::channels::check_names(d, |reason| bad(path, reason))?;
+        check_names(d, |reason| bad(path, reason))?;
         // The model's own ranges first (with placeholder sizes where they come from the data):
         // a stride of 0 must be refused by name before `seq_len` is divided by it.
         self.model
@@ -211,4 +211,35 @@ impl RunConfig {
         .map_err(|e| too_large(e, "model"))?;
         Ok(())
     }
+}
+
+/// Checks what can be checked before the data is read: every name non-empty, no name twice in a
+/// list, no empty list. The message names the key (`[data] channels`); `bad` adds the config file.
+fn check_names(data: &DataConfig, bad: impl Fn(String) -> Error) -> Result<()> {
+    for (key, names) in [
+        ("channels", &data.channels),
+        ("action_channels", &data.action_channels),
+    ] {
+        let Some(names) = names else { continue };
+        if names.is_empty() && key == "channels" {
+            return Err(bad(format!(
+                "[data] {key} = []: name every observation channel, or leave the key out"
+            )));
+        }
+        for (k, c) in names.iter().enumerate() {
+            if c.name.trim().is_empty() {
+                return Err(bad(format!(
+                    "[data] {key}: entry {} has an empty name",
+                    k + 1
+                )));
+            }
+            if names[..k].iter().any(|o| o.name == c.name) {
+                return Err(bad(format!(
+                    "[data] {key}: `{}` is named twice; channels need different names",
+                    c.name
+                )));
+            }
+        }
+    }
+    Ok(())
 }

@@ -42,5 +42,5 @@ pub fn from_trajectories(
         });
     }
     let splits = finish(cfg, parts, default_seq_len, train_what.to_string(), how)?;
-    crate::channels::name_splits(cfg, splits)
+    super::name_splits(cfg, splits)
 }

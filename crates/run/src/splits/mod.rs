@@ -171,7 +171,7 @@ struct Located {
 /// trajectory data (the preset's `T`). The channels are named as `[data] channels` says
 /// ([`crate::channels`]).
 pub fn load(cfg: &DataConfig, default_seq_len: usize) -> Result<Splits> {
-    crate::channels::name_splits(cfg, load_unnamed(cfg, default_seq_len)?)
+    name_splits(cfg, load_unnamed(cfg, default_seq_len)?)
 }
 
 fn load_unnamed(cfg: &DataConfig, default_seq_len: usize) -> Result<Splits> {
@@ -638,4 +638,20 @@ fn load_all_unnamed(cfg: &DataConfig, default_seq_len: usize) -> Result<Dataset>
         file,
     };
     cut_part(cfg, located, "scored", seq_len)
+}
+
+/// Every part of `s` named by [`name_dataset`](crate::channels::name_dataset).
+///
+/// # Errors
+/// As [`name_dataset`](crate::channels::name_dataset).
+pub fn name_splits(data: &DataConfig, s: Splits) -> Result<Splits> {
+    Ok(Splits {
+        train: crate::channels::name_dataset(data, s.train)?,
+        validation: crate::channels::name_dataset(data, s.validation)?,
+        test: s
+            .test
+            .map(|t| crate::channels::name_dataset(data, t))
+            .transpose()?,
+        ..s
+    })
 }
