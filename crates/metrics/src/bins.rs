@@ -3,7 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, invalid};
-use crate::report::fmt_sig;
+use crate::number::fmt_sig;
 
 /// A number as a person writes it: four significant digits without trailing zeros (`0.5`, `12`,
 /// `0.03333`), scientific outside `[1e-3, 1e5)` like [`fmt_sig`].

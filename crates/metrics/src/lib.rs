@@ -76,6 +76,7 @@ pub mod evaluate;
 pub mod forecast;
 pub mod gaussian;
 pub mod layout;
+mod number;
 pub mod report;
 pub mod seeds;
 

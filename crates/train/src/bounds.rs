@@ -37,24 +37,7 @@ fn parse_mem_available(text: &str) -> Option<u64> {
     kib.checked_mul(1024)
 }
 
-/// `n` bytes for people: `"1.6 GB"`, `"340 MB"`, `"12 kB"` (powers of 1000, as `free -h`
-/// does not, but as disk and memory vendors do; the exact count is printed beside it).
-pub fn human_bytes(n: u64) -> String {
-    const UNITS: [&str; 6] = ["B", "kB", "MB", "GB", "TB", "PB"];
-    let mut v = n as f64;
-    let mut u = 0;
-    while v >= 1000.0 && u + 1 < UNITS.len() {
-        v /= 1000.0;
-        u += 1;
-    }
-    if u == 0 {
-        format!("{n} B")
-    } else if v >= 100.0 {
-        format!("{v:.0} {}", UNITS[u])
-    } else {
-        format!("{v:.1} {}", UNITS[u])
-    }
-}
+pub use crate::error::human_bytes;
 
 /// A product of sizes with checked arithmetic: `None` when it does not fit a `u64`.
 pub fn product(factors: &[usize]) -> Option<u64> {

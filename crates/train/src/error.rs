@@ -53,7 +53,7 @@ pub enum ModelError {
     /// the hard cap ([`crate::bounds`]), counted before anything is allocated.
     #[error(
         "{field} = {value}: {what} would need {}, more than {limit}",
-        bytes.map_or_else(|| "more than 2^64 bytes".to_string(), |b| format!("{} ({b} bytes)", crate::bounds::human_bytes(b)))
+        bytes.map_or_else(|| "more than 2^64 bytes".to_string(), |b| format!("{} ({b} bytes)", human_bytes(b)))
     )]
     TooLarge {
         /// The key as the user writes it (`latent`, `encoder_hidden`, `trajectories`).
@@ -70,7 +70,7 @@ pub enum ModelError {
     /// The system refused an allocation of a large buffer.
     #[error(
         "out of memory allocating {what}{}",
-        bytes.map_or_else(String::new, |b| format!(" ({}, {b} bytes)", crate::bounds::human_bytes(b)))
+        bytes.map_or_else(String::new, |b| format!(" ({}, {b} bytes)", human_bytes(b)))
     )]
     OutOfMemory {
         /// The buffer.
@@ -123,3 +123,22 @@ impl ModelError {
 
 /// Result alias of this crate.
 pub type Result<T, E = ModelError> = std::result::Result<T, E>;
+
+/// `n` bytes for people: `"1.6 GB"`, `"340 MB"`, `"12 kB"` (powers of 1000, as `free -h`
+/// does not, but as disk and memory vendors do; the exact count is printed beside it).
+pub fn human_bytes(n: u64) -> String {
+    const UNITS: [&str; 6] = ["B", "kB", "MB", "GB", "TB", "PB"];
+    let mut v = n as f64;
+    let mut u = 0;
+    while v >= 1000.0 && u + 1 < UNITS.len() {
+        v /= 1000.0;
+        u += 1;
+    }
+    if u == 0 {
+        format!("{n} B")
+    } else if v >= 100.0 {
+        format!("{v:.0} {}", UNITS[u])
+    } else {
+        format!("{v:.1} {}", UNITS[u])
+    }
+}

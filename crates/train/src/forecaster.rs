@@ -87,7 +87,7 @@ pub trait Forecaster: Send + Sync {
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
         let out = self.forward_with(store, tape, batch)?;
-        crate::predict::check_rollout(tape, out, batch.batch, batch.steps, "the model's output")?;
+        crate::rollout::check_rollout(tape, out, batch.batch, batch.steps, "the model's output")?;
         Ok(out)
     }
 

@@ -5,15 +5,15 @@
 //! * [`forecaster`]: [`Forecaster`], what the trainer, the prediction protocol and the program
 //!   ask of a model, and [`SeqBatch`] (`batch`), the batch a forecaster reads;
 //! * [`config`]: [`TrainConfig`], the hyperparameters (defaults the paper's);
-//! * [`step`]: [`TrainStep`], one optimisation step — the batch split across worker threads and
-//!   micro-batches sized from the L2 cache ([`micro_batch_rows`]), gradient clip, Adam;
-//! * [`epochs`]: the epoch loop — [`Training`] one epoch at a time with validation model
-//!   selection, patience and the time budget; [`train`] and [`train_with`] drive it;
-//! * [`state`]: [`TrainState`] and [`TrainProgress`], what a stopped run saves to continue with
-//!   bit-identical results (the `mts3` program's run folders write it as a safetensors file);
+//! * [`trainer`]: [`TrainStep`], one optimisation step (threads, micro-batches sized from the L2
+//!   cache: [`micro_batch_rows`], gradient clip, Adam); [`Training`], the epoch loop with
+//!   validation model selection, patience and the time budget ([`train`], [`train_with`]);
+//!   [`TrainState`], what a stopped run saves to continue with bit-identical results (the
+//!   `mts3` program's run folders write it as a safetensors file);
 //! * [`loss`]: [`GaussianNll`], the training loss as a fused tape op;
 //! * [`predict`](mod@predict): the long-horizon protocol — [`predict()`] → a [`Forecast`]
 //!   scored by `mts3-metrics` — and the bounds every open-loop prediction is held to;
+//! * [`rollout`]: the bounds every open-loop prediction is held to, and their check;
 //! * [`presets`]: the per-dataset settings (window, sequence length, context, batch, epochs);
 //! * [`scalar`]: [`Scalar`], the floating-point types of the models (`f32`, `f64`);
 //! * [`bounds`]: sizes checked before anything is allocated;
@@ -24,19 +24,17 @@
 pub mod batch;
 pub mod bounds;
 pub mod config;
-pub mod epochs;
 pub mod error;
 pub mod forecaster;
 pub mod loss;
 pub mod predict;
 pub mod presets;
+pub mod rollout;
 pub mod scalar;
-pub mod state;
-pub mod step;
+pub mod trainer;
 
 pub use batch::SeqBatch;
 pub use config::{TrainConfig, duration_words};
-pub use epochs::{EpochLog, TrainReport, Training, train, train_with};
 pub use error::{ModelError, Result};
 pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};
@@ -44,5 +42,7 @@ pub use mts3_metrics::Forecast;
 pub use predict::{evaluate_nll, predict, predict_horizon, predict_steps};
 pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
-pub use state::{TrainProgress, TrainState};
-pub use step::{TrainStep, micro_batch_rows};
+pub use trainer::{
+    EpochLog, TrainProgress, TrainReport, TrainState, TrainStep, Training, micro_batch_rows, train,
+    train_with,
+};

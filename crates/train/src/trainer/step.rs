@@ -11,12 +11,12 @@ use mts3_data::batch::RngState;
 use mts3_data::{Batch, Dataset, MaskSampler};
 use mts3_nn::{Adam, AdamConfig, CacheSizes, ParamStore, Tape, Tensor, clip_grad_norm};
 
+use super::state::copy_values;
 use crate::config::TrainConfig;
 use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
 use crate::loss::gaussian_nll_loss;
 use crate::predict::to_seq;
-use crate::state::copy_values;
 
 /// Adds every gradient of `src` into `dst`.
 fn add_grads(dst: &mut ParamStore<f32>, src: &ParamStore<f32>) -> Result<()> {

@@ -6,8 +6,8 @@ use mts3_data::batch::RngState;
 use mts3_nn::{ParamStore, Tensor};
 use serde::{Deserialize, Serialize};
 
+use super::epochs::EpochLog;
 use crate::config::TrainConfig;
-use crate::epochs::EpochLog;
 use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
 
@@ -363,7 +363,7 @@ pub(super) mod exact_f64 {
 mod exact_logs {
     use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
-    use crate::epochs::EpochLog;
+    use crate::trainer::epochs::EpochLog;
 
     #[derive(Serialize, Deserialize)]
     #[serde(deny_unknown_fields)]

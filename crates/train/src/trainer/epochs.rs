@@ -9,14 +9,14 @@ use mts3_data::{BatchSampler, Curriculum, Dataset};
 use mts3_nn::ParamStore;
 use serde::{Deserialize, Serialize};
 
+use super::state::{
+    TrainProgress, TrainState, check_same_run, copy_values, same_shapes, set_values, values,
+};
+use super::step::TrainStep;
 use crate::config::TrainConfig;
 use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
 use crate::predict::evaluate_nll;
-use crate::state::{
-    TrainProgress, TrainState, check_same_run, copy_values, same_shapes, set_values, values,
-};
-use crate::step::TrainStep;
 
 /// One epoch's record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
