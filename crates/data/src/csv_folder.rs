@@ -424,104 +424,18 @@ pub fn load_csv_folder(dir: impl AsRef<Path>, layout: &CsvLayout) -> Result<Traj
             },
         });
     }
-    let mut dims: Option<(usize, usize)> = None;
-    // The first trajectory's headers (states, inputs), which every other one must repeat.
-    let mut headers: Option<FirstHeaders> = None;
-    let mut rate: Option<(f64, PathBuf)> = None;
+    let mut first = FirstSeen::default();
     let mut trajectories = Vec::with_capacity(folders.len());
     for (name, path) in &folders {
-        let sp = path.join(&layout.states_file);
-        let st = read_csv_table(&sp, layout.has_headers)?;
-        let (len, ds, states) = (st.rows, st.cols, st.values);
-        let (act_rows, da, mut actions, ap, act_header) = match &layout.inputs_file {
-            Some(f) => {
-                let ap = path.join(f);
-                let t = read_csv_table(&ap, layout.has_headers)?;
-                (t.rows, t.cols, t.values, ap, t.header)
-            }
-            None => (len.saturating_sub(1), 0, Vec::new(), sp.clone(), None),
-        };
-        match &headers {
-            None => headers = Some((st.header, act_header, sp.clone(), ap.clone())),
-            Some((s0, a0, _, _)) => {
-                for (p, got, want) in [(&sp, &st.header, s0), (&ap, &act_header, a0)] {
-                    if got != want {
-                        return Err(DataError::Csv {
-                            path: p.clone(),
-                            line: 1,
-                            reason: format!(
-                                "header `{}` differs from the first trajectory's ({}) `{}`",
-                                got.as_deref().unwrap_or_default().join(","),
-                                folders[0].0,
-                                want.as_deref().unwrap_or_default().join(",")
-                            ),
-                        });
-                    }
-                }
-            }
-        }
-        match dims {
-            None => dims = Some((ds, da)),
-            Some((ds0, da0)) => {
-                for (p, got, want) in [(&sp, ds, ds0), (&ap, da, da0)] {
-                    if got != want {
-                        return Err(DataError::Csv {
-                            path: p.clone(),
-                            line: 1,
-                            reason: format!(
-                                "{got} columns, but the first trajectory ({}) has {want}",
-                                folders[0].0
-                            ),
-                        });
-                    }
-                }
-            }
-        }
-        if act_rows == len && da > 0 {
-            actions.truncate((len - 1) * da);
-        } else if act_rows + 1 != len {
-            return Err(DataError::LengthMismatch {
-                what: format!("{} vs {}", sp.display(), ap.display()),
-                obs: len,
-                act: act_rows,
-                expected: len.saturating_sub(1),
-            });
-        }
-        if let Some(f) = &layout.time_file {
-            let tp = path.join(f);
-            let (rows, cols, times) = read_csv_matrix(&tp, layout.has_headers)?;
-            if cols != 1 {
-                return Err(DataError::Csv {
-                    path: tp,
-                    line: 1,
-                    reason: format!("{cols} columns, a time file has 1"),
-                });
-            }
-            if rows != len {
-                return Err(DataError::LengthMismatch {
-                    what: format!("{} vs {}", sp.display(), tp.display()),
-                    obs: len,
-                    act: rows,
-                    expected: len,
-                });
-            }
-            let r = rate_from_times(&tp, &times)?;
-            match &rate {
-                None => rate = Some((r, tp)),
-                Some((r0, p0)) if (r - r0).abs() > 0.01 * r0 => {
-                    return Err(DataError::Csv {
-                        path: tp,
-                        line: 1,
-                        reason: format!("rate {r} Hz differs from {r0} Hz of {}", p0.display()),
-                    });
-                }
-                Some(_) => {}
-            }
-        }
-        trajectories.push(Trajectory::new(name.clone(), states, ds, actions, da)?);
+        trajectories.push(read_trajectory(
+            name,
+            path,
+            layout,
+            &folders[0].0,
+            &mut first,
+        )?);
     }
-    let (ds, da) = dims.unwrap_or((0, 0));
-    let rate_hz = match (rate, layout.rate_hz) {
+    let rate_hz = match (first.rate, layout.rate_hz) {
         (Some((r, p)), Some(given)) => {
             if (r - given).abs() > 0.01 * given {
                 return Err(DataError::Csv {
@@ -536,8 +450,131 @@ pub fn load_csv_folder(dir: impl AsRef<Path>, layout: &CsvLayout) -> Result<Traj
         (None, Some(given)) => given,
         (None, None) => unreachable!("checked above"),
     };
-    let (state_header, input_header, state_file, input_file) =
-        headers.unwrap_or((None, None, PathBuf::new(), PathBuf::new()));
+    let headers = first
+        .headers
+        .unwrap_or((None, None, PathBuf::new(), PathBuf::new()));
+    let (ds, da) = first.dims.unwrap_or((0, 0));
+    name_and_select(trajectories, layout, headers, (ds, da), rate_hz, dir)
+}
+
+/// What the first trajectory of a folder fixed and every other one must repeat: its headers
+/// (states, inputs, with their files), its column counts, and its rate (with its time file).
+#[derive(Default)]
+struct FirstSeen {
+    headers: Option<FirstHeaders>,
+    dims: Option<(usize, usize)>,
+    rate: Option<(f64, PathBuf)>,
+}
+
+/// One trajectory subfolder: its states, inputs and (if the layout has one) time file, checked
+/// against each other and against the first trajectory (`first_name`, what it fixed in
+/// `first`).
+fn read_trajectory(
+    name: &str,
+    path: &Path,
+    layout: &CsvLayout,
+    first_name: &str,
+    first: &mut FirstSeen,
+) -> Result<Trajectory> {
+    let sp = path.join(&layout.states_file);
+    let st = read_csv_table(&sp, layout.has_headers)?;
+    let (len, ds, states) = (st.rows, st.cols, st.values);
+    let (act_rows, da, mut actions, ap, act_header) = match &layout.inputs_file {
+        Some(f) => {
+            let ap = path.join(f);
+            let t = read_csv_table(&ap, layout.has_headers)?;
+            (t.rows, t.cols, t.values, ap, t.header)
+        }
+        None => (len.saturating_sub(1), 0, Vec::new(), sp.clone(), None),
+    };
+    match &first.headers {
+        None => first.headers = Some((st.header, act_header, sp.clone(), ap.clone())),
+        Some((s0, a0, _, _)) => {
+            for (p, got, want) in [(&sp, &st.header, s0), (&ap, &act_header, a0)] {
+                if got != want {
+                    return Err(DataError::Csv {
+                        path: p.clone(),
+                        line: 1,
+                        reason: format!(
+                            "header `{}` differs from the first trajectory's ({first_name}) `{}`",
+                            got.as_deref().unwrap_or_default().join(","),
+                            want.as_deref().unwrap_or_default().join(",")
+                        ),
+                    });
+                }
+            }
+        }
+    }
+    match first.dims {
+        None => first.dims = Some((ds, da)),
+        Some((ds0, da0)) => {
+            for (p, got, want) in [(&sp, ds, ds0), (&ap, da, da0)] {
+                if got != want {
+                    return Err(DataError::Csv {
+                        path: p.clone(),
+                        line: 1,
+                        reason: format!(
+                            "{got} columns, but the first trajectory ({first_name}) has {want}"
+                        ),
+                    });
+                }
+            }
+        }
+    }
+    if act_rows == len && da > 0 {
+        actions.truncate((len - 1) * da);
+    } else if act_rows + 1 != len {
+        return Err(DataError::LengthMismatch {
+            what: format!("{} vs {}", sp.display(), ap.display()),
+            obs: len,
+            act: act_rows,
+            expected: len.saturating_sub(1),
+        });
+    }
+    if let Some(f) = &layout.time_file {
+        let tp = path.join(f);
+        let (rows, cols, times) = read_csv_matrix(&tp, layout.has_headers)?;
+        if cols != 1 {
+            return Err(DataError::Csv {
+                path: tp,
+                line: 1,
+                reason: format!("{cols} columns, a time file has 1"),
+            });
+        }
+        if rows != len {
+            return Err(DataError::LengthMismatch {
+                what: format!("{} vs {}", sp.display(), tp.display()),
+                obs: len,
+                act: rows,
+                expected: len,
+            });
+        }
+        let r = rate_from_times(&tp, &times)?;
+        match &first.rate {
+            None => first.rate = Some((r, tp)),
+            Some((r0, p0)) if (r - r0).abs() > 0.01 * r0 => {
+                return Err(DataError::Csv {
+                    path: tp,
+                    line: 1,
+                    reason: format!("rate {r} Hz differs from {r0} Hz of {}", p0.display()),
+                });
+            }
+            Some(_) => {}
+        }
+    }
+    Trajectory::new(name.to_string(), states, ds, actions, da)
+}
+
+/// The loaded trajectories as a set: channel names from the layout, else the headers, else
+/// numbered; then the layout's column selections, and names that must differ checked.
+fn name_and_select(
+    trajectories: Vec<Trajectory>,
+    layout: &CsvLayout,
+    (state_header, input_header, state_file, input_file): FirstHeaders,
+    (ds, da): (usize, usize),
+    rate_hz: f64,
+    dir: &Path,
+) -> Result<TrajectorySet> {
     let names = |given: &Option<Vec<Channel>>,
                  header: &Option<Vec<String>>,
                  prefix: &str,

@@ -30,6 +30,7 @@ use crate::data_record::{DATA_RECORD_FILE, DataRecord};
 use crate::error::{Error, Result};
 use crate::eval::{Evaluation, evaluate_model};
 use crate::model::Model;
+use crate::network::Network;
 use crate::progress::{EpochProgress, ProgressHandle};
 use crate::run_folder::{RunLock, RunState, remove_run_files};
 use crate::splits::Splits;
@@ -164,25 +165,7 @@ pub fn run_training_on(
         normalizer,
         resolved,
     } = splits;
-    let (d, a) = (train.obs_dim(), train.act_dim());
-    let (given_d, given_a) = cfg.model.dims();
-    for (key, given, found) in [("obs_dim", given_d, d), ("act_dim", given_a, a)] {
-        if given != 0 && given != found {
-            let path = match (mode, &opts.config_file) {
-                (RunMode::Resume, _) => dir.join(CONFIG_FILE),
-                (_, Some(file)) => file.clone(),
-                (_, None) => PathBuf::new(),
-            };
-            return Err(Error::Config {
-                path,
-                reason: format!("[model] {key} = {given}, but the data has {found} channels"),
-            });
-        }
-    }
-    cfg.model.set_dims(d, a);
-    if cfg.data.seq_len == 0 {
-        cfg.data.seq_len = train.seq_len();
-    }
+    fit_dims(&mut cfg, &train, dir, mode, opts)?;
     // Built before anything is written: a configuration the model refuses writes nothing.
     let mut net = cfg.model.build(cfg.train.seed)?;
     net.forecaster().check_steps(train.seq_len())?;
@@ -219,46 +202,17 @@ pub fn run_training_on(
         saved.check_same(&data_record, dir)?;
     }
     let _lock = RunLock::acquire(dir)?;
-    let state = RunState::of(dir)?;
-    let state_path = dir.join(STATE_FILE);
     // `fresh` is built exactly when the mode starts a run.
-    let mut training = if let Some(fresh) = fresh {
-        if mode == RunMode::New
-            && let Some(why) = state.refusal(dir)
-        {
-            return Err(run_folder_error(dir, why));
+    let mut training = match fresh {
+        Some(fresh) => {
+            start_folder(dir, mode, &cfg, &data_record, &resolved)?;
+            fresh
         }
-        if state != RunState::Empty {
-            remove_run_files(dir)?;
+        None => {
+            check_resumable(dir)?;
+            let state: TrainState = load_train_state(&dir.join(STATE_FILE), net.forecaster())?;
+            Training::resume(net.forecaster_mut(), &tr, &va, &cfg.train, state)?
         }
-        write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
-        write_text(&dir.join(DATA_RECORD_FILE), &data_record.to_json())?;
-        write_text(
-            &dir.join(crate::splits::SPLIT_FILE),
-            &resolved.to_split_file().to_json(),
-        )?;
-        fresh
-    } else {
-        match state {
-            RunState::Stopped { .. } => {}
-            RunState::Finished => {
-                return Err(run_folder_error(
-                    dir,
-                    "holds a finished run: nothing to resume (its scores are in eval.md)",
-                ));
-            }
-            RunState::Empty | RunState::Partial => {
-                return Err(run_folder_error(
-                    dir,
-                    format!(
-                        "has no {STATE_FILE}: not a run folder of `mts3 train`, or one killed \
-                         before its first epoch ended (train it again, with --force)"
-                    ),
-                ));
-            }
-        }
-        let state: TrainState = load_train_state(&state_path, net.forecaster())?;
-        Training::resume(net.forecaster_mut(), &tr, &va, &cfg.train, state)?
     };
 
     let progress = &opts.progress;
@@ -269,23 +223,145 @@ pub fn run_training_on(
         va.seq_len(),
     ));
     progress.note(&format!("training until {}", cfg.train.stop_rule()));
+    let saved = Saved {
+        dir,
+        normalizer: &normalizer,
+        description: &description,
+        cfg: &cfg,
+    };
+    let (mut net, stopped) = run_epochs(&mut training, net, &saved, opts)?;
+    if let Some(epochs) = stopped {
+        return Ok(RunOutcome::Stopped { epochs });
+    }
+    let report = training.finish(net.forecaster_mut())?;
+    let model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
+    model.save(&dir.join(CHECKPOINT_FILE))?;
+    let (test_eval, markdown) = score_test(&model, test.as_ref(), &report, &cfg, dir)?;
+    // The figures need the `plots` feature (on in the program); a library build writes none.
+    #[cfg(feature = "plots")]
+    if !opts.no_plots
+        && let (Some(test), Some(test_eval)) = (&test, &test_eval)
+    {
+        crate::report::plot_run(dir, &cfg.title(), &model, test, test_eval, &report, &cfg)?;
+    }
+    Ok(RunOutcome::Finished(Box::new(RunSummary {
+        model,
+        report,
+        test: test_eval,
+        markdown,
+        test_data: test,
+    })))
+}
+
+/// Sets the model's channel counts from the data, refusing counts the config gave that differ
+/// (naming the config file), and the sequence length where the config left it 0.
+fn fit_dims(
+    cfg: &mut RunConfig,
+    train: &Dataset,
+    dir: &Path,
+    mode: RunMode,
+    opts: &RunOptions,
+) -> Result<()> {
+    let (d, a) = (train.obs_dim(), train.act_dim());
+    let (given_d, given_a) = cfg.model.dims();
+    for (key, given, found) in [("obs_dim", given_d, d), ("act_dim", given_a, a)] {
+        if given != 0 && given != found {
+            let path = match (mode, &opts.config_file) {
+                (RunMode::Resume, _) => dir.join(CONFIG_FILE),
+                (_, Some(file)) => file.clone(),
+                (_, None) => PathBuf::new(),
+            };
+            return Err(Error::Config {
+                path,
+                reason: format!("[model] {key} = {given}, but the data has {found} channels"),
+            });
+        }
+    }
+    cfg.model.set_dims(d, a);
+    if cfg.data.seq_len == 0 {
+        cfg.data.seq_len = train.seq_len();
+    }
+    Ok(())
+}
+
+/// A new or replacing run's first writes, under the lock: refuses a folder that holds a run
+/// (unless replacing), clears the old run's files, then writes the config, the data record and
+/// the split.
+fn start_folder(
+    dir: &Path,
+    mode: RunMode,
+    cfg: &RunConfig,
+    data_record: &DataRecord,
+    resolved: &crate::splits::ResolvedSplit,
+) -> Result<()> {
+    let state = RunState::of(dir)?;
+    if mode == RunMode::New
+        && let Some(why) = state.refusal(dir)
+    {
+        return Err(run_folder_error(dir, why));
+    }
+    if state != RunState::Empty {
+        remove_run_files(dir)?;
+    }
+    write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
+    write_text(&dir.join(DATA_RECORD_FILE), &data_record.to_json())?;
+    write_text(
+        &dir.join(crate::splits::SPLIT_FILE),
+        &resolved.to_split_file().to_json(),
+    )
+}
+
+/// Refuses to resume a folder that holds no stopped run, saying why.
+fn check_resumable(dir: &Path) -> Result<()> {
+    match RunState::of(dir)? {
+        RunState::Stopped { .. } => Ok(()),
+        RunState::Finished => Err(run_folder_error(
+            dir,
+            "holds a finished run: nothing to resume (its scores are in eval.md)",
+        )),
+        RunState::Empty | RunState::Partial => Err(run_folder_error(
+            dir,
+            format!(
+                "has no {STATE_FILE}: not a run folder of `mts3 train`, or one killed before its \
+                 first epoch ended (train it again, with --force)"
+            ),
+        )),
+    }
+}
+
+/// What every epoch's checkpoint is written with.
+struct Saved<'a> {
+    dir: &'a Path,
+    normalizer: &'a Normalizer,
+    description: &'a DataDescription,
+    cfg: &'a RunConfig,
+}
+
+/// The epoch loop: after each epoch the training state, the metrics and (when the epoch is the
+/// best so far) the checkpoint; reports progress. Returns the network and, when the caller's
+/// epoch limit or a stop request ended the session before training did, the epochs done.
+fn run_epochs(
+    training: &mut Training,
+    mut net: Network,
+    saved: &Saved<'_>,
+    opts: &RunOptions,
+) -> Result<(Network, Option<usize>)> {
+    let (dir, cfg, progress) = (saved.dir, saved.cfg, &opts.progress);
     let epoch_limit = (cfg.train.epochs > 0).then_some(cfg.train.epochs);
     let time_budget_s = (cfg.train.time_budget_s > 0.0).then_some(cfg.train.time_budget_s);
     progress.start(training.epochs_done(), epoch_limit);
     let session_start = Instant::now();
     let mut session_epochs = 0usize;
     while !training.is_done() {
-        if opts.stop_after.is_some_and(|n| session_epochs >= n) || opts.progress.stop_requested() {
+        if opts.stop_after.is_some_and(|n| session_epochs >= n) || progress.stop_requested() {
             progress.finish();
-            return Ok(RunOutcome::Stopped {
-                epochs: training.epochs_done(),
-            });
+            return Ok((net, Some(training.epochs_done())));
         }
         let log = training.run_epoch(net.forecaster_mut())?;
         session_epochs += 1;
         // The state first: a crash between the two writes leaves metrics one epoch behind the
         // state, which resume rewrites.
-        save_train_state(&state_path, &training.state(net.forecaster())?)?;
+        save_train_state(&dir.join(STATE_FILE), &training.state(net.forecaster())?)?;
         write_text(&dir.join(METRICS_FILE), &metrics_csv(training.logs()))?;
         let is_best = training.best_epoch() == log.epoch;
         if is_best {
@@ -293,8 +369,8 @@ pub fn run_training_on(
             // are those `finish` selects, should no later epoch improve.
             let ck = Checkpoint::new(
                 net,
-                normalizer.clone(),
-                description.clone(),
+                saved.normalizer.clone(),
+                saved.description.clone(),
                 Some(cfg.train.clone()),
             );
             ck.save(&dir.join(CHECKPOINT_FILE))?;
@@ -312,9 +388,18 @@ pub fn run_training_on(
         });
     }
     progress.finish();
-    let report = training.finish(net.forecaster_mut())?;
-    let model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
-    model.save(&dir.join(CHECKPOINT_FILE))?;
+    Ok((net, None))
+}
+
+/// Scores the selected model on the test part (if there is one) and writes `eval.md` and
+/// `eval.json`; returns the evaluation and the markdown.
+fn score_test(
+    model: &Model,
+    test: Option<&Dataset>,
+    report: &TrainReport,
+    cfg: &RunConfig,
+    dir: &Path,
+) -> Result<(Option<Evaluation>, String)> {
     let title = cfg.title();
     let selected = format!(
         "selected epoch {} of {} (validation NLL {:.4}), {:.1} s of training",
@@ -325,7 +410,6 @@ pub fn run_training_on(
     );
     // Without a test part (`[data] test = 0`) nothing is scored: said once, in eval.md too.
     let test_eval = test
-        .as_ref()
         .map(|test| {
             evaluate_model(
                 model.forecaster(),
@@ -352,27 +436,14 @@ pub fn run_training_on(
     write_text(&dir.join("eval.md"), &markdown)?;
     let json = serde_json::json!({
         "name": title,
-        "training": &report,
+        "training": report,
         "test": &test_eval,
     });
     write_text(
         &dir.join("eval.json"),
         &serde_json::to_string_pretty(&json).map_err(|e| Error::Usage(e.to_string()))?,
     )?;
-    // The figures need the `plots` feature (on in the program); a library build writes none.
-    #[cfg(feature = "plots")]
-    if !opts.no_plots
-        && let (Some(test), Some(test_eval)) = (&test, &test_eval)
-    {
-        crate::report::plot_run(dir, &title, &model, test, test_eval, &report, &cfg)?;
-    }
-    Ok(RunOutcome::Finished(Box::new(RunSummary {
-        model,
-        report,
-        test: test_eval,
-        markdown,
-        test_data: test,
-    })))
+    Ok((test_eval, markdown))
 }
 
 /// The protocol in one line, with the keys that set it: what is observed and predicted of each
