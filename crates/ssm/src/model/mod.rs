@@ -26,6 +26,35 @@ use crate::filter::{
 use crate::scalar::Scalar;
 use mts3_train::{ModelError, Result};
 
+/// What every stage of one recorded forward pass reads.
+struct Pass<'a, T: Scalar> {
+    store: &'a ParamStore<T>,
+    batch: &'a SeqBatch<T>,
+    /// The observations and actions on the tape.
+    obs: Var,
+    act: Var,
+    /// The rows the observation encoders run on (`None`: every row).
+    rows: Option<RowIndex>,
+    /// The initial beliefs' variances.
+    init: (f64, f64),
+    /// An open-loop prediction (held to the rollout bounds) rather than training.
+    rollout: bool,
+}
+
+impl<T: Scalar> Pass<'_, T> {
+    /// A prediction stops at the first belief beyond the rollout bounds, training only at a NaN
+    /// or infinity (as the tape would, but saying where).
+    fn divergence(&self) -> Divergence {
+        match self.rollout {
+            true => Divergence::within(
+                mts3_train::predict::ROLLOUT_MEAN_BOUND,
+                mts3_train::predict::ROLLOUT_VAR_BOUND,
+            ),
+            false => Divergence::default(),
+        }
+    }
+}
+
 /// The MTS3 model with its parameters.
 #[derive(Debug)]
 pub struct Mts3<T: Scalar> {
@@ -307,128 +336,159 @@ impl<T: Scalar> Mts3<T> {
                 self.store.len()
             )));
         }
-        let cfg = &self.config;
-        let (b, steps, m) = (batch.batch, batch.steps, cfg.latent);
-        let obs = tape.input(&batch.obs)?;
-        let act = tape.input(&batch.act)?;
-        let init = cfg.initial_belief();
-        // The observed rows, where the encoders run (none or all: the dense pass).
-        let rows = match encodings {
-            Encodings::Every => None,
-            Encodings::Observed => {
-                let rows = RowIndex::from_mask(&batch.observed)?;
-                (!rows.is_all() && !rows.is_empty()).then_some(rows)
-            }
+        let pass = Pass {
+            store,
+            batch,
+            obs: tape.input(&batch.obs)?,
+            act: tape.input(&batch.act)?,
+            // The observed rows, where the encoders run (none or all: the dense pass).
+            rows: match encodings {
+                Encodings::Every => None,
+                Encodings::Observed => {
+                    let rows = RowIndex::from_mask(&batch.observed)?;
+                    (!rows.is_all() && !rows.is_empty()).then_some(rows)
+                }
+            },
+            init: self.config.initial_belief(),
+            rollout,
         };
-        // A prediction stops at the first belief beyond the rollout bounds, training only at a
-        // NaN or infinity (as the tape would, but saying where).
-        let divergence = || match rollout {
-            true => Divergence::within(
-                mts3_train::predict::ROLLOUT_MEAN_BOUND,
-                mts3_train::predict::ROLLOUT_VAR_BOUND,
-            ),
-            false => Divergence::default(),
-        };
-
         // Slow levels, top first: each conditions on the one above.
         let mut slow: Vec<Option<SlowTrace>> = vec![None; self.slow.len()];
         for i in (0..self.slow.len()).rev() {
-            let level = &self.slow[i];
-            let h = level.stride;
-            let tau = Tensor::from_fn(steps * b, 1, |row, _| {
-                T::of(((row / b) % h) as f64 / h as f64)
-            });
-            let tau = tape.input(&tau)?;
-            let obs_tau = tape.concat(&[obs, tau])?;
-            let (beta, nu) = level
-                .obs_encoder
-                .forward_rows(tape, store, obs_tau, rows.as_ref())?;
-            let action = match (&level.act_encoder, level.y) {
-                (Some(enc), Some(y)) => {
-                    let act_tau = tape.concat(&[act, tau])?;
-                    let (alpha, rho) = enc.forward(tape, store, act_tau)?;
-                    Some(ActionInputs {
-                        alpha,
-                        rho,
-                        y: tape.param(store, y)?,
-                    })
-                }
-                _ => None,
-            };
-            let x = tape.param(store, level.x)?;
-            let theta = tape.param(store, level.noise)?;
-            let s_noise = tape.elu1(theta)?;
-            let (upper, upper_window) =
-                if let (Some(c), Some(up)) = (level.c, slow.get(i + 1).copied().flatten()) {
-                    let task = if cfg.compat.task_posterior {
-                        up.post
-                    } else {
-                        up.prior
-                    };
-                    let upper = TaskInputs {
-                        mean: task.0,
-                        cov: task.1,
-                        c: tape.param(store, c)?,
-                    };
-                    (Some(upper), Some(self.slow[i + 1].stride))
-                } else {
-                    (None, None)
-                };
-            let inputs = SlowFilterInputs {
-                beta,
-                nu,
-                x,
-                s: s_noise,
-                action,
-                upper,
-            };
-            let divergence = divergence();
-            let op: Arc<dyn CustomOp<T>> = Arc::new(SlowFilter {
-                batch: b,
-                steps,
-                m,
-                window: h,
-                upper_window,
-                observed: batch.observed.clone(),
-                init,
-                drop_action_covariance: cfg.compat.drop_action_covariance,
-                action_abstraction: action.is_some(),
-                memory: cfg.memory,
-                divergence: divergence.clone(),
-            });
-            let outs = match tape.custom(&op, &inputs.to_vec()) {
-                Ok(o) => SlowFilterOutputs::from(o),
-                Err(e) => {
-                    return Err(match (rollout, divergence.get()) {
-                        (true, Some((k, row, value))) => ModelError::RolloutDiverged {
-                            level: format!("slow level {} (H = {h})", i + 1),
-                            step: k * h,
-                            steps,
-                            sequence: row,
-                            value: format!("task {value}"),
-                        },
-                        _ => e.into(),
-                    });
-                }
-            };
-            slow[i] = Some(SlowTrace {
-                beta: (beta, nu),
-                alpha: action.map(|a| (a.alpha, a.rho)),
-                prior: outs.prior,
-                post: outs.post,
-                action: outs.action,
-            });
+            let upper = slow.get(i + 1).copied().flatten();
+            slow[i] = Some(self.record_slow_level(tape, &pass, i, upper)?);
         }
         let slow: Vec<SlowTrace> = slow.into_iter().flatten().collect();
+        let (enc, control, prior, post) = self.record_fast_level(tape, &pass, slow.first())?;
+        let pred = self.decode(tape, &pass, prior, decode_from)?;
+        Ok(Trace {
+            enc,
+            control,
+            prior,
+            post,
+            pred,
+            slow,
+        })
+    }
 
-        // Fast level.
+    /// Slow level `i` (1-based `i + 1`): its encoders of `[o, τ]` and `[a, τ]` and its filter op,
+    /// conditioned on the level above (`upper`, absent at the top).
+    fn record_slow_level(
+        &self,
+        tape: &mut Tape<T>,
+        pass: &Pass<'_, T>,
+        i: usize,
+        upper: Option<SlowTrace>,
+    ) -> Result<SlowTrace> {
+        let (cfg, store) = (&self.config, pass.store);
+        let (b, steps, m) = (pass.batch.batch, pass.batch.steps, cfg.latent);
+        let level = &self.slow[i];
+        let h = level.stride;
+        let tau = Tensor::from_fn(steps * b, 1, |row, _| {
+            T::of(((row / b) % h) as f64 / h as f64)
+        });
+        let tau = tape.input(&tau)?;
+        let obs_tau = tape.concat(&[pass.obs, tau])?;
+        let (beta, nu) =
+            level
+                .obs_encoder
+                .forward_rows(tape, store, obs_tau, pass.rows.as_ref())?;
+        let action = match (&level.act_encoder, level.y) {
+            (Some(enc), Some(y)) => {
+                let act_tau = tape.concat(&[pass.act, tau])?;
+                let (alpha, rho) = enc.forward(tape, store, act_tau)?;
+                Some(ActionInputs {
+                    alpha,
+                    rho,
+                    y: tape.param(store, y)?,
+                })
+            }
+            _ => None,
+        };
+        let x = tape.param(store, level.x)?;
+        let theta = tape.param(store, level.noise)?;
+        let s_noise = tape.elu1(theta)?;
+        let (upper, upper_window) = if let (Some(c), Some(up)) = (level.c, upper) {
+            let task = if cfg.compat.task_posterior {
+                up.post
+            } else {
+                up.prior
+            };
+            let upper = TaskInputs {
+                mean: task.0,
+                cov: task.1,
+                c: tape.param(store, c)?,
+            };
+            (Some(upper), Some(self.slow[i + 1].stride))
+        } else {
+            (None, None)
+        };
+        let inputs = SlowFilterInputs {
+            beta,
+            nu,
+            x,
+            s: s_noise,
+            action,
+            upper,
+        };
+        let divergence = pass.divergence();
+        let op: Arc<dyn CustomOp<T>> = Arc::new(SlowFilter {
+            batch: b,
+            steps,
+            m,
+            window: h,
+            upper_window,
+            observed: pass.batch.observed.clone(),
+            init: pass.init,
+            drop_action_covariance: cfg.compat.drop_action_covariance,
+            action_abstraction: action.is_some(),
+            memory: cfg.memory,
+            divergence: divergence.clone(),
+        });
+        let outs = match tape.custom(&op, &inputs.to_vec()) {
+            Ok(o) => SlowFilterOutputs::from(o),
+            Err(e) => {
+                return Err(match (pass.rollout, divergence.get()) {
+                    (true, Some((k, row, value))) => ModelError::RolloutDiverged {
+                        level: format!("slow level {} (H = {h})", i + 1),
+                        step: k * h,
+                        steps,
+                        sequence: row,
+                        value: format!("task {value}"),
+                    },
+                    _ => e.into(),
+                });
+            }
+        };
+        Ok(SlowTrace {
+            beta: (beta, nu),
+            alpha: action.map(|a| (a.alpha, a.rho)),
+            prior: outs.prior,
+            post: outs.post,
+            action: outs.action,
+        })
+    }
+
+    /// The fast level: its encoder, the control model and the fast filter op, conditioned on
+    /// the first slow level's task belief (absent in a one-level model). Returns the encodings,
+    /// the control, the priors and the posteriors.
+    #[allow(clippy::type_complexity)]
+    fn record_fast_level(
+        &self,
+        tape: &mut Tape<T>,
+        pass: &Pass<'_, T>,
+        level1: Option<&SlowTrace>,
+    ) -> Result<((Var, Var), Var, (Var, Var), (Var, Var))> {
+        let (cfg, store, obs, act) = (&self.config, pass.store, pass.obs, pass.act);
+        let (b, steps, m) = (pass.batch.batch, pass.batch.steps, cfg.latent);
+        let (rows, init, rollout, batch) = (&pass.rows, pass.init, pass.rollout, pass.batch);
         let f = &self.fast;
         let (w, r) = f.encoder.forward_rows(tape, store, obs, rows.as_ref())?;
         let control = f.control.forward(tape, store, act)?;
         let a = tape.param(store, f.a)?;
         let theta = tape.param(store, f.noise)?;
         let q = tape.elu1(theta)?;
-        let (task, window) = match (slow.first(), f.c) {
+        let (task, window) = match (level1, f.c) {
             (Some(level1), Some(c)) => {
                 let task = if cfg.compat.task_posterior {
                     level1.post
@@ -457,7 +517,7 @@ impl<T: Scalar> Mts3<T> {
             (true, Some(level1)) => level1.stride,
             (true, None) => cfg.tbptt,
         };
-        let divergence = divergence();
+        let divergence = pass.divergence();
         let op: Arc<dyn CustomOp<T>> = Arc::new(FastFilter {
             batch: b,
             steps,
@@ -485,6 +545,21 @@ impl<T: Scalar> Mts3<T> {
                 });
             }
         };
+        Ok(((w, r), control, prior, post))
+    }
+
+    /// The decoder on the priors of the steps whose prediction is read (from `decode_from`; the
+    /// other rows zero), checked against the rollout bounds in a prediction.
+    fn decode(
+        &self,
+        tape: &mut Tape<T>,
+        pass: &Pass<'_, T>,
+        prior: (Var, Var),
+        decode_from: usize,
+    ) -> Result<(Var, Var)> {
+        let (store, rollout) = (pass.store, pass.rollout);
+        let (b, steps) = (pass.batch.batch, pass.batch.steps);
+        let f = &self.fast;
         let dec = &f.decoder;
         // The priors of the steps whose prediction is read: time-major, so one block of rows
         // (the last step at least).
@@ -514,14 +589,7 @@ impl<T: Scalar> Mts3<T> {
                 "the fast level's decoder",
             )?;
         }
-        Ok(Trace {
-            enc: (w, r),
-            control,
-            prior,
-            post,
-            pred: (pred_mean, pred_var),
-            slow,
-        })
+        Ok((pred_mean, pred_var))
     }
 
     /// Records the Gaussian NLL of the predictions against `targets` (`T·B × D`, the next
