@@ -5,7 +5,7 @@
 //! The loss is `L = ⟨c, outputs⟩` for random `c`; its gradient from a backward pass seeded with
 //! `c` must match the finite differences of `L` with respect to every input.
 
-use crate::common::{self, Rng, dot, finite_diff, random_belief, rel_err};
+use crate::common::{self, Rng, dot, finite_diff, random_belief, rel_err_floor};
 use faer::Accum;
 use mts3_belief::*;
 use proptest::prelude::*;
@@ -22,8 +22,14 @@ fn assert_grads(
     analytic: &[Vec<f64>],
     numeric: &[Vec<f64>],
 ) -> Result<(), TestCaseError> {
+    // Each input's error relative to its own gradient, or to 1e-3 of the largest gradient of
+    // the same function where its own is smaller: a central difference's error is absolute
+    // (the rounding of the function's value over the step), the same for every input, so a
+    // gradient far below the others cannot be checked to the same relative precision. (A
+    // case with batch 1, m 1 drew ∂r 1.7e-6 off relative to its own small norm.)
+    let largest = numeric.iter().map(|n| dot(n, n).sqrt()).fold(0.0, f64::max);
     for (k, (a, n)) in analytic.iter().zip(numeric).enumerate() {
-        let e = rel_err(a, n);
+        let e = rel_err_floor(a, n, 1e-3 * largest);
         prop_assert!(
             e < TOL,
             "{name}: input {k}: relative error {e:.3e}\n analytic {a:?}\n numeric  {n:?}"
