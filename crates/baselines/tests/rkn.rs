@@ -136,9 +136,8 @@ fn rkn_gradient_matches_finite_differences() {
     perturb(&mut model.store, 2);
     let (batch, targets) = random_batch::<f64>(6, 2, 0.7, 3);
     let mut store = model.store.clone();
-    let forward = |s: &ParamStore<f64>, tape: &mut Tape<f64>| {
-        model.forward_with(s, tape, &batch).unwrap().pred
-    };
+    let forward =
+        |s: &ParamStore<f64>, tape: &mut Tape<f64>| model.trace_with(s, tape, &batch).unwrap().pred;
     check_gradients(&mut store, &forward, &targets);
 }
 
@@ -150,7 +149,7 @@ fn hip_rssm_gradient_matches_finite_differences() {
     let (batch, targets) = random_batch::<f64>(7, 2, 0.7, 6);
     let mut store = model.store.clone();
     let forward = |s: &ParamStore<f64>, tape: &mut Tape<f64>| {
-        model.forward_with(s, tape, &batch).unwrap().0.pred
+        model.trace_with(s, tape, &batch).unwrap().0.pred
     };
     check_gradients(&mut store, &forward, &targets);
 }
@@ -350,7 +349,7 @@ fn hip_rssm_task_uses_earlier_windows_only() {
     let (batch, _) = random_batch::<f64>(9, 2, 1.0, 9);
     let tasks = |batch: &SeqBatch<f64>| {
         let mut tape = Tape::new();
-        let (_, (m, _)) = model.forward_with(&model.store, &mut tape, batch).unwrap();
+        let (_, (m, _)) = model.trace_with(&model.store, &mut tape, batch).unwrap();
         tape.value(m).unwrap().as_slice().to_vec()
     };
     let base = tasks(&batch);

@@ -94,10 +94,7 @@ fn one_basis_rkn_is_the_one_level_mts3() {
     }
     let (batch, _) = random_batch::<f64>(8, 3, 0.6, 14);
     let mut tape = Tape::new();
-    let ours = rkn
-        .forward_with(&rkn.store, &mut tape, &batch)
-        .unwrap()
-        .pred;
+    let ours = rkn.trace_with(&rkn.store, &mut tape, &batch).unwrap().pred;
     let (om, ov) = (
         tape.value(ours.0).unwrap().as_slice().to_vec(),
         tape.value(ours.1).unwrap().as_slice().to_vec(),

@@ -1,6 +1,6 @@
 //! The observation encoders run on observed steps only in training and prediction
 //! (`Mts3::forecast_with`, which the `Forecaster` impl records), and on every step in the trace
-//! API (`Mts3::forward_with`, `predict_with`). These tests hold the two to the same numbers
+//! API (`Mts3::trace_with`, `trace_prediction_with`). These tests hold the two to the same numbers
 //! up to the rounding of products over fewer rows (faer's kernels for a product depend on its
 //! row count, and differ between instruction sets), over masks with missing steps, fully
 //! missing windows, and every step observed or missing.
@@ -71,8 +71,10 @@ fn run<T: Scalar>(
     let mut tape = Tape::new();
     let trace = match (sparse, rollout) {
         (true, r) => model.forecast_with(&store, &mut tape, batch, r, 0).unwrap(),
-        (false, false) => model.forward_with(&store, &mut tape, batch).unwrap(),
-        (false, true) => model.predict_with(&store, &mut tape, batch).unwrap(),
+        (false, false) => model.trace_with(&store, &mut tape, batch).unwrap(),
+        (false, true) => model
+            .trace_prediction_with(&store, &mut tape, batch)
+            .unwrap(),
     };
     let (mean, var) = (
         tape.value(trace.pred.0).unwrap().as_slice().to_vec(),

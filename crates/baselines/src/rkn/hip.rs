@@ -389,7 +389,7 @@ impl<T: Scalar> HipRssm<T> {
     ///
     /// # Errors
     /// Shape errors for a batch that does not fit; a store of another model.
-    pub fn forward_with(
+    pub fn trace_with(
         &self,
         store: &ParamStore<T>,
         tape: &mut Tape<T>,
@@ -461,7 +461,7 @@ impl Forecaster for HipRssm<f32> {
         tape: &mut Tape<f32>,
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
-        Ok(HipRssm::forward_with(self, store, tape, batch)?.0.pred)
+        Ok(HipRssm::trace_with(self, store, tape, batch)?.0.pred)
     }
 
     fn config_value(&self) -> Result<serde_json::Value> {

@@ -431,7 +431,7 @@ impl<T: Scalar> Rkn<T> {
     ///
     /// # Errors
     /// Shape errors for a batch that does not fit; a store of another model.
-    pub fn forward_with(
+    pub fn trace_with(
         &self,
         store: &ParamStore<T>,
         tape: &mut Tape<T>,
@@ -492,7 +492,7 @@ impl Forecaster for Rkn<f32> {
         tape: &mut Tape<f32>,
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
-        Ok(Rkn::forward_with(self, store, tape, batch)?.pred)
+        Ok(Rkn::trace_with(self, store, tape, batch)?.pred)
     }
 
     fn config_value(&self) -> Result<serde_json::Value> {

@@ -44,7 +44,7 @@ pub struct Divergence {
 
 impl Divergence {
     /// A record that also stops at a belief beyond `|mean| > mean_bound` or
-    /// `|covariance| > var_bound` (an open-loop prediction: [`crate::Mts3::predict_with`]).
+    /// `|covariance| > var_bound` (an open-loop prediction: [`crate::Mts3::trace_prediction_with`]).
     pub fn within(mean_bound: f64, var_bound: f64) -> Self {
         Self {
             bounds: Some((mean_bound, var_bound)),

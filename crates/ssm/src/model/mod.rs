@@ -251,12 +251,12 @@ impl<T: Scalar> Mts3<T> {
 
     /// Records the forward pass of `batch` on `tape` (docs/math.md §7–§9) and returns its variables.
     pub fn forward(&self, tape: &mut Tape<T>, batch: &SeqBatch<T>) -> Result<Trace> {
-        self.forward_with(&self.store, tape, batch)
+        self.trace_with(&self.store, tape, batch)
     }
 
     /// [`Self::forward`] with the parameter values of `store`, a clone of this model's store
     /// (one per worker thread in training).
-    pub fn forward_with(
+    pub fn trace_with(
         &self,
         store: &ParamStore<T>,
         tape: &mut Tape<T>,
@@ -265,7 +265,7 @@ impl<T: Scalar> Mts3<T> {
         self.record(store, tape, batch, false, Encodings::Every, 0)
     }
 
-    /// [`Self::forward_with`] for an open-loop prediction (docs/math.md §15): the same forward pass, with
+    /// [`Self::trace_with`] for an open-loop prediction (docs/math.md §15): the same forward pass, with
     /// every level's beliefs checked as they are made — each slow level's task priors, the fast
     /// priors, the decoded predictions — against
     /// [`ROLLOUT_MEAN_BOUND`](mts3_train::predict::ROLLOUT_MEAN_BOUND) and
@@ -275,8 +275,8 @@ impl<T: Scalar> Mts3<T> {
     /// # Errors
     /// [`ModelError::RolloutDiverged`] naming the first step out of range, its sequence and level:
     /// levels are recorded top first, so a slow level that diverges is named even where the
-    /// faster levels it drives would diverge earlier; those of `forward_with`.
-    pub fn predict_with(
+    /// faster levels it drives would diverge earlier; those of `trace_with`.
+    pub fn trace_prediction_with(
         &self,
         store: &ParamStore<T>,
         tape: &mut Tape<T>,
@@ -286,8 +286,8 @@ impl<T: Scalar> Mts3<T> {
     }
 
     /// The forward pass training and prediction record ([`Forecaster`](mts3_train::Forecaster)):
-    /// [`forward_with`](Self::forward_with) (`rollout = false`) or
-    /// [`predict_with`](Self::predict_with) (`true`) with the observation encoders run on the
+    /// [`trace_with`](Self::trace_with) (`rollout = false`) or
+    /// [`trace_prediction_with`](Self::trace_prediction_with) (`true`) with the observation encoders run on the
     /// observed steps only. Every prediction, belief and gradient is that of the full pass (the
     /// updates skip unobserved steps' encodings) up to the rounding of products over fewer rows
     /// (`tests/sparse_encoders.rs` bounds it). The trace's `enc` and `beta` are zero at
@@ -299,7 +299,8 @@ impl<T: Scalar> Mts3<T> {
     /// rounding).
     ///
     /// # Errors
-    /// As [`forward_with`](Self::forward_with) and [`predict_with`](Self::predict_with).
+    /// As [`trace_with`](Self::trace_with) and
+    /// [`trace_prediction_with`](Self::trace_prediction_with).
     pub fn forecast_with(
         &self,
         store: &ParamStore<T>,
