@@ -105,7 +105,7 @@ impl From<mts3_plots::PlotError> for Error {
 }
 
 /// Why a long-horizon setting cannot be evaluated. Returned inside
-/// [`Error::LongHorizon`](crate::Error::LongHorizon).
+/// [`Error::LongHorizon`].
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum LongHorizonError {

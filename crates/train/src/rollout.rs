@@ -10,7 +10,7 @@ use crate::error::{ModelError, Result};
 
 /// Largest plausible `|mean|` of an open-loop prediction, in normalized units (the data's
 /// standard deviations): a million standard deviations is no forecast of any data this model was
-/// trained on. Beyond it [`predict`] stops with [`ModelError::RolloutDiverged`] instead of
+/// trained on. Beyond it [`predict`](crate::predict()) stops with [`ModelError::RolloutDiverged`] instead of
 /// returning values such as 7·10³² (docs/math.md (M50)). MTS3's latent beliefs are held to the same bound.
 pub const ROLLOUT_MEAN_BOUND: f64 = 1e6;
 
@@ -67,7 +67,7 @@ pub fn first_beyond<T: Float>(
 
 /// Checks a forecast recorded on `tape` (`mean`, `var`: `T·B × D`, time-major) against the
 /// bounds of [`first_implausible`]: the check every forecaster's prediction passes
-/// ([`Forecaster::predict_with`]).
+/// ([`Forecaster::predict_with`](crate::Forecaster::predict_with)).
 ///
 /// # Errors
 /// [`ModelError::RolloutDiverged`] naming the first step and sequence, `level` being where the

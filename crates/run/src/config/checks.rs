@@ -148,7 +148,7 @@ impl RunConfig {
     /// fits is never refused.
     ///
     /// # Errors
-    /// [`Error::Config`](crate::Error::Config) naming the key as written (`[data] trajectories = 100000000`) and the
+    /// [`Error::Config`] naming the key as written (`[data] trajectories = 100000000`) and the
     /// bytes.
     pub fn check_sizes(&self, path: &Path, available: Option<u64>) -> Result<()> {
         use mts3_train::bounds::{check_bytes, product, sum};
