@@ -5,22 +5,9 @@
 use std::ops::ControlFlow;
 
 use mts3_data::{Dataset, Normalizer};
-use mts3_nn::ParamStore;
 use mts3_ssm::{ModelConfig, Mts3};
+use mts3_train::trainer::state::values;
 use mts3_train::*;
-
-/// Every value of `store`, one buffer per parameter.
-fn values(store: &ParamStore<f32>) -> Vec<Vec<f32>> {
-    store
-        .ids()
-        .map(|id| {
-            store
-                .value(id)
-                .map(|t| t.as_slice().to_vec())
-                .unwrap_or_default()
-        })
-        .collect()
-}
 
 fn data() -> Dataset {
     let sim = mts3_sim::preset("switching-lds").unwrap().simulator;

@@ -307,8 +307,8 @@ pub(super) fn check_same_run(saved: &TrainConfig, cfg: &TrainConfig) -> Result<(
     }
 }
 
-/// Every value of `store`, one buffer per parameter.
-pub(super) fn values(store: &ParamStore<f32>) -> Vec<Vec<f32>> {
+/// Every value of `store`, one buffer per parameter (as a [`TrainState`] saves them).
+pub fn values(store: &ParamStore<f32>) -> Vec<Vec<f32>> {
     store
         .ids()
         .map(|id| {
