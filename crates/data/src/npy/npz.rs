@@ -23,7 +23,8 @@ use std::io::{BufReader, BufWriter, Cursor, Read, Seek, Write};
 use std::path::{Path, PathBuf};
 
 use npyz::WriterBuilder;
-use npyz::npz::{NpzArchive, NpzWriter};
+use zip::write::FileOptions;
+use zip::{ZipArchive, ZipWriter};
 
 use super::{Array, check_len, check_npy_claims, io_err, npy_err, parse_npy, reserve};
 use crate::dataset::{Channel, Dataset, Metadata};
@@ -35,7 +36,7 @@ pub struct Npz<R: Read + Seek> {
     path: PathBuf,
     /// The archive's length in bytes: no member's compressed data is longer.
     len: u64,
-    archive: NpzArchive<R>,
+    archive: ZipArchive<R>,
 }
 
 /// Why [`read_growing`] stopped.
@@ -93,7 +94,9 @@ impl Npz<BufReader<File>> {
             });
         }
         let len = std::fs::metadata(path).map_err(io_err(path))?.len();
-        let archive = NpzArchive::open(path).map_err(|e| npy_err(path, "", e))?;
+        let archive = File::open(path)
+            .map_err(io_err(path))
+            .and_then(|f| ZipArchive::new(BufReader::new(f)).map_err(|e| npy_err(path, "", e)))?;
         Ok(Self {
             path: path.to_owned(),
             len,
@@ -110,7 +113,7 @@ impl Npz<Cursor<Vec<u8>>> {
     pub fn from_bytes(bytes: Vec<u8>, path: impl AsRef<Path>) -> Result<Self> {
         let path = path.as_ref();
         let len = bytes.len() as u64;
-        let archive = NpzArchive::new(Cursor::new(bytes)).map_err(|e| npy_err(path, "", e))?;
+        let archive = ZipArchive::new(Cursor::new(bytes)).map_err(|e| npy_err(path, "", e))?;
         Ok(Self {
             path: path.to_owned(),
             len,
@@ -119,10 +122,16 @@ impl Npz<Cursor<Vec<u8>>> {
     }
 }
 
+/// The arrays of a zip archive: its members named `<array>.npy`.
+fn array_names<R: Read + Seek>(zip: &ZipArchive<R>) -> impl Iterator<Item = &str> {
+    zip.file_names()
+        .filter_map(npyz::npz::array_name_from_file_name)
+}
+
 impl<R: Read + Seek> Npz<R> {
     /// Names of the arrays in the archive.
     pub fn names(&self) -> Vec<String> {
-        self.archive.array_names().map(str::to_owned).collect()
+        array_names(&self.archive).map(str::to_owned).collect()
     }
 
     /// The whole member of array `key` (`key.npy`), read to its end so that the zip reader
@@ -130,12 +139,11 @@ impl<R: Read + Seek> Npz<R> {
     fn member(&mut self, key: &str) -> Result<Vec<u8>> {
         let name = npyz::npz::file_name_from_array_name(key);
         let path = &self.path;
-        if !self.archive.array_names().any(|n| n == key) {
+        if !array_names(&self.archive).any(|n| n == key) {
             return Err(npy_err(path, key, "missing from the archive"));
         }
         let mut member = self
             .archive
-            .zip_archive()
             .by_name(&name)
             .map_err(|e| npy_err(path, key, format!("member `{name}`: {e}")))?;
         let declared = member.size();
@@ -222,7 +230,7 @@ impl<R: Read + Seek> Npz<R> {
 
     /// Whether the archive has an array called `key`.
     pub fn contains(&self, key: &str) -> bool {
-        self.archive.array_names().any(|n| n == key)
+        array_names(&self.archive).any(|n| n == key)
     }
 
     /// Reads `key` and checks it is 3-D `(N, T, d)` with `T = t` and `d = dim` where given.
@@ -309,22 +317,29 @@ impl<R: Read + Seek> Npz<R> {
 /// Name of the metadata entry of our layout.
 pub const METADATA_KEY: &str = "metadata_json";
 
+/// Starts the member of array `key` (`key.npy`), deflate-compressed like `np.savez_compressed`.
+fn start_member<W: Write + Seek>(npz: &mut ZipWriter<W>, path: &Path, key: &str) -> Result<()> {
+    npz.start_file(
+        npyz::npz::file_name_from_array_name(key),
+        FileOptions::default(),
+    )
+    .map_err(|e| npy_err(path, key, e))
+}
+
 fn put<W: Write + Seek>(
-    npz: &mut NpzWriter<W>,
+    npz: &mut ZipWriter<W>,
     path: &Path,
     key: &str,
     shape: &[usize],
     data: &[f32],
 ) -> Result<()> {
-    // Default zip options: deflate-compressed entries, like `np.savez_compressed`.
-    let b = npz
-        .array::<f32>(key, Default::default())
-        .map_err(io_err(path))?;
+    start_member(npz, path, key)?;
+    let b = npyz::WriteOptions::<f32>::new().writer(&mut *npz);
     write_nd!(b, shape, data).map_err(io_err(path))
 }
 
 fn put_dataset<W: Write + Seek>(
-    npz: &mut NpzWriter<W>,
+    npz: &mut ZipWriter<W>,
     path: &Path,
     prefix: &str,
     d: &Dataset,
@@ -353,16 +368,14 @@ fn put_dataset<W: Write + Seek>(
     )
 }
 
-fn create_npz(path: &Path) -> Result<NpzWriter<BufWriter<File>>> {
-    NpzWriter::create(path).map_err(io_err(path))
+fn create_npz(path: &Path) -> Result<ZipWriter<BufWriter<File>>> {
+    Ok(ZipWriter::new(BufWriter::new(
+        File::create(path).map_err(io_err(path))?,
+    )))
 }
 
-fn finish_npz(npz: NpzWriter<BufWriter<File>>, path: &Path) -> Result<()> {
-    let mut npz = npz;
-    let w = npz
-        .zip_writer()
-        .finish()
-        .map_err(|e| npy_err(path, "", e))?;
+fn finish_npz(mut npz: ZipWriter<BufWriter<File>>, path: &Path) -> Result<()> {
+    let w = npz.finish().map_err(|e| npy_err(path, "", e))?;
     w.into_inner()
         .map_err(|e| io_err(path)(e.into_error()))?
         .sync_all()
@@ -381,9 +394,9 @@ pub fn write_dataset_npz(path: impl AsRef<Path>, data: &Dataset) -> Result<()> {
         path: path.to_owned(),
         reason: e.to_string(),
     })?;
-    let mut w = npz
-        .array::<u8>(METADATA_KEY, Default::default())
-        .map_err(io_err(path))?
+    start_member(&mut npz, path, METADATA_KEY)?;
+    let mut w = npyz::WriteOptions::<u8>::new()
+        .writer(&mut npz)
         .default_dtype()
         .shape(&[json.len() as u64])
         .begin_nd()
@@ -508,14 +521,11 @@ pub fn npz_bytes(path: impl AsRef<Path>, arrays: &[(&str, &Array)]) -> Result<Ve
     for (key, a) in arrays {
         check_len(&format!("array `{key}`"), &a.shape, &a.data)?;
     }
-    let mut npz = NpzWriter::new(std::io::Cursor::new(Vec::new()));
+    let mut npz = ZipWriter::new(std::io::Cursor::new(Vec::new()));
     for (key, a) in arrays {
         put(&mut npz, path, key, &a.shape, &a.data)?;
     }
-    let cursor = npz
-        .zip_writer()
-        .finish()
-        .map_err(|e| npy_err(path, "", e))?;
+    let cursor = npz.finish().map_err(|e| npy_err(path, "", e))?;
     Ok(cursor.into_inner())
 }
 
