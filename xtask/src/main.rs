@@ -43,10 +43,11 @@ mod flags {
                 /// Cargo profile to build the tests in (default: cargo's, `dev`).
                 optional --profile profile: String
             }
-            /// Run the criterion benchmarks of one package (default: every package with benches).
+            /// Run the criterion benchmarks (`crates/bench`, every crate's in one package).
             cmd bench {
-                /// Package to benchmark, e.g. `mts3-belief`.
-                optional -p, --package package: String
+                /// Only this benchmark target, e.g. `belief` or `training` (default: all of
+                /// them; the names are the `[[bench]]`s of crates/bench/Cargo.toml).
+                optional --bench bench: String
                 /// Criterion filter: only benchmarks whose name contains this.
                 optional filter: String
             }
@@ -120,12 +121,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         flags::XtaskCmd::Test(t) => test::run(&sh, t.slow, t.profile.as_deref())?,
         flags::XtaskCmd::Bench(b) => {
-            let pkg: Vec<String> = match b.package {
-                Some(p) => vec!["-p".into(), p],
-                None => vec!["--workspace".into()],
+            // criterion is behind `mts3-bench`'s `bench` feature, so that tests never build it.
+            let target: Vec<String> = match b.bench {
+                Some(name) => vec!["--bench".into(), name],
+                None => vec!["--benches".into()],
             };
             let filter: Vec<String> = b.filter.into_iter().collect();
-            cmd!(sh, "cargo bench {pkg...} -- {filter...}").run()?;
+            cmd!(
+                sh,
+                "cargo bench -p mts3-bench --features bench {target...} -- {filter...}"
+            )
+            .run()?;
         }
         flags::XtaskCmd::PerfTable(p) => {
             let target = p

@@ -5,7 +5,7 @@
 //! [`TrainStep::run`]: forward, backward, gradient clip and Adam — with the imputation masks of
 //! mid-curriculum, MTS3 beside the baselines in the same run.
 //!
-//! `cargo bench -p mts3-ssm --bench baseline_training_step -- --warm-up-time 1 --measurement-time 2
+//! `cargo bench -p mts3-bench --features bench --bench baseline_training_step -- --warm-up-time 1 --measurement-time 2
 //! --sample-size 10`. Numbers: `docs/PERFORMANCE.md`, section `mts3-baselines`.
 
 use std::time::Duration;

@@ -4,7 +4,7 @@
 //!
 //! Each benchmark's throughput is its floating-point operation count (mul, add, div each one;
 //! the counts are the formulas in `flops_*` below), so criterion's `elem/s` reads as FLOP/s.
-//! `cargo xtask bench -p mts3-belief` runs them; `cargo xtask perf-table` prints the table of
+//! `cargo xtask bench --bench belief` runs them; `cargo xtask perf-table` prints the table of
 //! docs/PERFORMANCE.md from the results.
 
 use std::hint::black_box;

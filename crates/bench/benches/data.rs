@@ -1,6 +1,6 @@
 //! Per-batch costs of the data path at the Schunk sizes (T = 450, H = 75, D_obs = D_act = 6).
 //!
-//! `cargo bench -p mts3-data --bench data -- --warm-up-time 1 --measurement-time 2`
+//! `cargo bench -p mts3-bench --features bench --bench data -- --warm-up-time 1 --measurement-time 2`
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use mts3_data::{Batch, BatchSampler, Channel, Dataset, MaskSampler, Metadata, TrainMaskConfig};

@@ -1,7 +1,7 @@
 //! Speed of `mts3_metrics` on a HalfCheetah-sized evaluation (docs/math.md §16: T = 360 steps,
 //! context 60, horizon 300) of 64 sequences × 17 channels, scored in bins of 50 horizon steps.
 //!
-//! Quick run: `cargo bench -p mts3-metrics --bench metrics -- --warm-up-time 1 --measurement-time 2`.
+//! Quick run: `cargo bench -p mts3-bench --features bench --bench metrics -- --warm-up-time 1 --measurement-time 2`.
 
 use std::hint::black_box;
 

@@ -1,6 +1,6 @@
 //! Criterion benchmarks of the tape and layers.
 //!
-//! Quick run: `cargo bench -p mts3-nn --bench nn -- --warm-up-time 1 --measurement-time 2`.
+//! Quick run: `cargo bench -p mts3-bench --features bench --bench nn -- --warm-up-time 1 --measurement-time 2`.
 //! Numbers and their interpretation: docs/PERFORMANCE.md, section `mts3-nn`.
 
 use std::hint::black_box;

@@ -1,7 +1,7 @@
 //! Throughput of every built-in simulator: one trajectory of 1000 output steps (10 s at 100 Hz,
 //! 10 000 internal steps).
 //!
-//! `cargo bench -p mts3-sim -- --warm-up-time 1 --measurement-time 2` for a quick run.
+//! `cargo bench -p mts3-bench --features bench --bench simulators -- --warm-up-time 1 --measurement-time 2` for a quick run.
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use mts3_sim::{SIMULATORS, by_name};

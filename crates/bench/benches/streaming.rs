@@ -7,7 +7,7 @@
 //! missing, and prints p50 / p99 / p99.9 / max in µs; then criterion measures the mean of one
 //! step plus one push.
 //!
-//! `cargo bench -p mts3-ssm --bench streaming -- --warm-up-time 1 --measurement-time 2`
+//! `cargo bench -p mts3-bench --features bench --bench streaming -- --warm-up-time 1 --measurement-time 2`
 
 use std::hint::black_box;
 use std::time::Instant;

@@ -19,7 +19,7 @@
 //! [`step_flops`]) and the process's resident memory (`VmRSS`, `VmHWM` from
 //! `/proc/self/status`) before and after the first training step.
 //!
-//! Quick run: `cargo bench -p mts3-ssm --bench training -- --warm-up-time 1
+//! Quick run: `cargo bench -p mts3-bench --features bench --bench training -- --warm-up-time 1
 //! --measurement-time 2 --sample-size 10`. Numbers: `docs/PERFORMANCE.md`, section `mts3-ssm`.
 //!
 //! The data are smooth seeded sinusoids, not the Schunk logs: the cost of a step does not depend

@@ -3,7 +3,7 @@
 //! observed and with half the steps masked (its rollout), and for the Multi-Transformer.
 //!
 //! ```text
-//! cargo bench -p mts3-baselines --bench transformer_batch -- --warm-up-time 1 --measurement-time 5
+//! cargo bench -p mts3-bench --features bench --bench transformer_batch -- --warm-up-time 1 --measurement-time 5
 //! ```
 
 use std::hint::black_box;

@@ -9,7 +9,7 @@
 //! `N = 3` and `N = 1` is two calls' instructions (docs/PERFORMANCE.md):
 //!
 //! ```sh
-//! cargo build --release -p mts3-ssm --example step_instructions
+//! cargo build --release -p mts3-bench --example step_instructions
 //! valgrind --tool=callgrind --callgrind-out-file=/dev/null target/release/examples/step_instructions train 1
 //! ```
 

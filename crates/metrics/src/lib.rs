@@ -45,7 +45,7 @@
 //! # Speed
 //! One pass over the scored values; a HalfCheetah-sized evaluation (horizon 300 × 64 sequences ×
 //! 17 channels, 326 400 values) takes 34.6 ms with variances (≈ 106 ns a value: ln, erf, exp) and
-//! 1.5 ms for a point prediction; the baseline 0.30 ms (`cargo bench -p mts3-metrics --bench metrics
+//! 1.5 ms for a point prediction; the baseline 0.30 ms (`cargo bench -p mts3-bench --features bench --bench metrics
 //! -- --warm-up-time 1 --measurement-time 2`, release, on the shared 2-core machine while others
 //! built).
 //!

@@ -45,7 +45,7 @@
 //! 7 920, abstract-action encoder 30 480), and a window start 32 400 more. An observed step plus
 //! its action, 112 980 multiply–adds, reads 452 KB of f32 weights, each once: more than an L1
 //! cache holds, so the step is bound by the L2 cache's bandwidth rather than by arithmetic.
-//! Latencies measured with `cargo bench -p mts3-ssm --bench streaming` are in
+//! Latencies measured with `cargo bench -p mts3-bench --features bench --bench streaming` are in
 //! `docs/PERFORMANCE.md`, "Streaming filter".
 //!
 //! # Example
