@@ -2,6 +2,7 @@
 //! squared errors, NLL, CRPS and interval hits per horizon step, then pools them, per bin and
 //! per channel.
 
+use crate::bins::Bin;
 use crate::config::MetricsConfig;
 use crate::error::{MetricsError, Result, check_len, invalid};
 use crate::forecast::{DataUnits, Forecast};
@@ -223,7 +224,7 @@ fn score(
     stats: Option<DataUnits<'_>>,
     config: &MetricsConfig,
 ) -> Result<Report> {
-    let (t_len, n_len, d_len) = (layout.steps, layout.sequences, layout.channels);
+    let d_len = layout.channels;
     check_len("predicted means", mean.len(), layout.len())?;
     if let Some(var) = var {
         check_len("predicted variances", var.len(), layout.len())?;
@@ -236,7 +237,48 @@ fn score(
     let z = &config.z;
     let probabilistic = var.is_some();
 
+    let per_step = accumulate_steps(layout, mean, var, target, scored, &scale, eps, z)?;
+
+    let mut pooled = Acc::new(z.len(), d_len);
+    for acc in &per_step {
+        pooled.add(acc);
+    }
+    let bins = bin_scores(&per_step, &params.bins, z.len(), d_len, probabilistic);
+    let (rmse_per_channel, rmse_per_channel_normalized) = pooled.channel_rmse();
+    let pooled = pooled
+        .scores(probabilistic)
+        .ok_or_else(|| MetricsError::Empty {
+            what: "scored set".into(),
+        })?;
+    Ok(Report {
+        layout,
+        origin: scored.origin,
+        denormalized: stats.is_some(),
+        params: params.clone(),
+        coverage_z: z.clone(),
+        pooled,
+        rmse_per_channel,
+        rmse_per_channel_normalized,
+        per_step: per_step.iter().map(|a| a.scores(probabilistic)).collect(),
+        bins,
+    })
+}
+
+/// Every scored step's sums, one [`Acc`] per step of the horizon: errors in data units (through
+/// `scale`, each channel's mean and std) and normalized, and, with variances, NLL, CRPS and the
+/// hits of each interval of `z`. A non-finite value or a variance ≤ 0 is an error naming it.
+fn accumulate_steps(
+    layout: Layout,
+    mean: &[f32],
+    var: Option<&[f32]>,
+    target: &[f32],
+    scored: &Scored,
+    scale: &[(f64, f64)],
+    eps: f64,
+    z: &[f64],
+) -> Result<Vec<Acc>> {
     let horizon = scored.horizon_len();
+    let (t_len, n_len, d_len) = (layout.steps, layout.sequences, layout.channels);
     let mut per_step: Vec<Acc> = (0..horizon).map(|_| Acc::new(z.len(), d_len)).collect();
 
     let read = |what: &'static str, buf: &[f32], t: usize, n: usize, d: usize| -> Result<f64> {
@@ -300,15 +342,21 @@ fn score(
         }
     }
 
-    let mut pooled = Acc::new(z.len(), d_len);
-    for acc in &per_step {
-        pooled.add(acc);
-    }
-    let bins = params
-        .bins
-        .iter()
+    Ok(per_step)
+}
+
+/// The scores of each horizon bin of `bins`, pooled from the per-step sums.
+fn bin_scores(
+    per_step: &[Acc],
+    bins: &[Bin],
+    coverage_levels: usize,
+    channels: usize,
+    probabilistic: bool,
+) -> Vec<BinScores> {
+    let horizon = per_step.len();
+    bins.iter()
         .map(|&bin| {
-            let mut acc = Acc::new(z.len(), d_len);
+            let mut acc = Acc::new(coverage_levels, channels);
             let end = bin.last.min(horizon);
             for h in bin.first..=end {
                 acc.add(&per_step[h - 1]);
@@ -321,23 +369,5 @@ fn score(
                 rmse_per_channel_normalized,
             }
         })
-        .collect();
-    let (rmse_per_channel, rmse_per_channel_normalized) = pooled.channel_rmse();
-    let pooled = pooled
-        .scores(probabilistic)
-        .ok_or_else(|| MetricsError::Empty {
-            what: "scored set".into(),
-        })?;
-    Ok(Report {
-        layout,
-        origin: scored.origin,
-        denormalized: stats.is_some(),
-        params: params.clone(),
-        coverage_z: z.clone(),
-        pooled,
-        rmse_per_channel,
-        rmse_per_channel_normalized,
-        per_step: per_step.iter().map(|a| a.scores(probabilistic)).collect(),
-        bins,
-    })
+        .collect()
 }
