@@ -164,119 +164,14 @@ fn check_len(what: &str, len: usize, want: usize, t: usize, d: usize) -> Result<
 
 impl PredictionFigure {
     fn new(p: &PredictionPlot<'_>) -> Result<Self, String> {
-        let d = p.channel_names.len();
-        if d == 0 {
-            return Err("no channels (channel_names is empty)".into());
-        }
-        if p.truth.len() % d != 0 {
-            return Err(format!(
-                "truth has {} values, not a multiple of the {d} channels",
-                p.truth.len()
-            ));
-        }
-        let t = p.truth.len() / d;
-        if t < 2 {
-            return Err(format!("{t} steps; a prediction plot needs at least 2"));
-        }
-        let n = t * d;
-        check_len("mean", p.mean.len(), n, t, d)?;
-        check_len("var", p.var.len(), n, t, d)?;
-        for (label, m) in p.baselines {
-            check_len(&format!("baseline '{label}'"), m.len(), n, t, d)?;
-        }
-        if !(p.dt.is_finite() && p.dt > 0.0) {
-            return Err(format!("dt = {} s, must be positive and finite", p.dt));
-        }
-        if p.context > t {
-            return Err(format!("context = {} exceeds the {t} steps", p.context));
-        }
-        if let Some(i) = p.var.iter().position(|v| *v < 0.0) {
-            return Err(format!(
-                "var is negative ({}) at step {}, channel '{}'",
-                p.var[i],
-                i / d,
-                p.channel_names[i % d]
-            ));
-        }
-
-        let mut panels = Vec::with_capacity(d);
-        for (c, name) in p.channel_names.iter().enumerate() {
-            let none = |what: &str| format!("channel '{name}': {what} has no finite value");
-            let truth = runs(p.truth, d, c, p.dt);
-            if truth.is_empty() {
-                return Err(none("truth"));
-            }
-            let mean = runs(p.mean, d, c, p.dt);
-            if mean.is_empty() {
-                return Err(none("mean"));
-            }
-            if !p.var.iter().skip(c).step_by(d).any(|v| v.is_finite()) {
-                return Err(none("var"));
-            }
-            let mut baselines = Vec::with_capacity(p.baselines.len());
-            for (label, m) in p.baselines {
-                let r = runs(m, d, c, p.dt);
-                if r.is_empty() {
-                    return Err(none(&format!("baseline '{label}'")));
-                }
-                baselines.push(r);
-            }
-            let band = band_runs(p.mean, p.var, d, c, p.dt);
-            let y = y_range(&truth, &mean, &baselines, &band);
-            // Thin every series to the panel's pixel columns once the range is known.
-            let x_end = (t - 1) as f64 * p.dt;
-            let columns = panel_size(grid(d).0, grid(d).1).0;
-            let thin = |runs: Vec<Run>| -> Vec<Run> {
-                runs.iter()
-                    .map(|r| decimate(r, 0.0, x_end, columns))
-                    .collect()
-            };
-            let band = band
-                .into_iter()
-                .map(|r| {
-                    let edge = |pick: fn(&(f64, f64, f64)) -> f64| -> Run {
-                        let pts: Run = r.iter().map(|b| (b.0, pick(b).clamp(y.0, y.1))).collect();
-                        decimate(&pts, 0.0, x_end, columns)
-                    };
-                    (edge(|b| b.1), edge(|b| b.2))
-                })
-                .collect();
-            panels.push(Panel {
-                name: name.clone(),
-                y,
-                truth: thin(truth),
-                mean: thin(mean),
-                band,
-                baselines: baselines.into_iter().map(thin).collect(),
-            });
-        }
-
-        let mut items = Vec::new();
-        if p.context > 0 {
-            items.push(Item {
-                label: "observed context".into(),
-                swatch: Swatch::Patch(RGBAColor(0, 0, 0, 0.15)),
-            });
-        }
-        items.push(Item {
-            label: "ground truth".into(),
-            swatch: Swatch::Line(TRUTH),
-        });
-        items.push(Item {
-            label: "prediction mean".into(),
-            swatch: Swatch::Line(MEAN),
-        });
-        items.push(Item {
-            label: "mean ± 2σ".into(),
-            swatch: Swatch::Patch(BAND),
-        });
-        for (i, (label, _)) in p.baselines.iter().enumerate() {
-            items.push(Item {
-                label: (*label).to_string(),
-                swatch: Swatch::Dashed(BASELINES[i % BASELINES.len()]),
-            });
-        }
-
+        let (t, d) = check(p)?;
+        let panels = p
+            .channel_names
+            .iter()
+            .enumerate()
+            .map(|(c, name)| Panel::of_channel(p, t, c, name))
+            .collect::<Result<Vec<_>, _>>()?;
+        let legend = legend(p);
         let (rows, cols) = grid(d);
         Ok(Self {
             title: p.title.to_string(),
@@ -286,13 +181,138 @@ impl PredictionFigure {
             panel: panel_size(rows, cols),
             t_end: (t - 1) as f64 * p.dt,
             context_end: (p.context > 0).then_some(p.context as f64 * p.dt),
-            legend: items,
+            legend,
         })
     }
 
     fn width(&self) -> u32 {
         self.cols as u32 * self.panel.0 + 2 * PAD
     }
+}
+
+/// The prediction's shapes and values checked against its truth: `(T, D)`.
+fn check(p: &PredictionPlot<'_>) -> Result<(usize, usize), String> {
+    let d = p.channel_names.len();
+    if d == 0 {
+        return Err("no channels (channel_names is empty)".into());
+    }
+    if p.truth.len() % d != 0 {
+        return Err(format!(
+            "truth has {} values, not a multiple of the {d} channels",
+            p.truth.len()
+        ));
+    }
+    let t = p.truth.len() / d;
+    if t < 2 {
+        return Err(format!("{t} steps; a prediction plot needs at least 2"));
+    }
+    let n = t * d;
+    check_len("mean", p.mean.len(), n, t, d)?;
+    check_len("var", p.var.len(), n, t, d)?;
+    for (label, m) in p.baselines {
+        check_len(&format!("baseline '{label}'"), m.len(), n, t, d)?;
+    }
+    if !(p.dt.is_finite() && p.dt > 0.0) {
+        return Err(format!("dt = {} s, must be positive and finite", p.dt));
+    }
+    if p.context > t {
+        return Err(format!("context = {} exceeds the {t} steps", p.context));
+    }
+    if let Some(i) = p.var.iter().position(|v| *v < 0.0) {
+        return Err(format!(
+            "var is negative ({}) at step {}, channel '{}'",
+            p.var[i],
+            i / d,
+            p.channel_names[i % d]
+        ));
+    }
+    Ok((t, d))
+}
+
+impl Panel {
+    /// Channel `c`'s panel: its series in runs of finite values, thinned to the panel's pixel
+    /// columns once its y range is known; an error where a series has no finite value.
+    fn of_channel(p: &PredictionPlot<'_>, t: usize, c: usize, name: &str) -> Result<Self, String> {
+        let d = p.channel_names.len();
+        let none = |what: &str| format!("channel '{name}': {what} has no finite value");
+        let truth = runs(p.truth, d, c, p.dt);
+        if truth.is_empty() {
+            return Err(none("truth"));
+        }
+        let mean = runs(p.mean, d, c, p.dt);
+        if mean.is_empty() {
+            return Err(none("mean"));
+        }
+        if !p.var.iter().skip(c).step_by(d).any(|v| v.is_finite()) {
+            return Err(none("var"));
+        }
+        let mut baselines = Vec::with_capacity(p.baselines.len());
+        for (label, m) in p.baselines {
+            let r = runs(m, d, c, p.dt);
+            if r.is_empty() {
+                return Err(none(&format!("baseline '{label}'")));
+            }
+            baselines.push(r);
+        }
+        let band = band_runs(p.mean, p.var, d, c, p.dt);
+        let y = y_range(&truth, &mean, &baselines, &band);
+        // Thin every series to the panel's pixel columns once the range is known.
+        let x_end = (t - 1) as f64 * p.dt;
+        let columns = panel_size(grid(d).0, grid(d).1).0;
+        let thin = |runs: Vec<Run>| -> Vec<Run> {
+            runs.iter()
+                .map(|r| decimate(r, 0.0, x_end, columns))
+                .collect()
+        };
+        let band = band
+            .into_iter()
+            .map(|r| {
+                let edge = |pick: fn(&(f64, f64, f64)) -> f64| -> Run {
+                    let pts: Run = r.iter().map(|b| (b.0, pick(b).clamp(y.0, y.1))).collect();
+                    decimate(&pts, 0.0, x_end, columns)
+                };
+                (edge(|b| b.1), edge(|b| b.2))
+            })
+            .collect();
+        Ok(Panel {
+            name: name.to_owned(),
+            y,
+            truth: thin(truth),
+            mean: thin(mean),
+            band,
+            baselines: baselines.into_iter().map(thin).collect(),
+        })
+    }
+}
+
+/// The legend's items: context, truth, mean, band, then each baseline.
+fn legend(p: &PredictionPlot<'_>) -> Vec<Item> {
+    let mut items = Vec::new();
+    if p.context > 0 {
+        items.push(Item {
+            label: "observed context".into(),
+            swatch: Swatch::Patch(RGBAColor(0, 0, 0, 0.15)),
+        });
+    }
+    items.push(Item {
+        label: "ground truth".into(),
+        swatch: Swatch::Line(TRUTH),
+    });
+    items.push(Item {
+        label: "prediction mean".into(),
+        swatch: Swatch::Line(MEAN),
+    });
+    items.push(Item {
+        label: "mean ± 2σ".into(),
+        swatch: Swatch::Patch(BAND),
+    });
+    for (i, (label, _)) in p.baselines.iter().enumerate() {
+        items.push(Item {
+            label: (*label).to_string(),
+            swatch: Swatch::Dashed(BASELINES[i % BASELINES.len()]),
+        });
+    }
+    items
 }
 
 /// `mean ± 2σ` of channel `c` where both are finite, in runs.
