@@ -212,34 +212,12 @@ fn run(
         "the arrays obs, act",
         &mut hash,
     )?;
-    let validation = match data.val {
-        None => None,
-        Some(v) => {
-            let (vo, va): (Bound<'_, PyAny>, Bound<'_, PyAny>) = v.extract().map_err(|_| {
-                value_error("val: expected a pair (obs, act) of validation trajectories")
-            })?;
-            let (set, b) = trajectories(
-                &vo,
-                &va,
-                ("val[0]", "val[1]"),
-                &cfg.data,
-                "the validation arrays",
-                &mut hash,
-            )?;
-            if set.metadata().obs_dim() != train.metadata().obs_dim()
-                || set.metadata().act_dim() != train.metadata().act_dim()
-            {
-                return Err(value_error(format!(
-                    "val: {} observation and {} action channels, obs and act {} and {}",
-                    set.metadata().obs_dim(),
-                    set.metadata().act_dim(),
-                    train.metadata().obs_dim(),
-                    train.metadata().act_dim()
-                )));
-            }
+    let validation = match validation_arrays(data.val, &cfg, &train, &mut hash)? {
+        Some((set, b)) => {
             bytes += b;
             Some(set)
         }
+        None => None,
     };
     let record = DataRecord {
         sources: vec![SourceRecord {
@@ -287,6 +265,17 @@ fn run(
     // A Ctrl-C whose signal reached another thread may not have run Python's handler yet (it
     // runs on this, the main, thread): see it now, not after `train` has returned.
     progress.keep(py.check_signals());
+    trained_model(py, outcome, &progress, dir)
+}
+
+/// What `train` / `resume` return for a run's outcome: the model, or the error a callback
+/// raised or the interruption, with where the run is and how it goes on.
+fn trained_model(
+    py: Python<'_>,
+    outcome: RunOutcome,
+    progress: &PyProgress,
+    dir: PathBuf,
+) -> PyResult<Model> {
     match outcome {
         RunOutcome::Finished(summary) => match progress.take_error() {
             None => Ok(Model::trained(*summary, dir)),
@@ -317,6 +306,42 @@ fn run(
             Err(err)
         }
     }
+}
+
+/// The validation pair `val = (obs, act)`, if given, with its size in bytes: channels as the
+/// training arrays have.
+fn validation_arrays(
+    val: Option<&Bound<'_, PyAny>>,
+    cfg: &RunConfig,
+    train: &TrajectorySet,
+    hash: &mut DataDigest,
+) -> PyResult<Option<(TrajectorySet, u64)>> {
+    let Some(v) = val else {
+        return Ok(None);
+    };
+    let (vo, va): (Bound<'_, PyAny>, Bound<'_, PyAny>) = v
+        .extract()
+        .map_err(|_| value_error("val: expected a pair (obs, act) of validation trajectories"))?;
+    let (set, b) = trajectories(
+        &vo,
+        &va,
+        ("val[0]", "val[1]"),
+        &cfg.data,
+        "the validation arrays",
+        hash,
+    )?;
+    if set.metadata().obs_dim() != train.metadata().obs_dim()
+        || set.metadata().act_dim() != train.metadata().act_dim()
+    {
+        return Err(value_error(format!(
+            "val: {} observation and {} action channels, obs and act {} and {}",
+            set.metadata().obs_dim(),
+            set.metadata().act_dim(),
+            train.metadata().obs_dim(),
+            train.metadata().act_dim()
+        )));
+    }
+    Ok(Some((set, b)))
 }
 
 /// Trains a model on trajectories `obs` `(N, L, D)` under actions `act` `(N, L − 1, A)`.
