@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use mts3_data::Dataset;
 use mts3_metrics::Scores;
 use serde::Serialize;
 
@@ -66,46 +67,10 @@ pub fn compare(opts: &CompareOptions) -> Result<(String, Vec<Compared>)> {
             "give at least one run folder to compare".into(),
         ));
     }
-    let checkpoints: Vec<PathBuf> = opts.runs.iter().map(|r| checkpoint_of(r)).collect();
-    let mut models = Vec::with_capacity(checkpoints.len());
-    for c in &checkpoints {
-        if !c.is_file() {
-            return Err(Error::Usage(format!(
-                "{} does not exist: give run folders of a finished `mts3 train` (or their {CHECKPOINT_FILE})",
-                c.display()
-            )));
-        }
-        models.push(Model::load(c)?);
-    }
+    let (checkpoints, models) = load_models(&opts.runs)?;
     let (raw, run_cfg) = scoring_data(&checkpoints[0], &models[0], opts.data.as_deref())?;
     let steps = raw.seq_len();
-    for (m, c) in models.iter().zip(&checkpoints) {
-        if raw.obs_dim() != m.obs_dim() || raw.act_dim() != m.act_dim() {
-            return Err(Error::Usage(format!(
-                "{}: the model has {} observation and {} action channels, the data {} and {}",
-                c.display(),
-                m.obs_dim(),
-                m.act_dim(),
-                raw.obs_dim(),
-                raw.act_dim()
-            )));
-        }
-        m.forecaster().check_steps(steps)?;
-    }
-    let h0 = models[0].forecaster().window(steps);
-    if let Some((m, c)) = models
-        .iter()
-        .zip(&checkpoints)
-        .find(|(m, _)| m.forecaster().window(steps) != h0)
-    {
-        return Err(Error::Usage(format!(
-            "{} observes windows of H = {} steps, {} of H = {h0}: the models would be scored on \
-             different contexts (set the same `window` / `strides` when training)",
-            c.display(),
-            m.forecaster().window(steps),
-            checkpoints[0].display()
-        )));
-    }
+    let h0 = check_comparable(&models, &checkpoints, &raw)?;
     let context = match opts.context_windows {
         Some(w) => w * h0,
         None => models[0].context_steps(steps),
@@ -147,41 +112,98 @@ pub fn compare(opts: &CompareOptions) -> Result<(String, Vec<Compared>)> {
     let json = serde_json::to_string_pretty(&compared).map_err(|e| Error::Usage(e.to_string()))?;
     write_atomic(&opts.out.join("compare.json"), json.as_bytes())?;
     if opts.plots {
-        let first = &compared[0].evaluation;
-        let mut overlays: Vec<Baseline<'_>> = compared[1..]
-            .iter()
-            .map(|c| Baseline {
-                label: &c.label,
-                mean: &c.evaluation.forecast.mean,
-            })
-            .collect();
-        overlays.push(Baseline {
-            label: "hold last observation",
-            mean: &first.hold,
-        });
-        for j in 0..opts.plot_sequences.min(raw.n_sequences()) {
-            let stem = opts.out.join(if j == 0 {
-                "prediction".to_string()
-            } else {
-                format!("prediction-{j}")
-            });
-            plot_sequence(
-                &stem,
-                &format!("{} (band) and others: sequence {j}", compared[0].label),
-                &raw,
-                first,
-                &overlays,
-                j,
-            )?;
-        }
-        let mut curves: Vec<(&str, &mts3_metrics::Report)> = compared
-            .iter()
-            .map(|c| (c.label.as_str(), &c.evaluation.model))
-            .collect();
-        curves.push(("hold last observation", &first.hold_last));
-        plot_horizon(&opts.out, "comparison", &curves)?;
+        write_figures(opts, &compared, &raw)?;
     }
     Ok((md, compared))
+}
+
+/// The checkpoint of each run folder (or file) and its model.
+fn load_models(runs: &[PathBuf]) -> Result<(Vec<PathBuf>, Vec<Model>)> {
+    let checkpoints: Vec<PathBuf> = runs.iter().map(|r| checkpoint_of(r)).collect();
+    let mut models = Vec::with_capacity(checkpoints.len());
+    for c in &checkpoints {
+        if !c.is_file() {
+            return Err(Error::Usage(format!(
+                "{} does not exist: give run folders of a finished `mts3 train` (or their {CHECKPOINT_FILE})",
+                c.display()
+            )));
+        }
+        models.push(Model::load(c)?);
+    }
+    Ok((checkpoints, models))
+}
+
+/// Every model fits the data and observes the same window `H` (returned), so that all are
+/// scored on the same contexts.
+fn check_comparable(models: &[Model], checkpoints: &[PathBuf], raw: &Dataset) -> Result<usize> {
+    let steps = raw.seq_len();
+    for (m, c) in models.iter().zip(checkpoints) {
+        if raw.obs_dim() != m.obs_dim() || raw.act_dim() != m.act_dim() {
+            return Err(Error::Usage(format!(
+                "{}: the model has {} observation and {} action channels, the data {} and {}",
+                c.display(),
+                m.obs_dim(),
+                m.act_dim(),
+                raw.obs_dim(),
+                raw.act_dim()
+            )));
+        }
+        m.forecaster().check_steps(steps)?;
+    }
+    let h0 = models[0].forecaster().window(steps);
+    if let Some((m, c)) = models
+        .iter()
+        .zip(checkpoints)
+        .find(|(m, _)| m.forecaster().window(steps) != h0)
+    {
+        return Err(Error::Usage(format!(
+            "{} observes windows of H = {} steps, {} of H = {h0}: the models would be scored on \
+             different contexts (set the same `window` / `strides` when training)",
+            c.display(),
+            m.forecaster().window(steps),
+            checkpoints[0].display()
+        )));
+    }
+    Ok(h0)
+}
+
+/// The figures of a comparison: the first `plot_sequences` predictions of the first run with
+/// the others (and hold-last) overlaid, and the scores by horizon of all.
+fn write_figures(opts: &CompareOptions, compared: &[Compared], raw: &Dataset) -> Result<()> {
+    let first = &compared[0].evaluation;
+    let mut overlays: Vec<Baseline<'_>> = compared[1..]
+        .iter()
+        .map(|c| Baseline {
+            label: &c.label,
+            mean: &c.evaluation.forecast.mean,
+        })
+        .collect();
+    overlays.push(Baseline {
+        label: "hold last observation",
+        mean: &first.hold,
+    });
+    for j in 0..opts.plot_sequences.min(raw.n_sequences()) {
+        let stem = opts.out.join(if j == 0 {
+            "prediction".to_string()
+        } else {
+            format!("prediction-{j}")
+        });
+        plot_sequence(
+            &stem,
+            &format!("{} (band) and others: sequence {j}", compared[0].label),
+            raw,
+            first,
+            &overlays,
+            j,
+        )?;
+    }
+    let mut curves: Vec<(&str, &mts3_metrics::Report)> = compared
+        .iter()
+        .map(|c| (c.label.as_str(), &c.evaluation.model))
+        .collect();
+    curves.push(("hold last observation", &first.hold_last));
+    plot_horizon(&opts.out, "comparison", &curves)?;
+    Ok(())
 }
 
 /// `RUN/checkpoint.safetensors`, or `run` itself when it names a file.
