@@ -5,6 +5,7 @@
 
 mod channels;
 mod cli;
+mod diverged;
 mod foreign_layout;
 mod implausible;
 mod kinds;

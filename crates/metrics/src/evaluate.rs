@@ -8,7 +8,7 @@ use crate::error::{MetricsError, Result, check_len, invalid};
 use crate::forecast::{DataUnits, Forecast};
 use crate::gaussian::{gaussian_crps, gaussian_nll};
 use crate::layout::{Layout, Scored};
-use crate::report::{BinScores, Report, Scores};
+use crate::report::{BinScores, Diverged, Report, Scores};
 
 /// Sums of one group of scored values.
 #[derive(Clone, Debug, Default)]
@@ -133,15 +133,33 @@ pub fn evaluate(
     config: &MetricsConfig,
 ) -> Result<Report> {
     let var = Some(forecast.var.as_slice());
-    score(
+    // A forecast that left the rollout bounds is scored on the steps before the first that did
+    // (whatever `scored` says), and its report says so.
+    let (cut, diverged) = match forecast.first_divergence() {
+        None => (None, None),
+        Some(first) => {
+            let mut cut = scored.clone();
+            cut.unscore_from(first.step);
+            let diverged = Diverged {
+                first: first.clone(),
+                horizon_step: first.step.saturating_sub(scored.origin) + 1,
+                sequences: forecast.diverged.len(),
+            };
+            (Some(cut), Some(diverged))
+        }
+    };
+    let mut report = score(
         forecast.layout,
         &forecast.mean,
         var,
         target,
-        scored,
+        cut.as_ref().unwrap_or(scored),
         stats,
         config,
-    )
+        diverged.as_ref().map(|d| d.horizon_step),
+    )?;
+    report.diverged = diverged;
+    Ok(report)
 }
 
 /// Scores a point prediction (`mean` only, e.g. the hold-last baseline of `mts3-baselines`) like
@@ -157,7 +175,7 @@ pub fn evaluate_point(
     stats: Option<DataUnits<'_>>,
     config: &MetricsConfig,
 ) -> Result<Report> {
-    score(layout, mean, None, target, scored, stats, config)
+    score(layout, mean, None, target, scored, stats, config, None)
 }
 
 /// The mean NLL per scored step (summed over channels) of `forecast` at `target`, each variance
@@ -223,6 +241,7 @@ fn score(
     scored: &Scored,
     stats: Option<DataUnits<'_>>,
     config: &MetricsConfig,
+    unscored_from: Option<usize>,
 ) -> Result<Report> {
     let d_len = layout.channels;
     check_len("predicted means", mean.len(), layout.len())?;
@@ -243,7 +262,14 @@ fn score(
     for acc in &per_step {
         pooled.add(acc);
     }
-    let bins = bin_scores(&per_step, &params.bins, z.len(), d_len, probabilistic);
+    let bins = bin_scores(
+        &per_step,
+        &params.bins,
+        z.len(),
+        d_len,
+        probabilistic,
+        unscored_from,
+    );
     let (rmse_per_channel, rmse_per_channel_normalized) = pooled.channel_rmse();
     let pooled = pooled
         .scores(probabilistic)
@@ -261,6 +287,7 @@ fn score(
         rmse_per_channel_normalized,
         per_step: per_step.iter().map(|a| a.scores(probabilistic)).collect(),
         bins,
+        diverged: None,
     })
 }
 
@@ -345,13 +372,15 @@ fn accumulate_steps(
     Ok(per_step)
 }
 
-/// The scores of each horizon bin of `bins`, pooled from the per-step sums.
+/// The scores of each horizon bin of `bins`, pooled from the per-step sums; none for a bin
+/// that reaches horizon step `unscored_from` (a diverged forecast's first unscored step).
 fn bin_scores(
     per_step: &[Acc],
     bins: &[Bin],
     coverage_levels: usize,
     channels: usize,
     probabilistic: bool,
+    unscored_from: Option<usize>,
 ) -> Vec<BinScores> {
     let horizon = per_step.len();
     bins.iter()
@@ -360,6 +389,14 @@ fn bin_scores(
             let end = bin.last.min(horizon);
             for h in bin.first..=end {
                 acc.add(&per_step[h - 1]);
+            }
+            if unscored_from.is_some_and(|h| bin.last >= h) {
+                return BinScores {
+                    bin,
+                    scores: None,
+                    rmse_per_channel: Vec::new(),
+                    rmse_per_channel_normalized: Vec::new(),
+                };
             }
             let (rmse_per_channel, rmse_per_channel_normalized) = acc.channel_rmse();
             BinScores {

@@ -5,8 +5,29 @@
 //! [`crate::evaluate()`] scores it. A point prediction (the hold-last baseline) is only a buffer
 //! of means, scored by [`crate::evaluate_point`].
 
-use crate::error::{Result, check_len, invalid};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{MetricsError, Result, check_len, invalid};
 use crate::layout::{Layout, Scored};
+
+/// Where the open-loop prediction of one sequence left the rollout bounds (finite, and
+/// plausible in the data's standard deviations): its rows from `step` on are no forecast (NaN),
+/// and no sequence is scored from the first such step on ([`Forecast::horizon`]).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Divergence {
+    /// The sequence.
+    pub sequence: usize,
+    /// The first row without a prediction (NaN from here on): `left_at`, or earlier where the
+    /// model predicts only lengths of a multiple of its top stride.
+    pub step: usize,
+    /// The row (step) whose prediction, or a latent belief behind it, left the bounds.
+    pub left_at: usize,
+    /// Where it was seen, in the model's words (`"the fast level"`, `"slow level 1 (H = 75)"`,
+    /// `"the model's output"`).
+    pub level: String,
+    /// The value and the bound it broke.
+    pub value: String,
+}
 
 /// Predicted Gaussians `N(mean, var)` of every element `(t, n, d)` of a time-major `T × N × D`
 /// buffer ([`Layout`]), and where their horizon starts.
@@ -22,6 +43,9 @@ pub struct Forecast {
     pub mean: Vec<f32>,
     /// Variances `v`, same layout.
     pub var: Vec<f32>,
+    /// The sequences whose open-loop prediction left the rollout bounds, by sequence; empty for
+    /// a forecast that held.
+    pub diverged: Vec<Divergence>,
 }
 
 impl Forecast {
@@ -47,15 +71,66 @@ impl Forecast {
             context,
             mean,
             var,
+            diverged: Vec::new(),
         })
     }
 
-    /// The long-horizon protocol's scored set: every sequence at rows `context..T`.
+    /// This forecast with the sequences that left the rollout bounds (sorted by sequence here).
     ///
     /// # Errors
-    /// [`crate::MetricsError::Empty`] when the context covers every row.
+    /// [`crate::MetricsError::InvalidParam`] for a sequence or step outside the layout, or a
+    /// sequence named twice.
+    pub fn with_divergences(mut self, mut diverged: Vec<Divergence>) -> Result<Self> {
+        diverged.sort_by_key(|d| d.sequence);
+        for (i, d) in diverged.iter().enumerate() {
+            if d.sequence >= self.layout.sequences || d.step >= self.layout.steps {
+                return Err(invalid(
+                    "divergence",
+                    format!(
+                        "sequence {} at step {} in a forecast of {} sequences × {} steps",
+                        d.sequence, d.step, self.layout.sequences, self.layout.steps
+                    ),
+                ));
+            }
+            if i > 0 && diverged[i - 1].sequence == d.sequence {
+                return Err(invalid(
+                    "divergence",
+                    format!("sequence {} named twice", d.sequence),
+                ));
+            }
+        }
+        self.diverged = diverged;
+        Ok(self)
+    }
+
+    /// The earliest divergence (smallest step, then sequence), if any sequence diverged.
+    pub fn first_divergence(&self) -> Option<&Divergence> {
+        self.diverged.iter().min_by_key(|d| (d.step, d.sequence))
+    }
+
+    /// The long-horizon protocol's scored set: every sequence at rows `context..T`, or, where a
+    /// sequence's prediction left the bounds, every sequence at the rows before the first step
+    /// that did (so that every score covers the same steps of every sequence; the horizon is
+    /// still counted from `context`, and the steps after are unscored).
+    ///
+    /// # Errors
+    /// [`crate::MetricsError::Empty`] when the context covers every row, or the prediction
+    /// diverged before the first predicted step.
     pub fn horizon(&self) -> Result<Scored> {
-        Scored::horizon(self.layout, self.context..self.layout.steps)
+        let mut scored = Scored::horizon(self.layout, self.context..self.layout.steps)?;
+        if let Some(first) = self.first_divergence() {
+            if first.step <= self.context {
+                return Err(MetricsError::Empty {
+                    what: format!(
+                        "horizon: the open-loop prediction left the bounds at step {} (sequence \
+                         {}, {}: {}), before the first predicted step {}",
+                        first.step, first.sequence, first.level, first.value, self.context
+                    ),
+                });
+            }
+            scored.unscore_from(first.step);
+        }
+        Ok(scored)
     }
 }
 

@@ -163,6 +163,12 @@ impl Scored {
         Ok(self)
     }
 
+    /// No pair from step `step` on is scored (the origin and the horizon's length stay).
+    pub(crate) fn unscore_from(&mut self, step: usize) {
+        let from = step.min(self.steps) * self.sequences;
+        self.mask[from..].fill(false);
+    }
+
     /// The step that is horizon step 1.
     pub fn origin(&self) -> usize {
         self.origin

@@ -79,6 +79,40 @@ pub struct Report {
     pub per_step: Vec<Option<Scores>>,
     /// One entry per configured bin.
     pub bins: Vec<BinScores>,
+    /// Where the forecast left the rollout bounds, if it did: nothing from that step on is
+    /// scored, and the bins from the one holding it on have no scores (✗ in the tables).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub diverged: Option<Diverged>,
+}
+
+/// A forecast that left the rollout bounds, as a [`Report`] states it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Diverged {
+    /// The earliest divergence: its step is the first unscored one.
+    pub first: crate::forecast::Divergence,
+    /// Horizon step of `first.step`: horizon steps `1..horizon_step` are scored.
+    pub horizon_step: usize,
+    /// Sequences whose prediction left the bounds.
+    pub sequences: usize,
+}
+
+impl Diverged {
+    /// One sentence: where the forecast left the bounds, in how many sequences, and what the
+    /// scores cover.
+    pub fn sentence(&self, of_sequences: usize) -> String {
+        let f = &self.first;
+        let covered = if self.horizon_step > 1 {
+            format!("horizon steps 1–{}", self.horizon_step - 1)
+        } else {
+            "no horizon step".to_string()
+        };
+        format!(
+            "the open-loop prediction left the bounds at horizon step {} (step {}, sequence {}, \
+             in {}: {}); {} of {of_sequences} sequences diverged; the scores cover {covered}, \
+             ✗ marks the bins from there on",
+            self.horizon_step, f.step, f.sequence, f.level, f.value, self.sequences
+        )
+    }
 }
 
 pub use crate::number::fmt_sig;
@@ -139,9 +173,17 @@ impl Report {
             _ => s.crps,
         };
         let dash = || "–".to_string();
+        let diverged = self.diverged.is_some();
         let mut row = |label: String, scores: Option<&Scores>| {
             let _ = write!(out, "| {label} |");
             match scores {
+                None if diverged => {
+                    let _ = write!(out, " ✗ | ✗ | ✗ |");
+                    for _ in &self.params.coverage_levels {
+                        out.push_str(" ✗ |");
+                    }
+                    out.push_str(" ✗ |\n");
+                }
                 None => {
                     let _ = write!(out, " 0 | – | – |");
                     for _ in &self.params.coverage_levels {
@@ -166,15 +208,24 @@ impl Report {
         for b in &self.bins {
             row(b.bin.label(dt), b.scores.as_ref());
         }
+        // The steps the pooled row covers: up to the last scored one (all of them, unless the
+        // forecast diverged and the steps after are unscored).
         let all = Bin {
             first: 1,
-            last: self.per_step.len(),
+            last: self
+                .per_step
+                .iter()
+                .rposition(Option::is_some)
+                .map_or(self.per_step.len(), |i| i + 1),
         };
         let all = match dt {
             None => format!("all ({})", all.label(None)),
             Some(_) => format!("all, {}", all.label(dt)),
         };
         row(all, Some(&self.pooled));
+        if let Some(d) = &self.diverged {
+            let _ = writeln!(out, "\n✗: {}.", d.sentence(self.layout.sequences));
+        }
         out
     }
 }

@@ -263,8 +263,10 @@ impl Model {
             ..Default::default()
         };
         let inner = &self.inner;
-        let e = py
-            .detach(|| {
+        // A forecast that leaves the rollout bounds is scored up to where it did: its warning
+        // goes to the `mts3` logger, as the program prints it, and the dict says it too.
+        let (e, warnings) = py.detach(|| {
+            mts3::warnings::collect(|| {
                 mts3::eval::evaluate_model(
                     inner.forecaster(),
                     inner.normalizer(),
@@ -274,11 +276,20 @@ impl Model {
                     threads(),
                 )
             })
-            .py()?;
+        });
+        let logger = py.import("logging")?.call_method1("getLogger", ("mts3",))?;
+        for w in &warnings {
+            logger.call_method1("warning", (w.as_str(),))?;
+        }
+        let e = e.py()?;
         let json = serde_json::to_string(&e).map_err(|e| value_error(e.to_string()))?;
         let dict = py.import("json")?.call_method1("loads", (json,))?;
         let name = mts3::network::display_name(inner.forecaster().kind()).to_string();
         dict.set_item("table", e.to_markdown(&name))?;
+        dict.set_item(
+            "diverged",
+            e.model.diverged.as_ref().map(|d| d.sentence(e.sequences)),
+        )?;
         Ok(dict)
     }
 

@@ -263,9 +263,14 @@ fn markdown(compared: &[Compared], steps: &usize) -> String {
         out.push_str(&format!(" {} | {run} |\n", f(s.crps_normalized.or(s.crps))));
     };
     for c in compared {
+        // A forecast that left the rollout bounds is scored on fewer steps: say so in its row.
+        let label = match &c.evaluation.model.diverged {
+            Some(d) => format!("{} (✗ from horizon step {})", c.label, d.horizon_step),
+            None => c.label.clone(),
+        };
         row(
             &mut out,
-            &c.label,
+            &label,
             &c.kind,
             c.parameters.to_string(),
             &c.evaluation.model.pooled,
@@ -280,6 +285,15 @@ fn markdown(compared: &[Compared], steps: &usize) -> String {
         &first.hold_last.pooled,
         "–",
     );
+    for c in compared {
+        if let Some(d) = &c.evaluation.model.diverged {
+            out.push_str(&format!(
+                "\n✗ {}: {}.\n",
+                c.label,
+                d.sentence(c.evaluation.sequences)
+            ));
+        }
+    }
     for c in compared {
         // Per channel (normalized and in each channel's unit), then by bin in steps and seconds.
         out.push_str(&format!(

@@ -63,7 +63,8 @@ pub struct Group<'a> {
 }
 
 impl Group<'_> {
-    /// The scores of the seeds that did not diverge (test split, or the long open loop).
+    /// The scores of the seeds that did not diverge (test split, or the long open loop); a test
+    /// forecast that left the rollout bounds counts as diverged, as the paper's ✗.
     pub fn scores(&self, long: bool) -> Vec<&Scores> {
         self.runs
             .iter()
@@ -72,7 +73,7 @@ impl Group<'_> {
                 if long {
                     t.long.as_ref().and_then(|l| l.as_ref().ok())
                 } else {
-                    Some(&t.test)
+                    test_divergence(t).is_none().then_some(&t.test)
                 }
             })
             .collect()
@@ -88,7 +89,8 @@ impl Group<'_> {
             .iter()
             .filter(|o| match &o.result {
                 Err(_) => true,
-                Ok(t) => long && matches!(t.long, Some(Err(_))),
+                Ok(t) if long => matches!(t.long, Some(Err(_))),
+                Ok(t) => test_divergence(t).is_some(),
             })
             .count()
     }
@@ -112,9 +114,19 @@ impl Group<'_> {
         self.runs.iter().find_map(|o| match &o.result {
             Err(e) => Some(e.clone()),
             Ok(t) if long => t.long.as_ref().and_then(|l| l.as_ref().err().cloned()),
-            Ok(_) => None,
+            Ok(t) => test_divergence(t),
         })
     }
+}
+
+/// Why a trained run's test forecast counts as diverged: it left the rollout bounds (its
+/// scores cover only the steps before), as the program's warning says it.
+fn test_divergence(t: &crate::Trained) -> Option<String> {
+    let report = &t.test.model;
+    report
+        .diverged
+        .as_ref()
+        .map(|d| d.sentence(report.layout.sequences()))
 }
 
 /// The groups of `experiment` on `dataset`, in plan order.

@@ -64,10 +64,13 @@ pub fn time_major(data: &Dataset, buf: impl Fn(&Dataset, usize) -> &[f32], dim: 
 }
 
 /// Predicts `raw` (in the data's units) with the long-horizon protocol — the first `context`
-/// steps observed, the rest open loop under the logged actions ([`mts3_train::predict_steps`]) —
-/// and scores
-/// the predictions and "hold the last observation" over the horizon, in bins of
-/// `eval.bin_width` steps.
+/// steps observed, the rest open loop under the logged actions
+/// ([`mts3_train::predict_for_scoring`]) — and scores the predictions and "hold the last
+/// observation" over the horizon, in bins of `eval.bin_width` steps.
+///
+/// A forecast that leaves the rollout bounds is a result, not an error: both are scored on the
+/// steps before the first divergence, the model's bins from there on are ✗
+/// ([`mts3_metrics::Report::diverged`]), and one warning line says so with the remedies.
 pub fn evaluate_model(
     net: &dyn Forecaster,
     normalizer: &Normalizer,
@@ -77,7 +80,7 @@ pub fn evaluate_model(
     threads: usize,
 ) -> Result<Evaluation> {
     let data = normalizer.normalize(raw)?;
-    let mut forecast = mts3_train::predict_steps(net, &data, context, threads)?;
+    let mut forecast = mts3_train::predict_for_scoring(net, &data, context, threads)?;
     let (t_len, n, d) = (data.seq_len(), data.n_sequences(), data.obs_dim());
     let (layout, context) = (forecast.layout, forecast.context);
     let scored = forecast.horizon()?;
@@ -102,6 +105,9 @@ pub fn evaluate_model(
     normalizer.targets.invert(&mut forecast.mean);
     normalizer.targets.invert_variance(&mut forecast.var);
     normalizer.targets.invert(&mut hold);
+    if let Some(d) = &model.diverged {
+        crate::warnings::warn(divergence_warning(d, n, net.kind()));
+    }
     Ok(Evaluation {
         sequences: n,
         context,
@@ -113,6 +119,18 @@ pub fn evaluate_model(
         forecast,
         hold,
     })
+}
+
+/// The one warning line of a forecast that left the rollout bounds: where, how much is scored,
+/// and what helps.
+pub fn divergence_warning(d: &mts3_metrics::Diverged, sequences: usize, kind: &str) -> String {
+    let remedy = if kind == "mts3" {
+        "set `stable_transitions = true` in [model], train longer (`[train] epochs` or \
+         `time_budget_s`), or score a shorter horizon"
+    } else {
+        "train longer (`[train] epochs` or `time_budget_s`) or score a shorter horizon"
+    };
+    format!("{}; remedies: {remedy}", d.sentence(sequences))
 }
 
 impl Evaluation {
@@ -198,10 +216,11 @@ impl Evaluation {
             for (label, r) in [("model", &self.model), ("hold last", &self.hold_last)] {
                 let _ = write!(out, "| {} | {unit} | {label} |", c.name);
                 for b in &r.bins {
+                    let none = if r.diverged.is_some() { "✗" } else { "–" };
                     let cell = b
                         .rmse_per_channel
                         .get(d)
-                        .map_or_else(|| "–".to_string(), |x| fmt_sig(*x));
+                        .map_or_else(|| none.to_string(), |x| fmt_sig(*x));
                     let _ = write!(out, " {cell} |");
                 }
                 let all = r

@@ -278,33 +278,46 @@ pub fn evaluate_long_horizon(
         coverage_levels: setting.coverage_levels.clone(),
         ..EvalConfig::default()
     };
-    match evaluate_model(
-        model.forecaster(),
-        model.normalizer(),
-        &raw,
-        shape.context,
-        &eval,
-        setting.threads.max(1),
-    ) {
-        Err(crate::Error::Model(e)) if e.is_overflow() => {
-            let mut reason = e.to_string();
-            for t in transition_growth(model, shape.horizon)? {
-                reason.push_str(&format!(
-                    "; {} has spectral radius {:.4} (10^{:.1} over {} applications)",
-                    t.name,
-                    t.spectral_radius,
-                    t.log10_growth_over_horizon,
-                    t.applications_over_horizon
-                ));
-            }
-            Err(LongHorizonError::Diverged {
-                kind: model.forecaster().kind(),
-                horizon: shape.horizon,
-                reason,
-            }
-            .into())
+    // The long open loop is an experiment on stability: a forecast that leaves the rollout
+    // bounds is its finding, stated with the transitions' growth, not a partial score (the
+    // evaluation's own warning line is left out: the error says it).
+    let (evaluation, _warning) = crate::warnings::collect(|| {
+        evaluate_model(
+            model.forecaster(),
+            model.normalizer(),
+            &raw,
+            shape.context,
+            &eval,
+            setting.threads.max(1),
+        )
+    });
+    let diverged = |mut reason: String| -> Result<Evaluation> {
+        for t in transition_growth(model, shape.horizon)? {
+            reason.push_str(&format!(
+                "; {} has spectral radius {:.4} (10^{:.1} over {} applications)",
+                t.name, t.spectral_radius, t.log10_growth_over_horizon, t.applications_over_horizon
+            ));
         }
-        other => other,
+        Err(LongHorizonError::Diverged {
+            kind: model.forecaster().kind(),
+            horizon: shape.horizon,
+            reason,
+        }
+        .into())
+    };
+    match evaluation {
+        Ok(ev) => match &ev.model.diverged {
+            Some(d) => diverged(d.sentence(ev.sequences)),
+            None => Ok(ev),
+        },
+        Err(crate::Error::Model(e)) if e.is_overflow() => diverged(e.to_string()),
+        // Diverged before the first predicted step: nothing to score.
+        Err(crate::Error::Metrics(mts3_metrics::MetricsError::Empty { what }))
+            if what.contains("left the bounds") =>
+        {
+            diverged(what)
+        }
+        Err(e) => Err(e),
     }
 }
 

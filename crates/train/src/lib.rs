@@ -39,7 +39,7 @@ pub use error::{ModelError, Result};
 pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};
 pub use mts3_metrics::Forecast;
-pub use predict::{evaluate_nll, predict, predict_horizon, predict_steps};
+pub use predict::{evaluate_nll, predict, predict_for_scoring, predict_horizon, predict_steps};
 pub use presets::{PRESETS, Preset, preset};
 pub use scalar::Scalar;
 pub use trainer::{

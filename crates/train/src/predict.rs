@@ -3,7 +3,7 @@
 //! the rest open loop, and [`evaluate_nll`], its validation score.
 
 use mts3_data::{Batch, Dataset};
-use mts3_metrics::{Forecast, Layout, mean_nll};
+use mts3_metrics::{Divergence, Forecast, Layout, mean_nll};
 use mts3_nn::{Tape, Tensor};
 
 use crate::batch::SeqBatch;
@@ -14,9 +14,6 @@ use crate::micro_batch_rows;
 pub use crate::rollout::{
     ROLLOUT_MEAN_BOUND, ROLLOUT_VAR_BOUND, check_rollout, first_beyond, first_implausible,
 };
-
-/// Predictions of the sequences from index `.0` on: means and variances, time-major.
-type ChunkPrediction = (usize, Vec<f32>, Vec<f32>);
 
 /// Predicts every sequence of `data` (normalized) with the long-horizon protocol (docs/math.md §15): the
 /// first `context_windows` windows observed, the rest predicted open loop under the logged
@@ -40,7 +37,7 @@ pub fn predict<F: Forecaster + ?Sized>(
     threads: usize,
 ) -> Result<Forecast> {
     let context = context_windows.saturating_mul(model.window(data.seq_len()));
-    predict_checked(model, data, context, threads, true, 0)
+    predict_checked(model, data, context, threads, Bounds::Fail, 0)
 }
 
 /// [`predict`] with the context given in steps (`[train] context_steps`): steps `0..context`
@@ -56,7 +53,26 @@ pub fn predict_steps<F: Forecaster + ?Sized>(
     context: usize,
     threads: usize,
 ) -> Result<Forecast> {
-    predict_checked(model, data, context, threads, true, 0)
+    predict_checked(model, data, context, threads, Bounds::Fail, 0)
+}
+
+/// [`predict_steps`] for scoring (docs/math.md (M50a)): a sequence whose rollout leaves the
+/// bounds is predicted up to
+/// the step it did (NaN after) and recorded in the forecast's
+/// [`diverged`](Forecast::diverged), instead of failing the whole prediction; the other
+/// sequences are predicted as by `predict_steps`. Scoring such a forecast
+/// ([`Forecast::horizon`], `mts3_metrics::evaluate`) covers the steps before the first
+/// divergence and says so. `mts3 eval`, `compare`, `reproduce` and a run's evaluation use it.
+///
+/// # Errors
+/// As [`predict`], except [`ModelError::RolloutDiverged`].
+pub fn predict_for_scoring<F: Forecaster + ?Sized>(
+    model: &F,
+    data: &Dataset,
+    context: usize,
+    threads: usize,
+) -> Result<Forecast> {
+    predict_checked(model, data, context, threads, Bounds::Record, 0)
 }
 
 /// [`predict_steps`] for a caller that reads only the horizon and the one-step prediction
@@ -78,22 +94,42 @@ pub fn predict_horizon<F: Forecaster + ?Sized>(
         data,
         context,
         threads,
-        true,
+        Bounds::Fail,
         context.saturating_sub(1),
     )
 }
 
-/// [`predict`], with the rollout bounds (`checked`, through [`Forecaster::predict_with`]) or,
-/// for model selection, finiteness only (through `forward_with`, as training records it): an
-/// epoch whose validation means reach 10⁷ is a bad epoch with a large NLL, not a failure, and a
-/// NaN or infinity scores +∞ either way. Rows before `read_from` are read by nobody
+/// How a prediction holds its rollout to the bounds ([`first_implausible`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Bounds {
+    /// A rollout beyond them is an error ([`ModelError::RolloutDiverged`]).
+    Fail,
+    /// A sequence whose rollout leaves them is predicted up to the step it does, and recorded
+    /// in the forecast ([`Forecast::diverged`]): the scoring protocol's forecast.
+    Record,
+    /// Finiteness only, through `forward_with` as training records it: model selection's
+    /// forecast (an epoch whose validation means reach 10⁷ is a bad epoch with a large NLL, not
+    /// a failure, and a NaN or infinity scores +∞ either way).
+    FiniteOnly,
+}
+
+/// One sequence's (or one chunk's) prediction: the sequences from index `first` on, means and
+/// variances time-major `steps × b × D`, and the sequences that left the bounds.
+struct Chunk {
+    first: usize,
+    mean: Vec<f32>,
+    var: Vec<f32>,
+    diverged: Vec<Divergence>,
+}
+
+/// [`predict`], under `bounds`. Rows before `read_from` are read by nobody
 /// ([`Forecaster::forecast_from`]).
 fn predict_checked<F: Forecaster + ?Sized>(
     model: &F,
     data: &Dataset,
     context: usize,
     threads: usize,
-    checked: bool,
+    bounds: Bounds,
     read_from: usize,
 ) -> Result<Forecast> {
     let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
@@ -107,7 +143,7 @@ fn predict_checked<F: Forecaster + ?Sized>(
     let rows = micro_batch_rows(model.store(), 0, mts3_nn::CacheSizes::detect());
     let chunk = (rows / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
     let starts: Vec<usize> = (0..n).step_by(chunk).collect();
-    let results: Vec<Result<ChunkPrediction>> = std::thread::scope(|scope| {
+    let results: Vec<Result<Chunk>> = std::thread::scope(|scope| {
         let handles: Vec<_> = starts
             .chunks(starts.len().div_ceil(threads))
             .map(|group| {
@@ -116,37 +152,16 @@ fn predict_checked<F: Forecaster + ?Sized>(
                     let mut out = Vec::new();
                     // One tape per thread: a reset tape reuses its buffers.
                     let mut tape = Tape::new();
+                    let protocol = Protocol {
+                        model,
+                        data,
+                        context,
+                        bounds,
+                        read_from,
+                    };
                     for s in group {
                         let idx: Vec<usize> = (s..(s + chunk).min(n)).collect();
-                        let b = idx.len();
-                        let batch = Batch::gather(data, &idx)?;
-                        let observed: Vec<bool> = (0..steps * b).map(|r| r / b < context).collect();
-                        let seq = to_seq(&batch, &observed)?;
-                        tape.reset();
-                        let recorded =
-                            model.forecast_from(model.store(), &mut tape, &seq, checked, read_from);
-                        let (mean, var) = recorded.map_err(|e| match e {
-                            // Name the sequence in the dataset, not in its chunk.
-                            ModelError::RolloutDiverged {
-                                level,
-                                step,
-                                steps,
-                                sequence,
-                                value,
-                            } => ModelError::RolloutDiverged {
-                                level,
-                                step,
-                                steps,
-                                sequence: s + sequence,
-                                value,
-                            },
-                            e => e,
-                        })?;
-                        out.push((
-                            s,
-                            tape.value(mean)?.as_slice().to_vec(),
-                            tape.value(var)?.as_slice().to_vec(),
-                        ));
+                        out.push(protocol.chunk(&mut tape, &idx)?);
                     }
                     Ok(out)
                 })
@@ -160,27 +175,14 @@ fn predict_checked<F: Forecaster + ?Sized>(
             })
             .collect()
     });
+    let mut diverged = Vec::new();
     for r in results {
-        let (s, m, v) = r?;
-        // An unstable (e.g. untrained) transition can overflow over a long open-loop horizon:
-        // say so instead of returning infinities.
-        // (`predict_with` has checked; this guards a forecaster that overrides it, and is the
-        // finiteness check of model selection.)
-        let bad = if checked {
-            first_implausible(&m, dim, &v, dim)
-        } else {
-            first_beyond(&m, dim, f64::MAX, "mean").or(first_beyond(&v, dim, f64::MAX, "variance"))
-        };
-        if let Some((row, value)) = bad {
-            let b = m.len() / (steps * dim);
-            return Err(ModelError::RolloutDiverged {
-                level: "the model's output".into(),
-                step: row / b.max(1),
-                steps,
-                sequence: s + row % b.max(1),
-                value,
-            });
-        }
+        let Chunk {
+            first: s,
+            mean: m,
+            var: v,
+            diverged: d,
+        } = r?;
         let b = m.len() / (steps * dim);
         for t in 0..steps {
             for j in 0..b {
@@ -190,9 +192,177 @@ fn predict_checked<F: Forecaster + ?Sized>(
                 var[dst..dst + dim].copy_from_slice(&v[src..src + dim]);
             }
         }
+        diverged.extend(d);
     }
     let layout = Layout::new(steps, n, dim)?;
-    Ok(Forecast::new(layout, context, mean, var)?)
+    Ok(Forecast::new(layout, context, mean, var)?.with_divergences(diverged)?)
+}
+
+/// What every chunk of one prediction shares.
+struct Protocol<'a, F: ?Sized> {
+    model: &'a F,
+    data: &'a Dataset,
+    context: usize,
+    bounds: Bounds,
+    read_from: usize,
+}
+
+impl<F: Forecaster + ?Sized> Protocol<'_, F> {
+    /// The prediction of the sequences `idx` (consecutive). Under [`Bounds::Record`] a chunk
+    /// whose rollout leaves the bounds is halved until each sequence that does is alone, and
+    /// that one is predicted up to the step it left them at (NaN after): the other sequences'
+    /// predictions are those of a rollout that held.
+    fn chunk(&self, tape: &mut Tape<f32>, idx: &[usize]) -> Result<Chunk> {
+        let steps = self.data.seq_len();
+        match self.record(tape, idx, steps) {
+            Ok((mean, var)) => Ok(Chunk {
+                first: idx[0],
+                mean,
+                var,
+                diverged: Vec::new(),
+            }),
+            Err(ModelError::RolloutDiverged {
+                level,
+                step,
+                sequence,
+                value,
+                ..
+            }) if self.bounds == Bounds::Record => {
+                if idx.len() > 1 {
+                    let (a, b) = idx.split_at(idx.len() / 2);
+                    let (a, b) = (self.chunk(tape, a)?, self.chunk(tape, b)?);
+                    return Ok(interleave(a, b, steps, self.data.obs_dim()));
+                }
+                let divergence = Divergence {
+                    sequence,
+                    step,
+                    left_at: step,
+                    level,
+                    value,
+                };
+                self.prefix(tape, idx[0], divergence)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Sequence `s`, whose rollout left the bounds at `divergence.left_at`: its prediction over
+    /// the longest length the model takes (a multiple of its top stride) that ends before that
+    /// step, NaN after; `divergence.step` becomes the first row it has no prediction for.
+    fn prefix(&self, tape: &mut Tape<f32>, s: usize, mut divergence: Divergence) -> Result<Chunk> {
+        let (steps, dim) = (self.data.seq_len(), self.data.obs_dim());
+        let mut mean = vec![f32::NAN; steps * dim];
+        let mut var = vec![f32::NAN; steps * dim];
+        divergence.step = 0;
+        // A shorter rollout of a causal model computes the same rows up to rounding; should
+        // rounding move the divergence earlier, the shorter length is tried in turn.
+        let mut end = divergence.left_at;
+        while let Some(keep) = (1..=end).rev().find(|&k| self.model.check_steps(k).is_ok()) {
+            match self.record(tape, &[s], keep) {
+                Ok((m, v)) => {
+                    mean[..keep * dim].copy_from_slice(&m);
+                    var[..keep * dim].copy_from_slice(&v);
+                    divergence.step = keep;
+                    break;
+                }
+                Err(ModelError::RolloutDiverged {
+                    level, step, value, ..
+                }) if step < end => {
+                    divergence = Divergence {
+                        sequence: s,
+                        step: 0,
+                        left_at: step,
+                        level,
+                        value,
+                    };
+                    end = step;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(Chunk {
+            first: s,
+            mean,
+            var,
+            diverged: vec![divergence],
+        })
+    }
+
+    /// The model's forecast of the sequences `idx` (consecutive), their first `steps` steps,
+    /// time-major; a divergence names the sequence in the dataset.
+    fn record(
+        &self,
+        tape: &mut Tape<f32>,
+        idx: &[usize],
+        steps: usize,
+    ) -> Result<(Vec<f32>, Vec<f32>)> {
+        let b = idx.len();
+        let batch = Batch::gather(self.data, idx)?;
+        let observed: Vec<bool> = (0..steps * b).map(|r| r / b < self.context).collect();
+        let seq = to_seq(&batch, &observed, steps)?;
+        tape.reset();
+        let checked = self.bounds != Bounds::FiniteOnly;
+        let (mean, var) = self
+            .model
+            .forecast_from(self.model.store(), tape, &seq, checked, self.read_from)
+            .map_err(|e| match e {
+                // Name the sequence in the dataset, not in its chunk.
+                ModelError::RolloutDiverged {
+                    level,
+                    step,
+                    steps,
+                    sequence,
+                    value,
+                } => ModelError::RolloutDiverged {
+                    level,
+                    step,
+                    steps,
+                    sequence: idx[0] + sequence,
+                    value,
+                },
+                e => e,
+            })?;
+        let (m, v) = (tape.value(mean)?.as_slice(), tape.value(var)?.as_slice());
+        let dim = self.data.obs_dim();
+        // `predict_with` has checked; this guards a forecaster that overrides it, and is the
+        // finiteness check of model selection.
+        let bad = if checked {
+            first_implausible(m, dim, v, dim)
+        } else {
+            first_beyond(m, dim, f64::MAX, "mean").or(first_beyond(v, dim, f64::MAX, "variance"))
+        };
+        if let Some((row, value)) = bad {
+            return Err(ModelError::RolloutDiverged {
+                level: "the model's output".into(),
+                step: row / b.max(1),
+                steps,
+                sequence: idx[0] + row % b.max(1),
+                value,
+            });
+        }
+        Ok((m.to_vec(), v.to_vec()))
+    }
+}
+
+/// Chunks `a` and `b` (consecutive sequences, `a` first) as one.
+fn interleave(a: Chunk, b: Chunk, steps: usize, dim: usize) -> Chunk {
+    let (na, nb) = (a.mean.len() / (steps * dim), b.mean.len() / (steps * dim));
+    let mut mean = Vec::with_capacity(a.mean.len() + b.mean.len());
+    let mut var = Vec::with_capacity(mean.capacity());
+    for t in 0..steps {
+        mean.extend_from_slice(&a.mean[t * na * dim..(t + 1) * na * dim]);
+        mean.extend_from_slice(&b.mean[t * nb * dim..(t + 1) * nb * dim]);
+        var.extend_from_slice(&a.var[t * na * dim..(t + 1) * na * dim]);
+        var.extend_from_slice(&b.var[t * nb * dim..(t + 1) * nb * dim]);
+    }
+    let mut diverged = a.diverged;
+    diverged.extend(b.diverged);
+    Chunk {
+        first: a.first,
+        mean,
+        var,
+        diverged,
+    }
 }
 
 /// Mean NLL per step (normalized, summed over channels) of the long-horizon forecast over its
@@ -211,7 +381,7 @@ pub fn evaluate_nll<F: Forecaster + ?Sized>(
     threads: usize,
 ) -> Result<f64> {
     // The scored targets are `context..T` (`Forecast::horizon`): nothing reads the rows before.
-    let f = match predict_checked(model, data, context, threads, false, context) {
+    let f = match predict_checked(model, data, context, threads, Bounds::FiniteOnly, context) {
         Ok(f) => f,
         // An open-loop prediction that overflows (an unstable model early in training, over a
         // long horizon) is infinitely bad, not a failure: model selection passes it over.
@@ -239,13 +409,17 @@ pub(crate) fn time_major_targets(data: &Dataset) -> Vec<f32> {
 }
 
 /// The model's input for `batch` with these observation flags (time-major).
-pub(crate) fn to_seq(batch: &Batch, observed: &[bool]) -> Result<SeqBatch<f32>> {
-    let (b, t) = (batch.batch(), batch.seq_len());
+/// The model's input for the first `steps` steps of `batch` with these observation flags
+/// (time-major: the first `steps · B` rows).
+pub(crate) fn to_seq(batch: &Batch, observed: &[bool], steps: usize) -> Result<SeqBatch<f32>> {
+    let b = batch.batch();
+    let t = steps.min(batch.seq_len());
+    let (od, ad) = (batch.obs_dim(), batch.act_dim());
     Ok(SeqBatch {
         batch: b,
         steps: t,
-        obs: Tensor::from_slice(t * b, batch.obs_dim(), batch.obs())?,
-        act: Tensor::from_slice(t * b, batch.act_dim(), batch.act())?,
-        observed: observed.to_vec(),
+        obs: Tensor::from_slice(t * b, od, &batch.obs()[..t * b * od])?,
+        act: Tensor::from_slice(t * b, ad, &batch.act()[..t * b * ad])?,
+        observed: observed[..t * b].to_vec(),
     })
 }

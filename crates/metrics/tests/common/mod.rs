@@ -21,6 +21,7 @@ pub fn gauss(layout: Layout, mean: &[f32], var: &[f32]) -> Forecast {
         context: 0,
         mean: mean.to_vec(),
         var: var.to_vec(),
+        diverged: Vec::new(),
     }
 }
 

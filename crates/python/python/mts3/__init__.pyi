@@ -111,7 +111,11 @@ class Model:
         """Scores the long-horizon protocol on ``obs`` ``(N, T + 1, D)`` under ``act``
         ``(N, T, A)``: the first ``context_steps`` observed (default: as in training), the
         rest predicted. Returns the scores (RMSE, NLL, CRPS, coverage per horizon bin, and
-        hold-last's) as a dict; ``"table"`` holds them as the tables of ``mts3 eval``."""
+        hold-last's) as a dict; ``"table"`` holds them as the tables of ``mts3 eval``.
+
+        A forecast that leaves the plausible range is scored on the steps before it did:
+        ``"diverged"`` says where and in how many sequences (``None`` when it held), the
+        table marks the bins after it ✗, and the ``mts3`` logger warns once."""
     def filter(self) -> Filter:
         """A streaming filter of this MTS3 model."""
 

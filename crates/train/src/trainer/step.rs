@@ -169,7 +169,7 @@ impl TrainStep {
                                     .extend_from_slice(&mask.observed()[t * n + s0..t * n + s1]);
                             }
                             wk.batch.gather_into(data, micro)?;
-                            let seq = to_seq(&wk.batch, &wk.observed)?;
+                            let seq = to_seq(&wk.batch, &wk.observed, wk.batch.seq_len())?;
                             let targets = Tensor::from_slice(
                                 steps * micro.len(),
                                 wk.batch.obs_dim(),

@@ -1,0 +1,58 @@
+//! A forecast that leaves the rollout bounds is a result, not a failure: `mts3 eval` of a
+//! checkpoint whose slow transition was made unstable exits 0 with the scores of the steps
+//! before the divergence, the bins after it marked ✗, and one warning line naming the remedies.
+
+use mts3::checkpoint::Checkpoint;
+use mts3::network::Network;
+
+use crate::program;
+use program::{TINY, bin, run, stderr, tmp, train_quiet};
+
+#[test]
+fn eval_of_a_diverging_checkpoint_writes_its_scores_and_marks_the_bins_after() {
+    let dir = tmp("diverged-eval");
+    let cfg = dir.join("tiny.toml");
+    // Test sequences of 300 steps, so that the open loop has room to diverge.
+    let config = TINY
+        .replace("epochs = 4", "epochs = 1")
+        .replace("trajectories = 12", "trajectories = 10")
+        .replace("trajectory_steps = 200", "trajectory_steps = 300")
+        .replace("seq_len = 60", "seq_len = 300")
+        .replace("window_stride = 30", "window_stride = 300");
+    std::fs::write(&cfg, config).unwrap();
+    let out = dir.join("run");
+    let o = train_quiet(&cfg, &out, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    // The slow transition an optimiser step might leave, scaled out of the stable range.
+    let path = out.join("checkpoint.safetensors");
+    let mut ck = Checkpoint::load(&path).unwrap();
+    let Network::Mts3(net) = &mut ck.model else {
+        panic!("the tiny config trains MTS3")
+    };
+    let x = net.slow[0].x;
+    for v in net.store.value_mut(x).unwrap().as_mut_slice() {
+        *v *= 8.0;
+    }
+    net.limit_transitions().unwrap();
+    ck.save(&path).unwrap();
+
+    let o = run(bin()
+        .args(["eval", "--checkpoint"])
+        .arg(&out));
+    let (text, err) = (String::from_utf8_lossy(&o.stdout), stderr(&o));
+    assert!(o.status.success(), "exit {:?}: {err}", o.status.code());
+    assert!(!err.contains("panicked") && !err.contains("error:"), "{err}");
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning: ")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(warnings[0].contains("left the bounds") && warnings[0].contains("remedies"), "{err}");
+    assert!(text.contains("| ✗ |"), "{text}");
+    assert!(text.contains("✗: the open-loop prediction left the bounds at horizon step"), "{text}");
+    // The bins before the divergence have numbers.
+    let first_bin = text
+        .lines()
+        .find(|l| l.starts_with("| 1–50"))
+        .unwrap_or_else(|| panic!("no first bin in {text}"));
+    assert!(!first_bin.contains('✗'), "{first_bin}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
