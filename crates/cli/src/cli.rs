@@ -183,7 +183,7 @@ fn refuse_config_inside(config: &Path, dir: &Path) -> Result<()> {
 
 /// `mts3 resume`.
 pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> {
-    let cfg = RunConfig::load(&dir.join(mts3_run::run::CONFIG_FILE))?;
+    let cfg = RunConfig::load_run_folder(&dir.join(mts3_run::run::CONFIG_FILE))?;
     let opts = RunOptions {
         progress: terminal_progress(quiet),
         stop_after,

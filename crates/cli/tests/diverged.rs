@@ -18,7 +18,9 @@ fn eval_of_a_diverging_checkpoint_writes_its_scores_and_marks_the_bins_after() {
         .replace("trajectories = 12", "trajectories = 10")
         .replace("trajectory_steps = 200", "trajectory_steps = 300")
         .replace("seq_len = 60", "seq_len = 300")
-        .replace("window_stride = 30", "window_stride = 300");
+        .replace("window_stride = 30", "window_stride = 300")
+        // The paper's model: a stable one would be projected back when it is loaded.
+        .replace("decoder_hidden = 8", "decoder_hidden = 8\nstable_transitions = false");
     std::fs::write(&cfg, config).unwrap();
     let out = dir.join("run");
     let o = train_quiet(&cfg, &out, &[]);
@@ -37,17 +39,24 @@ fn eval_of_a_diverging_checkpoint_writes_its_scores_and_marks_the_bins_after() {
     net.limit_transitions().unwrap();
     ck.save(&path).unwrap();
 
-    let o = run(bin()
-        .args(["eval", "--checkpoint"])
-        .arg(&out));
+    let o = run(bin().args(["eval", "--checkpoint"]).arg(&out));
     let (text, err) = (String::from_utf8_lossy(&o.stdout), stderr(&o));
     assert!(o.status.success(), "exit {:?}: {err}", o.status.code());
-    assert!(!err.contains("panicked") && !err.contains("error:"), "{err}");
+    assert!(
+        !err.contains("panicked") && !err.contains("error:"),
+        "{err}"
+    );
     let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning: ")).collect();
     assert_eq!(warnings.len(), 1, "{err}");
-    assert!(warnings[0].contains("left the bounds") && warnings[0].contains("remedies"), "{err}");
+    assert!(
+        warnings[0].contains("left the bounds") && warnings[0].contains("remedies"),
+        "{err}"
+    );
     assert!(text.contains("| ✗ |"), "{text}");
-    assert!(text.contains("✗: the open-loop prediction left the bounds at horizon step"), "{text}");
+    assert!(
+        text.contains("✗: the open-loop prediction left the bounds at horizon step"),
+        "{text}"
+    );
     // The bins before the divergence have numbers.
     let first_bin = text
         .lines()

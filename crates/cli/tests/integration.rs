@@ -11,6 +11,7 @@ mod implausible;
 mod kinds;
 mod long_horizon;
 mod messages;
+mod old_checkpoint;
 mod own_logs;
 mod program;
 mod run_folder;

@@ -144,6 +144,7 @@ fn mts3_and_gru_predict_a_hundred_windows_against_hold_last() {
 fn paper_init_overflows_with_a_typed_error() {
     let mut cfg = tiny("mts3");
     cfg.mts3_mut().unwrap().compat.transition_init = false;
+    cfg.mts3_mut().unwrap().stable_transitions = false;
     let model = train_cfg(cfg, "paper-init");
     let fast = &mts3::long_horizon::transition_growth(&model, 3000).unwrap()[0];
     assert_eq!(fast.name, "fast.A");

@@ -414,7 +414,7 @@ pub fn resume(
     let file = run_dir.join(mts3::run::CONFIG_FILE);
     let text = std::fs::read_to_string(&file)
         .map_err(|e| crate::error::to_py(mts3::Error::io(&file, e)))?;
-    let cfg = RunConfig::from_toml_given_data(&text, &file).py()?;
+    let cfg = RunConfig::from_run_folder_toml_given_data(&text, &file).py()?;
     let data = Arrays { obs, act, val };
     run(
         py,

@@ -214,7 +214,7 @@ fn sweep_figure(dataset: &str, gs: &[Group<'_>], stem: &Path) -> Result<()> {
         "H·Δt [s]",
         "RMSE over the horizon (log scale)",
         &[Curve {
-            label: "MTS3",
+            label: crate::plan::STABLE_LABEL,
             x: &x,
             y: &y,
             band: Some(&band),

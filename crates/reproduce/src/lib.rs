@@ -309,7 +309,7 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
     };
     let finished = checkpoint.is_file() && eval_json.is_file();
     let (model, test_data, test) = if finished {
-        let cfg = RunConfig::load(&dir.join(CONFIG_FILE))?;
+        let cfg = RunConfig::load_run_folder(&dir.join(CONFIG_FILE))?;
         let model = Model::load(&checkpoint)?;
         let test_data = mts3_run::splits::load(&cfg.data, cfg.data.seq_len)?
             .test

@@ -209,6 +209,12 @@ pub fn base_config(
     cfg.eval.bin_width = (horizon.div_ceil(5)).div_ceil(h).max(1) * h;
     cfg.train.seed = seed;
     cfg.train.time_budget_s = 0.0;
+    // The paper's MTS3 is what the experiments reproduce (a run's default is stable MTS3);
+    // the `models` experiment trains stable MTS3 beside it, and the H sweep and the levels
+    // run on stable MTS3 ([`STABLE`]).
+    if let Some(m) = cfg.model.as_mts3_mut() {
+        m.stable_transitions = false;
+    }
     cfg.train.patience = 0;
     cfg.name = dataset.to_string();
     Ok(cfg)
@@ -286,10 +292,13 @@ pub const ABLATIONS: &[(&str, &[Key])] = &[
     ),
 ];
 
-/// The keys of MTS3 with stable transitions, a row of the `models` experiment.
+/// The keys of MTS3 with stable transitions (a run's default): a row of the `models`
+/// experiment, and the model of the H sweep and of the levels.
 pub const STABLE: &[Key] = &[("model", "stable_transitions", Value::Bool(true))];
 /// Its label.
-pub const STABLE_LABEL: &str = "MTS3, stable transitions";
+pub const STABLE_LABEL: &str = "MTS3 (stable)";
+/// The label of the paper's MTS3 (`stable_transitions = false`) in the `models` experiment.
+pub const PAPER_LABEL: &str = "MTS3 (paper)";
 
 /// A config value of [`ABLATIONS`].
 #[derive(Debug, Clone, Copy)]
@@ -345,17 +354,16 @@ pub fn plan(
             }
             for seed in seeds.clone() {
                 let cfg = base_config(dataset, kind, seed, budget, schunk_dir)?;
-                runs.push(spec(
-                    dataset,
-                    Experiment::Models,
-                    display_name(kind),
-                    kind,
-                    cfg,
-                ));
+                let label = if *kind == "mts3" {
+                    PAPER_LABEL
+                } else {
+                    display_name(kind)
+                };
+                runs.push(spec(dataset, Experiment::Models, label, kind, cfg));
             }
-            // MTS3 with its transitions kept stable (`[model] stable_transitions = true`, not
-            // the paper's): the measured fix of the long open loops (docs/RESULTS.md), next to the
-            // paper's MTS3.
+            // MTS3 with its transitions kept stable (`[model] stable_transitions = true`, a run's
+            // default, not the paper's): the measured fix of the long open loops
+            // (docs/RESULTS.md), next to the paper's MTS3.
             if *kind == "mts3" {
                 for seed in seeds.clone() {
                     let base = base_config(dataset, kind, seed, budget, schunk_dir)?;
@@ -396,7 +404,8 @@ pub fn plan(
         }
         for &h in sweep {
             for seed in seeds.clone() {
-                let mut cfg = base_config(dataset, "mts3", seed, budget, schunk_dir)?;
+                let base = base_config(dataset, "mts3", seed, budget, schunk_dir)?;
+                let mut cfg = with_keys(&base, STABLE)?;
                 set_strides(&mut cfg, &[h], H_SWEEP_CONTEXT)?;
                 runs.push(spec(
                     dataset,
@@ -412,7 +421,8 @@ pub fn plan(
         && sel.includes(LEVELS_DATASET, "mts3", "levels")
     {
         for seed in seeds.clone() {
-            let two = base_config(LEVELS_DATASET, "mts3", seed, budget, schunk_dir)?;
+            let base = base_config(LEVELS_DATASET, "mts3", seed, budget, schunk_dir)?;
+            let two = with_keys(&base, STABLE)?;
             let mut three = two.clone();
             let context = two.train.context_windows * two.model.window();
             set_strides(&mut three, &THREE_LEVEL_STRIDES, context)?;

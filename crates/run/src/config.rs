@@ -273,6 +273,17 @@ fn has_key(text: &str, section: &str, key: &str) -> bool {
     })
 }
 
+/// `text` with an empty `[data]` table appended where it has none (its default section; a text
+/// that does not parse is left for `parse_toml` to report on its own lines).
+fn with_data_section(text: &str) -> String {
+    let has_data = toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("data"));
+    if has_data {
+        text.to_string()
+    } else {
+        format!("{text}\n[data]\n")
+    }
+}
+
 fn bad(path: &Path, reason: impl Into<String>) -> Error {
     Error::Config {
         path: path.to_owned(),
@@ -280,32 +291,60 @@ fn bad(path: &Path, reason: impl Into<String>) -> Error {
     }
 }
 
+/// Who wrote a config file, which decides what a key left out means.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Writer {
+    /// A user: a key left out takes today's user-facing default (`stable_transitions = true`
+    /// for MTS3).
+    User,
+    /// The program, into a run folder (`config.toml`): read as it was written. Every key is
+    /// written since `stable_transitions` is; a folder of an older version left it out only
+    /// when it was off, so there it means off.
+    RunFolder,
+}
+
 impl RunConfig {
     /// Parses a TOML config; `path` names it in errors and anchors relative data paths.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self> {
-        let cfg = Self::parse_toml(text, path)?;
+        let cfg = Self::parse_toml(text, path, Writer::User)?;
         cfg.validate(path)?;
         Ok(cfg)
+    }
+
+    /// Parses a run folder's `config.toml` (what [`to_toml`](Self::to_toml) wrote, in this
+    /// version or an older one) as it was written: a key an older version left out keeps the
+    /// meaning it had (an MTS3 without `stable_transitions` is the paper's model), where
+    /// [`from_toml`](Self::from_toml) gives a user's file today's defaults.
+    pub fn from_run_folder_toml(text: &str, path: &Path) -> Result<Self> {
+        let cfg = Self::parse_toml(text, path, Writer::RunFolder)?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// [`from_run_folder_toml`](Self::from_run_folder_toml) for a run whose data the caller
+    /// gives as arrays (the Python package's `resume`).
+    pub fn from_run_folder_toml_given_data(text: &str, path: &Path) -> Result<Self> {
+        let cfg = Self::parse_toml(&with_data_section(text), path, Writer::RunFolder)?;
+        cfg.validate_given_data(path)?;
+        Ok(cfg)
+    }
+
+    /// Reads a run folder's `config.toml` ([`from_run_folder_toml`](Self::from_run_folder_toml)).
+    pub fn load_run_folder(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_run_folder_toml(&text, path)
     }
 
     /// [`from_toml`](Self::from_toml) for a run whose data the caller gives as arrays (the
     /// Python package): the `[data]` section and its source may be left out
     /// ([`validate_given_data`](Self::validate_given_data)); every other key is checked alike.
     pub fn from_toml_given_data(text: &str, path: &Path) -> Result<Self> {
-        let has_data = toml::from_str::<toml::Table>(text).is_ok_and(|t| t.contains_key("data"));
-        // An empty `[data]` table appended after the text's own tables is its default section;
-        // a text that does not parse is reported by `parse_toml` on its own lines.
-        let text = if has_data {
-            text.to_string()
-        } else {
-            format!("{text}\n[data]\n")
-        };
-        let cfg = Self::parse_toml(&text, path)?;
+        let cfg = Self::parse_toml(&with_data_section(text), path, Writer::User)?;
         cfg.validate_given_data(path)?;
         Ok(cfg)
     }
 
-    fn parse_toml(text: &str, path: &Path) -> Result<Self> {
+    fn parse_toml(text: &str, path: &Path, writer: Writer) -> Result<Self> {
         let mut cfg: RunConfig = toml::from_str(text).map_err(|e| {
             // toml's message spans several lines with a source excerpt; keep its first line
             // and the key it names.
@@ -332,6 +371,14 @@ impl RunConfig {
         // default epoch count: epochs = 0 is no epoch limit.
         if cfg.train.time_budget_s > 0.0 && !has_key(text, "train", "epochs") {
             cfg.train.epochs = 0;
+        }
+        // MTS3 is stable unless the config says otherwise (or an older run folder's left it
+        // out, which meant the paper's model).
+        if writer == Writer::User
+            && !has_key(text, "model", "stable_transitions")
+            && let Some(m) = cfg.model.as_mts3_mut()
+        {
+            m.stable_transitions = true;
         }
         Ok(cfg)
     }
@@ -400,7 +447,9 @@ impl RunConfig {
                 rate_hz: Some(p.rate_hz),
                 ..DataConfig::default()
             },
-            model: ModelSpec::Mts3(mts3_ssm::ModelConfig::from_preset(&p, 0, 0)),
+            model: ModelSpec::Mts3(crate::network::user_mts3(
+                mts3_ssm::ModelConfig::from_preset(&p, 0, 0),
+            )),
             train: p.train_config(),
             eval: EvalConfig::default(),
             run: RunSection::default(),

@@ -243,7 +243,7 @@ pub fn scoring_data(
     data: Option<&Path>,
 ) -> Result<(mts3_data::Dataset, Option<RunConfig>)> {
     let run_dir = checkpoint.parent().unwrap_or(Path::new("."));
-    let run_cfg = RunConfig::load(&run_dir.join(crate::run_folder::CONFIG_FILE)).ok();
+    let run_cfg = RunConfig::load_run_folder(&run_dir.join(crate::run_folder::CONFIG_FILE)).ok();
     let mut data_cfg = match &run_cfg {
         Some(c) => c.data.clone(),
         None => crate::config::DataConfig::default(),

@@ -43,9 +43,21 @@ pub enum ModelSpec {
     MultiTransformer(MultiTransformerConfig),
 }
 
+/// MTS3 as a run gets it where its config does not say otherwise: `config` with
+/// `stable_transitions = true`. The paper's model (`ModelConfig::default()`, `stable_transitions
+/// = false`) is one key away; its initial transition has spectral radius √1.04 > 1, so until it
+/// has converged its long open loops grow without bound (docs/configs.md, "stable_transitions").
+pub fn user_mts3(config: ModelConfig) -> ModelConfig {
+    ModelConfig {
+        stable_transitions: true,
+        ..config
+    }
+}
+
+/// The user-facing default: MTS3 with stable transitions ([`user_mts3`]).
 impl Default for ModelSpec {
     fn default() -> Self {
-        Self::Mts3(ModelConfig::default())
+        Self::Mts3(user_mts3(ModelConfig::default()))
     }
 }
 
@@ -164,7 +176,7 @@ impl ModelSpec {
     pub fn for_preset(kind: &str, preset: &Preset) -> std::result::Result<Self, String> {
         let (name, h, m) = (preset.name, preset.window, preset.latent);
         let mut spec = match kind {
-            "mts3" => Self::Mts3(mts3_ssm::ModelConfig::from_preset(preset, 0, 0)),
+            "mts3" => Self::Mts3(user_mts3(mts3_ssm::ModelConfig::from_preset(preset, 0, 0))),
             "lstm" | "gru" => {
                 let c = RecurrentConfig::for_dataset(name).unwrap_or_else(|| RecurrentConfig {
                     latent_obs: m,

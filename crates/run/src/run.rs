@@ -556,7 +556,7 @@ impl Trainer {
     /// Continues the stopped run in `dir` (its `config.toml` and `train-state.safetensors`).
     pub fn resume(dir: impl AsRef<Path>) -> Result<RunSummary> {
         let dir = dir.as_ref();
-        let cfg = RunConfig::load(&dir.join(CONFIG_FILE))?;
+        let cfg = RunConfig::load_run_folder(&dir.join(CONFIG_FILE))?;
         match run_training(cfg, dir, RunMode::Resume, &RunOptions::default())? {
             RunOutcome::Finished(s) => Ok(*s),
             RunOutcome::Stopped { epochs } => Err(Error::Usage(format!(

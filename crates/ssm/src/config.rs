@@ -143,15 +143,16 @@ pub struct ModelConfig {
     pub truncate_gradients: bool,
     /// Truncation window of a one-level model in steps (0 = whole sequence).
     pub tbptt: usize,
-    /// Keep every transition stable (not in the paper; default `false`): after initialisation
+    /// Keep every transition stable (not in the paper; `false` here, the paper's model, while a
+    /// run's config defaults to `true`: `mts3_run::network::user_mts3`): after initialisation
     /// and after every optimiser step, the fast transition `A` and each slow level's `X` are
     /// rescaled so that their mean map has spectral radius at most
     /// [`STABLE_RADIUS`](crate::stable::STABLE_RADIUS) `< 1` and their factorized covariance map
     /// at most its square ([`limit_transition`](crate::stable::limit_transition), a projection
     /// outside the gradient). An open loop under bounded inputs is then bounded, however long
     /// the horizon; the paper's initial `A` has radius √1.04 ≈ 1.02 per step (10²⁵ over 3000
-    /// steps). Written to config files only when on.
-    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    /// steps). Always written, so that every file records the choice; a file of an older
+    /// version without it (written only when on) means `false`, the serde default.
     pub stable_transitions: bool,
     /// Public-code behaviours.
     pub compat: Compat,

@@ -298,6 +298,9 @@ impl Checkpoint {
         }
         file.no_other_tensors(&names, "parameters of the stored `model_config`")?;
         file.verify_checksum()?;
+        // The constraints the config asks for (MTS3's `stable_transitions`) hold for what is
+        // loaded too, whoever wrote the file.
+        model.forecaster_mut().constrain()?;
         Ok(Self {
             model,
             normalizer,

@@ -5,6 +5,8 @@
 use std::path::Path;
 
 use mts3_train::Forecaster;
+
+use crate::network::ModelSpec;
 use mts3_train::{TrainProgress, TrainState};
 
 use super::TRAIN_STATE_FORMAT;
@@ -63,7 +65,15 @@ pub fn train_state_from_bytes<F: Forecaster + ?Sized>(
     model: &F,
 ) -> Result<TrainState> {
     let file = Reader::open(bytes, path, TRAIN_STATE_FORMAT)?;
-    let progress: TrainProgress = file.json("train_progress", "a training progress record")?;
+    let mut progress: TrainProgress = file.json("train_progress", "a training progress record")?;
+    // The model's configuration as this version writes it: a state of an older version left
+    // out keys at their defaults (MTS3's `stable_transitions` when off), which the resume
+    // comparison would otherwise count as a difference.
+    if let Ok(spec) = ModelSpec::from_json(&progress.model_kind, progress.model_config.clone())
+        && let Ok(v) = spec.fields_json()
+    {
+        progress.model_config = v;
+    }
     let store = model.store();
     let mut param_names = Vec::with_capacity(store.len());
     let mut param_shapes = Vec::with_capacity(store.len());
