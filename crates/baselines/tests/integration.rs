@@ -6,4 +6,5 @@
 mod hold_last;
 mod recurrent;
 mod rkn;
+mod stable_rkn;
 mod transformers;

@@ -121,7 +121,8 @@ pub use row_product::RowProduct;
 pub use scalar::Real;
 pub use set_update::{set_update, set_update_backward, set_update_precision_form};
 pub use stability::{
-    covariance_map_radius, limit_factorized_transition, limit_spectral_radius, spectral_radius,
+    STABLE_RADIUS, covariance_map_radius, limit_factorized_transition, limit_spectral_norm,
+    limit_spectral_radius, spectral_norm, spectral_radius,
 };
 pub use task_term::{TaskTerm, task_term_backward_input, task_term_backward_params};
 pub use transition::{FactorizedTransition, TransitionGrad};

@@ -3,6 +3,12 @@
 //! rescales `M` so that `ρ(M) ≤ r` (the `stable_transitions` option of MTS3: an open-loop mean
 //! then cannot grow exponentially, however long the horizon).
 //!
+//! A radius below 1 holds a fixed transition's open loop; a transition that changes every step (a
+//! mixture of bases, as the RKN's) needs a norm: every basis of spectral norm `‖A⁽ᵏ⁾‖₂ ≤ r` makes
+//! every convex mixture `Σ αₖ A⁽ᵏ⁾` contract too (`‖Σ αₖ A⁽ᵏ⁾‖₂ ≤ Σ αₖ ‖A⁽ᵏ⁾‖₂ ≤ r`), its mean
+//! map and its factorized covariance map alike (docs/math.md (M42a)):
+//! [`limit_spectral_norm`].
+//!
 //! The radius is Gelfand's formula `ρ = lim ‖Mᵏ‖^{1/k}` at `k = 2⁴⁰`: forty squarings of `M`,
 //! each rescaled to Frobenius norm 1 so that nothing overflows. The Frobenius norm overestimates
 //! `ρᵏ` by at most a factor polynomial in `k` (Jordan blocks), which the `k`-th root takes to 1
@@ -90,6 +96,67 @@ pub fn limit_spectral_radius<T: Real>(m: &mut [T], n: usize, max_radius: f64) ->
         m.iter_mut().for_each(|v| *v *= s);
     }
     Ok(rho)
+}
+
+/// The radius below which a run's stable transitions hold every transition (MTS3's `A` and `X`,
+/// the RKN's and HiP-RSSM's bases): strictly below 1, so that an open loop under bounded inputs
+/// stays bounded for any horizon. At exactly 1 a constant input is integrated (the mean grows
+/// linearly, a Jordan block polynomially); the margin 10⁻⁴ is far above the `f32` rounding of
+/// the rescaled entries (~6·10⁻⁸ relative), so rounding cannot push a transition back to 1.
+pub const STABLE_RADIUS: f64 = 0.9999;
+
+/// The spectral norm `‖m‖₂` (largest singular value) of the row-major `n × n` matrix `m`,
+/// computed in `f64` (faer's SVD).
+///
+/// # Errors
+/// [`BeliefError::Shape`] unless `m.len() = n²`; [`BeliefError::NonFinite`] for a NaN or
+/// infinite entry.
+pub fn spectral_norm<T: Real>(m: &[T], n: usize) -> Result<f64> {
+    check_len("spectral_norm matrix", m.len(), n * n)?;
+    if let Some((index, v)) = m.iter().enumerate().find(|(_, v)| !v.to_f64().is_finite()) {
+        return Err(BeliefError::NonFinite {
+            what: "spectral_norm matrix",
+            value: v.to_f64(),
+            index,
+        });
+    }
+    if n == 0 {
+        return Ok(0.0);
+    }
+    let b: Vec<f64> = m.iter().map(|v| v.to_f64()).collect();
+    let s = faer::MatRef::from_row_major_slice(&b, n, n)
+        .singular_values()
+        .map_err(|_| BeliefError::NonFinite {
+            what: "spectral_norm matrix (its SVD did not converge)",
+            value: f64::NAN,
+            index: 0,
+        })?;
+    Ok(s.first().copied().unwrap_or(0.0))
+}
+
+/// Rescales the row-major `n × n` matrix `m` in place so that `‖m‖₂ ≤ max_norm` (by
+/// `max_norm / ‖m‖₂` where it is larger; unchanged otherwise). Returns the norm before.
+///
+/// Every convex mixture of matrices so limited is limited too, and so is the factorized
+/// covariance map of each: `fact(M, Σ)` keeps the 2 × 2 principal blocks of `M Σ Mᵀ` (one per
+/// latent index), a pinching, which does not increase `‖·‖₂`, so
+/// `‖fact(M, Σ)‖₂ ≤ ‖M‖₂² ‖Σ‖₂` (docs/math.md (M42a)).
+///
+/// # Errors
+/// Those of [`spectral_norm`]; [`BeliefError::NotPositive`] unless `max_norm > 0` and finite.
+pub fn limit_spectral_norm<T: Real>(m: &mut [T], n: usize, max_norm: f64) -> Result<f64> {
+    if !(max_norm > 0.0 && max_norm.is_finite()) {
+        return Err(BeliefError::NotPositive {
+            what: "max_norm",
+            value: max_norm,
+        });
+    }
+    let norm = spectral_norm(m, n)?;
+    if norm > max_norm {
+        let s = T::from_f64(max_norm / norm);
+        m.iter_mut().for_each(|v| *v *= s);
+    }
+    Ok(norm)
 }
 
 /// The spectral radius of the factorized covariance map of the transition `m` (row-major

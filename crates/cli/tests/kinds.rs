@@ -274,7 +274,19 @@ fn docs_configs_lists_every_key_of_every_kind_with_its_default() {
         )
         .unwrap_or_else(|e| panic!("{e}\n{block}"));
         let kind = cfg.model.kind();
-        let default = ModelSpec::from_json(kind, serde_json::json!({})).unwrap();
+        // Its defaults as a user's config gets them (`stable_transitions = true` where the kind
+        // has it, unlike the struct's default, the paper's model).
+        let default = RunConfig::from_toml(
+            &format!("[data]\nsimulator = \"switching-lds\"\n[model]\nkind = \"{kind}\"\n"),
+            Path::new("defaults.toml"),
+        )
+        .unwrap()
+        .model;
+        let mut paper = default.clone();
+        if let Some(stable) = paper.stable_transitions_mut() {
+            *stable = false;
+        }
+        assert_eq!(paper, ModelSpec::from_json(kind, serde_json::json!({})).unwrap());
         assert_eq!(
             cfg.model, default,
             "docs/configs.md [model] of {kind} = its defaults"

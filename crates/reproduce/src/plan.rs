@@ -209,11 +209,11 @@ pub fn base_config(
     cfg.eval.bin_width = (horizon.div_ceil(5)).div_ceil(h).max(1) * h;
     cfg.train.seed = seed;
     cfg.train.time_budget_s = 0.0;
-    // The paper's MTS3 is what the experiments reproduce (a run's default is stable MTS3);
-    // the `models` experiment trains stable MTS3 beside it, and the H sweep and the levels
-    // run on stable MTS3 ([`STABLE`]).
-    if let Some(m) = cfg.model.as_mts3_mut() {
-        m.stable_transitions = false;
+    // The paper's models are what the experiments reproduce (a run's default keeps MTS3's, the
+    // RKN's and HiP-RSSM's transitions stable); the `models` experiment trains stable MTS3
+    // beside the paper's, and the H sweep and the levels run on stable MTS3 ([`STABLE`]).
+    if let Some(stable) = cfg.model.stable_transitions_mut() {
+        *stable = false;
     }
     cfg.train.patience = 0;
     cfg.name = dataset.to_string();

@@ -295,7 +295,7 @@ fn bad(path: &Path, reason: impl Into<String>) -> Error {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Writer {
     /// A user: a key left out takes today's user-facing default (`stable_transitions = true`
-    /// for MTS3).
+    /// for MTS3, the RKN and HiP-RSSM).
     User,
     /// The program, into a run folder (`config.toml`): read as it was written. Every key is
     /// written since `stable_transitions` is; a folder of an older version left it out only
@@ -372,13 +372,13 @@ impl RunConfig {
         if cfg.train.time_budget_s > 0.0 && !has_key(text, "train", "epochs") {
             cfg.train.epochs = 0;
         }
-        // MTS3 is stable unless the config says otherwise (or an older run folder's left it
-        // out, which meant the paper's model).
+        // MTS3, the RKN and HiP-RSSM are stable unless the config says otherwise (or an older
+        // run folder's left the key out, which meant the paper's model).
         if writer == Writer::User
             && !has_key(text, "model", "stable_transitions")
-            && let Some(m) = cfg.model.as_mts3_mut()
+            && let Some(stable) = cfg.model.stable_transitions_mut()
         {
-            m.stable_transitions = true;
+            *stable = true;
         }
         Ok(cfg)
     }

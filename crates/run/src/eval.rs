@@ -124,7 +124,7 @@ pub fn evaluate_model(
 /// The one warning line of a forecast that left the rollout bounds: where, how much is scored,
 /// and what helps.
 pub fn divergence_warning(d: &mts3_metrics::Diverged, sequences: usize, kind: &str) -> String {
-    let remedy = if kind == "mts3" {
+    let remedy = if matches!(kind, "mts3" | "rkn" | "hip-rssm") {
         "set `stable_transitions = true` in [model], train longer (`[train] epochs` or \
          `time_budget_s`), or score a shorter horizon"
     } else {

@@ -121,6 +121,16 @@ macro_rules! each {
 }
 
 impl ModelSpec {
+    /// The `stable_transitions` switch of the kinds that have one (MTS3, RKN, HiP-RSSM).
+    pub fn stable_transitions_mut(&mut self) -> Option<&mut bool> {
+        match self {
+            Self::Mts3(c) => Some(&mut c.stable_transitions),
+            Self::Rkn(c) => Some(&mut c.stable_transitions),
+            Self::HipRssm(c) => Some(&mut c.stable_transitions),
+            _ => None,
+        }
+    }
+
     /// The configuration of kind `kind` from its JSON fields (a checkpoint's `model_config`),
     /// without `kind`.
     ///
@@ -175,8 +185,8 @@ impl ModelSpec {
     /// A message naming an unknown kind.
     pub fn for_preset(kind: &str, preset: &Preset) -> std::result::Result<Self, String> {
         let (name, h, m) = (preset.name, preset.window, preset.latent);
-        let mut spec = match kind {
-            "mts3" => Self::Mts3(user_mts3(mts3_ssm::ModelConfig::from_preset(preset, 0, 0))),
+        let mut spec: Self = match kind {
+            "mts3" => Self::Mts3(mts3_ssm::ModelConfig::from_preset(preset, 0, 0)),
             "lstm" | "gru" => {
                 let c = RecurrentConfig::for_dataset(name).unwrap_or_else(|| RecurrentConfig {
                     latent_obs: m,
@@ -211,6 +221,10 @@ impl ModelSpec {
         };
         spec.set_window(h);
         spec.set_dims(0, 0);
+        // A run's default: stable transitions where the kind has them ([`user_mts3`]).
+        if let Some(stable) = spec.stable_transitions_mut() {
+            *stable = true;
+        }
         Ok(spec)
     }
 

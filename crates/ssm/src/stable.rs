@@ -5,13 +5,9 @@
 use crate::scalar::Scalar;
 use mts3_train::Result;
 
-/// The spectral radius below which `stable_transitions` holds every transition's mean map (and
-/// its square for the covariance map): strictly below 1, so that an open loop under bounded
-/// inputs (the control term, the task, the abstract action) stays bounded for any horizon. At
-/// radius exactly 1 a constant input is integrated (the mean grows linearly, a Jordan block
-/// polynomially); the margin 10⁻⁴ is far above the `f32` rounding of the rescaled entries
-/// (~6·10⁻⁸ relative), so rounding cannot push a radius back to 1.
-pub const STABLE_RADIUS: f64 = 0.9999;
+/// The radius below which `stable_transitions` holds every transition's mean map (and its
+/// square for the covariance map): the workspace's one [`mts3_belief::STABLE_RADIUS`].
+pub use mts3_belief::STABLE_RADIUS;
 
 /// Rescales the transition `matrix` (row-major `2m × 2m`) in place so that its open loop is
 /// stable by construction: the mean map `μ ↦ M μ` has spectral radius at most

@@ -63,6 +63,9 @@ pub struct HipRssmConfig {
     pub initial_variance: f64,
     /// Initial process noise `Q` after `elu + 1`.
     pub noise_init: f64,
+    /// Keep every basis transition contractive, as the RKN's
+    /// ([`RknConfig::stable_transitions`]); the task enters as a bounded input.
+    pub stable_transitions: bool,
 }
 
 impl Default for HipRssmConfig {
@@ -80,6 +83,7 @@ impl Default for HipRssmConfig {
             task_hidden: 120,
             initial_variance: r.initial_variance,
             noise_init: r.noise_init,
+            stable_transitions: r.stable_transitions,
         }
     }
 }
@@ -110,6 +114,7 @@ impl HipRssmConfig {
             decoder_hidden: self.decoder_hidden,
             initial_variance: self.initial_variance,
             noise_init: self.noise_init,
+            stable_transitions: self.stable_transitions,
         }
     }
 
@@ -357,6 +362,9 @@ impl<T: Scalar> HipRssm<T> {
         let mut store = ParamStore::new();
         let rkn = config.rkn();
         let parts = RknParts::new(&mut store, "hip_rssm", &rkn, &mut rng)?;
+        if rkn.stable_transitions {
+            parts.limit_bases(&mut store)?;
+        }
         let (d, a, m, th) = (
             config.obs_dim,
             config.act_dim,
@@ -466,5 +474,12 @@ impl Forecaster for HipRssm<f32> {
 
     fn config_value(&self) -> Result<serde_json::Value> {
         serde_json::to_value(&self.config.0).map_err(mts3_train::ModelError::config_json)
+    }
+
+    fn constrain(&mut self) -> Result<()> {
+        if self.config.stable_transitions {
+            self.parts.limit_bases(&mut self.store)?;
+        }
+        Ok(())
     }
 }

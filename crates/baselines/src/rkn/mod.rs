@@ -70,6 +70,14 @@ pub struct RknConfig {
     pub initial_variance: f64,
     /// Initial process noise `Q` after `elu + 1` (MTS3's 0.1).
     pub noise_init: f64,
+    /// Keep every basis transition of spectral norm at most
+    /// [`STABLE_RADIUS`](mts3_belief::STABLE_RADIUS) `< 1` (not in the paper; `false` here, the
+    /// paper's RKN, while a run's config defaults to `true`), after initialisation and after
+    /// every optimiser step (a projection outside the gradient). Every mixture `A_t` is then
+    /// contractive, its mean map and its factorized covariance map alike, so an open loop under
+    /// bounded inputs is bounded for any horizon (docs/math.md (M42a)). Always written; a file
+    /// without it (written before it existed) means `false`.
+    pub stable_transitions: bool,
 }
 
 impl Default for RknConfig {
@@ -85,6 +93,7 @@ impl Default for RknConfig {
             decoder_hidden: 120,
             initial_variance: 10.0,
             noise_init: 0.1,
+            stable_transitions: false,
         }
     }
 }
@@ -239,6 +248,21 @@ fn linear<T: Scalar>(
 }
 
 impl RknParts {
+    /// Rescales every basis transition of `store` whose spectral norm exceeds
+    /// [`STABLE_RADIUS`](mts3_belief::STABLE_RADIUS) to it (`stable_transitions`).
+    ///
+    /// # Errors
+    /// [`ModelError::Belief`] for a basis with a non-finite entry; a store of another model.
+    pub fn limit_bases<T: Scalar>(&self, store: &mut ParamStore<T>) -> Result<()> {
+        let basis = store.value_mut(self.basis)?;
+        let n2 = (basis.cols() as f64).sqrt().round() as usize;
+        for k in 0..basis.rows() {
+            let a = &mut basis.as_mut_slice()[k * n2 * n2..(k + 1) * n2 * n2];
+            mts3_belief::limit_spectral_norm(a, n2, mts3_belief::STABLE_RADIUS)?;
+        }
+        Ok(())
+    }
+
     /// Registers the parameters in `store` (names `"{prefix}.…"`), drawing from `rng`.
     pub(crate) fn new<T: Scalar>(
         store: &mut ParamStore<T>,
@@ -415,6 +439,9 @@ impl<T: Scalar> Rkn<T> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut store = ParamStore::new();
         let parts = RknParts::new(&mut store, "rkn", &config, &mut rng)?;
+        if config.stable_transitions {
+            parts.limit_bases(&mut store)?;
+        }
         Ok(Self {
             config,
             store,
@@ -497,5 +524,12 @@ impl Forecaster for Rkn<f32> {
 
     fn config_value(&self) -> Result<serde_json::Value> {
         serde_json::to_value(self.config.as_config()).map_err(ModelError::config_json)
+    }
+
+    fn constrain(&mut self) -> Result<()> {
+        if self.config.stable_transitions {
+            self.parts.limit_bases(&mut self.store)?;
+        }
+        Ok(())
     }
 }
