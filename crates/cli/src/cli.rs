@@ -236,6 +236,7 @@ pub fn eval(
         context,
         &eval_cfg,
         threads,
+        model.calibration().filter(|_| eval_cfg.calibrate),
     )?;
     println!("{}", e.to_markdown(&checkpoint.display().to_string()));
     if let Some(path) = json {

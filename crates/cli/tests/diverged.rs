@@ -20,7 +20,10 @@ fn eval_of_a_diverging_checkpoint_writes_its_scores_and_marks_the_bins_after() {
         .replace("seq_len = 60", "seq_len = 300")
         .replace("window_stride = 30", "window_stride = 300")
         // The paper's model: a stable one would be projected back when it is loaded.
-        .replace("decoder_hidden = 8", "decoder_hidden = 8\nstable_transitions = false");
+        .replace(
+            "decoder_hidden = 8",
+            "decoder_hidden = 8\nstable_transitions = false",
+        );
     std::fs::write(&cfg, config).unwrap();
     let out = dir.join("run");
     let o = train_quiet(&cfg, &out, &[]);

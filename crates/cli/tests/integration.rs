@@ -4,6 +4,7 @@
 //! `main.rs`: proptest would then look for them under `proptest-regressions/` instead).
 
 mod channels;
+mod calibration;
 mod cli;
 mod diverged;
 mod foreign_layout;

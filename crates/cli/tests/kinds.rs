@@ -286,7 +286,10 @@ fn docs_configs_lists_every_key_of_every_kind_with_its_default() {
         if let Some(stable) = paper.stable_transitions_mut() {
             *stable = false;
         }
-        assert_eq!(paper, ModelSpec::from_json(kind, serde_json::json!({})).unwrap());
+        assert_eq!(
+            paper,
+            ModelSpec::from_json(kind, serde_json::json!({})).unwrap()
+        );
         assert_eq!(
             cfg.model, default,
             "docs/configs.md [model] of {kind} = its defaults"

@@ -21,7 +21,10 @@ fn fixture() -> PathBuf {
 fn an_old_run_folder_and_checkpoint_read_as_the_papers_model() {
     let config = fixture().join("config.toml");
     let text = std::fs::read_to_string(&config).unwrap();
-    assert!(!text.contains("stable_transitions"), "the fixture is a file of before");
+    assert!(
+        !text.contains("stable_transitions"),
+        "the fixture is a file of before"
+    );
     let written = RunConfig::load_run_folder(&config).unwrap();
     assert!(!written.model.as_mts3().unwrap().stable_transitions);
     let user = RunConfig::from_toml(&text, &config).unwrap();
@@ -29,7 +32,12 @@ fn an_old_run_folder_and_checkpoint_read_as_the_papers_model() {
     let preset = RunConfig::from_preset("switching-lds", None).unwrap();
     assert!(preset.model.as_mts3().unwrap().stable_transitions);
     // Written again, the run folder's config records the choice.
-    assert!(written.to_toml().unwrap().contains("stable_transitions = false"));
+    assert!(
+        written
+            .to_toml()
+            .unwrap()
+            .contains("stable_transitions = false")
+    );
 
     let ck = Checkpoint::load(&fixture().join("checkpoint.safetensors")).unwrap();
     let Network::Mts3(net) = &ck.model else {

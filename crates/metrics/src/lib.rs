@@ -70,6 +70,7 @@
 //! ```
 
 pub mod bins;
+pub mod calibration;
 pub mod config;
 pub mod error;
 pub mod evaluate;
@@ -81,6 +82,7 @@ pub mod report;
 pub mod seeds;
 
 pub use bins::{Bin, fmt_plain};
+pub use calibration::{SCALE_RANGE, VarianceCalibration, fit_variance_scale};
 pub use config::{MetricsConfig, MetricsParams};
 pub use error::{MetricsError, Result};
 pub use evaluate::{evaluate, evaluate_point, mean_nll};

@@ -8,6 +8,7 @@
 //! `tests/<file>.proptest-regressions` to `proptest-regressions/<file>.txt` (next to `tests/`),
 //! so the committed ones would no longer be replayed.
 
+mod calibration;
 mod common;
 mod errors_and_report;
 mod evaluate;

@@ -94,7 +94,7 @@ fn an_unstable_models_evaluation_scores_the_steps_before_it_diverged() {
         ..Default::default()
     };
     let (e, warnings) = mts3::warnings::collect(|| {
-        mts3::eval::evaluate_model(m.forecaster(), m.normalizer(), &raw, 30, &eval, 2)
+        mts3::eval::evaluate_model(m.forecaster(), m.normalizer(), &raw, 30, &eval, 2, None)
     });
     let e = e.expect("a diverging forecast is a result");
     let d = e

@@ -274,6 +274,7 @@ impl Model {
                     context,
                     &eval_cfg,
                     threads(),
+                    inner.calibration(),
                 )
             })
         });

@@ -90,6 +90,7 @@ pub fn compare(opts: &CompareOptions) -> Result<(String, Vec<Compared>)> {
             context,
             &eval_cfg,
             threads,
+            m.calibration(),
         )?;
         let shared = kinds.iter().filter(|k| *k == kind).count() > 1;
         let label = if shared {

@@ -322,6 +322,7 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
                 .context(model.forecaster().window(test_data.seq_len())),
             &cfg.eval,
             cfg.train.threads,
+            model.calibration().filter(|_| cfg.eval.calibrate),
         )?;
         (model, test_data, test)
     } else {

@@ -252,6 +252,11 @@ pub struct EvalConfig {
     pub coverage_levels: Vec<f64>,
     /// Sequences drawn in the prediction plot.
     pub plot_sequences: usize,
+    /// After training, fit one scale per channel on the predicted variances to the validation
+    /// split's long-horizon forecast (maximum likelihood, docs/math.md (M55a)), keep it in the
+    /// checkpoint and apply it wherever the model predicts; `false` leaves the variances as the
+    /// model gives them.
+    pub calibrate: bool,
 }
 
 impl Default for EvalConfig {
@@ -260,6 +265,7 @@ impl Default for EvalConfig {
             bin_width: 50,
             coverage_levels: vec![0.5, 0.9, 0.95],
             plot_sequences: 1,
+            calibrate: true,
         }
     }
 }

@@ -11,7 +11,8 @@ use std::fmt::Write as _;
 use mts3_baselines::hold_last_observation;
 use mts3_data::{Channel, Dataset, Normalizer};
 use mts3_metrics::{
-    Bin, DataUnits, Forecast, MetricsParams, Report, evaluate, evaluate_point, fmt_plain, fmt_sig,
+    Bin, DataUnits, Forecast, MetricsParams, Report, VarianceCalibration, evaluate, evaluate_point,
+    fmt_plain, fmt_sig,
 };
 use mts3_train::Forecaster;
 use serde::Serialize;
@@ -47,6 +48,19 @@ pub struct Evaluation {
     /// The hold-last predictions in the data's units, the forecast's layout.
     #[serde(skip)]
     pub hold: Vec<f32>,
+    /// The variance calibration applied to the model's forecast, if any, and the model's pooled
+    /// scores without it (the same forecast before its variances were scaled).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<CalibrationApplied>,
+}
+
+/// A calibration as an evaluation applied it.
+#[derive(Debug, Clone, Serialize)]
+pub struct CalibrationApplied {
+    /// What was applied (its scales, and its effect on the split it was fitted on).
+    pub fitted: VarianceCalibration,
+    /// The model's pooled scores on these data before the scales were applied.
+    pub uncalibrated: mts3_metrics::Scores,
 }
 
 /// `buf(sequence)` of every sequence of `data`, rearranged time-major `T × N × D`.
@@ -78,6 +92,7 @@ pub fn evaluate_model(
     context: usize,
     eval: &EvalConfig,
     threads: usize,
+    calibration: Option<&VarianceCalibration>,
 ) -> Result<Evaluation> {
     let data = normalizer.normalize(raw)?;
     let mut forecast = mts3_train::predict_for_scoring(net, &data, context, threads)?;
@@ -95,6 +110,17 @@ pub fn evaluate_model(
         mean: &normalizer.targets.mean,
         std: &normalizer.targets.std,
     });
+    let calibration = match calibration {
+        Some(c) => {
+            let uncalibrated = evaluate(&forecast, &targets, &scored, stats, &metrics)?.pooled;
+            forecast.scale_variances(&c.variance_scale)?;
+            Some(CalibrationApplied {
+                fitted: c.clone(),
+                uncalibrated,
+            })
+        }
+        None => None,
+    };
     let model = evaluate(&forecast, &targets, &scored, stats, &metrics)?;
     let obs = time_major(&data, Dataset::sequence_obs, d);
     // The last observation before target `t` is `o_t`: steps `0..context` are observed, and
@@ -118,7 +144,51 @@ pub fn evaluate_model(
         hold_last,
         forecast,
         hold,
+        calibration,
     })
+}
+
+/// Fits the variance calibration of `net` on `data` (normalized, the validation split) under the
+/// long-horizon protocol with `context` observed steps (docs/math.md (M55a)): one scale per
+/// channel, with the split's NLL and coverage before and after. `None` where nothing can be
+/// scored (the context covers every step, or the forecast diverged before its first predicted
+/// step).
+///
+/// # Errors
+/// Those of the prediction and the metrics.
+pub fn fit_calibration(
+    net: &dyn Forecaster,
+    data: &Dataset,
+    context: usize,
+    coverage_levels: &[f64],
+    threads: usize,
+) -> Result<Option<VarianceCalibration>> {
+    let mut forecast = mts3_train::predict_for_scoring(net, data, context, threads)?;
+    let Ok(scored) = forecast.horizon() else {
+        return Ok(None);
+    };
+    let targets = time_major(data, Dataset::sequence_targets, data.obs_dim());
+    let metrics = MetricsParams::paper()
+        .with_coverage_levels(coverage_levels.to_vec())
+        .check()?;
+    let before = evaluate(&forecast, &targets, &scored, None, &metrics)?.pooled;
+    let scale = mts3_metrics::fit_variance_scale(&forecast, &targets, &scored)?;
+    forecast.scale_variances(&scale)?;
+    let after = evaluate(&forecast, &targets, &scored, None, &metrics)?.pooled;
+    let nll = |s: &mts3_metrics::Scores| s.nll.unwrap_or(f64::NAN);
+    let coverage = |s: &mts3_metrics::Scores| s.coverage.clone().unwrap_or_default();
+    Ok(Some(VarianceCalibration {
+        variance_scale: scale,
+        fitted_on: format!(
+            "the validation split: {} sequences, {context} of {} steps observed, the rest \
+             predicted",
+            data.n_sequences(),
+            data.seq_len()
+        ),
+        nll: (nll(&before), nll(&after)),
+        coverage_levels: coverage_levels.to_vec(),
+        coverage: (coverage(&before), coverage(&after)),
+    }))
 }
 
 /// The one warning line of a forecast that left the rollout bounds: where, how much is scored,
@@ -144,6 +214,7 @@ impl Evaluation {
     /// normalized units), and every channel's RMSE per bin in its unit.
     pub fn to_markdown(&self, name: &str) -> String {
         let dt = self.dt();
+        let calibration = self.calibration_note();
         format!(
             "{name}: {} sequences, observe {} steps, predict {} ({} s at {} Hz)\n\n\
              RMSE per channel over the {} predicted steps: normalized (in the channel's \
@@ -152,7 +223,7 @@ impl Evaluation {
              model by horizon bin: RMSE and CRPS normalized and pooled over channels, NLL of \
              normalized values\n\n{}\n\
              hold the last observation, same steps\n\n{}\n\
-             RMSE per channel and horizon bin, in the channel's unit\n\n{}",
+             RMSE per channel and horizon bin, in the channel's unit\n\n{}{calibration}",
             self.sequences,
             self.context,
             self.horizon,
@@ -163,6 +234,43 @@ impl Evaluation {
             self.model.to_markdown_at(dt),
             self.hold_last.to_markdown_at(dt),
             self.channel_bin_table(),
+        )
+    }
+
+    /// What the variance calibration did, in words (empty without one): its scales, and the
+    /// coverage and NLL before and after on the split it was fitted on and on these data.
+    pub fn calibration_note(&self) -> String {
+        let Some(c) = &self.calibration else {
+            return String::new();
+        };
+        let f = &c.fitted;
+        let levels = |cov: &[f64]| -> String {
+            f.coverage_levels
+                .iter()
+                .zip(cov)
+                .map(|(l, v)| format!("{} %: {v:.3}", (l * 1e5).round() / 1e3))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let scales: Vec<String> = f.variance_scale.iter().map(|s| fmt_sig(*s)).collect();
+        let here = |s: &mts3_metrics::Scores| {
+            (
+                s.nll.map_or_else(|| "–".to_string(), fmt_sig),
+                s.coverage.as_deref().map_or_else(String::new, levels),
+            )
+        };
+        let (nll_before, cov_before) = here(&c.uncalibrated);
+        let (nll_after, cov_after) = here(&self.model.pooled);
+        format!(
+            "\nvariances calibrated (`[eval] calibrate`, docs/math.md (M55a)): × [{}] per channel, \
+             fitted on {}: NLL {} → {}, coverage {} → {}; on these data: NLL {nll_before} → \
+             {nll_after}, coverage {cov_before} → {cov_after}\n",
+            scales.join(", "),
+            f.fitted_on,
+            fmt_sig(f.nll.0),
+            fmt_sig(f.nll.1),
+            levels(&f.coverage.0),
+            levels(&f.coverage.1),
         )
     }
 

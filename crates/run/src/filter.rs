@@ -30,6 +30,8 @@ pub struct Filter {
     act: Vec<f32>,
     mean: Vec<f32>,
     var: Vec<f32>,
+    /// The model's variance calibration (1 per channel without one).
+    variance_scale: Vec<f32>,
 }
 
 impl Filter {
@@ -51,6 +53,10 @@ impl Filter {
             act: vec![0.0; capacity * a],
             mean: vec![0.0; d],
             var: vec![0.0; d],
+            variance_scale: match model.calibration() {
+                Some(c) => c.variance_scale.iter().map(|&s| s as f32).collect(),
+                None => vec![1.0; d],
+            },
         })
     }
 
@@ -92,6 +98,9 @@ impl Filter {
         let step = p.step;
         self.mean.copy_from_slice(p.mean);
         self.var.copy_from_slice(p.var);
+        for (v, s) in self.var.iter_mut().zip(&self.variance_scale) {
+            *v *= s;
+        }
         self.normalizer.targets.invert(&mut self.mean);
         self.normalizer.targets.invert_variance(&mut self.var);
         Ok(StepOutput {

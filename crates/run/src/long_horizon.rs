@@ -289,6 +289,7 @@ pub fn evaluate_long_horizon(
             shape.context,
             &eval,
             setting.threads.max(1),
+            model.calibration(),
         )
     });
     let diverged = |mut reason: String| -> Result<Evaluation> {

@@ -46,6 +46,7 @@ impl Model {
                 data,
                 train,
                 crate_version: env!("CARGO_PKG_VERSION").to_string(),
+                calibration: None,
             },
         }
     }
@@ -66,6 +67,37 @@ impl Model {
     /// The network (it works in normalized units).
     pub fn net(&self) -> &Network {
         &self.checkpoint.model
+    }
+
+    /// The variance calibration applied to its predictions, if one was fitted.
+    pub fn calibration(&self) -> Option<&mts3_metrics::VarianceCalibration> {
+        self.checkpoint.calibration.as_ref()
+    }
+
+    /// Sets (or, with `None`, removes) the variance calibration applied to its predictions.
+    ///
+    /// # Errors
+    /// [`Error::Usage`] for scales of another channel count or outside
+    /// [`mts3_metrics::SCALE_RANGE`].
+    pub fn set_calibration(
+        &mut self,
+        calibration: Option<mts3_metrics::VarianceCalibration>,
+    ) -> Result<()> {
+        if let Some(c) = &calibration
+            && (c.variance_scale.len() != self.obs_dim()
+                || c.variance_scale.iter().any(|s| {
+                    !(mts3_metrics::SCALE_RANGE.0..=mts3_metrics::SCALE_RANGE.1).contains(s)
+                }))
+        {
+            return Err(Error::Usage(format!(
+                "a calibration of {} variance scales for a model of {} channels (each within {:?})",
+                c.variance_scale.len(),
+                self.obs_dim(),
+                mts3_metrics::SCALE_RANGE
+            )));
+        }
+        self.checkpoint.calibration = calibration;
+        Ok(())
     }
 
     /// The network as a forecaster (it works in normalized units).
@@ -219,6 +251,11 @@ impl Model {
         let from = (c - 1) * n * d;
         mean.copy_from_slice(&f.mean[from..]);
         var.copy_from_slice(&f.var[from..]);
+        if let Some(c) = self.calibration() {
+            for (i, v) in var.iter_mut().enumerate() {
+                *v *= c.variance_scale[i % d] as f32;
+            }
+        }
         self.normalizer().targets.invert(&mut mean);
         self.normalizer().targets.invert_variance(&mut var);
         // Inverting the normalization can still overflow `f32` for a data scale near its limit.

@@ -234,7 +234,18 @@ pub fn run_training_on(
         return Ok(RunOutcome::Stopped { epochs });
     }
     let report = training.finish(net.forecaster_mut())?;
-    let model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
+    let mut model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
+    if cfg.eval.calibrate {
+        let context = model.context_steps(va.seq_len());
+        let fitted = crate::eval::fit_calibration(
+            model.forecaster(),
+            &va,
+            context,
+            &cfg.eval.coverage_levels,
+            cfg.train.threads,
+        )?;
+        model.set_calibration(fitted)?;
+    }
     model.save(&dir.join(CHECKPOINT_FILE))?;
     let (test_eval, markdown) = score_test(&model, test.as_ref(), &report, &cfg, dir)?;
     // The figures need the `plots` feature (on in the program); a library build writes none.
@@ -418,6 +429,7 @@ fn score_test(
                 model.context_steps(test.seq_len()),
                 &cfg.eval,
                 cfg.train.threads,
+                model.calibration(),
             )
         })
         .transpose()?;

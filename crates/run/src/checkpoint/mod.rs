@@ -187,6 +187,10 @@ pub struct Checkpoint {
     pub train: Option<TrainConfig>,
     /// The `mts3` version that wrote the file (this build's for a new checkpoint).
     pub crate_version: String,
+    /// The variance calibration fitted after training, applied wherever the model predicts
+    /// (metadata `calibration`; none in a checkpoint of before, or with `[eval] calibrate =
+    /// false`).
+    pub calibration: Option<mts3_metrics::VarianceCalibration>,
 }
 
 impl Checkpoint {
@@ -203,6 +207,7 @@ impl Checkpoint {
             data,
             train,
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
+            calibration: None,
         }
     }
 
@@ -247,6 +252,9 @@ impl Checkpoint {
         if let Some(t) = &self.train {
             file.json("train_config", t)?;
         }
+        if let Some(c) = &self.calibration {
+            file.json("calibration", c)?;
+        }
         file.finish()
     }
 
@@ -283,6 +291,24 @@ impl Checkpoint {
         }
         let train: Option<TrainConfig> =
             file.json_opt("train_config", "a training configuration")?;
+        let calibration: Option<mts3_metrics::VarianceCalibration> =
+            file.json_opt("calibration", "a variance calibration")?;
+        if let Some(c) = &calibration
+            && (c.variance_scale.len() != spec.dims().0
+                || c.variance_scale.iter().any(|s| {
+                    !(mts3_metrics::SCALE_RANGE.0..=mts3_metrics::SCALE_RANGE.1).contains(s)
+                }))
+        {
+            return Err(bad(
+                path,
+                format!(
+                    "metadata `calibration`: {} variance scales for {} channels, each within {:?}",
+                    c.variance_scale.len(),
+                    spec.dims().0,
+                    mts3_metrics::SCALE_RANGE
+                ),
+            ));
+        }
         check_parts(path, spec.dims(), &normalizer, &data)?;
         // The parameters' initial values are overwritten below; the seed does not matter.
         let mut model = spec.build(0)?;
@@ -307,6 +333,7 @@ impl Checkpoint {
             data,
             train,
             crate_version: file.crate_version(),
+            calibration,
         })
     }
 }
