@@ -27,7 +27,10 @@ fn a_run_fits_keeps_states_and_applies_its_calibration() {
     // The maximum-likelihood scales cannot raise the NLL they were fitted on.
     assert!(c.nll.1 <= c.nll.0 + 1e-9, "{:?}", c.nll);
     let md = std::fs::read_to_string(out.join("eval.md")).unwrap();
-    assert!(md.contains("variances calibrated") && md.contains("coverage"), "{md}");
+    assert!(
+        md.contains("variances calibrated") && md.contains("coverage"),
+        "{md}"
+    );
 
     // Predict and the streaming filter apply it alike: against the same model without it,
     // every variance is scaled by its channel's factor.

@@ -68,3 +68,62 @@ fn eval_of_a_diverging_checkpoint_writes_its_scores_and_marks_the_bins_after() {
     assert!(!first_bin.contains('✗'), "{first_bin}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A training run whose test forecast leaves the bounds (a process noise of 10¹¹ per step: the
+/// latent variance passes 10¹² at the first predicted step) finishes with exit 0, its eval files
+/// and figures, every bin ✗ and one warning; `mts3 eval` of its checkpoint says the same.
+#[test]
+fn a_run_that_diverges_in_test_scoring_finishes_with_its_eval_files() {
+    let dir = tmp("diverged-run");
+    let cfg = dir.join("tiny.toml");
+    let config = TINY.replace("epochs = 4", "epochs = 1").replace(
+        "decoder_hidden = 8",
+        "decoder_hidden = 8\nnoise_init = 1e11",
+    );
+    std::fs::write(&cfg, config).unwrap();
+    let out = dir.join("run");
+    let o = train_quiet(&cfg, &out, &[]);
+    let err = stderr(&o);
+    assert!(o.status.success(), "exit {:?}: {err}", o.status.code());
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning: ")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(
+        warnings[0].contains("left the bounds at horizon step"),
+        "{err}"
+    );
+    for f in [
+        "eval.md",
+        "eval.json",
+        "checkpoint.safetensors",
+        "prediction.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing: {err}");
+    }
+    let md = std::fs::read_to_string(out.join("eval.md")).unwrap();
+    assert!(
+        md.contains("| ✗ |") && md.contains("✗: the open-loop prediction"),
+        "{md}"
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap();
+    let d = &json["test"]["model"]["diverged"];
+    assert!(d["sequences"].as_u64().unwrap() >= 1, "{d}");
+    assert!(
+        d["first"]["level"].as_str().unwrap().contains("level"),
+        "{d}"
+    );
+
+    let o = run(bin().args(["eval", "--checkpoint"]).arg(&out));
+    let (text, err) = (String::from_utf8_lossy(&o.stdout), stderr(&o));
+    assert!(o.status.success(), "exit {:?}: {err}", o.status.code());
+    assert!(
+        text.contains("✗: the open-loop prediction left the bounds"),
+        "{text}"
+    );
+    assert_eq!(
+        err.lines().filter(|l| l.starts_with("warning: ")).count(),
+        1,
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -3,8 +3,8 @@
 //! its path, so proptest's persisted failures beside it are still read (the root is not
 //! `main.rs`: proptest would then look for them under `proptest-regressions/` instead).
 
-mod channels;
 mod calibration;
+mod channels;
 mod cli;
 mod diverged;
 mod foreign_layout;

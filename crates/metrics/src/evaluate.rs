@@ -271,11 +271,18 @@ fn score(
         unscored_from,
     );
     let (rmse_per_channel, rmse_per_channel_normalized) = pooled.channel_rmse();
-    let pooled = pooled
-        .scores(probabilistic)
-        .ok_or_else(|| MetricsError::Empty {
-            what: "scored set".into(),
-        })?;
+    // A scored set is never empty as built; only a forecast that left the rollout bounds at its
+    // first predicted step leaves nothing, and then the report says so (`diverged`).
+    let pooled = match (pooled.scores(probabilistic), unscored_from) {
+        (Some(p), _) => p,
+        (None, Some(_)) => Scores::nothing(),
+        (None, None) if scored.count() == 0 => Scores::nothing(),
+        (None, None) => {
+            return Err(MetricsError::Empty {
+                what: "scored set".into(),
+            });
+        }
+    };
     Ok(Report {
         layout,
         origin: scored.origin,

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{MetricsError, Result, check_len, invalid};
+use crate::error::{Result, check_len, invalid};
 use crate::layout::{Layout, Scored};
 
 /// Where the open-loop prediction of one sequence left the rollout bounds (finite, and
@@ -113,21 +113,14 @@ impl Forecast {
     /// that did (so that every score covers the same steps of every sequence; the horizon is
     /// still counted from `context`, and the steps after are unscored).
     ///
+    /// Where the prediction diverged at its first predicted step, nothing is scored: the
+    /// scoring functions then report that (`Report::diverged`, [`crate::Scores::nothing`]).
+    ///
     /// # Errors
-    /// [`crate::MetricsError::Empty`] when the context covers every row, or the prediction
-    /// diverged before the first predicted step.
+    /// [`crate::MetricsError::Empty`] when the context covers every row.
     pub fn horizon(&self) -> Result<Scored> {
         let mut scored = Scored::horizon(self.layout, self.context..self.layout.steps)?;
         if let Some(first) = self.first_divergence() {
-            if first.step <= self.context {
-                return Err(MetricsError::Empty {
-                    what: format!(
-                        "horizon: the open-loop prediction left the bounds at step {} (sequence \
-                         {}, {}: {}), before the first predicted step {}",
-                        first.step, first.sequence, first.level, first.value, self.context
-                    ),
-                });
-            }
             scored.unscore_from(first.step);
         }
         Ok(scored)

@@ -53,6 +53,23 @@ pub struct BinScores {
     pub rmse_per_channel_normalized: Vec<f64>,
 }
 
+impl Scores {
+    /// The scores of nothing (no step scored: a forecast that left the rollout bounds at its
+    /// first predicted step): counts 0, RMSE NaN (`null` in JSON), the rest absent.
+    pub fn nothing() -> Self {
+        Self {
+            steps: 0,
+            values: 0,
+            rmse: f64::NAN,
+            rmse_normalized: None,
+            nll: None,
+            coverage: None,
+            crps: None,
+            crps_normalized: None,
+        }
+    }
+}
+
 /// The result of [`evaluate`](crate::evaluate()): pooled, per-channel, per-horizon-step and per-bin metrics.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Report {
@@ -222,7 +239,7 @@ impl Report {
             None => format!("all ({})", all.label(None)),
             Some(_) => format!("all, {}", all.label(dt)),
         };
-        row(all, Some(&self.pooled));
+        row(all, (self.pooled.steps > 0).then_some(&self.pooled));
         if let Some(d) = &self.diverged {
             let _ = writeln!(out, "\n✗: {}.", d.sentence(self.layout.sequences));
         }

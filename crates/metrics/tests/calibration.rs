@@ -49,9 +49,15 @@ fn an_over_confident_forecast_is_widened_and_its_nll_falls() {
     let (nll_before, cov_before) = scores(&f, &y);
     f.scale_variances(&scale).unwrap();
     let (nll_after, cov_after) = scores(&f, &y);
-    assert!(nll_after < nll_before - 1.0, "NLL {nll_before} → {nll_after}");
+    assert!(
+        nll_after < nll_before - 1.0,
+        "NLL {nll_before} → {nll_after}"
+    );
     assert!(cov_before < 0.6, "{cov_before}");
-    assert!((cov_after - 0.9).abs() < 0.02, "90 % coverage {cov_before} → {cov_after}");
+    assert!(
+        (cov_after - 0.9).abs() < 0.02,
+        "90 % coverage {cov_before} → {cov_after}"
+    );
 }
 
 #[test]
@@ -65,7 +71,10 @@ fn a_calibrated_forecast_keeps_a_scale_near_one() {
     f.scale_variances(&scale).unwrap();
     let (nll_after, cov_after) = scores(&f, &y);
     // The maximum-likelihood scale cannot raise the NLL of the data it was fitted on.
-    assert!(nll_after <= nll_before + 1e-9, "NLL {nll_before} → {nll_after}");
+    assert!(
+        nll_after <= nll_before + 1e-9,
+        "NLL {nll_before} → {nll_after}"
+    );
     assert!((cov_after - 0.9).abs() < 0.02, "{cov_after}");
 }
 

@@ -116,6 +116,9 @@ pub struct Scores {
     pub horizon: usize,
     /// Seconds per step.
     pub dt: f64,
+    /// The model's pooled scores before its variance calibration, where one was applied.
+    #[serde(default)]
+    pub uncalibrated: Option<mts3_metrics::Scores>,
 }
 
 impl Scores {
@@ -126,6 +129,7 @@ impl Scores {
             context: e.context,
             horizon: e.horizon,
             dt: 1.0 / rate_hz,
+            uncalibrated: e.calibration.as_ref().map(|c| c.uncalibrated.clone()),
         }
     }
 }

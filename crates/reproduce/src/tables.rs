@@ -365,6 +365,7 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
         opts.out.display()
     );
     md.push_str(&summary_table(done));
+    md.push_str(&open_loop_table(done));
     for dataset in datasets_of(done, Experiment::Models) {
         let gs = groups(done, Experiment::Models, dataset);
         let Some(p) = protocol(&gs, false) else {
@@ -483,6 +484,66 @@ fn summary_table(done: &[Outcome]) -> String {
         s.push('\n');
     }
     s
+}
+
+/// The paper's MTS3, stable MTS3 and stable MTS3 with its calibrated variances, side by side
+/// on every dataset: pooled RMSE (normalized), NLL and coverage over the test horizon, mean ± std
+/// over the seeds whose forecast held, and how many diverged (docs/math.md (M50a), (M55a)).
+fn open_loop_table(done: &[Outcome]) -> String {
+    let mut s = String::from(
+        "\nOpen loops: the paper's MTS3, stable MTS3 (its own variances) and stable MTS3 with \
+         the variance calibration fitted on the validation split (a run's default), on the test \
+         horizon; RMSE normalized (pooled over channels), NLL of normalized values, coverage of \
+         the central 50 / 90 / 95 % intervals; mean ± std over the seeds whose forecast held; \
+         \"diverged\": seeds whose training or test forecast left the rollout bounds:\n\n\
+         | dataset | model | RMSE | NLL | cov 50 % | cov 90 % | cov 95 % | diverged |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let mut any = false;
+    for dataset in datasets_of(done, Experiment::Models) {
+        let gs = groups(done, Experiment::Models, dataset);
+        let rows: [(&str, &str, bool); 3] = [
+            (crate::plan::PAPER_LABEL, "MTS3 (paper)", false),
+            (crate::plan::STABLE_LABEL, "MTS3 (stable)", false),
+            (
+                crate::plan::STABLE_LABEL,
+                "MTS3 (stable + calibrated)",
+                true,
+            ),
+        ];
+        for (variant, label, calibrated) in rows {
+            let Some(g) = gs.iter().find(|g| g.variant == variant) else {
+                continue;
+            };
+            any = true;
+            // The paper's and the stable model's own variances: the scores before calibration.
+            let pooled: Vec<mts3_metrics::Scores> = g
+                .scores(false)
+                .iter()
+                .map(|sc| match (&sc.uncalibrated, calibrated) {
+                    (Some(u), false) => u.clone(),
+                    _ => sc.model.pooled.clone(),
+                })
+                .collect();
+            let stat = |f: &dyn Fn(&mts3_metrics::Scores) -> Option<f64>| -> String {
+                let v: Vec<f64> = pooled.iter().filter_map(f).collect();
+                cell_pm(MeanStd::of(&v).ok().as_ref())
+            };
+            let cov = |k: usize| stat(&|p| p.coverage.as_ref().and_then(|c| c.get(k).copied()));
+            let _ = writeln!(
+                s,
+                "| {dataset} | {label} | {} | {} | {} | {} | {} | {} of {} |",
+                stat(&|p| Some(p.rmse_normalized.unwrap_or(p.rmse))),
+                stat(&|p| p.nll),
+                cov(0),
+                cov(1),
+                cov(2),
+                g.diverged(false),
+                g.counted(false)
+            );
+        }
+    }
+    if any { s } else { String::new() }
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -164,8 +164,9 @@ pub fn fit_calibration(
     threads: usize,
 ) -> Result<Option<VarianceCalibration>> {
     let mut forecast = mts3_train::predict_for_scoring(net, data, context, threads)?;
-    let Ok(scored) = forecast.horizon() else {
-        return Ok(None);
+    let scored = match forecast.horizon() {
+        Ok(s) if s.count() > 0 => s,
+        _ => return Ok(None),
     };
     let targets = time_major(data, Dataset::sequence_targets, data.obs_dim());
     let metrics = MetricsParams::paper()

@@ -97,28 +97,37 @@ pub fn plot_sequence(
 /// channels, so it is drawn in normalized units (a report without them, from an older file, in
 /// its stored ones).
 pub fn plot_horizon(dir: &Path, title: &str, models: &[(&str, &Report)]) -> Result<()> {
-    let rmse: Vec<Series> = models
+    // A model whose forecast left the rollout bounds at its first predicted step has no point:
+    // its curve is left out (its tables say why), and with no curve at all, so is the figure.
+    let rmse: Vec<(&str, Series)> = models
         .iter()
-        .map(|(_, r)| horizon_curve(r, |s| s.rmse_normalized.or(Some(s.rmse))))
-        .collect();
-    let curves: Vec<Curve<'_>> = models
-        .iter()
-        .zip(&rmse)
-        .map(|((label, _), (x, y))| Curve {
-            label,
-            x,
-            y,
-            band: None,
+        .map(|(label, r)| {
+            (
+                *label,
+                horizon_curve(r, |s| s.rmse_normalized.or(Some(s.rmse))),
+            )
         })
+        .filter(|(_, (x, _))| !x.is_empty())
         .collect();
-    plot_curves(
-        &format!("{title}: RMSE vs horizon"),
-        "horizon step",
-        "RMSE (normalized)",
-        &curves,
-        false,
-        &dir.join("horizon-rmse"),
-    )?;
+    if !rmse.is_empty() {
+        let curves: Vec<Curve<'_>> = rmse
+            .iter()
+            .map(|(label, (x, y))| Curve {
+                label,
+                x,
+                y,
+                band: None,
+            })
+            .collect();
+        plot_curves(
+            &format!("{title}: RMSE vs horizon"),
+            "horizon step",
+            "RMSE (normalized)",
+            &curves,
+            false,
+            &dir.join("horizon-rmse"),
+        )?;
+    }
     let nll: Vec<(&str, Series)> = models
         .iter()
         .map(|(label, r)| (*label, horizon_curve(r, |s| s.nll)))
