@@ -11,7 +11,7 @@
 //! Layout: `prior` is `B × n`, `elems` and `elem_var` are `B × N × n`, `mask` is `B × N`
 //! (`false` leaves an element out; a fully masked row returns the prior).
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::belief::{DiagMut, DiagRef};
 use crate::error::{BeliefError, Result, check_len, check_positive};
 

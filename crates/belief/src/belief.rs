@@ -11,7 +11,7 @@
 //! (`[σu, σl, σs]`), and it lets the factorized propagation run as one product (see
 //! [`crate::transition`]).
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::error::{BeliefError, Result, check_len, check_positive};
 
 /// Shape of a batch of factorized beliefs: `batch` rows of latent size `m` (state `2m`).

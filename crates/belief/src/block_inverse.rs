@@ -6,7 +6,7 @@
 //!
 //! Buffers use the belief's covariance layout: rows `[a_u | a_l | a_s]`, any number of rows.
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::error::{BeliefError, Result, check_len, check_positive};
 
 fn rows_of(what: &'static str, len: usize, m: usize) -> Result<usize> {

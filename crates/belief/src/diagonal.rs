@@ -22,7 +22,7 @@
 //! Backward passes are in docs/math.md (M60). A masked row (or an empty set) gives the prior with
 //! `σs = 0`.
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{BeliefError, Result, check_len};
 

@@ -80,13 +80,11 @@ mod belief;
 mod block_inverse;
 mod diagonal;
 mod error;
-mod gemm;
 mod locally_linear;
 mod observation_update;
 mod predict;
 mod row;
 mod row_product;
-mod scalar;
 mod set_update;
 mod stability;
 mod task_term;
@@ -118,7 +116,6 @@ pub use row::{
     observation_update_row, task_predict_row, task_predict_row_posterior, task_predict_row_rest,
 };
 pub use row_product::RowProduct;
-pub use scalar::Real;
 pub use set_update::{set_update, set_update_backward, set_update_precision_form};
 pub use stability::{
     covariance_map_radius, limit_factorized_transition, limit_spectral_radius, spectral_radius,

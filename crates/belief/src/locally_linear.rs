@@ -21,12 +21,11 @@
 //! posterior, the weights `α`, the basis, the control term and `Q`; the task term's gradient is
 //! `grad_prior` itself (it adds linearly, see [`crate::task_term_backward_input`]).
 
-use faer::Accum;
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{Result, check_len, check_positive};
-use crate::gemm::gemm;
+use mts3_kernels::{Trans, gemm};
 use crate::task_term::TaskTerm;
 
 /// Sizes of a mixed-transition predict: `batch` rows, latent size `m`, `bases` basis matrices.
@@ -105,12 +104,17 @@ fn check_args<T: Real>(
 fn mix<T: Real>(shape: MixedShape, weights: &[T], basis: &[T], mixed: &mut [T]) {
     gemm(
         mixed,
-        (shape.batch, shape.bases, shape.matrix_len()),
-        Accum::Replace,
+        shape.batch,
+        shape.matrix_len(),
+        false,
         weights,
-        false,
+        shape.batch,
+        shape.bases,
+        Trans::No,
         basis,
-        false,
+        shape.bases,
+        shape.matrix_len(),
+        Trans::No,
         T::one(),
     );
 }
@@ -288,22 +292,32 @@ pub fn mixed_transition_predict_backward<T: Real>(
     // ∂α = ∂A · basisᵀ and ∂basis = αᵀ · ∂A, one product each over the batch.
     gemm(
         grads.weights,
-        (s.batch, ml, bases),
-        Accum::Add,
-        gmixed,
-        false,
-        basis,
+        s.batch,
+        bases,
         true,
+        gmixed,
+        s.batch,
+        ml,
+        Trans::No,
+        basis,
+        bases,
+        ml,
+        Trans::Yes,
         T::one(),
     );
     gemm(
         grads.basis,
-        (bases, s.batch, ml),
-        Accum::Add,
-        weights,
+        bases,
+        ml,
         true,
+        weights,
+        s.batch,
+        bases,
+        Trans::Yes,
         gmixed,
-        false,
+        s.batch,
+        ml,
+        Trans::No,
         T::one(),
     );
     Ok(())

@@ -13,7 +13,7 @@
 //! so a valid prior always gives `σl⁺ > 0`; the posterior determinant is `r d/(σu + r) > 0`.
 //! A masked-out row is copied unchanged: no `inf` variance is ever used to encode "missing".
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{Result, check_len};
 

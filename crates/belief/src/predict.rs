@@ -19,7 +19,7 @@
 
 use faer::Accum;
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef, DiagRef};
 use crate::error::{Result, check_len};
 use crate::task_term::TaskTerm;

@@ -5,10 +5,10 @@
 //! form *are* the batched ones' per-row code — but with the transition products as
 //! [`RowProduct`]s over transitions packed once ([`RowTransition`]) instead of faer products,
 //! which at one row cost more in call overhead than in arithmetic. Everything is
-//! `#[inline(always)]` and generic, so it is compiled inside the caller: a caller built with
-//! `#[target_feature(enable = "avx2,fma")]` gets eight-lane loops. The products here round each
-//! multiply–add twice (`apply::<false>`), Rust never contracts `a * b + c` into an FMA and never
-//! reorders a float sum, so every instruction set gives the same bits.
+//! `#[inline(always)]` and generic, so it is compiled inside the caller: a caller run in the
+//! AVX2 copy of `mts3_kernels::Isa::run` gets eight-lane loops. The products here round each
+//! multiply–add twice ([`RowProduct::apply`]; no `fma` anywhere in this file), so under the FMA
+//! rule of `mts3_kernels::simd` every instruction set gives the same bits.
 //!
 //! Buffers are one belief's `mean` (`2m`, `[μu | μl]`) and `cov` (`3m`, `[σu | σl | σs]`);
 //! lengths are the caller's contract (checked in debug builds), and nothing allocates after
@@ -16,7 +16,7 @@
 
 use faer::Accum;
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::aggregation::aggregate_element;
 use crate::row_product::RowProduct;
 use crate::set_update::gain_form;
@@ -58,17 +58,17 @@ impl<T: Real> RowTransition<T> {
     /// `y += M x` for one mean (`2m`).
     #[inline(always)]
     fn row_mean(&self, x: &[T], y: &mut [T]) {
-        self.mean.apply::<false>(x, None, y, Accum::Add);
+        self.mean.apply(x, None, y, Accum::Add);
     }
     /// `y += fact(M, Σ)` for one covariance row (`3m`).
     #[inline(always)]
     fn row_cov(&self, cov: &[T], y: &mut [T]) {
-        self.cov.apply::<false>(cov, None, y, Accum::Add);
+        self.cov.apply(cov, None, y, Accum::Add);
     }
     /// `y += fact(M, diag var)` for one diagonal covariance (`2m`, `σs = 0`).
     #[inline(always)]
     fn row_diag_cov(&self, var: &[T], y: &mut [T]) {
-        self.diag_cov.apply::<false>(var, None, y, Accum::Add);
+        self.diag_cov.apply(var, None, y, Accum::Add);
     }
 }
 

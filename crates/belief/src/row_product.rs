@@ -2,7 +2,7 @@
 
 use faer::Accum;
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::error::{Result, check_len};
 
 /// Elements per packing unit: one 64-byte cache line of f32 (two of f64). Panel widths and the
@@ -68,9 +68,11 @@ fn round_up(n: usize, k: usize) -> usize {
 ///
 /// Every output's sum runs over the inputs in order (panels) or in the same sixteen partial sums
 /// (dots), whatever the vector width, so a caller compiled for AVX2 and one compiled for AVX-512
-/// get the same bits. `apply::<true>` rounds each multiply–add once (an FMA), `apply::<false>`
-/// twice; call the former only from code compiled with FMA (`#[target_feature(enable = "fma")]`),
-/// where it is one instruction, since elsewhere it is a call to a software routine.
+/// get the same bits. [`Self::apply`] rounds each multiply–add twice (a product and a sum),
+/// [`Self::apply_fused`] once (`Real::fma`), on every instruction set (the FMA rule of
+/// `mts3_kernels::simd`): which one a caller uses decides its numbers, the instruction set only
+/// its speed. The fused one is one instruction in code compiled with FMA
+/// (`mts3_kernels::Isa::run`) and a call to the C library's software `fma` elsewhere.
 ///
 /// ```
 /// use faer::Accum;
@@ -81,10 +83,10 @@ fn round_up(n: usize, k: usize) -> usize {
 /// let w = RowProduct::<f64>::from_input_major(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2, 3)?
 ///     .with_bias(&[0.5, 0.5, 0.5])?;
 /// let mut y = [0.0; 3];
-/// w.apply::<false>(&[1.0, 10.0], None, &mut y, Accum::Replace);
+/// w.apply(&[1.0, 10.0], None, &mut y, Accum::Replace);
 /// assert_eq!(y, [41.5, 52.5, 63.5]);
 /// // The first input is zero (as after a ReLU): list the others, and only they are read.
-/// w.apply::<false>(&[0.0, 10.0], Some(&[1]), &mut y, Accum::Replace);
+/// w.apply(&[0.0, 10.0], Some(&[1]), &mut y, Accum::Replace);
 /// assert_eq!(y, [40.5, 50.5, 60.5]);
 /// # Ok(())
 /// # }
@@ -201,10 +203,23 @@ impl<T: Real> RowProduct<T> {
     /// (`Accum::Add`). `nz`, if given, lists the inputs that may be non-zero (see
     /// [`Self::nonzeros`]); the panels skip the others, which must be zero, so the result is the
     /// same bits as without `nz`. `x` has at least [`Self::input`] values, `y` exactly
-    /// [`Self::output`]; an index in `nz` beyond the inputs panics. `FMA`: see
-    /// [`RowProduct`].
+    /// [`Self::output`]; an index in `nz` beyond the inputs panics. Each multiply–add is a
+    /// product and a sum, each rounded; [`Self::apply_fused`] rounds it once.
     #[inline(always)]
-    pub fn apply<const FMA: bool>(&self, x: &[T], nz: Option<&[u32]>, y: &mut [T], accum: Accum) {
+    pub fn apply(&self, x: &[T], nz: Option<&[u32]>, y: &mut [T], accum: Accum) {
+        self.apply_with::<false>(x, nz, y, accum);
+    }
+
+    /// [`Self::apply`] with each multiply–add rounded once (`Real::fma`), on every instruction
+    /// set.
+    #[inline(always)]
+    pub fn apply_fused(&self, x: &[T], nz: Option<&[u32]>, y: &mut [T], accum: Accum) {
+        self.apply_with::<true>(x, nz, y, accum);
+    }
+
+    /// The two above: `FMA` says whether a multiply–add rounds once.
+    #[inline(always)]
+    fn apply_with<const FMA: bool>(&self, x: &[T], nz: Option<&[u32]>, y: &mut [T], accum: Accum) {
         let x = &x[..self.input];
         debug_assert_eq!(y.len(), self.output);
         let w = self.w.as_slice();
@@ -250,8 +265,8 @@ fn mac<T: Real, const FMA: bool>(acc: T, x: T, w: T) -> T {
 }
 
 /// `acc += x · row` for one panel row. A function, not a closure: a closure is not
-/// `#[inline(always)]`, and compiled outside the caller's instruction set its FMA would be a
-/// call to the software routine.
+/// `#[inline(always)]`, and compiled outside the caller's instruction set it would run the
+/// baseline copy (its FMA a call to the software routine).
 #[inline(always)]
 fn add_row<T: Real, const P: usize, const FMA: bool>(acc: &mut [T; P], x: T, row: &[T]) {
     let row: &[T; P] = row.try_into().expect("a panel row has P weights");

@@ -19,7 +19,7 @@
 //!
 //! Layout: `obs` and `obs_var` are `B × N × m` (row `b`, set element `n`), `mask` is `B × N`.
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{BeliefError, Result, check_len};
 

@@ -10,7 +10,7 @@
 //! power iteration does not converge, and costs 40 products of `n × n`, nothing next to a
 //! training step.
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::error::{BeliefError, Result, check_len};
 
 /// `a · b` of row-major `n × n` matrices, in `f64`.

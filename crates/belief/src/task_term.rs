@@ -10,7 +10,7 @@
 
 use faer::Accum;
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef, BeliefShape};
 use crate::error::{Result, check_len};
 use crate::transition::{FactorizedTransition, TransitionGrad};

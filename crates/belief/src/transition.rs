@@ -20,9 +20,9 @@
 
 use faer::Accum;
 
-use crate::Real;
+use mts3_kernels::Real;
 use crate::error::{Result, check_len, check_positive};
-use crate::gemm::gemm;
+use mts3_kernels::{Trans, gemm};
 
 /// The transition matrix `M` (row-major `2m × 2m`) and its propagation matrix `W` (`3m × 3m`).
 ///
@@ -149,12 +149,17 @@ impl<T: Real> FactorizedTransition<T> {
         check_len("transition output mean", out.len(), mean.len())?;
         gemm(
             out,
-            (rows, n2, n2),
-            accum,
+            rows,
+            n2,
+            accum == Accum::Add,
             mean,
-            false,
+            rows,
+            n2,
+            Trans::No,
             &self.matrix_t,
-            false,
+            n2,
+            n2,
+            Trans::No,
             T::one(),
         );
         Ok(())
@@ -167,12 +172,17 @@ impl<T: Real> FactorizedTransition<T> {
         check_len("transition output covariance", out.len(), cov.len())?;
         gemm(
             out,
-            (rows, n3, n3),
-            accum,
+            rows,
+            n3,
+            accum == Accum::Add,
             cov,
-            false,
+            rows,
+            n3,
+            Trans::No,
             &self.w,
-            false,
+            n3,
+            n3,
+            Trans::No,
             T::one(),
         );
         Ok(())
@@ -186,12 +196,17 @@ impl<T: Real> FactorizedTransition<T> {
         check_len("transition output covariance", out.len(), rows * n3)?;
         gemm(
             out,
-            (rows, n2, n3),
-            accum,
+            rows,
+            n3,
+            accum == Accum::Add,
             var,
-            false,
+            rows,
+            n2,
+            Trans::No,
             &self.w[..n2 * n3],
-            false,
+            n2,
+            n3,
+            Trans::No,
             T::one(),
         );
         Ok(())
@@ -219,12 +234,17 @@ impl<T: Real> FactorizedTransition<T> {
         check_len("transition input gradient", grad_mean.len(), grad_out.len())?;
         gemm(
             grad_mean,
-            (rows, n2, n2),
-            Accum::Add,
+            rows,
+            n2,
+            true,
             grad_out,
-            false,
+            rows,
+            n2,
+            Trans::No,
             &self.matrix,
-            false,
+            n2,
+            n2,
+            Trans::No,
             T::one(),
         );
         Ok(())
@@ -251,12 +271,17 @@ impl<T: Real> FactorizedTransition<T> {
         check_len("transition input gradient", grad_cov.len(), grad_out.len())?;
         gemm(
             grad_cov,
-            (rows, n3, n3),
-            Accum::Add,
+            rows,
+            n3,
+            true,
             grad_out,
-            false,
+            rows,
+            n3,
+            Trans::No,
             &self.w_t,
-            false,
+            n3,
+            n3,
+            Trans::No,
             T::one(),
         );
         Ok(())
@@ -278,23 +303,33 @@ impl<T: Real> FactorizedTransition<T> {
         let w = &self.w[..n2 * n3];
         gemm(
             grad_var,
-            (rows, n3, n2),
-            Accum::Add,
-            grad_out,
-            false,
-            w,
+            rows,
+            n2,
             true,
+            grad_out,
+            rows,
+            n3,
+            Trans::No,
+            w,
+            n2,
+            n3,
+            Trans::Yes,
             T::one(),
         );
         let gw = &mut grad.w[..n2 * n3];
         gemm(
             gw,
-            (n2, rows, n3),
-            Accum::Add,
-            var,
+            n2,
+            n3,
             true,
+            var,
+            rows,
+            n2,
+            Trans::Yes,
             grad_out,
-            false,
+            rows,
+            n3,
+            Trans::No,
             T::one(),
         );
         Ok(())
@@ -330,12 +365,17 @@ impl<T: Real> TransitionGrad<T> {
         check_len("transition output gradient", grad_out.len(), mean.len())?;
         gemm(
             &mut self.matrix,
-            (n2, rows, n2),
-            Accum::Add,
-            grad_out,
+            n2,
+            n2,
             true,
+            grad_out,
+            rows,
+            n2,
+            Trans::Yes,
             mean,
-            false,
+            rows,
+            n2,
+            Trans::No,
             T::one(),
         );
         Ok(())
@@ -355,12 +395,17 @@ impl<T: Real> TransitionGrad<T> {
         check_len("transition output gradient", grad_out.len(), cov.len())?;
         gemm(
             &mut self.w,
-            (n3, rows, n3),
-            Accum::Add,
-            cov,
+            n3,
+            n3,
             true,
+            cov,
+            rows,
+            n3,
+            Trans::Yes,
             grad_out,
-            false,
+            rows,
+            n3,
+            Trans::No,
             T::one(),
         );
         Ok(())

@@ -10,6 +10,7 @@ use crate::common::{
 };
 use faer::Mat;
 use mts3_belief::*;
+use mts3_kernels::Real;
 use proptest::prelude::*;
 
 /// Latent sizes: small ones, and 17 and 20, which cross the kernels' 16-lane blocking.

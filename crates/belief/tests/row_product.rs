@@ -1,10 +1,11 @@
 //! `RowProduct`, the packed batch-1 product of the streaming filter, against a dense f64
 //! reference: every layout (dot products below 16 outputs, panels of 16, 32, 48 and 64 and
 //! their mixtures above), both packings, bias or none, `Replace` and `Add`, with and without
-//! the list of non-zero inputs, with and without FMA.
+//! the list of non-zero inputs, with and without FMA, in every instruction set's copy.
 
 use faer::Accum;
 use mts3_belief::RowProduct;
+use mts3_kernels::{Isa, Kernel, Real};
 use proptest::prelude::*;
 
 /// A case: sizes, input-major weights, an input with some exact zeros, a bias, a start `y`.
@@ -50,7 +51,7 @@ fn reference(k: &Case, add: bool) -> Vec<f64> {
         .collect()
 }
 
-fn packed<T: mts3_belief::Real>(k: &Case, output_major: bool) -> RowProduct<T> {
+fn packed<T: Real>(k: &Case, output_major: bool) -> RowProduct<T> {
     let conv = |v: &[f64]| v.iter().map(|&x| T::from_f64(x)).collect::<Vec<T>>();
     let p = if output_major {
         let mut t = vec![0.0; k.w.len()];
@@ -85,7 +86,8 @@ fn worst(k: &Case, got: &[f64], add: bool) -> f64 {
         .fold(0.0, f64::max)
 }
 
-fn run<T: mts3_belief::Real, const FMA: bool>(
+#[inline(always)]
+fn run<T: Real, const FMA: bool>(
     p: &RowProduct<T>,
     k: &Case,
     nz: bool,
@@ -96,7 +98,12 @@ fn run<T: mts3_belief::Real, const FMA: bool>(
     let mut idx = vec![0u32; k.input];
     let n = RowProduct::nonzeros(&x, &mut idx);
     let accum = if add { Accum::Add } else { Accum::Replace };
-    p.apply::<FMA>(&x, nz.then_some(&idx[..n]), &mut y, accum);
+    let nz = nz.then_some(&idx[..n]);
+    if FMA {
+        p.apply_fused(&x, nz, &mut y, accum);
+    } else {
+        p.apply(&x, nz, &mut y, accum);
+    }
     y
 }
 
@@ -139,6 +146,39 @@ proptest! {
         prop_assert_eq!(bits(&run::<f32, false>(&b, &k, false, add)), bits(&dense));
         let fused = run::<f32, true>(&a, &k, false, add);
         prop_assert_eq!(bits(&run::<f32, true>(&a, &k, true, add)), bits(&fused));
+    }
+
+    /// The FMA rule: in every instruction set's copy (the portable one's `fma` a software
+    /// routine) both products give the same bits.
+    #[test]
+    fn the_instruction_set_changes_no_bit(k in case(), add: bool) {
+        let p = packed::<f32>(&k, false);
+        let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let (plain, fused) = (bits(run::<f32, false>(&p, &k, true, add)), bits(run::<f32, true>(&p, &k, true, add)));
+        for isa in Isa::available() {
+            prop_assert_eq!(&bits(isa.run(Apply { p: &p, k: &k, add, fused: false })), &plain, "{:?}", isa);
+            prop_assert_eq!(&bits(isa.run(Apply { p: &p, k: &k, add, fused: true })), &fused, "{:?} fused", isa);
+        }
+    }
+}
+
+/// [`run`] as a kernel of each instruction set.
+struct Apply<'a> {
+    p: &'a RowProduct<f32>,
+    k: &'a Case,
+    add: bool,
+    fused: bool,
+}
+
+impl Kernel for Apply<'_> {
+    type Output = Vec<f32>;
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        if self.fused {
+            run::<f32, true>(self.p, self.k, true, self.add)
+        } else {
+            run::<f32, false>(self.p, self.k, true, self.add)
+        }
     }
 }
 
