@@ -139,7 +139,7 @@ fn tiny(cell: Cell) -> RecurrentConfig {
     }
 }
 
-fn random_batch<T: mts3_train::Scalar>(
+fn random_batch<T: mts3_kernels::Real>(
     steps: usize,
     b: usize,
     (d, a): (usize, usize),
@@ -148,7 +148,7 @@ fn random_batch<T: mts3_train::Scalar>(
 ) -> (SeqBatch<T>, Tensor<T>) {
     let mut g = rng(seed);
     let mut draw =
-        |r: usize, c: usize| Tensor::from_fn(r, c, |_, _| T::of(g.random_range(-1.0..1.0)));
+        |r: usize, c: usize| Tensor::from_fn(r, c, |_, _| T::from_f64(g.random_range(-1.0..1.0)));
     let obs = draw(steps * b, d);
     let act = draw(steps * b, a);
     let targets = draw(steps * b, d);

@@ -7,7 +7,8 @@ use mts3_baselines::rkn::{CheckedHipRssmConfig, paper_lr};
 use mts3_baselines::{HipRssm, HipRssmConfig, Rkn, RknConfig};
 use mts3_data::{Dataset, Normalizer};
 use mts3_nn::{ParamStore, Tape, Tensor, Var};
-use mts3_train::{Forecaster, ModelError, Scalar, SeqBatch, TrainConfig, predict, train};
+use mts3_train::{Forecaster, ModelError, SeqBatch, TrainConfig, predict, train};
+use mts3_kernels::Real;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -43,7 +44,7 @@ fn tiny_hip() -> HipRssmConfig {
     }
 }
 
-fn random_batch<T: Scalar>(
+fn random_batch<T: Real>(
     steps: usize,
     b: usize,
     p_obs: f64,
@@ -51,7 +52,7 @@ fn random_batch<T: Scalar>(
 ) -> (SeqBatch<T>, Tensor<T>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut draw =
-        |n: usize| Tensor::from_fn(steps * b, n, |_, _| T::of(rng.random_range(-1.0..1.0)));
+        |n: usize| Tensor::from_fn(steps * b, n, |_, _| T::from_f64(rng.random_range(-1.0..1.0)));
     let (obs, act, targets) = (draw(2), draw(1), draw(2));
     let observed = (0..steps * b).map(|_| rng.random_bool(p_obs)).collect();
     (

@@ -9,9 +9,8 @@ use mts3_baselines::transformer::{
 use mts3_data::{Dataset, Normalizer};
 use mts3_nn::gradcheck::{GradCheckConfig, check_gradients};
 use mts3_nn::{CustomOp, ParamStore, Tape, Tensor, Var};
-use mts3_train::{
-    Forecaster, ModelError, Scalar, SeqBatch, TrainConfig, gaussian_nll_loss, predict, train,
-};
+use mts3_train::{Forecaster, ModelError, SeqBatch, TrainConfig, gaussian_nll_loss, predict, train};
+use mts3_kernels::Real;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
@@ -46,7 +45,7 @@ fn tiny_multi() -> MultiTransformerConfig {
 
 /// A random batch of `b` sequences of `steps` steps (2 observation channels, 1 action), each
 /// step observed with probability `p_obs`, and random targets.
-fn random_batch<T: Scalar>(
+fn random_batch<T: Real>(
     steps: usize,
     b: usize,
     p_obs: f64,
@@ -54,7 +53,7 @@ fn random_batch<T: Scalar>(
 ) -> (SeqBatch<T>, Tensor<T>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut draw =
-        |rows, cols| Tensor::from_fn(rows, cols, |_, _| T::of(rng.random_range(-1.0..1.0)));
+        |rows, cols| Tensor::from_fn(rows, cols, |_, _| T::from_f64(rng.random_range(-1.0..1.0)));
     let obs = draw(steps * b, 2);
     let act = draw(steps * b, 1);
     let targets = draw(steps * b, 2);

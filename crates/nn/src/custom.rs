@@ -7,7 +7,7 @@
 //! from the tape's [`Pool`], so once warmed up an operation allocates nothing.
 
 use crate::error::Result;
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::pool::Pool;
 use crate::tensor::{Tensor, TensorRef};
 
@@ -53,7 +53,7 @@ use crate::tensor::{Tensor, TensorRef};
 /// assert_eq!(tape.grad(x).unwrap().as_slice(), &[6.0, -2.0]);
 /// # Ok::<(), mts3_nn::NnError>(())
 /// ```
-pub trait CustomOp<T: Float>: Send + Sync {
+pub trait CustomOp<T: Real>: Send + Sync {
     /// Short name for errors and debugging.
     fn name(&self) -> &'static str;
     /// The number of inputs the op reads (for an op with optional inputs, this instance's
@@ -79,7 +79,7 @@ pub struct Inputs<'a, T> {
     pub(crate) ids: &'a [u32],
 }
 
-impl<'a, T: Float> Inputs<'a, T> {
+impl<'a, T: Real> Inputs<'a, T> {
     /// Number of inputs.
     pub fn len(&self) -> usize {
         self.ids.len()
@@ -103,7 +103,7 @@ pub struct Outputs<'a, T> {
     pub(crate) saved_start: usize,
 }
 
-impl<T: Float> Outputs<'_, T> {
+impl<T: Real> Outputs<'_, T> {
     /// Allocates the next output, zero-filled; returns its index among the outputs.
     pub fn alloc(&mut self, rows: usize, cols: usize) -> usize {
         let v = self.pool.take_zeroed(rows * cols);
@@ -159,7 +159,7 @@ pub struct BackwardCtx<'a, T> {
     pub(crate) has_grad: &'a [bool],
 }
 
-impl<'a, T: Float> BackwardCtx<'a, T> {
+impl<'a, T: Real> BackwardCtx<'a, T> {
     /// Number of inputs.
     pub fn n_inputs(&self) -> usize {
         self.args.len()
@@ -196,7 +196,7 @@ pub struct InGrads<'a, T> {
     pub(crate) need: &'a [bool],
 }
 
-impl<T: Float> InGrads<'_, T> {
+impl<T: Real> InGrads<'_, T> {
     /// Whether input `i` needs a gradient (skip work when it does not).
     pub fn needs(&self, i: usize) -> bool {
         self.need[i]

@@ -9,7 +9,8 @@
 //! allocates nothing per operation. Anything with its own fused backward (a GRU cell, the belief
 //! crate's Gaussian updates) enters the graph through the [`CustomOp`] trait.
 //!
-//! - Tensors: [`Tensor`], [`TensorRef`]; products through [`gemm`] (faer, sequential).
+//! - Tensors: [`Tensor`], [`TensorRef`]; products through [`gemm`] (faer, sequential; the
+//!   workspace's one entry point, `mts3_kernels::gemm`). The scalar type is `mts3_kernels::Real`.
 //! - Tape: [`Tape`] records operations on [`Var`]s; [`Tape::backward`] from a 1×1 loss;
 //!   [`Tape::detach`] is the stop-gradient for truncated backpropagation through time.
 //! - Operations: elementwise ([`Tape::tanh`], [`Tape::softplus`], [`Tape::elu1`], …),
@@ -23,8 +24,8 @@
 //! - Files: [`TensorFile`] / [`TensorFileWriter`], the one safetensors container of the
 //!   workspace (parameters, imported weights, checkpoints).
 //! - Checks: [`gradcheck::check_gradients`] compares any backward with central differences.
-//! - Speed: f32 [`fastmath`] with stated error bounds, AVX2 kernels chosen at run time,
-//!   [`flush_denormals`]. Measured numbers: `docs/PERFORMANCE.md`.
+//! - Speed: f32 `mts3_kernels::fastmath` with stated error bounds, AVX2 kernels chosen at run
+//!   time (`mts3_kernels::multiversion!`), [`flush_denormals`]. Measured numbers: `docs/PERFORMANCE.md`.
 //!
 //! ```
 //! use mts3_nn::{Activation, Adam, AdamConfig, Mlp, ParamStore, Tape, Tensor};
@@ -59,17 +60,14 @@
 pub mod blocks;
 pub mod cache;
 mod custom;
+mod denormals;
 mod error;
-pub mod fastmath;
-mod float;
-mod gemm;
 pub mod gradcheck;
 pub mod layers;
 pub mod ops;
 pub mod optim;
 mod params;
 mod pool;
-mod simd;
 mod tape;
 mod tensor;
 pub mod tensor_file;
@@ -82,12 +80,13 @@ pub use optim::{Adam, AdamConfig, Sgd, SgdConfig, clip_grad_norm};
 pub use cache::CacheSizes;
 pub use custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 pub use error::{NnError, Result};
-pub use float::Float;
-pub use gemm::{Trans, gemm};
+// The workspace's one product entry point, named here too because the tape's public API has
+// always offered it (and the benchmarks call it as `mts3_nn::gemm`).
+pub use mts3_kernels::{Trans, gemm};
 
 pub use params::{ParamId, ParamStore};
 pub use pool::Pool;
-pub use simd::flush_denormals;
+pub use denormals::flush_denormals;
 pub use tape::{OutVars, Tape, Var};
 pub use tensor::{Tensor, TensorRef};
 pub use tensor_file::{TensorFile, TensorFileError, TensorFileWriter};

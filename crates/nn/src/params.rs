@@ -3,7 +3,7 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::tensor::Tensor;
 use crate::tensor_file::{TensorFile, TensorFileWriter};
 
@@ -30,13 +30,13 @@ pub struct ParamStore<T> {
     grads: Vec<Tensor<T>>,
 }
 
-impl<T: Float> Default for ParamStore<T> {
+impl<T: Real> Default for ParamStore<T> {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl<T: Float> Clone for ParamStore<T> {
+impl<T: Real> Clone for ParamStore<T> {
     /// A copy with its own identity (a tape bound to the original rejects it).
     fn clone(&self) -> Self {
         Self {
@@ -48,7 +48,7 @@ impl<T: Float> Clone for ParamStore<T> {
     }
 }
 
-impl<T: Float> ParamStore<T> {
+impl<T: Real> ParamStore<T> {
     /// An empty store.
     pub fn new() -> Self {
         Self {
@@ -139,7 +139,7 @@ impl<T: Float> ParamStore<T> {
     /// Sets every gradient to zero (call before each accumulation).
     pub fn zero_grad(&mut self) {
         for g in &mut self.grads {
-            g.as_mut_slice().iter_mut().for_each(|v| *v = T::ZERO);
+            g.as_mut_slice().iter_mut().for_each(|v| *v = T::zero());
         }
     }
     /// Values and gradients side by side, for optimizers.
@@ -176,7 +176,7 @@ impl<T: Float> ParamStore<T> {
         }
         let mut loaded = Vec::with_capacity(self.values.len());
         for (name, t) in self.names.iter().zip(&self.values) {
-            let mut data = vec![T::ZERO; t.as_slice().len()];
+            let mut data = vec![T::zero(); t.as_slice().len()];
             file.read_converted_into(name, [t.rows(), t.cols()], &mut data)?;
             loaded.push(Tensor::new(t.rows(), t.cols(), data)?);
         }

@@ -1,7 +1,7 @@
 //! A pool of buffers in size classes, so a warmed-up training step allocates nothing, even when
 //! its tensors' sizes vary from step to step (the encoders on the observed rows only).
 
-use crate::float::Float;
+use mts3_kernels::Real;
 
 /// Lengths up to this many elements have a class of their own; above, each power-of-two octave
 /// is split into [`SUB_CLASSES`] classes, so a buffer is at most 1/8 larger than asked for.
@@ -44,7 +44,7 @@ pub struct Pool<T> {
     buckets: Vec<(usize, Vec<Vec<T>>)>,
 }
 
-impl<T: Float> Pool<T> {
+impl<T: Real> Pool<T> {
     /// An empty pool.
     pub fn new() -> Self {
         Self {
@@ -59,18 +59,18 @@ impl<T: Float> Pool<T> {
             && let Some(mut v) = stack.pop()
         {
             // Capacity ≥ class ≥ len: no reallocation; only a longer length writes zeros.
-            v.resize(len, T::ZERO);
+            v.resize(len, T::zero());
             return v;
         }
         let mut v = Vec::with_capacity(class);
-        v.resize(len, T::ZERO);
+        v.resize(len, T::zero());
         v
     }
 
     /// A buffer of length `len` filled with zeros.
     pub fn take_zeroed(&mut self, len: usize) -> Vec<T> {
         let mut v = self.take(len);
-        v.iter_mut().for_each(|x| *x = T::ZERO);
+        v.iter_mut().for_each(|x| *x = T::zero());
         v
     }
 

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::ops::Builtin;
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
@@ -81,7 +81,7 @@ fn next_epoch() -> u32 {
 /// the kernel that adds the bias, while it is in L1, and the tape skips its own pass for them in
 /// release builds (debug builds run both). The pre-activation is tested, so a NaN that a ReLU
 /// would turn into 0 is still caught.
-pub struct Tape<T: Float> {
+pub struct Tape<T: Real> {
     epoch: u32,
     vals: Vec<Tensor<T>>,
     requires: Vec<bool>,
@@ -105,7 +105,7 @@ pub struct Tape<T: Float> {
     scratch_fresh: Vec<bool>,
 }
 
-impl<T: Float> std::fmt::Debug for Tape<T> {
+impl<T: Real> std::fmt::Debug for Tape<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Tape")
             .field("vars", &self.vals.len())
@@ -115,13 +115,13 @@ impl<T: Float> std::fmt::Debug for Tape<T> {
     }
 }
 
-impl<T: Float> Default for Tape<T> {
+impl<T: Real> Default for Tape<T> {
     fn default() -> Self {
         Self::new()
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// An empty tape.
     pub fn new() -> Self {
         Self {
@@ -433,7 +433,7 @@ impl<T: Float> Tape<T> {
         if (r, c) != (1, 1) {
             return Err(NnError::NotScalar { rows: r, cols: c });
         }
-        self.backward_with(loss, &[T::ONE])
+        self.backward_with(loss, &[T::one()])
     }
 
     /// Back-propagates from `v` with the given output gradient (a vector–Jacobian product).

@@ -1,7 +1,7 @@
 //! Contiguous, row-major, batch-major 2-D tensors and their borrowed views.
 
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 
 /// An owned `rows × cols` matrix stored row-major: row `i` is `data[i*cols..(i+1)*cols]`.
 /// Batch-major: one row per sample, so a batch of feature vectors is one contiguous block.
@@ -20,7 +20,7 @@ pub struct TensorRef<'a, T> {
     data: &'a [T],
 }
 
-impl<T: Float> Tensor<T> {
+impl<T: Real> Tensor<T> {
     /// Wraps `data` (row-major) as a `rows × cols` tensor.
     pub fn new(rows: usize, cols: usize, data: Vec<T>) -> Result<Self> {
         if data.len() != rows * cols {
@@ -43,7 +43,7 @@ impl<T: Float> Tensor<T> {
         Self {
             rows,
             cols,
-            data: vec![T::ZERO; rows * cols],
+            data: vec![T::zero(); rows * cols],
         }
     }
 
@@ -121,11 +121,11 @@ impl<T: Float> Tensor<T> {
         (self.data.len() == 1).then(|| self.data[0])
     }
     /// Converts every element to another float type.
-    pub fn cast<U: Float>(&self) -> Tensor<U> {
+    pub fn cast<U: Real>(&self) -> Tensor<U> {
         Tensor {
             rows: self.rows,
             cols: self.cols,
-            data: self.data.iter().map(|v| U::of(v.to_f64())).collect(),
+            data: self.data.iter().map(|v| U::from_f64(v.to_f64())).collect(),
         }
     }
     /// Largest absolute difference to `other` (∞ if the shapes differ).
@@ -141,7 +141,7 @@ impl<T: Float> Tensor<T> {
     }
 }
 
-impl<'a, T: Float> TensorRef<'a, T> {
+impl<'a, T: Real> TensorRef<'a, T> {
     /// Views a row-major slice as `rows × cols`.
     pub fn new(rows: usize, cols: usize, data: &'a [T]) -> Result<Self> {
         if data.len() != rows * cols {

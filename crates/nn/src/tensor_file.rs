@@ -40,7 +40,7 @@ use std::collections::{BTreeMap, HashMap};
 use safetensors::tensor::TensorView;
 use safetensors::{Dtype, SafeTensors};
 
-use crate::float::Float;
+use mts3_kernels::Real;
 
 /// What can be wrong with a tensor file or with a tensor read from or written to one. The
 /// messages name the tensor and say what was expected and what was found.
@@ -204,7 +204,7 @@ fn content_checksum<'a>(
 }
 
 /// The safetensors dtype of a float type of this crate.
-fn dtype_of<T: Float>() -> Dtype {
+fn dtype_of<T: Real>() -> Dtype {
     if T::DTYPE == "F32" {
         Dtype::F32
     } else {
@@ -241,7 +241,7 @@ impl TensorFileWriter {
     /// [`TensorFileError::Length`] when `values` does not fill `shape`,
     /// [`TensorFileError::NonFiniteWrite`] for a NaN or infinity, [`TensorFileError::Duplicate`]
     /// for a name already added.
-    pub fn push<T: Float>(
+    pub fn push<T: Real>(
         &mut self,
         name: impl Into<String>,
         shape: [usize; 2],
@@ -268,7 +268,7 @@ impl TensorFileWriter {
         let dtype = dtype_of::<T>();
         let mut bytes = Vec::with_capacity(std::mem::size_of_val(values));
         for v in values {
-            // `Float` converts only through f64; for f32 the round trip is exact.
+            // `Real` converts only through f64; for f32 the round trip is exact.
             match dtype {
                 Dtype::F32 => bytes.extend_from_slice(&(v.to_f64() as f32).to_le_bytes()),
                 _ => bytes.extend_from_slice(&v.to_f64().to_le_bytes()),
@@ -524,7 +524,7 @@ impl<'a> TensorFile<'a> {
     /// # Errors
     /// [`TensorFileError::Missing`], [`TensorFileError::Dtype`], [`TensorFileError::Shape`],
     /// [`TensorFileError::Length`] or [`TensorFileError::NonFinite`], in that order of checks.
-    pub fn read_into<T: Float>(
+    pub fn read_into<T: Real>(
         &self,
         name: &str,
         shape: [usize; 2],
@@ -544,7 +544,7 @@ impl<'a> TensorFile<'a> {
 
     /// Like [`read_into`](Self::read_into), but the tensor may be stored as `F32` or `F64`
     /// whatever `T` is, converted.
-    pub fn read_converted_into<T: Float>(
+    pub fn read_converted_into<T: Real>(
         &self,
         name: &str,
         shape: [usize; 2],
@@ -596,7 +596,7 @@ impl<'a> TensorFile<'a> {
 
 /// Little-endian `F32` or `F64` bytes into `out`, refusing non-finite values. The shape check
 /// before made `data` exactly `out.len()` values long.
-fn decode<T: Float>(name: &str, dtype: Dtype, data: &[u8], out: &mut [T]) -> TensorFileResult<()> {
+fn decode<T: Real>(name: &str, dtype: Dtype, data: &[u8], out: &mut [T]) -> TensorFileResult<()> {
     let non_finite = |index: usize, value: f64| TensorFileError::NonFinite {
         name: name.to_string(),
         index,
@@ -609,7 +609,7 @@ fn decode<T: Float>(name: &str, dtype: Dtype, data: &[u8], out: &mut [T]) -> Ten
                 if !v.is_finite() {
                     return Err(non_finite(i, f64::from(v)));
                 }
-                *o = T::of(f64::from(v));
+                *o = T::from_f64(f64::from(v));
             }
         }
         _ => {
@@ -618,7 +618,7 @@ fn decode<T: Float>(name: &str, dtype: Dtype, data: &[u8], out: &mut [T]) -> Ten
                 if !v.is_finite() {
                     return Err(non_finite(i, v));
                 }
-                *o = T::of(v);
+                *o = T::from_f64(v);
             }
         }
     }

@@ -9,7 +9,7 @@
 use mts3_nn::TensorFile;
 
 use crate::model::Mts3;
-use crate::scalar::Scalar;
+use mts3_kernels::Real;
 use mts3_train::{ModelError, Result};
 
 /// Tensor `name` of the public code's file as f64 values with its shape (it is stored as `F32`).
@@ -65,7 +65,7 @@ const VECTORS: &[(&str, &str)] = &[
     ),
 ];
 
-impl<T: Scalar> Mts3<T> {
+impl<T: Real> Mts3<T> {
     /// Overwrites every parameter with the public code's `state_dict` in `bytes` (safetensors).
     ///
     /// The model must be the public code's architecture: two levels and
@@ -130,7 +130,7 @@ impl<T: Scalar> Mts3<T> {
             )));
         }
         for (d, &v) in t.as_mut_slice().iter_mut().zip(values) {
-            *d = T::of(v);
+            *d = T::from_f64(v);
         }
         Ok(())
     }

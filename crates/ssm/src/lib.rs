@@ -53,7 +53,6 @@ pub mod filter;
 pub mod forecaster;
 pub mod interop;
 pub mod model;
-pub mod scalar;
 pub mod stable;
 pub mod stream;
 

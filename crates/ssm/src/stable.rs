@@ -2,7 +2,7 @@
 //! bounded for any horizon, applied to the fast `A` and every slow `X` after initialisation and
 //! after every optimiser step ([`crate::Mts3::limit_transitions`]).
 
-use crate::scalar::Scalar;
+use mts3_kernels::Real;
 use mts3_train::Result;
 
 /// The spectral radius below which `stable_transitions` holds every transition's mean map (and
@@ -29,7 +29,7 @@ pub const STABLE_RADIUS: f64 = 0.9999;
 ///
 /// # Errors
 /// [`ModelError::Belief`](mts3_train::ModelError::Belief) for a non-finite entry or a matrix of another size.
-pub fn limit_transition<T: Scalar>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
+pub fn limit_transition<T: Real>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
     mts3_belief::limit_factorized_transition(matrix, m, !memory, STABLE_RADIUS)?;
     Ok(())
 }

@@ -157,7 +157,7 @@ fn ten_thousand_masked_steps_stay_finite_and_grow() {
 /// `fast.A` and `level1.X` set to `1.5 I` in both diagonal blocks: the open-loop latent variance
 /// grows by 2.25 a step, out of f32's range within about 110 unobserved steps but inside f64's
 /// for the 400 steps predicted here.
-fn unstable<T: mts3_train::Scalar>(model: &mut Mts3<T>) {
+fn unstable<T: mts3_kernels::Real>(model: &mut Mts3<T>) {
     let m = model.config().latent;
     for name in ["fast.A", "level1.X"] {
         let id = model.store.id(name).unwrap();
@@ -165,7 +165,7 @@ fn unstable<T: mts3_train::Scalar>(model: &mut Mts3<T>) {
         for i in 0..2 * m {
             for j in 0..2 * m {
                 let v = if i == j { 1.5 } else { 0.0 };
-                a.as_mut_slice()[i * 2 * m + j] = <T as mts3_nn::Float>::of(v);
+                a.as_mut_slice()[i * 2 * m + j] = <T as mts3_kernels::Real>::from_f64(v);
             }
         }
     }

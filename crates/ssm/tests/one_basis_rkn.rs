@@ -4,7 +4,8 @@
 use mts3_baselines::{Rkn, RknConfig};
 use mts3_nn::{ParamStore, Tape, Tensor};
 use mts3_ssm::{ModelConfig, Mts3};
-use mts3_train::{Scalar, SeqBatch};
+use mts3_train::SeqBatch;
+use mts3_kernels::Real;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -23,7 +24,7 @@ fn tiny_rkn() -> RknConfig {
     }
 }
 
-fn random_batch<T: Scalar>(
+fn random_batch<T: Real>(
     steps: usize,
     b: usize,
     p_obs: f64,
@@ -31,7 +32,7 @@ fn random_batch<T: Scalar>(
 ) -> (SeqBatch<T>, Tensor<T>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut draw =
-        |n: usize| Tensor::from_fn(steps * b, n, |_, _| T::of(rng.random_range(-1.0..1.0)));
+        |n: usize| Tensor::from_fn(steps * b, n, |_, _| T::from_f64(rng.random_range(-1.0..1.0)));
     let (obs, act, targets) = (draw(2), draw(1), draw(2));
     let observed = (0..steps * b).map(|_| rng.random_bool(p_obs)).collect();
     (

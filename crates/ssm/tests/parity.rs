@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 use mts3_nn::{Tape, Tensor, TensorFile};
 use mts3_ssm::{Compat, ModelConfig, Mts3};
-use mts3_train::Scalar;
+use mts3_kernels::Real;
 use mts3_train::SeqBatch;
 
 const B: usize = 4;
@@ -47,7 +47,7 @@ fn parity_dir() -> Option<PathBuf> {
     None
 }
 
-fn public_model<T: Scalar>(dir: &std::path::Path) -> Mts3<T> {
+fn public_model<T: Real>(dir: &std::path::Path) -> Mts3<T> {
     let cfg = ModelConfig {
         obs_dim: D,
         act_dim: D,
@@ -99,7 +99,7 @@ impl Checker {
     }
 }
 
-fn run<T: Scalar>(io_file: &str, ref_file: &str, atol: f64, rtol: f64) {
+fn run<T: Real>(io_file: &str, ref_file: &str, atol: f64, rtol: f64) {
     let Some(dir) = parity_dir() else { return };
     let model = public_model::<T>(&dir);
     let io_bytes = std::fs::read(dir.join(io_file)).unwrap();
@@ -107,7 +107,7 @@ fn run<T: Scalar>(io_file: &str, ref_file: &str, atol: f64, rtol: f64) {
     let ref_bytes = std::fs::read(dir.join(ref_file)).unwrap();
     let reference = TensorFile::parse(&ref_bytes).unwrap();
     let get = |file: &TensorFile<'_>, name: &str| file.read_f64(name).unwrap().0;
-    let to_t = |v: &[f64]| v.iter().map(|&x| T::of(x)).collect::<Vec<T>>();
+    let to_t = |v: &[f64]| v.iter().map(|&x| T::from_f64(x)).collect::<Vec<T>>();
 
     let obs = time_major(&get(&io, "obs"), T, D);
     let act = time_major(&get(&io, "act"), T, D);
@@ -135,7 +135,7 @@ fn run<T: Scalar>(io_file: &str, ref_file: &str, atol: f64, rtol: f64) {
             .unwrap()
             .as_slice()
             .iter()
-            .map(|&x| mts3_nn::Float::to_f64(x))
+            .map(|&x| mts3_kernels::Real::to_f64(x))
             .collect()
     };
     let mut ck = Checker {

@@ -12,7 +12,7 @@
 
 use mts3_nn::{ParamStore, Tape, Tensor};
 use mts3_ssm::{Compat, ModelConfig, Mts3};
-use mts3_train::Scalar;
+use mts3_kernels::Real;
 use mts3_train::{Forecaster, SeqBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -47,20 +47,20 @@ fn mask(steps: usize, b: usize, h: usize, p_obs: f64, rng: &mut ChaCha8Rng) -> V
         .collect()
 }
 
-fn batch<T: Scalar>(steps: usize, b: usize, observed: Vec<bool>, seed: u64) -> SeqBatch<T> {
+fn batch<T: Real>(steps: usize, b: usize, observed: Vec<bool>, seed: u64) -> SeqBatch<T> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     SeqBatch {
         batch: b,
         steps,
-        obs: Tensor::from_fn(steps * b, 5, |_, _| T::of(rng.random_range(-1.0..1.0))),
-        act: Tensor::from_fn(steps * b, 3, |_, _| T::of(rng.random_range(-1.0..1.0))),
+        obs: Tensor::from_fn(steps * b, 5, |_, _| T::from_f64(rng.random_range(-1.0..1.0))),
+        act: Tensor::from_fn(steps * b, 3, |_, _| T::from_f64(rng.random_range(-1.0..1.0))),
         observed,
     }
 }
 
 /// Predictions and every parameter gradient of the NLL, through the dense (`sparse = false`) or
 /// the sparse pass.
-fn run<T: Scalar>(
+fn run<T: Real>(
     model: &Mts3<T>,
     batch: &SeqBatch<T>,
     sparse: bool,
@@ -81,7 +81,7 @@ fn run<T: Scalar>(
         tape.value(trace.pred.1).unwrap().as_slice().to_vec(),
     );
     let targets = Tensor::from_fn(batch.steps * batch.batch, 5, |i, j| {
-        T::of(((i * 3 + j) % 7) as f64 / 7.0 - 0.5)
+        T::from_f64(((i * 3 + j) % 7) as f64 / 7.0 - 0.5)
     });
     let loss = model.nll(&mut tape, &trace, &targets, 0.0).unwrap();
     tape.backward(loss).unwrap();
@@ -94,14 +94,14 @@ fn run<T: Scalar>(
 }
 
 /// Asserts `|a − b| ≤ tol · max |a|` element by element (the scale is never zero here).
-fn close<T: Scalar>(a: &[T], b: &[T], tol: f64, what: &str) {
+fn close<T: Real>(a: &[T], b: &[T], tol: f64, what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
     let scale = a
         .iter()
-        .fold(0.0f64, |m, x| m.max(mts3_nn::Float::to_f64(*x).abs()));
+        .fold(0.0f64, |m, x| m.max(mts3_kernels::Real::to_f64(*x).abs()));
     assert!(scale > 0.0, "{what}: all zero, which would prove nothing");
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
-        let (x, y) = (mts3_nn::Float::to_f64(*x), mts3_nn::Float::to_f64(*y));
+        let (x, y) = (mts3_kernels::Real::to_f64(*x), mts3_kernels::Real::to_f64(*y));
         assert!((x - y).abs() <= tol * scale, "{what}[{i}]: {x} against {y}");
     }
 }

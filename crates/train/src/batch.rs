@@ -1,6 +1,7 @@
 //! The batch every [`Forecaster`](crate::Forecaster) reads: sequences in the models' layout.
 
-use mts3_nn::{Float, Tensor};
+use mts3_nn::Tensor;
+use mts3_kernels::Real;
 
 use crate::error::{ModelError, Result};
 
@@ -19,7 +20,7 @@ pub struct SeqBatch<T> {
     pub observed: Vec<bool>,
 }
 
-impl<T: Float> SeqBatch<T> {
+impl<T: Real> SeqBatch<T> {
     /// Checks shapes (`obs_dim` observation and `act_dim` action channels, one flag per row)
     /// and that every value is finite: what every [`Forecaster`](crate::Forecaster) checks
     /// before its forward pass.

@@ -15,7 +15,6 @@
 //!   scored by `mts3-metrics` — and the bounds every open-loop prediction is held to;
 //! * [`rollout`]: the bounds every open-loop prediction is held to, and their check;
 //! * [`presets`]: the per-dataset settings (window, sequence length, context, batch, epochs);
-//! * [`scalar`]: [`Scalar`], the floating-point types of the models (`f32`, `f64`);
 //! * [`bounds`]: sizes checked before anything is allocated;
 //! * [`error`]: [`ModelError`], the one error of a model and of its training.
 //!
@@ -30,7 +29,6 @@ pub mod loss;
 pub mod predict;
 pub mod presets;
 pub mod rollout;
-pub mod scalar;
 pub mod trainer;
 
 pub use batch::SeqBatch;
@@ -41,7 +39,6 @@ pub use loss::{GaussianNll, gaussian_nll_loss};
 pub use mts3_metrics::Forecast;
 pub use predict::{evaluate_nll, predict, predict_horizon, predict_steps};
 pub use presets::{PRESETS, Preset, preset};
-pub use scalar::Scalar;
 pub use trainer::{
     EpochLog, TrainProgress, TrainReport, TrainState, TrainStep, Training, micro_batch_rows, train,
     train_with,

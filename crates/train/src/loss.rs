@@ -7,12 +7,12 @@ use std::sync::Arc;
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, Tape, Tensor, Var};
 
 use crate::error::Result;
-use mts3_nn::Float;
+use mts3_kernels::Real;
 
 /// Records [`GaussianNll`] of the predictions `(mean, var)` (`N × D`) against `targets` (the
 /// next observations) with variance epsilon `eps` on `tape`: the training loss of every
 /// [`Forecaster`](crate::Forecaster).
-pub fn gaussian_nll_loss<T: Float>(
+pub fn gaussian_nll_loss<T: Real>(
     tape: &mut Tape<T>,
     mean: Var,
     var: Var,
@@ -36,7 +36,7 @@ pub struct GaussianNll {
     pub eps: f64,
 }
 
-impl<T: Float> CustomOp<T> for GaussianNll {
+impl<T: Real> CustomOp<T> for GaussianNll {
     fn name(&self) -> &'static str {
         "gaussian nll"
     }
@@ -61,14 +61,14 @@ impl<T: Float> CustomOp<T> for GaussianNll {
         }
         // The value through the workspace's one NLL formula, in f64 like validation and the
         // metrics; the backward below is its derivative, fused in T.
-        let f = <T as mts3_nn::Float>::to_f64;
+        let f = <T as mts3_kernels::Real>::to_f64;
         let mut total = 0.0f64;
         for ((&m, &v), &t) in mu.as_slice().iter().zip(var.as_slice()).zip(y.as_slice()) {
             total += gaussian_nll(f(t), f(m), f(v) + self.eps);
         }
         let o = out.alloc(1, 1);
         let (outs, _) = out.buffers();
-        outs[o].as_mut_slice()[0] = T::of(total / mu.rows() as f64);
+        outs[o].as_mut_slice()[0] = T::from_f64(total / mu.rows() as f64);
         Ok(())
     }
 
@@ -82,8 +82,8 @@ impl<T: Float> CustomOp<T> for GaussianNll {
             return Ok(());
         };
         let (mu, var, y) = (ctx.input(0), ctx.input(1), ctx.input(2));
-        let scale = g.as_slice()[0] / T::of(mu.rows() as f64);
-        let (eps, half) = (T::of(self.eps), T::of(0.5));
+        let scale = g.as_slice()[0] / T::from_f64(mu.rows() as f64);
+        let (eps, half) = (T::from_f64(self.eps), T::from_f64(0.5));
         if let Some(gm) = grads.get_mut(0) {
             for (((d, &m), &v), &t) in gm
                 .iter_mut()

@@ -4,7 +4,8 @@
 //! passes it ([`Forecaster::predict_with`](crate::Forecaster::predict_with)); MTS3 checks its
 //! latent beliefs with it too.
 
-use mts3_nn::{Float, Tape, Var};
+use mts3_nn::{Tape, Var};
+use mts3_kernels::Real;
 
 use crate::error::{ModelError, Result};
 
@@ -20,7 +21,7 @@ pub const ROLLOUT_VAR_BOUND: f64 = 1e12;
 
 /// The first row of `mean` (`width_mean` values a row) or `var` (`width_var`) whose value is not
 /// finite or beyond [`ROLLOUT_MEAN_BOUND`] / [`ROLLOUT_VAR_BOUND`], with the value in words.
-pub fn first_implausible<T: Float>(
+pub fn first_implausible<T: Real>(
     mean: &[T],
     width_mean: usize,
     var: &[T],
@@ -37,7 +38,7 @@ pub fn first_implausible<T: Float>(
 
 /// The first row of `buf` (`width` values a row) with a value that is NaN or whose magnitude
 /// exceeds `bound` (infinity always does), with that `what` (`"mean"`) in words.
-pub fn first_beyond<T: Float>(
+pub fn first_beyond<T: Real>(
     buf: &[T],
     width: usize,
     bound: f64,
@@ -48,7 +49,7 @@ pub fn first_beyond<T: Float>(
     // filters check every belief they make): every value within `lo`, a finite `T` below
     // `bound` (and below `f32::MAX`, so that a finiteness-only check stays finite in `f32`).
     // NaN and ±∞ fail it. Only then the exact scan, in f64, for the first value beyond.
-    let lo = T::of(bound.min(f64::from(f32::MAX)) * (1.0 - 1.0 / 1_048_576.0));
+    let lo = T::from_f64(bound.min(f64::from(f32::MAX)) * (1.0 - 1.0 / 1_048_576.0));
     if buf.iter().fold(true, |ok, &v| ok & (v <= lo) & (-v <= lo)) {
         return None;
     }
@@ -72,7 +73,7 @@ pub fn first_beyond<T: Float>(
 /// # Errors
 /// [`ModelError::RolloutDiverged`] naming the first step and sequence, `level` being where the
 /// value was seen.
-pub fn check_rollout<T: Float>(
+pub fn check_rollout<T: Real>(
     tape: &Tape<T>,
     (mean, var): (Var, Var),
     batch: usize,

@@ -12,7 +12,8 @@
 //! `dW_hh = dAᵀ H_prev` one large product each after it; only `h W_hhᵀ` (forward) and
 //! `dA W_hh` (backward) stay inside the time loop. No buffer is taken per step.
 
-use mts3_nn::{BackwardCtx, CustomOp, Float, InGrads, Inputs, NnError, Outputs, Pool, Trans, gemm};
+use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool};
+use mts3_kernels::{Real, Trans, gemm};
 
 /// An LSTM over a whole sequence as a [`CustomOp`]. Inputs: `X (T·B × I)` time-major (rows
 /// `t·B..(t+1)·B` are step t), `h0 (B × H)`, `c0 (B × H)`, `W_ih (4H×I)`, `W_hh (4H×H)`,
@@ -45,7 +46,7 @@ fn shape_err(detail: String) -> NnError {
     }
 }
 
-fn col_sums_into<T: Float>(dst: &mut [T], src: &[T]) {
+fn col_sums_into<T: Real>(dst: &mut [T], src: &[T]) {
     for row in src.chunks_exact(dst.len()) {
         for (d, s) in dst.iter_mut().zip(row) {
             *d += *s;
@@ -55,7 +56,7 @@ fn col_sums_into<T: Float>(dst: &mut [T], src: &[T]) {
 
 /// One step's gates from the pre-activations `ga` (B×4H, order i, f, g, o) and the previous
 /// cell state; writes h', c' and the saved `[i | f | g | o | tanh c']`.
-fn forward_kernel<T: Float>(
+fn forward_kernel<T: Real>(
     ga: &[T],
     c: &[T],
     sv: &mut [T],
@@ -97,7 +98,7 @@ fn forward_kernel<T: Float>(
 /// One step backwards: the pre-activation gradients `da` (B×4H) from the total gradients `dh`
 /// of h' and `dc` of c' (the loss's plus the next step's), and the gradient `dc_prev = f ⊙ dc̄`
 /// of the previous cell state, where `dc̄ = dc + dh ⊙ o ⊙ (1 − tanh² c')`.
-fn backward_kernel<T: Float>(
+fn backward_kernel<T: Real>(
     sv: &[T],
     c: &[T],
     dh: &[T],
@@ -106,7 +107,7 @@ fn backward_kernel<T: Float>(
     dc_prev: &mut [T],
     hd: usize,
 ) {
-    let one = T::ONE;
+    let one = T::one();
     let rows = sv.chunks_exact(5 * hd).zip(c.chunks_exact(hd));
     let rows = rows.zip(dh.chunks_exact(hd).zip(dc.chunks_exact(hd)));
     let rows = rows.zip(
@@ -133,7 +134,7 @@ fn backward_kernel<T: Float>(
     }
 }
 
-impl<T: Float> CustomOp<T> for LstmSeqOp {
+impl<T: Real> CustomOp<T> for LstmSeqOp {
     fn name(&self) -> &'static str {
         "lstm_seq"
     }
@@ -204,7 +205,7 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
                     g4,
                     i_dim,
                     Trans::Yes,
-                    T::ONE,
+                    T::one(),
                 );
                 for t in t0..t0 + n {
                     let (h_done, h_rest) = hs.split_at_mut(t * bh);
@@ -228,7 +229,7 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
                         g4,
                         hd,
                         Trans::Yes,
-                        T::ONE,
+                        T::one(),
                     );
                     forward_kernel(
                         ga_t,
@@ -316,7 +317,7 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
                     g4,
                     hd,
                     Trans::No,
-                    T::ONE,
+                    T::one(),
                 );
             }
             // This chunk's share of the non-recurrent gradients, while its buffers are in cache.
@@ -338,7 +339,7 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
                     g4,
                     i_dim,
                     Trans::No,
-                    T::ONE,
+                    T::one(),
                 );
             }
             if let Some(dw) = g.get_mut(3) {
@@ -355,7 +356,7 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
                     rows,
                     i_dim,
                     Trans::No,
-                    T::ONE,
+                    T::one(),
                 );
             }
             if let Some(dw) = g.get_mut(4) {
@@ -376,7 +377,7 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
                         b,
                         hd,
                         Trans::No,
-                        T::ONE,
+                        T::one(),
                     );
                 }
                 let m = (n - skip) * b;
@@ -395,7 +396,7 @@ impl<T: Float> CustomOp<T> for LstmSeqOp {
                         m,
                         hd,
                         Trans::No,
-                        T::ONE,
+                        T::one(),
                     );
                 }
             }

@@ -38,7 +38,8 @@ pub use lstm_seq::LstmSeqOp;
 use std::sync::Arc;
 
 use mts3_nn::{CustomOp, GruCell, Linear, LstmCell, ParamStore, Tape, Tensor, Var};
-use mts3_train::{Forecaster, ModelError, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, ModelError, Result, SeqBatch};
+use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -67,7 +68,7 @@ pub struct ObservationDecoder {
 /// The recurrent cell's parameters, in PyTorch's layout (`weight_ih`, `weight_hh`, `bias_ih`,
 /// `bias_hh`).
 #[derive(Debug, Clone)]
-pub enum RecurrentCell<T: Scalar> {
+pub enum RecurrentCell<T: Real> {
     /// LSTM, run by [`LstmSeqOp`].
     Lstm(LstmCell<T>),
     /// GRU, run by `mts3_nn::layers::GruSeqOp`.
@@ -79,7 +80,7 @@ pub enum RecurrentCell<T: Scalar> {
 ///
 /// Generic over the scalar so that gradient checks run in `f64`; the program and the trainer
 /// use `RecurrentForecaster<f32>`, the [`Forecaster`].
-pub struct RecurrentForecaster<T: Scalar> {
+pub struct RecurrentForecaster<T: Real> {
     config: CheckedRecurrentConfig,
     /// Parameters, by name.
     pub store: ParamStore<T>,
@@ -92,7 +93,7 @@ pub struct RecurrentForecaster<T: Scalar> {
     lstm_op: Arc<dyn CustomOp<T>>,
 }
 
-impl<T: Scalar> std::fmt::Debug for RecurrentForecaster<T> {
+impl<T: Real> std::fmt::Debug for RecurrentForecaster<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("RecurrentForecaster")
             .field("config", &self.config)
@@ -101,7 +102,7 @@ impl<T: Scalar> std::fmt::Debug for RecurrentForecaster<T> {
     }
 }
 
-impl<T: Scalar> RecurrentForecaster<T> {
+impl<T: Real> RecurrentForecaster<T> {
     /// Builds the model with parameters drawn from `seed` (PyTorch's default initialisations:
     /// U(±1/√fan_in) for the linear layers, U(±1/√latent_state) for the cell). Names and shapes
     /// depend on the config only, so a model rebuilt with another seed takes saved values by
@@ -176,7 +177,7 @@ impl<T: Scalar> RecurrentForecaster<T> {
         let (b, tb) = (batch.batch, batch.batch * batch.steps);
         // The encoder sees [o·f, f], the cell additionally [f, a]: built here once for all rows
         // (data, not parameters), so that a masked observation never reaches the tape.
-        let (zero, one) = (T::of(0.0), T::of(1.0));
+        let (zero, one) = (T::from_f64(0.0), T::from_f64(1.0));
         let mut enc_in = Vec::with_capacity(tb * (d + 1));
         let mut side = Vec::with_capacity(tb * (a + 1));
         for (r, &f) in batch.observed.iter().enumerate() {

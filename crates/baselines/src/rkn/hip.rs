@@ -26,7 +26,8 @@ use mts3_nn::{
     BackwardCtx, CustomOp, InGrads, Inputs, Linear, NnError, Outputs, ParamId, ParamStore, Pool,
     Tape, Tensor, Var,
 };
-use mts3_train::{Forecaster, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, Result, SeqBatch};
+use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -176,7 +177,7 @@ impl HipTaskOp {
     }
 
     /// Gathers window `k`'s elements into the set layout `B × H × m` (and the mask `B × H`).
-    fn gather<T: Scalar>(&self, k: usize, src: &[T], dst: &mut [T], mask: &mut [bool]) {
+    fn gather<T: Real>(&self, k: usize, src: &[T], dst: &mut [T], mask: &mut [bool]) {
         let (b, m, h) = (self.batch, self.m, self.window);
         for row in 0..b {
             for n in 0..h {
@@ -189,7 +190,7 @@ impl HipTaskOp {
     }
 
     /// Adds the set layout's gradients back into the time-major buffer.
-    fn scatter<T: Scalar>(&self, k: usize, src: &[T], dst: &mut [T]) {
+    fn scatter<T: Real>(&self, k: usize, src: &[T], dst: &mut [T]) {
         let (b, m, h) = (self.batch, self.m, self.window);
         for row in 0..b {
             for n in 0..h {
@@ -205,7 +206,7 @@ impl HipTaskOp {
         }
     }
 
-    fn check<T: Scalar>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
+    fn check<T: Real>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
         let tb = self.steps * self.batch;
         let ok = ins.len() == 2
             && self.window > 0
@@ -222,7 +223,7 @@ impl HipTaskOp {
     }
 }
 
-impl<T: Scalar> CustomOp<T> for HipTaskOp {
+impl<T: Real> CustomOp<T> for HipTaskOp {
     fn name(&self) -> &'static str {
         OP
     }
@@ -334,7 +335,7 @@ impl<T: Scalar> CustomOp<T> for HipTaskOp {
 
 /// The HiP-RSSM baseline with its parameters (module docs).
 #[derive(Debug)]
-pub struct HipRssm<T: Scalar> {
+pub struct HipRssm<T: Real> {
     config: CheckedHipRssmConfig,
     /// Parameters, by name (`"hip_rssm.…"`).
     pub store: ParamStore<T>,
@@ -347,7 +348,7 @@ pub struct HipRssm<T: Scalar> {
     pub c: ParamId,
 }
 
-impl<T: Scalar> HipRssm<T> {
+impl<T: Real> HipRssm<T> {
     /// Builds the model with freshly initialised parameters drawn from `seed`.
     ///
     /// # Errors

@@ -34,7 +34,8 @@ use std::sync::Arc;
 
 use mts3_nn::{ControlModel, Decoder, GaussianEncoder};
 use mts3_nn::{CustomOp, Linear, ParamId, ParamStore, Tape, Tensor, Var};
-use mts3_train::{Forecaster, ModelError, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, ModelError, Result, SeqBatch};
+use mts3_kernels::Real;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -229,7 +230,7 @@ pub struct RknParts {
     pub decoder: Decoder,
 }
 
-fn linear<T: Scalar>(
+fn linear<T: Real>(
     s: &mut ParamStore<T>,
     name: String,
     (i, o): (usize, usize),
@@ -240,7 +241,7 @@ fn linear<T: Scalar>(
 
 impl RknParts {
     /// Registers the parameters in `store` (names `"{prefix}.…"`), drawing from `rng`.
-    pub(crate) fn new<T: Scalar>(
+    pub(crate) fn new<T: Real>(
         store: &mut ParamStore<T>,
         prefix: &str,
         cfg: &RknConfig,
@@ -299,7 +300,7 @@ impl RknParts {
             } else {
                 0.0
             };
-            T::of(base + rng.random_range(-0.01..0.01))
+            T::from_f64(base + rng.random_range(-0.01..0.01))
         });
         let basis = s.add(format!("{prefix}.basis"), basis)?;
         let coef = linear(s, format!("{prefix}.coef"), (n2, k), rng)?;
@@ -308,7 +309,7 @@ impl RknParts {
         let theta = if q <= 1.0 { q.ln() } else { q - 1.0 };
         let noise = s.add(
             format!("{prefix}.noise"),
-            Tensor::from_fn(1, n2, |_, _| T::of(theta)),
+            Tensor::from_fn(1, n2, |_, _| T::from_f64(theta)),
         )?;
         Ok(Self {
             encoder,
@@ -322,7 +323,7 @@ impl RknParts {
 
     /// Records encoder, control model, the filter op (with the task inputs of HiP-RSSM) and the
     /// decoder; returns the filter's outputs and the prediction `(mean, var)`.
-    pub(crate) fn forward<T: Scalar>(
+    pub(crate) fn forward<T: Real>(
         &self,
         cfg: &RknConfig,
         store: &ParamStore<T>,
@@ -397,7 +398,7 @@ pub struct RknTrace {
 
 /// The RKN baseline with its parameters (module docs).
 #[derive(Debug)]
-pub struct Rkn<T: Scalar> {
+pub struct Rkn<T: Real> {
     config: CheckedRknConfig,
     /// Parameters, by name (`"rkn.…"`).
     pub store: ParamStore<T>,
@@ -405,7 +406,7 @@ pub struct Rkn<T: Scalar> {
     pub parts: RknParts,
 }
 
-impl<T: Scalar> Rkn<T> {
+impl<T: Real> Rkn<T> {
     /// Builds the model with freshly initialised parameters drawn from `seed`; names and
     /// shapes depend on the config only.
     ///
@@ -444,7 +445,7 @@ impl<T: Scalar> Rkn<T> {
     }
 }
 
-pub(crate) fn check_store<T: Scalar>(store: &ParamStore<T>, own: &ParamStore<T>) -> Result<()> {
+pub(crate) fn check_store<T: Real>(store: &ParamStore<T>, own: &ParamStore<T>) -> Result<()> {
     if store.len() != own.len() {
         return Err(ModelError::Weights(format!(
             "parameter store with {} entries for a model of {}",

@@ -4,7 +4,6 @@
 //! predict. Every Gaussian formula is an `mts3-belief` call; what is written here is the
 //! softmax-of-a-linear-map coefficient net and the gradient bookkeeping.
 
-use faer::{Accum, MatMut, MatRef, Par};
 use mts3_belief::{
     Belief, BeliefMut, BeliefRef, BeliefShape, FactorizedTransition, MixedGrads, MixedShape,
     TaskTerm, TransitionGrad, mixed_transition_predict, mixed_transition_predict_backward,
@@ -12,7 +11,7 @@ use mts3_belief::{
     task_term_backward_params,
 };
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
-use mts3_train::Scalar;
+use mts3_kernels::{Real, Trans, gemm};
 
 const OP: &str = "rkn filter";
 
@@ -124,41 +123,19 @@ fn err(e: mts3_belief::BeliefError) -> NnError {
     }
 }
 
-/// `dst (r × c) [+]= op(a) · op(b)` on row-major buffers (the coefficient net's products).
-fn gemm<T: Scalar>(
-    dst: &mut [T],
-    (r, k, c): (usize, usize, usize),
-    accum: Accum,
-    (a, a_t): (&[T], bool),
-    (b, b_t): (&[T], bool),
-) {
-    let dst = MatMut::from_row_major_slice_mut(dst, r, c);
-    let a = if a_t {
-        MatRef::from_row_major_slice(a, k, r).transpose()
-    } else {
-        MatRef::from_row_major_slice(a, r, k)
-    };
-    let b = if b_t {
-        MatRef::from_row_major_slice(b, c, k).transpose()
-    } else {
-        MatRef::from_row_major_slice(b, k, c)
-    };
-    faer::linalg::matmul::matmul(dst, accum, a, b, T::one(), Par::Seq);
-}
-
-fn add_into<T: Scalar>(dst: &mut [T], src: &[T]) {
+fn add_into<T: Real>(dst: &mut [T], src: &[T]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d += *s;
     }
 }
 
 /// Row-wise softmax in place (rows of `k`), with the maximum subtracted first.
-fn softmax_rows<T: Scalar>(x: &mut [T], k: usize) {
+fn softmax_rows<T: Real>(x: &mut [T], k: usize) {
     for row in x.chunks_exact_mut(k) {
         let max = row.iter().fold(row[0], |a, &b| if b > a { b } else { a });
         let mut sum = T::zero();
         for v in row.iter_mut() {
-            *v = mts3_nn::Float::exp(*v - max);
+            *v = mts3_kernels::Real::exp(*v - max);
             sum += *v;
         }
         for v in row.iter_mut() {
@@ -196,7 +173,7 @@ impl RknFilter {
             .count()
     }
 
-    fn check<T: Scalar>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
+    fn check<T: Real>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
         let tb = self.steps * self.batch;
         let want = Self::n_inputs(self.has_task);
         if ins.len() != want
@@ -230,7 +207,7 @@ impl RknFilter {
         Ok(())
     }
 
-    fn coupling<'a, T: Scalar>(
+    fn coupling<'a, T: Real>(
         &self,
         input: impl Fn(RknIn) -> TensorRef<'a, T>,
     ) -> mts3_nn::Result<Option<FactorizedTransition<T>>> {
@@ -242,8 +219,8 @@ impl RknFilter {
         ))
     }
 
-    fn init<T: Scalar>(&self) -> mts3_nn::Result<Belief<T>> {
-        let of = <T as mts3_nn::Float>::of;
+    fn init<T: Real>(&self) -> mts3_nn::Result<Belief<T>> {
+        let of = <T as mts3_kernels::Real>::from_f64;
         Belief::isotropic(
             self.batch,
             self.m,
@@ -255,7 +232,7 @@ impl RknFilter {
     }
 }
 
-impl<T: Scalar> CustomOp<T> for RknFilter {
+impl<T: Real> CustomOp<T> for RknFilter {
     fn name(&self) -> &'static str {
         OP
     }
@@ -330,10 +307,18 @@ impl<T: Scalar> CustomOp<T> for RknFilter {
             }
             gemm(
                 alpha,
-                (b, 2 * m, k),
-                Accum::Add,
-                (post.mean, false),
-                (cw, true),
+                b,
+                k,
+                true,
+                post.mean,
+                b,
+                2 * m,
+                Trans::No,
+                cw,
+                k,
+                2 * m,
+                Trans::Yes,
+                T::one(),
             );
             softmax_rows(alpha, k);
             if let Some(cm) = &cm
@@ -505,17 +490,33 @@ impl<T: Scalar> CustomOp<T> for RknFilter {
             // z = μ⁺ Wᵀ + b: ∂W += ∂zᵀ μ⁺, ∂μ⁺ += ∂z W.
             gemm(
                 &mut gcw,
-                (k, b, 2 * m),
-                Accum::Add,
-                (&galpha, true),
-                (post.mean, false),
+                k,
+                2 * m,
+                true,
+                &galpha,
+                b,
+                k,
+                Trans::Yes,
+                post.mean,
+                b,
+                2 * m,
+                Trans::No,
+                T::one(),
             );
             gemm(
                 &mut post_m,
-                (b, k, 2 * m),
-                Accum::Add,
-                (&galpha, false),
-                (cw, false),
+                b,
+                2 * m,
+                true,
+                &galpha,
+                b,
+                k,
+                Trans::No,
+                cw,
+                k,
+                2 * m,
+                Trans::No,
+                T::one(),
             );
             let prior_in = if t == 0 {
                 init.view()

@@ -40,7 +40,8 @@
 //! NLL of each next observation given its inputs, which is what the detached rollout gives.
 
 use mts3_nn::{Linear, ParamStore, Tape, Tensor, Var};
-use mts3_train::{Forecaster, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, Result, SeqBatch};
+use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -161,7 +162,7 @@ impl CheckedArTransformerConfig {
 /// The AR-Transformer with its parameters (`"artf.embed"`, `"artf.layer{i}.…"`,
 /// `"artf.head.mean"`, `"artf.head.var"`).
 #[derive(Debug)]
-pub struct ArTransformer<T: Scalar> {
+pub struct ArTransformer<T: Real> {
     config: CheckedArTransformerConfig,
     /// Parameters, by name.
     pub store: ParamStore<T>,
@@ -170,7 +171,7 @@ pub struct ArTransformer<T: Scalar> {
     head: GaussianHead,
 }
 
-impl<T: Scalar> ArTransformer<T> {
+impl<T: Real> ArTransformer<T> {
     /// Registers the parameters, initialised from `seed` (PyTorch's default initialisation).
     ///
     /// # Errors

@@ -28,7 +28,8 @@ use mts3_nn::{
     BackwardCtx, CustomOp, InGrads, Inputs, LayerNorm, Linear, Outputs, ParamStore, Pool, Tape,
     Tensor, Var,
 };
-use mts3_train::{ModelError, Result, Scalar, SeqBatch};
+use mts3_train::{ModelError, Result, SeqBatch};
+use mts3_kernels::Real;
 use rand::Rng;
 
 pub use ar::{ArTransformer, ArTransformerConfig, CheckedArTransformerConfig};
@@ -98,7 +99,7 @@ pub(crate) fn token_width(obs_dim: usize, act_dim: usize) -> usize {
 /// The tokens `[o_t·m_t, m_t, a_t]` of `batch` (time-major rows `t·B + b`), batch-major:
 /// `B·T × (D + 1 + A)`, row `b·T + t`. An unobserved step's observation columns are zero (the
 /// value is never read), which is Algorithm 1's `Zeros(O, C)` for a step to be predicted.
-pub(crate) fn tokens<T: Scalar>(batch: &SeqBatch<T>) -> Tensor<T> {
+pub(crate) fn tokens<T: Real>(batch: &SeqBatch<T>) -> Tensor<T> {
     let (b_len, t_len) = (batch.batch, batch.steps);
     let (d, a) = (batch.obs.cols(), batch.act.cols());
     let w = d + 1 + a;
@@ -110,7 +111,7 @@ pub(crate) fn tokens<T: Scalar>(batch: &SeqBatch<T>) -> Tensor<T> {
             let row = &mut xs[(b * t_len + t) * w..(b * t_len + t + 1) * w];
             if batch.observed[src] {
                 row[..d].copy_from_slice(batch.obs.row(src));
-                row[d] = T::ONE;
+                row[d] = T::one();
             }
             row[d + 1..].copy_from_slice(batch.act.row(src));
         }
@@ -119,7 +120,7 @@ pub(crate) fn tokens<T: Scalar>(batch: &SeqBatch<T>) -> Tensor<T> {
 }
 
 /// The positional encodings of steps `0..steps` for `batch` sequences, batch-major.
-pub(crate) fn positions<T: Scalar>(batch: usize, steps: usize, dim: usize) -> Tensor<T> {
+pub(crate) fn positions<T: Real>(batch: usize, steps: usize, dim: usize) -> Tensor<T> {
     mts3_nn::layers::sinusoidal_encoding(batch, steps, dim)
 }
 
@@ -134,7 +135,7 @@ pub struct BatchToTimeMajor {
     pub steps: usize,
 }
 
-impl<T: Scalar> CustomOp<T> for BatchToTimeMajor {
+impl<T: Real> CustomOp<T> for BatchToTimeMajor {
     fn name(&self) -> &'static str {
         "batch_to_time_major"
     }
@@ -192,7 +193,7 @@ impl<T: Scalar> CustomOp<T> for BatchToTimeMajor {
 }
 
 /// Records [`BatchToTimeMajor`] of `x` (`B·T × d`).
-pub fn batch_to_time_major<T: Scalar>(
+pub fn batch_to_time_major<T: Real>(
     tape: &mut Tape<T>,
     x: Var,
     batch: usize,
@@ -206,7 +207,7 @@ pub fn batch_to_time_major<T: Scalar>(
 /// sequences: `mha`'s projections around a fused [`AttentionOp`] made for this call's batch.
 /// `causal` lets query `i` see keys `j ≤ i` only (`x` and `memory` of the same length; the
 /// op's causal mask serves cross-attention as well as self-attention).
-pub(crate) fn attend<T: Scalar>(
+pub(crate) fn attend<T: Real>(
     tape: &mut Tape<T>,
     store: &ParamStore<T>,
     mha: &MultiHeadAttention<T>,
@@ -233,7 +234,7 @@ pub(crate) fn attend<T: Scalar>(
 /// `FFN(x) = W₂ ReLU(W₁x + b₁) + b₂`, each added to its input and layer-normalised
 /// (Algorithm 1, lines 7–8 and 11–13).
 #[derive(Clone, Debug)]
-pub(crate) struct Layer<T: Scalar> {
+pub(crate) struct Layer<T: Real> {
     self_attn: MultiHeadAttention<T>,
     norm_self: LayerNorm,
     cross: Option<(MultiHeadAttention<T>, LayerNorm)>,
@@ -242,7 +243,7 @@ pub(crate) struct Layer<T: Scalar> {
     norm_ff: LayerNorm,
 }
 
-impl<T: Scalar> Layer<T> {
+impl<T: Real> Layer<T> {
     /// Registers `"{name}.self_attn"`, (`"{name}.multihead_attn"` when `cross`),
     /// `"{name}.linear1"`, `"{name}.linear2"` and the norms `"{name}.norm1"`… as PyTorch's
     /// `TransformerEncoderLayer` / `TransformerDecoderLayer` name them.
@@ -370,14 +371,14 @@ pub(crate) struct KvCache<T> {
     v: Vec<T>,
 }
 
-impl<T: Scalar> KvCache<T> {
+impl<T: Real> KvCache<T> {
     pub(crate) fn new(batch: usize, steps: usize, dim: usize) -> Self {
         Self {
             batch,
             steps,
             dim,
-            k: vec![T::ZERO; batch * steps * dim],
-            v: vec![T::ZERO; batch * steps * dim],
+            k: vec![T::zero(); batch * steps * dim],
+            v: vec![T::zero(); batch * steps * dim],
         }
     }
 
@@ -397,12 +398,13 @@ impl<T: Scalar> KvCache<T> {
     /// `0..=t`: the values of [`AttentionOp`] with its causal mask, read in place from the
     /// cache instead of copying every step's prefix onto a tape.
     fn attend(&self, q: &[T], t0: usize, len: usize, heads: usize) -> Vec<T> {
-        use faer::{Accum, MatMut, MatRef, Par, linalg::matmul::matmul};
+        use faer::{MatMut, MatRef};
+        use mts3_kernels::gemm_mat;
         let (d, dk) = (self.dim, self.dim / heads);
         let keys = t0 + len;
-        let scale = T::of(1.0 / (dk as f64).sqrt());
-        let mut out = vec![T::ZERO; self.batch * len * d];
-        let mut p = vec![T::ZERO; len * keys];
+        let scale = T::from_f64(1.0 / (dk as f64).sqrt());
+        let mut out = vec![T::zero(); self.batch * len * d];
+        let mut p = vec![T::zero(); len * keys];
         for b in 0..self.batch {
             let kv = b * self.steps * d..(b * self.steps + keys) * d;
             let km = MatRef::from_row_major_slice(&self.k[kv.clone()], keys, d);
@@ -413,33 +415,31 @@ impl<T: Scalar> KvCache<T> {
             for h in 0..heads {
                 let (c, kh) = (h * dk, km.submatrix(0, h * dk, keys, dk));
                 let pm = MatMut::from_row_major_slice_mut(&mut p, len, keys);
-                matmul(
+                gemm_mat(
                     pm,
-                    Accum::Replace,
+                    false,
                     qm.submatrix(0, c, len, dk),
                     kh.transpose(),
                     scale,
-                    Par::Seq,
                 );
                 for (i, row) in p.chunks_exact_mut(keys).enumerate() {
                     let live = t0 + i + 1;
                     let m = row[..live].iter().copied().fold(row[0], T::max);
-                    let mut sum = T::ZERO;
+                    let mut sum = T::zero();
                     for x in &mut row[..live] {
                         *x = (*x - m).exp();
                         sum += *x;
                     }
-                    let inv = T::ONE / sum;
+                    let inv = T::one() / sum;
                     row[..live].iter_mut().for_each(|x| *x *= inv);
-                    row[live..].iter_mut().for_each(|x| *x = T::ZERO);
+                    row[live..].iter_mut().for_each(|x| *x = T::zero());
                 }
-                matmul(
+                gemm_mat(
                     om.as_mut().submatrix_mut(0, c, len, dk),
-                    Accum::Replace,
+                    false,
                     MatRef::from_row_major_slice(&p, len, keys),
                     vm.submatrix(0, c, keys, dk),
-                    T::ONE,
-                    Par::Seq,
+                    T::one(),
                 );
             }
         }
@@ -456,7 +456,7 @@ pub(crate) struct GaussianHead {
 }
 
 impl GaussianHead {
-    pub(crate) fn new<T: Scalar>(
+    pub(crate) fn new<T: Real>(
         store: &mut ParamStore<T>,
         name: &str,
         dim: usize,
@@ -470,7 +470,7 @@ impl GaussianHead {
     }
 
     /// `(mean, var)` of hidden rows `h`.
-    pub(crate) fn forward<T: Scalar>(
+    pub(crate) fn forward<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,
@@ -483,7 +483,7 @@ impl GaussianHead {
     }
 
     /// The mean alone (the rollout of [`ArTransformer`] feeds nothing else back).
-    pub(crate) fn mean<T: Scalar>(
+    pub(crate) fn mean<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,
@@ -494,7 +494,7 @@ impl GaussianHead {
 }
 
 /// `embed(x) + PE` for tokens `x` (`B·T × width`, batch-major).
-pub(crate) fn embed<T: Scalar>(
+pub(crate) fn embed<T: Real>(
     tape: &mut Tape<T>,
     store: &ParamStore<T>,
     embedding: &Linear,

@@ -37,7 +37,8 @@
 //! action) are attended too, which adds action information and no observation.
 
 use mts3_nn::{Linear, ParamStore, Tape, Var};
-use mts3_train::{Forecaster, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, Result, SeqBatch};
+use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -173,7 +174,7 @@ impl CheckedMultiTransformerConfig {
 /// The Multi-Transformer with its parameters (`"mtf.embed"`, `"mtf.enc{i}.…"`,
 /// `"mtf.dec{i}.…"`, `"mtf.head.hidden"`, `"mtf.head.mean"`, `"mtf.head.var"`).
 #[derive(Debug)]
-pub struct MultiTransformer<T: Scalar> {
+pub struct MultiTransformer<T: Real> {
     config: CheckedMultiTransformerConfig,
     /// Parameters, by name.
     pub store: ParamStore<T>,
@@ -184,7 +185,7 @@ pub struct MultiTransformer<T: Scalar> {
     head: GaussianHead,
 }
 
-impl<T: Scalar> MultiTransformer<T> {
+impl<T: Real> MultiTransformer<T> {
     /// Registers the parameters, initialised from `seed` (PyTorch's default initialisation).
     ///
     /// # Errors

@@ -1,6 +1,7 @@
 //! [`ControlModel`]: the action's additive effect on the latent state, `b(a)`.
 
-use crate::{Float, LayerNorm, Linear, ParamStore, Result, Tape, Var};
+use mts3_kernels::Real;
+use crate::{LayerNorm, Linear, ParamStore, Result, Tape, Var};
 
 /// The control model `b(a)`: Linear → ReLU (→ LayerNorm, as the public code has it) → Linear,
 /// deterministic.
@@ -16,7 +17,7 @@ pub struct ControlModel {
 
 impl ControlModel {
     /// `b(a)` of the actions `act` (`N × A`): `N × out`.
-    pub fn forward<T: Float>(
+    pub fn forward<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,

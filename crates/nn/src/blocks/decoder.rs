@@ -1,7 +1,8 @@
 //! [`Decoder`]: a latent belief to a Gaussian prediction of the observation.
 
 use super::VAR_FLOOR;
-use crate::{Float, Linear, ParamStore, Result, Tape, Var};
+use mts3_kernels::Real;
+use crate::{Linear, ParamStore, Result, Tape, Var};
 
 /// Decoder of a latent belief: a mean MLP on the latent mean `μ` (`2m`) and a variance MLP on
 /// the factorized covariance `[σu, σl, σs]` (`3m`), each Linear → ReLU → Linear, the variance
@@ -21,7 +22,7 @@ pub struct Decoder {
 impl Decoder {
     /// The prediction `(mean, variance)` (`N × D` each) of the beliefs `(mean, cov)`
     /// (`N × 2m`, `N × 3m`).
-    pub fn forward<T: Float>(
+    pub fn forward<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,

@@ -3,7 +3,8 @@
 use rand::Rng;
 
 use super::VAR_FLOOR;
-use crate::{Float, Linear, ParamStore, Result, RowIndex, Tape, Var};
+use mts3_kernels::Real;
+use crate::{Linear, ParamStore, Result, RowIndex, Tape, Var};
 
 /// Linear → ReLU → two heads: a mean and a variance (`softplus + VAR_FLOOR`).
 #[derive(Debug, Clone)]
@@ -19,7 +20,7 @@ pub struct GaussianEncoder {
 impl GaussianEncoder {
     /// Registers `{name}.hidden`, `{name}.mean`, `{name}.var` (in that order, each with
     /// [`Linear::new`]'s init) for `input → hidden → out`.
-    pub fn new<T: Float>(
+    pub fn new<T: Real>(
         store: &mut ParamStore<T>,
         name: &str,
         (input, hidden, out): (usize, usize, usize),
@@ -33,7 +34,7 @@ impl GaussianEncoder {
     }
 
     /// `(mean, variance)` of `x` (`N × input`).
-    pub fn forward<T: Float>(
+    pub fn forward<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,
@@ -51,7 +52,7 @@ impl GaussianEncoder {
     /// zero (`None`: every row). A filter that reads an encoding only where the step is
     /// observed gets the same results, and the encoder's work shrinks by the fraction of
     /// missing steps.
-    pub fn forward_rows<T: Float>(
+    pub fn forward_rows<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,

@@ -1,7 +1,7 @@
 //! Activation functions as a layer choice.
 
 use crate::error::Result;
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
 
 /// The nonlinearity between layers (or on an output head).
@@ -26,7 +26,7 @@ pub enum Activation {
 
 impl Activation {
     /// Records the activation of `x`.
-    pub fn apply<T: Float>(self, tape: &mut Tape<T>, x: Var) -> Result<Var> {
+    pub fn apply<T: Real>(self, tape: &mut Tape<T>, x: Var) -> Result<Var> {
         match self {
             Activation::Identity => Ok(x),
             Activation::Relu => tape.relu(x),

@@ -12,7 +12,7 @@ use rand::Rng;
 use super::Linear;
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use crate::float::Float;
+use mts3_kernels::{Real, gemm_mat};
 use crate::params::ParamStore;
 use crate::pool::Pool;
 use crate::tape::{Tape, Var};
@@ -31,16 +31,7 @@ pub struct AttentionOp {
 
 type M<'a, T> = faer::MatRef<'a, T>;
 
-fn mm<T: Float>(dst: faer::MatMut<'_, T>, acc: bool, a: M<'_, T>, b: M<'_, T>, alpha: T) {
-    let accum = if acc {
-        faer::Accum::Add
-    } else {
-        faer::Accum::Replace
-    };
-    faer::linalg::matmul::matmul(dst, accum, a, b, alpha, faer::Par::Seq);
-}
-
-impl<T: Float> CustomOp<T> for AttentionOp {
+impl<T: Real> CustomOp<T> for AttentionOp {
     fn name(&self) -> &'static str {
         "attention"
     }
@@ -73,7 +64,7 @@ impl<T: Float> CustomOp<T> for AttentionOp {
             ));
         }
         let dk = d / self.heads;
-        let scale = T::of(1.0 / (dk as f64).sqrt());
+        let scale = T::from_f64(1.0 / (dk as f64).sqrt());
         let o = out.alloc(bq, d);
         let p = out.save(b * self.heads * tq, tk);
         let (outs, saved) = out.buffers();
@@ -87,7 +78,7 @@ impl<T: Float> CustomOp<T> for AttentionOp {
                 let vb = vm.submatrix(bi * tk, h * dk, tk, dk);
                 let off = (bi * self.heads + h) * tq * tk;
                 let pr = &mut ps[off..off + tq * tk];
-                mm(
+                gemm_mat(
                     faer::MatMut::from_row_major_slice_mut(pr, tq, tk),
                     false,
                     qb,
@@ -98,22 +89,22 @@ impl<T: Float> CustomOp<T> for AttentionOp {
                     // Masked entries get weight exactly 0 (e^{−∞}), written directly.
                     let live = if self.causal { i + 1 } else { tk };
                     let m = row[..live].iter().copied().fold(row[0], T::max);
-                    let mut s = T::ZERO;
+                    let mut s = T::zero();
                     for x in &mut row[..live] {
                         *x = (*x - m).exp();
                         s += *x;
                     }
-                    let inv = T::ONE / s;
+                    let inv = T::one() / s;
                     row[..live].iter_mut().for_each(|x| *x *= inv);
-                    row[live..].iter_mut().for_each(|x| *x = T::ZERO);
+                    row[live..].iter_mut().for_each(|x| *x = T::zero());
                 }
                 let pm = M::from_row_major_slice(pr, tq, tk);
-                mm(
+                gemm_mat(
                     om.as_mut().submatrix_mut(bi * tq, h * dk, tq, dk),
                     false,
                     pm,
                     vb,
-                    T::ONE,
+                    T::one(),
                 );
             }
         }
@@ -134,7 +125,7 @@ impl<T: Float> CustomOp<T> for AttentionOp {
         let b = self.batch;
         let (tq, tk) = (bq / b, k.rows() / b);
         let dk = d / self.heads;
-        let scale = T::of(1.0 / (dk as f64).sqrt());
+        let scale = T::from_f64(1.0 / (dk as f64).sqrt());
         let ps = ctx.saved(0).as_slice();
         let (qm, km, vm, dom) = (q.mat(), k.mat(), v.mat(), dout.mat());
         let mut ds = ws.take(tq * tk);
@@ -148,24 +139,24 @@ impl<T: Float> CustomOp<T> for AttentionOp {
                 // dV = Pᵀ dO
                 if let Some(dv) = g.get_mut(2) {
                     let dvm = faer::MatMut::from_row_major_slice_mut(dv, k.rows(), d);
-                    mm(
+                    gemm_mat(
                         dvm.submatrix_mut(bi * tk, h * dk, tk, dk),
                         true,
                         pm.transpose(),
                         dob,
-                        T::ONE,
+                        T::one(),
                     );
                 }
                 if !g.needs(0) && !g.needs(1) {
                     continue;
                 }
                 // dP = dO Vᵀ, then dS = P ⊙ (dP − rowsum(dP ⊙ P)) (softmax backward).
-                mm(
+                gemm_mat(
                     faer::MatMut::from_row_major_slice_mut(&mut ds, tq, tk),
                     false,
                     dob,
                     vb.transpose(),
-                    T::ONE,
+                    T::one(),
                 );
                 let pr = &ps[off..off + tq * tk];
                 for (dsr, prr) in ds.chunks_exact_mut(tk).zip(pr.chunks_exact(tk)) {
@@ -178,7 +169,7 @@ impl<T: Float> CustomOp<T> for AttentionOp {
                 if let Some(dq) = g.get_mut(0) {
                     let kb = km.submatrix(bi * tk, h * dk, tk, dk);
                     let dqm = faer::MatMut::from_row_major_slice_mut(dq, bq, d);
-                    mm(
+                    gemm_mat(
                         dqm.submatrix_mut(bi * tq, h * dk, tq, dk),
                         true,
                         dsm,
@@ -189,7 +180,7 @@ impl<T: Float> CustomOp<T> for AttentionOp {
                 if let Some(dkk) = g.get_mut(1) {
                     let qb = qm.submatrix(bi * tq, h * dk, tq, dk);
                     let dkm = faer::MatMut::from_row_major_slice_mut(dkk, k.rows(), d);
-                    mm(
+                    gemm_mat(
                         dkm.submatrix_mut(bi * tk, h * dk, tk, dk),
                         true,
                         dsm.transpose(),
@@ -207,7 +198,7 @@ impl<T: Float> CustomOp<T> for AttentionOp {
 /// Multi-head attention with input projections W_q, W_k, W_v and output projection W_o
 /// (`"{name}.q"`, `.k`, `.v`, `.out`, Linear layers with bias, as `nn.MultiheadAttention`).
 #[derive(Clone)]
-pub struct MultiHeadAttention<T: Float> {
+pub struct MultiHeadAttention<T: Real> {
     /// Query projection.
     pub q: Linear,
     /// Key projection.
@@ -222,7 +213,7 @@ pub struct MultiHeadAttention<T: Float> {
     batch: usize,
 }
 
-impl<T: Float> std::fmt::Debug for MultiHeadAttention<T> {
+impl<T: Real> std::fmt::Debug for MultiHeadAttention<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("MultiHeadAttention")
             .field("dim", &self.q.in_dim)
@@ -231,7 +222,7 @@ impl<T: Float> std::fmt::Debug for MultiHeadAttention<T> {
     }
 }
 
-impl<T: Float> MultiHeadAttention<T> {
+impl<T: Real> MultiHeadAttention<T> {
     /// Registers the projections for model width `dim`, `heads` heads (dividing `dim`) and
     /// `batch` sequences per call.
     pub fn new(

@@ -17,11 +17,11 @@ use rand::Rng;
 use super::uniform_init;
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use crate::float::Float;
-use crate::gemm::{Trans, gemm};
+use mts3_kernels::Real;
+use mts3_kernels::{Trans, gemm};
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
-use crate::simd::multiversion;
+use mts3_kernels::multiversion;
 use crate::tape::{Tape, Var};
 
 /// The fused GRU step as a [`CustomOp`]. Inputs: `x (B×I), h (B×H), W_ih (3H×I), W_hh (3H×H),
@@ -29,7 +29,7 @@ use crate::tape::{Tape, Var};
 #[derive(Clone, Copy, Debug)]
 pub struct GruCellOp;
 
-impl<T: Float> CustomOp<T> for GruCellOp {
+impl<T: Real> CustomOp<T> for GruCellOp {
     fn name(&self) -> &'static str {
         "gru_cell"
     }
@@ -94,7 +94,7 @@ impl<T: Float> CustomOp<T> for GruCellOp {
             g3,
             i_dim,
             Trans::Yes,
-            T::ONE,
+            T::one(),
         );
         gemm(
             &mut gh,
@@ -109,7 +109,7 @@ impl<T: Float> CustomOp<T> for GruCellOp {
             g3,
             hd,
             Trans::Yes,
-            T::ONE,
+            T::one(),
         );
         {
             let (outs, saved) = out.buffers();
@@ -144,7 +144,7 @@ impl<T: Float> CustomOp<T> for GruCellOp {
         let sv = ctx.saved(0).as_slice();
         let mut dgi = ws.take(b * g3);
         let mut dgh = ws.take(b * g3);
-        let one = T::ONE;
+        let one = T::one();
         let need_h = g.needs(1);
         gru_backward_kernel(
             sv,
@@ -241,8 +241,8 @@ impl<T: Float> CustomOp<T> for GruCellOp {
 multiversion! {
     /// Gates and new state from the pre-activations `gi = x W_ihᵀ + b_ih`, `gh = h W_hhᵀ + b_hh`;
     /// writes `[r | z | n | gh_n]` into `sv` and h' into `out`, row by row.
-    pub(crate) fn gru_forward_kernel<T: Float>(gi: &[T], gh: &[T], h: &[T], sv: &mut [T], out: &mut [T], hd: usize) {
-        let one = T::ONE;
+    pub(crate) fn gru_forward_kernel<T: Real>(gi: &[T], gh: &[T], h: &[T], sv: &mut [T], out: &mut [T], hd: usize) {
+        let one = T::one();
         let rows = gi.chunks_exact(3 * hd).zip(gh.chunks_exact(3 * hd));
         let rows = rows.zip(h.chunks_exact(hd).zip(out.chunks_exact_mut(hd))).zip(sv.chunks_exact_mut(4 * hd));
         for (((gir, ghr), (hr, outr)), svr) in rows {
@@ -271,7 +271,7 @@ multiversion! {
 multiversion! {
     /// Pre-activation gradients `dgi = [da_r | da_z | da_n]`, `dgh = [da_r | da_z | da_n ⊙ r]`,
     /// and the direct part z ⊙ dh' of dh, from the saved gates.
-    pub(crate) fn gru_backward_kernel<T: Float>(
+    pub(crate) fn gru_backward_kernel<T: Real>(
         sv: &[T],
         dy: &[T],
         h: &[T],
@@ -280,7 +280,7 @@ multiversion! {
         dh: Option<&mut [T]>,
         hd: usize,
     ) {
-        let one = T::ONE;
+        let one = T::one();
         let rows = sv.chunks_exact(4 * hd).zip(dy.chunks_exact(hd)).zip(h.chunks_exact(hd));
         let rows = rows.zip(dgi.chunks_exact_mut(3 * hd).zip(dgh.chunks_exact_mut(3 * hd)));
         for (((svr, dyr), hr), (dgir, dghr)) in rows {
@@ -320,7 +320,7 @@ multiversion! {
 /// A GRU cell with parameters `"{name}.weight_ih"`, `.weight_hh`, `.bias_ih`, `.bias_hh`
 /// (PyTorch's names and layout, init U(−1/√H, 1/√H)).
 #[derive(Clone)]
-pub struct GruCell<T: Float> {
+pub struct GruCell<T: Real> {
     /// W_ih, `3H × I`.
     pub weight_ih: ParamId,
     /// W_hh, `3H × H`.
@@ -337,7 +337,7 @@ pub struct GruCell<T: Float> {
     seq_op: Arc<dyn CustomOp<T>>,
 }
 
-impl<T: Float> std::fmt::Debug for GruCell<T> {
+impl<T: Real> std::fmt::Debug for GruCell<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("GruCell")
             .field("input", &self.input)
@@ -346,7 +346,7 @@ impl<T: Float> std::fmt::Debug for GruCell<T> {
     }
 }
 
-impl<T: Float> GruCell<T> {
+impl<T: Real> GruCell<T> {
     /// Registers the parameters.
     pub fn new(
         store: &mut ParamStore<T>,
@@ -455,12 +455,12 @@ impl<T: Float> GruCell<T> {
 
 /// A GRU over a sequence: the cell applied step by step.
 #[derive(Clone, Debug)]
-pub struct Gru<T: Float> {
+pub struct Gru<T: Real> {
     /// The cell.
     pub cell: GruCell<T>,
 }
 
-impl<T: Float> Gru<T> {
+impl<T: Real> Gru<T> {
     /// Registers a cell called `name`.
     pub fn new(
         store: &mut ParamStore<T>,

@@ -8,8 +8,8 @@
 
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use crate::float::Float;
-use crate::gemm::{Trans, gemm};
+use mts3_kernels::Real;
+use mts3_kernels::{Trans, gemm};
 use crate::layers::gru::{gru_backward_kernel, gru_forward_kernel};
 use crate::pool::Pool;
 
@@ -36,13 +36,13 @@ impl GruSeqOp {
     }
 }
 
-fn add_bias_rows<T: Float>(dst: &mut [T], bias: &[T]) {
+fn add_bias_rows<T: Real>(dst: &mut [T], bias: &[T]) {
     for row in dst.chunks_exact_mut(bias.len()) {
         row.copy_from_slice(bias);
     }
 }
 
-fn col_sums_into<T: Float>(dst: &mut [T], src: &[T]) {
+fn col_sums_into<T: Real>(dst: &mut [T], src: &[T]) {
     for row in src.chunks_exact(dst.len()) {
         for (d, s) in dst.iter_mut().zip(row) {
             *d += *s;
@@ -50,7 +50,7 @@ fn col_sums_into<T: Float>(dst: &mut [T], src: &[T]) {
     }
 }
 
-impl<T: Float> CustomOp<T> for GruSeqOp {
+impl<T: Real> CustomOp<T> for GruSeqOp {
     fn name(&self) -> &'static str {
         "gru_seq"
     }
@@ -125,7 +125,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                     g3,
                     i_dim,
                     Trans::Yes,
-                    T::ONE,
+                    T::one(),
                 );
                 for t in t0..t0 + n {
                     let (done, rest) = hs.split_at_mut(t * b * hd);
@@ -148,7 +148,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                         g3,
                         hd,
                         Trans::Yes,
-                        T::ONE,
+                        T::one(),
                     );
                     gru_forward_kernel(
                         &gi[(t - t0) * b * g3..(t - t0 + 1) * b * g3],
@@ -205,7 +205,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                 } else {
                     &hs[(t - 1) * bh..t * bh]
                 };
-                next.iter_mut().for_each(|v| *v = T::ZERO);
+                next.iter_mut().for_each(|v| *v = T::zero());
                 let k = t - t0;
                 let dgh_t = &mut dgh[k * b * g3..(k + 1) * b * g3];
                 gru_backward_kernel(
@@ -230,7 +230,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                     g3,
                     hd,
                     Trans::No,
-                    T::ONE,
+                    T::one(),
                 );
                 std::mem::swap(&mut carry, &mut next);
             }
@@ -253,7 +253,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                     g3,
                     i_dim,
                     Trans::No,
-                    T::ONE,
+                    T::one(),
                 );
             }
             if let Some(dw) = g.get_mut(2) {
@@ -270,7 +270,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                     rows,
                     i_dim,
                     Trans::No,
-                    T::ONE,
+                    T::one(),
                 );
             }
             if let Some(dw) = g.get_mut(3) {
@@ -291,7 +291,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                         b,
                         hd,
                         Trans::No,
-                        T::ONE,
+                        T::one(),
                     );
                 }
                 let m = (n - skip) * b;
@@ -311,7 +311,7 @@ impl<T: Float> CustomOp<T> for GruSeqOp {
                         m,
                         hd,
                         Trans::No,
-                        T::ONE,
+                        T::one(),
                     );
                 }
             }

@@ -1,7 +1,7 @@
 //! Layer normalisation with learned scale and shift (`"{name}.weight"`, `"{name}.bias"`).
 
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::params::{ParamId, ParamStore};
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
@@ -19,7 +19,7 @@ pub struct LayerNorm {
 
 impl LayerNorm {
     /// Registers γ = 1, β = 0 for `dim` features.
-    pub fn new<T: Float>(
+    pub fn new<T: Real>(
         store: &mut ParamStore<T>,
         name: &str,
         dim: usize,
@@ -33,14 +33,14 @@ impl LayerNorm {
         }
         let gamma = store.add(
             format!("{name}.weight"),
-            Tensor::from_fn(1, dim, |_, _| T::ONE),
+            Tensor::from_fn(1, dim, |_, _| T::one()),
         )?;
         let beta = store.add(format!("{name}.bias"), Tensor::zeros(1, dim))?;
         Ok(Self { gamma, beta, eps })
     }
 
     /// Records the normalisation of `x` (`B × dim`).
-    pub fn forward<T: Float>(
+    pub fn forward<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,

@@ -4,7 +4,7 @@ use rand::Rng;
 
 use super::uniform_init;
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::params::{ParamId, ParamStore};
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
@@ -24,7 +24,7 @@ pub struct Linear {
 
 impl Linear {
     /// Registers the parameters with PyTorch's default init, W, b ~ U(−1/√in, 1/√in).
-    pub fn new<T: Float>(
+    pub fn new<T: Real>(
         store: &mut ParamStore<T>,
         name: &str,
         in_dim: usize,
@@ -57,7 +57,7 @@ impl Linear {
     }
 
     /// Registers given parameters (e.g. copied from PyTorch).
-    pub fn from_tensors<T: Float>(
+    pub fn from_tensors<T: Real>(
         store: &mut ParamStore<T>,
         name: &str,
         w: Tensor<T>,
@@ -86,7 +86,7 @@ impl Linear {
     }
 
     /// Records y = x Wᵀ + b for `x` of shape `B × in`.
-    pub fn forward<T: Float>(
+    pub fn forward<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,
@@ -102,7 +102,7 @@ impl Linear {
 
     /// Records max(x Wᵀ + b, 0) as one fused operation ([`Tape::linear_relu`]): the same values
     /// and gradients as [`Self::forward`] followed by [`Tape::relu`], fewer passes over memory.
-    pub fn forward_relu<T: Float>(
+    pub fn forward_relu<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,

@@ -13,11 +13,11 @@ use rand::Rng;
 use super::uniform_init;
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use crate::float::Float;
-use crate::gemm::{Trans, gemm};
+use mts3_kernels::Real;
+use mts3_kernels::{Trans, gemm};
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
-use crate::simd::multiversion;
+use mts3_kernels::multiversion;
 use crate::tape::{Tape, Var};
 
 /// The fused LSTM step as a [`CustomOp`]. Inputs: `x (B×I), h (B×H), c (B×H), W_ih (4H×I),
@@ -26,7 +26,7 @@ use crate::tape::{Tape, Var};
 #[derive(Clone, Copy, Debug)]
 pub struct LstmCellOp;
 
-impl<T: Float> CustomOp<T> for LstmCellOp {
+impl<T: Real> CustomOp<T> for LstmCellOp {
     fn name(&self) -> &'static str {
         "lstm_cell"
     }
@@ -93,7 +93,7 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
             g4,
             i_dim,
             Trans::Yes,
-            T::ONE,
+            T::one(),
         );
         gemm(
             &mut ga,
@@ -108,7 +108,7 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
             g4,
             hd,
             Trans::Yes,
-            T::ONE,
+            T::one(),
         );
         {
             let (outs, saved) = out.buffers();
@@ -141,7 +141,7 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
         let hd = h.cols();
         let g4 = 4 * hd;
         let sv = ctx.saved(0).as_slice();
-        let one = T::ONE;
+        let one = T::one();
         let mut da = ws.take(b * g4);
         // An absent output gradient is zero: lend a zero buffer so the kernel has no branches.
         let zeros = if dh_out.is_none() || dc_out.is_none() {
@@ -243,7 +243,7 @@ impl<T: Float> CustomOp<T> for LstmCellOp {
 multiversion! {
     /// Gates from the pre-activations `ga` (B×4H, order i, f, g, o); writes h', c' and the saved
     /// `[i | f | g | o | tanh c']`.
-    fn lstm_forward_kernel<T: Float>(ga: &[T], c: &[T], sv: &mut [T], ho: &mut [T], co: &mut [T], hd: usize) {
+    fn lstm_forward_kernel<T: Real>(ga: &[T], c: &[T], sv: &mut [T], ho: &mut [T], co: &mut [T], hd: usize) {
         let rows = ga.chunks_exact(4 * hd).zip(c.chunks_exact(hd)).zip(sv.chunks_exact_mut(5 * hd));
         let rows = rows.zip(ho.chunks_exact_mut(hd).zip(co.chunks_exact_mut(hd)));
         for (((gar, cr), svr), (hor, cor)) in rows {
@@ -276,7 +276,7 @@ multiversion! {
 multiversion! {
     /// Pre-activation gradients `da` (B×4H) from dh', dc' and the saved gates; adds f ⊙ dc_total
     /// into the gradient of c when wanted.
-    fn lstm_backward_kernel<T: Float>(
+    fn lstm_backward_kernel<T: Real>(
         sv: &[T],
         c: &[T],
         dh: &[T],
@@ -285,7 +285,7 @@ multiversion! {
         dc_prev: Option<&mut [T]>,
         hd: usize,
     ) {
-        let one = T::ONE;
+        let one = T::one();
         let rows = sv.chunks_exact(5 * hd).zip(c.chunks_exact(hd)).zip(dh.chunks_exact(hd).zip(dc.chunks_exact(hd)));
         for (((svr, cr), (dhr, dcr)), dar) in rows.zip(da.chunks_exact_mut(4 * hd)) {
             let (si, sf, sg, so, stc) =
@@ -321,7 +321,7 @@ multiversion! {
 /// An LSTM cell with parameters `"{name}.weight_ih"`, `.weight_hh`, `.bias_ih`, `.bias_hh`
 /// (PyTorch's names, layout and init U(−1/√H, 1/√H)).
 #[derive(Clone)]
-pub struct LstmCell<T: Float> {
+pub struct LstmCell<T: Real> {
     /// W_ih, `4H × I`.
     pub weight_ih: ParamId,
     /// W_hh, `4H × H`.
@@ -337,7 +337,7 @@ pub struct LstmCell<T: Float> {
     op: Arc<dyn CustomOp<T>>,
 }
 
-impl<T: Float> std::fmt::Debug for LstmCell<T> {
+impl<T: Real> std::fmt::Debug for LstmCell<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("LstmCell")
             .field("input", &self.input)
@@ -346,7 +346,7 @@ impl<T: Float> std::fmt::Debug for LstmCell<T> {
     }
 }
 
-impl<T: Float> LstmCell<T> {
+impl<T: Real> LstmCell<T> {
     /// Registers the parameters.
     pub fn new(
         store: &mut ParamStore<T>,
@@ -442,12 +442,12 @@ impl<T: Float> LstmCell<T> {
 
 /// An LSTM over a sequence.
 #[derive(Clone, Debug)]
-pub struct Lstm<T: Float> {
+pub struct Lstm<T: Real> {
     /// The cell.
     pub cell: LstmCell<T>,
 }
 
-impl<T: Float> Lstm<T> {
+impl<T: Real> Lstm<T> {
     /// Registers a cell called `name`.
     pub fn new(
         store: &mut ParamStore<T>,

@@ -4,7 +4,7 @@ use rand::Rng;
 
 use super::{Activation, Linear};
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::params::ParamStore;
 use crate::tape::{Tape, Var};
 
@@ -19,7 +19,7 @@ pub struct Mlp {
 
 impl Mlp {
     /// Registers the layers (PyTorch default init) with biases.
-    pub fn new<T: Float>(
+    pub fn new<T: Real>(
         store: &mut ParamStore<T>,
         name: &str,
         widths: &[usize],
@@ -41,7 +41,7 @@ impl Mlp {
     }
 
     /// Records the forward pass for `x` of shape `B × in`.
-    pub fn forward<T: Float>(
+    pub fn forward<T: Real>(
         &self,
         tape: &mut Tape<T>,
         store: &ParamStore<T>,

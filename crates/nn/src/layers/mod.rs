@@ -21,17 +21,17 @@ pub use lstm::{Lstm, LstmCell, LstmCellOp};
 pub use mlp::Mlp;
 pub use transformer::{TransformerDecoderBlock, TransformerEncoderBlock, sinusoidal_encoding};
 
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::tensor::Tensor;
 use rand::Rng;
 
 /// U(−bound, bound) initialisation, PyTorch's default for Linear (bound = 1/√fan_in) and the
 /// recurrent cells (bound = 1/√hidden).
-pub fn uniform_init<T: Float>(
+pub fn uniform_init<T: Real>(
     rows: usize,
     cols: usize,
     bound: f64,
     rng: &mut impl Rng,
 ) -> Tensor<T> {
-    Tensor::from_fn(rows, cols, |_, _| T::of(rng.random_range(-bound..=bound)))
+    Tensor::from_fn(rows, cols, |_, _| T::from_f64(rng.random_range(-bound..=bound)))
 }

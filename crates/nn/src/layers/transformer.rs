@@ -10,18 +10,18 @@ use rand::Rng;
 
 use super::{LayerNorm, Linear, MultiHeadAttention};
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::params::ParamStore;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
 
 /// PE(t, 2i) = sin(t / 10000^{2i/d}), PE(t, 2i+1) = cos(t / 10000^{2i/d}) (§3.5), repeated for
 /// `batch` sequences: a `batch·len × dim` tensor matching the batch-major sequence layout.
-pub fn sinusoidal_encoding<T: Float>(batch: usize, len: usize, dim: usize) -> Tensor<T> {
+pub fn sinusoidal_encoding<T: Real>(batch: usize, len: usize, dim: usize) -> Tensor<T> {
     Tensor::from_fn(batch * len, dim, |r, j| {
         let t = (r % len) as f64;
         let freq = (10000f64).powf(-((j - j % 2) as f64) / dim as f64);
-        T::of(if j % 2 == 0 {
+        T::from_f64(if j % 2 == 0 {
             (t * freq).sin()
         } else {
             (t * freq).cos()
@@ -37,7 +37,7 @@ struct FeedForward {
 }
 
 impl FeedForward {
-    fn new<T: Float>(
+    fn new<T: Real>(
         store: &mut ParamStore<T>,
         name: &str,
         dim: usize,
@@ -49,7 +49,7 @@ impl FeedForward {
             l2: Linear::new(store, &format!("{name}.linear2"), hidden, dim, true, rng)?,
         })
     }
-    fn forward<T: Float>(&self, tape: &mut Tape<T>, store: &ParamStore<T>, x: Var) -> Result<Var> {
+    fn forward<T: Real>(&self, tape: &mut Tape<T>, store: &ParamStore<T>, x: Var) -> Result<Var> {
         let h = self.l1.forward(tape, store, x)?;
         let h = tape.relu(h)?;
         self.l2.forward(tape, store, h)
@@ -68,7 +68,7 @@ fn check_dims(dim: usize, heads: usize, ff: usize) -> Result<()> {
 
 /// One Transformer encoder layer (self-attention + feed-forward, post-norm).
 #[derive(Clone, Debug)]
-pub struct TransformerEncoderBlock<T: Float> {
+pub struct TransformerEncoderBlock<T: Real> {
     /// Self-attention.
     pub attn: MultiHeadAttention<T>,
     ff: FeedForward,
@@ -78,7 +78,7 @@ pub struct TransformerEncoderBlock<T: Float> {
     pub causal: bool,
 }
 
-impl<T: Float> TransformerEncoderBlock<T> {
+impl<T: Real> TransformerEncoderBlock<T> {
     /// Registers a layer of width `dim`, `heads` heads, feed-forward width `ff`.
     pub fn new(
         store: &mut ParamStore<T>,
@@ -120,7 +120,7 @@ impl<T: Float> TransformerEncoderBlock<T> {
 
 /// One Transformer decoder layer (causal self-attention, cross-attention, feed-forward).
 #[derive(Clone, Debug)]
-pub struct TransformerDecoderBlock<T: Float> {
+pub struct TransformerDecoderBlock<T: Real> {
     /// Causal self-attention.
     pub self_attn: MultiHeadAttention<T>,
     /// Attention over the encoder memory.
@@ -131,7 +131,7 @@ pub struct TransformerDecoderBlock<T: Float> {
     norm3: LayerNorm,
 }
 
-impl<T: Float> TransformerDecoderBlock<T> {
+impl<T: Real> TransformerDecoderBlock<T> {
     /// Registers a layer of width `dim`, `heads` heads, feed-forward width `ff`.
     pub fn new(
         store: &mut ParamStore<T>,

@@ -3,10 +3,10 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
 
-pub(super) fn concat_forward<T: Float>(
+pub(super) fn concat_forward<T: Real>(
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
 ) -> Result<()> {
@@ -43,7 +43,7 @@ pub(super) fn concat_forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn concat_backward<T: Float>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+pub(super) fn concat_backward<T: Real>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
     let Some(dy) = ctx.out_grad(0) else { return };
     let (rows, cols) = dy.shape();
     let mut off = 0;
@@ -61,7 +61,7 @@ pub(super) fn concat_backward<T: Float>(ctx: &BackwardCtx<'_, T>, g: &mut InGrad
     }
 }
 
-pub(super) fn slice_forward<T: Float>(
+pub(super) fn slice_forward<T: Real>(
     start: usize,
     len: usize,
     ins: &Inputs<'_, T>,
@@ -85,7 +85,7 @@ pub(super) fn slice_forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn slice_backward<T: Float>(
+pub(super) fn slice_backward<T: Real>(
     start: usize,
     len: usize,
     ctx: &BackwardCtx<'_, T>,
@@ -105,7 +105,7 @@ pub(super) fn slice_backward<T: Float>(
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// Concatenates along columns: `[x₀ | x₁ | …]`, all with the same number of rows.
     pub fn concat(&mut self, xs: &[Var]) -> Result<Var> {
         self.apply(Builtin::Concat, xs)
@@ -133,7 +133,7 @@ impl<T: Float> Tape<T> {
     }
 }
 
-pub(super) fn slice_rows_forward<T: Float>(
+pub(super) fn slice_rows_forward<T: Real>(
     start: usize,
     len: usize,
     ins: &Inputs<'_, T>,
@@ -155,7 +155,7 @@ pub(super) fn slice_rows_forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn slice_rows_backward<T: Float>(
+pub(super) fn slice_rows_backward<T: Real>(
     start: usize,
     ctx: &BackwardCtx<'_, T>,
     g: &mut InGrads<'_, T>,
@@ -169,7 +169,7 @@ pub(super) fn slice_rows_backward<T: Float>(
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// Rows `start..start+len` of `x` (e.g. one time step of a time-major sequence).
     pub fn slice_rows(&mut self, x: Var, start: usize, len: usize) -> Result<Var> {
         self.apply(Builtin::SliceRows { start, len }, &[x])

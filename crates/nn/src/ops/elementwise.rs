@@ -4,8 +4,8 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use crate::float::Float;
-use crate::simd::multiversion;
+use mts3_kernels::Real;
+use mts3_kernels::multiversion;
 use crate::tape::{Tape, Var};
 
 /// One-input elementwise functions.
@@ -57,13 +57,13 @@ impl Unary {
 
 // Monomorphised per function so each loop is a straight-line, vectorisable kernel.
 #[inline(always)]
-fn map<T: Float>(x: &[T], y: &mut [T], f: impl Fn(T) -> T) {
+fn map<T: Real>(x: &[T], y: &mut [T], f: impl Fn(T) -> T) {
     for (y, &x) in y.iter_mut().zip(x) {
         *y = f(x);
     }
 }
 
-pub(super) fn unary_forward<T: Float>(
+pub(super) fn unary_forward<T: Real>(
     u: Unary,
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
@@ -76,14 +76,14 @@ pub(super) fn unary_forward<T: Float>(
 }
 
 multiversion! {
-    fn unary_forward_kernel<T: Float>(u: Unary, x: &[T], y: &mut [T]) {
-        let zero = T::ZERO;
-        let one = T::ONE;
+    fn unary_forward_kernel<T: Real>(u: Unary, x: &[T], y: &mut [T]) {
+        let zero = T::zero();
+        let one = T::one();
         match u {
             Unary::Relu => map(x, y, |v| v.max(zero)),
             Unary::Elu1 => map(x, y, |v| if v > zero { v + one } else { v.exp() }),
             Unary::Softplus { eps } => {
-                let e = T::of(eps);
+                let e = T::from_f64(eps);
                 map(x, y, |v| v.softplus() + e)
             }
             Unary::Sigmoid => map(x, y, |v| v.sigmoid()),
@@ -92,14 +92,14 @@ multiversion! {
             Unary::Ln => map(x, y, |v| v.ln()),
             Unary::Square => map(x, y, |v| v * v),
             Unary::Affine { a, b } => {
-                let (a, b) = (T::of(a), T::of(b));
+                let (a, b) = (T::from_f64(a), T::from_f64(b));
                 map(x, y, |v| a * v + b)
             }
         }
     }
 }
 
-pub(super) fn unary_backward<T: Float>(
+pub(super) fn unary_backward<T: Real>(
     u: Unary,
     ctx: &BackwardCtx<'_, T>,
     g: &mut InGrads<'_, T>,
@@ -125,7 +125,7 @@ pub(super) fn unary_backward<T: Float>(
 /// bounds checks and reloaded the captured slices every element (they might alias `dx`), and the
 /// softplus backward ran scalar at about 7 ns per element, 5 % of a training step.
 #[inline(always)]
-fn update<T: Float>(
+fn update<T: Real>(
     dx: &mut [T],
     (x, y, dy): (&[T], &[T], &[T]),
     acc: bool,
@@ -141,12 +141,12 @@ fn update<T: Float>(
 
 multiversion! {
     /// dx (+)= dy · f'(x), with f' written in terms of y where that is cheaper; adds when `acc`.
-    fn unary_backward_kernel<T: Float>(u: Unary, x: &[T], y: &[T], dy: &[T], dx: &mut [T], acc: bool) {
+    fn unary_backward_kernel<T: Real>(u: Unary, x: &[T], y: &[T], dy: &[T], dx: &mut [T], acc: bool) {
         let n = dx.len();
         let s = (&x[..n], &y[..n], &dy[..n]);
-        let zero = T::ZERO;
-        let one = T::ONE;
-        let two = T::of(2.0);
+        let zero = T::zero();
+        let one = T::one();
+        let two = T::from_f64(2.0);
         match u {
             Unary::Relu => update(dx, s, acc, |x, _, g| if x > zero { g } else { zero }),
             Unary::Elu1 => update(dx, s, acc, |x, y, g| if x > zero { g } else { g * y }),
@@ -157,7 +157,7 @@ multiversion! {
             Unary::Ln => update(dx, s, acc, |x, _, g| g / x),
             Unary::Square => update(dx, s, acc, |x, _, g| two * x * g),
             Unary::Affine { a, .. } => {
-                let a = T::of(a);
+                let a = T::from_f64(a);
                 update(dx, s, acc, |_, _, g| a * g)
             }
         }
@@ -168,8 +168,8 @@ multiversion! {
     /// `y = max(y + b, 0)` row by row (`b` empty: no bias), testing the pre-activations for
     /// NaN/∞ while the row is in L1 (a NaN would otherwise vanish: `max(NaN, 0) = 0`). Clears
     /// `*finite` when one is not finite.
-    pub(super) fn bias_relu_in_place_checked<T: Float>(y: &mut [T], b: &[T], cols: usize, finite: &mut bool) {
-        let zero = T::ZERO;
+    pub(super) fn bias_relu_in_place_checked<T: Real>(y: &mut [T], b: &[T], cols: usize, finite: &mut bool) {
+        let zero = T::zero();
         let mut ok = true;
         for row in y.chunks_exact_mut(cols.max(1)) {
             if !b.is_empty() {
@@ -185,7 +185,7 @@ multiversion! {
 multiversion! {
     /// `y += b` on every row, testing each row for NaN/∞ while it is in L1; clears `*finite`
     /// when one is not finite.
-    pub(super) fn add_bias_rows_checked<T: Float>(y: &mut [T], b: &[T], finite: &mut bool) {
+    pub(super) fn add_bias_rows_checked<T: Real>(y: &mut [T], b: &[T], finite: &mut bool) {
         let mut ok = true;
         for row in y.chunks_exact_mut(b.len().max(1)) {
             row.iter_mut().zip(b).for_each(|(v, &bj)| *v += bj);
@@ -197,9 +197,9 @@ multiversion! {
 
 multiversion! {
     /// `db (+)= Σ_rows dy` (overwrites when `!acc`).
-    pub(super) fn column_sums<T: Float>(dy: &[T], db: &mut [T], acc: bool) {
+    pub(super) fn column_sums<T: Real>(dy: &[T], db: &mut [T], acc: bool) {
         if !acc {
-            db.iter_mut().for_each(|d| *d = T::ZERO);
+            db.iter_mut().for_each(|d| *d = T::zero());
         }
         for row in dy.chunks_exact(db.len().max(1)) {
             db.iter_mut().zip(row).for_each(|(d, &r)| *d += r);
@@ -211,8 +211,8 @@ multiversion! {
     /// The ReLU backward in one pass, in place: `dy = 0` where the output `y` is not positive
     /// (`y > 0` exactly when its input was), and, when `db` is not empty, `db (+)= Σ_rows dy`
     /// (overwritten when `!acc`).
-    pub(super) fn relu_mask_bias_grad<T: Float>(y: &[T], dy: &mut [T], cols: usize, db: &mut [T], acc: bool) {
-        let zero = T::ZERO;
+    pub(super) fn relu_mask_bias_grad<T: Real>(y: &[T], dy: &mut [T], cols: usize, db: &mut [T], acc: bool) {
+        let zero = T::zero();
         if !db.is_empty() && !acc {
             db.iter_mut().for_each(|d| *d = zero);
         }
@@ -248,7 +248,7 @@ impl Binary {
     }
 }
 
-pub(super) fn binary_forward<T: Float>(
+pub(super) fn binary_forward<T: Real>(
     b: Binary,
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
@@ -274,7 +274,7 @@ pub(super) fn binary_forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn binary_backward<T: Float>(
+pub(super) fn binary_backward<T: Real>(
     b: Binary,
     ctx: &BackwardCtx<'_, T>,
     g: &mut InGrads<'_, T>,
@@ -307,7 +307,7 @@ pub(crate) enum RowOp {
     Mul,
 }
 
-pub(super) fn row_forward<T: Float>(
+pub(super) fn row_forward<T: Real>(
     r: RowOp,
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
@@ -336,7 +336,7 @@ pub(super) fn row_forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn row_backward<T: Float>(r: RowOp, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+pub(super) fn row_backward<T: Real>(r: RowOp, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
     let Some(dy) = ctx.out_grad(0) else { return };
     let (x, v) = (ctx.input(0), ctx.input(1));
     let c = x.cols().max(1);
@@ -363,7 +363,7 @@ pub(super) fn row_backward<T: Float>(r: RowOp, ctx: &BackwardCtx<'_, T>, g: &mut
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// Elementwise function `u` of `x`.
     pub fn unary(&mut self, u: Unary, x: Var) -> Result<Var> {
         self.apply(Builtin::Unary(u), &[x])

@@ -4,11 +4,11 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::pool::Pool;
 use crate::tape::{Tape, Var};
 
-pub(super) fn forward<T: Float>(
+pub(super) fn forward<T: Real>(
     eps: f64,
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
@@ -37,14 +37,14 @@ pub(super) fn forward<T: Float>(
         let (l, r) = saved.split_at_mut(sr);
         (l[sx].as_mut_slice(), r[0].as_mut_slice())
     };
-    let inv_n = T::of(1.0 / n as f64);
-    let eps = T::of(eps);
+    let inv_n = T::from_f64(1.0 / n as f64);
+    let eps = T::from_f64(eps);
     let (g, be) = (gamma.as_slice(), beta.as_slice());
     for i in 0..b {
         let xr = &x.as_slice()[i * n..(i + 1) * n];
         let mu = xr.iter().copied().sum::<T>() * inv_n;
         let var = xr.iter().map(|&v| (v - mu) * (v - mu)).sum::<T>() * inv_n;
-        let rstd = T::ONE / (var + eps).sqrt();
+        let rstd = T::one() / (var + eps).sqrt();
         rs_all[i] = rstd;
         let xh = &mut xh_all[i * n..(i + 1) * n];
         let y = &mut outs[o].as_mut_slice()[i * n..(i + 1) * n];
@@ -56,7 +56,7 @@ pub(super) fn forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn backward<T: Float>(
+pub(super) fn backward<T: Real>(
     ctx: &BackwardCtx<'_, T>,
     g: &mut InGrads<'_, T>,
     _ws: &mut Pool<T>,
@@ -82,12 +82,12 @@ pub(super) fn backward<T: Float>(
     }
     if let Some(dx) = g.get_mut(0) {
         // dx = (1/σ)(dx̂ − mean(dx̂) − x̂ · mean(dx̂ ⊙ x̂)), dx̂ = γ ⊙ dy.
-        let inv_n = T::of(1.0 / n as f64);
+        let inv_n = T::from_f64(1.0 / n as f64);
         let gm = gamma.as_slice();
         for i in 0..b {
             let (dyr, xhr) = (&dy[i * n..(i + 1) * n], &xh[i * n..(i + 1) * n]);
-            let mut m1 = T::ZERO;
-            let mut m2 = T::ZERO;
+            let mut m1 = T::zero();
+            let mut m2 = T::zero();
             for j in 0..n {
                 let d = gm[j] * dyr[j];
                 m1 += d;
@@ -103,7 +103,7 @@ pub(super) fn backward<T: Float>(
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// Layer normalisation of each row of `x` with `1 × n` scale `gamma` and shift `beta`.
     pub fn layer_norm(&mut self, x: Var, gamma: Var, beta: Var, eps: f64) -> Result<Var> {
         self.apply(Builtin::LayerNorm { eps }, &[x, gamma, beta])

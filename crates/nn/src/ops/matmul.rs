@@ -6,8 +6,8 @@ use super::elementwise::{
 };
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use crate::float::Float;
-use crate::gemm::{Trans, gemm};
+use mts3_kernels::Real;
+use mts3_kernels::{Trans, gemm};
 use crate::tape::{Tape, Var};
 
 fn flip(t: Trans) -> Trans {
@@ -21,7 +21,7 @@ fn op_shape(s: (usize, usize), t: Trans) -> (usize, usize) {
     if t == Trans::Yes { (s.1, s.0) } else { s }
 }
 
-pub(super) fn matmul_forward<T: Float>(
+pub(super) fn matmul_forward<T: Real>(
     ta: Trans,
     tb: Trans,
     ins: &Inputs<'_, T>,
@@ -53,12 +53,12 @@ pub(super) fn matmul_forward<T: Float>(
         br,
         bc,
         tb,
-        T::ONE,
+        T::one(),
     );
     Ok(())
 }
 
-pub(super) fn matmul_backward<T: Float>(
+pub(super) fn matmul_backward<T: Real>(
     ta: Trans,
     tb: Trans,
     ctx: &BackwardCtx<'_, T>,
@@ -88,7 +88,7 @@ pub(super) fn matmul_backward<T: Float>(
                 br,
                 bc,
                 flip(tb),
-                T::ONE,
+                T::one(),
             ),
             // A stored transposed: dA = op(B) · dCᵀ
             Trans::Yes => gemm(
@@ -104,7 +104,7 @@ pub(super) fn matmul_backward<T: Float>(
                 m,
                 n,
                 Trans::Yes,
-                T::ONE,
+                T::one(),
             ),
         }
     }
@@ -125,7 +125,7 @@ pub(super) fn matmul_backward<T: Float>(
                 m,
                 n,
                 Trans::No,
-                T::ONE,
+                T::one(),
             ),
             // B stored transposed: dB = dCᵀ · op(A)
             Trans::Yes => gemm(
@@ -141,14 +141,14 @@ pub(super) fn matmul_backward<T: Float>(
                 ar,
                 ac,
                 ta,
-                T::ONE,
+                T::one(),
             ),
         }
     }
 }
 
 /// Checks the Linear op's shapes: x `B × in`, W `out × in`, b `1 × out`.
-fn linear_shapes<T: Float>(bias: bool, ins: &Inputs<'_, T>) -> Result<(usize, usize, usize)> {
+fn linear_shapes<T: Real>(bias: bool, ins: &Inputs<'_, T>) -> Result<(usize, usize, usize)> {
     let (x, w) = (ins.get(0), ins.get(1));
     let (bn, din) = x.shape();
     let (dout, din2) = w.shape();
@@ -171,7 +171,7 @@ fn linear_shapes<T: Float>(bias: bool, ins: &Inputs<'_, T>) -> Result<(usize, us
 }
 
 /// The product `x Wᵀ` into a new output (the bias is added by the caller).
-fn linear_product<T: Float>(
+fn linear_product<T: Real>(
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
     (bn, din, dout): (usize, usize, usize),
@@ -192,13 +192,13 @@ fn linear_product<T: Float>(
         dout,
         din,
         Trans::Yes,
-        T::ONE,
+        T::one(),
     );
     o
 }
 
 /// y = x Wᵀ (+ b): x is `B × in`, W is `out × in` (PyTorch's layout), b is `1 × out`.
-pub(super) fn linear_forward<T: Float>(
+pub(super) fn linear_forward<T: Real>(
     bias: bool,
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
@@ -222,7 +222,7 @@ pub(super) fn linear_forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn linear_backward<T: Float>(
+pub(super) fn linear_backward<T: Real>(
     bias: bool,
     ctx: &BackwardCtx<'_, T>,
     g: &mut InGrads<'_, T>,
@@ -233,7 +233,7 @@ pub(super) fn linear_backward<T: Float>(
 }
 
 /// The Linear backward for a given ∂y (the output's gradient, or its ReLU-masked copy).
-fn linear_backward_from<T: Float>(
+fn linear_backward_from<T: Real>(
     bias: bool,
     ctx: &BackwardCtx<'_, T>,
     dys: &[T],
@@ -257,7 +257,7 @@ fn linear_backward_from<T: Float>(
             dout,
             din,
             Trans::No,
-            T::ONE,
+            T::one(),
         );
     }
     if let Some(dw) = g.get_mut(1) {
@@ -274,7 +274,7 @@ fn linear_backward_from<T: Float>(
             bn,
             din,
             Trans::No,
-            T::ONE,
+            T::one(),
         );
     }
     if bias && let Some(db) = g.get_mut(2) {
@@ -285,7 +285,7 @@ fn linear_backward_from<T: Float>(
 /// y = max(x Wᵀ + b, 0) in one op: the ReLU runs in place on the product's output, with the
 /// NaN/∞ test of the pre-activations folded into the same pass, and only y is kept (its sign is
 /// the mask the backward needs).
-pub(super) fn linear_relu_forward<T: Float>(
+pub(super) fn linear_relu_forward<T: Real>(
     bias: bool,
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
@@ -308,7 +308,7 @@ pub(super) fn linear_relu_forward<T: Float>(
 
 /// `dy` is the output's gradient buffer, lent by the tape: it is masked in place (it is not
 /// read again after this op), which saves a third buffer stream over the widest layers.
-pub(super) fn linear_relu_backward<T: Float>(
+pub(super) fn linear_relu_backward<T: Real>(
     bias: bool,
     ctx: &BackwardCtx<'_, T>,
     g: &mut InGrads<'_, T>,
@@ -327,7 +327,7 @@ pub(super) fn linear_relu_backward<T: Float>(
     linear_backward_from(false, ctx, dy, g, fresh);
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// op(A)·op(B), where op transposes when the flag says so.
     pub fn matmul_t(&mut self, a: Var, ta: Trans, b: Var, tb: Trans) -> Result<Var> {
         self.apply(Builtin::MatMul { ta, tb }, &[a, b])

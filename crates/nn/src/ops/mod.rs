@@ -14,8 +14,8 @@ pub use rows::RowIndex;
 
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::Result;
-use crate::float::Float;
-use crate::gemm::Trans;
+use mts3_kernels::Real;
+use mts3_kernels::Trans;
 use crate::pool::Pool;
 
 /// The built-in operations: a small `Copy` enum, so recording one allocates nothing.
@@ -55,7 +55,7 @@ impl Builtin {
         }
     }
 
-    pub(crate) fn forward<T: Float>(
+    pub(crate) fn forward<T: Real>(
         &self,
         ins: &Inputs<'_, T>,
         out: &mut Outputs<'_, T>,
@@ -108,7 +108,7 @@ impl Builtin {
     /// `ctx.out_grad(0)` is not to be read).
     /// `fresh[i]`: input `i`'s gradient buffer is stale and must be overwritten (only set when
     /// [`Self::overwrites_fresh_grads`]).
-    pub(crate) fn backward<T: Float>(
+    pub(crate) fn backward<T: Real>(
         &self,
         ctx: &BackwardCtx<'_, T>,
         g: &mut InGrads<'_, T>,

@@ -3,7 +3,7 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -27,7 +27,7 @@ impl Reduce {
     }
 }
 
-pub(super) fn forward<T: Float>(
+pub(super) fn forward<T: Real>(
     r: Reduce,
     ins: &Inputs<'_, T>,
     out: &mut Outputs<'_, T>,
@@ -47,7 +47,7 @@ pub(super) fn forward<T: Float>(
     let y = outs[o].as_mut_slice();
     match r {
         Reduce::Sum => y[0] = x.as_slice().iter().copied().sum(),
-        Reduce::Mean => y[0] = x.as_slice().iter().copied().sum::<T>() / T::of(n as f64),
+        Reduce::Mean => y[0] = x.as_slice().iter().copied().sum::<T>() / T::from_f64(n as f64),
         Reduce::Mse => {
             let z = ins.get(1);
             if z.shape() != x.shape() {
@@ -62,7 +62,7 @@ pub(super) fn forward<T: Float>(
                 .zip(z.as_slice())
                 .map(|(&a, &b)| (a - b) * (a - b))
                 .sum();
-            y[0] = s / T::of(n as f64);
+            y[0] = s / T::from_f64(n as f64);
         }
         Reduce::SumRows => {
             let c = x.cols().max(1);
@@ -76,7 +76,7 @@ pub(super) fn forward<T: Float>(
     Ok(())
 }
 
-pub(super) fn backward<T: Float>(r: Reduce, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+pub(super) fn backward<T: Real>(r: Reduce, ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
     let Some(dy) = ctx.out_grad(0) else { return };
     let dy = dy.as_slice();
     let x = ctx.input(0);
@@ -89,13 +89,13 @@ pub(super) fn backward<T: Float>(r: Reduce, ctx: &BackwardCtx<'_, T>, g: &mut In
         }
         Reduce::Mean => {
             if let Some(dx) = g.get_mut(0) {
-                let s = dy[0] / T::of(n as f64);
+                let s = dy[0] / T::from_f64(n as f64);
                 dx.iter_mut().for_each(|d| *d += s);
             }
         }
         Reduce::Mse => {
             let z = ctx.input(1);
-            let s = T::of(2.0) * dy[0] / T::of(n as f64);
+            let s = T::from_f64(2.0) * dy[0] / T::from_f64(n as f64);
             let (xs, zs) = (x.as_slice(), z.as_slice());
             if let Some(dx) = g.get_mut(0) {
                 (0..n).for_each(|i| dx[i] += s * (xs[i] - zs[i]));
@@ -117,7 +117,7 @@ pub(super) fn backward<T: Float>(r: Reduce, ctx: &BackwardCtx<'_, T>, g: &mut In
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// Sum of all elements (1×1).
     pub fn sum(&mut self, x: Var) -> Result<Var> {
         self.apply(Builtin::Reduce(Reduce::Sum), &[x])

@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::pool::Pool;
 use crate::tape::{Tape, Var};
 
@@ -74,7 +74,7 @@ impl RowIndex {
 }
 
 /// Copies row `rows[i]` of `src` (`cols` wide) to row `i` of `dst`.
-fn gather<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
+fn gather<T: Real>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
     for (d, &r) in dst.chunks_exact_mut(cols).zip(rows) {
         let r = r as usize;
         d.copy_from_slice(&src[r * cols..(r + 1) * cols]);
@@ -82,7 +82,7 @@ fn gather<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
 }
 
 /// Adds row `rows[i]` of `src` (`cols` wide) into row `i` of `dst`: the backward of a scatter.
-fn gather_add<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
+fn gather_add<T: Real>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
     for (d, &r) in dst.chunks_exact_mut(cols).zip(rows) {
         let r = r as usize;
         for (d, s) in d.iter_mut().zip(&src[r * cols..(r + 1) * cols]) {
@@ -92,7 +92,7 @@ fn gather_add<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
 }
 
 /// Adds row `i` of `src` into row `rows[i]` of `dst`.
-fn scatter_add<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
+fn scatter_add<T: Real>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
     for (s, &r) in src.chunks_exact(cols).zip(rows) {
         let r = r as usize;
         for (d, s) in dst[r * cols..(r + 1) * cols].iter_mut().zip(s) {
@@ -103,7 +103,7 @@ fn scatter_add<T: Float>(src: &[T], rows: &[u32], cols: usize, dst: &mut [T]) {
 
 struct GatherRows(RowIndex);
 
-impl<T: Float> CustomOp<T> for GatherRows {
+impl<T: Real> CustomOp<T> for GatherRows {
     fn name(&self) -> &'static str {
         "gather_rows"
     }
@@ -143,7 +143,7 @@ impl<T: Float> CustomOp<T> for GatherRows {
 
 struct ScatterRows(RowIndex);
 
-impl<T: Float> CustomOp<T> for ScatterRows {
+impl<T: Real> CustomOp<T> for ScatterRows {
     fn name(&self) -> &'static str {
         "scatter_rows"
     }
@@ -181,7 +181,7 @@ impl<T: Float> CustomOp<T> for ScatterRows {
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// The rows `index.rows()` of `x` (`index.total() × C`), in order: an `index.len() × C`
     /// tensor.
     ///

@@ -3,10 +3,10 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
 
-pub(super) fn forward<T: Float>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
+pub(super) fn forward<T: Real>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
     let x = ins.get(0);
     let (b, n) = x.shape();
     if n == 0 {
@@ -18,18 +18,18 @@ pub(super) fn forward<T: Float>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -
     for (yr, xr) in y.chunks_exact_mut(n).zip(x.as_slice().chunks_exact(n)) {
         // Subtracting the row maximum keeps e^x ≤ 1; an all −∞ row cannot occur (inputs finite).
         let m = xr.iter().copied().fold(xr[0], T::max);
-        let mut s = T::ZERO;
+        let mut s = T::zero();
         for j in 0..n {
             yr[j] = (xr[j] - m).exp();
             s += yr[j];
         }
-        let inv = T::ONE / s;
+        let inv = T::one() / s;
         yr.iter_mut().for_each(|v| *v *= inv);
     }
     Ok(())
 }
 
-pub(super) fn backward<T: Float>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+pub(super) fn backward<T: Real>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
     let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
         return;
     };
@@ -48,14 +48,14 @@ pub(super) fn backward<T: Float>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// Softmax of each row.
     pub fn softmax(&mut self, x: Var) -> Result<Var> {
         self.apply(Builtin::Softmax, &[x])
     }
 }
 
-pub(super) fn log_forward<T: Float>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
+pub(super) fn log_forward<T: Real>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
     let x = ins.get(0);
     let (b, n) = x.shape();
     if n == 0 {
@@ -77,7 +77,7 @@ pub(super) fn log_forward<T: Float>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T
     Ok(())
 }
 
-pub(super) fn log_backward<T: Float>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
+pub(super) fn log_backward<T: Real>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'_, T>) {
     let (Some(dy), Some(dx)) = (ctx.out_grad(0), g.get_mut(0)) else {
         return;
     };
@@ -96,7 +96,7 @@ pub(super) fn log_backward<T: Float>(ctx: &BackwardCtx<'_, T>, g: &mut InGrads<'
     }
 }
 
-impl<T: Float> Tape<T> {
+impl<T: Real> Tape<T> {
     /// log softmax of each row, computed stably as x − max − ln Σ e^{x − max}.
     pub fn log_softmax(&mut self, x: Var) -> Result<Var> {
         self.apply(Builtin::LogSoftmax, &[x])

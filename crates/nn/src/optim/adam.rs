@@ -1,7 +1,7 @@
 //! Adam (Kingma & Ba, 2015) with PyTorch's defaults and its L2 weight decay.
 
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::params::ParamStore;
 
 /// Adam hyperparameters, unchecked; [`AdamConfig::check`] validates them once.
@@ -72,7 +72,7 @@ pub struct Adam<T> {
     t: u64,
 }
 
-impl<T: Float> Adam<T> {
+impl<T: Real> Adam<T> {
     /// Fresh state (moments are created on the first step).
     pub fn new(cfg: ValidAdamConfig) -> Self {
         Self {
@@ -153,7 +153,7 @@ impl<T: Float> Adam<T> {
                     ));
                 }
                 if m[k].iter().any(|x| !x.is_finite())
-                    || v[k].iter().any(|x| !x.is_finite() || *x < T::ZERO)
+                    || v[k].iter().any(|x| !x.is_finite() || *x < T::zero())
                 {
                     return bad(format!(
                         "moments of `{}` are not finite (or v < 0)",
@@ -189,21 +189,21 @@ impl<T: Float> Adam<T> {
             }
             for id in store.ids() {
                 let n = store.value(id)?.as_slice().len();
-                self.m.push(vec![T::ZERO; n]);
-                self.v.push(vec![T::ZERO; n]);
+                self.m.push(vec![T::zero(); n]);
+                self.v.push(vec![T::zero(); n]);
             }
         }
         self.t += 1;
         let c = self.cfg;
         let bc1 = 1.0 - c.beta1.powi(self.t as i32);
         let bc2 = 1.0 - c.beta2.powi(self.t as i32);
-        let (b1, b2) = (T::of(c.beta1), T::of(c.beta2));
-        let (ob1, ob2) = (T::of(1.0 - c.beta1), T::of(1.0 - c.beta2));
-        let wd = T::of(c.weight_decay);
+        let (b1, b2) = (T::from_f64(c.beta1), T::from_f64(c.beta2));
+        let (ob1, ob2) = (T::from_f64(1.0 - c.beta1), T::from_f64(1.0 - c.beta2));
+        let wd = T::from_f64(c.weight_decay);
         // Folding the bias corrections into the step size and ε, as PyTorch does.
-        let step = T::of(c.lr / bc1);
-        let sqrt_bc2 = T::of(bc2.sqrt());
-        let eps = T::of(c.eps);
+        let step = T::from_f64(c.lr / bc1);
+        let sqrt_bc2 = T::from_f64(bc2.sqrt());
+        let eps = T::from_f64(c.eps);
         for (k, (val, grad)) in store.values_and_grads_mut().enumerate() {
             let (m, v) = (&mut self.m[k], &mut self.v[k]);
             for (((p, &g), m), v) in val

@@ -1,12 +1,12 @@
 //! Gradient-norm clipping, as `torch.nn.utils.clip_grad_norm_`.
 
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::params::ParamStore;
 
 /// Scales all gradients by `max_norm / (‖g‖ + 1e-6)` when the global 2-norm ‖g‖ exceeds
 /// `max_norm`; returns ‖g‖ before clipping. A non-finite norm is an error (nothing is changed).
-pub fn clip_grad_norm<T: Float>(store: &mut ParamStore<T>, max_norm: f64) -> Result<f64> {
+pub fn clip_grad_norm<T: Real>(store: &mut ParamStore<T>, max_norm: f64) -> Result<f64> {
     if !(max_norm.is_finite() && max_norm > 0.0) {
         return Err(NnError::InvalidHyper {
             name: "max_norm",
@@ -30,7 +30,7 @@ pub fn clip_grad_norm<T: Float>(store: &mut ParamStore<T>, max_norm: f64) -> Res
         });
     }
     if norm > max_norm {
-        let s = T::of(max_norm / (norm + 1e-6));
+        let s = T::from_f64(max_norm / (norm + 1e-6));
         for g in store.grads_mut() {
             g.as_mut_slice().iter_mut().for_each(|v| *v *= s);
         }

@@ -1,7 +1,7 @@
 //! Stochastic gradient descent with optional momentum and L2 weight decay (PyTorch semantics).
 
 use crate::error::{NnError, Result};
-use crate::float::Float;
+use mts3_kernels::Real;
 use crate::params::ParamStore;
 
 /// SGD hyperparameters, unchecked.
@@ -58,7 +58,7 @@ pub struct Sgd<T> {
     buf: Vec<Vec<T>>,
 }
 
-impl<T: Float> Sgd<T> {
+impl<T: Real> Sgd<T> {
     /// Fresh state.
     pub fn new(cfg: ValidSgdConfig) -> Self {
         Self {
@@ -80,13 +80,13 @@ impl<T: Float> Sgd<T> {
         if self.buf.len() != store.len() {
             self.buf = store
                 .ids()
-                .map(|id| vec![T::ZERO; store.grad(id).map(|g| g.as_slice().len()).unwrap_or(0)])
+                .map(|id| vec![T::zero(); store.grad(id).map(|g| g.as_slice().len()).unwrap_or(0)])
                 .collect();
         }
         let (lr, mu, wd) = (
-            T::of(self.cfg.lr),
-            T::of(self.cfg.momentum),
-            T::of(self.cfg.weight_decay),
+            T::from_f64(self.cfg.lr),
+            T::from_f64(self.cfg.momentum),
+            T::from_f64(self.cfg.weight_decay),
         );
         for (k, (val, grad)) in store.values_and_grads_mut().enumerate() {
             for ((p, &g), b) in val

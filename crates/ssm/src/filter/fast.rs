@@ -11,7 +11,7 @@ use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, Te
 
 use super::io::{FastIn, FastOut};
 use super::{Divergence, add_input_grads, add_into, check_shape, op_err};
-use crate::scalar::{Scalar, c};
+use mts3_kernels::Real;
 
 const OP: &str = "fast filter";
 
@@ -76,7 +76,7 @@ impl FastFilter {
         }
     }
 
-    fn check<T: Scalar>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
+    fn check<T: Real>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
         let tb = self.steps * self.batch;
         let want = FastIn::count(self.has_task);
         if ins.len() != want || self.observed.len() != tb || self.window == 0 {
@@ -98,7 +98,7 @@ impl FastFilter {
     }
 
     /// `A` and, with a task, `C`, from their inputs.
-    fn transitions<'a, T: Scalar>(
+    fn transitions<'a, T: Real>(
         &self,
         input: impl Fn(FastIn) -> TensorRef<'a, T>,
     ) -> mts3_belief::Result<(FactorizedTransition<T>, Option<FactorizedTransition<T>>)> {
@@ -115,7 +115,7 @@ impl FastFilter {
     }
 }
 
-impl<T: Scalar> CustomOp<T> for FastFilter {
+impl<T: Real> CustomOp<T> for FastFilter {
     fn name(&self) -> &'static str {
         OP
     }
@@ -137,7 +137,7 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         );
         let (a, cm) = self.transitions(get).map_err(&err)?;
         let init =
-            Belief::isotropic(b, m, T::zero(), c(self.init.0), c(self.init.1)).map_err(&err)?;
+            Belief::isotropic(b, m, T::zero(), T::from_f64(self.init.0), T::from_f64(self.init.1)).map_err(&err)?;
         // Every element is written below: each step's predict writes its prior in full, and
         // the observation update writes the posterior of every row (the prior where missing).
         for o in FastOut::ALL {
@@ -237,7 +237,7 @@ impl<T: Scalar> CustomOp<T> for FastFilter {
         let (w, r) = (input(FastIn::W), input(FastIn::R));
         let (a, cm) = self.transitions(input).map_err(&err)?;
         let init =
-            Belief::isotropic(b, m, T::zero(), c(self.init.0), c(self.init.1)).map_err(&err)?;
+            Belief::isotropic(b, m, T::zero(), T::from_f64(self.init.0), T::from_f64(self.init.1)).map_err(&err)?;
         let (pm, pc, qm, qc) = (
             output(FastOut::PriorMean),
             output(FastOut::PriorCov),

@@ -28,7 +28,7 @@ use std::sync::{Arc, OnceLock};
 
 use mts3_nn::{InGrads, NnError};
 
-use crate::scalar::Scalar;
+use mts3_kernels::Real;
 
 /// Where a filter op's recurrence first produced a NaN or infinity — or, for a prediction, a
 /// belief beyond the rollout bounds ([`Divergence::within`]) — and stopped: the window (slow op)
@@ -61,7 +61,7 @@ impl Divergence {
     /// width); at the first row out of range records it and returns the tape's non-finite
     /// error, so that callers that score predictions still see an overflow
     /// (`NnError::is_non_finite`).
-    fn check<T: Scalar>(
+    fn check<T: Real>(
         &self,
         op: &'static str,
         at: usize,
@@ -101,7 +101,7 @@ fn op_err(op: &'static str) -> impl Fn(mts3_belief::BeliefError) -> NnError {
 }
 
 /// Gradient bookkeeping (sums of tape buffers), not algebra.
-fn add_into<T: Scalar>(dst: &mut [T], src: &[T]) {
+fn add_into<T: Real>(dst: &mut [T], src: &[T]) {
     for (d, s) in dst.iter_mut().zip(src) {
         *d += *s;
     }
@@ -109,7 +109,7 @@ fn add_into<T: Scalar>(dst: &mut [T], src: &[T]) {
 
 /// Adds each accumulated gradient into the tape's buffer of the input it belongs to, where that
 /// input needs one.
-fn add_input_grads<T: Scalar>(grads: &mut InGrads<'_, T>, pairs: &[(usize, &[T])]) {
+fn add_input_grads<T: Real>(grads: &mut InGrads<'_, T>, pairs: &[(usize, &[T])]) {
     for &(i, g) in pairs {
         if let Some(dst) = grads.get_mut(i) {
             add_into(dst, g);
@@ -117,7 +117,7 @@ fn add_input_grads<T: Scalar>(grads: &mut InGrads<'_, T>, pairs: &[(usize, &[T])
     }
 }
 
-fn check_shape<T: Scalar>(
+fn check_shape<T: Real>(
     op: &'static str,
     what: &str,
     t: &mts3_nn::TensorRef<'_, T>,

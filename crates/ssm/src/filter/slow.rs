@@ -11,7 +11,7 @@ use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, Te
 
 use super::io::{SlowIn, SlowOut};
 use super::{Divergence, add_input_grads, add_into, check_shape, op_err};
-use crate::scalar::{Scalar, c};
+use mts3_kernels::Real;
 
 const OP: &str = "slow filter";
 
@@ -87,7 +87,7 @@ impl SlowFilter {
         }
     }
 
-    fn check<T: Scalar>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
+    fn check<T: Real>(&self, ins: &Inputs<'_, T>) -> mts3_nn::Result<()> {
         let tb = self.steps * self.batch;
         let has_upper = self.upper_window.is_some();
         let has_action = self.action_abstraction;
@@ -122,7 +122,7 @@ impl SlowFilter {
 
     /// `X`, `Y` (with action abstraction) and, below the top, `C`, from their inputs.
     #[allow(clippy::type_complexity)]
-    fn transitions<'a, T: Scalar>(
+    fn transitions<'a, T: Real>(
         &self,
         input: impl Fn(SlowIn) -> TensorRef<'a, T>,
     ) -> mts3_belief::Result<(
@@ -149,7 +149,7 @@ impl SlowFilter {
     }
 
     /// Copies window `k` of a time-major `T·B × width` tensor into set layout `B × H × width`.
-    fn gather<T: Scalar>(&self, src: &[T], width: usize, k: usize, dst: &mut [T]) {
+    fn gather<T: Real>(&self, src: &[T], width: usize, k: usize, dst: &mut [T]) {
         let (b, h) = (self.batch, self.window);
         for n in 0..h {
             let t = k * h + n;
@@ -162,7 +162,7 @@ impl SlowFilter {
     }
 
     /// The inverse of [`Self::gather`], adding.
-    fn scatter_add<T: Scalar>(&self, src: &[T], width: usize, k: usize, dst: &mut [T]) {
+    fn scatter_add<T: Real>(&self, src: &[T], width: usize, k: usize, dst: &mut [T]) {
         let (b, h) = (self.batch, self.window);
         for n in 0..h {
             let t = k * h + n;
@@ -189,7 +189,7 @@ impl SlowFilter {
     }
 }
 
-impl<T: Scalar> CustomOp<T> for SlowFilter {
+impl<T: Real> CustomOp<T> for SlowFilter {
     fn name(&self) -> &'static str {
         OP
     }
@@ -207,7 +207,7 @@ impl<T: Scalar> CustomOp<T> for SlowFilter {
         let (x, y, cm) = self.transitions(get).map_err(&err)?;
         let s_noise = get(SlowIn::S);
         let init =
-            Belief::isotropic(b, m, T::zero(), c(self.init.0), c(self.init.1)).map_err(&err)?;
+            Belief::isotropic(b, m, T::zero(), T::from_f64(self.init.0), T::from_f64(self.init.1)).map_err(&err)?;
         let act_prior_mean = vec![T::zero(); n2];
         let act_prior_var = vec![if y.is_some() { T::one() } else { T::zero() }; n2];
         let ow = self.obs_width();

@@ -23,11 +23,11 @@ use crate::filter::{
     ActionInputs, Divergence, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter,
     SlowFilterInputs, SlowFilterOutputs, TaskInputs,
 };
-use crate::scalar::Scalar;
+use mts3_kernels::Real;
 use mts3_train::{ModelError, Result};
 
 /// What every stage of one recorded forward pass reads.
-struct Pass<'a, T: Scalar> {
+struct Pass<'a, T: Real> {
     store: &'a ParamStore<T>,
     batch: &'a SeqBatch<T>,
     /// The observations and actions on the tape.
@@ -41,7 +41,7 @@ struct Pass<'a, T: Scalar> {
     rollout: bool,
 }
 
-impl<T: Scalar> Pass<'_, T> {
+impl<T: Real> Pass<'_, T> {
     /// A prediction stops at the first belief beyond the rollout bounds, training only at a NaN
     /// or infinity (as the tape would, but saying where).
     fn divergence(&self) -> Divergence {
@@ -57,7 +57,7 @@ impl<T: Scalar> Pass<'_, T> {
 
 /// The MTS3 model with its parameters.
 #[derive(Debug)]
-pub struct Mts3<T: Scalar> {
+pub struct Mts3<T: Real> {
     config: CheckedModelConfig,
     /// Parameters, by name.
     pub store: ParamStore<T>,
@@ -67,7 +67,7 @@ pub struct Mts3<T: Scalar> {
     pub slow: Vec<SlowLevel>,
 }
 
-fn transition<T: Scalar>(
+fn transition<T: Real>(
     store: &mut ParamStore<T>,
     name: &str,
     m: usize,
@@ -77,7 +77,7 @@ fn transition<T: Scalar>(
     let t = Tensor::from_fn(n, n, |i, j| {
         let (bi, bj) = (i / m, j / m);
         if i % m == j % m {
-            T::of(blocks[bi * 2 + bj])
+            T::from_f64(blocks[bi * 2 + bj])
         } else {
             T::zero()
         }
@@ -85,7 +85,7 @@ fn transition<T: Scalar>(
     Ok(store.add(name, t)?)
 }
 
-fn noise_param<T: Scalar>(
+fn noise_param<T: Real>(
     store: &mut ParamStore<T>,
     name: &str,
     m: usize,
@@ -93,10 +93,10 @@ fn noise_param<T: Scalar>(
 ) -> Result<ParamId> {
     // elu(θ) + 1 = q: θ = ln q for q ≤ 1, else q − 1.
     let theta = if q <= 1.0 { q.ln() } else { q - 1.0 };
-    Ok(store.add(name, Tensor::from_fn(1, 2 * m, |_, _| T::of(theta)))?)
+    Ok(store.add(name, Tensor::from_fn(1, 2 * m, |_, _| T::from_f64(theta)))?)
 }
 
-impl<T: Scalar> Mts3<T> {
+impl<T: Real> Mts3<T> {
     /// Builds the model with freshly initialised parameters drawn from `seed`.
     ///
     /// # Errors
@@ -386,7 +386,7 @@ impl<T: Scalar> Mts3<T> {
         let level = &self.slow[i];
         let h = level.stride;
         let tau = Tensor::from_fn(steps * b, 1, |row, _| {
-            T::of(((row / b) % h) as f64 / h as f64)
+            T::from_f64(((row / b) % h) as f64 / h as f64)
         });
         let tau = tape.input(&tau)?;
         let obs_tau = tape.concat(&[pass.obs, tau])?;

@@ -1,5 +1,7 @@
 //! The instruction set the streaming filter's step runs with: one copy of the step and of
-//! push-one-action per level, compiled with that level's target features, chosen at run time.
+//! push-one-action per instruction set (`mts3_kernels::Isa::run`), chosen at construction.
+
+use mts3_kernels::{Isa, Kernel};
 
 use super::StreamingFilter;
 use mts3_train::{ModelError, Result};
@@ -12,12 +14,12 @@ impl StreamingFilter {
     }
 
     /// Runs the step with the instruction set `name` (`"avx512"`, `"avx2"` or `"portable"`)
-    /// instead, to compare them; an error names the ones this CPU has. AVX2 and AVX-512 give
-    /// the same bits, the portable copy (no FMA) the same numbers to rounding.
+    /// instead, to compare them; an error names the ones this CPU has. Every one gives the same
+    /// bits (the FMA rule of `mts3_kernels::simd`: the layers' multiply–adds are fused in each,
+    /// the portable copy's by a software routine), so only the speed differs.
     pub fn set_instruction_set(&mut self, name: &str) -> Result<()> {
-        let available = Isa::available();
-        match available.iter().find(|isa| isa.name() == name) {
-            Some(&isa) => {
+        match Isa::from_name(name).filter(|isa| isa.is_available()) {
+            Some(isa) => {
                 self.isa = isa;
                 Ok(())
             }
@@ -25,7 +27,7 @@ impl StreamingFilter {
                 field: "instruction_set",
                 reason: format!(
                     "`{name}` is not one this CPU runs; it runs {}",
-                    available
+                    Isa::available()
                         .iter()
                         .map(|isa| format!("`{}`", isa.name()))
                         .collect::<Vec<_>>()
@@ -34,89 +36,33 @@ impl StreamingFilter {
             }),
         }
     }
+}
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn advance_avx2(&mut self, obs: Option<&[f32]>) {
-        self.advance::<true>(obs);
-    }
+/// [`StreamingFilter::advance`] as a kernel of each instruction set.
+pub(super) struct Advance<'a> {
+    pub(super) filter: &'a mut StreamingFilter,
+    pub(super) obs: Option<&'a [f32]>,
+}
 
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx2,fma")]
-    pub(super) fn advance_avx512(&mut self, obs: Option<&[f32]>) {
-        self.advance::<true>(obs);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) fn push_one_avx2(&mut self, act: &[f32]) {
-        self.push_one::<true>(act);
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx512f,avx2,fma")]
-    pub(super) fn push_one_avx512(&mut self, act: &[f32]) {
-        self.push_one::<true>(act);
+impl Kernel for Advance<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.filter.advance(self.obs);
     }
 }
 
-/// The instruction set the step runs with, chosen once at construction. The network layers'
-/// multiply–adds are FMAs where the CPU has them (AVX2 and AVX-512 here) and a product and a
-/// sum in the portable copy; Rust never contracts or reorders float arithmetic otherwise, and
-/// every sum runs in an order that does not depend on the vector width. So AVX2 and AVX-512
-/// give the same bits, and the portable copy agrees with them to rounding (the unit tests
-/// below).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum Isa {
-    /// The baseline target (SSE2 on x86-64).
-    Portable,
-    /// AVX2: eight lanes.
-    #[cfg(target_arch = "x86_64")]
-    Avx2,
-    /// AVX-512F: sixteen lanes.
-    #[cfg(target_arch = "x86_64")]
-    Avx512,
+/// [`StreamingFilter::push_one`] as a kernel of each instruction set.
+pub(super) struct PushOne<'a> {
+    pub(super) filter: &'a mut StreamingFilter,
+    pub(super) act: &'a [f32],
 }
 
-impl Isa {
-    pub(super) fn detect() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            let avx2 =
-                std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma");
-            if avx2 && std::is_x86_feature_detected!("avx512f") {
-                return Self::Avx512;
-            }
-            if avx2 {
-                return Self::Avx2;
-            }
-        }
-        Self::Portable
-    }
-
-    fn name(self) -> &'static str {
-        match self {
-            Self::Portable => "portable",
-            #[cfg(target_arch = "x86_64")]
-            Self::Avx2 => "avx2",
-            #[cfg(target_arch = "x86_64")]
-            Self::Avx512 => "avx512",
-        }
-    }
-
-    /// Every level this CPU can run.
-    pub(super) fn available() -> Vec<Self> {
-        let mut v = vec![Self::Portable];
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                v.push(Self::Avx2);
-                if std::is_x86_feature_detected!("avx512f") {
-                    v.push(Self::Avx512);
-                }
-            }
-        }
-        v
+impl Kernel for PushOne<'_> {
+    type Output = ();
+    #[inline(always)]
+    fn run(self) {
+        self.filter.push_one(self.act);
     }
 }
 
@@ -167,47 +113,19 @@ mod tests {
         out
     }
 
-    /// AVX2 and AVX-512 (both with FMA) give identical bits.
+    /// Every instruction set gives identical bits, the portable copy (its FMAs a software
+    /// routine) included.
     #[test]
-    fn the_fma_instruction_sets_give_the_same_bits() {
+    fn every_instruction_set_gives_the_same_bits() {
         let model = model();
-        let fused: Vec<_> = Isa::available()
+        let runs: Vec<_> = Isa::available()
             .into_iter()
-            .filter(|&isa| isa != Isa::Portable)
             .map(|isa| (isa, run(&model, isa)))
             .collect();
-        for (isa, got) in &fused {
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for (isa, got) in &runs {
             assert_eq!(got.len(), 25 * 6);
-            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(
-                bits(got),
-                bits(&fused[0].1),
-                "{isa:?} against {:?}",
-                fused[0].0
-            );
-        }
-    }
-
-    /// The portable copy (a product and a sum per multiply–add) agrees with the FMA copies to
-    /// rounding, and is not the same code path in disguise: the bits differ somewhere.
-    #[test]
-    fn the_portable_copy_agrees_with_the_fma_copies_to_rounding() {
-        let model = model();
-        let portable = run(&model, Isa::Portable);
-        for isa in Isa::available() {
-            if isa == Isa::Portable {
-                continue;
-            }
-            let fused = run(&model, isa);
-            let mut worst = 0.0f32;
-            for (p, f) in portable.iter().zip(&fused) {
-                worst = worst.max((p - f).abs() / f.abs().max(1e-1));
-            }
-            assert!(worst < 1e-5, "{isa:?}: relative difference {worst:e}");
-            assert!(
-                portable != fused,
-                "{isa:?}: the FMA copy gave the portable bits"
-            );
+            assert_eq!(bits(got), bits(&runs[0].1), "{isa:?} against {:?}", runs[0].0);
         }
     }
 
@@ -217,7 +135,7 @@ mod tests {
     fn the_instruction_set_is_chosen_by_name() {
         let model = model();
         let mut f = StreamingFilter::new(&model).unwrap();
-        assert_eq!(f.instruction_set(), Isa::detect().name());
+        assert_eq!(f.instruction_set(), Isa::detected().name());
         for isa in Isa::available() {
             f.set_instruction_set(isa.name()).unwrap();
             assert_eq!(f.instruction_set(), isa.name());

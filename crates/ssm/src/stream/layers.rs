@@ -1,12 +1,14 @@
 //! The streaming filter's network layers (docs/math.md §1, §7–§8): `Linear` layers and Gaussian encoders
 //! packed for batch-1 products (`mts3-belief`'s [`RowProduct`]), all `#[inline(always)]`, so
-//! that the AVX2 and AVX-512 copies of the step (`isa.rs`) compile them wide, with their
-//! multiply–adds fused (`FMA`). The Gaussian algebra of the step is not here: it is
-//! `mts3-belief`'s row kernels.
+//! that each instruction set's copy of the step (`isa.rs`) compiles them with its features.
+//! Their multiply–adds are fused ([`RowProduct::apply_fused`]) in every copy, the portable one
+//! included (the FMA rule of `mts3_kernels::simd`). The Gaussian algebra of the step is not
+//! here: it is `mts3-belief`'s row kernels.
 
 use faer::Accum;
 use mts3_belief::RowProduct;
-use mts3_nn::{Float, GaussianEncoder, Linear, ParamId, ParamStore};
+use mts3_nn::{GaussianEncoder, Linear, ParamId, ParamStore};
+use mts3_kernels::Real;
 
 use mts3_train::{ModelError, Result};
 
@@ -20,7 +22,7 @@ pub(super) fn value(store: &ParamStore<f32>, id: ParamId) -> Result<&[f32]> {
 
 /// ELU + 1, the positivity transform of the process noise (docs/math.md §1).
 pub(super) fn elu1(v: f32) -> f32 {
-    if v > 0.0 { v + 1.0 } else { Float::exp(v) }
+    if v > 0.0 { v + 1.0 } else { Real::exp(v) }
 }
 
 #[inline(always)]
@@ -33,7 +35,7 @@ pub(super) fn relu(x: &mut [f32]) {
 #[inline(always)]
 pub(super) fn softplus_floor(x: &mut [f32]) {
     for v in x {
-        *v = mts3_nn::fastmath::softplus_f32(*v) + VAR_FLOOR;
+        *v = mts3_kernels::fastmath::softplus_f32(*v) + VAR_FLOOR;
     }
 }
 
@@ -97,14 +99,14 @@ impl Dense {
     }
 
     #[inline(always)]
-    pub(super) fn forward<const FMA: bool>(&self, x: &[f32], idx: &mut [u32], y: &mut [f32]) {
+    pub(super) fn forward(&self, x: &[f32], idx: &mut [u32], y: &mut [f32]) {
         let x = &x[..self.w.input()];
         let nz = self.sparse.then(|| {
             let n = RowProduct::nonzeros(x, idx);
             &idx[..n]
         });
         self.w
-            .apply::<FMA>(x, nz, &mut y[..self.output], Accum::Replace);
+            .apply_fused(x, nz, &mut y[..self.output], Accum::Replace);
     }
 }
 
@@ -131,7 +133,7 @@ impl Encoder {
     }
 
     #[inline(always)]
-    pub(super) fn forward<const FMA: bool>(
+    pub(super) fn forward(
         &self,
         x: &[f32],
         h: &mut [f32],
@@ -139,9 +141,9 @@ impl Encoder {
         y: &mut [f32],
     ) {
         let h = &mut h[..self.hidden.output];
-        self.hidden.forward::<FMA>(x, idx, h);
+        self.hidden.forward(x, idx, h);
         relu(h);
-        self.heads.forward::<FMA>(h, idx, y);
+        self.heads.forward(h, idx, y);
         softplus_floor(&mut y[self.out..2 * self.out]);
     }
 }

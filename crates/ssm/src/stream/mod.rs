@@ -37,8 +37,9 @@
 //! No allocation after construction, O(1) work per step and per pushed action: every
 //! matrix–vector product is an [`mts3_belief::RowProduct`] over weights packed at construction
 //! (panels of 64 outputs accumulated in registers, each row on a cache line; inputs that ReLU
-//! zeroed are skipped), in an AVX2 or AVX-512 copy of the step chosen at run time where the CPU
-//! has it, whose network layers use FMA. Multiply–adds at the paper's size (D = A = 6, m = 30,
+//! zeroed are skipped), in the copy of the step for the widest instruction set the CPU has
+//! (AVX-512, AVX2 or portable, chosen at run time; the same bits in each), whose network layers
+//! fuse their multiply–adds. Multiply–adds at the paper's size (D = A = 6, m = 30,
 //! hidden 120 / 240, two levels, [`StreamingFilter::cost`]): an observed step 74 580
 //! (observation encoder 7 920, abstract-observation encoder 16 080, `A·μ` 3 600, `fact(A, Σ)`
 //! 8 100, decoder 38 880), a missing step 50 580, each pushed action 38 400 (control model
@@ -100,7 +101,8 @@ use mts3_belief::{AggregationSums, FactorizedTransition, FastPredictTerm, RowTra
 use mts3_nn::ParamId;
 
 use crate::model::Mts3;
-use isa::Isa;
+use isa::{Advance, PushOne};
+use mts3_kernels::Isa;
 use layers::{Dense, Encoder, elu1, value};
 use mts3_train::{ModelError, Result};
 
@@ -332,7 +334,7 @@ impl StreamingFilter {
             act_dim: cfg.act_dim,
             init: (init_v as f32, init_s as f32),
             drop_action_covariance: cfg.compat.drop_action_covariance,
-            isa: Isa::detect(),
+            isa: Isa::detected(),
             enc: Encoder::new(s, &f.encoder)?,
             ctl_hidden: Dense::new(s, &f.control.hidden, false)?,
             // After a LayerNorm the hidden values are no longer ReLU zeros.
@@ -478,15 +480,8 @@ impl StreamingFilter {
             });
         }
         for act in actions.chunks_exact(a) {
-            match self.isa {
-                Isa::Portable => self.push_one::<false>(act),
-                // SAFETY: `isa` is only set to a level the CPU has (`Isa::detect`).
-                #[cfg(target_arch = "x86_64")]
-                Isa::Avx2 => unsafe { self.push_one_avx2(act) },
-                // SAFETY: as above.
-                #[cfg(target_arch = "x86_64")]
-                Isa::Avx512 => unsafe { self.push_one_avx512(act) },
-            }
+            let isa = self.isa;
+            isa.run(PushOne { filter: self, act });
         }
         Ok(())
     }
@@ -537,15 +532,8 @@ impl StreamingFilter {
                 detail,
             });
         }
-        match self.isa {
-            Isa::Portable => self.advance::<false>(obs),
-            // SAFETY: `isa` is only set to a level the CPU has (`Isa::detect`).
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => unsafe { self.advance_avx2(obs) },
-            // SAFETY: as above.
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => unsafe { self.advance_avx512(obs) },
-        }
+        let isa = self.isa;
+        isa.run(Advance { filter: self, obs });
         if let Some(index) = self
             .pred_mean
             .iter()

@@ -14,12 +14,12 @@ impl StreamingFilter {
     /// each level's aggregation (docs/math.md (M13), prior `N(0, 1)`), finished at the window's
     /// end.
     #[inline(always)]
-    pub(super) fn push_one<const FMA: bool>(&mut self, act: &[f32]) {
+    pub(super) fn push_one(&mut self, act: &[f32]) {
         let s = self.pushed;
         let (a, n2) = (self.act_dim, 2 * self.m);
         let row = &mut self.control[(s % self.capacity) * n2..(s % self.capacity + 1) * n2];
         let h = &mut self.hidden[..self.ctl_hidden.output];
-        self.ctl_hidden.forward::<FMA>(act, &mut self.idx, h);
+        self.ctl_hidden.forward(act, &mut self.idx, h);
         relu(h);
         if let Some((g, b, eps)) = &self.ctl_norm {
             let inv_n = 1.0 / h.len() as f32;
@@ -30,12 +30,12 @@ impl StreamingFilter {
                 *v = g * ((*v - mu) * rstd) + b;
             }
         }
-        self.ctl_out.forward::<FMA>(h, &mut self.idx, row);
+        self.ctl_out.forward(h, &mut self.idx, row);
         self.input[..a].copy_from_slice(act);
         for l in &mut self.slow {
             let k = s % l.stride;
             self.input[a] = (k as f64 / l.stride as f64) as f32;
-            l.act_enc.forward::<FMA>(
+            l.act_enc.forward(
                 &self.input[..a + 1],
                 &mut self.hidden,
                 &mut self.idx,
@@ -56,7 +56,7 @@ impl StreamingFilter {
 
     /// One step (docs/math.md §7–§9); the caller checked the inputs and the queue.
     #[inline(always)]
-    pub(super) fn advance<const FMA: bool>(&mut self, obs: Option<&[f32]>) {
+    pub(super) fn advance(&mut self, obs: Option<&[f32]>) {
         let t = self.t;
         let (m, n2, d) = (self.m, 2 * self.m, self.obs_dim);
         let idx = &mut self.idx;
@@ -105,7 +105,7 @@ impl StreamingFilter {
             }
             Some(o) => {
                 self.enc
-                    .forward::<FMA>(o, &mut self.hidden, idx, &mut self.enc_out);
+                    .forward(o, &mut self.hidden, idx, &mut self.enc_out);
                 let (w, r) = (&self.enc_out[..m], &self.enc_out[m..2 * m]);
                 observation_update_row(
                     &self.prior_mean,
@@ -118,7 +118,7 @@ impl StreamingFilter {
                 self.input[..d].copy_from_slice(o);
                 for l in &mut self.slow {
                     self.input[d] = ((t % l.stride) as f64 / l.stride as f64) as f32;
-                    l.obs_enc.forward::<FMA>(
+                    l.obs_enc.forward(
                         &self.input[..d + 1],
                         &mut self.hidden,
                         idx,
@@ -144,14 +144,14 @@ impl StreamingFilter {
         // 5. Decode the prior: the prediction of o_{t+1}.
         let h = &mut self.hidden[..self.dec_mean_hidden.output];
         self.dec_mean_hidden
-            .forward::<FMA>(&self.prior_mean, idx, h);
+            .forward(&self.prior_mean, idx, h);
         relu(h);
         self.dec_mean_out
-            .forward::<FMA>(h, idx, &mut self.pred_mean);
+            .forward(h, idx, &mut self.pred_mean);
         let h = &mut self.hidden[..self.dec_var_hidden.output];
-        self.dec_var_hidden.forward::<FMA>(&self.prior_cov, idx, h);
+        self.dec_var_hidden.forward(&self.prior_cov, idx, h);
         relu(h);
-        self.dec_var_out.forward::<FMA>(h, idx, &mut self.pred_var);
+        self.dec_var_out.forward(h, idx, &mut self.pred_var);
         softplus_floor(&mut self.pred_var);
 
         // 6. Window ends: the task update of each finished window (docs/math.md (M28)), and the
