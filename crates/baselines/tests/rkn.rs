@@ -6,9 +6,9 @@
 use mts3_baselines::rkn::{CheckedHipRssmConfig, paper_lr};
 use mts3_baselines::{HipRssm, HipRssmConfig, Rkn, RknConfig};
 use mts3_data::{Dataset, Normalizer};
+use mts3_kernels::Real;
 use mts3_nn::{ParamStore, Tape, Tensor, Var};
 use mts3_train::{Forecaster, ModelError, SeqBatch, TrainConfig, predict, train};
-use mts3_kernels::Real;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -51,8 +51,11 @@ fn random_batch<T: Real>(
     seed: u64,
 ) -> (SeqBatch<T>, Tensor<T>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut draw =
-        |n: usize| Tensor::from_fn(steps * b, n, |_, _| T::from_f64(rng.random_range(-1.0..1.0)));
+    let mut draw = |n: usize| {
+        Tensor::from_fn(steps * b, n, |_, _| {
+            T::from_f64(rng.random_range(-1.0..1.0))
+        })
+    };
     let (obs, act, targets) = (draw(2), draw(1), draw(2));
     let observed = (0..steps * b).map(|_| rng.random_bool(p_obs)).collect();
     (

@@ -7,10 +7,12 @@ use mts3_baselines::transformer::{
     batch_to_time_major,
 };
 use mts3_data::{Dataset, Normalizer};
+use mts3_kernels::Real;
 use mts3_nn::gradcheck::{GradCheckConfig, check_gradients};
 use mts3_nn::{CustomOp, ParamStore, Tape, Tensor, Var};
-use mts3_train::{Forecaster, ModelError, SeqBatch, TrainConfig, gaussian_nll_loss, predict, train};
-use mts3_kernels::Real;
+use mts3_train::{
+    Forecaster, ModelError, SeqBatch, TrainConfig, gaussian_nll_loss, predict, train,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;

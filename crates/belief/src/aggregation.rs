@@ -11,9 +11,9 @@
 //! Layout: `prior` is `B × n`, `elems` and `elem_var` are `B × N × n`, `mask` is `B × N`
 //! (`false` leaves an element out; a fully masked row returns the prior).
 
-use mts3_kernels::Real;
 use crate::belief::{DiagMut, DiagRef};
 use crate::error::{BeliefError, Result, check_len, check_positive};
+use mts3_kernels::Real;
 
 fn check_args<T: Real>(
     prior: &DiagRef<'_, T>,

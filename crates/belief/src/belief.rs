@@ -11,8 +11,8 @@
 //! (`[σu, σl, σs]`), and it lets the factorized propagation run as one product (see
 //! [`crate::transition`]).
 
-use mts3_kernels::Real;
 use crate::error::{BeliefError, Result, check_len, check_positive};
+use mts3_kernels::Real;
 
 /// Shape of a batch of factorized beliefs: `batch` rows of latent size `m` (state `2m`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

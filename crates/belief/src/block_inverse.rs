@@ -6,8 +6,8 @@
 //!
 //! Buffers use the belief's covariance layout: rows `[a_u | a_l | a_s]`, any number of rows.
 
-use mts3_kernels::Real;
 use crate::error::{BeliefError, Result, check_len, check_positive};
+use mts3_kernels::Real;
 
 fn rows_of(what: &'static str, len: usize, m: usize) -> Result<usize> {
     check_positive("latent size m", m)?;

@@ -22,9 +22,9 @@
 //! Backward passes are in docs/math.md (M60). A masked row (or an empty set) gives the prior with
 //! `σs = 0`.
 
-use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{BeliefError, Result, check_len};
+use mts3_kernels::Real;
 
 fn check_pair<T: Real>(
     prior: &BeliefRef<'_, T>,

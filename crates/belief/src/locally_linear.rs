@@ -21,12 +21,11 @@
 //! posterior, the weights `α`, the basis, the control term and `Q`; the task term's gradient is
 //! `grad_prior` itself (it adds linearly, see [`crate::task_term_backward_input`]).
 
-
-use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{Result, check_len, check_positive};
-use mts3_kernels::{Trans, gemm};
 use crate::task_term::TaskTerm;
+use mts3_kernels::Real;
+use mts3_kernels::{Trans, gemm};
 
 /// Sizes of a mixed-transition predict: `batch` rows, latent size `m`, `bases` basis matrices.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

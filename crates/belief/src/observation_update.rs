@@ -13,9 +13,9 @@
 //! so a valid prior always gives `σl⁺ > 0`; the posterior determinant is `r d/(σu + r) > 0`.
 //! A masked-out row is copied unchanged: no `inf` variance is ever used to encode "missing".
 
-use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{Result, check_len};
+use mts3_kernels::Real;
 
 fn check_args<T: Real>(
     prior: &BeliefRef<'_, T>,

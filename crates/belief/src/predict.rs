@@ -19,11 +19,11 @@
 
 use faer::Accum;
 
-use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef, DiagRef};
 use crate::error::{Result, check_len};
 use crate::task_term::TaskTerm;
 use crate::transition::{FactorizedTransition, TransitionGrad};
+use mts3_kernels::Real;
 
 fn add_noise<T: Real>(cov: &mut [T], noise: &[T], m: usize) {
     for row in cov.chunks_exact_mut(3 * m) {

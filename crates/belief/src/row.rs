@@ -16,11 +16,11 @@
 
 use faer::Accum;
 
-use mts3_kernels::Real;
 use crate::aggregation::aggregate_element;
 use crate::row_product::RowProduct;
 use crate::set_update::gain_form;
 use crate::transition::FactorizedTransition;
+use mts3_kernels::Real;
 
 /// A [`FactorizedTransition`] packed for the row kernels: `M μ` and `fact(M, Σ)` as
 /// [`RowProduct`]s over `Mᵀ` and the propagation matrix `W(M)` (docs/math.md (M16)). A copy:

@@ -2,8 +2,8 @@
 
 use faer::Accum;
 
-use mts3_kernels::Real;
 use crate::error::{Result, check_len};
+use mts3_kernels::Real;
 
 /// Elements per packing unit: one 64-byte cache line of f32 (two of f64). Panel widths and the
 /// dot products' rows are whole units, so no vector load of a weight straddles two lines.

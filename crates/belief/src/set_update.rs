@@ -19,9 +19,9 @@
 //!
 //! Layout: `obs` and `obs_var` are `B × N × m` (row `b`, set element `n`), `mask` is `B × N`.
 
-use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef};
 use crate::error::{BeliefError, Result, check_len};
+use mts3_kernels::Real;
 
 /// Infers the set size `N` from `obs` and checks every shape; returns `N`.
 fn check_args<T: Real>(

@@ -10,8 +10,8 @@
 //! power iteration does not converge, and costs 40 products of `n × n`, nothing next to a
 //! training step.
 
-use mts3_kernels::Real;
 use crate::error::{BeliefError, Result, check_len};
+use mts3_kernels::Real;
 
 /// `a · b` of row-major `n × n` matrices, in `f64`.
 fn square(a: &[f64], n: usize, out: &mut [f64]) {

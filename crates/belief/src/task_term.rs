@@ -10,10 +10,10 @@
 
 use faer::Accum;
 
-use mts3_kernels::Real;
 use crate::belief::{BeliefMut, BeliefRef, BeliefShape};
 use crate::error::{Result, check_len};
 use crate::transition::{FactorizedTransition, TransitionGrad};
+use mts3_kernels::Real;
 
 /// `C μtask` (`B × 2m`) and `fact(C, Σtask)` (`B × 3m`, rows `[u | l | s]`) of one window.
 ///

@@ -20,8 +20,8 @@
 
 use faer::Accum;
 
-use mts3_kernels::Real;
 use crate::error::{Result, check_len, check_positive};
+use mts3_kernels::Real;
 use mts3_kernels::{Trans, gemm};
 
 /// The transition matrix `M` (row-major `2m × 2m`) and its propagation matrix `W` (`3m × 3m`).

@@ -87,12 +87,7 @@ fn worst(k: &Case, got: &[f64], add: bool) -> f64 {
 }
 
 #[inline(always)]
-fn run<T: Real, const FMA: bool>(
-    p: &RowProduct<T>,
-    k: &Case,
-    nz: bool,
-    add: bool,
-) -> Vec<T> {
+fn run<T: Real, const FMA: bool>(p: &RowProduct<T>, k: &Case, nz: bool, add: bool) -> Vec<T> {
     let x: Vec<T> = k.x.iter().map(|&v| T::from_f64(v)).collect();
     let mut y: Vec<T> = k.y0.iter().map(|&v| T::from_f64(v)).collect();
     let mut idx = vec![0u32; k.input];

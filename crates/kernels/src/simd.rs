@@ -24,8 +24,9 @@
 //!
 //! 1. A kernel fuses a multiply–add exactly where its source says so — [`Real::fma`] — and
 //!    there on every instruction set: one instruction in the AVX2 and AVX-512 copies, the C
-//!    library's correctly rounded software `fma` in the portable one (slow, but only CPUs
-//!    without FMA run it: x86-64 CPUs older than about 2013).
+//!    library's correctly rounded software `fma` in the portable one on x86-64 (slow, but only
+//!    CPUs without FMA run it: x86-64 CPUs older than about 2013; on AArch64, whose baseline
+//!    has FMA, it is one instruction there too).
 //! 2. Everywhere else `a * b + c` is a product and a sum, each rounded: Rust never contracts
 //!    it into an FMA on its own (there is no fast-math) and never reorders a float sum, so the
 //!    compiler vectorises only across independent lanes.

@@ -17,13 +17,29 @@ fn reference(
     tb: Trans,
     alpha: f64,
 ) {
-    let at = |i: usize, l: usize| if ta == Trans::Yes { a[l * m + i] } else { a[i * k + l] };
-    let bt = |l: usize, j: usize| if tb == Trans::Yes { b[j * k + l] } else { b[l * n + j] };
+    let at = |i: usize, l: usize| {
+        if ta == Trans::Yes {
+            a[l * m + i]
+        } else {
+            a[i * k + l]
+        }
+    };
+    let bt = |l: usize, j: usize| {
+        if tb == Trans::Yes {
+            b[j * k + l]
+        } else {
+            b[l * n + j]
+        }
+    };
     for i in 0..m {
         for j in 0..n {
             let s: f64 = (0..k).map(|l| at(i, l) * bt(l, j)).sum();
             let d = &mut dst[i * n + j];
-            *d = if accumulate { *d + alpha * s } else { alpha * s };
+            *d = if accumulate {
+                *d + alpha * s
+            } else {
+                alpha * s
+            };
         }
     }
 }
@@ -38,7 +54,10 @@ fn trans() -> impl Strategy<Value = Trans> {
     prop_oneof![Just(Trans::No), Just(Trans::Yes)]
 }
 
-fn case() -> impl Strategy<Value = ((usize, usize, usize), Vec<f64>, Vec<f64>, Vec<f64>)> {
+/// Sizes `(m, k, n)` (each may be 0), `a` (`m·k`), `b` (`k·n`) and a start `dst` (`m·n`).
+type Case = ((usize, usize, usize), Vec<f64>, Vec<f64>, Vec<f64>);
+
+fn case() -> impl Strategy<Value = Case> {
     (0usize..7, 0usize..7, 0usize..7).prop_flat_map(|(m, k, n)| {
         let v = |len| proptest::collection::vec(-2.0f64..2.0, len);
         (Just((m, k, n)), v(m * k), v(k * n), v(m * n))
@@ -129,7 +148,35 @@ fn an_empty_inner_dimension_is_a_zero_product() {
 #[test]
 fn an_empty_output_is_a_no_op() {
     let mut d: Vec<f64> = Vec::new();
-    gemm(&mut d, 0, 3, false, &[], 0, 4, Trans::No, &[1.0; 12], 4, 3, Trans::No, 1.0);
-    gemm(&mut d, 3, 0, true, &[1.0; 12], 3, 4, Trans::No, &[], 4, 0, Trans::No, 1.0);
+    gemm(
+        &mut d,
+        0,
+        3,
+        false,
+        &[],
+        0,
+        4,
+        Trans::No,
+        &[1.0; 12],
+        4,
+        3,
+        Trans::No,
+        1.0,
+    );
+    gemm(
+        &mut d,
+        3,
+        0,
+        true,
+        &[1.0; 12],
+        3,
+        4,
+        Trans::No,
+        &[],
+        4,
+        0,
+        Trans::No,
+        1.0,
+    );
     assert!(d.is_empty());
 }

@@ -58,7 +58,8 @@ fn every_instruction_set_gives_the_same_bits() {
     let a: Vec<f32> = (0..1024).map(|i| (i as f32 * 0.37).sin()).collect();
     let b: Vec<f32> = (0..1024).map(|i| (i as f32 * 0.11).cos() / 3.0).collect();
     let bits = |v: &[f32; 16]| v.map(f32::to_bits);
-    let runs: Vec<(Isa, ([u32; 16], [u32; 16]))> = Isa::available()
+    type Bits = ([u32; 16], [u32; 16]);
+    let runs: Vec<(Isa, Bits)> = Isa::available()
         .into_iter()
         .map(|isa| {
             let (f, p) = isa.run(Dots { a: &a, b: &b });

@@ -1,8 +1,8 @@
 //! MTS3, the Multi Time Scale State Space world model (Shaj et al., NeurIPS 2023), in Rust.
 //!
 //! This crate is the one dependency a user adds: it re-exports the workspace's crates
-//! ([`belief`], [`nn`], [`data`], [`sim`], [`metrics`], [`train`], [`ssm`], [`baselines`], and
-//! the rooms of a run from `mts3-run`) and holds the small user API on top:
+//! ([`kernels`], [`belief`], [`nn`], [`data`], [`sim`], [`metrics`], [`train`], [`ssm`],
+//! [`baselines`], and the rooms of a run from `mts3-run`) and holds the small user API on top:
 //!
 //! * [`RunConfig`] (TOML, [`config`]), [`Trainer`] and run folders ([`run`]): train with model
 //!   selection on validation data, score on test data, resume exactly;
@@ -79,6 +79,7 @@ pub use mts3_reproduce::{compare, demo};
 pub use mts3_baselines as baselines;
 pub use mts3_belief as belief;
 pub use mts3_data as data;
+pub use mts3_kernels as kernels;
 pub use mts3_metrics as metrics;
 pub use mts3_nn as nn;
 pub use mts3_sim as sim;

@@ -7,9 +7,9 @@
 //! from the tape's [`Pool`], so once warmed up an operation allocates nothing.
 
 use crate::error::Result;
-use mts3_kernels::Real;
 use crate::pool::Pool;
 use crate::tensor::{Tensor, TensorRef};
+use mts3_kernels::Real;
 
 /// A differentiable operation with a hand-written backward.
 ///

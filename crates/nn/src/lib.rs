@@ -84,9 +84,9 @@ pub use error::{NnError, Result};
 // always offered it (and the benchmarks call it as `mts3_nn::gemm`).
 pub use mts3_kernels::{Trans, gemm};
 
+pub use denormals::flush_denormals;
 pub use params::{ParamId, ParamStore};
 pub use pool::Pool;
-pub use denormals::flush_denormals;
 pub use tape::{OutVars, Tape, Var};
 pub use tensor::{Tensor, TensorRef};
 pub use tensor_file::{TensorFile, TensorFileError, TensorFileWriter};

@@ -3,9 +3,9 @@
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::tensor::Tensor;
 use crate::tensor_file::{TensorFile, TensorFileWriter};
+use mts3_kernels::Real;
 
 /// Handle of a parameter in a [`ParamStore`]; layers hold these instead of tensors.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

@@ -4,11 +4,11 @@ use std::sync::Arc;
 
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use mts3_kernels::Real;
 use crate::ops::Builtin;
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
 use crate::tensor::{Tensor, TensorRef};
+use mts3_kernels::Real;
 
 /// A value on the tape. Cheap to copy; only valid until the tape's next [`Tape::reset`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

@@ -1,7 +1,7 @@
 //! Property tests: every closed-form forward against a naive dense reference, on random shapes.
 
-use mts3_nn::{Tape, Tensor};
 use mts3_kernels::Trans;
+use mts3_nn::{Tape, Tensor};
 use proptest::prelude::*;
 
 fn tensor(r: usize, c: usize, seed: u64) -> Tensor<f64> {

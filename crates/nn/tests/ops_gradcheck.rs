@@ -1,8 +1,8 @@
 //! Central finite-difference checks (f64) of every built-in operation's backward.
 
+use mts3_kernels::Trans;
 use mts3_nn::gradcheck::{GradCheckConfig, assert_gradients};
 use mts3_nn::{ParamStore, Result, Tape, Tensor, Var};
-use mts3_kernels::Trans;
 use rand::{Rng, SeedableRng};
 
 fn rand_t(rng: &mut impl Rng, r: usize, c: usize) -> Tensor<f64> {

@@ -165,7 +165,7 @@ fn unstable<T: mts3_kernels::Real>(model: &mut Mts3<T>) {
         for i in 0..2 * m {
             for j in 0..2 * m {
                 let v = if i == j { 1.5 } else { 0.0 };
-                a.as_mut_slice()[i * 2 * m + j] = <T as mts3_kernels::Real>::from_f64(v);
+                a.as_mut_slice()[i * 2 * m + j] = T::from_f64(v);
             }
         }
     }

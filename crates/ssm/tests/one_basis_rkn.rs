@@ -2,10 +2,10 @@
 //! the two crates, which share no code but the building blocks and the belief algebra, agree.
 
 use mts3_baselines::{Rkn, RknConfig};
+use mts3_kernels::Real;
 use mts3_nn::{ParamStore, Tape, Tensor};
 use mts3_ssm::{ModelConfig, Mts3};
 use mts3_train::SeqBatch;
-use mts3_kernels::Real;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -31,8 +31,11 @@ fn random_batch<T: Real>(
     seed: u64,
 ) -> (SeqBatch<T>, Tensor<T>) {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut draw =
-        |n: usize| Tensor::from_fn(steps * b, n, |_, _| T::from_f64(rng.random_range(-1.0..1.0)));
+    let mut draw = |n: usize| {
+        Tensor::from_fn(steps * b, n, |_, _| {
+            T::from_f64(rng.random_range(-1.0..1.0))
+        })
+    };
     let (obs, act, targets) = (draw(2), draw(1), draw(2));
     let observed = (0..steps * b).map(|_| rng.random_bool(p_obs)).collect();
     (

@@ -9,9 +9,9 @@
 
 use std::path::PathBuf;
 
+use mts3_kernels::Real;
 use mts3_nn::{Tape, Tensor, TensorFile};
 use mts3_ssm::{Compat, ModelConfig, Mts3};
-use mts3_kernels::Real;
 use mts3_train::SeqBatch;
 
 const B: usize = 4;

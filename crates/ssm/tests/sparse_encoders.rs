@@ -10,9 +10,9 @@
 //! The decoders likewise run only on the steps whose prediction is read (`decode_from`,
 //! `predict_horizon`, validation): those rows are the full pass's, to the same rounding.
 
+use mts3_kernels::Real;
 use mts3_nn::{ParamStore, Tape, Tensor};
 use mts3_ssm::{Compat, ModelConfig, Mts3};
-use mts3_kernels::Real;
 use mts3_train::{Forecaster, SeqBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -52,8 +52,12 @@ fn batch<T: Real>(steps: usize, b: usize, observed: Vec<bool>, seed: u64) -> Seq
     SeqBatch {
         batch: b,
         steps,
-        obs: Tensor::from_fn(steps * b, 5, |_, _| T::from_f64(rng.random_range(-1.0..1.0))),
-        act: Tensor::from_fn(steps * b, 3, |_, _| T::from_f64(rng.random_range(-1.0..1.0))),
+        obs: Tensor::from_fn(steps * b, 5, |_, _| {
+            T::from_f64(rng.random_range(-1.0..1.0))
+        }),
+        act: Tensor::from_fn(steps * b, 3, |_, _| {
+            T::from_f64(rng.random_range(-1.0..1.0))
+        }),
         observed,
     }
 }
@@ -96,12 +100,10 @@ fn run<T: Real>(
 /// Asserts `|a − b| ≤ tol · max |a|` element by element (the scale is never zero here).
 fn close<T: Real>(a: &[T], b: &[T], tol: f64, what: &str) {
     assert_eq!(a.len(), b.len(), "{what}: lengths");
-    let scale = a
-        .iter()
-        .fold(0.0f64, |m, x| m.max(mts3_kernels::Real::to_f64(*x).abs()));
+    let scale = a.iter().fold(0.0f64, |m, x| m.max(Real::to_f64(*x).abs()));
     assert!(scale > 0.0, "{what}: all zero, which would prove nothing");
     for (i, (x, y)) in a.iter().zip(b).enumerate() {
-        let (x, y) = (mts3_kernels::Real::to_f64(*x), mts3_kernels::Real::to_f64(*y));
+        let (x, y) = (Real::to_f64(*x), Real::to_f64(*y));
         assert!((x - y).abs() <= tol * scale, "{what}[{i}]: {x} against {y}");
     }
 }

@@ -1,7 +1,7 @@
 //! The batch every [`Forecaster`](crate::Forecaster) reads: sequences in the models' layout.
 
-use mts3_nn::Tensor;
 use mts3_kernels::Real;
+use mts3_nn::Tensor;
 
 use crate::error::{ModelError, Result};
 

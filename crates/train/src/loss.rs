@@ -61,7 +61,7 @@ impl<T: Real> CustomOp<T> for GaussianNll {
         }
         // The value through the workspace's one NLL formula, in f64 like validation and the
         // metrics; the backward below is its derivative, fused in T.
-        let f = <T as mts3_kernels::Real>::to_f64;
+        let f = T::to_f64;
         let mut total = 0.0f64;
         for ((&m, &v), &t) in mu.as_slice().iter().zip(var.as_slice()).zip(y.as_slice()) {
             total += gaussian_nll(f(t), f(m), f(v) + self.eps);

@@ -4,8 +4,8 @@
 //! passes it ([`Forecaster::predict_with`](crate::Forecaster::predict_with)); MTS3 checks its
 //! latent beliefs with it too.
 
-use mts3_nn::{Tape, Var};
 use mts3_kernels::Real;
+use mts3_nn::{Tape, Var};
 
 use crate::error::{ModelError, Result};
 

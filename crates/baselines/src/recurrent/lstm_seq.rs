@@ -12,8 +12,8 @@
 //! `dW_hh = dAᵀ H_prev` one large product each after it; only `h W_hhᵀ` (forward) and
 //! `dA W_hh` (backward) stay inside the time loop. No buffer is taken per step.
 
-use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool};
 use mts3_kernels::{Real, Trans, gemm};
+use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool};
 
 /// An LSTM over a whole sequence as a [`CustomOp`]. Inputs: `X (T·B × I)` time-major (rows
 /// `t·B..(t+1)·B` are step t), `h0 (B × H)`, `c0 (B × H)`, `W_ih (4H×I)`, `W_hh (4H×H)`,
@@ -56,14 +56,7 @@ fn col_sums_into<T: Real>(dst: &mut [T], src: &[T]) {
 
 /// One step's gates from the pre-activations `ga` (B×4H, order i, f, g, o) and the previous
 /// cell state; writes h', c' and the saved `[i | f | g | o | tanh c']`.
-fn forward_kernel<T: Real>(
-    ga: &[T],
-    c: &[T],
-    sv: &mut [T],
-    ho: &mut [T],
-    co: &mut [T],
-    hd: usize,
-) {
+fn forward_kernel<T: Real>(ga: &[T], c: &[T], sv: &mut [T], ho: &mut [T], co: &mut [T], hd: usize) {
     let rows = ga.chunks_exact(4 * hd).zip(c.chunks_exact(hd));
     let rows = rows.zip(sv.chunks_exact_mut(5 * hd));
     let rows = rows.zip(ho.chunks_exact_mut(hd).zip(co.chunks_exact_mut(hd)));

@@ -37,9 +37,9 @@ pub use lstm_seq::LstmSeqOp;
 
 use std::sync::Arc;
 
+use mts3_kernels::Real;
 use mts3_nn::{CustomOp, GruCell, Linear, LstmCell, ParamStore, Tape, Tensor, Var};
 use mts3_train::{Forecaster, ModelError, Result, SeqBatch};
-use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -21,13 +21,13 @@
 use std::sync::Arc;
 
 use mts3_belief::{Belief, BeliefMut, BeliefRef, set_update, set_update_backward};
+use mts3_kernels::Real;
 use mts3_nn::GaussianEncoder;
 use mts3_nn::{
     BackwardCtx, CustomOp, InGrads, Inputs, Linear, NnError, Outputs, ParamId, ParamStore, Pool,
     Tape, Tensor, Var,
 };
 use mts3_train::{Forecaster, Result, SeqBatch};
-use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

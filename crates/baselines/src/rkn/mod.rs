@@ -32,10 +32,10 @@ pub use op::{RknFilter, RknIn, RknOut};
 
 use std::sync::Arc;
 
+use mts3_kernels::Real;
 use mts3_nn::{ControlModel, Decoder, GaussianEncoder};
 use mts3_nn::{CustomOp, Linear, ParamId, ParamStore, Tape, Tensor, Var};
 use mts3_train::{Forecaster, ModelError, Result, SeqBatch};
-use mts3_kernels::Real;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

@@ -10,8 +10,8 @@ use mts3_belief::{
     observation_update, observation_update_backward, task_term_backward_input,
     task_term_backward_params,
 };
-use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
 use mts3_kernels::{Real, Trans, gemm};
+use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
 
 const OP: &str = "rkn filter";
 
@@ -135,7 +135,7 @@ fn softmax_rows<T: Real>(x: &mut [T], k: usize) {
         let max = row.iter().fold(row[0], |a, &b| if b > a { b } else { a });
         let mut sum = T::zero();
         for v in row.iter_mut() {
-            *v = mts3_kernels::Real::exp(*v - max);
+            *v = Real::exp(*v - max);
             sum += *v;
         }
         for v in row.iter_mut() {
@@ -220,13 +220,12 @@ impl RknFilter {
     }
 
     fn init<T: Real>(&self) -> mts3_nn::Result<Belief<T>> {
-        let of = <T as mts3_kernels::Real>::from_f64;
         Belief::isotropic(
             self.batch,
             self.m,
             T::zero(),
-            of(self.init.0),
-            of(self.init.1),
+            T::from_f64(self.init.0),
+            T::from_f64(self.init.1),
         )
         .map_err(err)
     }

@@ -39,9 +39,9 @@
 //! backward into back-propagation through the whole rollout; the paper trains the model by the
 //! NLL of each next observation given its inputs, which is what the detached rollout gives.
 
+use mts3_kernels::Real;
 use mts3_nn::{Linear, ParamStore, Tape, Tensor, Var};
 use mts3_train::{Forecaster, Result, SeqBatch};
-use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

@@ -23,13 +23,13 @@ pub mod multi;
 
 use std::sync::Arc;
 
+use mts3_kernels::Real;
 use mts3_nn::layers::{AttentionOp, MultiHeadAttention};
 use mts3_nn::{
     BackwardCtx, CustomOp, InGrads, Inputs, LayerNorm, Linear, Outputs, ParamStore, Pool, Tape,
     Tensor, Var,
 };
 use mts3_train::{ModelError, Result, SeqBatch};
-use mts3_kernels::Real;
 use rand::Rng;
 
 pub use ar::{ArTransformer, ArTransformerConfig, CheckedArTransformerConfig};

@@ -36,9 +36,9 @@
 //! `S` context tokens only; here encoder rows of unobserved steps (zeros, flag 0 and the
 //! action) are attended too, which adds action information and no observation.
 
+use mts3_kernels::Real;
 use mts3_nn::{Linear, ParamStore, Tape, Var};
 use mts3_train::{Forecaster, Result, SeqBatch};
-use mts3_kernels::Real;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};

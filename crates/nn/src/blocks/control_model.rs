@@ -1,7 +1,7 @@
 //! [`ControlModel`]: the action's additive effect on the latent state, `b(a)`.
 
-use mts3_kernels::Real;
 use crate::{LayerNorm, Linear, ParamStore, Result, Tape, Var};
+use mts3_kernels::Real;
 
 /// The control model `b(a)`: Linear → ReLU (→ LayerNorm, as the public code has it) → Linear,
 /// deterministic.

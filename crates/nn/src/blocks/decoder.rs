@@ -1,8 +1,8 @@
 //! [`Decoder`]: a latent belief to a Gaussian prediction of the observation.
 
 use super::VAR_FLOOR;
-use mts3_kernels::Real;
 use crate::{Linear, ParamStore, Result, Tape, Var};
+use mts3_kernels::Real;
 
 /// Decoder of a latent belief: a mean MLP on the latent mean `μ` (`2m`) and a variance MLP on
 /// the factorized covariance `[σu, σl, σs]` (`3m`), each Linear → ReLU → Linear, the variance

@@ -3,8 +3,8 @@
 use rand::Rng;
 
 use super::VAR_FLOOR;
-use mts3_kernels::Real;
 use crate::{Linear, ParamStore, Result, RowIndex, Tape, Var};
+use mts3_kernels::Real;
 
 /// Linear → ReLU → two heads: a mean and a variance (`softplus + VAR_FLOOR`).
 #[derive(Debug, Clone)]

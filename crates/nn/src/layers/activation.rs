@@ -1,8 +1,8 @@
 //! Activation functions as a layer choice.
 
 use crate::error::Result;
-use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
 
 /// The nonlinearity between layers (or on an output head).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -12,10 +12,10 @@ use rand::Rng;
 use super::Linear;
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use mts3_kernels::{Real, gemm_mat};
 use crate::params::ParamStore;
 use crate::pool::Pool;
 use crate::tape::{Tape, Var};
+use mts3_kernels::{Real, gemm_mat};
 
 /// Multi-head scaled dot-product attention as a [`CustomOp`]. Inputs: `Q (B·Tq × d)`,
 /// `K (B·Tk × d)`, `V (B·Tk × d)`; output `O (B·Tq × d)`. Saves the attention weights P.

@@ -17,12 +17,12 @@ use rand::Rng;
 use super::uniform_init;
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use mts3_kernels::Real;
-use mts3_kernels::{Trans, gemm};
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
-use mts3_kernels::multiversion;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
+use mts3_kernels::multiversion;
+use mts3_kernels::{Trans, gemm};
 
 /// The fused GRU step as a [`CustomOp`]. Inputs: `x (B×I), h (B×H), W_ih (3H×I), W_hh (3H×H),
 /// b_ih (1×3H), b_hh (1×3H)`; output: `h' (B×H)`. Saves `[r | z | n | h W_hnᵀ + b_hn]` (B×4H).

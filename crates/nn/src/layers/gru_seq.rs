@@ -8,10 +8,10 @@
 
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use mts3_kernels::Real;
-use mts3_kernels::{Trans, gemm};
 use crate::layers::gru::{gru_backward_kernel, gru_forward_kernel};
 use crate::pool::Pool;
+use mts3_kernels::Real;
+use mts3_kernels::{Trans, gemm};
 
 /// A GRU over a whole sequence as a [`CustomOp`]. Inputs: `X (T·B × I)` time-major (rows
 /// `t·B..(t+1)·B` are step t), `h0 (B × H)`, `W_ih (3H×I)`, `W_hh (3H×H)`, `b_ih (1×3H)`,

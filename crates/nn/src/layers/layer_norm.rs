@@ -1,10 +1,10 @@
 //! Layer normalisation with learned scale and shift (`"{name}.weight"`, `"{name}.bias"`).
 
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::params::{ParamId, ParamStore};
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use mts3_kernels::Real;
 
 /// y = γ ⊙ (x − μ)/√(σ² + ε) + β over each row, γ initialised to 1 and β to 0 (as PyTorch).
 #[derive(Clone, Copy, Debug)]

@@ -4,10 +4,10 @@ use rand::Rng;
 
 use super::uniform_init;
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::params::{ParamId, ParamStore};
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use mts3_kernels::Real;
 
 /// y = x Wᵀ + b with W `out × in` (`"{name}.weight"`) and b `1 × out` (`"{name}.bias"`).
 #[derive(Clone, Copy, Debug)]

@@ -13,12 +13,12 @@ use rand::Rng;
 use super::uniform_init;
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use mts3_kernels::Real;
-use mts3_kernels::{Trans, gemm};
 use crate::params::{ParamId, ParamStore};
 use crate::pool::Pool;
-use mts3_kernels::multiversion;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
+use mts3_kernels::multiversion;
+use mts3_kernels::{Trans, gemm};
 
 /// The fused LSTM step as a [`CustomOp`]. Inputs: `x (B×I), h (B×H), c (B×H), W_ih (4H×I),
 /// W_hh (4H×H), b_ih (1×4H), b_hh (1×4H)`; outputs: `h' (B×H), c' (B×H)`.

@@ -4,9 +4,9 @@ use rand::Rng;
 
 use super::{Activation, Linear};
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::params::ParamStore;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
 
 /// `widths = [in, h₁, …, out]`: Linear → activation → … → Linear. Layer k is `"{name}.{k}"`.
 #[derive(Clone, Debug)]

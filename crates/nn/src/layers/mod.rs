@@ -21,8 +21,8 @@ pub use lstm::{Lstm, LstmCell, LstmCellOp};
 pub use mlp::Mlp;
 pub use transformer::{TransformerDecoderBlock, TransformerEncoderBlock, sinusoidal_encoding};
 
-use mts3_kernels::Real;
 use crate::tensor::Tensor;
+use mts3_kernels::Real;
 use rand::Rng;
 
 /// U(−bound, bound) initialisation, PyTorch's default for Linear (bound = 1/√fan_in) and the
@@ -33,5 +33,7 @@ pub fn uniform_init<T: Real>(
     bound: f64,
     rng: &mut impl Rng,
 ) -> Tensor<T> {
-    Tensor::from_fn(rows, cols, |_, _| T::from_f64(rng.random_range(-bound..=bound)))
+    Tensor::from_fn(rows, cols, |_, _| {
+        T::from_f64(rng.random_range(-bound..=bound))
+    })
 }

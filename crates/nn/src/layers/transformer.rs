@@ -10,10 +10,10 @@ use rand::Rng;
 
 use super::{LayerNorm, Linear, MultiHeadAttention};
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::params::ParamStore;
 use crate::tape::{Tape, Var};
 use crate::tensor::Tensor;
+use mts3_kernels::Real;
 
 /// PE(t, 2i) = sin(t / 10000^{2i/d}), PE(t, 2i+1) = cos(t / 10000^{2i/d}) (§3.5), repeated for
 /// `batch` sequences: a `batch·len × dim` tensor matching the batch-major sequence layout.

@@ -3,13 +3,10 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
 
-pub(super) fn concat_forward<T: Real>(
-    ins: &Inputs<'_, T>,
-    out: &mut Outputs<'_, T>,
-) -> Result<()> {
+pub(super) fn concat_forward<T: Real>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
     if ins.is_empty() {
         return Err(NnError::Empty {
             what: "concat inputs",

@@ -4,9 +4,9 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
+use crate::tape::{Tape, Var};
 use mts3_kernels::Real;
 use mts3_kernels::multiversion;
-use crate::tape::{Tape, Var};
 
 /// One-input elementwise functions.
 #[derive(Clone, Copy, Debug, PartialEq)]

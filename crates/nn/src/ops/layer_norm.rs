@@ -4,9 +4,9 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use mts3_kernels::Real;
 use crate::pool::Pool;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
 
 pub(super) fn forward<T: Real>(
     eps: f64,

@@ -6,9 +6,9 @@ use super::elementwise::{
 };
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
+use crate::tape::{Tape, Var};
 use mts3_kernels::Real;
 use mts3_kernels::{Trans, gemm};
-use crate::tape::{Tape, Var};
 
 fn flip(t: Trans) -> Trans {
     match t {

@@ -14,9 +14,9 @@ pub use rows::RowIndex;
 
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::Result;
+use crate::pool::Pool;
 use mts3_kernels::Real;
 use mts3_kernels::Trans;
-use crate::pool::Pool;
 
 /// The built-in operations: a small `Copy` enum, so recording one allocates nothing.
 #[derive(Clone, Copy, Debug)]

@@ -3,8 +3,8 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{NnError, Result, shape_err};
-use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Reduce {

@@ -9,9 +9,9 @@ use std::sync::Arc;
 
 use crate::custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use mts3_kernels::Real;
 use crate::pool::Pool;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
 
 /// Strictly increasing row indices into a tensor of `total` rows: the rows a
 /// [`Tape::gather_rows`] keeps and a [`Tape::scatter_rows`] fills.

@@ -3,8 +3,8 @@
 use super::Builtin;
 use crate::custom::{BackwardCtx, InGrads, Inputs, Outputs};
 use crate::error::{Result, shape_err};
-use mts3_kernels::Real;
 use crate::tape::{Tape, Var};
+use mts3_kernels::Real;
 
 pub(super) fn forward<T: Real>(ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> Result<()> {
     let x = ins.get(0);

@@ -1,8 +1,8 @@
 //! Adam (Kingma & Ba, 2015) with PyTorch's defaults and its L2 weight decay.
 
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::params::ParamStore;
+use mts3_kernels::Real;
 
 /// Adam hyperparameters, unchecked; [`AdamConfig::check`] validates them once.
 #[derive(Clone, Copy, Debug, PartialEq)]

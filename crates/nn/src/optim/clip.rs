@@ -1,8 +1,8 @@
 //! Gradient-norm clipping, as `torch.nn.utils.clip_grad_norm_`.
 
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::params::ParamStore;
+use mts3_kernels::Real;
 
 /// Scales all gradients by `max_norm / (‖g‖ + 1e-6)` when the global 2-norm ‖g‖ exceeds
 /// `max_norm`; returns ‖g‖ before clipping. A non-finite norm is an error (nothing is changed).

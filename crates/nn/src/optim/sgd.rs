@@ -1,8 +1,8 @@
 //! Stochastic gradient descent with optional momentum and L2 weight decay (PyTorch semantics).
 
 use crate::error::{NnError, Result};
-use mts3_kernels::Real;
 use crate::params::ParamStore;
+use mts3_kernels::Real;
 
 /// SGD hyperparameters, unchecked.
 #[derive(Clone, Copy, Debug, PartialEq)]

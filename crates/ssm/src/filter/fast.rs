@@ -136,8 +136,14 @@ impl<T: Real> CustomOp<T> for FastFilter {
             get(FastIn::Q),
         );
         let (a, cm) = self.transitions(get).map_err(&err)?;
-        let init =
-            Belief::isotropic(b, m, T::zero(), T::from_f64(self.init.0), T::from_f64(self.init.1)).map_err(&err)?;
+        let init = Belief::isotropic(
+            b,
+            m,
+            T::zero(),
+            T::from_f64(self.init.0),
+            T::from_f64(self.init.1),
+        )
+        .map_err(&err)?;
         // Every element is written below: each step's predict writes its prior in full, and
         // the observation update writes the posterior of every row (the prior where missing).
         for o in FastOut::ALL {
@@ -236,8 +242,14 @@ impl<T: Real> CustomOp<T> for FastFilter {
         let out_grad = |j: FastOut| ctx.out_grad(j.at());
         let (w, r) = (input(FastIn::W), input(FastIn::R));
         let (a, cm) = self.transitions(input).map_err(&err)?;
-        let init =
-            Belief::isotropic(b, m, T::zero(), T::from_f64(self.init.0), T::from_f64(self.init.1)).map_err(&err)?;
+        let init = Belief::isotropic(
+            b,
+            m,
+            T::zero(),
+            T::from_f64(self.init.0),
+            T::from_f64(self.init.1),
+        )
+        .map_err(&err)?;
         let (pm, pc, qm, qc) = (
             output(FastOut::PriorMean),
             output(FastOut::PriorCov),

@@ -206,8 +206,14 @@ impl<T: Real> CustomOp<T> for SlowFilter {
         let get = |i: SlowIn| ins.get(self.pos(i));
         let (x, y, cm) = self.transitions(get).map_err(&err)?;
         let s_noise = get(SlowIn::S);
-        let init =
-            Belief::isotropic(b, m, T::zero(), T::from_f64(self.init.0), T::from_f64(self.init.1)).map_err(&err)?;
+        let init = Belief::isotropic(
+            b,
+            m,
+            T::zero(),
+            T::from_f64(self.init.0),
+            T::from_f64(self.init.1),
+        )
+        .map_err(&err)?;
         let act_prior_mean = vec![T::zero(); n2];
         let act_prior_var = vec![if y.is_some() { T::one() } else { T::zero() }; n2];
         let ow = self.obs_width();

@@ -125,7 +125,12 @@ mod tests {
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         for (isa, got) in &runs {
             assert_eq!(got.len(), 25 * 6);
-            assert_eq!(bits(got), bits(&runs[0].1), "{isa:?} against {:?}", runs[0].0);
+            assert_eq!(
+                bits(got),
+                bits(&runs[0].1),
+                "{isa:?} against {:?}",
+                runs[0].0
+            );
         }
     }
 

@@ -7,8 +7,8 @@
 
 use faer::Accum;
 use mts3_belief::RowProduct;
-use mts3_nn::{GaussianEncoder, Linear, ParamId, ParamStore};
 use mts3_kernels::Real;
+use mts3_nn::{GaussianEncoder, Linear, ParamId, ParamStore};
 
 use mts3_train::{ModelError, Result};
 
@@ -133,13 +133,7 @@ impl Encoder {
     }
 
     #[inline(always)]
-    pub(super) fn forward(
-        &self,
-        x: &[f32],
-        h: &mut [f32],
-        idx: &mut [u32],
-        y: &mut [f32],
-    ) {
+    pub(super) fn forward(&self, x: &[f32], h: &mut [f32], idx: &mut [u32], y: &mut [f32]) {
         let h = &mut h[..self.hidden.output];
         self.hidden.forward(x, idx, h);
         relu(h);

@@ -102,8 +102,8 @@ use mts3_nn::ParamId;
 
 use crate::model::Mts3;
 use isa::{Advance, PushOne};
-use mts3_kernels::Isa;
 use layers::{Dense, Encoder, elu1, value};
+use mts3_kernels::Isa;
 use mts3_train::{ModelError, Result};
 
 /// A transition `M` of the model (docs/math.md (M15)), packed once for the row kernels.

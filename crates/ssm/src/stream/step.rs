@@ -143,11 +143,9 @@ impl StreamingFilter {
 
         // 5. Decode the prior: the prediction of o_{t+1}.
         let h = &mut self.hidden[..self.dec_mean_hidden.output];
-        self.dec_mean_hidden
-            .forward(&self.prior_mean, idx, h);
+        self.dec_mean_hidden.forward(&self.prior_mean, idx, h);
         relu(h);
-        self.dec_mean_out
-            .forward(h, idx, &mut self.pred_mean);
+        self.dec_mean_out.forward(h, idx, &mut self.pred_mean);
         let h = &mut self.hidden[..self.dec_var_hidden.output];
         self.dec_var_hidden.forward(&self.prior_cov, idx, h);
         relu(h);
