@@ -8,7 +8,7 @@
 //! Two forms, one choice:
 //!
 //! - free generic kernels (`fn name<T: Real>(…)`, the tape's elementwise and recurrent loops):
-//!   [`multiversion!`] compiles the body for the baseline and for AVX2 + FMA (an AVX-512 CPU
+//!   [`multiversion!`](crate::multiversion) compiles the body for the baseline and for AVX2 + FMA (an AVX-512 CPU
 //!   runs the AVX2 copy of these: they were never measured with sixteen lanes, and adding
 //!   that copy would change no number);
 //! - anything else, methods on `&mut self` included (the streaming filter's step): a type
@@ -189,7 +189,7 @@ fn run_avx512<K: Kernel>(kernel: K) -> K::Output {
 /// Defines `fn name<T: Real>(args)` whose body is compiled for the baseline target and for
 /// AVX2 + FMA, the copy chosen by [`Isa::detected`] (an AVX-512 CPU runs the AVX2 copy). The
 /// body must call only `#[inline(always)]` code so that it is compiled with the wide features
-/// too; under the FMA rule ([the module](self)) both copies give the same bits.
+/// too; under the FMA rule ([`crate::simd`]) both copies give the same bits.
 ///
 /// ```
 /// use mts3_kernels::{Real, multiversion};
