@@ -32,9 +32,10 @@ pub use op::{RknFilter, RknIn, RknOut};
 
 use std::sync::Arc;
 
+use mts3_kernels::Real;
 use mts3_nn::{ControlModel, Decoder, GaussianEncoder};
 use mts3_nn::{CustomOp, Linear, ParamId, ParamStore, Tape, Tensor, Var};
-use mts3_train::{Forecaster, ModelError, Result, Scalar, SeqBatch};
+use mts3_train::{Forecaster, ModelError, Result, SeqBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -238,7 +239,7 @@ pub struct RknParts {
     pub decoder: Decoder,
 }
 
-fn linear<T: Scalar>(
+fn linear<T: Real>(
     s: &mut ParamStore<T>,
     name: String,
     (i, o): (usize, usize),
@@ -253,7 +254,7 @@ impl RknParts {
     ///
     /// # Errors
     /// [`ModelError::Belief`] for a basis with a non-finite entry; a store of another model.
-    pub fn limit_bases<T: Scalar>(&self, store: &mut ParamStore<T>) -> Result<()> {
+    pub fn limit_bases<T: Real>(&self, store: &mut ParamStore<T>) -> Result<()> {
         let basis = store.value_mut(self.basis)?;
         let n2 = (basis.cols() as f64).sqrt().round() as usize;
         for k in 0..basis.rows() {
@@ -264,7 +265,7 @@ impl RknParts {
     }
 
     /// Registers the parameters in `store` (names `"{prefix}.…"`), drawing from `rng`.
-    pub(crate) fn new<T: Scalar>(
+    pub(crate) fn new<T: Real>(
         store: &mut ParamStore<T>,
         prefix: &str,
         cfg: &RknConfig,
@@ -323,7 +324,7 @@ impl RknParts {
             } else {
                 0.0
             };
-            T::of(base + rng.random_range(-0.01..0.01))
+            T::from_f64(base + rng.random_range(-0.01..0.01))
         });
         let basis = s.add(format!("{prefix}.basis"), basis)?;
         let coef = linear(s, format!("{prefix}.coef"), (n2, k), rng)?;
@@ -332,7 +333,7 @@ impl RknParts {
         let theta = if q <= 1.0 { q.ln() } else { q - 1.0 };
         let noise = s.add(
             format!("{prefix}.noise"),
-            Tensor::from_fn(1, n2, |_, _| T::of(theta)),
+            Tensor::from_fn(1, n2, |_, _| T::from_f64(theta)),
         )?;
         Ok(Self {
             encoder,
@@ -346,7 +347,7 @@ impl RknParts {
 
     /// Records encoder, control model, the filter op (with the task inputs of HiP-RSSM) and the
     /// decoder; returns the filter's outputs and the prediction `(mean, var)`.
-    pub(crate) fn forward<T: Scalar>(
+    pub(crate) fn forward<T: Real>(
         &self,
         cfg: &RknConfig,
         store: &ParamStore<T>,
@@ -421,7 +422,7 @@ pub struct RknTrace {
 
 /// The RKN baseline with its parameters (module docs).
 #[derive(Debug)]
-pub struct Rkn<T: Scalar> {
+pub struct Rkn<T: Real> {
     config: CheckedRknConfig,
     /// Parameters, by name (`"rkn.…"`).
     pub store: ParamStore<T>,
@@ -429,7 +430,7 @@ pub struct Rkn<T: Scalar> {
     pub parts: RknParts,
 }
 
-impl<T: Scalar> Rkn<T> {
+impl<T: Real> Rkn<T> {
     /// Builds the model with freshly initialised parameters drawn from `seed`; names and
     /// shapes depend on the config only.
     ///
@@ -471,7 +472,7 @@ impl<T: Scalar> Rkn<T> {
     }
 }
 
-pub(crate) fn check_store<T: Scalar>(store: &ParamStore<T>, own: &ParamStore<T>) -> Result<()> {
+pub(crate) fn check_store<T: Real>(store: &ParamStore<T>, own: &ParamStore<T>) -> Result<()> {
     if store.len() != own.len() {
         return Err(ModelError::Weights(format!(
             "parameter store with {} entries for a model of {}",

@@ -1,31 +1,53 @@
-//! The scalar types the crate is generic over: `f32` on the hot path, `f64` for gradient checks.
+//! The floating-point types the workspace computes in.
+
+use std::fmt::{Debug, Display};
+use std::iter::Sum;
+use std::ops::Neg;
 
 use crate::fastmath;
 
-/// A real scalar usable in tensors, on the tape and in faer products.
+mod sealed {
+    pub trait Sealed {}
+    impl Sealed for f32 {}
+    impl Sealed for f64 {}
+}
+
+/// `f32` (training, prediction, streaming) or `f64` (references, gradient checks, parity in
+/// double precision): what tensors, the tape, faer products and the Gaussian algebra accept.
+///
+/// Sealed: the numerical guarantees of the workspace are stated and tested for these two types
+/// only. Zero and one are faer's (`T::zero()`, `T::one()`, from [`faer::traits::RealField`]).
 ///
 /// `f32` uses the fast approximations of [`crate::fastmath`] for `exp`, `tanh`, `sigmoid` and
 /// `softplus`; `f64` uses the standard library, so finite-difference checks in `f64` see the
-/// exact functions.
-pub trait Float:
+/// exact functions. Every other method is the standard library's.
+///
+/// The methods have the standard library's names, so on a concrete `f32` or `f64` a call such
+/// as `x.exp()` is the inherent method (the standard library's `exp`, not the fast one): only
+/// generic code (`T: Real`) and `Real::exp(x)` reach the fast versions.
+pub trait Real:
     faer::traits::RealField
     + Copy
     + Default
-    + std::fmt::Debug
-    + std::fmt::Display
+    + Debug
+    + Display
     + PartialOrd
     + Send
     + Sync
-    + std::iter::Sum
-    + std::ops::Neg<Output = Self>
+    + Sum
+    + Neg<Output = Self>
+    + sealed::Sealed
     + 'static
 {
     /// `"F32"` or `"F64"`, the safetensors dtype name.
     const DTYPE: &'static str;
-    /// Lossy conversion from `f64`.
-    fn of(v: f64) -> Self;
-    /// Widening conversion to `f64`.
+    /// Convert from f64, rounding to nearest.
+    fn from_f64(x: f64) -> Self;
+    /// Widen to f64 (exact).
     fn to_f64(self) -> f64;
+    /// `self · a + b` rounded once, on every instruction set: one instruction in code compiled
+    /// with FMA, the C library's software `fma` elsewhere (see the FMA rule, [`crate::simd`]).
+    fn fma(self, a: Self, b: Self) -> Self;
     /// e^x.
     fn exp(self) -> Self;
     /// Natural logarithm.
@@ -40,31 +62,29 @@ pub trait Float:
     fn softplus(self) -> Self;
     /// |x|.
     fn abs(self) -> Self;
-    /// Larger of two values.
+    /// Larger of two values (the other one if one is NaN).
     fn max(self, o: Self) -> Self;
-    /// Smaller of two values.
+    /// Smaller of two values (the other one if one is NaN).
     fn min(self, o: Self) -> Self;
-    /// Neither NaN nor infinite.
+    /// Neither NaN nor ±∞.
     fn is_finite(self) -> bool;
     /// Every element finite; a branch-free bit test the compiler vectorises.
     fn all_finite(s: &[Self]) -> bool;
-    /// Zero.
-    const ZERO: Self;
-    /// One.
-    const ONE: Self;
 }
 
-impl Float for f32 {
+impl Real for f32 {
     const DTYPE: &'static str = "F32";
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
     #[inline(always)]
-    fn of(v: f64) -> Self {
-        v as f32
+    fn from_f64(x: f64) -> Self {
+        x as f32
     }
     #[inline(always)]
     fn to_f64(self) -> f64 {
-        self as f64
+        f64::from(self)
+    }
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        f32::mul_add(self, a, b)
     }
     #[inline(always)]
     fn exp(self) -> Self {
@@ -115,17 +135,19 @@ impl Float for f32 {
     }
 }
 
-impl Float for f64 {
+impl Real for f64 {
     const DTYPE: &'static str = "F64";
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
     #[inline(always)]
-    fn of(v: f64) -> Self {
-        v
+    fn from_f64(x: f64) -> Self {
+        x
     }
     #[inline(always)]
     fn to_f64(self) -> f64 {
         self
+    }
+    #[inline(always)]
+    fn fma(self, a: Self, b: Self) -> Self {
+        f64::mul_add(self, a, b)
     }
     #[inline(always)]
     fn exp(self) -> Self {

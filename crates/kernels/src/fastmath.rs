@@ -5,7 +5,7 @@
 //! are straight-line arithmetic (range reduction + polynomial, selects instead of branches) so the
 //! compiler vectorises the slice loops.
 //!
-//! Error bounds (asserted by the tests in this file, `cargo test -p mts3-nn fastmath`, against
+//! Error bounds (asserted by the tests in this file, `cargo test -p mts3-kernels fastmath`, against
 //! `f64` on grids of 2·10⁶ points) and the maxima measured on those grids:
 //!
 //! | function | domain | bound: relative | bound: absolute | measured max relative / absolute |
