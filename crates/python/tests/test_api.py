@@ -96,6 +96,32 @@ def test_evaluate_returns_scores_and_table(model):
     assert "hold the last observation" in scores["table"]
 
 
+def test_evaluate_reports_a_diverging_forecast_and_the_calibration(model, data, tmp_path, caplog):
+    # The default model is calibrated: its scales are in the dict.
+    obs, act = mts3.simulate("switching-lds", 4, 60, seed=3)
+    scores = model.evaluate(obs, act, context_steps=30)
+    assert scores["diverged"] is None
+    assert len(scores["calibration"]["fitted"]["variance_scale"]) == obs.shape[2]
+    # A process noise of 1e11 per step leaves the bounds at the first predicted step: scored as
+    # a result (every bin ✗), with one warning on the `mts3` logger, not an exception.
+    tr_obs, tr_act = data
+    with caplog.at_level(logging.WARNING, logger="mts3"):
+        noisy = mts3.train(
+            mts3.Config(**TINY, noise_init=1e11), tr_obs, tr_act, out_dir=tmp_path / "noisy"
+        )
+    # Training finished, and its test scoring warned through the logger.
+    assert any("left the bounds" in r.getMessage() for r in caplog.records if r.name == "mts3")
+    assert "✗" in noisy.report
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="mts3"):
+        scores = noisy.evaluate(obs, act, context_steps=30)
+    assert "left the bounds" in scores["diverged"], scores["diverged"]
+    assert scores["model"]["diverged"]["sequences"] >= 1
+    assert "| ✗ |" in scores["table"]
+    warned = [r.getMessage() for r in caplog.records if r.name == "mts3" and "left the bounds" in r.getMessage()]
+    assert len(warned) == 1, warned
+
+
 def test_bad_shapes_and_nan_are_value_errors(model, data):
     obs, act = data
     cases = [

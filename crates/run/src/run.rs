@@ -247,7 +247,14 @@ pub fn run_training_on(
         model.set_calibration(fitted)?;
     }
     model.save(&dir.join(CHECKPOINT_FILE))?;
-    let (test_eval, markdown) = score_test(&model, test.as_ref(), &report, &cfg, dir)?;
+    // Its warnings (a forecast that left the rollout bounds) reach the user with the run's
+    // other notes: standard error in the program, the `mts3` logger in Python.
+    let (scored, warnings) =
+        crate::warnings::collect(|| score_test(&model, test.as_ref(), &report, &cfg, dir));
+    for w in &warnings {
+        opts.progress.note(&format!("warning: {w}"));
+    }
+    let (test_eval, markdown) = scored?;
     // The figures need the `plots` feature (on in the program); a library build writes none.
     #[cfg(feature = "plots")]
     if !opts.no_plots
