@@ -97,62 +97,46 @@ pub fn plot_sequence(
 /// channels, so it is drawn in normalized units (a report without them, from an older file, in
 /// its stored ones).
 pub fn plot_horizon(dir: &Path, title: &str, models: &[(&str, &Report)]) -> Result<()> {
-    // A model whose forecast left the rollout bounds at its first predicted step has no point:
-    // its curve is left out (its tables say why), and with no curve at all, so is the figure.
-    let rmse: Vec<(&str, Series)> = models
+    let rmse = |s: &Scores| s.rmse_normalized.or(Some(s.rmse));
+    plot_horizon_metric(dir, title, models, ("RMSE", "horizon-rmse"), rmse)?;
+    plot_horizon_metric(dir, title, models, ("NLL", "horizon-nll"), |s| s.nll)
+}
+
+/// One metric of [`plot_horizon`] (`name`, file `stem`), a curve per model that has a point:
+/// a model whose forecast left the rollout bounds at its first predicted step has none, so its
+/// curve is left out (its tables say why), and with no curve at all, so is the figure.
+fn plot_horizon_metric(
+    dir: &Path,
+    title: &str,
+    models: &[(&str, &Report)],
+    (name, stem): (&str, &str),
+    metric: impl Fn(&Scores) -> Option<f64> + Copy,
+) -> Result<()> {
+    let series: Vec<(&str, Series)> = models
         .iter()
-        .map(|(label, r)| {
-            (
-                *label,
-                horizon_curve(r, |s| s.rmse_normalized.or(Some(s.rmse))),
-            )
+        .map(|(label, r)| (*label, horizon_curve(r, metric)))
+        .filter(|(_, (x, _))| !x.is_empty())
+        .collect();
+    if series.is_empty() {
+        return Ok(());
+    }
+    let curves: Vec<Curve<'_>> = series
+        .iter()
+        .map(|(label, (x, y))| Curve {
+            label,
+            x,
+            y,
+            band: None,
         })
-        .filter(|(_, (x, _))| !x.is_empty())
         .collect();
-    if !rmse.is_empty() {
-        let curves: Vec<Curve<'_>> = rmse
-            .iter()
-            .map(|(label, (x, y))| Curve {
-                label,
-                x,
-                y,
-                band: None,
-            })
-            .collect();
-        plot_curves(
-            &format!("{title}: RMSE vs horizon"),
-            "horizon step",
-            "RMSE (normalized)",
-            &curves,
-            false,
-            &dir.join("horizon-rmse"),
-        )?;
-    }
-    let nll: Vec<(&str, Series)> = models
-        .iter()
-        .map(|(label, r)| (*label, horizon_curve(r, |s| s.nll)))
-        .filter(|(_, (x, _))| !x.is_empty())
-        .collect();
-    if !nll.is_empty() {
-        let curves: Vec<Curve<'_>> = nll
-            .iter()
-            .map(|(label, (x, y))| Curve {
-                label,
-                x,
-                y,
-                band: None,
-            })
-            .collect();
-        plot_curves(
-            &format!("{title}: NLL vs horizon"),
-            "horizon step",
-            "NLL (normalized)",
-            &curves,
-            false,
-            &dir.join("horizon-nll"),
-        )?;
-    }
-    Ok(())
+    plot_curves(
+        &format!("{title}: {name} vs horizon"),
+        "horizon step",
+        &format!("{name} (normalized)"),
+        &curves,
+        false,
+        &dir.join(stem),
+    )
 }
 
 /// Training and validation NLL per epoch.
