@@ -206,47 +206,16 @@ pub fn mixed_transition_predict_backward<T: Real>(
     scratch: &mut [T],
     grads: MixedGrads<'_, T>,
 ) -> Result<()> {
+    let shape = check_backward_args(&post, weights, basis, bases, &grad_prior, scratch, &grads)?;
     let half = scratch.len() / 2;
-    let shape = check_args(&post, weights, basis, grads.noise.len(), half, bases)?;
-    check_len(
-        "mixed-transition backward scratch",
-        scratch.len(),
-        shape.backward_scratch_len(),
-    )?;
     let s = post.shape();
-    check_len("prior gradient (mean)", grad_prior.mean.len(), s.mean_len())?;
-    check_len("prior gradient (cov)", grad_prior.cov.len(), s.cov_len())?;
-    check_len(
-        "posterior gradient (mean)",
-        grads.post.mean.len(),
-        s.mean_len(),
-    )?;
-    check_len(
-        "posterior gradient (cov)",
-        grads.post.cov.len(),
-        s.cov_len(),
-    )?;
-    check_len(
-        "control gradient (B × 2m)",
-        grads.control.len(),
-        s.mean_len(),
-    )?;
-    check_len(
-        "mixing weights gradient",
-        grads.weights.len(),
-        weights.len(),
-    )?;
-    check_len("basis gradient", grads.basis.len(), basis.len())?;
     let (mixed, gmixed) = scratch.split_at_mut(half);
     mix(shape, weights, basis, mixed);
-    let (m, n2, n3) = (s.m, 2 * s.m, 3 * s.m);
+    let (n2, n3) = (2 * s.m, 3 * s.m);
     let ml = shape.matrix_len();
-    let two = T::one() + T::one();
     for b in 0..s.batch {
         let a = &mixed[b * ml..(b + 1) * ml];
         let ga = &mut gmixed[b * ml..(b + 1) * ml];
-        let mu = &post.mean[b * n2..(b + 1) * n2];
-        let cv = &post.cov[b * n3..(b + 1) * n3];
         let gm = &grad_prior.mean[b * n2..(b + 1) * n2];
         let gc = &grad_prior.cov[b * n3..(b + 1) * n3];
         for (g, h) in grads.control[b * n2..(b + 1) * n2].iter_mut().zip(gm) {
@@ -255,38 +224,10 @@ pub fn mixed_transition_predict_backward<T: Real>(
         for (g, h) in grads.noise.iter_mut().zip(&gc[..n2]) {
             *g += *h;
         }
-        // Mean: ∂A[r, c] = gm[r] μ[c], ∂μ = Aᵀ gm.
         let hm = &mut grads.post.mean[b * n2..(b + 1) * n2];
-        for r in 0..n2 {
-            let row = &a[r * n2..(r + 1) * n2];
-            let grow = &mut ga[r * n2..(r + 1) * n2];
-            for c in 0..n2 {
-                grow[c] = gm[r] * mu[c];
-                hm[c] += row[c] * gm[r];
-            }
-        }
-        // Covariance: the derivatives of the three block-diagonal sums (module docs).
-        let (su, sl, ss) = (&cv[..m], &cv[m..n2], &cv[n2..]);
-        let (gu, gl, gs) = (&gc[..m], &gc[m..n2], &gc[n2..]);
+        row_mean_backward(a, &post.mean[b * n2..(b + 1) * n2], gm, ga, hm);
         let hc = &mut grads.post.cov[b * n3..(b + 1) * n3];
-        for i in 0..m {
-            for j in 0..m {
-                let (ip, iq, ir, id) = (
-                    i * n2 + j,
-                    i * n2 + m + j,
-                    (m + i) * n2 + j,
-                    (m + i) * n2 + m + j,
-                );
-                let (p, q, r, d) = (a[ip], a[iq], a[ir], a[id]);
-                ga[ip] += gu[i] * two * (p * su[j] + q * ss[j]) + gs[i] * (r * su[j] + d * ss[j]);
-                ga[iq] += gu[i] * two * (p * ss[j] + q * sl[j]) + gs[i] * (r * ss[j] + d * sl[j]);
-                ga[ir] += gl[i] * two * (r * su[j] + d * ss[j]) + gs[i] * (p * su[j] + q * ss[j]);
-                ga[id] += gl[i] * two * (r * ss[j] + d * sl[j]) + gs[i] * (p * ss[j] + q * sl[j]);
-                hc[j] += gu[i] * p * p + gl[i] * r * r + gs[i] * r * p;
-                hc[m + j] += gu[i] * q * q + gl[i] * d * d + gs[i] * d * q;
-                hc[n2 + j] += two * (gu[i] * p * q + gl[i] * r * d) + gs[i] * (d * p + r * q);
-            }
-        }
+        row_cov_backward(s.m, a, &post.cov[b * n3..(b + 1) * n3], gc, ga, hc);
     }
     // ∂α = ∂A · basisᵀ and ∂basis = αᵀ · ∂A, one product each over the batch.
     gemm(
@@ -320,4 +261,91 @@ pub fn mixed_transition_predict_backward<T: Real>(
         T::one(),
     );
     Ok(())
+}
+
+/// The lengths [`mixed_transition_predict_backward`] needs; the shape of the mixture.
+fn check_backward_args<T: Real>(
+    post: &BeliefRef<'_, T>,
+    weights: &[T],
+    basis: &[T],
+    bases: usize,
+    grad_prior: &BeliefRef<'_, T>,
+    scratch: &[T],
+    grads: &MixedGrads<'_, T>,
+) -> Result<MixedShape> {
+    let half = scratch.len() / 2;
+    let shape = check_args(post, weights, basis, grads.noise.len(), half, bases)?;
+    check_len(
+        "mixed-transition backward scratch",
+        scratch.len(),
+        shape.backward_scratch_len(),
+    )?;
+    let s = post.shape();
+    check_len("prior gradient (mean)", grad_prior.mean.len(), s.mean_len())?;
+    check_len("prior gradient (cov)", grad_prior.cov.len(), s.cov_len())?;
+    check_len(
+        "posterior gradient (mean)",
+        grads.post.mean.len(),
+        s.mean_len(),
+    )?;
+    check_len(
+        "posterior gradient (cov)",
+        grads.post.cov.len(),
+        s.cov_len(),
+    )?;
+    check_len(
+        "control gradient (B × 2m)",
+        grads.control.len(),
+        s.mean_len(),
+    )?;
+    check_len(
+        "mixing weights gradient",
+        grads.weights.len(),
+        weights.len(),
+    )?;
+    check_len("basis gradient", grads.basis.len(), basis.len())?;
+    Ok(shape)
+}
+
+/// One row's mean part `μ⁻ = A μ⁺`: sets `ga` to `∂A[r, c] = gm[r] μ[c]` and adds
+/// `∂μ = Aᵀ gm` into `hm`.
+fn row_mean_backward<T: Real>(a: &[T], mu: &[T], gm: &[T], ga: &mut [T], hm: &mut [T]) {
+    let n2 = mu.len();
+    // Mean: ∂A[r, c] = gm[r] μ[c], ∂μ = Aᵀ gm.
+    for r in 0..n2 {
+        let row = &a[r * n2..(r + 1) * n2];
+        let grow = &mut ga[r * n2..(r + 1) * n2];
+        for c in 0..n2 {
+            grow[c] = gm[r] * mu[c];
+            hm[c] += row[c] * gm[r];
+        }
+    }
+}
+
+/// One row's covariance part `Σ⁻ = fact(A, Σ⁺)`: adds the derivatives of the three
+/// block-diagonal sums (module docs) into `ga` (∂A) and `hc` (∂Σ⁺).
+fn row_cov_backward<T: Real>(m: usize, a: &[T], cv: &[T], gc: &[T], ga: &mut [T], hc: &mut [T]) {
+    let n2 = 2 * m;
+    let two = T::one() + T::one();
+    // Covariance: the derivatives of the three block-diagonal sums (module docs).
+    let (su, sl, ss) = (&cv[..m], &cv[m..n2], &cv[n2..]);
+    let (gu, gl, gs) = (&gc[..m], &gc[m..n2], &gc[n2..]);
+    for i in 0..m {
+        for j in 0..m {
+            let (ip, iq, ir, id) = (
+                i * n2 + j,
+                i * n2 + m + j,
+                (m + i) * n2 + j,
+                (m + i) * n2 + m + j,
+            );
+            let (p, q, r, d) = (a[ip], a[iq], a[ir], a[id]);
+            ga[ip] += gu[i] * two * (p * su[j] + q * ss[j]) + gs[i] * (r * su[j] + d * ss[j]);
+            ga[iq] += gu[i] * two * (p * ss[j] + q * sl[j]) + gs[i] * (r * ss[j] + d * sl[j]);
+            ga[ir] += gl[i] * two * (r * su[j] + d * ss[j]) + gs[i] * (p * su[j] + q * ss[j]);
+            ga[id] += gl[i] * two * (r * ss[j] + d * sl[j]) + gs[i] * (p * ss[j] + q * sl[j]);
+            hc[j] += gu[i] * p * p + gl[i] * r * r + gs[i] * r * p;
+            hc[m + j] += gu[i] * q * q + gl[i] * d * d + gs[i] * d * q;
+            hc[n2 + j] += two * (gu[i] * p * q + gl[i] * r * d) + gs[i] * (d * p + r * q);
+        }
+    }
 }
