@@ -37,18 +37,59 @@ impl Rng {
     }
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let mut rng = Rng(2023);
-    // Simulate: velocity is a random walk, position integrates it.
-    let q_vel = (ACCEL_STD * DT).powi(2);
+type AnyResult<T> = Result<T, Box<dyn std::error::Error>>;
+
+fn main() -> AnyResult<()> {
+    let sim = simulate(&mut Rng(2023));
+    let (fact_means, per_step) = factorized_filter(&sim)?;
+    let cmp = dense_kalman(&sim, &fact_means);
+    println!(
+        "constant-velocity system, {M} axes, {STEPS} steps, 40 % + 200 consecutive steps missing"
+    );
+    println!(
+        "  position RMSE on observed steps: raw observations {:.4}, filter {:.4}",
+        cmp.rmse_obs, cmp.rmse_filter
+    );
+    println!(
+        "  position RMSE of the filter's open-loop prediction over the 200-step gap: {:.4}",
+        cmp.rmse_gap
+    );
+    println!(
+        "  largest |factorized − dense Kalman| mean difference:    {:.2e}",
+        cmp.max_gap
+    );
+    println!(
+        "  factorized filter: {:.0} ns per step (update + predict, f32)",
+        per_step * 1e9
+    );
+    if cmp.max_gap > 1e-3 {
+        return Err(format!(
+            "factorized filter departs from the dense Kalman filter by {}",
+            cmp.max_gap
+        )
+        .into());
+    }
+    Ok(())
+}
+
+/// The simulated system: true states, which steps are observed, and the noisy positions.
+struct Simulation {
+    truth: Vec<[f64; 2 * M]>,
+    observed: Vec<bool>,
+    obs: Vec<[f64; M]>,
+}
+
+/// Simulates: velocity is a random walk, position integrates it; 40 % of the steps and the
+/// stretch 1000..1200 unobserved.
+fn simulate(rng: &mut Rng) -> Simulation {
     let mut truth = vec![[0.0f64; 2 * M]; STEPS];
     let mut state = [0.0f64; 2 * M];
-    for t in 0..STEPS {
+    for z in truth.iter_mut() {
         for i in 0..M {
             state[M + i] += ACCEL_STD * DT * rng.normal();
             state[i] += DT * state[M + i];
         }
-        truth[t] = state;
+        *z = state;
     }
     let observed: Vec<bool> = (0..STEPS)
         .map(|t| !(1000..1200).contains(&t) && rng.unit() > 0.4)
@@ -57,8 +98,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .iter()
         .map(|z| std::array::from_fn(|i| z[i] + OBS_STD * rng.normal()))
         .collect();
+    Simulation {
+        truth,
+        observed,
+        obs,
+    }
+}
 
-    // Factorized filter (f32, the hot-path precision).
+/// Process noise `[u | l]`: (almost) none on the position, the random walk's on the velocity.
+fn process_noise() -> Vec<f32> {
+    let q_vel = (ACCEL_STD * DT).powi(2);
+    (0..2 * M)
+        .map(|i| if i < M { 1e-12 } else { q_vel as f32 })
+        .collect()
+}
+
+/// The factorized filter (f32, the hot-path precision): every step's posterior mean, and the
+/// time per step in seconds.
+fn factorized_filter(sim: &Simulation) -> AnyResult<(Vec<Vec<f32>>, f64)> {
     let mut a = vec![0.0f32; 4 * M * M];
     for i in 0..M {
         a[i * 2 * M + i] = 1.0;
@@ -68,9 +125,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a = FactorizedTransition::new(&a, M)?;
     let no_task = FactorizedTransition::<f32>::block_scaled(M, [0.0; 4])?;
     let task = Belief::<f32>::isotropic(1, M, 0.0, 1.0, 0.0)?;
-    let noise: Vec<f32> = (0..2 * M)
-        .map(|i| if i < M { 1e-12 } else { q_vel as f32 })
-        .collect();
+    let noise = process_noise();
     let control = vec![0.0f32; 2 * M];
     let obs_var = vec![(OBS_STD * OBS_STD) as f32; M];
     let mut prior = Belief::<f32>::isotropic(1, M, 0.0, 10.0, 0.0)?;
@@ -78,12 +133,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut fact_means = Vec::with_capacity(STEPS);
     let start = Instant::now();
     for t in 0..STEPS {
-        let w: [f32; M] = std::array::from_fn(|i| obs[t][i] as f32);
+        let w: [f32; M] = std::array::from_fn(|i| sim.obs[t][i] as f32);
         observation_update(
             prior.view(),
             &w,
             &obs_var,
-            Some(&[observed[t]]),
+            Some(&[sim.observed[t]]),
             post.view_mut(),
         )?;
         fact_means.push(post.mean().to_vec());
@@ -99,8 +154,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let per_step = start.elapsed().as_secs_f64() / STEPS as f64;
     post.view().validate()?;
+    Ok((fact_means, per_step))
+}
 
-    // Dense Kalman filter on the full 2M × 2M covariance (f64).
+/// The factorized filter against the dense one, and both against the truth.
+struct Comparison {
+    max_gap: f64,
+    rmse_filter: f64,
+    rmse_obs: f64,
+    rmse_gap: f64,
+}
+
+/// Runs the dense Kalman filter on the full 2M × 2M covariance (f64) and compares its means
+/// with the factorized filter's `fact_means`.
+fn dense_kalman(sim: &Simulation, fact_means: &[Vec<f32>]) -> Comparison {
+    let (truth, observed, obs) = (&sim.truth, &sim.observed, &sim.obs);
+    let noise = process_noise();
     let n = 2 * M;
     let a_d = Mat::<f64>::from_fn(n, n, |i, j| {
         if i == j {
@@ -145,27 +214,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         mu = &a_d * &mu;
         sigma = &a_d * &sigma * a_d.transpose() + &q_d;
     }
-    let rmse_filter = (se_filter / n_obs as f64).sqrt();
-    let rmse_obs = (se_obs / n_obs as f64).sqrt();
-    let rmse_gap = (se_gap / n_gap as f64).sqrt();
-    println!(
-        "constant-velocity system, {M} axes, {STEPS} steps, 40 % + 200 consecutive steps missing"
-    );
-    println!(
-        "  position RMSE on observed steps: raw observations {rmse_obs:.4}, filter {rmse_filter:.4}"
-    );
-    println!(
-        "  position RMSE of the filter's open-loop prediction over the 200-step gap: {rmse_gap:.4}"
-    );
-    println!("  largest |factorized − dense Kalman| mean difference:    {max_gap:.2e}");
-    println!(
-        "  factorized filter: {:.0} ns per step (update + predict, f32)",
-        per_step * 1e9
-    );
-    if max_gap > 1e-3 {
-        return Err(
-            format!("factorized filter departs from the dense Kalman filter by {max_gap}").into(),
-        );
+    Comparison {
+        max_gap,
+        rmse_filter: (se_filter / n_obs as f64).sqrt(),
+        rmse_obs: (se_obs / n_obs as f64).sqrt(),
+        rmse_gap: (se_gap / n_gap as f64).sqrt(),
     }
-    Ok(())
 }
