@@ -50,6 +50,189 @@ fn col_sums_into<T: Real>(dst: &mut [T], src: &[T]) {
     }
 }
 
+/// What the backward pass reads from the tape: the inputs, the hidden states, the saved gates
+/// and ∂L/∂H, with the sizes.
+struct GruTape<'a, T> {
+    x: &'a [T],
+    h0: &'a [T],
+    wih: &'a [T],
+    whh: &'a [T],
+    hs: &'a [T],
+    sv: &'a [T],
+    dhs: &'a [T],
+    b: usize,
+    hd: usize,
+    i_dim: usize,
+}
+
+/// The buffers of the backward pass, taken once before the reverse chunk loop.
+struct GruScratch<T> {
+    /// Gradients of the chunk's input and hidden pre-activations (`chunk·B × 3H` each).
+    dgi: Vec<T>,
+    dgh: Vec<T>,
+    /// Total ∂L/∂h_t of the current step.
+    dy: Vec<T>,
+    /// ∂L/∂h_t from step t + 1 (zero after the last step).
+    carry: Vec<T>,
+    /// ∂L/∂h_{t−1} being written, swapped into `carry`.
+    next: Vec<T>,
+}
+
+impl<T: Real> GruTape<'_, T> {
+    /// The reverse recurrence over steps `t0..t0+n` (last first): per step the total ∂L/∂h_t,
+    /// the cell's backward (gate gradients and the direct part of ∂L/∂h_{t−1}), then
+    /// `dG_h W_hh` into ∂L/∂h_{t−1}.
+    fn chunk_recurrence_backward(&self, t0: usize, n: usize, sc: &mut GruScratch<T>) {
+        let (b, hd) = (self.b, self.hd);
+        let (g3, bh) = (3 * hd, b * hd);
+        for t in (t0..t0 + n).rev() {
+            // Total gradient reaching h_t: from the loss directly and from step t + 1.
+            let dhs_t = &self.dhs[t * bh..(t + 1) * bh];
+            for ((d, a), cr) in sc.dy.iter_mut().zip(dhs_t).zip(&sc.carry) {
+                *d = *a + *cr;
+            }
+            let hprev = if t == 0 {
+                self.h0
+            } else {
+                &self.hs[(t - 1) * bh..t * bh]
+            };
+            sc.next.iter_mut().for_each(|v| *v = T::zero());
+            let k = t - t0;
+            let dgh_t = &mut sc.dgh[k * b * g3..(k + 1) * b * g3];
+            gru_backward_kernel(
+                &self.sv[t * b * 4 * hd..(t + 1) * b * 4 * hd],
+                &sc.dy,
+                hprev,
+                &mut sc.dgi[k * b * g3..(k + 1) * b * g3],
+                dgh_t,
+                Some(&mut sc.next),
+                hd,
+            );
+            gemm(
+                &mut sc.next,
+                b,
+                hd,
+                true,
+                dgh_t,
+                b,
+                g3,
+                Trans::No,
+                self.whh,
+                g3,
+                hd,
+                Trans::No,
+                T::one(),
+            );
+            std::mem::swap(&mut sc.carry, &mut sc.next);
+        }
+    }
+
+    /// The chunk's share of the non-recurrent gradients, one large product each:
+    /// `dX = dG_i W_ih`, `dW_ih = dG_iᵀ X`, `dW_hh = dG_hᵀ H_prev` and the bias column sums.
+    fn chunk_param_grads(
+        &self,
+        t0: usize,
+        n: usize,
+        dgi_c: &[T],
+        dgh_c: &[T],
+        g: &mut InGrads<'_, T>,
+    ) {
+        let (b, hd, i_dim) = (self.b, self.hd, self.i_dim);
+        let (g3, rows) = (3 * hd, n * b);
+        let xc = &self.x[t0 * b * i_dim..(t0 + n) * b * i_dim];
+        if let Some(dx) = g.get_mut(0) {
+            let dxc = &mut dx[t0 * b * i_dim..(t0 + n) * b * i_dim];
+            gemm(
+                dxc,
+                rows,
+                i_dim,
+                true,
+                dgi_c,
+                rows,
+                g3,
+                Trans::No,
+                self.wih,
+                g3,
+                i_dim,
+                Trans::No,
+                T::one(),
+            );
+        }
+        if let Some(dw) = g.get_mut(2) {
+            gemm(
+                dw,
+                g3,
+                i_dim,
+                true,
+                dgi_c,
+                rows,
+                g3,
+                Trans::Yes,
+                xc,
+                rows,
+                i_dim,
+                Trans::No,
+                T::one(),
+            );
+        }
+        if let Some(dw) = g.get_mut(3) {
+            self.chunk_whh_grad(t0, n, dgh_c, dw);
+        }
+        if let Some(db) = g.get_mut(4) {
+            col_sums_into(db, dgi_c);
+        }
+        if let Some(db) = g.get_mut(5) {
+            col_sums_into(db, dgh_c);
+        }
+    }
+
+    /// `dW_hh += dG_hᵀ H_prev` of the chunk at steps `t0..t0+n`.
+    fn chunk_whh_grad(&self, t0: usize, n: usize, dgh_c: &[T], dw: &mut [T]) {
+        let (b, hd) = (self.b, self.hd);
+        let g3 = 3 * hd;
+        // H_prev of this chunk is H rows (t0−1)·B.. (contiguous), except that step 0
+        // starts from h0, which lives in another buffer.
+        let skip = usize::from(t0 == 0);
+        if t0 == 0 {
+            gemm(
+                dw,
+                g3,
+                hd,
+                true,
+                &dgh_c[..b * g3],
+                b,
+                g3,
+                Trans::Yes,
+                self.h0,
+                b,
+                hd,
+                Trans::No,
+                T::one(),
+            );
+        }
+        let m = (n - skip) * b;
+        if m > 0 {
+            let start = if t0 == 0 { 0 } else { (t0 - 1) * b * hd };
+            let hp = &self.hs[start..start + m * hd];
+            gemm(
+                dw,
+                g3,
+                hd,
+                true,
+                &dgh_c[skip * b * g3..],
+                m,
+                g3,
+                Trans::Yes,
+                hp,
+                m,
+                hd,
+                Trans::No,
+                T::one(),
+            );
+        }
+    }
+}
+
 impl<T: Real> CustomOp<T> for GruSeqOp {
     fn name(&self) -> &'static str {
         "gru_seq"
@@ -167,6 +350,8 @@ impl<T: Real> CustomOp<T> for GruSeqOp {
         Ok(())
     }
 
+    /// The reverse chunk loop: per chunk (last first), the reverse recurrence of its steps, then
+    /// its share of the parameter and input gradients; `h0`'s gradient after it.
     fn backward(
         &self,
         ctx: &BackwardCtx<'_, T>,
@@ -176,158 +361,45 @@ impl<T: Real> CustomOp<T> for GruSeqOp {
         let Some(dhs) = ctx.out_grad(0) else {
             return Ok(());
         };
-        let (x, h0, wih, whh) = (ctx.input(0), ctx.input(1), ctx.input(2), ctx.input(3));
-        let hs = ctx.output(0).as_slice();
-        let sv = ctx.saved(0).as_slice();
+        let (x, h0) = (ctx.input(0), ctx.input(1));
         let (b, hd) = h0.shape();
         let (tb, i_dim) = x.shape();
+        let tape = GruTape {
+            x: x.as_slice(),
+            h0: h0.as_slice(),
+            wih: ctx.input(2).as_slice(),
+            whh: ctx.input(3).as_slice(),
+            hs: ctx.output(0).as_slice(),
+            sv: ctx.saved(0).as_slice(),
+            dhs: dhs.as_slice(),
+            b,
+            hd,
+            i_dim,
+        };
         let t_len = tb / b;
-        let g3 = 3 * hd;
-        let bh = b * hd;
+        let (g3, bh) = (3 * hd, b * hd);
         let ch = self.chunk_steps(b).min(t_len);
-        let mut dgi = ws.take(ch * b * g3);
-        let mut dgh = ws.take(ch * b * g3);
-        let mut dy = ws.take(bh);
-        let mut carry = ws.take_zeroed(bh);
-        let mut next = ws.take(bh);
-        let dhs = dhs.as_slice();
-        let chunks = t_len.div_ceil(ch);
-        for c in (0..chunks).rev() {
+        let mut sc = GruScratch {
+            dgi: ws.take(ch * b * g3),
+            dgh: ws.take(ch * b * g3),
+            dy: ws.take(bh),
+            carry: ws.take_zeroed(bh),
+            next: ws.take(bh),
+        };
+        for c in (0..t_len.div_ceil(ch)).rev() {
             let t0 = c * ch;
             let n = ch.min(t_len - t0);
-            for t in (t0..t0 + n).rev() {
-                // Total gradient reaching h_t: from the loss directly and from step t + 1.
-                for ((d, a), cr) in dy.iter_mut().zip(&dhs[t * bh..(t + 1) * bh]).zip(&carry) {
-                    *d = *a + *cr;
-                }
-                let hprev = if t == 0 {
-                    h0.as_slice()
-                } else {
-                    &hs[(t - 1) * bh..t * bh]
-                };
-                next.iter_mut().for_each(|v| *v = T::zero());
-                let k = t - t0;
-                let dgh_t = &mut dgh[k * b * g3..(k + 1) * b * g3];
-                gru_backward_kernel(
-                    &sv[t * b * 4 * hd..(t + 1) * b * 4 * hd],
-                    &dy,
-                    hprev,
-                    &mut dgi[k * b * g3..(k + 1) * b * g3],
-                    dgh_t,
-                    Some(&mut next),
-                    hd,
-                );
-                gemm(
-                    &mut next,
-                    b,
-                    hd,
-                    true,
-                    dgh_t,
-                    b,
-                    g3,
-                    Trans::No,
-                    whh.as_slice(),
-                    g3,
-                    hd,
-                    Trans::No,
-                    T::one(),
-                );
-                std::mem::swap(&mut carry, &mut next);
-            }
+            tape.chunk_recurrence_backward(t0, n, &mut sc);
             // This chunk's share of the non-recurrent gradients, while its buffers are in cache.
             let rows = n * b;
-            let (dgi_c, dgh_c) = (&dgi[..rows * g3], &dgh[..rows * g3]);
-            let xc = &x.as_slice()[t0 * b * i_dim..(t0 + n) * b * i_dim];
-            if let Some(dx) = g.get_mut(0) {
-                let dxc = &mut dx[t0 * b * i_dim..(t0 + n) * b * i_dim];
-                gemm(
-                    dxc,
-                    rows,
-                    i_dim,
-                    true,
-                    dgi_c,
-                    rows,
-                    g3,
-                    Trans::No,
-                    wih.as_slice(),
-                    g3,
-                    i_dim,
-                    Trans::No,
-                    T::one(),
-                );
-            }
-            if let Some(dw) = g.get_mut(2) {
-                gemm(
-                    dw,
-                    g3,
-                    i_dim,
-                    true,
-                    dgi_c,
-                    rows,
-                    g3,
-                    Trans::Yes,
-                    xc,
-                    rows,
-                    i_dim,
-                    Trans::No,
-                    T::one(),
-                );
-            }
-            if let Some(dw) = g.get_mut(3) {
-                // H_prev of this chunk is H rows (t0−1)·B.. (contiguous), except that step 0
-                // starts from h0, which lives in another buffer.
-                let skip = usize::from(t0 == 0);
-                if t0 == 0 {
-                    gemm(
-                        dw,
-                        g3,
-                        hd,
-                        true,
-                        &dgh_c[..b * g3],
-                        b,
-                        g3,
-                        Trans::Yes,
-                        h0.as_slice(),
-                        b,
-                        hd,
-                        Trans::No,
-                        T::one(),
-                    );
-                }
-                let m = (n - skip) * b;
-                if m > 0 {
-                    let start = if t0 == 0 { 0 } else { (t0 - 1) * bh };
-                    let hp = &hs[start..start + m * hd];
-                    gemm(
-                        dw,
-                        g3,
-                        hd,
-                        true,
-                        &dgh_c[skip * b * g3..],
-                        m,
-                        g3,
-                        Trans::Yes,
-                        hp,
-                        m,
-                        hd,
-                        Trans::No,
-                        T::one(),
-                    );
-                }
-            }
-            if let Some(db) = g.get_mut(4) {
-                col_sums_into(db, dgi_c);
-            }
-            if let Some(db) = g.get_mut(5) {
-                col_sums_into(db, dgh_c);
-            }
+            tape.chunk_param_grads(t0, n, &sc.dgi[..rows * g3], &sc.dgh[..rows * g3], g);
         }
         if let Some(dh0) = g.get_mut(1) {
-            for (d, c) in dh0.iter_mut().zip(&carry) {
+            for (d, c) in dh0.iter_mut().zip(&sc.carry) {
                 *d += *c;
             }
         }
-        for v in [dgi, dgh, dy, carry, next] {
+        for v in [sc.dgi, sc.dgh, sc.dy, sc.carry, sc.next] {
             ws.give(v);
         }
         Ok(())
