@@ -127,6 +127,179 @@ fn backward_kernel<T: Real>(
     }
 }
 
+/// What the backward pass reads from the tape: the inputs, the hidden states, the saved gates
+/// and cell states, and ∂L/∂H, with the sizes.
+struct LstmTape<'a, T> {
+    x: &'a [T],
+    h0: &'a [T],
+    c0: &'a [T],
+    wih: &'a [T],
+    whh: &'a [T],
+    hs: &'a [T],
+    sv: &'a [T],
+    cs: &'a [T],
+    dhs: &'a [T],
+    b: usize,
+    hd: usize,
+    i_dim: usize,
+}
+
+/// The buffers of the backward pass, taken once before the reverse chunk loop.
+struct LstmScratch<T> {
+    /// Pre-activation gradients of the chunk's steps (`chunk·B × 4H`).
+    da: Vec<T>,
+    /// Total ∂L/∂h_t of the current step.
+    dh: Vec<T>,
+    /// Gradients reaching h_t and c_t from step t + 1 (zero after the last step).
+    carry_h: Vec<T>,
+    carry_c: Vec<T>,
+    /// ∂L/∂c_{t−1} being written, swapped into `carry_c`.
+    next_c: Vec<T>,
+}
+
+impl<T: Real> LstmTape<'_, T> {
+    /// The reverse recurrence over steps `t0..t0+n` (last first): per step the total ∂L/∂h_t,
+    /// the cell's backward (gates and ∂L/∂c_{t−1}), then `dA W_hh` into ∂L/∂h_{t−1}.
+    fn chunk_recurrence_backward(&self, t0: usize, n: usize, sc: &mut LstmScratch<T>) {
+        let (b, hd) = (self.b, self.hd);
+        let (g4, bh) = (4 * hd, b * hd);
+        for t in (t0..t0 + n).rev() {
+            let dhs_t = &self.dhs[t * bh..(t + 1) * bh];
+            for ((d, a), c) in sc.dh.iter_mut().zip(dhs_t).zip(&sc.carry_h) {
+                *d = *a + *c;
+            }
+            let cprev = if t == 0 {
+                self.c0
+            } else {
+                &self.cs[(t - 1) * bh..t * bh]
+            };
+            let da_t = &mut sc.da[(t - t0) * b * g4..(t - t0 + 1) * b * g4];
+            backward_kernel(
+                &self.sv[t * b * 5 * hd..(t + 1) * b * 5 * hd],
+                cprev,
+                &sc.dh,
+                &sc.carry_c,
+                da_t,
+                &mut sc.next_c,
+                hd,
+            );
+            std::mem::swap(&mut sc.carry_c, &mut sc.next_c);
+            gemm(
+                &mut sc.carry_h,
+                b,
+                hd,
+                false,
+                da_t,
+                b,
+                g4,
+                Trans::No,
+                self.whh,
+                g4,
+                hd,
+                Trans::No,
+                T::one(),
+            );
+        }
+    }
+
+    /// The chunk's share of the non-recurrent gradients from its pre-activation gradients
+    /// `dac`, one large product each: `dX = dA W_ih`, `dW_ih = dAᵀ X`, `dW_hh = dAᵀ H_prev`
+    /// and the bias column sums.
+    fn chunk_param_grads(&self, t0: usize, n: usize, dac: &[T], g: &mut InGrads<'_, T>) {
+        let (b, hd, i_dim) = (self.b, self.hd, self.i_dim);
+        let (g4, rows) = (4 * hd, n * b);
+        let xc = &self.x[t0 * b * i_dim..(t0 + n) * b * i_dim];
+        if let Some(dx) = g.get_mut(0) {
+            let dxc = &mut dx[t0 * b * i_dim..(t0 + n) * b * i_dim];
+            gemm(
+                dxc,
+                rows,
+                i_dim,
+                true,
+                dac,
+                rows,
+                g4,
+                Trans::No,
+                self.wih,
+                g4,
+                i_dim,
+                Trans::No,
+                T::one(),
+            );
+        }
+        if let Some(dw) = g.get_mut(3) {
+            gemm(
+                dw,
+                g4,
+                i_dim,
+                true,
+                dac,
+                rows,
+                g4,
+                Trans::Yes,
+                xc,
+                rows,
+                i_dim,
+                Trans::No,
+                T::one(),
+            );
+        }
+        if let Some(dw) = g.get_mut(4) {
+            self.chunk_whh_grad(t0, n, dac, dw);
+        }
+        for i in [5, 6] {
+            if let Some(db) = g.get_mut(i) {
+                col_sums_into(db, dac);
+            }
+        }
+    }
+
+    /// `dW_hh += dAᵀ H_prev` of the chunk at steps `t0..t0+n`.
+    fn chunk_whh_grad(&self, t0: usize, n: usize, dac: &[T], dw: &mut [T]) {
+        let (b, hd) = (self.b, self.hd);
+        let g4 = 4 * hd;
+        // H_prev of this chunk is H's rows from (t0 − 1)·B on (contiguous), except that
+        // step 0 starts from h0, which lives in another buffer.
+        let skip = usize::from(t0 == 0);
+        if t0 == 0 {
+            gemm(
+                dw,
+                g4,
+                hd,
+                true,
+                &dac[..b * g4],
+                b,
+                g4,
+                Trans::Yes,
+                self.h0,
+                b,
+                hd,
+                Trans::No,
+                T::one(),
+            );
+        }
+        let m = (n - skip) * b;
+        if m > 0 {
+            let start = if t0 == 0 { 0 } else { (t0 - 1) * b * hd };
+            gemm(
+                dw,
+                g4,
+                hd,
+                true,
+                &dac[skip * b * g4..],
+                m,
+                g4,
+                Trans::Yes,
+                &self.hs[start..start + m * hd],
+                m,
+                hd,
+                Trans::No,
+                T::one(),
+            );
+        }
+    }
+}
+
 impl<T: Real> CustomOp<T> for LstmSeqOp {
     fn name(&self) -> &'static str {
         "lstm_seq"
@@ -241,6 +414,8 @@ impl<T: Real> CustomOp<T> for LstmSeqOp {
         Ok(())
     }
 
+    /// The reverse chunk loop: per chunk (last first), the reverse recurrence of its steps, then
+    /// its share of the parameter and input gradients; `h0`'s and `c0`'s gradients after it.
     fn backward(
         &self,
         ctx: &BackwardCtx<'_, T>,
@@ -250,166 +425,51 @@ impl<T: Real> CustomOp<T> for LstmSeqOp {
         let Some(dhs) = ctx.out_grad(0) else {
             return Ok(());
         };
-        let (x, h0, c0, wih, whh) = (
-            ctx.input(0),
-            ctx.input(1),
-            ctx.input(2),
-            ctx.input(3),
-            ctx.input(4),
-        );
-        let hs = ctx.output(0).as_slice();
-        let sv = ctx.saved(0).as_slice();
-        let cs = ctx.saved(1).as_slice();
+        let (x, h0) = (ctx.input(0), ctx.input(1));
         let (b, hd) = h0.shape();
         let (tb, i_dim) = x.shape();
+        let tape = LstmTape {
+            x: x.as_slice(),
+            h0: h0.as_slice(),
+            c0: ctx.input(2).as_slice(),
+            wih: ctx.input(3).as_slice(),
+            whh: ctx.input(4).as_slice(),
+            hs: ctx.output(0).as_slice(),
+            sv: ctx.saved(0).as_slice(),
+            cs: ctx.saved(1).as_slice(),
+            dhs: dhs.as_slice(),
+            b,
+            hd,
+            i_dim,
+        };
         let t_len = tb / b;
-        let g4 = 4 * hd;
         let bh = b * hd;
         let ch = self.chunk_steps(b).min(t_len);
-        let mut da = ws.take(ch * b * g4);
-        let mut dh = ws.take(bh);
-        // Gradients reaching h_t and c_t from step t + 1 (zero after the last step).
-        let mut carry_h = ws.take_zeroed(bh);
-        let mut carry_c = ws.take_zeroed(bh);
-        let mut next_c = ws.take(bh);
-        let dhs = dhs.as_slice();
-        let chunks = t_len.div_ceil(ch);
-        for k in (0..chunks).rev() {
+        let mut sc = LstmScratch {
+            da: ws.take(ch * b * 4 * hd),
+            dh: ws.take(bh),
+            carry_h: ws.take_zeroed(bh),
+            carry_c: ws.take_zeroed(bh),
+            next_c: ws.take(bh),
+        };
+        for k in (0..t_len.div_ceil(ch)).rev() {
             let t0 = k * ch;
             let n = ch.min(t_len - t0);
-            for t in (t0..t0 + n).rev() {
-                for ((d, a), c) in dh.iter_mut().zip(&dhs[t * bh..(t + 1) * bh]).zip(&carry_h) {
-                    *d = *a + *c;
-                }
-                let cprev = if t == 0 {
-                    c0.as_slice()
-                } else {
-                    &cs[(t - 1) * bh..t * bh]
-                };
-                let da_t = &mut da[(t - t0) * b * g4..(t - t0 + 1) * b * g4];
-                backward_kernel(
-                    &sv[t * b * 5 * hd..(t + 1) * b * 5 * hd],
-                    cprev,
-                    &dh,
-                    &carry_c,
-                    da_t,
-                    &mut next_c,
-                    hd,
-                );
-                std::mem::swap(&mut carry_c, &mut next_c);
-                gemm(
-                    &mut carry_h,
-                    b,
-                    hd,
-                    false,
-                    da_t,
-                    b,
-                    g4,
-                    Trans::No,
-                    whh.as_slice(),
-                    g4,
-                    hd,
-                    Trans::No,
-                    T::one(),
-                );
-            }
+            tape.chunk_recurrence_backward(t0, n, &mut sc);
             // This chunk's share of the non-recurrent gradients, while its buffers are in cache.
-            let rows = n * b;
-            let dac = &da[..rows * g4];
-            let xc = &x.as_slice()[t0 * b * i_dim..(t0 + n) * b * i_dim];
-            if let Some(dx) = g.get_mut(0) {
-                let dxc = &mut dx[t0 * b * i_dim..(t0 + n) * b * i_dim];
-                gemm(
-                    dxc,
-                    rows,
-                    i_dim,
-                    true,
-                    dac,
-                    rows,
-                    g4,
-                    Trans::No,
-                    wih.as_slice(),
-                    g4,
-                    i_dim,
-                    Trans::No,
-                    T::one(),
-                );
-            }
-            if let Some(dw) = g.get_mut(3) {
-                gemm(
-                    dw,
-                    g4,
-                    i_dim,
-                    true,
-                    dac,
-                    rows,
-                    g4,
-                    Trans::Yes,
-                    xc,
-                    rows,
-                    i_dim,
-                    Trans::No,
-                    T::one(),
-                );
-            }
-            if let Some(dw) = g.get_mut(4) {
-                // H_prev of this chunk is H's rows from (t0 − 1)·B on (contiguous), except that
-                // step 0 starts from h0, which lives in another buffer.
-                let skip = usize::from(t0 == 0);
-                if t0 == 0 {
-                    gemm(
-                        dw,
-                        g4,
-                        hd,
-                        true,
-                        &dac[..b * g4],
-                        b,
-                        g4,
-                        Trans::Yes,
-                        h0.as_slice(),
-                        b,
-                        hd,
-                        Trans::No,
-                        T::one(),
-                    );
-                }
-                let m = (n - skip) * b;
-                if m > 0 {
-                    let start = if t0 == 0 { 0 } else { (t0 - 1) * bh };
-                    gemm(
-                        dw,
-                        g4,
-                        hd,
-                        true,
-                        &dac[skip * b * g4..],
-                        m,
-                        g4,
-                        Trans::Yes,
-                        &hs[start..start + m * hd],
-                        m,
-                        hd,
-                        Trans::No,
-                        T::one(),
-                    );
-                }
-            }
-            for i in [5, 6] {
-                if let Some(db) = g.get_mut(i) {
-                    col_sums_into(db, dac);
-                }
-            }
+            tape.chunk_param_grads(t0, n, &sc.da[..n * b * 4 * hd], g);
         }
         if let Some(dh0) = g.get_mut(1) {
-            for (d, c) in dh0.iter_mut().zip(&carry_h) {
+            for (d, c) in dh0.iter_mut().zip(&sc.carry_h) {
                 *d += *c;
             }
         }
         if let Some(dc0) = g.get_mut(2) {
-            for (d, c) in dc0.iter_mut().zip(&carry_c) {
+            for (d, c) in dc0.iter_mut().zip(&sc.carry_c) {
                 *d += *c;
             }
         }
-        for v in [da, dh, carry_h, carry_c, next_c] {
+        for v in [sc.da, sc.dh, sc.carry_h, sc.carry_c, sc.next_c] {
             ws.give(v);
         }
         Ok(())
