@@ -121,15 +121,10 @@ impl SlowFilter {
     }
 
     /// `X`, `Y` (with action abstraction) and, below the top, `C`, from their inputs.
-    #[allow(clippy::type_complexity)]
     fn transitions<'a, T: Real>(
         &self,
         input: impl Fn(SlowIn) -> TensorRef<'a, T>,
-    ) -> mts3_belief::Result<(
-        FactorizedTransition<T>,
-        Option<FactorizedTransition<T>>,
-        Option<FactorizedTransition<T>>,
-    )> {
+    ) -> mts3_belief::Result<SlowTransitions<T>> {
         let x = FactorizedTransition::new(input(SlowIn::X).as_slice(), self.m)?;
         let y = match self.action_abstraction {
             true => Some(FactorizedTransition::new(
@@ -145,7 +140,7 @@ impl SlowFilter {
             )?),
             None => None,
         };
-        Ok((x, y, c))
+        Ok(SlowTransitions { x, y, c })
     }
 
     /// Copies window `k` of a time-major `T·B × width` tensor into set layout `B × H × width`.
@@ -189,6 +184,536 @@ impl SlowFilter {
     }
 }
 
+/// The slow filter's transitions: `X`, `Y` (with action abstraction) and, below the top, `C`.
+struct SlowTransitions<T> {
+    x: FactorizedTransition<T>,
+    y: Option<FactorizedTransition<T>>,
+    c: Option<FactorizedTransition<T>>,
+}
+
+/// The six output buffers of the forward pass, in [`SlowOut`] order.
+struct SlowOutBufs<'o, T> {
+    pm: &'o mut [T],
+    pc: &'o mut [T],
+    qm: &'o mut [T],
+    qc: &'o mut [T],
+    am: &'o mut [T],
+    av: &'o mut [T],
+}
+
+/// Per-window buffers of the forward pass, allocated once before the window loop.
+struct SlowForwardScratch<T> {
+    /// The aggregation prior `N(0, 1)` of the abstract action (`N(0, 0)` without actions).
+    act_prior_mean: Vec<T>,
+    act_prior_var: Vec<T>,
+    /// Window `k`'s abstract observations and mask in set layout `B × H × ·`.
+    set_obs: Vec<T>,
+    set_var: Vec<T>,
+    set_mask: Vec<bool>,
+    /// Window `k+1`'s abstract actions in set layout.
+    set_act: Vec<T>,
+    set_act_var: Vec<T>,
+}
+
+/// The gradient accumulators of the backward pass, summed over all windows and written to the
+/// inputs after the reverse loop.
+struct SlowGrads<T> {
+    beta: Vec<T>,
+    nu: Vec<T>,
+    alpha: Vec<T>,
+    rho: Vec<T>,
+    s: Vec<T>,
+    upper_m: Vec<T>,
+    upper_c: Vec<T>,
+    x: TransitionGrad<T>,
+    y: TransitionGrad<T>,
+    c: TransitionGrad<T>,
+}
+
+/// Per-window buffers of the backward pass, allocated once before the reverse loop.
+struct SlowBackwardScratch<T> {
+    /// Window `k`'s abstract observations and mask, and their adjoints, in set layout.
+    set_obs: Vec<T>,
+    set_var: Vec<T>,
+    set_gobs: Vec<T>,
+    set_gvar: Vec<T>,
+    set_mask: Vec<bool>,
+    /// Window `k+1`'s abstract actions and their adjoints in set layout.
+    set_act: Vec<T>,
+    set_act_var: Vec<T>,
+    set_gact: Vec<T>,
+    set_gact_var: Vec<T>,
+    /// The aggregation prior `N(0, 1)`.
+    act_prior_mean: Vec<T>,
+    act_prior_var: Vec<T>,
+    /// ∂L/∂prior_{k+1}.
+    g_prior_next_m: Vec<T>,
+    g_prior_next_c: Vec<T>,
+    /// ∂L/∂posterior_k.
+    g_post_m: Vec<T>,
+    g_post_c: Vec<T>,
+    /// ∂L/∂ of the abstract action into window `k+1`.
+    g_act_m: Vec<T>,
+    g_act_v: Vec<T>,
+    /// ∂L/∂prior_k from update `k`, carried to the predict of window `k−1`.
+    carry_m: Vec<T>,
+    carry_c: Vec<T>,
+    /// The aggregation prior N(0, 1) is a constant: its gradient is dropped.
+    g_act_prior_m: Vec<T>,
+    g_act_prior_v: Vec<T>,
+}
+
+/// Adds rows `k·n..(k+1)·n` of an output gradient (when one reached the output) into `dst`.
+fn add_rows<T: Real>(g: &Option<TensorRef<'_, T>>, k: usize, n: usize, dst: &mut [T]) {
+    if let Some(g) = g {
+        add_into(dst, &g.as_slice()[k * n..(k + 1) * n]);
+    }
+}
+
+impl SlowFilter {
+    /// The per-window buffers of the forward pass.
+    fn forward_scratch<T: Real>(&self, has_action: bool) -> SlowForwardScratch<T> {
+        let (b, m, h) = (self.batch, self.m, self.window);
+        let (n2, ow) = (b * 2 * m, self.obs_width());
+        SlowForwardScratch {
+            act_prior_mean: vec![T::zero(); n2],
+            act_prior_var: vec![if has_action { T::one() } else { T::zero() }; n2],
+            set_obs: vec![T::zero(); b * h * ow],
+            set_var: vec![T::zero(); b * h * ow],
+            set_act: vec![T::zero(); b * h * 2 * m],
+            set_act_var: vec![T::zero(); b * h * 2 * m],
+            set_mask: vec![false; b * h],
+        }
+    }
+
+    /// The task update of window `k` (docs/math.md §8): the set update of prior `k` with the
+    /// window's observed abstract observations into posterior `k`, then the divergence check.
+    fn update_forward<T: Real>(
+        &self,
+        ins: &Inputs<'_, T>,
+        k: usize,
+        o: &mut SlowOutBufs<'_, T>,
+        sc: &mut SlowForwardScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let (b, m, ow) = (self.batch, self.m, self.obs_width());
+        let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let get = |i: SlowIn| ins.get(self.pos(i));
+        self.gather(get(SlowIn::Beta).as_slice(), ow, k, &mut sc.set_obs);
+        self.gather(get(SlowIn::Nu).as_slice(), ow, k, &mut sc.set_var);
+        self.gather_mask(k, &mut sc.set_mask);
+        let update = if self.memory {
+            set_update
+        } else {
+            diagonal_set_update
+        };
+        update(
+            BeliefRef::new(&o.pm[k * n2..(k + 1) * n2], &o.pc[k * n3..(k + 1) * n3], m)
+                .map_err(&err)?,
+            &sc.set_obs,
+            &sc.set_var,
+            Some(&sc.set_mask),
+            BeliefMut::new(
+                &mut o.qm[k * n2..(k + 1) * n2],
+                &mut o.qc[k * n3..(k + 1) * n3],
+                m,
+            )
+            .map_err(&err)?,
+        )
+        .map_err(&err)?;
+        // An overflowed task belief poisons every later window: stop at the first, where
+        // the model can still say which window it was.
+        self.divergence.check(
+            OP,
+            k,
+            &[
+                (&o.pm[k * n2..(k + 1) * n2], 2 * m),
+                (&o.qm[k * n2..(k + 1) * n2], 2 * m),
+            ],
+            &[
+                (&o.pc[k * n3..(k + 1) * n3], 3 * m),
+                (&o.qc[k * n3..(k + 1) * n3], 3 * m),
+            ],
+        )
+    }
+
+    /// The transition into window `k+1` (docs/math.md §9): the abstract action (Bayesian
+    /// aggregation of window `k+1`'s `(α, ρ)` from the prior `N(0, 1)`), then the task predict
+    /// `X·l + Y·α (+ C·upper)` from posterior `k` into prior `k+1`.
+    fn predict_forward<T: Real>(
+        &self,
+        ins: &Inputs<'_, T>,
+        k: usize,
+        tr: &SlowTransitions<T>,
+        o: &mut SlowOutBufs<'_, T>,
+        sc: &mut SlowForwardScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let (b, m) = (self.batch, self.m);
+        let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let get = |i: SlowIn| ins.get(self.pos(i));
+        let (am_k, av_k) = (
+            &mut o.am[(k + 1) * n2..(k + 2) * n2],
+            &mut o.av[(k + 1) * n2..(k + 2) * n2],
+        );
+        if tr.y.is_some() {
+            self.gather(get(SlowIn::Alpha).as_slice(), 2 * m, k + 1, &mut sc.set_act);
+            self.gather(
+                get(SlowIn::Rho).as_slice(),
+                2 * m,
+                k + 1,
+                &mut sc.set_act_var,
+            );
+            bayesian_aggregation(
+                DiagRef::new(&sc.act_prior_mean, &sc.act_prior_var).map_err(&err)?,
+                &sc.set_act,
+                &sc.set_act_var,
+                None,
+                b,
+                DiagMut::new(am_k, av_k).map_err(&err)?,
+            )
+            .map_err(&err)?;
+        }
+        let post = BeliefRef::new(&o.qm[k * n2..(k + 1) * n2], &o.qc[k * n3..(k + 1) * n3], m)
+            .map_err(&err)?;
+        let (_, tail_m) = o.pm.split_at_mut((k + 1) * n2);
+        let (_, tail_c) = o.pc.split_at_mut((k + 1) * n3);
+        let prior = BeliefMut::new(&mut tail_m[..n2], &mut tail_c[..n3], m).map_err(&err)?;
+        let action = DiagRef::new(
+            &o.am[(k + 1) * n2..(k + 2) * n2],
+            &o.av[(k + 1) * n2..(k + 2) * n2],
+        )
+        .map_err(&err)?;
+        let upper = match &tr.c {
+            Some(cm) => {
+                let ku = self.upper_index(k);
+                Some(UpperTask {
+                    c: cm,
+                    task: BeliefRef::new(
+                        &get(SlowIn::UpperMean).as_slice()[ku * n2..(ku + 1) * n2],
+                        &get(SlowIn::UpperCov).as_slice()[ku * n3..(ku + 1) * n3],
+                        m,
+                    )
+                    .map_err(&err)?,
+                })
+            }
+            None => None,
+        };
+        let action = tr.y.as_ref().map(|y| ActionTerm {
+            y,
+            action,
+            covariance: !self.drop_action_covariance,
+        });
+        task_predict_general(post, action, upper, get(SlowIn::S).as_slice(), &tr.x, prior)
+            .map_err(&err)?;
+        if !self.memory {
+            diagonal_projection(&mut tail_c[..n3], m).map_err(&err)?;
+        }
+        Ok(())
+    }
+
+    /// The gradient accumulators and per-window buffers of the backward pass, allocated once.
+    fn backward_buffers<T: Real>(
+        &self,
+        n_up: usize,
+        ws: &mut Pool<T>,
+    ) -> (SlowGrads<T>, SlowBackwardScratch<T>) {
+        let (b, m, h) = (self.batch, self.m, self.window);
+        let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let (tb, ow) = (self.steps * b, self.obs_width());
+        let grads = SlowGrads {
+            beta: ws.take_zeroed(tb * ow),
+            nu: ws.take_zeroed(tb * ow),
+            alpha: ws.take_zeroed(tb * 2 * m),
+            rho: ws.take_zeroed(tb * 2 * m),
+            s: vec![T::zero(); 2 * m],
+            upper_m: vec![T::zero(); n_up * n2],
+            upper_c: vec![T::zero(); n_up * n3],
+            x: TransitionGrad::zeros(m),
+            y: TransitionGrad::zeros(m),
+            c: TransitionGrad::zeros(m),
+        };
+        let scratch = SlowBackwardScratch {
+            set_obs: ws.take_zeroed(b * h * ow),
+            set_var: ws.take_zeroed(b * h * ow),
+            set_gobs: ws.take_zeroed(b * h * ow),
+            set_gvar: ws.take_zeroed(b * h * ow),
+            set_act: ws.take_zeroed(b * h * 2 * m),
+            set_act_var: ws.take_zeroed(b * h * 2 * m),
+            set_gact: ws.take_zeroed(b * h * 2 * m),
+            set_gact_var: ws.take_zeroed(b * h * 2 * m),
+            set_mask: vec![false; b * h],
+            act_prior_mean: vec![T::zero(); n2],
+            act_prior_var: vec![T::one(); n2],
+            g_prior_next_m: vec![T::zero(); n2],
+            g_prior_next_c: vec![T::zero(); n3],
+            g_post_m: vec![T::zero(); n2],
+            g_post_c: vec![T::zero(); n3],
+            g_act_m: vec![T::zero(); n2],
+            g_act_v: vec![T::zero(); n2],
+            carry_m: vec![T::zero(); n2],
+            carry_c: vec![T::zero(); n3],
+            g_act_prior_m: vec![T::zero(); n2],
+            g_act_prior_v: vec![T::zero(); n2],
+        };
+        (grads, scratch)
+    }
+
+    /// Seeds the adjoints of window `k`'s transition: ∂L/∂posterior_k from its output gradient
+    /// and, below the last window, ∂L/∂prior_{k+1} (its output gradient plus the carry from
+    /// update `k+1`, through the diagonal projection without memory) and ∂L/∂ of the abstract
+    /// action into window `k+1`.
+    fn seed_window_adjoints<T: Real>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        k: usize,
+        last: bool,
+        sc: &mut SlowBackwardScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let (b, m) = (self.batch, self.m);
+        let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let g_of = |j: SlowOut| ctx.out_grad(j.at());
+        sc.g_post_m.fill(T::zero());
+        sc.g_post_c.fill(T::zero());
+        add_rows(&g_of(SlowOut::PostMean), k, n2, &mut sc.g_post_m);
+        add_rows(&g_of(SlowOut::PostCov), k, n3, &mut sc.g_post_c);
+        if last {
+            return Ok(());
+        }
+        // ∂L/∂prior_{k+1}: its output gradient plus the carry from update k+1.
+        sc.g_prior_next_m.copy_from_slice(&sc.carry_m);
+        sc.g_prior_next_c.copy_from_slice(&sc.carry_c);
+        add_rows(&g_of(SlowOut::PriorMean), k + 1, n2, &mut sc.g_prior_next_m);
+        add_rows(&g_of(SlowOut::PriorCov), k + 1, n3, &mut sc.g_prior_next_c);
+        if !self.memory {
+            // The prior was projected to σs = 0 after the predict.
+            diagonal_projection_backward(&mut sc.g_prior_next_c, m).map_err(op_err(OP))?;
+        }
+        sc.g_act_m.fill(T::zero());
+        sc.g_act_v.fill(T::zero());
+        add_rows(&g_of(SlowOut::ActionMean), k + 1, n2, &mut sc.g_act_m);
+        add_rows(&g_of(SlowOut::ActionVar), k + 1, n2, &mut sc.g_act_v);
+        Ok(())
+    }
+
+    /// Inverts the task predict into window `k+1` (`X·l + Y·α (+ C·upper)`): from ∂L/∂prior_{k+1}
+    /// into ∂L/∂posterior_k, ∂L/∂ of the abstract action, of the upper task and of `X`, `Y`,
+    /// `C`, `S`.
+    fn task_predict_backward<T: Real>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        k: usize,
+        tr: &SlowTransitions<T>,
+        g: &mut SlowGrads<T>,
+        sc: &mut SlowBackwardScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let (b, m) = (self.batch, self.m);
+        let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let input = |i: SlowIn| ctx.input(self.pos(i));
+        let output = |j: SlowOut| ctx.output(j.at());
+        let post = BeliefRef::new(
+            &output(SlowOut::PostMean).as_slice()[k * n2..(k + 1) * n2],
+            &output(SlowOut::PostCov).as_slice()[k * n3..(k + 1) * n3],
+            m,
+        )
+        .map_err(&err)?;
+        let action = DiagRef::new(
+            &output(SlowOut::ActionMean).as_slice()[(k + 1) * n2..(k + 2) * n2],
+            &output(SlowOut::ActionVar).as_slice()[(k + 1) * n2..(k + 2) * n2],
+        )
+        .map_err(&err)?;
+        let ku = self.upper_index(k);
+        let (upper, grad_upper) = match &tr.c {
+            Some(cm) => (
+                Some(UpperTask {
+                    c: cm,
+                    task: BeliefRef::new(
+                        &input(SlowIn::UpperMean).as_slice()[ku * n2..(ku + 1) * n2],
+                        &input(SlowIn::UpperCov).as_slice()[ku * n3..(ku + 1) * n3],
+                        m,
+                    )
+                    .map_err(&err)?,
+                }),
+                Some(UpperTaskGrad {
+                    c: &mut g.c,
+                    task: BeliefMut::new(
+                        &mut g.upper_m[ku * n2..(ku + 1) * n2],
+                        &mut g.upper_c[ku * n3..(ku + 1) * n3],
+                        m,
+                    )
+                    .map_err(&err)?,
+                }),
+            ),
+            None => (None, None),
+        };
+        let action = tr.y.as_ref().map(|y| {
+            (
+                ActionTerm {
+                    y,
+                    action,
+                    covariance: !self.drop_action_covariance,
+                },
+                ActionTermGrad {
+                    y: &mut g.y,
+                    mean: &mut sc.g_act_m,
+                    var: &mut sc.g_act_v,
+                },
+            )
+        });
+        task_predict_general_backward(
+            post,
+            action,
+            upper,
+            &tr.x,
+            BeliefRef::new(&sc.g_prior_next_m, &sc.g_prior_next_c, m).map_err(&err)?,
+            BeliefMut::new(&mut sc.g_post_m, &mut sc.g_post_c, m).map_err(&err)?,
+            grad_upper,
+            &mut g.s,
+            &mut g.x,
+        )
+        .map_err(&err)
+    }
+
+    /// Inverts the abstract action of window `k+1` (the Bayesian aggregation of its `(α, ρ)`):
+    /// from ∂L/∂ of the action into ∂L/∂α, ∂L/∂ρ of the window's steps.
+    fn action_backward<T: Real>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        k: usize,
+        g: &mut SlowGrads<T>,
+        sc: &mut SlowBackwardScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let m = self.m;
+        let input = |i: SlowIn| ctx.input(self.pos(i));
+        // The abstract action of window k+1.
+        self.gather(
+            input(SlowIn::Alpha).as_slice(),
+            2 * m,
+            k + 1,
+            &mut sc.set_act,
+        );
+        self.gather(
+            input(SlowIn::Rho).as_slice(),
+            2 * m,
+            k + 1,
+            &mut sc.set_act_var,
+        );
+        sc.set_gact.fill(T::zero());
+        sc.set_gact_var.fill(T::zero());
+        bayesian_aggregation_backward(
+            DiagRef::new(&sc.act_prior_mean, &sc.act_prior_var).map_err(&err)?,
+            &sc.set_act,
+            &sc.set_act_var,
+            None,
+            self.batch,
+            DiagRef::new(&sc.g_act_m, &sc.g_act_v).map_err(&err)?,
+            DiagMut::new(&mut sc.g_act_prior_m, &mut sc.g_act_prior_v).map_err(&err)?,
+            &mut sc.set_gact,
+            &mut sc.set_gact_var,
+        )
+        .map_err(&err)?;
+        self.scatter_add(&sc.set_gact, 2 * m, k + 1, &mut g.alpha);
+        self.scatter_add(&sc.set_gact_var, 2 * m, k + 1, &mut g.rho);
+        Ok(())
+    }
+
+    /// Inverts the task update of window `k` (the set update): from ∂L/∂posterior_k into
+    /// ∂L/∂β, ∂L/∂ν of the window's steps and the carry ∂L/∂prior_k.
+    fn task_update_backward<T: Real>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        k: usize,
+        g: &mut SlowGrads<T>,
+        sc: &mut SlowBackwardScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let (b, m, ow) = (self.batch, self.m, self.obs_width());
+        let (n2, n3) = (b * 2 * m, b * 3 * m);
+        let input = |i: SlowIn| ctx.input(self.pos(i));
+        let (pm, pc) = (
+            ctx.output(SlowOut::PriorMean.at()),
+            ctx.output(SlowOut::PriorCov.at()),
+        );
+        self.gather(input(SlowIn::Beta).as_slice(), ow, k, &mut sc.set_obs);
+        self.gather(input(SlowIn::Nu).as_slice(), ow, k, &mut sc.set_var);
+        self.gather_mask(k, &mut sc.set_mask);
+        sc.set_gobs.fill(T::zero());
+        sc.set_gvar.fill(T::zero());
+        sc.carry_m.fill(T::zero());
+        sc.carry_c.fill(T::zero());
+        let update_backward = if self.memory {
+            set_update_backward
+        } else {
+            diagonal_set_update_backward
+        };
+        update_backward(
+            BeliefRef::new(
+                &pm.as_slice()[k * n2..(k + 1) * n2],
+                &pc.as_slice()[k * n3..(k + 1) * n3],
+                m,
+            )
+            .map_err(&err)?,
+            &sc.set_obs,
+            &sc.set_var,
+            Some(&sc.set_mask),
+            BeliefRef::new(&sc.g_post_m, &sc.g_post_c, m).map_err(&err)?,
+            BeliefMut::new(&mut sc.carry_m, &mut sc.carry_c, m).map_err(&err)?,
+            &mut sc.set_gobs,
+            &mut sc.set_gvar,
+        )
+        .map_err(&err)?;
+        self.scatter_add(&sc.set_gobs, ow, k, &mut g.beta);
+        self.scatter_add(&sc.set_gvar, ow, k, &mut g.nu);
+        Ok(())
+    }
+
+    /// Writes the accumulated gradients into the inputs' buffers: `β`, `ν`, `X`, `S`, then with
+    /// action abstraction `α`, `ρ`, `Y`, then below the top the upper task and `C`.
+    fn write_input_grads<T: Real>(
+        &self,
+        tr: &SlowTransitions<T>,
+        g: &mut SlowGrads<T>,
+        grads: &mut InGrads<'_, T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let gx = g.x.finish(&tr.x).map_err(&err)?.to_vec();
+        add_input_grads(
+            grads,
+            &[
+                (self.pos(SlowIn::Beta), &g.beta[..]),
+                (self.pos(SlowIn::Nu), &g.nu[..]),
+                (self.pos(SlowIn::X), &gx[..]),
+                (self.pos(SlowIn::S), &g.s[..]),
+            ],
+        );
+        if let Some(y) = &tr.y {
+            let gy = g.y.finish(y).map_err(&err)?;
+            add_input_grads(
+                grads,
+                &[
+                    (self.pos(SlowIn::Alpha), &g.alpha[..]),
+                    (self.pos(SlowIn::Rho), &g.rho[..]),
+                    (self.pos(SlowIn::Y), gy),
+                ],
+            );
+        }
+        if let Some(cm) = &tr.c {
+            let gcm = g.c.finish(cm).map_err(&err)?;
+            add_input_grads(
+                grads,
+                &[
+                    (self.pos(SlowIn::UpperMean), &g.upper_m[..]),
+                    (self.pos(SlowIn::UpperCov), &g.upper_c[..]),
+                    (self.pos(SlowIn::C), gcm),
+                ],
+            );
+        }
+        Ok(())
+    }
+}
+
 impl<T: Real> CustomOp<T> for SlowFilter {
     fn name(&self) -> &'static str {
         OP
@@ -201,11 +726,11 @@ impl<T: Real> CustomOp<T> for SlowFilter {
     fn forward(&self, ins: &Inputs<'_, T>, out: &mut Outputs<'_, T>) -> mts3_nn::Result<()> {
         self.check(ins)?;
         let err = op_err(OP);
-        let (b, m, h, nk) = (self.batch, self.m, self.window, self.windows());
+        let (b, m, nk) = (self.batch, self.m, self.windows());
         let (n2, n3) = (b * 2 * m, b * 3 * m);
-        let get = |i: SlowIn| ins.get(self.pos(i));
-        let (x, y, cm) = self.transitions(get).map_err(&err)?;
-        let s_noise = get(SlowIn::S);
+        let tr = self
+            .transitions(|i: SlowIn| ins.get(self.pos(i)))
+            .map_err(&err)?;
         let init = Belief::isotropic(
             b,
             m,
@@ -214,14 +739,7 @@ impl<T: Real> CustomOp<T> for SlowFilter {
             T::from_f64(self.init.1),
         )
         .map_err(&err)?;
-        let act_prior_mean = vec![T::zero(); n2];
-        let act_prior_var = vec![if y.is_some() { T::one() } else { T::zero() }; n2];
-        let ow = self.obs_width();
-        let mut set_obs = vec![T::zero(); b * h * ow];
-        let mut set_var = vec![T::zero(); b * h * ow];
-        let mut set_act = vec![T::zero(); b * h * 2 * m];
-        let mut set_act_var = vec![T::zero(); b * h * 2 * m];
-        let mut set_mask = vec![false; b * h];
+        let mut sc = self.forward_scratch(tr.y.is_some());
         for o in SlowOut::ALL {
             out.alloc(nk * b, o.cols(m));
         }
@@ -229,114 +747,31 @@ impl<T: Real> CustomOp<T> for SlowFilter {
         let [pm, pc, qm, qc, am, av] = outs else {
             unreachable!("six outputs were allocated")
         };
-        let (pm, pc, qm, qc, am, av) = (
-            pm.as_mut_slice(),
-            pc.as_mut_slice(),
-            qm.as_mut_slice(),
-            qc.as_mut_slice(),
-            am.as_mut_slice(),
-            av.as_mut_slice(),
-        );
-        pm[..n2].copy_from_slice(init.mean());
-        pc[..n3].copy_from_slice(init.cov());
-        am[..n2].copy_from_slice(&act_prior_mean);
-        av[..n2].copy_from_slice(&act_prior_var);
+        let mut o = SlowOutBufs {
+            pm: pm.as_mut_slice(),
+            pc: pc.as_mut_slice(),
+            qm: qm.as_mut_slice(),
+            qc: qc.as_mut_slice(),
+            am: am.as_mut_slice(),
+            av: av.as_mut_slice(),
+        };
+        o.pm[..n2].copy_from_slice(init.mean());
+        o.pc[..n3].copy_from_slice(init.cov());
+        o.am[..n2].copy_from_slice(&sc.act_prior_mean);
+        o.av[..n2].copy_from_slice(&sc.act_prior_var);
         for k in 0..nk {
-            self.gather(get(SlowIn::Beta).as_slice(), ow, k, &mut set_obs);
-            self.gather(get(SlowIn::Nu).as_slice(), ow, k, &mut set_var);
-            self.gather_mask(k, &mut set_mask);
-            let update = if self.memory {
-                set_update
-            } else {
-                diagonal_set_update
-            };
-            update(
-                BeliefRef::new(&pm[k * n2..(k + 1) * n2], &pc[k * n3..(k + 1) * n3], m)
-                    .map_err(&err)?,
-                &set_obs,
-                &set_var,
-                Some(&set_mask),
-                BeliefMut::new(
-                    &mut qm[k * n2..(k + 1) * n2],
-                    &mut qc[k * n3..(k + 1) * n3],
-                    m,
-                )
-                .map_err(&err)?,
-            )
-            .map_err(&err)?;
-            // An overflowed task belief poisons every later window: stop at the first, where
-            // the model can still say which window it was.
-            self.divergence.check(
-                OP,
-                k,
-                &[
-                    (&pm[k * n2..(k + 1) * n2], 2 * m),
-                    (&qm[k * n2..(k + 1) * n2], 2 * m),
-                ],
-                &[
-                    (&pc[k * n3..(k + 1) * n3], 3 * m),
-                    (&qc[k * n3..(k + 1) * n3], 3 * m),
-                ],
-            )?;
+            self.update_forward(ins, k, &mut o, &mut sc)?;
             if k + 1 == nk {
                 break;
             }
-            let (am_k, av_k) = (
-                &mut am[(k + 1) * n2..(k + 2) * n2],
-                &mut av[(k + 1) * n2..(k + 2) * n2],
-            );
-            if y.is_some() {
-                self.gather(get(SlowIn::Alpha).as_slice(), 2 * m, k + 1, &mut set_act);
-                self.gather(get(SlowIn::Rho).as_slice(), 2 * m, k + 1, &mut set_act_var);
-                bayesian_aggregation(
-                    DiagRef::new(&act_prior_mean, &act_prior_var).map_err(&err)?,
-                    &set_act,
-                    &set_act_var,
-                    None,
-                    b,
-                    DiagMut::new(am_k, av_k).map_err(&err)?,
-                )
-                .map_err(&err)?;
-            }
-            let post = BeliefRef::new(&qm[k * n2..(k + 1) * n2], &qc[k * n3..(k + 1) * n3], m)
-                .map_err(&err)?;
-            let (_, tail_m) = pm.split_at_mut((k + 1) * n2);
-            let (_, tail_c) = pc.split_at_mut((k + 1) * n3);
-            let prior = BeliefMut::new(&mut tail_m[..n2], &mut tail_c[..n3], m).map_err(&err)?;
-            let action = DiagRef::new(
-                &am[(k + 1) * n2..(k + 2) * n2],
-                &av[(k + 1) * n2..(k + 2) * n2],
-            )
-            .map_err(&err)?;
-            let upper = match &cm {
-                Some(cm) => {
-                    let ku = self.upper_index(k);
-                    Some(UpperTask {
-                        c: cm,
-                        task: BeliefRef::new(
-                            &get(SlowIn::UpperMean).as_slice()[ku * n2..(ku + 1) * n2],
-                            &get(SlowIn::UpperCov).as_slice()[ku * n3..(ku + 1) * n3],
-                            m,
-                        )
-                        .map_err(&err)?,
-                    })
-                }
-                None => None,
-            };
-            let action = y.as_ref().map(|y| ActionTerm {
-                y,
-                action,
-                covariance: !self.drop_action_covariance,
-            });
-            task_predict_general(post, action, upper, s_noise.as_slice(), &x, prior)
-                .map_err(&err)?;
-            if !self.memory {
-                diagonal_projection(&mut tail_c[..n3], m).map_err(&err)?;
-            }
+            self.predict_forward(ins, k, &tr, &mut o, &mut sc)?;
         }
         Ok(())
     }
 
+    /// The reverse window loop: per window `k` (last first), seed the adjoints, invert the task
+    /// predict into window `k+1` and its abstract action, then the task update of window `k`;
+    /// the accumulated parameter and input gradients are written after the loop.
     fn backward(
         &self,
         ctx: &BackwardCtx<'_, T>,
@@ -344,246 +779,41 @@ impl<T: Real> CustomOp<T> for SlowFilter {
         ws: &mut Pool<T>,
     ) -> mts3_nn::Result<()> {
         let err = op_err(OP);
-        let (b, m, h, nk) = (self.batch, self.m, self.window, self.windows());
-        let (n2, n3) = (b * 2 * m, b * 3 * m);
-        let tb = self.steps * b;
-        let input = |i: SlowIn| ctx.input(self.pos(i));
-        let output = |j: SlowOut| ctx.output(j.at());
-        let (x, y, cm) = self.transitions(input).map_err(&err)?;
-        let n_up = if cm.is_some() {
-            input(SlowIn::UpperMean).rows() / b
+        let nk = self.windows();
+        let tr = self
+            .transitions(|i: SlowIn| ctx.input(self.pos(i)))
+            .map_err(&err)?;
+        let n_up = if tr.c.is_some() {
+            ctx.input(self.pos(SlowIn::UpperMean)).rows() / self.batch
         } else {
             0
         };
-        let (pm, pc, qm, qc, am, av) = (
-            output(SlowOut::PriorMean),
-            output(SlowOut::PriorCov),
-            output(SlowOut::PostMean),
-            output(SlowOut::PostCov),
-            output(SlowOut::ActionMean),
-            output(SlowOut::ActionVar),
-        );
-        let out_g = SlowOut::ALL.map(|j| ctx.out_grad(j.at()));
-        let g_of = |j: SlowOut| &out_g[j.at()];
-        let act_prior_mean = vec![T::zero(); n2];
-        let act_prior_var = vec![T::one(); n2];
-        let ow = self.obs_width();
-        let mut g_beta = ws.take_zeroed(tb * ow);
-        let mut g_nu = ws.take_zeroed(tb * ow);
-        let mut g_alpha = ws.take_zeroed(tb * 2 * m);
-        let mut g_rho = ws.take_zeroed(tb * 2 * m);
-        let mut g_s = vec![T::zero(); 2 * m];
-        let mut g_up_m = vec![T::zero(); n_up * n2];
-        let mut g_up_c = vec![T::zero(); n_up * n3];
-        let (mut gx, mut gy, mut gc) = (
-            TransitionGrad::zeros(m),
-            TransitionGrad::zeros(m),
-            TransitionGrad::zeros(m),
-        );
-        let mut set_obs = ws.take_zeroed(b * h * ow);
-        let mut set_var = ws.take_zeroed(b * h * ow);
-        let mut set_gobs = ws.take_zeroed(b * h * ow);
-        let mut set_gvar = ws.take_zeroed(b * h * ow);
-        let mut set_act = ws.take_zeroed(b * h * 2 * m);
-        let mut set_act_var = ws.take_zeroed(b * h * 2 * m);
-        let mut set_gact = ws.take_zeroed(b * h * 2 * m);
-        let mut set_gact_var = ws.take_zeroed(b * h * 2 * m);
-        let mut set_mask = vec![false; b * h];
-        let (mut g_prior_next_m, mut g_prior_next_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
-        let (mut g_post_m, mut g_post_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
-        let (mut g_act_m, mut g_act_v) = (vec![T::zero(); n2], vec![T::zero(); n2]);
-        let (mut carry_m, mut carry_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
-        // The aggregation prior N(0, 1) is a constant: its gradient is dropped.
-        let (mut g_act_prior_m, mut g_act_prior_v) = (vec![T::zero(); n2], vec![T::zero(); n2]);
-        let rows = |g: &Option<TensorRef<'_, T>>, k: usize, n: usize, dst: &mut [T]| {
-            if let Some(g) = g {
-                add_into(dst, &g.as_slice()[k * n..(k + 1) * n]);
-            }
-        };
+        let (mut g, mut sc) = self.backward_buffers(n_up, ws);
         for k in (0..nk).rev() {
-            g_post_m.fill(T::zero());
-            g_post_c.fill(T::zero());
-            rows(g_of(SlowOut::PostMean), k, n2, &mut g_post_m);
-            rows(g_of(SlowOut::PostCov), k, n3, &mut g_post_c);
-            if k + 1 < nk {
-                // ∂L/∂prior_{k+1}: its output gradient plus the carry from update k+1.
-                g_prior_next_m.copy_from_slice(&carry_m);
-                g_prior_next_c.copy_from_slice(&carry_c);
-                rows(g_of(SlowOut::PriorMean), k + 1, n2, &mut g_prior_next_m);
-                rows(g_of(SlowOut::PriorCov), k + 1, n3, &mut g_prior_next_c);
-                if !self.memory {
-                    // The prior was projected to σs = 0 after the predict.
-                    diagonal_projection_backward(&mut g_prior_next_c, m).map_err(&err)?;
-                }
-                g_act_m.fill(T::zero());
-                g_act_v.fill(T::zero());
-                rows(g_of(SlowOut::ActionMean), k + 1, n2, &mut g_act_m);
-                rows(g_of(SlowOut::ActionVar), k + 1, n2, &mut g_act_v);
-                let post = BeliefRef::new(
-                    &qm.as_slice()[k * n2..(k + 1) * n2],
-                    &qc.as_slice()[k * n3..(k + 1) * n3],
-                    m,
-                )
-                .map_err(&err)?;
-                let action = DiagRef::new(
-                    &am.as_slice()[(k + 1) * n2..(k + 2) * n2],
-                    &av.as_slice()[(k + 1) * n2..(k + 2) * n2],
-                )
-                .map_err(&err)?;
-                let ku = self.upper_index(k);
-                let (upper, grad_upper) = match &cm {
-                    Some(cm) => (
-                        Some(UpperTask {
-                            c: cm,
-                            task: BeliefRef::new(
-                                &input(SlowIn::UpperMean).as_slice()[ku * n2..(ku + 1) * n2],
-                                &input(SlowIn::UpperCov).as_slice()[ku * n3..(ku + 1) * n3],
-                                m,
-                            )
-                            .map_err(&err)?,
-                        }),
-                        Some(UpperTaskGrad {
-                            c: &mut gc,
-                            task: BeliefMut::new(
-                                &mut g_up_m[ku * n2..(ku + 1) * n2],
-                                &mut g_up_c[ku * n3..(ku + 1) * n3],
-                                m,
-                            )
-                            .map_err(&err)?,
-                        }),
-                    ),
-                    None => (None, None),
-                };
-                let action = y.as_ref().map(|y| {
-                    (
-                        ActionTerm {
-                            y,
-                            action,
-                            covariance: !self.drop_action_covariance,
-                        },
-                        ActionTermGrad {
-                            y: &mut gy,
-                            mean: &mut g_act_m,
-                            var: &mut g_act_v,
-                        },
-                    )
-                });
-                task_predict_general_backward(
-                    post,
-                    action,
-                    upper,
-                    &x,
-                    BeliefRef::new(&g_prior_next_m, &g_prior_next_c, m).map_err(&err)?,
-                    BeliefMut::new(&mut g_post_m, &mut g_post_c, m).map_err(&err)?,
-                    grad_upper,
-                    &mut g_s,
-                    &mut gx,
-                )
-                .map_err(&err)?;
-                if y.is_some() {
-                    // The abstract action of window k+1.
-                    self.gather(input(SlowIn::Alpha).as_slice(), 2 * m, k + 1, &mut set_act);
-                    self.gather(
-                        input(SlowIn::Rho).as_slice(),
-                        2 * m,
-                        k + 1,
-                        &mut set_act_var,
-                    );
-                    set_gact.fill(T::zero());
-                    set_gact_var.fill(T::zero());
-                    bayesian_aggregation_backward(
-                        DiagRef::new(&act_prior_mean, &act_prior_var).map_err(&err)?,
-                        &set_act,
-                        &set_act_var,
-                        None,
-                        b,
-                        DiagRef::new(&g_act_m, &g_act_v).map_err(&err)?,
-                        DiagMut::new(&mut g_act_prior_m, &mut g_act_prior_v).map_err(&err)?,
-                        &mut set_gact,
-                        &mut set_gact_var,
-                    )
-                    .map_err(&err)?;
-                    self.scatter_add(&set_gact, 2 * m, k + 1, &mut g_alpha);
-                    self.scatter_add(&set_gact_var, 2 * m, k + 1, &mut g_rho);
+            let last = k + 1 == nk;
+            self.seed_window_adjoints(ctx, k, last, &mut sc)?;
+            if !last {
+                self.task_predict_backward(ctx, k, &tr, &mut g, &mut sc)?;
+                if tr.y.is_some() {
+                    self.action_backward(ctx, k, &mut g, &mut sc)?;
                 }
             }
-            // The task update of window k.
-            self.gather(input(SlowIn::Beta).as_slice(), ow, k, &mut set_obs);
-            self.gather(input(SlowIn::Nu).as_slice(), ow, k, &mut set_var);
-            self.gather_mask(k, &mut set_mask);
-            set_gobs.fill(T::zero());
-            set_gvar.fill(T::zero());
-            carry_m.fill(T::zero());
-            carry_c.fill(T::zero());
-            let update_backward = if self.memory {
-                set_update_backward
-            } else {
-                diagonal_set_update_backward
-            };
-            update_backward(
-                BeliefRef::new(
-                    &pm.as_slice()[k * n2..(k + 1) * n2],
-                    &pc.as_slice()[k * n3..(k + 1) * n3],
-                    m,
-                )
-                .map_err(&err)?,
-                &set_obs,
-                &set_var,
-                Some(&set_mask),
-                BeliefRef::new(&g_post_m, &g_post_c, m).map_err(&err)?,
-                BeliefMut::new(&mut carry_m, &mut carry_c, m).map_err(&err)?,
-                &mut set_gobs,
-                &mut set_gvar,
-            )
-            .map_err(&err)?;
-            self.scatter_add(&set_gobs, ow, k, &mut g_beta);
-            self.scatter_add(&set_gvar, ow, k, &mut g_nu);
+            self.task_update_backward(ctx, k, &mut g, &mut sc)?;
         }
-        let gx = gx.finish(&x).map_err(&err)?.to_vec();
-        add_input_grads(
-            grads,
-            &[
-                (self.pos(SlowIn::Beta), &g_beta[..]),
-                (self.pos(SlowIn::Nu), &g_nu[..]),
-                (self.pos(SlowIn::X), &gx[..]),
-                (self.pos(SlowIn::S), &g_s[..]),
-            ],
-        );
-        if let Some(y) = &y {
-            let gy = gy.finish(y).map_err(&err)?;
-            add_input_grads(
-                grads,
-                &[
-                    (self.pos(SlowIn::Alpha), &g_alpha[..]),
-                    (self.pos(SlowIn::Rho), &g_rho[..]),
-                    (self.pos(SlowIn::Y), gy),
-                ],
-            );
-        }
-        if let Some(cm) = &cm {
-            let gcm = gc.finish(cm).map_err(&err)?;
-            add_input_grads(
-                grads,
-                &[
-                    (self.pos(SlowIn::UpperMean), &g_up_m[..]),
-                    (self.pos(SlowIn::UpperCov), &g_up_c[..]),
-                    (self.pos(SlowIn::C), gcm),
-                ],
-            );
-        }
+        self.write_input_grads(&tr, &mut g, grads)?;
         for v in [
-            g_beta,
-            g_nu,
-            g_alpha,
-            g_rho,
-            set_obs,
-            set_var,
-            set_gobs,
-            set_gvar,
-            set_act,
-            set_act_var,
-            set_gact,
-            set_gact_var,
+            g.beta,
+            g.nu,
+            g.alpha,
+            g.rho,
+            sc.set_obs,
+            sc.set_var,
+            sc.set_gobs,
+            sc.set_gvar,
+            sc.set_act,
+            sc.set_act_var,
+            sc.set_gact,
+            sc.set_gact_var,
         ] {
             ws.give(v);
         }
