@@ -115,6 +115,308 @@ impl FastFilter {
     }
 }
 
+/// The gradient accumulators of the backward pass, summed over all steps and written to the
+/// inputs after the reverse loop.
+struct FastGrads<T> {
+    w: Vec<T>,
+    r: Vec<T>,
+    ctl: Vec<T>,
+    q: Vec<T>,
+    task_m: Vec<T>,
+    task_c: Vec<T>,
+    /// Number of task windows (rows of the task beliefs over `B`).
+    n_task: usize,
+    /// ∂L/∂prior of every step and the summed one of every window: `∂L/∂A` and `∂L/∂C` are
+    /// then one product each over all rows after the loop, not an outer product per step
+    /// (with the few rows of a micro-batch, those dominated the filter's backward).
+    all_gm: Vec<T>,
+    all_gc: Vec<T>,
+    win_all_gm: Vec<T>,
+    win_all_gc: Vec<T>,
+    a: TransitionGrad<T>,
+    c: TransitionGrad<T>,
+}
+
+/// Per-step buffers of the backward pass, allocated once before the reverse loop.
+struct FastScratch<T> {
+    /// The initial belief, the prior that step 0's update read.
+    init: Belief<T>,
+    /// ∂L/∂prior_t in total.
+    tot_m: Vec<T>,
+    tot_c: Vec<T>,
+    /// ∂L/∂posterior_t.
+    post_m: Vec<T>,
+    post_c: Vec<T>,
+    /// ∂L/∂prior_t from update `t`, carried to the predict of step `t−1`.
+    carry_m: Vec<T>,
+    carry_c: Vec<T>,
+    /// ∂L/∂prior summed over the steps of the current window so far.
+    win_gm: Vec<T>,
+    win_gc: Vec<T>,
+}
+
+impl FastFilter {
+    /// The gradient accumulators and per-step buffers of the backward pass, allocated once.
+    fn backward_buffers<T: Real>(
+        &self,
+        n_task: usize,
+        ws: &mut Pool<T>,
+    ) -> mts3_nn::Result<(FastGrads<T>, FastScratch<T>)> {
+        let (b, m, steps) = (self.batch, self.m, self.steps);
+        let (n1, n2, n3) = (b * self.obs_width(), b * 2 * m, b * 3 * m);
+        let init = Belief::isotropic(
+            b,
+            m,
+            T::zero(),
+            T::from_f64(self.init.0),
+            T::from_f64(self.init.1),
+        )
+        .map_err(op_err(OP))?;
+        let grads = FastGrads {
+            w: ws.take_zeroed(steps * n1),
+            r: ws.take_zeroed(steps * n1),
+            ctl: ws.take_zeroed(steps * n2),
+            q: vec![T::zero(); 2 * m],
+            task_m: ws.take_zeroed(n_task * n2),
+            task_c: ws.take_zeroed(n_task * n3),
+            n_task,
+            all_gm: ws.take(steps * n2),
+            all_gc: ws.take(steps * n3),
+            win_all_gm: ws.take_zeroed(n_task * n2),
+            win_all_gc: ws.take_zeroed(n_task * n3),
+            a: TransitionGrad::zeros(m),
+            c: TransitionGrad::zeros(m),
+        };
+        let scratch = FastScratch {
+            init,
+            tot_m: vec![T::zero(); n2],
+            tot_c: vec![T::zero(); n3],
+            post_m: vec![T::zero(); n2],
+            post_c: vec![T::zero(); n3],
+            carry_m: vec![T::zero(); n2],
+            carry_c: vec![T::zero(); n3],
+            win_gm: vec![T::zero(); n2],
+            win_gc: vec![T::zero(); n3],
+        };
+        Ok((grads, scratch))
+    }
+
+    /// Seeds the adjoints of step `t`: ∂L/∂prior_t from the decoder, plus from step `t+1`'s
+    /// update unless `t+1` starts a window (truncated back-propagation, docs/math.md (M25)),
+    /// through the diagonal projection without memory; ∂L/∂posterior_t from its output
+    /// gradient. ∂L/∂prior_t is kept for the parameter gradients after the loop.
+    fn seed_step_adjoints<T: Real>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        t: usize,
+        g: &mut FastGrads<T>,
+        sc: &mut FastScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let (n2, n3) = (self.batch * 2 * self.m, self.batch * 3 * self.m);
+        let out_grad = |j: FastOut| ctx.out_grad(j.at());
+        // ∂L/∂prior_t: from the decoder, plus from step t+1's update unless t+1 starts a
+        // window (truncated back-propagation).
+        let cut = t + 1 == self.steps || (self.truncate > 0 && (t + 1) % self.truncate == 0);
+        if cut {
+            sc.tot_m.fill(T::zero());
+            sc.tot_c.fill(T::zero());
+        } else {
+            sc.tot_m.copy_from_slice(&sc.carry_m);
+            sc.tot_c.copy_from_slice(&sc.carry_c);
+        }
+        if let Some(gr) = &out_grad(FastOut::PriorMean) {
+            add_into(&mut sc.tot_m, &gr.as_slice()[t * n2..(t + 1) * n2]);
+        }
+        if let Some(gr) = &out_grad(FastOut::PriorCov) {
+            add_into(&mut sc.tot_c, &gr.as_slice()[t * n3..(t + 1) * n3]);
+        }
+        if !self.memory {
+            // The prior was projected to σs = 0 after the predict.
+            diagonal_projection_backward(&mut sc.tot_c, self.m).map_err(op_err(OP))?;
+        }
+        sc.post_m.fill(T::zero());
+        sc.post_c.fill(T::zero());
+        if let Some(gr) = &out_grad(FastOut::PostMean) {
+            add_into(&mut sc.post_m, &gr.as_slice()[t * n2..(t + 1) * n2]);
+        }
+        if let Some(gr) = &out_grad(FastOut::PostCov) {
+            add_into(&mut sc.post_c, &gr.as_slice()[t * n3..(t + 1) * n3]);
+        }
+        g.all_gm[t * n2..(t + 1) * n2].copy_from_slice(&sc.tot_m);
+        g.all_gc[t * n3..(t + 1) * n3].copy_from_slice(&sc.tot_c);
+        Ok(())
+    }
+
+    /// Inverts the task term `C·task`, `fact(C, Σtask)` of step `t`'s predict into ∂L/∂task of
+    /// window `⌊t/H⌋`. The term is linear in the prior's gradient and constant over the window:
+    /// the gradient is summed over the window, one backward product per window (at its first
+    /// step, which the reverse loop reaches last).
+    fn task_term_backward<T: Real>(
+        &self,
+        t: usize,
+        cm: &FactorizedTransition<T>,
+        g: &mut FastGrads<T>,
+        sc: &mut FastScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let (m, k) = (self.m, t / self.window);
+        let (n2, n3) = (self.batch * 2 * m, self.batch * 3 * m);
+        add_into(&mut sc.win_gm, &sc.tot_m);
+        add_into(&mut sc.win_gc, &sc.tot_c);
+        if t % self.window != 0 {
+            return Ok(());
+        }
+        task_term_backward_input(
+            cm,
+            BeliefRef::new(&sc.win_gm, &sc.win_gc, m).map_err(&err)?,
+            BeliefMut::new(
+                &mut g.task_m[k * n2..(k + 1) * n2],
+                &mut g.task_c[k * n3..(k + 1) * n3],
+                m,
+            )
+            .map_err(&err)?,
+        )
+        .map_err(&err)?;
+        g.win_all_gm[k * n2..(k + 1) * n2].copy_from_slice(&sc.win_gm);
+        g.win_all_gc[k * n3..(k + 1) * n3].copy_from_slice(&sc.win_gc);
+        sc.win_gm.fill(T::zero());
+        sc.win_gc.fill(T::zero());
+        Ok(())
+    }
+
+    /// Inverts step `t`'s predict (the part that reaches its inputs, not `A`): from ∂L/∂prior
+    /// into ∂L/∂posterior_t, ∂L/∂b(a_t) and ∂L/∂q.
+    fn predict_backward<T: Real>(
+        &self,
+        t: usize,
+        a: &FactorizedTransition<T>,
+        g: &mut FastGrads<T>,
+        sc: &mut FastScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let n2 = self.batch * 2 * self.m;
+        fast_predict_backward_input(
+            a,
+            BeliefRef::new(&sc.tot_m, &sc.tot_c, self.m).map_err(&err)?,
+            BeliefMut::new(&mut sc.post_m, &mut sc.post_c, self.m).map_err(&err)?,
+            &mut g.ctl[t * n2..(t + 1) * n2],
+            &mut g.q,
+        )
+        .map_err(&err)
+    }
+
+    /// Inverts step `t`'s observation update: from ∂L/∂posterior_t into ∂L/∂w_t, ∂L/∂r_t and
+    /// the carry ∂L/∂ of the prior it read.
+    fn update_backward<T: Real>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        t: usize,
+        g: &mut FastGrads<T>,
+        sc: &mut FastScratch<T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let (b, m) = (self.batch, self.m);
+        let (n1, n2, n3) = (b * self.obs_width(), b * 2 * m, b * 3 * m);
+        let (w, r) = (ctx.input(FastIn::W.at()), ctx.input(FastIn::R.at()));
+        let (pm, pc) = (
+            ctx.output(FastOut::PriorMean.at()),
+            ctx.output(FastOut::PriorCov.at()),
+        );
+        let prior_in = if t == 0 {
+            sc.init.view()
+        } else {
+            BeliefRef::new(
+                &pm.as_slice()[(t - 1) * n2..t * n2],
+                &pc.as_slice()[(t - 1) * n3..t * n3],
+                m,
+            )
+            .map_err(&err)?
+        };
+        sc.carry_m.fill(T::zero());
+        sc.carry_c.fill(T::zero());
+        let update_backward = if self.memory {
+            observation_update_backward
+        } else {
+            diagonal_observation_update_backward
+        };
+        update_backward(
+            prior_in,
+            &w.as_slice()[t * n1..(t + 1) * n1],
+            &r.as_slice()[t * n1..(t + 1) * n1],
+            Some(&self.observed[t * b..(t + 1) * b]),
+            BeliefRef::new(&sc.post_m, &sc.post_c, m).map_err(&err)?,
+            BeliefMut::new(&mut sc.carry_m, &mut sc.carry_c, m).map_err(&err)?,
+            &mut g.w[t * n1..(t + 1) * n1],
+            &mut g.r[t * n1..(t + 1) * n1],
+        )
+        .map_err(&err)
+    }
+
+    /// The parameter gradients after the loop, one product each over all rows: `∂L/∂A` from the
+    /// posteriors and ∂L/∂prior of every step, `∂L/∂C` from the task beliefs and ∂L/∂prior
+    /// summed per window; then writes every input's gradient.
+    fn write_input_grads<T: Real>(
+        &self,
+        ctx: &BackwardCtx<'_, T>,
+        a: &FactorizedTransition<T>,
+        cm: Option<&FactorizedTransition<T>>,
+        g: &mut FastGrads<T>,
+        grads: &mut InGrads<'_, T>,
+    ) -> mts3_nn::Result<()> {
+        let err = op_err(OP);
+        let m = self.m;
+        let (qm, qc) = (
+            ctx.output(FastOut::PostMean.at()),
+            ctx.output(FastOut::PostCov.at()),
+        );
+        // Step t's predict read the posterior of step t: the rows line up.
+        fast_predict_backward_params(
+            a,
+            BeliefRef::new(qm.as_slice(), qc.as_slice(), m).map_err(&err)?,
+            BeliefRef::new(&g.all_gm, &g.all_gc, m).map_err(&err)?,
+            &mut g.a,
+        )
+        .map_err(&err)?;
+        let ga = g.a.finish(a).map_err(&err)?;
+        add_input_grads(
+            grads,
+            &[
+                (FastIn::W.at(), &g.w[..]),
+                (FastIn::R.at(), &g.r[..]),
+                (FastIn::Control.at(), &g.ctl[..]),
+                (FastIn::A.at(), ga),
+                (FastIn::Q.at(), &g.q[..]),
+            ],
+        );
+        if let Some(cm) = cm {
+            let (n2, n3) = (self.batch * 2 * m, self.batch * 3 * m);
+            let n_task = g.n_task;
+            // Windows the loop did not reach (none when H divides T) keep a zero gradient.
+            let (tm, tc) = (
+                ctx.input(FastIn::TaskMean.at()).as_slice(),
+                ctx.input(FastIn::TaskCov.at()).as_slice(),
+            );
+            task_term_backward_params(
+                cm,
+                BeliefRef::new(&tm[..n_task * n2], &tc[..n_task * n3], m).map_err(&err)?,
+                BeliefRef::new(&g.win_all_gm, &g.win_all_gc, m).map_err(&err)?,
+                &mut g.c,
+            )
+            .map_err(&err)?;
+            let gcm = g.c.finish(cm).map_err(&err)?;
+            add_input_grads(
+                grads,
+                &[
+                    (FastIn::TaskMean.at(), &g.task_m[..]),
+                    (FastIn::TaskCov.at(), &g.task_c[..]),
+                    (FastIn::C.at(), gcm),
+                ],
+            );
+        }
+        Ok(())
+    }
+}
+
 impl<T: Real> CustomOp<T> for FastFilter {
     fn name(&self) -> &'static str {
         OP
@@ -228,6 +530,9 @@ impl<T: Real> CustomOp<T> for FastFilter {
         Ok(())
     }
 
+    /// The reverse time loop (docs/math.md (M23) inverted): per step `t` (last first), seed the
+    /// adjoints, invert the task term and the predict, then the observation update; the
+    /// parameter gradients are one product each after the loop.
     fn backward(
         &self,
         ctx: &BackwardCtx<'_, T>,
@@ -235,194 +540,34 @@ impl<T: Real> CustomOp<T> for FastFilter {
         ws: &mut Pool<T>,
     ) -> mts3_nn::Result<()> {
         let err = op_err(OP);
-        let (b, m, steps) = (self.batch, self.m, self.steps);
-        let (n1, n2, n3) = (b * self.obs_width(), b * 2 * m, b * 3 * m);
-        let input = |i: FastIn| ctx.input(i.at());
-        let output = |j: FastOut| ctx.output(j.at());
-        let out_grad = |j: FastOut| ctx.out_grad(j.at());
-        let (w, r) = (input(FastIn::W), input(FastIn::R));
-        let (a, cm) = self.transitions(input).map_err(&err)?;
-        let init = Belief::isotropic(
-            b,
-            m,
-            T::zero(),
-            T::from_f64(self.init.0),
-            T::from_f64(self.init.1),
-        )
-        .map_err(&err)?;
-        let (pm, pc, qm, qc) = (
-            output(FastOut::PriorMean),
-            output(FastOut::PriorCov),
-            output(FastOut::PostMean),
-            output(FastOut::PostCov),
-        );
-        let (gpm, gpc, gqm, gqc) = (
-            out_grad(FastOut::PriorMean),
-            out_grad(FastOut::PriorCov),
-            out_grad(FastOut::PostMean),
-            out_grad(FastOut::PostCov),
-        );
+        let (a, cm) = self
+            .transitions(|i: FastIn| ctx.input(i.at()))
+            .map_err(&err)?;
         let n_task = if self.has_task {
-            input(FastIn::TaskMean).rows() / b
+            ctx.input(FastIn::TaskMean.at()).rows() / self.batch
         } else {
             0
         };
-        // Gradient accumulators, allocated once per backward pass.
-        let mut gw = ws.take_zeroed(steps * n1);
-        let mut gr = ws.take_zeroed(steps * n1);
-        let mut gctl = ws.take_zeroed(steps * n2);
-        let mut gq = vec![T::zero(); 2 * m];
-        let mut gtm = ws.take_zeroed(n_task * n2);
-        let mut gtc = ws.take_zeroed(n_task * n3);
-        // ∂L/∂prior of every step and the summed one of every window: `∂L/∂A` and `∂L/∂C` are
-        // then one product each over all rows after the loop, not an outer product per step
-        // (with the few rows of a micro-batch, those dominated the filter's backward).
-        let mut all_gm = ws.take(steps * n2);
-        let mut all_gc = ws.take(steps * n3);
-        let mut win_all_gm = ws.take_zeroed(n_task * n2);
-        let mut win_all_gc = ws.take_zeroed(n_task * n3);
-        let mut ga = TransitionGrad::zeros(m);
-        let mut gc = TransitionGrad::zeros(m);
-        let (mut tot_m, mut tot_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
-        let (mut post_m, mut post_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
-        let (mut carry_m, mut carry_c) = (vec![T::zero(); n2], vec![T::zero(); n3]);
-        let (mut win_gm, mut win_gc) = (vec![T::zero(); n2], vec![T::zero(); n3]);
-        for t in (0..steps).rev() {
-            // ∂L/∂prior_t: from the decoder, plus from step t+1's update unless t+1 starts a
-            // window (truncated back-propagation).
-            let cut = t + 1 == steps || (self.truncate > 0 && (t + 1) % self.truncate == 0);
-            if cut {
-                tot_m.fill(T::zero());
-                tot_c.fill(T::zero());
-            } else {
-                tot_m.copy_from_slice(&carry_m);
-                tot_c.copy_from_slice(&carry_c);
-            }
-            if let Some(g) = &gpm {
-                add_into(&mut tot_m, &g.as_slice()[t * n2..(t + 1) * n2]);
-            }
-            if let Some(g) = &gpc {
-                add_into(&mut tot_c, &g.as_slice()[t * n3..(t + 1) * n3]);
-            }
-            if !self.memory {
-                // The prior was projected to σs = 0 after the predict.
-                diagonal_projection_backward(&mut tot_c, m).map_err(&err)?;
-            }
-            post_m.fill(T::zero());
-            post_c.fill(T::zero());
-            if let Some(g) = &gqm {
-                add_into(&mut post_m, &g.as_slice()[t * n2..(t + 1) * n2]);
-            }
-            if let Some(g) = &gqc {
-                add_into(&mut post_c, &g.as_slice()[t * n3..(t + 1) * n3]);
-            }
-            all_gm[t * n2..(t + 1) * n2].copy_from_slice(&tot_m);
-            all_gc[t * n3..(t + 1) * n3].copy_from_slice(&tot_c);
-            let k = t / self.window;
-            // The task term is linear in the prior's gradient and constant over the window:
-            // sum the gradient over the window, one backward product per window.
+        let (mut g, mut sc) = self.backward_buffers(n_task, ws)?;
+        for t in (0..self.steps).rev() {
+            self.seed_step_adjoints(ctx, t, &mut g, &mut sc)?;
             if let Some(cm) = &cm {
-                add_into(&mut win_gm, &tot_m);
-                add_into(&mut win_gc, &tot_c);
-                if t % self.window == 0 {
-                    task_term_backward_input(
-                        cm,
-                        BeliefRef::new(&win_gm, &win_gc, m).map_err(&err)?,
-                        BeliefMut::new(
-                            &mut gtm[k * n2..(k + 1) * n2],
-                            &mut gtc[k * n3..(k + 1) * n3],
-                            m,
-                        )
-                        .map_err(&err)?,
-                    )
-                    .map_err(&err)?;
-                    win_all_gm[k * n2..(k + 1) * n2].copy_from_slice(&win_gm);
-                    win_all_gc[k * n3..(k + 1) * n3].copy_from_slice(&win_gc);
-                    win_gm.fill(T::zero());
-                    win_gc.fill(T::zero());
-                }
+                self.task_term_backward(t, cm, &mut g, &mut sc)?;
             }
-            fast_predict_backward_input(
-                &a,
-                BeliefRef::new(&tot_m, &tot_c, m).map_err(&err)?,
-                BeliefMut::new(&mut post_m, &mut post_c, m).map_err(&err)?,
-                &mut gctl[t * n2..(t + 1) * n2],
-                &mut gq,
-            )
-            .map_err(&err)?;
-            let prior_in = if t == 0 {
-                init.view()
-            } else {
-                BeliefRef::new(
-                    &pm.as_slice()[(t - 1) * n2..t * n2],
-                    &pc.as_slice()[(t - 1) * n3..t * n3],
-                    m,
-                )
-                .map_err(&err)?
-            };
-            carry_m.fill(T::zero());
-            carry_c.fill(T::zero());
-            let update_backward = if self.memory {
-                observation_update_backward
-            } else {
-                diagonal_observation_update_backward
-            };
-            update_backward(
-                prior_in,
-                &w.as_slice()[t * n1..(t + 1) * n1],
-                &r.as_slice()[t * n1..(t + 1) * n1],
-                Some(&self.observed[t * b..(t + 1) * b]),
-                BeliefRef::new(&post_m, &post_c, m).map_err(&err)?,
-                BeliefMut::new(&mut carry_m, &mut carry_c, m).map_err(&err)?,
-                &mut gw[t * n1..(t + 1) * n1],
-                &mut gr[t * n1..(t + 1) * n1],
-            )
-            .map_err(&err)?;
+            self.predict_backward(t, &a, &mut g, &mut sc)?;
+            self.update_backward(ctx, t, &mut g, &mut sc)?;
         }
-        // Step t's predict read the posterior of step t: the rows line up.
-        fast_predict_backward_params(
-            &a,
-            BeliefRef::new(qm.as_slice(), qc.as_slice(), m).map_err(&err)?,
-            BeliefRef::new(&all_gm, &all_gc, m).map_err(&err)?,
-            &mut ga,
-        )
-        .map_err(&err)?;
-        let ga = ga.finish(&a).map_err(&err)?;
-        add_input_grads(
-            grads,
-            &[
-                (FastIn::W.at(), &gw[..]),
-                (FastIn::R.at(), &gr[..]),
-                (FastIn::Control.at(), &gctl[..]),
-                (FastIn::A.at(), ga),
-                (FastIn::Q.at(), &gq[..]),
-            ],
-        );
-        if let Some(cm) = &cm {
-            // Windows the loop did not reach (none when H divides T) keep a zero gradient.
-            let (tm, tc) = (
-                input(FastIn::TaskMean).as_slice(),
-                input(FastIn::TaskCov).as_slice(),
-            );
-            task_term_backward_params(
-                cm,
-                BeliefRef::new(&tm[..n_task * n2], &tc[..n_task * n3], m).map_err(&err)?,
-                BeliefRef::new(&win_all_gm, &win_all_gc, m).map_err(&err)?,
-                &mut gc,
-            )
-            .map_err(&err)?;
-            let gcm = gc.finish(cm).map_err(&err)?;
-            add_input_grads(
-                grads,
-                &[
-                    (FastIn::TaskMean.at(), &gtm[..]),
-                    (FastIn::TaskCov.at(), &gtc[..]),
-                    (FastIn::C.at(), gcm),
-                ],
-            );
-        }
+        self.write_input_grads(ctx, &a, cm.as_ref(), &mut g, grads)?;
         for v in [
-            gw, gr, gctl, gtm, gtc, all_gm, all_gc, win_all_gm, win_all_gc,
+            g.w,
+            g.r,
+            g.ctl,
+            g.task_m,
+            g.task_c,
+            g.all_gm,
+            g.all_gc,
+            g.win_all_gm,
+            g.win_all_gc,
         ] {
             ws.give(v);
         }
