@@ -100,7 +100,8 @@ pub use cost::StepCost;
 use mts3_belief::{AggregationSums, FactorizedTransition, FastPredictTerm, RowTransition, SetSums};
 use mts3_nn::ParamId;
 
-use crate::model::Mts3;
+use crate::config::CheckedModelConfig;
+use crate::model::{Mts3, SlowLevel};
 use isa::{Advance, PushOne};
 use layers::{Dense, Encoder, elu1, value};
 use mts3_kernels::Isa;
@@ -153,6 +154,109 @@ struct SlowStage {
     act_mean: Vec<f32>,
     act_var: Vec<f32>,
     slots: usize,
+}
+
+/// A noise parameter after its positivity transform `elu(θ) + 1`.
+fn noise(store: &mts3_nn::ParamStore<f32>, id: ParamId) -> Result<Vec<f32>> {
+    Ok(value(store, id)?.iter().map(|&v| elu1(v)).collect())
+}
+
+/// Refuses what the streaming filter cannot run: a queue shorter than the top window, and the
+/// options that only the batch path supports.
+fn check_streamable(cfg: &CheckedModelConfig, capacity: usize) -> Result<()> {
+    let top = cfg.strides.last().copied().unwrap_or(1);
+    if capacity < top {
+        return Err(ModelError::Config {
+            field: "capacity",
+            reason: format!(
+                "{capacity} queued actions cannot hold a whole top window of {top} steps"
+            ),
+        });
+    }
+    if cfg.compat.task_posterior {
+        return Err(ModelError::Config {
+            field: "compat.task_posterior",
+            reason: "the task posterior of window k includes observations that arrive later \
+                     in the window, so a causal streaming filter cannot condition on it; use \
+                     the batch path (Mts3::forward)"
+                .into(),
+        });
+    }
+    if !cfg.memory {
+        return Err(ModelError::Config {
+            field: "memory",
+            reason: "the streaming filter runs the paper's model only; the memoryless \
+                     ablation (diagonal beliefs, H = I) runs on the batch path (Mts3::forward)"
+                .into(),
+        });
+    }
+    if !cfg.action_abstraction {
+        return Err(ModelError::Config {
+            field: "action_abstraction",
+            reason: "the streaming filter runs the paper's model only; the ablation without \
+                     action abstraction runs on the batch path (Mts3::forward)"
+                .into(),
+        });
+    }
+    Ok(())
+}
+
+/// Length of the shared scratch rows: the widest layer input or output of a step.
+fn scratch_width(cfg: &CheckedModelConfig) -> usize {
+    let n3 = 3 * cfg.latent;
+    [
+        cfg.encoder_hidden,
+        cfg.control_hidden,
+        cfg.abstract_hidden,
+        cfg.decoder_hidden,
+        cfg.obs_dim + 1,
+        cfg.act_dim + 1,
+        n3,
+    ]
+    .into_iter()
+    .max()
+    .unwrap_or(n3)
+}
+
+impl SlowStage {
+    /// Slow level `level` packed, with its state allocated for a queue of `capacity` actions.
+    fn new(
+        s: &mts3_nn::ParamStore<f32>,
+        level: &SlowLevel,
+        m: usize,
+        capacity: usize,
+    ) -> Result<Self> {
+        let (n2, n3) = (2 * m, 3 * m);
+        let h = level.stride;
+        let (Some(act_encoder), Some(y)) = (&level.act_encoder, level.y) else {
+            return Err(ModelError::Config {
+                field: "action_abstraction",
+                reason: "a slow level without abstract actions".into(),
+            });
+        };
+        let slots = capacity / h + 2;
+        Ok(SlowStage {
+            stride: h,
+            obs_enc: Encoder::new(s, &level.obs_encoder)?,
+            act_enc: Encoder::new(s, act_encoder)?,
+            x: transition(s, level.x, m)?,
+            y: transition(s, y, m)?,
+            c: level.c.map(|c| transition(s, c, m)).transpose()?,
+            noise: noise(s, level.noise)?,
+            prior_mean: vec![0.0; n2],
+            prior_cov: vec![0.0; n3],
+            next_mean: vec![0.0; n2],
+            next_cov: vec![0.0; n3],
+            post_mean: vec![0.0; n2],
+            post_cov: vec![0.0; n3],
+            has_post: false,
+            sums: SetSums::new(m),
+            act_sums: AggregationSums::new(&vec![0.0; n2], &vec![1.0; n2])?,
+            act_mean: vec![0.0; slots * n2],
+            act_var: vec![0.0; slots * n2],
+            slots,
+        })
+    }
 }
 
 /// The mean and covariance `[σu | σl | σs]` of one factorized belief (docs/math.md (M2)).
@@ -234,40 +338,7 @@ impl StreamingFilter {
     /// window). The weights are copied: later changes to `model` do not reach the filter.
     pub fn with_capacity(model: &Mts3<f32>, capacity: usize) -> Result<Self> {
         let cfg = model.config();
-        let top = cfg.strides.last().copied().unwrap_or(1);
-        if capacity < top {
-            return Err(ModelError::Config {
-                field: "capacity",
-                reason: format!(
-                    "{capacity} queued actions cannot hold a whole top window of {top} steps"
-                ),
-            });
-        }
-        if cfg.compat.task_posterior {
-            return Err(ModelError::Config {
-                field: "compat.task_posterior",
-                reason: "the task posterior of window k includes observations that arrive later \
-                         in the window, so a causal streaming filter cannot condition on it; use \
-                         the batch path (Mts3::forward)"
-                    .into(),
-            });
-        }
-        if !cfg.memory {
-            return Err(ModelError::Config {
-                field: "memory",
-                reason: "the streaming filter runs the paper's model only; the memoryless \
-                         ablation (diagonal beliefs, H = I) runs on the batch path (Mts3::forward)"
-                    .into(),
-            });
-        }
-        if !cfg.action_abstraction {
-            return Err(ModelError::Config {
-                field: "action_abstraction",
-                reason: "the streaming filter runs the paper's model only; the ablation without \
-                         action abstraction runs on the batch path (Mts3::forward)"
-                    .into(),
-            });
-        }
+        check_streamable(cfg, capacity)?;
         let s = &model.store;
         let m = cfg.latent;
         let (n2, n3) = (2 * m, 3 * m);
@@ -280,54 +351,14 @@ impl StreamingFilter {
             )),
             None => None,
         };
-        let noise =
-            |id| -> Result<Vec<f32>> { Ok(value(s, id)?.iter().map(|&v| elu1(v)).collect()) };
-        let mut slow = Vec::with_capacity(model.slow.len());
-        for level in &model.slow {
-            let h = level.stride;
-            let (Some(act_encoder), Some(y)) = (&level.act_encoder, level.y) else {
-                return Err(ModelError::Config {
-                    field: "action_abstraction",
-                    reason: "a slow level without abstract actions".into(),
-                });
-            };
-            let slots = capacity / h + 2;
-            slow.push(SlowStage {
-                stride: h,
-                obs_enc: Encoder::new(s, &level.obs_encoder)?,
-                act_enc: Encoder::new(s, act_encoder)?,
-                x: transition(s, level.x, m)?,
-                y: transition(s, y, m)?,
-                c: level.c.map(|c| transition(s, c, m)).transpose()?,
-                noise: noise(level.noise)?,
-                prior_mean: vec![0.0; n2],
-                prior_cov: vec![0.0; n3],
-                next_mean: vec![0.0; n2],
-                next_cov: vec![0.0; n3],
-                post_mean: vec![0.0; n2],
-                post_cov: vec![0.0; n3],
-                has_post: false,
-                sums: SetSums::new(m),
-                act_sums: AggregationSums::new(&vec![0.0; n2], &vec![1.0; n2])?,
-                act_mean: vec![0.0; slots * n2],
-                act_var: vec![0.0; slots * n2],
-                slots,
-            });
-        }
-        let widest = [
-            cfg.encoder_hidden,
-            cfg.control_hidden,
-            cfg.abstract_hidden,
-            cfg.decoder_hidden,
-            cfg.obs_dim + 1,
-            cfg.act_dim + 1,
-            n3,
-        ]
-        .into_iter()
-        .max()
-        .unwrap_or(n3);
+        let slow = model
+            .slow
+            .iter()
+            .map(|level| SlowStage::new(s, level, m, capacity))
+            .collect::<Result<Vec<_>>>()?;
+        let widest = scratch_width(cfg);
         let (init_v, init_s) = cfg.initial_belief();
-        let q = noise(f.noise)?;
+        let q = noise(s, f.noise)?;
         let mut filter = Self {
             m,
             obs_dim: cfg.obs_dim,
