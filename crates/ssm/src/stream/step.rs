@@ -58,11 +58,21 @@ impl StreamingFilter {
     #[inline(always)]
     pub(super) fn advance(&mut self, obs: Option<&[f32]>) {
         let t = self.t;
-        let (m, n2, d) = (self.m, 2 * self.m, self.obs_dim);
-        let idx = &mut self.idx;
+        self.begin_windows(t);
+        self.observe(t, obs);
+        self.predict(t);
+        self.decode();
+        self.end_windows(t);
+        self.t += 1;
+    }
 
-        // 1. Window boundaries, bottom level first: level i's new prior uses level i+1's prior
-        //    of the window just ended, before level i+1 itself moves on.
+    /// 1. Window boundaries, bottom level first: level i's new prior uses level i+1's prior of
+    ///    the window just ended, before level i+1 itself moves on; then the fast predict's task
+    ///    term of a new level-1 window. Inline into the caller's instruction-set copy, as every
+    ///    stage of [`Self::advance`].
+    #[inline(always)]
+    fn begin_windows(&mut self, t: usize) {
+        let n2 = 2 * self.m;
         for i in 0..self.slow.len() {
             let (lower, upper) = self.slow.split_at_mut(i + 1);
             let l = &mut lower[i];
@@ -96,8 +106,13 @@ impl StreamingFilter {
         {
             self.term.set(c, &l1.prior_mean, &l1.prior_cov, &self.q);
         }
+    }
 
-        // 2. Observation update (docs/math.md (M7)), and 3. the abstract observations' sums.
+    /// 2. Observation update (docs/math.md (M7)), and 3. the abstract observations' sums.
+    #[inline(always)]
+    fn observe(&mut self, t: usize, obs: Option<&[f32]>) {
+        let (m, d) = (self.m, self.obs_dim);
+        let idx = &mut self.idx;
         match obs {
             None => {
                 self.post_mean.copy_from_slice(&self.prior_mean);
@@ -128,8 +143,12 @@ impl StreamingFilter {
                 }
             }
         }
+    }
 
-        // 4. Task-conditional predict with a_t and the window's task term.
+    /// 4. Task-conditional predict with a_t and the window's task term.
+    #[inline(always)]
+    fn predict(&mut self, t: usize) {
+        let n2 = 2 * self.m;
         let slot = t % self.capacity;
         fast_predict_row(
             &self.a,
@@ -140,8 +159,12 @@ impl StreamingFilter {
             &mut self.prior_mean,
             &mut self.prior_cov,
         );
+    }
 
-        // 5. Decode the prior: the prediction of o_{t+1}.
+    /// 5. Decode the prior: the prediction of o_{t+1}.
+    #[inline(always)]
+    fn decode(&mut self) {
+        let idx = &mut self.idx;
         let h = &mut self.hidden[..self.dec_mean_hidden.output];
         self.dec_mean_hidden.forward(&self.prior_mean, idx, h);
         relu(h);
@@ -151,9 +174,12 @@ impl StreamingFilter {
         relu(h);
         self.dec_var_out.forward(h, idx, &mut self.pred_var);
         softplus_floor(&mut self.pred_var);
+    }
 
-        // 6. Window ends: the task update of each finished window (docs/math.md (M28)), and the
-        //    first part of the next window's task prior.
+    /// 6. Window ends: the task update of each finished window (docs/math.md (M28)), and the
+    ///    first part of the next window's task prior.
+    #[inline(always)]
+    fn end_windows(&mut self, t: usize) {
         for l in &mut self.slow {
             if (t + 1) % l.stride != 0 {
                 continue;
@@ -175,6 +201,5 @@ impl StreamingFilter {
                 &mut l.next_cov,
             );
         }
-        self.t += 1;
     }
 }
