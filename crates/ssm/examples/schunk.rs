@@ -26,10 +26,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use mts3_baselines::hold_last_observation;
-use mts3_data::{Dataset, load_schunk_split, schunk_split_file};
+use mts3_data::{Dataset, SchunkSplit, load_schunk_split, schunk_split_file};
 use mts3_metrics::{Bin, DataUnits, MetricsParams, Report, evaluate, evaluate_point};
 use mts3_ssm::{ModelConfig, Mts3};
-use mts3_train::{EpochLog, TrainConfig, predict, train};
+use mts3_train::{EpochLog, TrainConfig, TrainReport, predict, train};
 use serde::Serialize;
 
 /// Window length `H` (250 Hz · 0.3 s) and observed windows of the protocol.
@@ -176,8 +176,49 @@ struct TrainingSummary {
     best_val_nll: f64,
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+type AnyResult<T> = Result<T, Box<dyn std::error::Error>>;
+
+fn main() -> AnyResult<()> {
     let args = parse_args()?;
+    let (dir, split) = load_data(&args)?;
+    let (tr, va, te) = (
+        &split.normalized.train,
+        &split.normalized.validation,
+        &split.normalized.test,
+    );
+    let (name, model_config, train_config) = configs(&args, tr);
+    let mut model = Mts3::<f32>::new(model_config.clone().check()?, args.seed)?;
+    let (epochs, report, wall) = run_training(&mut model, &split, &args, name, &train_config)?;
+    let scores = score_test(&model, &split, &args, name)?;
+    std::fs::create_dir_all(&args.out)?;
+    let path = args.out.join(format!("{name}.json"));
+    let output = Output {
+        model: name,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        data: dir.display().to_string(),
+        windows: [tr.n_sequences(), va.n_sequences(), te.n_sequences()],
+        model_config: &model_config,
+        train_config: &train_config,
+        training: TrainingSummary {
+            wall_minutes: wall / 60.0,
+            epochs: report.epochs.len(),
+            steps: report.steps,
+            best_epoch: report.best_epoch,
+            best_val_nll: report.best_val_nll,
+        },
+        epochs,
+        future_leak_max_abs: scores.leak,
+        test: &scores.test,
+        hold_last_observation: &scores.baseline,
+    };
+    std::fs::write(&path, serde_json::to_string_pretty(&output)?)?;
+    println!("\nwrote {}", path.display());
+    Ok(())
+}
+
+/// The project's split of the Schunk data from `--schunk-dir`, else `MTS3_SCHUNK_DIR`, else the
+/// default folder; the folder it came from.
+fn load_data(args: &Args) -> AnyResult<(PathBuf, SchunkSplit)> {
     let dir = match args.schunk_dir.clone() {
         Some(d) => d,
         None => mts3_data::schunk_dir(None)
@@ -189,18 +230,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         &split.normalized.validation,
         &split.normalized.test,
     );
-    let t_len = tr.seq_len();
     println!(
-        "Schunk arm from {}: train {} / validation {} / test {} windows of T = {t_len} steps, \
+        "Schunk arm from {}: train {} / validation {} / test {} windows of T = {} steps, \
          {} observed and {} action channels",
         dir.display(),
         tr.n_sequences(),
         va.n_sequences(),
         te.n_sequences(),
+        tr.seq_len(),
         tr.obs_dim(),
         tr.act_dim()
     );
+    Ok((dir, split))
+}
 
+/// The model's name and the model and training configurations of the flags.
+fn configs(args: &Args, tr: &Dataset) -> (&'static str, ModelConfig, TrainConfig) {
     let (name, strides, tbptt) = match args.levels {
         2 => ("mts3", vec![H], 0),
         _ => ("one-level", vec![], H),
@@ -212,7 +257,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         tbptt,
         ..ModelConfig::default()
     };
-    let mut model = Mts3::<f32>::new(model_config.clone().check()?, args.seed)?;
     let train_config = TrainConfig {
         epochs: args.epochs,
         batch_size: args.batch,
@@ -223,23 +267,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         time_budget_s: args.minutes * 60.0,
         ..TrainConfig::default()
     };
+    (name, model_config, train_config)
+}
+
+/// Trains on the train split, selecting on the validation split, with a line per epoch; the
+/// epochs' records (with the machine's load), the report and the wall time in seconds.
+fn run_training(
+    model: &mut Mts3<f32>,
+    split: &SchunkSplit,
+    args: &Args,
+    name: &str,
+    train_config: &TrainConfig,
+) -> AnyResult<(Vec<EpochRecord>, TrainReport, f64)> {
     println!(
         "training {name} ({} level{}, m = {}, lr {}, batch {}, clip {}, {} threads) for at most \
          {} min",
         args.levels,
         if args.levels == 1 { "" } else { "s" },
-        model_config.latent,
+        model.config().latent,
         train_config.lr,
         train_config.batch_size,
         train_config.clip_norm,
         train_config.threads,
         args.minutes
     );
-
+    let (tr, va) = (&split.normalized.train, &split.normalized.validation);
     let start = Instant::now();
     let mut epochs = Vec::new();
     let mut best = f64::INFINITY;
-    let report = train(&mut model, tr, va, &train_config, |e| {
+    let report = train(model, tr, va, train_config, |e| {
         let load = load_average();
         let mark = if e.val_nll < best {
             best = e.val_nll;
@@ -272,9 +328,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         report.best_epoch,
         report.best_val_nll
     );
+    Ok((epochs, report, wall))
+}
 
-    // Test split, scored once with the selected parameters.
-    let pred = predict(&model, te, CONTEXT_WINDOWS, args.threads)?;
+/// What the test split scored: the model, the hold-last-observation baseline on the same steps
+/// and the future-leak check.
+struct TestScores {
+    test: Report,
+    baseline: Report,
+    leak: f32,
+}
+
+/// Scores the test split once with the selected parameters, and prints the tables.
+fn score_test(
+    model: &Mts3<f32>,
+    split: &SchunkSplit,
+    args: &Args,
+    name: &str,
+) -> AnyResult<TestScores> {
+    let te = &split.normalized.test;
+    let t_len = te.seq_len();
+    let pred = predict(model, te, CONTEXT_WINDOWS, args.threads)?;
     let n = te.n_sequences();
     let (layout, context) = (pred.layout, pred.context);
     assert_eq!(context, CONTEXT_WINDOWS * H);
@@ -292,7 +366,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         std: &split.normalizer.targets.std,
     });
     let test = evaluate(&pred, &targets, &scored, stats, &metrics)?;
-    let leak = future_leak(&model, te, context, args.threads, &pred.mean)?;
+    let leak = future_leak(model, te, context, args.threads, &pred.mean)?;
     println!(
         "leak check: future observations and targets of the test windows replaced by 0 change \
          the predicted means by at most {leak:e} (normalized)"
@@ -308,29 +382,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     print!("{}", test.to_markdown());
     println!("\n### hold the last observation, same steps\n");
     print!("{}", baseline.to_markdown());
-
-    std::fs::create_dir_all(&args.out)?;
-    let path = args.out.join(format!("{name}.json"));
-    let output = Output {
-        model: name,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
-        data: dir.display().to_string(),
-        windows: [tr.n_sequences(), va.n_sequences(), n],
-        model_config: &model_config,
-        train_config: &train_config,
-        training: TrainingSummary {
-            wall_minutes: wall / 60.0,
-            epochs: report.epochs.len(),
-            steps: report.steps,
-            best_epoch: report.best_epoch,
-            best_val_nll: report.best_val_nll,
-        },
-        epochs,
-        future_leak_max_abs: leak,
-        test: &test,
-        hold_last_observation: &baseline,
-    };
-    std::fs::write(&path, serde_json::to_string_pretty(&output)?)?;
-    println!("\nwrote {}", path.display());
-    Ok(())
+    Ok(TestScores {
+        test,
+        baseline,
+        leak,
+    })
 }
