@@ -3,7 +3,8 @@
 //! `cargo run -p mts3-plots --release --example plots -- OUTDIR` (prints each PNG's path and the time
 //! to render and write both files).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use mts3_plots::{Chart, Curve, PredictionPlot, plot_charts, plot_curves, plot_prediction};
 
@@ -47,17 +48,35 @@ fn synthetic(t: usize, d: usize, context: usize, seed: u64) -> [Vec<f32>; 4] {
     [truth, mean, var, hold]
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+type AnyResult<T> = Result<T, Box<dyn std::error::Error>>;
+
+fn main() -> AnyResult<()> {
     let out = PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "plots".into()));
     std::fs::create_dir_all(&out)?;
+    plot_predictions(&out)?;
+    plot_horizon_curves(&out)?;
+    plot_training(&out)?;
+    Ok(())
+}
 
+/// Prints the PNG's path of a figure and the time since `started`.
+fn print_written(files: &[PathBuf; 2], started: Instant) {
+    println!(
+        "{} ({:.0} ms)",
+        files[0].display(),
+        started.elapsed().as_secs_f64() * 1e3
+    );
+}
+
+/// Long-horizon predictions with 1, 4, 7 and 12 channels.
+fn plot_predictions(out: &Path) -> AnyResult<()> {
     for (d, t) in [(1, 1500), (4, 1500), (7, 1500), (12, 2500)] {
         let context = t * 2 / 5;
         let [truth, mean, var, hold] = synthetic(t, d, context, d as u64);
         let names: Vec<String> = (1..=d).map(|j| format!("joint {j} [rad]")).collect();
         let baselines: &[(&str, &[f32])] = &[("hold last observation", &hold)];
         let title = format!("MTS3 long-horizon prediction, {d} channels (synthetic)");
-        let started = std::time::Instant::now();
+        let started = Instant::now();
         let files = plot_prediction(
             &PredictionPlot {
                 title: &title,
@@ -71,14 +90,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             },
             &out.join(format!("prediction-d{d}")),
         )?;
-        println!(
-            "{} ({:.0} ms)",
-            files[0].display(),
-            started.elapsed().as_secs_f64() * 1e3
-        );
+        print_written(&files, started);
     }
+    Ok(())
+}
 
-    // RMSE and NLL versus horizon, mean ± std over 3 seeds, three models.
+/// RMSE and NLL versus horizon, mean ± std over 3 seeds, three models: one figure of RMSE, one
+/// of both side by side.
+fn plot_horizon_curves(out: &Path) -> AnyResult<()> {
     let horizon: Vec<f64> = (1..=12).map(|k| k as f64 * 0.5).collect();
     let curve = |base: f64, growth: f64| -> Vec<f64> {
         horizon.iter().map(|h| base + growth * h).collect()
@@ -107,7 +126,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             band: Some(&nll_std),
         })
         .collect();
-    let started = std::time::Instant::now();
+    let started = Instant::now();
     let files = plot_curves(
         "RMSE versus horizon (mean ± std over 3 seeds)",
         "horizon [s]",
@@ -116,12 +135,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         false,
         &out.join("rmse"),
     )?;
-    println!(
-        "{} ({:.0} ms)",
-        files[0].display(),
-        started.elapsed().as_secs_f64() * 1e3
-    );
-    let started = std::time::Instant::now();
+    print_written(&files, started);
+    let started = Instant::now();
     let files = plot_charts(
         "Long-horizon prediction on the Schunk arm (synthetic numbers)",
         &[
@@ -142,13 +157,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ],
         &out.join("rmse-nll"),
     )?;
-    println!(
-        "{} ({:.0} ms)",
-        files[0].display(),
-        started.elapsed().as_secs_f64() * 1e3
-    );
+    print_written(&files, started);
+    Ok(())
+}
 
-    // Training curves: 200 epochs, a validation NaN at epoch 120 (a diverged evaluation).
+/// Training curves: 200 epochs, a validation NaN at epoch 120 (a diverged evaluation).
+fn plot_training(out: &Path) -> AnyResult<()> {
     let epochs: Vec<f64> = (1..=200).map(f64::from).collect();
     let mut noise = Noise(7);
     let train: Vec<f64> = epochs
@@ -160,7 +174,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|e| 45.0 * (-e / 32.0).exp() + 2.6 + 0.5 * f64::from(noise.next()))
         .collect();
     valid[119] = f64::NAN;
-    let started = std::time::Instant::now();
+    let started = Instant::now();
     let files = plot_curves(
         "Training (synthetic)",
         "epoch",
@@ -182,10 +196,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         true,
         &out.join("training"),
     )?;
-    println!(
-        "{} ({:.0} ms)",
-        files[0].display(),
-        started.elapsed().as_secs_f64() * 1e3
-    );
+    print_written(&files, started);
     Ok(())
 }
