@@ -110,209 +110,279 @@ fn flops_task_predict(b: usize, m: usize, backward: bool) -> u64 {
     (if backward { 2 * f } else { f }) as u64
 }
 
+/// One size's inputs and output buffers, shared by the groups of [`bench_ops`].
+struct Case {
+    batch: usize,
+    m: usize,
+    x: Inputs,
+    /// The output gradients the backward passes are seeded with.
+    seed_grad: Inputs,
+    out: Belief<f32>,
+    grad: Belief<f32>,
+    g_task: Belief<f32>,
+}
+
+impl Case {
+    fn new(batch: usize, m: usize) -> Self {
+        let x = Inputs::new(batch, m);
+        let shape = x.belief().shape();
+        Self {
+            batch,
+            m,
+            x,
+            seed_grad: Inputs::new(batch, m),
+            out: Belief::<f32>::zeros(shape),
+            grad: Belief::<f32>::zeros(shape),
+            g_task: Belief::<f32>::zeros(shape),
+        }
+    }
+    fn id(&self, dir: &str) -> BenchmarkId {
+        BenchmarkId::new(dir, format!("B{}/m{}", self.batch, self.m))
+    }
+}
+
 fn bench_ops(c: &mut Criterion) {
     for &m in &LATENTS {
         for &batch in &BATCHES {
-            let x = Inputs::new(batch, m);
-            let shape = x.belief().shape();
-            let mut out = Belief::<f32>::zeros(shape);
-            let mut grad = Belief::<f32>::zeros(shape);
-            let mut g_task = Belief::<f32>::zeros(shape);
-            let seed_grad = Inputs::new(batch, m);
-            let gseed = BeliefRef::new(&seed_grad.mean, &seed_grad.cov, m).unwrap();
-            let id = |dir: &str| BenchmarkId::new(dir, format!("B{batch}/m{m}"));
-
-            let mut g = c.benchmark_group("belief/observation_update");
-            g.throughput(Throughput::Elements(flops_obs(batch, m, false)));
-            g.bench_function(id("forward"), |bch| {
-                bch.iter(|| {
-                    observation_update(x.belief(), &x.obs, &x.var, None, out.view_mut()).unwrap()
-                })
-            });
-            let (mut gw, mut gr) = (vec![0.0; x.obs.len()], vec![0.0; x.var.len()]);
-            g.throughput(Throughput::Elements(flops_obs(batch, m, true)));
-            g.bench_function(id("backward"), |bch| {
-                bch.iter(|| {
-                    observation_update_backward(
-                        x.belief(),
-                        &x.obs,
-                        &x.var,
-                        None,
-                        gseed,
-                        grad.view_mut(),
-                        &mut gw,
-                        &mut gr,
-                    )
-                    .unwrap()
-                })
-            });
-            g.finish();
-
-            let mut g = c.benchmark_group("belief/set_update");
-            g.throughput(Throughput::Elements(flops_set(batch, m, SET, false)));
-            g.bench_function(id("forward"), |bch| {
-                bch.iter(|| {
-                    set_update(x.belief(), &x.set_obs, &x.set_var, None, out.view_mut()).unwrap()
-                })
-            });
-            let (mut go, mut gv) = (vec![0.0; x.set_obs.len()], vec![0.0; x.set_var.len()]);
-            g.throughput(Throughput::Elements(flops_set(batch, m, SET, true)));
-            g.bench_function(id("backward"), |bch| {
-                bch.iter(|| {
-                    set_update_backward(
-                        x.belief(),
-                        &x.set_obs,
-                        &x.set_var,
-                        None,
-                        gseed,
-                        grad.view_mut(),
-                        &mut go,
-                        &mut gv,
-                    )
-                    .unwrap()
-                })
-            });
-            g.finish();
-
-            let mut g = c.benchmark_group("belief/bayesian_aggregation");
-            let prior0 = DiagRef::new(&x.prior0_mean, &x.prior0_var).unwrap();
-            let mut agg = DiagGaussian::<f32>::zeros(batch * 2 * m);
-            let mut gagg = DiagGaussian::<f32>::zeros(batch * 2 * m);
-            g.throughput(Throughput::Elements(flops_agg(batch, 2 * m, SET, false)));
-            g.bench_function(id("forward"), |bch| {
-                bch.iter(|| {
-                    bayesian_aggregation(prior0, &x.elems, &x.elem_var, None, batch, agg.view_mut())
-                        .unwrap()
-                })
-            });
-            let (mut ge, mut gev) = (vec![0.0; x.elems.len()], vec![0.0; x.elem_var.len()]);
-            let gout = DiagRef::new(&seed_grad.prior0_mean, &seed_grad.prior0_var).unwrap();
-            g.throughput(Throughput::Elements(flops_agg(batch, 2 * m, SET, true)));
-            g.bench_function(id("backward"), |bch| {
-                bch.iter(|| {
-                    bayesian_aggregation_backward(
-                        prior0,
-                        &x.elems,
-                        &x.elem_var,
-                        None,
-                        batch,
-                        gout,
-                        gagg.view_mut(),
-                        &mut ge,
-                        &mut gev,
-                    )
-                    .unwrap()
-                })
-            });
-            g.finish();
-
-            let mut g = c.benchmark_group("belief/block_inverse");
-            let mut inv = vec![0.0f32; x.cov.len()];
-            g.throughput(Throughput::Elements(flops_inv(batch, m, false)));
-            g.bench_function(id("forward"), |bch| {
-                bch.iter(|| block_inverse(&x.cov, m, &mut inv).unwrap())
-            });
-            let mut ginv = vec![0.0f32; x.cov.len()];
-            g.throughput(Throughput::Elements(flops_inv(batch, m, true)));
-            g.bench_function(id("backward"), |bch| {
-                bch.iter(|| block_inverse_backward(&x.cov, m, &seed_grad.cov, &mut ginv).unwrap())
-            });
-            g.finish();
-
-            let mut g = c.benchmark_group("belief/fact");
-            g.throughput(Throughput::Elements(flops_fact(batch, m, false)));
-            g.bench_function(id("forward"), |bch| {
-                bch.iter(|| {
-                    x.a.forward_mean(&x.mean, &mut out.view_mut().mean[..], Accum::Replace)
-                        .unwrap();
-                    x.a.forward_cov(&x.cov, &mut out.view_mut().cov[..], Accum::Replace)
-                        .unwrap();
-                })
-            });
-            let mut tg = TransitionGrad::zeros(m);
-            g.throughput(Throughput::Elements(flops_fact(batch, m, true)));
-            g.bench_function(id("backward"), |bch| {
-                bch.iter(|| {
-                    let gv = grad.view_mut();
-                    x.a.backward_mean(&x.mean, gseed.mean, gv.mean, &mut tg)
-                        .unwrap();
-                    x.a.backward_cov(&x.cov, gseed.cov, gv.cov, &mut tg)
-                        .unwrap();
-                })
-            });
-            g.finish();
-
-            let mut g = c.benchmark_group("belief/task_conditional_predict");
-            g.throughput(Throughput::Elements(flops_fast_predict(batch, m, false)));
-            g.bench_function(id("forward"), |bch| {
-                bch.iter(|| {
-                    task_conditional_predict(
-                        x.belief(),
-                        &x.control,
-                        x.belief(),
-                        &x.noise,
-                        &x.a,
-                        &x.c,
-                        out.view_mut(),
-                    )
-                    .unwrap()
-                })
-            });
-            let (mut gctl, mut gn) = (vec![0.0; x.control.len()], vec![0.0; x.noise.len()]);
-            let (mut ga, mut gc) = (TransitionGrad::zeros(m), TransitionGrad::zeros(m));
-            g.throughput(Throughput::Elements(flops_fast_predict(batch, m, true)));
-            g.bench_function(id("backward"), |bch| {
-                bch.iter(|| {
-                    task_conditional_predict_backward(
-                        x.belief(),
-                        x.belief(),
-                        &x.a,
-                        &x.c,
-                        gseed,
-                        grad.view_mut(),
-                        &mut gctl,
-                        g_task.view_mut(),
-                        &mut gn,
-                        &mut ga,
-                        &mut gc,
-                    )
-                    .unwrap()
-                })
-            });
-            g.finish();
-
-            let mut g = c.benchmark_group("belief/task_predict");
-            let action = DiagRef::new(&x.control, &x.prior0_var).unwrap();
-            g.throughput(Throughput::Elements(flops_task_predict(batch, m, false)));
-            g.bench_function(id("forward"), |bch| {
-                bch.iter(|| {
-                    task_predict(x.belief(), action, &x.noise, &x.a, &x.c, out.view_mut()).unwrap()
-                })
-            });
-            let (mut gam, mut gav) = (vec![0.0; x.control.len()], vec![0.0; x.control.len()]);
-            g.throughput(Throughput::Elements(flops_task_predict(batch, m, true)));
-            g.bench_function(id("backward"), |bch| {
-                bch.iter(|| {
-                    task_predict_backward(
-                        x.belief(),
-                        action,
-                        &x.a,
-                        &x.c,
-                        gseed,
-                        grad.view_mut(),
-                        &mut gam,
-                        &mut gav,
-                        &mut gn,
-                        &mut ga,
-                        &mut gc,
-                    )
-                    .unwrap()
-                })
-            });
-            g.finish();
-            black_box(&out);
+            let mut case = Case::new(batch, m);
+            bench_updates(c, &mut case);
+            bench_aggregation(c, &mut case);
+            bench_inverse_and_fact(c, &mut case);
+            bench_predicts(c, &mut case);
+            black_box(&case.out);
         }
     }
+}
+
+/// The observation update and the set update, forward and backward.
+fn bench_updates(c: &mut Criterion, case: &mut Case) {
+    let (batch, m) = (case.batch, case.m);
+    let Case {
+        x,
+        seed_grad,
+        out,
+        grad,
+        ..
+    } = case;
+    let gseed = BeliefRef::new(&seed_grad.mean, &seed_grad.cov, m).unwrap();
+    let id = |dir: &str| BenchmarkId::new(dir, format!("B{batch}/m{m}"));
+
+    let mut g = c.benchmark_group("belief/observation_update");
+    g.throughput(Throughput::Elements(flops_obs(batch, m, false)));
+    g.bench_function(id("forward"), |bch| {
+        bch.iter(|| observation_update(x.belief(), &x.obs, &x.var, None, out.view_mut()).unwrap())
+    });
+    let (mut gw, mut gr) = (vec![0.0; x.obs.len()], vec![0.0; x.var.len()]);
+    g.throughput(Throughput::Elements(flops_obs(batch, m, true)));
+    g.bench_function(id("backward"), |bch| {
+        bch.iter(|| {
+            observation_update_backward(
+                x.belief(),
+                &x.obs,
+                &x.var,
+                None,
+                gseed,
+                grad.view_mut(),
+                &mut gw,
+                &mut gr,
+            )
+            .unwrap()
+        })
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("belief/set_update");
+    g.throughput(Throughput::Elements(flops_set(batch, m, SET, false)));
+    g.bench_function(id("forward"), |bch| {
+        bch.iter(|| set_update(x.belief(), &x.set_obs, &x.set_var, None, out.view_mut()).unwrap())
+    });
+    let (mut go, mut gv) = (vec![0.0; x.set_obs.len()], vec![0.0; x.set_var.len()]);
+    g.throughput(Throughput::Elements(flops_set(batch, m, SET, true)));
+    g.bench_function(id("backward"), |bch| {
+        bch.iter(|| {
+            set_update_backward(
+                x.belief(),
+                &x.set_obs,
+                &x.set_var,
+                None,
+                gseed,
+                grad.view_mut(),
+                &mut go,
+                &mut gv,
+            )
+            .unwrap()
+        })
+    });
+    g.finish();
+}
+
+/// The Bayesian aggregation, forward and backward.
+fn bench_aggregation(c: &mut Criterion, case: &mut Case) {
+    let (batch, m) = (case.batch, case.m);
+    let (x, seed_grad) = (&case.x, &case.seed_grad);
+    let mut g = c.benchmark_group("belief/bayesian_aggregation");
+    let prior0 = DiagRef::new(&x.prior0_mean, &x.prior0_var).unwrap();
+    let mut agg = DiagGaussian::<f32>::zeros(batch * 2 * m);
+    let mut gagg = DiagGaussian::<f32>::zeros(batch * 2 * m);
+    g.throughput(Throughput::Elements(flops_agg(batch, 2 * m, SET, false)));
+    g.bench_function(case.id("forward"), |bch| {
+        bch.iter(|| {
+            bayesian_aggregation(prior0, &x.elems, &x.elem_var, None, batch, agg.view_mut())
+                .unwrap()
+        })
+    });
+    let (mut ge, mut gev) = (vec![0.0; x.elems.len()], vec![0.0; x.elem_var.len()]);
+    let gout = DiagRef::new(&seed_grad.prior0_mean, &seed_grad.prior0_var).unwrap();
+    g.throughput(Throughput::Elements(flops_agg(batch, 2 * m, SET, true)));
+    g.bench_function(case.id("backward"), |bch| {
+        bch.iter(|| {
+            bayesian_aggregation_backward(
+                prior0,
+                &x.elems,
+                &x.elem_var,
+                None,
+                batch,
+                gout,
+                gagg.view_mut(),
+                &mut ge,
+                &mut gev,
+            )
+            .unwrap()
+        })
+    });
+    g.finish();
+}
+
+/// The block inverse and the factorized propagation `fact`, forward and backward.
+fn bench_inverse_and_fact(c: &mut Criterion, case: &mut Case) {
+    let (batch, m) = (case.batch, case.m);
+    let Case {
+        x,
+        seed_grad,
+        out,
+        grad,
+        ..
+    } = case;
+    let gseed = BeliefRef::new(&seed_grad.mean, &seed_grad.cov, m).unwrap();
+    let id = |dir: &str| BenchmarkId::new(dir, format!("B{batch}/m{m}"));
+
+    let mut g = c.benchmark_group("belief/block_inverse");
+    let mut inv = vec![0.0f32; x.cov.len()];
+    g.throughput(Throughput::Elements(flops_inv(batch, m, false)));
+    g.bench_function(id("forward"), |bch| {
+        bch.iter(|| block_inverse(&x.cov, m, &mut inv).unwrap())
+    });
+    let mut ginv = vec![0.0f32; x.cov.len()];
+    g.throughput(Throughput::Elements(flops_inv(batch, m, true)));
+    g.bench_function(id("backward"), |bch| {
+        bch.iter(|| block_inverse_backward(&x.cov, m, &seed_grad.cov, &mut ginv).unwrap())
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("belief/fact");
+    g.throughput(Throughput::Elements(flops_fact(batch, m, false)));
+    g.bench_function(id("forward"), |bch| {
+        bch.iter(|| {
+            x.a.forward_mean(&x.mean, &mut out.view_mut().mean[..], Accum::Replace)
+                .unwrap();
+            x.a.forward_cov(&x.cov, &mut out.view_mut().cov[..], Accum::Replace)
+                .unwrap();
+        })
+    });
+    let mut tg = TransitionGrad::zeros(m);
+    g.throughput(Throughput::Elements(flops_fact(batch, m, true)));
+    g.bench_function(id("backward"), |bch| {
+        bch.iter(|| {
+            let gv = grad.view_mut();
+            x.a.backward_mean(&x.mean, gseed.mean, gv.mean, &mut tg)
+                .unwrap();
+            x.a.backward_cov(&x.cov, gseed.cov, gv.cov, &mut tg)
+                .unwrap();
+        })
+    });
+    g.finish();
+}
+
+/// The task-conditional (fast) predict and the task (slow) predict, forward and backward.
+fn bench_predicts(c: &mut Criterion, case: &mut Case) {
+    let (batch, m) = (case.batch, case.m);
+    let Case {
+        x,
+        seed_grad,
+        out,
+        grad,
+        g_task,
+        ..
+    } = case;
+    let gseed = BeliefRef::new(&seed_grad.mean, &seed_grad.cov, m).unwrap();
+    let id = |dir: &str| BenchmarkId::new(dir, format!("B{batch}/m{m}"));
+
+    let mut g = c.benchmark_group("belief/task_conditional_predict");
+    g.throughput(Throughput::Elements(flops_fast_predict(batch, m, false)));
+    g.bench_function(id("forward"), |bch| {
+        bch.iter(|| {
+            task_conditional_predict(
+                x.belief(),
+                &x.control,
+                x.belief(),
+                &x.noise,
+                &x.a,
+                &x.c,
+                out.view_mut(),
+            )
+            .unwrap()
+        })
+    });
+    let (mut gctl, mut gn) = (vec![0.0; x.control.len()], vec![0.0; x.noise.len()]);
+    let (mut ga, mut gc) = (TransitionGrad::zeros(m), TransitionGrad::zeros(m));
+    g.throughput(Throughput::Elements(flops_fast_predict(batch, m, true)));
+    g.bench_function(id("backward"), |bch| {
+        bch.iter(|| {
+            task_conditional_predict_backward(
+                x.belief(),
+                x.belief(),
+                &x.a,
+                &x.c,
+                gseed,
+                grad.view_mut(),
+                &mut gctl,
+                g_task.view_mut(),
+                &mut gn,
+                &mut ga,
+                &mut gc,
+            )
+            .unwrap()
+        })
+    });
+    g.finish();
+
+    let mut g = c.benchmark_group("belief/task_predict");
+    let action = DiagRef::new(&x.control, &x.prior0_var).unwrap();
+    g.throughput(Throughput::Elements(flops_task_predict(batch, m, false)));
+    g.bench_function(id("forward"), |bch| {
+        bch.iter(|| task_predict(x.belief(), action, &x.noise, &x.a, &x.c, out.view_mut()).unwrap())
+    });
+    let (mut gam, mut gav) = (vec![0.0; x.control.len()], vec![0.0; x.control.len()]);
+    g.throughput(Throughput::Elements(flops_task_predict(batch, m, true)));
+    g.bench_function(id("backward"), |bch| {
+        bch.iter(|| {
+            task_predict_backward(
+                x.belief(),
+                action,
+                &x.a,
+                &x.c,
+                gseed,
+                grad.view_mut(),
+                &mut gam,
+                &mut gav,
+                &mut gn,
+                &mut ga,
+                &mut gc,
+            )
+            .unwrap()
+        })
+    });
+    g.finish();
 }
 
 /// This machine's single-thread f32 matmul rate through faer, at a size where it is near peak.
