@@ -236,15 +236,7 @@ pub fn run_training_on(
     let report = training.finish(net.forecaster_mut())?;
     let mut model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
     if cfg.eval.calibrate {
-        let context = model.context_steps(va.seq_len());
-        let fitted = crate::eval::fit_calibration(
-            model.forecaster(),
-            &va,
-            context,
-            &cfg.eval.coverage_levels,
-            cfg.train.threads,
-        )?;
-        model.set_calibration(fitted)?;
+        calibrate(&mut model, &va, &cfg)?;
     }
     model.save(&dir.join(CHECKPOINT_FILE))?;
     // Its warnings (a forecast that left the rollout bounds) reach the user with the run's
@@ -269,6 +261,21 @@ pub fn run_training_on(
         markdown,
         test_data: test,
     })))
+}
+
+/// Fits the variance calibration of the selected `model` on the validation split `va`
+/// (normalized), under the protocol it is scored with, and keeps it in the model
+/// (`[eval] calibrate`, docs/math.md (M55a)).
+fn calibrate(model: &mut Model, va: &Dataset, cfg: &RunConfig) -> Result<()> {
+    let context = model.context_steps(va.seq_len());
+    let fitted = crate::eval::fit_calibration(
+        model.forecaster(),
+        va,
+        context,
+        &cfg.eval.coverage_levels,
+        cfg.train.threads,
+    )?;
+    model.set_calibration(fitted)
 }
 
 /// Sets the model's channel counts from the data, refusing counts the config gave that differ
