@@ -136,7 +136,8 @@ fn plot_horizon_metric(
         &curves,
         false,
         &dir.join(stem),
-    )
+    )?;
+    Ok(())
 }
 
 /// Training and validation NLL per epoch.
