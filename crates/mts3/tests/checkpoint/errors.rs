@@ -297,3 +297,47 @@ fn a_failed_write_leaves_the_old_file_and_no_temporary_file() {
         std::fs::set_permissions(&ro.0, std::fs::Permissions::from_mode(0o755)).unwrap();
     }
 }
+
+/// A variance calibration that does not fit the model (another channel count, a scale outside
+/// its range) is refused when a file holding one is loaded and when it is set, naming what is
+/// wrong; a refused set leaves the model without it and the file on disk as it was.
+#[test]
+fn a_calibration_that_does_not_fit_is_refused() {
+    let dir = Folder::new("calibration");
+    let (mut ck, _) = checkpoint(3, 7);
+    let path = dir.join("checkpoint.safetensors");
+    ck.save(&path).unwrap();
+    let saved = std::fs::read(&path).unwrap();
+    let d = ck.model.forecaster().obs_dim();
+    let calibration = |scale: Vec<f64>| mts3::metrics::VarianceCalibration {
+        variance_scale: scale,
+        fitted_on: "a test".into(),
+        nll: (1.0, 0.5),
+        coverage_levels: vec![0.9],
+        coverage: (vec![0.5], vec![0.9]),
+    };
+    let mut model = mts3::Model::load(&path).unwrap();
+    for bad in [vec![1.0; d + 1], vec![1e9; d], vec![0.0; d]] {
+        ck.calibration = Some(calibration(bad.clone()));
+        let bytes = ck.to_bytes(&path).unwrap();
+        let r = reason(Checkpoint::from_bytes(&bytes, &path));
+        assert!(
+            r.contains("metadata `calibration`") && r.contains("variance scales"),
+            "{r}"
+        );
+
+        let e = model
+            .set_calibration(Some(calibration(bad)))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("variance scales") && e.contains("channels"),
+            "{e}"
+        );
+        assert!(
+            model.calibration().is_none(),
+            "a refused calibration is not kept"
+        );
+    }
+    assert_eq!(std::fs::read(&path).unwrap(), saved);
+}
