@@ -214,3 +214,31 @@ fn the_callback_variant_stops_twice_and_finishes_the_same_run() {
         }
     }
 }
+
+/// A run records which rule ended it: the epoch limit, or patience (the convergence budget of
+/// `reproduce`), whichever held first; patience counts epochs without a better validation NLL.
+#[test]
+fn the_report_says_which_stop_rule_ended_training() {
+    use mts3::train::StopReason;
+    let (tr, va, _) = data();
+    let by_limit = straight(&tr, &va).0;
+    assert_eq!(by_limit.stopped_by, StopReason::EpochLimit);
+    // Patience 1 with a learning rate too large to keep improving: ends before the cap, one
+    // epoch after the best.
+    let cfg = TrainConfig {
+        epochs: 40,
+        patience: 1,
+        lr: 0.3,
+        ..train_config()
+    };
+    let mut m = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
+    let r = train(&mut m, &tr, &va, &cfg, |_| {}).unwrap();
+    assert_eq!(
+        r.stopped_by,
+        StopReason::Patience,
+        "{} epochs",
+        r.epochs.len()
+    );
+    assert!(r.epochs.len() < 40);
+    assert_eq!(r.epochs.len(), r.best_epoch + 2);
+}

@@ -427,11 +427,12 @@ fn score_test(
 ) -> Result<(Option<Evaluation>, String)> {
     let title = cfg.title();
     let selected = format!(
-        "selected epoch {} of {} (validation NLL {:.4}), {:.1} s of training",
+        "selected epoch {} of {} (validation NLL {:.4}), {:.1} s of training, ended by {}",
         report.best_epoch,
         report.epochs.len(),
         report.best_val_nll,
         report.seconds,
+        report.stopped_by,
     );
     // Without a test part (`[data] test = 0`) nothing is scored: said once, in eval.md too.
     let test_eval = test

@@ -40,6 +40,6 @@ pub use mts3_metrics::Forecast;
 pub use predict::{evaluate_nll, predict, predict_for_scoring, predict_horizon, predict_steps};
 pub use presets::{PRESETS, Preset, preset};
 pub use trainer::{
-    EpochLog, TrainProgress, TrainReport, TrainState, TrainStep, Training, micro_batch_rows, train,
-    train_with,
+    EpochLog, StopReason, TrainProgress, TrainReport, TrainState, TrainStep, Training,
+    micro_batch_rows, train, train_with,
 };

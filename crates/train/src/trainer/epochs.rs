@@ -44,6 +44,34 @@ pub struct TrainReport {
     pub steps: usize,
     /// Wall time in seconds.
     pub seconds: f64,
+    /// Why training ended.
+    pub stopped_by: StopReason,
+}
+
+/// Why a run's training ended: the first of its stop rules that held
+/// ([`TrainConfig::stop_rule`]), or a stop from outside.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// All `epochs` were trained (the cap of a convergence budget).
+    EpochLimit,
+    /// `patience` epochs in a row without a better validation NLL: converged by that rule.
+    Patience,
+    /// The time budget was spent.
+    TimeBudget,
+    /// Ended from outside before any rule held (a stop request, a part of a resumed run).
+    Stopped,
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::EpochLimit => "the epoch limit",
+            Self::Patience => "patience (no better validation NLL)",
+            Self::TimeBudget => "the time budget",
+            Self::Stopped => "a stop from outside",
+        })
+    }
 }
 
 /// Trains `model` on `train`, selecting the parameters with the best validation NLL; both
@@ -301,11 +329,22 @@ impl<'d> Training<'d> {
     /// validation NLL, the time budget spent (checked after at least one epoch, so a fresh run
     /// trains at least one), or an epoch failed.
     pub fn is_done(&self) -> bool {
+        self.failed || self.stop_reason() != StopReason::Stopped
+    }
+
+    /// Which stop rule holds now, patience before the epoch limit before the time budget
+    /// ([`StopReason::Stopped`] while none does).
+    pub fn stop_reason(&self) -> StopReason {
         let (cfg, done) = (&self.cfg, self.logs.len());
-        self.failed
-            || (cfg.epochs > 0 && done >= cfg.epochs)
-            || (cfg.patience > 0 && self.since_best >= cfg.patience)
-            || (cfg.time_budget_s > 0.0 && done > 0 && self.elapsed_s() >= cfg.time_budget_s)
+        if cfg.patience > 0 && self.since_best >= cfg.patience {
+            StopReason::Patience
+        } else if cfg.epochs > 0 && done >= cfg.epochs {
+            StopReason::EpochLimit
+        } else if cfg.time_budget_s > 0.0 && done > 0 && self.elapsed_s() >= cfg.time_budget_s {
+            StopReason::TimeBudget
+        } else {
+            StopReason::Stopped
+        }
     }
 
     /// Epochs completed, including those before a resume.
@@ -380,6 +419,7 @@ impl<'d> Training<'d> {
         same_shapes(&self.best, model.store())?;
         copy_values(model.store_mut(), &self.best)?;
         Ok(TrainReport {
+            stopped_by: self.stop_reason(),
             seconds: self.elapsed_s(),
             epochs: self.logs,
             best_epoch: self.best_epoch,

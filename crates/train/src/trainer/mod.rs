@@ -11,6 +11,6 @@ pub mod epochs;
 pub mod state;
 pub mod step;
 
-pub use epochs::{EpochLog, TrainReport, Training, train, train_with};
+pub use epochs::{EpochLog, StopReason, TrainReport, Training, train, train_with};
 pub use state::{TrainProgress, TrainState};
 pub use step::{TrainStep, micro_batch_rows};
