@@ -180,11 +180,22 @@ struct DemoArgs {
 #[derive(Debug, Args)]
 struct ReproduceArgs {
     /// A check of the pipeline in minutes: small models, 2 epochs per run, 2 seeds.
-    #[arg(long, conflicts_with = "full")]
+    #[arg(long, conflicts_with_all = ["full", "budget"])]
     quick: bool,
     /// The paper's epoch counts (for a bigger machine; the default fits about two hours on 2 cores).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "budget")]
     full: bool,
+    /// The budget by name: quick, default, full, or converge (each run until its validation
+    /// NLL has not improved for 20 epochs, at most the paper's epochs).
+    #[arg(long, value_name = "NAME")]
+    budget: Option<String>,
+    /// Train nothing: write the plan into DIR (a config.toml per distinct run under its key,
+    /// manifest.jsonl, plan.json) for another executor (`python -m mts3.ray reproduce`).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["report", "plan"])]
+    plan_only: Option<PathBuf>,
+    /// The runs of a plan written by --plan-only (its budget, seeds and --only with it).
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["quick", "full", "budget", "seeds", "only"])]
+    plan: Option<PathBuf>,
     /// Seeds per configuration (default 3; 2 with --quick).
     #[arg(long)]
     seeds: Option<usize>,
@@ -255,12 +266,13 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
         Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet, a.force),
         Command::Reproduce(a) => {
             use mts3_reproduce::{Budget, ReproduceOptions};
-            let budget = match (a.quick, a.full) {
-                (true, _) => Budget::Quick,
-                (false, true) => Budget::Full,
-                (false, false) => Budget::Default,
+            let budget = match (a.quick, a.full, &a.budget) {
+                (true, _, _) => Budget::Quick,
+                (false, true, _) => Budget::Full,
+                (false, false, Some(name)) => Budget::parse(name)?,
+                (false, false, None) => Budget::Default,
             };
-            let md = mts3_reproduce::run(&ReproduceOptions {
+            let opts = ReproduceOptions {
                 budget,
                 seeds: a
                     .seeds
@@ -272,7 +284,22 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
                 progress: !a.quiet,
                 commit: a.commit,
                 report_only: a.report,
-            })?;
+                plan: a.plan,
+            };
+            if let Some(dir) = &a.plan_only {
+                let h = mts3_reproduce::write_plan_only(&opts, dir)?;
+                println!(
+                    "wrote a plan of {} runs ({} budget, {} seeds) to {}: about {:.2} hours of \
+                     training in all, each run on its own threads (manifest.jsonl has each run's)",
+                    h.runs,
+                    h.budget,
+                    h.seeds,
+                    dir.display(),
+                    h.expected_cost_s / 3600.0
+                );
+                return Ok(());
+            }
+            let md = mts3_reproduce::run(&opts)?;
             println!("{md}");
             Ok(())
         }

@@ -14,6 +14,7 @@ mod long_horizon;
 mod messages;
 mod old_checkpoint;
 mod own_logs;
+mod plan;
 mod program;
 mod run_folder;
 mod splits;

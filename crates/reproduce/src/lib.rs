@@ -13,6 +13,7 @@
 pub mod compare;
 pub mod demo;
 pub mod figures;
+pub mod manifest;
 pub mod plan;
 pub mod tables;
 
@@ -31,6 +32,7 @@ use mts3_run::run::{
     CHECKPOINT_FILE, CONFIG_FILE, RunMode, RunOptions, RunOutcome, STATE_FILE, run_training,
 };
 
+pub use manifest::{Plan, PlanHeader, PlannedRun, read_plan};
 pub use plan::{Budget, Experiment, RunSpec, Selection};
 
 /// Markers of the generated part of `docs/RESULTS.md`.
@@ -64,6 +66,9 @@ pub struct ReproduceOptions {
     pub report_only: bool,
     /// The commit the code came from, named in the generated section.
     pub commit: Option<String>,
+    /// A plan written by [`write_plan_only`]: its runs instead of the plan of `budget`, `seeds`
+    /// and `only` (which are taken from it).
+    pub plan: Option<PathBuf>,
 }
 
 /// What one run gave.
@@ -91,6 +96,9 @@ pub struct Trained {
     pub long_diagnosis: Option<String>,
     /// Epochs trained.
     pub epochs: usize,
+    /// Which rule ended its training (`eval.json`'s `training.stopped_by`: `epoch_limit`,
+    /// `patience`, `time_budget`), where it says.
+    pub stopped_by: Option<String>,
     /// The epoch selected on the validation split.
     pub best_epoch: usize,
     /// Seconds of training.
@@ -143,13 +151,22 @@ pub fn datasets(schunk_dir: Option<&Path>) -> Vec<String> {
     d
 }
 
-/// Runs every selected experiment; returns the markdown written between the markers of
-/// `RESULTS.md`.
+/// The runs of `opts` in plan order, and whether the long open loops are scored: the plan in
+/// `opts.plan` where one is given, else the plan of `opts.budget`, `opts.seeds` and
+/// `opts.only`. The options the plan was made with come back too (for the tables' text).
 ///
 /// # Errors
-/// [`Error::Usage`] for no seeds or an unknown `--only` word; every configuration is built and
-/// checked before the first run trains. Errors of a run other than its divergence stop it.
-pub fn run(opts: &ReproduceOptions) -> Result<String> {
+/// [`Error::Usage`] for no seeds, an unknown `--only` word or a selection of nothing; a plan
+/// that cannot be read. Every configuration is built and checked.
+pub fn plan_of(opts: &ReproduceOptions) -> Result<(Vec<RunSpec>, bool, ReproduceOptions)> {
+    if let Some(dir) = &opts.plan {
+        let p = read_plan(dir)?;
+        let mut o = opts.clone();
+        o.budget = Budget::parse(&p.header.budget)?;
+        o.seeds = p.header.seeds;
+        o.only = p.header.only.clone();
+        return Ok((p.specs, p.header.long_horizon, o));
+    }
     if opts.seeds == 0 {
         return Err(Error::Usage("--seeds must be positive".into()));
     }
@@ -173,6 +190,79 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
         )));
     }
     let long = sel.experiments.is_empty() || sel.experiments.iter().any(|e| e == "long-horizon");
+    Ok((specs, long, opts.clone()))
+}
+
+/// `--plan-only DIR`: writes the plan of `opts` into `dir` without training
+/// ([`manifest`]): a config per distinct run and the manifest, with each run's expected cost
+/// (measured where `opts.out` holds an earlier run of the same key). Returns its header.
+///
+/// # Errors
+/// As [`plan_of`], and I/O errors naming the file.
+pub fn write_plan_only(opts: &ReproduceOptions, dir: &Path) -> Result<PlanHeader> {
+    let (specs, long, o) = plan_of(&ReproduceOptions {
+        plan: None,
+        ..opts.clone()
+    })?;
+    let runs = manifest::planned_runs(&specs, o.budget, long, Some(&o.out))?;
+    let header = PlanHeader {
+        budget: o.budget.name().to_string(),
+        seeds: o.seeds,
+        only: o.only.clone(),
+        long_horizon: long,
+        runs: runs.len(),
+        expected_cost_s: runs.iter().map(|r| r.expected_cost_s).sum(),
+    };
+    manifest::write_plan(dir, &header, &runs, &specs)?;
+    Ok(header)
+}
+
+/// Trains (or resumes, or reads when finished) one run of a written plan, `run` with the
+/// config `config_toml` (the text of its `config.toml` in the plan, read from `file`), in its
+/// folder under `out`, exactly as the local loop of [`run`] does: a divergence is recorded in
+/// [`DIVERGED_FILE`] as a result, and the long open loop is scored where the plan says.
+/// `progress` hears the epochs. This is what every executor of a plan calls for a run (the
+/// Python package's Ray tasks among them).
+///
+/// # Errors
+/// A config that does not have the run's key; errors of the run other than its divergence.
+pub fn execute_planned(
+    run: &PlannedRun,
+    config_toml: &str,
+    file: &Path,
+    out: &Path,
+    progress: &ProgressHandle,
+) -> Result<Outcome> {
+    let cfg = manifest::config_of(config_toml, file, &run.key)?;
+    let u = run
+        .uses
+        .first()
+        .ok_or_else(|| Error::Usage(format!("{}: the run has no use in the plan", run.dir)))?;
+    let spec = RunSpec {
+        dataset: run.dataset.clone(),
+        experiment: Experiment::parse(&u.experiment).ok_or_else(|| {
+            Error::Usage(format!("{}: unknown experiment {}", run.dir, u.experiment))
+        })?,
+        variant: u.variant.clone(),
+        kind: run.kind.clone(),
+        window: run.window,
+        cfg,
+    };
+    let dir = out.join(&run.dir);
+    let result = execute(&spec, &dir, run.long_horizon, progress)?;
+    Ok(Outcome { spec, dir, result })
+}
+
+/// Runs every selected experiment; returns the markdown written between the markers of
+/// `RESULTS.md` (and into `out/results.md`; the scores without timings go to
+/// `out/results.json`).
+///
+/// # Errors
+/// [`Error::Usage`] for no seeds or an unknown `--only` word; every configuration is built and
+/// checked before the first run trains. Errors of a run other than its divergence stop it.
+pub fn run(opts: &ReproduceOptions) -> Result<String> {
+    let (specs, long, opts) = plan_of(opts)?;
+    let opts = &opts;
     let start = Instant::now();
     let mut done: Vec<Outcome> = Vec::with_capacity(specs.len());
     let mut skipped = 0usize;
@@ -185,6 +275,7 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
         dirs.dedup();
         dirs.len()
     };
+    let silent = ProgressHandle::new(Silent);
     for spec in specs {
         let dir = spec.dir(&opts.out)?;
         // A configuration two experiments share is trained (and scored) once.
@@ -200,43 +291,20 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
             .len()
             + 1;
         let t0 = Instant::now();
-        // The long open loop of seed 0 only: a Transformer's costs about an epoch of its
-        // training, and the seeds' spread is in the test split's tables.
-        let with_long = long
-            && spec.experiment == Experiment::Models
-            && spec.dataset != "schunk"
-            && spec.cfg.train.seed == 0;
+        let with_long = spec.scores_long_horizon(long);
         if opts.report_only && !finished(&dir) {
             skipped += 1;
             continue;
         }
-        let result = execute(&spec, &dir, with_long)?;
+        let result = execute(&spec, &dir, with_long, &silent)?;
         if opts.progress {
-            let what = match &result {
-                Ok(t) => format!(
-                    "{} {} epochs, test NLL {}, RMSE {:.4} ({:.0} s)",
-                    if t.trained_now {
-                        "trained"
-                    } else {
-                        "finished before, scored:"
-                    },
-                    t.epochs,
-                    t.test
-                        .model
-                        .pooled
-                        .nll
-                        .map_or("–".into(), |v| format!("{v:.3}")),
-                    t.test.model.pooled.rmse,
-                    t0.elapsed().as_secs_f64()
-                ),
-                Err(e) => format!("diverged: {e}"),
-            };
             eprintln!(
-                "[{:6.0} s] {n}/{unique} {}: {}, seed {}: {what}",
+                "[{:6.0} s] {n}/{unique} {}: {}, seed {}: {}",
                 start.elapsed().as_secs_f64(),
                 spec.dataset,
                 spec.variant,
-                spec.cfg.train.seed
+                spec.cfg.train.seed,
+                outcome_line(&result, t0.elapsed().as_secs_f64())
             );
         }
         done.push(Outcome { spec, dir, result });
@@ -261,10 +329,94 @@ pub fn run(opts: &ReproduceOptions) -> Result<String> {
     }
     std::fs::create_dir_all(&opts.out).map_err(|e| Error::io(&opts.out, e))?;
     write_atomic(&opts.out.join("results.md"), md.as_bytes())?;
+    write_atomic(
+        &opts.out.join(RESULTS_JSON),
+        results_json(&done, &opts.out)?.as_bytes(),
+    )?;
     if let Some(docs) = &opts.docs {
         splice_results(&docs.join("RESULTS.md"), &md)?;
     }
     Ok(md)
+}
+
+/// One line of what a run gave: its epochs and test scores, or its divergence.
+pub fn outcome_line(result: &std::result::Result<Trained, String>, seconds: f64) -> String {
+    match result {
+        Ok(t) => format!(
+            "{} {} epochs, test NLL {}, RMSE {:.4} ({seconds:.0} s)",
+            if t.trained_now {
+                "trained"
+            } else {
+                "finished before, scored:"
+            },
+            t.epochs,
+            t.test
+                .model
+                .pooled
+                .nll
+                .map_or("–".into(), |v| format!("{v:.3}")),
+            t.test.model.pooled.rmse,
+        ),
+        Err(e) => format!("diverged: {e}"),
+    }
+}
+
+/// The file of a reproduce's scores, without timings: equal for the same plan, whichever
+/// machines trained its runs (same seed, same numbers).
+pub const RESULTS_JSON: &str = "results.json";
+
+/// What one use of a run scored, as [`RESULTS_JSON`] lists it.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct ResultRecord {
+    /// The run folder relative to the folder of the run folders.
+    pub dir: String,
+    /// Dataset.
+    pub dataset: String,
+    /// Experiment name.
+    pub experiment: String,
+    /// Label.
+    pub variant: String,
+    /// Seed.
+    pub seed: u64,
+    /// Epochs trained (absent when it diverged).
+    pub epochs: Option<usize>,
+    /// The selected epoch.
+    pub best_epoch: Option<usize>,
+    /// Which rule ended training.
+    pub stopped_by: Option<String>,
+    /// The test split's scores.
+    pub test: Option<Scores>,
+    /// The long open loop's scores, or why there are none.
+    pub long: Option<std::result::Result<Scores, String>>,
+    /// Why the run has no scores (it diverged).
+    pub diverged: Option<String>,
+}
+
+fn results_json(done: &[Outcome], out: &Path) -> Result<String> {
+    let records: Vec<ResultRecord> = done
+        .iter()
+        .map(|o| {
+            let dir = o.dir.strip_prefix(out).unwrap_or(&o.dir);
+            let (t, diverged) = match &o.result {
+                Ok(t) => (Some(t), None),
+                Err(e) => (None, Some(e.clone())),
+            };
+            ResultRecord {
+                dir: dir.to_string_lossy().replace('\\', "/"),
+                dataset: o.spec.dataset.clone(),
+                experiment: o.spec.experiment.name().to_string(),
+                variant: o.spec.variant.clone(),
+                seed: o.spec.cfg.train.seed,
+                epochs: t.map(|t| t.epochs),
+                best_epoch: t.map(|t| t.best_epoch),
+                stopped_by: t.and_then(|t| t.stopped_by.clone()),
+                test: t.map(|t| t.test.clone()),
+                long: t.and_then(|t| t.long.clone()),
+                diverged,
+            }
+        })
+        .collect();
+    serde_json::to_string_pretty(&records).map_err(|e| Error::Usage(e.to_string()))
 }
 
 /// Whether `e` is a model's numeric divergence (NaN or infinity in training or prediction)
@@ -285,13 +437,18 @@ fn finished(dir: &Path) -> bool {
 }
 
 /// Trains the run in `dir` (or resumes it, or reads it when finished) and scores it.
-fn execute(spec: &RunSpec, dir: &Path, long: bool) -> Result<std::result::Result<Trained, String>> {
+fn execute(
+    spec: &RunSpec,
+    dir: &Path,
+    long: bool,
+    progress: &ProgressHandle,
+) -> Result<std::result::Result<Trained, String>> {
     let diverged = dir.join(DIVERGED_FILE);
     if diverged.is_file() {
         let why = std::fs::read_to_string(&diverged).map_err(|e| Error::io(&diverged, e))?;
         return Ok(Err(why.trim().to_string()));
     }
-    match train_or_load(spec, dir, long) {
+    match train_or_load(spec, dir, long, progress) {
         Ok(t) => Ok(Ok(t)),
         Err(e) if is_divergence(&e) => {
             let why = e.to_string();
@@ -302,11 +459,16 @@ fn execute(spec: &RunSpec, dir: &Path, long: bool) -> Result<std::result::Result
     }
 }
 
-fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
+fn train_or_load(
+    spec: &RunSpec,
+    dir: &Path,
+    long: bool,
+    progress: &ProgressHandle,
+) -> Result<Trained> {
     let checkpoint = dir.join(CHECKPOINT_FILE);
     let eval_json = dir.join("eval.json");
     let quiet = RunOptions {
-        progress: ProgressHandle::new(Silent),
+        progress: progress.clone(),
         stop_after: None,
         no_plots: true,
         config_file: None,
@@ -366,6 +528,7 @@ fn train_or_load(spec: &RunSpec, dir: &Path, long: bool) -> Result<Trained> {
         long,
         long_diagnosis,
         epochs: training["epochs"].as_array().map_or(0, Vec::len),
+        stopped_by: training["stopped_by"].as_str().map(str::to_string),
         best_epoch: training["best_epoch"].as_u64().unwrap_or(0) as usize,
         seconds: training["seconds"].as_f64().unwrap_or(0.0),
         trained_now: !finished,

@@ -33,7 +33,60 @@ pub enum Budget {
     /// The presets' paper-size models and the paper's epoch counts (the preset table's
     /// `epochs`), for a bigger machine.
     Full,
+    /// The presets' paper-size models, each trained until its validation NLL has not improved
+    /// for [`CONVERGE_PATIENCE`] epochs, at most the paper's epochs (the preset table's): the
+    /// budget the paper's claims are about, for a cluster. Each run records which rule ended it
+    /// (`eval.json`, `training.stopped_by`).
+    Converge,
 }
+
+impl Budget {
+    /// Every budget, by [`name`](Self::name).
+    pub const ALL: [Budget; 4] = [
+        Budget::Quick,
+        Budget::Default,
+        Budget::Full,
+        Budget::Converge,
+    ];
+
+    /// The budget's name on the command line (`--budget NAME`) and in a plan's manifest.
+    pub fn name(self) -> &'static str {
+        match self {
+            Budget::Quick => "quick",
+            Budget::Default => "default",
+            Budget::Full => "full",
+            Budget::Converge => "converge",
+        }
+    }
+
+    /// The budget called `name`.
+    ///
+    /// # Errors
+    /// [`Error::Usage`] naming the budgets there are.
+    pub fn parse(name: &str) -> Result<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|b| b.name() == name)
+            .ok_or_else(|| {
+                Error::Usage(format!(
+                    "--budget {name}: not a budget ({})",
+                    Self::ALL.map(Budget::name).join(", ")
+                ))
+            })
+    }
+}
+
+/// Patience of the convergence budget: epochs without a better validation NLL that end a run.
+/// Twice the curriculum's stage (`curriculum_every`, 10 epochs), so that a run is not ended by
+/// the plateau before the next masking stage.
+pub const CONVERGE_PATIENCE: usize = 20;
+
+/// Rows per micro-batch of every planned run (`[train] micro_batch_rows`), fixed so that a run
+/// gives the same numbers on machines whose L2 caches differ (the default is sized from the
+/// detected cache, and the micro-batch split decides the order of the gradient sums): 2048
+/// rows, about 4 sequences of the Schunk arm's 450 steps, which is what a 2 MiB L2 picks there
+/// and faster than the 1 sequence a 512 KiB L2 picks (docs/PERFORMANCE.md, "Micro-batch size").
+pub const PLAN_MICRO_BATCH_ROWS: usize = 2048;
 
 /// The experiments, by the names `--only` accepts.
 pub const EXPERIMENTS: &[&str] = &["models", "ablations", "h-sweep", "levels", "long-horizon"];
@@ -73,6 +126,31 @@ pub enum Experiment {
     Levels,
 }
 
+impl Experiment {
+    /// Every experiment that trains runs (`long-horizon` scores the models').
+    pub const ALL: [Experiment; 4] = [
+        Experiment::Models,
+        Experiment::Ablation,
+        Experiment::HSweep,
+        Experiment::Levels,
+    ];
+
+    /// Its name in [`EXPERIMENTS`] (`--only`) and in a plan's manifest.
+    pub fn name(self) -> &'static str {
+        match self {
+            Experiment::Models => "models",
+            Experiment::Ablation => "ablations",
+            Experiment::HSweep => "h-sweep",
+            Experiment::Levels => "levels",
+        }
+    }
+
+    /// The experiment called `name`.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|e| e.name() == name)
+    }
+}
+
 /// One run: a dataset, a labelled variant, a seed, and the complete configuration.
 #[derive(Debug, Clone)]
 pub struct RunSpec {
@@ -94,14 +172,37 @@ impl RunSpec {
     /// The folder of this run under `out`: `DATASET/KIND-seedS-KEY`, `KEY` a hash of the
     /// whole configuration: runs of two experiments with the same configuration share it.
     pub fn dir(&self, out: &Path) -> Result<PathBuf> {
-        let toml = self.cfg.to_toml()?;
-        Ok(out.join(&self.dataset).join(format!(
-            "{}-seed{}-{:016x}",
+        Ok(out.join(self.relative_dir()?))
+    }
+
+    /// [`dir`](Self::dir) relative to the folder of the run folders.
+    pub fn relative_dir(&self) -> Result<PathBuf> {
+        Ok(Path::new(&self.dataset).join(format!(
+            "{}-seed{}-{}",
             self.kind,
             self.cfg.train.seed,
-            fnv1a(toml.as_bytes())
+            self.key()?
         )))
     }
+
+    /// The key of the configuration: 16 hex digits of a hash of its `config.toml` text.
+    pub fn key(&self) -> Result<String> {
+        Ok(config_key(&self.cfg.to_toml()?))
+    }
+
+    /// Whether this run's long open loop is scored: the models of a simulator, seed 0 (a
+    /// Transformer's costs about an epoch of its training; the seeds' spread is in the test
+    /// split's tables), when the long-horizon experiment is selected (`long`).
+    pub fn scores_long_horizon(&self, long: bool) -> bool {
+        long && self.experiment == Experiment::Models
+            && mts3_sim::SIMULATORS.contains(&self.dataset.as_str())
+            && self.cfg.train.seed == 0
+    }
+}
+
+/// The key of a configuration's TOML text ([`RunSpec::key`]).
+pub fn config_key(toml: &str) -> String {
+    format!("{:016x}", fnv1a(toml.as_bytes()))
 }
 
 /// `--only`, sorted into what it names: datasets, kinds (or ablation variants), experiments.
@@ -195,7 +296,7 @@ pub fn base_config(
     cfg.train.epochs = match budget {
         Budget::Quick => QUICK_EPOCHS,
         Budget::Default => default_epochs(kind),
-        Budget::Full => preset_epochs,
+        Budget::Full | Budget::Converge => preset_epochs,
     };
     if budget == Budget::Quick {
         shrink(&mut cfg);
@@ -215,7 +316,12 @@ pub fn base_config(
     if let Some(stable) = cfg.model.stable_transitions_mut() {
         *stable = false;
     }
-    cfg.train.patience = 0;
+    cfg.train.patience = if budget == Budget::Converge {
+        CONVERGE_PATIENCE
+    } else {
+        0
+    };
+    cfg.train.micro_batch_rows = PLAN_MICRO_BATCH_ROWS;
     cfg.name = dataset.to_string();
     Ok(cfg)
 }

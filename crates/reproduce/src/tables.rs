@@ -328,11 +328,16 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
             "the default budget: the presets' paper-size models, epochs cut to fit about two hours on two cores"
         }
         Budget::Full => "`--full`: the presets' paper-size models and the paper's epochs",
+        Budget::Converge => {
+            "`--budget converge`: the presets' paper-size models, each trained until 20 epochs \
+             brought no better validation NLL, at most the paper's epochs"
+        }
     };
     let mut command = String::from("cargo xtask reproduce");
     match opts.budget {
         Budget::Quick => command.push_str(" --quick"),
         Budget::Full => command.push_str(" --full"),
+        Budget::Converge => command.push_str(" --budget converge"),
         Budget::Default => {}
     }
     if opts.seeds != if opts.budget == Budget::Quick { 2 } else { 3 } {
