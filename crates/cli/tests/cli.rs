@@ -48,7 +48,7 @@ fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
     }
     let metrics = std::fs::read_to_string(full.join("metrics.csv")).unwrap();
     assert_eq!(metrics.lines().count(), 5, "{metrics}");
-    assert!(metrics.starts_with("epoch,train_nll,val_nll,elapsed_s"));
+    assert!(metrics.starts_with("epoch,train_nll,val_nll,val_coverage_90,elapsed_s"));
 
     // Interrupted after 2 epochs, then resumed.
     let part = dir.join("part");

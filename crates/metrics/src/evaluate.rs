@@ -217,6 +217,42 @@ pub fn mean_nll(
     Ok(total / count as f64)
 }
 
+/// [`mean_nll`] and the fraction of the same scored values inside their central
+/// 90 % interval (`|y − μ| ≤ z₀.₉₀ · √(σ² + ε)`, z from
+/// [`central_interval_z`](crate::gaussian::central_interval_z)): what training reports per
+/// epoch on the validation split. The NLL is [`mean_nll`]'s to the bit.
+///
+/// # Errors
+/// As [`mean_nll`].
+pub fn mean_nll_and_coverage_90(
+    forecast: &Forecast,
+    target: &[f32],
+    scored: &Scored,
+    var_epsilon: f64,
+) -> Result<(f64, f64)> {
+    let z = crate::gaussian::central_interval_z(0.90)?;
+    let nll = mean_nll(forecast, target, scored, var_epsilon)?;
+    let layout = forecast.layout;
+    let (n_len, d_len) = (layout.sequences, layout.channels);
+    let (mut inside, mut values) = (0usize, 0usize);
+    for t in scored.origin..layout.steps {
+        for n in 0..n_len {
+            if !scored.mask[t * n_len + n] {
+                continue;
+            }
+            let base = layout.index(t, n, 0);
+            for d in base..base + d_len {
+                let sd = (f64::from(forecast.var[d]) + var_epsilon).sqrt();
+                if (f64::from(target[d]) - f64::from(forecast.mean[d])).abs() <= z * sd {
+                    inside += 1;
+                }
+                values += 1;
+            }
+        }
+    }
+    Ok((nll, inside as f64 / values.max(1) as f64))
+}
+
 fn check_scored(layout: Layout, scored: &Scored) -> Result<()> {
     check_len(
         "scored mask (T × N)",

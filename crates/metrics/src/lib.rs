@@ -85,7 +85,7 @@ pub use bins::{Bin, fmt_plain};
 pub use calibration::{SCALE_RANGE, VarianceCalibration, fit_variance_scale};
 pub use config::{MetricsConfig, MetricsParams};
 pub use error::{MetricsError, Result};
-pub use evaluate::{evaluate, evaluate_point, mean_nll};
+pub use evaluate::{evaluate, evaluate_point, mean_nll, mean_nll_and_coverage_90};
 pub use forecast::{DataUnits, Divergence, Forecast};
 pub use layout::{Layout, Scored};
 pub use report::{BinScores, Diverged, Report, Scores, fmt_sig};

@@ -5,7 +5,7 @@ use crate::common::{LN_2PI, Stats, calibration_case, gauss, paper};
 use mts3_metrics::gaussian::{central_interval_z, gaussian_crps, normal_cdf};
 use mts3_metrics::{
     Bin, DataUnits, Layout, MetricsError, MetricsParams, Scored, Scores, evaluate, evaluate_point,
-    mean_nll,
+    mean_nll, mean_nll_and_coverage_90,
 };
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -475,8 +475,14 @@ proptest! {
         let f = mts3_metrics::Forecast { context: context.min(t_len - 1), ..f };
         let scored = f.horizon().unwrap();
         let cfg = MetricsParams { var_epsilon: eps, ..MetricsParams::paper() }.check().unwrap();
-        let pooled = evaluate(&f, &target, &scored, None, &cfg).unwrap().pooled.nll.unwrap();
+        let scores = evaluate(&f, &target, &scored, None, &cfg).unwrap().pooled;
+        let pooled = scores.nll.unwrap();
         let nll = mean_nll(&f, &target, &scored, eps).unwrap();
         prop_assert!((nll - pooled).abs() <= 1e-12 * pooled.abs().max(1.0), "{nll} vs {pooled}");
+        // The epoch's validation pair: the same NLL to the bit, and the 90 % coverage that
+        // evaluate pools (its levels are 50 / 90 / 95 %).
+        let (nll2, coverage) = mean_nll_and_coverage_90(&f, &target, &scored, eps).unwrap();
+        prop_assert_eq!(nll2.to_bits(), nll.to_bits());
+        prop_assert_eq!(coverage, scores.coverage.unwrap()[1]);
     }
 }

@@ -4,7 +4,7 @@
 //! |---|---|
 //! | `config.toml` | the run's configuration, with the data's channel counts filled in and its paths canonical |
 //! | `data.json` | the data's canonical paths and SHA-256 ([`crate::data_record`]): `resume` and `eval` refuse changed data |
-//! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,elapsed_s` (rewritten atomically every epoch) |
+//! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,val_coverage_90,elapsed_s` (rewritten atomically every epoch) |
 //! | `train-state.safetensors` | everything `mts3 resume` needs, after the last finished epoch |
 //! | `checkpoint.safetensors` | the best model so far (best validation NLL), written at each improvement; the selected one when training ends |
 //! | `.mts3.lock` | the lock of the folder's one writer ([`crate::run_folder`]) |
@@ -106,11 +106,11 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
 }
 
 fn metrics_csv(logs: &[EpochLog]) -> String {
-    let mut s = String::from("epoch,train_nll,val_nll,elapsed_s\n");
+    let mut s = String::from("epoch,train_nll,val_nll,val_coverage_90,elapsed_s\n");
     for e in logs {
         s.push_str(&format!(
-            "{},{},{},{:.3}\n",
-            e.epoch, e.train_nll, e.val_nll, e.elapsed_s
+            "{},{},{},{},{:.3}\n",
+            e.epoch, e.train_nll, e.val_nll, e.val_coverage_90, e.elapsed_s
         ));
     }
     s

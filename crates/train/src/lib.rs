@@ -37,7 +37,9 @@ pub use error::{ModelError, Result};
 pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};
 pub use mts3_metrics::Forecast;
-pub use predict::{evaluate_nll, predict, predict_for_scoring, predict_horizon, predict_steps};
+pub use predict::{
+    evaluate_nll, evaluate_validation, predict, predict_for_scoring, predict_horizon, predict_steps,
+};
 pub use presets::{PRESETS, Preset, preset};
 pub use trainer::{
     EpochLog, StopReason, TrainProgress, TrainReport, TrainState, TrainStep, Training,

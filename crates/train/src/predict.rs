@@ -3,7 +3,7 @@
 //! the rest open loop, and [`evaluate_nll`], its validation score.
 
 use mts3_data::{Batch, Dataset};
-use mts3_metrics::{Divergence, Forecast, Layout, mean_nll};
+use mts3_metrics::{Divergence, Forecast, Layout};
 use mts3_nn::{Tape, Tensor};
 
 use crate::batch::SeqBatch;
@@ -380,18 +380,35 @@ pub fn evaluate_nll<F: Forecaster + ?Sized>(
     context: usize,
     threads: usize,
 ) -> Result<f64> {
+    Ok(evaluate_validation(model, data, context, threads)?.0)
+}
+
+/// [`evaluate_nll`] and the 90 % interval's coverage of the same scored values
+/// ([`mts3_metrics::mean_nll_and_coverage_90`]; 0 where the prediction overflowed): what an
+/// epoch reports on the validation split.
+///
+/// # Errors
+/// As [`evaluate_nll`].
+pub fn evaluate_validation<F: Forecaster + ?Sized>(
+    model: &F,
+    data: &Dataset,
+    context: usize,
+    threads: usize,
+) -> Result<(f64, f64)> {
     // The scored targets are `context..T` (`Forecast::horizon`): nothing reads the rows before.
     let f = match predict_checked(model, data, context, threads, Bounds::FiniteOnly, context) {
         Ok(f) => f,
         // An open-loop prediction that overflows (an unstable model early in training, over a
         // long horizon) is infinitely bad, not a failure: model selection passes it over.
-        Err(e) if e.is_overflow() => return Ok(f64::INFINITY),
+        Err(e) if e.is_overflow() => return Ok((f64::INFINITY, 0.0)),
         Err(e) => return Err(e),
     };
     let scored = f.horizon()?;
     let targets = time_major_targets(data);
     let eps = model.eval_nll_eps();
-    Ok(mean_nll(&f, &targets, &scored, eps)?)
+    Ok(mts3_metrics::mean_nll_and_coverage_90(
+        &f, &targets, &scored, eps,
+    )?)
 }
 
 /// The targets of every sequence of `data`, time-major `T × N × D` like a [`Forecast`].

@@ -16,7 +16,7 @@ use super::step::TrainStep;
 use crate::config::TrainConfig;
 use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
-use crate::predict::evaluate_nll;
+use crate::predict::evaluate_validation;
 
 /// One epoch's record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,6 +27,10 @@ pub struct EpochLog {
     pub train_nll: f64,
     /// Long-horizon NLL on the validation split (normalized).
     pub val_nll: f64,
+    /// Fraction of the same validation values inside their central 90 % interval (0.90 when
+    /// calibrated; 0 where the prediction overflowed). Absent (0) in logs of versions before it.
+    #[serde(default)]
+    pub val_coverage_90: f64,
     /// Seconds since training started.
     pub elapsed_s: f64,
 }
@@ -306,11 +310,13 @@ impl<'d> Training<'d> {
             self.steps += 1;
         }
         let context = self.cfg.context(model.window(self.val.seq_len()));
-        let val_nll = evaluate_nll(model, self.val, context, self.cfg.threads)?;
+        let (val_nll, val_coverage_90) =
+            evaluate_validation(model, self.val, context, self.cfg.threads)?;
         let log = EpochLog {
             epoch,
             train_nll: loss_sum / n_batches.max(1) as f64,
             val_nll,
+            val_coverage_90,
             elapsed_s: self.elapsed_s(),
         };
         if val_nll < self.best_val_nll {

@@ -373,6 +373,9 @@ mod exact_logs {
         train_nll: f64,
         #[serde(with = "super::exact_f64")]
         val_nll: f64,
+        // Absent from the states of versions before it: 0.
+        #[serde(default, with = "super::exact_f64")]
+        val_coverage_90: f64,
         #[serde(with = "super::exact_f64")]
         elapsed_s: f64,
     }
@@ -382,6 +385,7 @@ mod exact_logs {
             epoch: l.epoch,
             train_nll: l.train_nll,
             val_nll: l.val_nll,
+            val_coverage_90: l.val_coverage_90,
             elapsed_s: l.elapsed_s,
         }))
     }
@@ -393,6 +397,7 @@ mod exact_logs {
                 epoch: e.epoch,
                 train_nll: e.train_nll,
                 val_nll: e.val_nll,
+                val_coverage_90: e.val_coverage_90,
                 elapsed_s: e.elapsed_s,
             })
             .collect())
