@@ -14,6 +14,7 @@ mod arrays;
 mod config;
 mod error;
 mod model;
+mod reproduce;
 mod train;
 
 use error::IntoPy;
@@ -73,5 +74,9 @@ fn _mts3(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(train::train, m)?)?;
     m.add_function(wrap_pyfunction!(train::resume, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
+    m.add_function(wrap_pyfunction!(reproduce::reproduce_plan, m)?)?;
+    m.add_function(wrap_pyfunction!(reproduce::reproduce_run, m)?)?;
+    m.add_function(wrap_pyfunction!(reproduce::reproduce_report, m)?)?;
+    m.add_function(wrap_pyfunction!(reproduce::train_config, m)?)?;
     Ok(())
 }

@@ -24,7 +24,7 @@ use crate::model::Model;
 
 /// What a run reports, to a Python callable (epochs) and the `mts3` logger (notes, and epochs
 /// without a callable). An exception of either, or a Ctrl-C, stops the run after the epoch.
-struct PyProgress {
+pub(crate) struct PyProgress {
     callback: Option<Py<PyAny>>,
     logger: Py<PyAny>,
     stop: AtomicBool,
@@ -38,7 +38,20 @@ impl std::fmt::Debug for PyProgress {
 }
 
 impl PyProgress {
-    fn keep(&self, r: PyResult<()>) {
+    /// Epochs to `callback` (or the `mts3` logger), notes to the logger.
+    pub(crate) fn new(py: Python<'_>, callback: Option<Py<PyAny>>) -> PyResult<Self> {
+        Ok(Self {
+            callback,
+            logger: py
+                .import("logging")?
+                .call_method1("getLogger", ("mts3",))?
+                .unbind(),
+            stop: AtomicBool::new(false),
+            error: Mutex::new(None),
+        })
+    }
+
+    pub(crate) fn keep(&self, r: PyResult<()>) {
         if let Err(e) = r {
             self.stop.store(true, Ordering::SeqCst);
             let mut slot = self.error.lock().unwrap_or_else(|p| p.into_inner());
@@ -46,7 +59,7 @@ impl PyProgress {
         }
     }
 
-    fn take_error(&self) -> Option<PyErr> {
+    pub(crate) fn take_error(&self) -> Option<PyErr> {
         self.error.lock().unwrap_or_else(|p| p.into_inner()).take()
     }
 }
@@ -58,6 +71,7 @@ fn epoch_dict<'py>(py: Python<'py>, e: &EpochProgress<'_>) -> PyResult<Bound<'py
     d.set_item("epoch_limit", e.epoch_limit)?;
     d.set_item("train_nll", e.log.train_nll)?;
     d.set_item("val_nll", e.log.val_nll)?;
+    d.set_item("val_coverage_90", e.log.val_coverage_90)?;
     d.set_item("elapsed_s", e.log.elapsed_s)?;
     d.set_item("budget_left_s", e.budget_left_s())?;
     d.set_item("is_best", e.is_best)?;
@@ -235,15 +249,7 @@ fn run(
         .min()
         .unwrap_or(0);
     let default_seq_len = whole_seq_len(&cfg, states);
-    let progress = std::sync::Arc::new(PyProgress {
-        callback,
-        logger: py
-            .import("logging")?
-            .call_method1("getLogger", ("mts3",))?
-            .unbind(),
-        stop: AtomicBool::new(false),
-        error: Mutex::new(None),
-    });
+    let progress = std::sync::Arc::new(PyProgress::new(py, callback)?);
     let opts = RunOptions {
         progress: ProgressHandle(progress.clone()),
         no_plots: true,
