@@ -70,6 +70,18 @@ mod flags {
                 optional --quick
                 /// The paper's epoch counts (the default fits about two hours on 2 cores).
                 optional --full
+                /// The budget by name: quick, default, full, or converge (until 20 epochs bring
+                /// no better validation NLL, at most the paper's epochs).
+                optional --budget budget: String
+                /// Train nothing: write the plan (a config.toml per run, manifest.jsonl) to DIR.
+                optional --plan-only plan_only: PathBuf
+                /// Run the plan on the Ray cluster at ADDRESS (`auto`, or HOST:PORT) with the
+                /// Python package's executor (`python -m mts3.ray reproduce`; the interpreter
+                /// is $MTS3_PYTHON or python3, with `pip install ./crates/python[ray]`).
+                optional --ray ray: String
+                /// Where the run folders go (default target/reproduce); with --ray, a folder
+                /// every node of the cluster sees.
+                optional --storage storage: PathBuf
                 /// Seeds per configuration (default 3, 2 with --quick).
                 optional --seeds seeds: usize
                 /// Only these datasets, model kinds or experiments (models, ablations, h-sweep,
@@ -98,6 +110,84 @@ mod flags {
             }
         }
     }
+}
+
+/// `cargo xtask reproduce`: the `mts3 reproduce` runner (built optimised: it trains models),
+/// or with `--ray` the Python package's Ray executor, on the same options.
+fn reproduce(sh: &Shell, r: flags::Reproduce) -> Result<(), Box<dyn std::error::Error>> {
+    let mut args: Vec<String> = Vec::new();
+    if r.quick {
+        args.push("--quick".into());
+    }
+    if r.full {
+        args.push("--full".into());
+    }
+    if let Some(b) = r.budget {
+        args.extend(["--budget".into(), b]);
+    }
+    if let Some(s) = r.seeds {
+        args.extend(["--seeds".into(), s.to_string()]);
+    }
+    for o in r.only {
+        args.extend(["--only".into(), o]);
+    }
+    if let Some(dir) = r.plan_only {
+        args.push("--plan-only".into());
+        args.push(dir.display().to_string());
+        cmd!(sh, "cargo run --release -p mts3-cli -- reproduce {args...}").run()?;
+        return Ok(());
+    }
+    let storage = r
+        .storage
+        .unwrap_or_else(|| PathBuf::from("target/reproduce"));
+    args.extend(["--docs".into(), "docs".into()]);
+    if r.report {
+        args.push("--report".into());
+    }
+    // The tables name the commit they came from (with `-dirty` for uncommitted changes).
+    if let Ok(head) = cmd!(sh, "git rev-parse --short HEAD").quiet().read() {
+        let dirty = cmd!(sh, "git status --porcelain --untracked-files=no")
+            .quiet()
+            .read()
+            .is_ok_and(|s| !s.trim().is_empty());
+        let commit = if dirty { format!("{head}-dirty") } else { head };
+        args.extend(["--commit".into(), commit]);
+    }
+    match r.ray {
+        Some(address) => {
+            if args.iter().any(|a| a == "--report") {
+                return Err(
+                    "--report with --ray: tabulate with `cargo xtask reproduce --report \
+                            --storage DIR` (no cluster needed)"
+                        .into(),
+                );
+            }
+            let python = std::env::var("MTS3_PYTHON").unwrap_or_else(|_| "python3".into());
+            if cmd!(sh, "{python} -c 'import mts3.ray, ray'")
+                .quiet()
+                .run()
+                .is_err()
+            {
+                return Err(format!(
+                    "--ray: {python} cannot import mts3.ray and ray: install the package with \
+                     `{python} -m pip install './crates/python[ray]'` (or name another \
+                     interpreter in MTS3_PYTHON)"
+                )
+                .into());
+            }
+            let storage = storage.display().to_string();
+            cmd!(
+                sh,
+                "{python} -m mts3.ray reproduce --address {address} --storage {storage} {args...}"
+            )
+            .run()?;
+        }
+        None => {
+            args.extend(["--out".into(), storage.display().to_string()]);
+            cmd!(sh, "cargo run --release -p mts3-cli -- reproduce {args...}").run()?;
+        }
+    }
+    Ok(())
 }
 
 fn project_root() -> PathBuf {
@@ -140,35 +230,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .unwrap_or_else(|| project_root().join("target"));
             perf::run(&target, p.prefix.as_deref().unwrap_or(""))?;
         }
-        flags::XtaskCmd::Reproduce(r) => {
-            // The runner lives in the `mts3` program; build it optimised, it trains models.
-            let mut args: Vec<String> = vec!["--docs".into(), "docs".into()];
-            if r.quick {
-                args.push("--quick".into());
-            }
-            if r.full {
-                args.push("--full".into());
-            }
-            if let Some(s) = r.seeds {
-                args.extend(["--seeds".into(), s.to_string()]);
-            }
-            for o in r.only {
-                args.extend(["--only".into(), o]);
-            }
-            if r.report {
-                args.push("--report".into());
-            }
-            // The tables name the commit they came from (with `-dirty` for uncommitted changes).
-            if let Ok(head) = cmd!(sh, "git rev-parse --short HEAD").quiet().read() {
-                let dirty = cmd!(sh, "git status --porcelain --untracked-files=no")
-                    .quiet()
-                    .read()
-                    .is_ok_and(|s| !s.trim().is_empty());
-                let commit = if dirty { format!("{head}-dirty") } else { head };
-                args.extend(["--commit".into(), commit]);
-            }
-            cmd!(sh, "cargo run --release -p mts3-cli -- reproduce {args...}").run()?;
-        }
+        flags::XtaskCmd::Reproduce(r) => reproduce(&sh, r)?,
         flags::XtaskCmd::Data(d) => {
             if let Err(e) = data::run(&project_root(), d) {
                 // Errors of the data command are user-facing: print the message, not its Debug.

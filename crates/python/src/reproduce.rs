@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use mts3::progress::ProgressHandle;
+use mts3::reproduce::{Budget, PlannedRun, ReproduceOptions};
 use mts3::run::{RunMode, RunOptions, RunOutcome};
 use mts3::run_folder::{CHECKPOINT_FILE, STATE_FILE};
-use mts3::reproduce::{Budget, PlannedRun, ReproduceOptions};
 use pyo3::prelude::*;
 
 use crate::error::{IntoPy, value_error};

@@ -171,21 +171,42 @@ def test_the_quick_plan_on_the_cluster_equals_the_local_executor(cluster, cli, t
         check=True,
         capture_output=True,
     )
-    seen = []
-    md = mray.reproduce(cluster, storage, quick=True, only=only, on_progress=seen.append)
-    assert "### switching-lds" in md and "### Ablations" in md
+    # The command scripts call, as a driver process of its own.
+    o = subprocess.run(
+        [sys.executable, "-m", "mts3.ray", "reproduce", "--address", cluster, "--storage", str(storage)]
+        + ["--quick", "--only", *only],
+        capture_output=True,
+        text=True,
+    )
+    assert o.returncode == 0, o.stderr
+    assert "### switching-lds" in o.stdout and "### Ablations" in o.stdout
+    progress = [line for line in o.stderr.splitlines() if "runs " in line and " done" in line]
+    assert "runs 22/22 done (0 before), 0 running, 0 failed; 44 epochs" in progress[-1], progress
     # Same seed, same numbers: every score, and every checkpoint to the byte.
     assert (storage / "results.json").read_text() == (local / "results.json").read_text()
     assert _checkpoints(storage) == _checkpoints(local)
     assert len(_checkpoints(storage)) == 22
-    last = seen[-1]
-    assert (last.done, last.failed, last.total) == (22, 0, 22) and last.epochs == 44
-    # The tasks ran on both nodes.
     runs = [json.loads(line) for line in (storage / "plan" / "manifest.jsonl").read_text().splitlines()]
     assert len(runs) == 22
     # A driver started again finds every run finished and trains nothing.
     again = mray.run_plan(storage / "plan", storage, on_progress=None)
     assert (again.done, again.skipped) == (22, 22)
+
+
+def test_without_shared_storage_the_driver_receives_each_run_folder(cluster, tmp_path):
+    plan, storage, ref = tmp_path / "plan", tmp_path / "ray", tmp_path / "ref"
+    mray.write_plan(plan, budget="quick", seeds=2, only=["maze2d", "gru", "models"])
+    runs = mray.read_plan(plan)
+    prog = mray.run_plan(plan, storage, shared_storage=False, on_progress=None)
+    assert (prog.done, prog.failed) == (2, 0), prog.failures
+    for run in runs:
+        config = plan / run.dir / "config.toml"
+        _mts3.reproduce_run(run.line, config.read_text(), str(config), str(ref))
+        got, want = storage / run.dir, ref / run.dir
+        assert (got / "checkpoint.safetensors").read_bytes() == (want / "checkpoint.safetensors").read_bytes()
+        assert (got / "eval.json").is_file() and not (got / ".mts3.lock").exists()
+        # The node's scratch copy is gone.
+        assert not (pathlib.Path(tempfile.gettempdir()) / "mts3-ray" / run.dir).exists()
 
 
 def test_a_killed_worker_is_retried_and_resumes_to_the_same_bytes(cluster, tmp_path):

@@ -197,6 +197,8 @@ def _execute(run_line: str, config_toml: str, config_file: str, out: Optional[st
     )
     if not shared:
         result["files"] = _folder_files(folder)
+        # The driver keeps it now; the node's copy would only fill its disk.
+        shutil.rmtree(folder, ignore_errors=True)
     return result
 
 
@@ -260,11 +262,14 @@ def run_plan(
     max_retries: int = 3,
     on_progress: Optional[Callable[[Progress], None]] = _print_progress,
     poll_s: float = 2.0,
+    report_every_s: float = 30.0,
 ) -> Progress:
     """Runs the plan in ``plan_dir`` on the Ray cluster at ``address`` (``None``: the one this
-    process is connected to, or a new local one), the run folders under ``storage``. Finished
-    runs are skipped. Returns the final progress; its ``failures`` name each run that failed
-    (an error of the run, not its divergence, which is a result)."""
+    process is connected to, or a new local one; ``"local"``: a new local one), the run folders
+    under ``storage``. Finished runs are skipped. ``on_progress`` hears of every run that ends
+    and, while runs train, every ``report_every_s`` seconds. Returns the final progress; its
+    ``failures`` name each run that failed (an error of the run, not its divergence, which is a
+    result)."""
     ray = _ray()
     if not ray.is_initialized():
         ray.init(address=address, log_to_driver=False, configure_logging=False)
@@ -297,6 +302,7 @@ def run_plan(
         pending[ref] = run
         cost_left += run.expected_cost_s
     cost_done = 0.0
+    last_report = time.monotonic()
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1, timeout=poll_s)
         for ref in ready:
@@ -312,15 +318,21 @@ def run_plan(
                 _write_folder(storage / run.dir, result.pop("files"))
             prog.done += 1
             prog.last = f"{run.dir}: {result['line']}"
-            cost_done += run.expected_cost_s
+            if result["status"] == "diverged":
+                # Ended early, at no telling what share of its cost: not a measure of the rate.
+                cost_left -= run.expected_cost_s
+            else:
+                cost_done += run.expected_cost_s
         snap = ray.get(store.snapshot.remote())
         prog.running = sum(1 for r in pending.values() if r.key in snap)
         prog.epochs = sum(v.get("epochs", 0) for v in snap.values())
         prog.elapsed_s = time.monotonic() - start
         rate = cost_done / prog.elapsed_s if cost_done > 0 else None
         prog.eta_s = None if rate is None else (cost_left - cost_done) / rate
-        if on_progress is not None and (ready or prog.running):
+        due = time.monotonic() - last_report >= report_every_s
+        if on_progress is not None and (ready or (due and prog.running)):
             on_progress(prog)
+            last_report = time.monotonic()
     ray.kill(store)
     return prog
 

@@ -61,6 +61,7 @@ def main(argv=None) -> int:
     )
     r.add_argument("--only", action="append", default=[], help="datasets, kinds or experiments")
     r.add_argument("--quick", action="store_true", help="the pipeline check: small models, 2 epochs")
+    r.add_argument("--full", action="store_true", help="the paper's epochs (as --budget full)")
     r.add_argument("--budget", choices=["quick", "default", "full", "converge"])
     r.add_argument("--seeds", type=int, help="seeds per configuration (default 3, 2 with --quick)")
     r.add_argument("--docs", help="also write DOCS/RESULTS.md's generated part and DOCS/img/")
@@ -88,6 +89,11 @@ def main(argv=None) -> int:
     a = parser.parse_args(argv)
     if a.command == "sweep":
         return _sweep(a)
+    if a.full:
+        if a.quick or a.budget not in (None, "full"):
+            print("error: --full names a budget: give one of --quick, --full, --budget", file=sys.stderr)
+            return 1
+        a.budget = "full"
     try:
         md = reproduce(
             a.address,
