@@ -165,6 +165,7 @@ fn reproduce(sh: &Shell, r: flags::Reproduce) -> Result<(), Box<dyn std::error::
             let python = std::env::var("MTS3_PYTHON").unwrap_or_else(|_| "python3".into());
             if cmd!(sh, "{python} -c 'import mts3.ray, ray'")
                 .quiet()
+                .ignore_stderr()
                 .run()
                 .is_err()
             {
@@ -230,7 +231,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .unwrap_or_else(|| project_root().join("target"));
             perf::run(&target, p.prefix.as_deref().unwrap_or(""))?;
         }
-        flags::XtaskCmd::Reproduce(r) => reproduce(&sh, r)?,
+        flags::XtaskCmd::Reproduce(r) => {
+            if let Err(e) = reproduce(&sh, r) {
+                eprintln!("error: {e}");
+                std::process::exit(1);
+            }
+        }
         flags::XtaskCmd::Data(d) => {
             if let Err(e) = data::run(&project_root(), d) {
                 // Errors of the data command are user-facing: print the message, not its Debug.

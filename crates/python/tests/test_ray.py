@@ -290,3 +290,27 @@ def test_the_command_line_refuses_a_bad_search_space_in_one_line():
 
     assert main(["sweep", "--config", "x.toml", "--search", "lr", "--max-epochs", "2"]) == 1
     assert main(["reproduce", "--address", "x", "--storage", "y", "--quick", "--budget", "full"]) == 1
+
+
+def test_search_spaces_and_config_keys_are_read_as_written():
+    from ray import tune
+
+    import mts3.ray.tune as mt
+    from mts3.ray.__main__ import parse_space
+
+    assert parse_space("train.lr=1e-4,3e-4") == ("train.lr", tune.grid_search([1e-4, 3e-4]))
+    key, space = parse_space("train.lr=loguniform:1e-4:1e-2")
+    assert key == "train.lr" and 1e-4 <= space.sample() <= 1e-2
+    assert parse_space("model.latent=choice:8,16")[1].categories == [8, 16]
+    for bad in ("train.lr", "train.lr=loguniform:0:1", "train.lr=uniform:2:1"):
+        with pytest.raises(ValueError, match="--search"):
+            parse_space(bad)
+    base = mts3.Config(latent=4, strides=[15], epochs=3).to_toml()
+    text = mt.config_with(base, {"train.lr": 1e-3, "model.latent": 8, "batch_size": 5})
+    cfg = mts3.Config.from_toml(text).to_dict()
+    assert (cfg["train"]["lr"], cfg["model"]["latent"], cfg["train"]["batch_size"]) == (1e-3, 8, 5)
+    with pytest.raises(ValueError, match="learning_rate"):
+        mt.config_with(base, {"train.learning_rate": 1e-3})
+    # A key two sections have must say which.
+    with pytest.raises(ValueError, match="say which"):
+        mt.config_with(base, {"seed": 1})
