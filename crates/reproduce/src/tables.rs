@@ -260,9 +260,16 @@ fn calibration_table(groups: &[Group<'_>], long: bool) -> String {
             .iter()
             .filter_map(|o| o.result.as_ref().ok())
             .collect();
+        // Under a patience (the convergence budget), which rule ended each run: "patience"
+        // (converged by it) or "cap" (the epoch limit came first).
+        let patience = spec.cfg.train.patience > 0;
         let epochs: Vec<String> = ok
             .iter()
-            .map(|t| format!("{} ({})", t.epochs, t.best_epoch))
+            .map(|t| match (patience, t.stopped_by.as_deref()) {
+                (true, Some("patience")) => format!("{} ({}, patience)", t.epochs, t.best_epoch),
+                (true, Some("epoch_limit")) => format!("{} ({}, cap)", t.epochs, t.best_epoch),
+                _ => format!("{} ({})", t.epochs, t.best_epoch),
+            })
             .collect();
         let secs: Vec<f64> = ok.iter().map(|t| t.seconds).collect();
         let _ = writeln!(

@@ -72,7 +72,7 @@ def _base_text(base: Any) -> "tuple[str, str]":
     return text, str(pathlib.Path.cwd() / "config.toml")
 
 
-def trainable(config: Dict[str, Any], *, base: str, config_file: str, checkpoint_every: int = 1):
+def trainable(config: Dict[str, Any], *, base: str, config_file: str, checkpoint_every: int = 5):
     """The body of one Tune trial: ``base`` (TOML text, read from ``config_file``) with the keys
     of ``config`` set, trained in a run folder of the trial; a report per epoch, with a
     checkpoint every ``checkpoint_every`` epochs (and at the last)."""
@@ -126,14 +126,15 @@ def sweep(
     storage_path: Optional[str] = None,
     name: Optional[str] = None,
     address: Optional[str] = None,
-    checkpoint_every: int = 1,
+    checkpoint_every: int = 5,
     max_concurrent_trials: Optional[int] = None,
     verbose: int = 0,
 ):
     """Sweeps ``space`` (config keys to Tune search spaces or values) around ``base`` (a config
     file, TOML text or :class:`mts3.Config`), each trial on its ``[train] threads`` CPUs and at
     most ``max_epochs`` epochs, with ASHA on ``metric`` (``scheduler="asha"``; or any Tune
-    scheduler, or ``None``). Returns Tune's ``ResultGrid``."""
+    scheduler, or ``None``); a checkpoint of the run folder every ``checkpoint_every`` epochs and
+    at the last. Returns Tune's ``ResultGrid``."""
     import ray
     from ray import tune
     from ray.tune.schedulers import ASHAScheduler
@@ -168,7 +169,9 @@ def sweep(
             name=name,
             storage_path=None if storage_path is None else os.path.abspath(storage_path),
             verbose=verbose,
-            checkpoint_config=tune.CheckpointConfig(num_to_keep=1),
+            # A few recent run-folder checkpoints per trial: a restored trial goes back at most
+            # `checkpoint_every` epochs; keeping every one would make Tune snapshot each time.
+            checkpoint_config=tune.CheckpointConfig(num_to_keep=3),
         ),
     )
     return tuner.fit()
