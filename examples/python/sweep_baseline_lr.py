@@ -69,7 +69,13 @@ def main() -> int:
         )
         print(f"\n### {kind} on {dataset}\n\n{mt.summary(grid)}", flush=True)
         best = min(
-            (r for r in grid if r.metrics_dataframe is not None and not r.error),
+            (
+                r
+                for r in grid
+                if r.metrics_dataframe is not None
+                and not r.error
+                and not (r.metrics or {}).get("diverged")
+            ),
             key=lambda r: r.metrics_dataframe["val_nll"].min(),
         )
         chosen[f"{kind} {dataset}"] = best.config["train.lr"]

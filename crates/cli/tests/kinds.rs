@@ -251,6 +251,22 @@ fn the_model_section_names_its_kind() {
     }
     let cfg = RunConfig::from_preset_kind("switching-lds", None, "gru").unwrap();
     assert_eq!(cfg.model.kind(), "gru");
+    // The learning rate: appendix E's where it gives one, else the sweep's, else MTS3's 3e-3.
+    let lr = |d: &str, k: &str| RunConfig::from_preset_kind(d, None, k).unwrap().train.lr;
+    assert_eq!(lr("maze2d", "gru"), 1e-3);
+    assert_eq!(lr("payload-arm", "rkn"), 1e-2);
+    assert_eq!(lr("switching-lds", "hip-rssm"), 3e-3);
+    assert_eq!(lr("wheeled-terrain", "rkn"), 3e-3);
+    assert_eq!(lr("switching-lds", "mts3"), 3e-3);
+    for (kind, dataset, rate) in mts3::network::SWEPT_LR {
+        let spec = ModelSpec::for_preset(kind, &mts3::train::preset(dataset).unwrap()).unwrap();
+        assert_eq!(
+            spec.paper_lr(dataset),
+            None,
+            "{kind} on {dataset}: appendix E has one"
+        );
+        assert_eq!(spec.swept_lr(dataset), Some(*rate));
+    }
     let e = RunConfig::from_preset_kind("switching-lds", None, "tcn")
         .unwrap_err()
         .to_string();

@@ -127,7 +127,8 @@ pub fn reproduce_report(
 /// relative to that file's folder) in `run_dir`: a new run, or the continuation of the stopped
 /// run there (its training state); a finished run there is left as it is. Each epoch goes to
 /// `callback` (a dict, as for `mts3.train`); an exception of it stops the run after that epoch,
-/// resumable. Returns `{"finished": bool, "epochs": n}` as JSON. This is a Tune trial's body.
+/// resumable. Returns `{"finished": bool, "epochs": n}` as JSON, with `"diverged": message`
+/// where training diverged (NaN or infinity: a result, not an error). This is a Tune trial's body.
 #[pyfunction]
 #[pyo3(signature = (config_toml, config_file, run_dir, *, callback=None))]
 pub fn train_config(
@@ -156,6 +157,18 @@ pub fn train_config(
     if let Some(e) = progress.take_error() {
         return Err(e);
     }
+    // A run that diverges (NaN or infinity) is a result of its hyperparameters, for a sweep
+    // to rank, not a failure of the trial.
+    let outcome = match outcome {
+        Err(e) if mts3::reproduce::is_divergence(&e) => {
+            return json(&serde_json::json!({
+                "finished": false,
+                "epochs": null,
+                "diverged": crate::error::one_line(&e.to_string()),
+            }));
+        }
+        other => other,
+    };
     match outcome.py()? {
         RunOutcome::Finished(s) => json(&serde_json::json!({
             "finished": true,

@@ -279,10 +279,34 @@ def test_a_tune_sweep_with_asha_stops_a_bad_trial_early(cluster, tmp_path):
     best = grid.get_best_result()
     assert best.config["train.lr"] in (3e-3, 1e-3)
     assert 0.0 <= best.metrics["val_coverage_90"] <= 1.0
-    with best.checkpoint.as_directory() as d:
+    # A trial that ran to its cap left a checkpoint of its run folder (every 5 epochs and at
+    # the last).
+    full = next(r for r in grid if r.config["train.lr"] == 3e-3)
+    with full.checkpoint.as_directory() as d:
         assert (pathlib.Path(d) / "train-state.safetensors").is_file()
+        assert len((pathlib.Path(d) / "metrics.csv").read_text().splitlines()) == 1 + 8
     table = mt.summary(grid)
     assert "stopped early" in table and "train.lr" in table
+
+
+def test_a_trial_whose_training_diverges_is_a_result_not_an_error(cluster, tmp_path):
+    import mts3.ray.tune as mt
+
+    plan = tmp_path / "plan"
+    mray.write_plan(plan, budget="quick", seeds=1, only=["switching-lds", "mts3", "models"])
+    run = mray.read_plan(plan)[0]
+    grid = mt.sweep(
+        str(plan / run.dir / "config.toml"),
+        {"train.lr": 1e6, "train.threads": 1},
+        max_epochs=2,
+        scheduler=None,
+        storage_path=str(tmp_path / "tune"),
+        name="diverges",
+    )
+    (r,) = list(grid)
+    assert r.error is None
+    assert r.metrics["val_nll"] == float("inf") and "NaN or infinity" in r.metrics["diverged"]
+    assert "diverged" in mt.summary(grid)
 
 
 def test_the_command_line_refuses_a_bad_search_space_in_one_line():

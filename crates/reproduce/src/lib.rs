@@ -420,8 +420,8 @@ fn results_json(done: &[Outcome], out: &Path) -> Result<String> {
 }
 
 /// Whether `e` is a model's numeric divergence (NaN or infinity in training or prediction)
-/// rather than a fault of the program or the machine.
-fn is_divergence(e: &Error) -> bool {
+/// rather than a fault of the program or the machine: a result of the run, not a failure.
+pub fn is_divergence(e: &Error) -> bool {
     match e {
         Error::Model(e) => e.is_overflow(),
         Error::Nn(e) => e.is_non_finite(),

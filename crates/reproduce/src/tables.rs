@@ -245,16 +245,18 @@ fn calibration_table(groups: &[Group<'_>], long: bool) -> String {
             }
             None => s.push_str(&" ✗ |".repeat(4)),
         }
-        // The learning rate, and whether appendix E gives it for this dataset (†: it does not,
-        // the preset's 3e-3 is used).
+        // The learning rate, and where it comes from: appendix E (no mark), a sweep (‡:
+        // `network::SWEPT_LR`), or neither (†: the preset's 3e-3).
         let spec = &g.runs[0].spec;
-        let paper = spec.cfg.model.paper_lr(&spec.dataset).is_some() || g.kind == "mts3";
-        let _ = write!(
-            s,
-            " {}{} |",
-            spec.cfg.train.lr,
-            if paper { "" } else { " †" }
-        );
+        let model = &spec.cfg.model;
+        let mark = if g.kind == "mts3" || model.paper_lr(&spec.dataset).is_some() {
+            ""
+        } else if model.swept_lr(&spec.dataset) == Some(spec.cfg.train.lr) {
+            " ‡"
+        } else {
+            " †"
+        };
+        let _ = write!(s, " {}{mark} |", spec.cfg.train.lr);
         let ok: Vec<_> = g
             .runs
             .iter()
@@ -394,7 +396,8 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
         md.push_str(&reasons(&gs, false));
         md.push_str(
             "\n† appendix E gives no learning rate for this kind on this dataset: the preset's \
-             3e-3 (MTS3's) is used.\n",
+             3e-3 (MTS3's) is used. ‡ appendix E gives none either: the rate a sweep chose \
+             (`network::SWEPT_LR`, docs/cluster.md).\n",
         );
         if opts.docs.is_some() {
             let _ = writeln!(

@@ -477,8 +477,8 @@ impl RunConfig {
 
     /// A run of the named preset like [`from_preset`](Self::from_preset), training a model of
     /// `kind` (`[model] kind`): MTS3's preset, or the baseline's appendix-E settings for the
-    /// preset's dataset (learning rate included where the paper gives one) with the preset's
-    /// window, data and training protocol.
+    /// preset's dataset (learning rate included where the paper gives one, else where a sweep
+    /// chose one: `network::SWEPT_LR`) with the preset's window, data and training protocol.
     ///
     /// # Errors
     /// [`Error::Usage`] for an unknown kind (with the known ones), and those of
@@ -488,7 +488,13 @@ impl RunConfig {
         let p = mts3_train::preset(name)?;
         cfg.model =
             ModelSpec::for_preset(kind, &p).map_err(|e| Error::Usage(format!("--kind: {e}")))?;
-        if let Some(lr) = cfg.model.paper_lr(name) {
+        // Appendix E's rate, else the one a sweep chose (`network::SWEPT_LR`), else the
+        // preset's (MTS3's).
+        if let Some(lr) = cfg
+            .model
+            .paper_lr(name)
+            .or_else(|| cfg.model.swept_lr(name))
+        {
             cfg.train.lr = lr;
         }
         if kind != "mts3" {

@@ -120,6 +120,28 @@ macro_rules! each {
     };
 }
 
+/// Learning rates chosen by a sweep, `(kind, dataset, lr)`, for the baselines and datasets
+/// where the paper's appendix E gives none (before it, every such run used MTS3's 3e-3).
+///
+/// Each is the rate whose trial reached the best validation NLL in a Ray Tune sweep with ASHA
+/// over 3e-4, 1e-3, 3e-3 and 1e-2: the reproduce plan's paper-size configuration of that kind
+/// and dataset (the paper's transitions, seed 0), at most 30 epochs, ASHA's first rung at 5, on
+/// 2026-12-24 (`examples/python/sweep_baseline_lr.py`; the sweep's tables are in
+/// docs/cluster.md, "The learning rates appendix E does not give"). The Transformers were not
+/// swept (17–120 s an epoch on this machine), nor the datasets whose epochs cost more.
+pub const SWEPT_LR: &[(&str, &str, f64)] = &[
+    ("lstm", "schunk", 3e-4),
+    ("gru", "schunk", 3e-4),
+    ("rkn", "schunk", 3e-4),
+    ("hip-rssm", "schunk", 3e-4),
+    ("lstm", "switching-lds", 3e-3),
+    ("gru", "switching-lds", 3e-3),
+    ("rkn", "switching-lds", 3e-3),
+    ("hip-rssm", "switching-lds", 3e-3),
+    ("rkn", "payload-arm", 1e-2),
+    ("hip-rssm", "payload-arm", 3e-3),
+];
+
 impl ModelSpec {
     /// The `stable_transitions` switch of the kinds that have one (MTS3, RKN, HiP-RSSM).
     pub fn stable_transitions_mut(&mut self) -> Option<&mut bool> {
@@ -226,6 +248,16 @@ impl ModelSpec {
             *stable = true;
         }
         Ok(spec)
+    }
+
+    /// The learning rate a sweep chose for this kind on dataset `name` where appendix E gives
+    /// none ([`SWEPT_LR`]), if any.
+    pub fn swept_lr(&self, name: &str) -> Option<f64> {
+        let kind = self.kind();
+        SWEPT_LR
+            .iter()
+            .find(|r| r.0 == kind && r.1 == name)
+            .map(|r| r.2)
     }
 
     /// The learning rate the paper's appendix E gives this kind on dataset `name`, if any.

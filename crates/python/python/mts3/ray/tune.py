@@ -24,6 +24,7 @@ From the command line: ``python -m mts3.ray sweep --address auto --config base.t
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import shutil
@@ -107,9 +108,22 @@ def trainable(config: Dict[str, Any], *, base: str, config_file: str, checkpoint
             tune.report(metrics)
 
     try:
-        _mts3.train_config(text, config_file, str(run_dir), callback=on_epoch)
+        result = json.loads(_mts3.train_config(text, config_file, str(run_dir), callback=on_epoch))
     finally:
         shutil.rmtree(run_dir.parent, ignore_errors=True)
+    if result.get("diverged"):
+        # A result for the scheduler to rank (infinitely bad), not an error of the trial.
+        tune.report(
+            {
+                "val_nll": float("inf"),
+                "val_coverage_90": 0.0,
+                "train_nll": float("inf"),
+                "epoch_s": 0.0,
+                "epochs": 0,
+                "is_best": False,
+                "diverged": result["diverged"],
+            }
+        )
 
 
 def sweep(
@@ -189,14 +203,15 @@ def summary(grid, metric: str = "val_nll") -> str:
             if df is not None and metric in df
             else float("nan")
         )
-        epochs = int(r.metrics.get("epochs", 0)) if r.metrics else 0
-        rows.append((r.config, best, cov, epochs, r.error))
+        epochs = int(df["epochs"].max()) if df is not None and "epochs" in df else 0
+        diverged = bool(r.metrics and r.metrics.get("diverged"))
+        rows.append((r.config, best, cov, epochs, "diverged" if diverged else r.error))
     keys = sorted({k for c, *_ in rows for k in c})
     head = "| " + " | ".join(keys + [f"best {metric}", "its 90 % coverage", "epochs", ""]) + " |"
     lines = [head, "|" + "---|" * (len(keys) + 4)]
     most = max((e for *_, e, _ in rows), default=0)
     for c, best, cov, epochs, err in sorted(rows, key=lambda r: r[1]):
-        note = "error" if err else ("stopped early" if epochs < most else "")
+        note = err if err == "diverged" else ("error" if err else ("stopped early" if epochs < most else ""))
         cells = [str(c.get(k, "")) for k in keys] + [f"{best:.4f}", f"{cov:.3f}", str(epochs), note]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
