@@ -199,22 +199,31 @@ pub fn mean_nll(
     check_len("forecast means", forecast.mean.len(), layout.len())?;
     check_len("forecast variances", forecast.var.len(), layout.len())?;
     check_scored(layout, scored)?;
-    let (n_len, d_len) = (layout.sequences, layout.channels);
     let (mut total, mut count) = (0.0f64, 0usize);
-    for t in scored.origin..layout.steps {
-        for n in 0..n_len {
-            if !scored.mask[t * n_len + n] {
-                continue;
-            }
-            let base = layout.index(t, n, 0);
-            for d in base..base + d_len {
-                let v = f64::from(forecast.var[d]) + var_epsilon;
-                total += gaussian_nll(f64::from(target[d]), f64::from(forecast.mean[d]), v);
-            }
-            count += 1;
+    for values in scored_values(layout, scored) {
+        for d in values {
+            let v = f64::from(forecast.var[d]) + var_epsilon;
+            total += gaussian_nll(f64::from(target[d]), f64::from(forecast.mean[d]), v);
         }
+        count += 1;
     }
     Ok(total / count as f64)
+}
+
+/// The index ranges of the channels of every scored `(t, n)` of `layout`, in time-major order
+/// (the order the pooled sums add them in).
+fn scored_values(
+    layout: Layout,
+    scored: &Scored,
+) -> impl Iterator<Item = std::ops::Range<usize>> + '_ {
+    let (n_len, d_len) = (layout.sequences, layout.channels);
+    (scored.origin..layout.steps)
+        .flat_map(move |t| (0..n_len).map(move |n| (t, n)))
+        .filter(move |&(t, n)| scored.mask[t * n_len + n])
+        .map(move |(t, n)| {
+            let base = layout.index(t, n, 0);
+            base..base + d_len
+        })
 }
 
 /// [`mean_nll`] and the fraction of the same scored values inside their central
@@ -232,23 +241,13 @@ pub fn mean_nll_and_coverage_90(
 ) -> Result<(f64, f64)> {
     let z = crate::gaussian::central_interval_z(0.90)?;
     let nll = mean_nll(forecast, target, scored, var_epsilon)?;
-    let layout = forecast.layout;
-    let (n_len, d_len) = (layout.sequences, layout.channels);
     let (mut inside, mut values) = (0usize, 0usize);
-    for t in scored.origin..layout.steps {
-        for n in 0..n_len {
-            if !scored.mask[t * n_len + n] {
-                continue;
-            }
-            let base = layout.index(t, n, 0);
-            for d in base..base + d_len {
-                let sd = (f64::from(forecast.var[d]) + var_epsilon).sqrt();
-                if (f64::from(target[d]) - f64::from(forecast.mean[d])).abs() <= z * sd {
-                    inside += 1;
-                }
-                values += 1;
-            }
+    for d in scored_values(forecast.layout, scored).flatten() {
+        let sd = (f64::from(forecast.var[d]) + var_epsilon).sqrt();
+        if (f64::from(target[d]) - f64::from(forecast.mean[d])).abs() <= z * sd {
+            inside += 1;
         }
+        values += 1;
     }
     Ok((nll, inside as f64 / values.max(1) as f64))
 }

@@ -13,6 +13,14 @@ import sys
 
 from . import reproduce
 
+# What the program reports as one line and exit 1, as the `mts3` program does.
+USER_ERRORS = (ValueError, OSError, RuntimeError, ImportError)
+
+
+def _fail(e: BaseException) -> int:
+    print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+    return 1
+
 
 def parse_space(text: str):
     """``KEY=SPACE``: ``a,b,c`` (a grid of values), ``loguniform:LO:HI``, ``uniform:LO:HI`` or
@@ -107,9 +115,8 @@ def main(argv=None) -> int:
             shared_storage=not a.no_shared_storage,
             max_retries=a.max_retries,
         )
-    except (ValueError, OSError, RuntimeError, ImportError) as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 1
+    except USER_ERRORS as e:
+        return _fail(e)
     except KeyboardInterrupt:
         print("error: interrupted; run the same command again to go on", file=sys.stderr)
         return 130
@@ -132,9 +139,8 @@ def _sweep(a) -> int:
             name=a.name,
             address=a.address,
         )
-    except (ValueError, OSError, RuntimeError, ImportError) as e:
-        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
-        return 1
+    except USER_ERRORS as e:
+        return _fail(e)
     print(mt.summary(grid))
     return 0
 
