@@ -350,15 +350,17 @@ fn validation_arrays(
     Ok(Some((set, b)))
 }
 
-/// Trains a model on trajectories `obs` `(N, L, D)` under actions `act` `(N, L − 1, A)`.
+/// Trains a model on trajectories `obs` `(N, L, D)` under actions `act` `(N, L − 1, A)`, or,
+/// without them, on the data the config's `[data]` names (a simulator or a path), as
+/// `mts3 train --config` does.
 #[pyfunction]
-#[pyo3(signature = (config, obs, act, *, val=None, out_dir=None, replace=false, epochs=None, time_budget_s=None, callback=None))]
+#[pyo3(signature = (config, obs=None, act=None, *, val=None, out_dir=None, replace=false, epochs=None, time_budget_s=None, callback=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn train(
     py: Python<'_>,
     config: PyRef<'_, Config>,
-    obs: &Bound<'_, PyAny>,
-    act: &Bound<'_, PyAny>,
+    obs: Option<&Bound<'_, PyAny>>,
+    act: Option<&Bound<'_, PyAny>>,
     val: Option<&Bound<'_, PyAny>>,
     out_dir: Option<PathBuf>,
     replace: bool,
@@ -402,8 +404,50 @@ pub fn train(
     } else {
         RunMode::New
     };
-    let data = Arrays { obs, act, val };
-    run(py, cfg, config_file, data, dir, mode, callback)
+    match (obs, act) {
+        (Some(obs), Some(act)) => {
+            let data = Arrays { obs, act, val };
+            run(py, cfg, config_file, data, dir, mode, callback)
+        }
+        (None, None) => {
+            if cfg.data.simulator.is_none() && cfg.data.path.is_none() {
+                return Err(value_error(
+                    "train: give the trajectories obs and act, or a config whose [data] names \
+                     a simulator or a path",
+                ));
+            }
+            if val.is_some() {
+                return Err(value_error(
+                    "val: only with obs and act (the config's data is split by its [data] keys)",
+                ));
+            }
+            run_config(py, cfg, config_file, dir, mode, callback)
+        }
+        _ => Err(value_error("obs and act: give both, or neither")),
+    }
+}
+
+/// A run of `cfg` on the data its `[data]` names (the `mts3 train --config` path).
+fn run_config(
+    py: Python<'_>,
+    cfg: RunConfig,
+    config_file: Option<PathBuf>,
+    dir: PathBuf,
+    mode: RunMode,
+    callback: Option<Py<PyAny>>,
+) -> PyResult<Model> {
+    let progress = std::sync::Arc::new(PyProgress::new(py, callback)?);
+    let opts = RunOptions {
+        progress: ProgressHandle(progress.clone()),
+        config_file,
+        ..RunOptions::default()
+    };
+    let run_dir = dir.clone();
+    let outcome = py
+        .detach(move || mts3::run::run_training(cfg, &run_dir, mode, &opts))
+        .py()?;
+    progress.keep(py.check_signals());
+    trained_model(py, outcome, &progress, dir)
 }
 
 /// Continues the stopped run in `run_dir` on the same arrays it was trained on.

@@ -3,13 +3,14 @@
 import logging
 import os
 import signal
+import subprocess
 import threading
 
 import numpy as np
 import pytest
 
 import mts3
-from conftest import TINY
+from conftest import TINY, TINY_TOML
 
 
 def test_config_from_keywords_and_toml(tmp_path):
@@ -262,3 +263,23 @@ def test_short_training_beats_hold_last(tmp_path):
     model_rmse = s["model"]["pooled"]["rmse_normalized"]
     hold = s["hold_last"]["pooled"]["rmse_normalized"]
     assert model_rmse < 0.8 * hold, (model_rmse, hold)
+
+
+def test_a_config_with_its_own_data_trains_as_mts3_train_does(tmp_path, cli):
+    """`mts3.train(config)` without arrays trains on the config's [data], as `mts3 train
+    --config` does: the same checkpoint bytes."""
+    cfg_file = tmp_path / "tiny.toml"
+    cfg_file.write_text(TINY_TOML)
+    m = mts3.train(mts3.Config.load(cfg_file), out_dir=tmp_path / "py")
+    assert m.kind == "mts3"
+    subprocess.run(
+        [cli, "train", "--quiet", "--config", str(cfg_file), "--out", str(tmp_path / "cli")],
+        check=True,
+        capture_output=True,
+    )
+    py_ck = (tmp_path / "py" / "checkpoint.safetensors").read_bytes()
+    assert py_ck == (tmp_path / "cli" / "checkpoint.safetensors").read_bytes()
+    with pytest.raises(ValueError, match="obs and act: give both"):
+        mts3.train(mts3.Config.load(cfg_file), np.zeros((2, 10, 2), np.float32))
+    with pytest.raises(ValueError, match="names a simulator or a path"):
+        mts3.train(mts3.Config(**TINY))

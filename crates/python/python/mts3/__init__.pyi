@@ -125,8 +125,8 @@ def simulate(name: str, trajectories: int, steps: int, seed: int = 0) -> Tuple[F
 
 def train(
     config: Config,
-    obs: ArrayLike,
-    act: ArrayLike,
+    obs: Optional[ArrayLike] = None,
+    act: Optional[ArrayLike] = None,
     *,
     val: Optional[Tuple[ArrayLike, ArrayLike]] = None,
     out_dir: Optional[PathLike] = None,
@@ -138,7 +138,10 @@ def train(
     """Trains on trajectories ``obs`` ``(N, L, D)`` under ``act`` ``(N, L − 1, A)`` (or
     ``(N, L, A)``, the last action unused), cut and split as ``mts3 train`` cuts a CSV folder's
     (``[data] seq_len``, default the whole trajectories; ``validation`` and ``test`` drawn by
-    their sizes, or ``val=(obs, act)`` for validation). Writes a run folder (``out_dir``,
+    their sizes, or ``val=(obs, act)`` for validation). Without ``obs`` and ``act``, trains on
+    the data the config's ``[data]`` names (a simulator or a path), as ``mts3 train --config``
+    does: ``mts3.train(mts3.Config.load("plan/…/config.toml"), out_dir=…)`` is one run of a
+    reproduce plan. Writes a run folder (``out_dir``,
     ``[run] out``, or a new temporary folder: ``Model.run_dir``). ``epochs`` and
     ``time_budget_s`` override ``[train]`` as ``--epochs`` and ``--minutes`` do. ``callback``
     receives a dict per epoch (``epoch``, ``epochs_done``, ``epoch_limit``, ``train_nll``,
