@@ -326,9 +326,8 @@ fn protocol_line(p: &Scores, sequences: usize) -> String {
     )
 }
 
-/// The whole generated section.
-pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Result<String> {
-    let mut md = String::new();
+/// The budget in words, and the command that reproduces these tables.
+fn budget_and_command(opts: &ReproduceOptions) -> (&'static str, String) {
     let budget = match opts.budget {
         Budget::Quick => {
             "`--quick`: small models, 2 epochs per run — a check of the pipeline, not a result"
@@ -355,6 +354,13 @@ pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Resu
     if !opts.only.is_empty() {
         let _ = write!(command, " --only {}", opts.only.join(","));
     }
+    (budget, command)
+}
+
+/// The whole generated section.
+pub fn markdown(done: &[Outcome], opts: &ReproduceOptions, seconds: f64) -> Result<String> {
+    let mut md = String::new();
+    let (budget, command) = budget_and_command(opts);
     let trained: f64 = unique_seconds(done);
     let _ = writeln!(
         md,
