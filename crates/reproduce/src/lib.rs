@@ -238,16 +238,7 @@ pub fn execute_planned(
         .uses
         .first()
         .ok_or_else(|| Error::Usage(format!("{}: the run has no use in the plan", run.dir)))?;
-    let spec = RunSpec {
-        dataset: run.dataset.clone(),
-        experiment: Experiment::parse(&u.experiment).ok_or_else(|| {
-            Error::Usage(format!("{}: unknown experiment {}", run.dir, u.experiment))
-        })?,
-        variant: u.variant.clone(),
-        kind: run.kind.clone(),
-        window: run.window,
-        cfg,
-    };
+    let spec = run.spec(u, cfg)?;
     let dir = out.join(&run.dir);
     let result = execute(&spec, &dir, run.long_horizon, progress)?;
     Ok(Outcome { spec, dir, result })

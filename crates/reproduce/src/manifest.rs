@@ -97,6 +97,29 @@ pub struct PlannedRun {
     pub expected_cost_s: f64,
 }
 
+impl PlannedRun {
+    /// The spec of this run's use `u`, with its configuration `cfg`.
+    ///
+    /// # Errors
+    /// [`Error::Usage`] for an experiment reproduce does not know.
+    pub fn spec(&self, u: &RunUse, cfg: RunConfig) -> Result<RunSpec> {
+        let experiment = Experiment::parse(&u.experiment).ok_or_else(|| {
+            Error::Usage(format!(
+                "{}: experiment {:?} is not one of reproduce's",
+                self.dir, u.experiment
+            ))
+        })?;
+        Ok(RunSpec {
+            dataset: self.dataset.clone(),
+            experiment,
+            variant: u.variant.clone(),
+            kind: self.kind.clone(),
+            window: self.window,
+            cfg,
+        })
+    }
+}
+
 /// Seconds per epoch of `kind` on `dataset` at the presets' sizes on 2 threads of this
 /// project's 2-core machine, from the measurement in docs/reproduce.md ("Budget of the default
 /// run"); datasets and kinds it has no number for take the nearest measured dataset's (the
@@ -207,16 +230,21 @@ pub fn write_plan(
     runs: &[PlannedRun],
     specs: &[RunSpec],
 ) -> Result<()> {
+    // Each distinct run's config text, by its folder (each spec written as TOML once).
+    let mut configs = std::collections::HashMap::new();
+    for spec in specs {
+        let text = spec.cfg.to_toml()?;
+        configs
+            .entry(path_text(&spec.relative_dir()?)?)
+            .or_insert(text);
+    }
     for r in runs {
-        let spec = specs
-            .iter()
-            .find(|s| s.relative_dir().ok().as_deref() == Some(Path::new(&r.dir)))
-            .ok_or_else(|| {
-                Error::Usage(format!("{}: no run of the plan has this folder", r.dir))
-            })?;
+        let text = configs.get(&r.dir).ok_or_else(|| {
+            Error::Usage(format!("{}: no run of the plan has this folder", r.dir))
+        })?;
         let folder = dir.join(&r.dir);
         std::fs::create_dir_all(&folder).map_err(|e| Error::io(&folder, e))?;
-        write_atomic(&folder.join(CONFIG_FILE), spec.cfg.to_toml()?.as_bytes())?;
+        write_atomic(&folder.join(CONFIG_FILE), text.as_bytes())?;
     }
     let mut lines = String::new();
     for r in runs {
@@ -262,25 +290,10 @@ pub fn read_plan(dir: &Path) -> Result<Plan> {
             .map_err(|e| Error::Usage(format!("{} line {}: {e}", manifest.display(), i + 1)))?;
         let cfg = planned_config(dir, &r)?;
         for u in &r.uses {
-            let experiment = Experiment::parse(&u.experiment).ok_or_else(|| {
-                Error::Usage(format!(
-                    "{} line {}: experiment {:?} is not one of reproduce's",
-                    manifest.display(),
-                    i + 1,
-                    u.experiment
-                ))
-            })?;
-            specs.push((
-                u.index,
-                RunSpec {
-                    dataset: r.dataset.clone(),
-                    experiment,
-                    variant: u.variant.clone(),
-                    kind: r.kind.clone(),
-                    window: r.window,
-                    cfg: cfg.clone(),
-                },
-            ));
+            let spec = r
+                .spec(u, cfg.clone())
+                .map_err(|e| Error::Usage(format!("{} line {}: {e}", manifest.display(), i + 1)))?;
+            specs.push((u.index, spec));
         }
         runs.push(r);
     }

@@ -18,19 +18,23 @@ use render::{
 };
 
 /// The budget in words, and the command that reproduces these tables.
-fn budget_and_command(opts: &ReproduceOptions) -> (&'static str, String) {
+fn budget_and_command(opts: &ReproduceOptions) -> (String, String) {
     let budget = match opts.budget {
         Budget::Quick => {
             "`--quick`: small models, 2 epochs per run — a check of the pipeline, not a result"
+                .to_string()
         }
-        Budget::Default => {
-            "the default budget: the presets' paper-size models, epochs cut to fit about two hours on two cores"
+        Budget::Default => "the default budget: the presets' paper-size models, epochs cut to \
+                            fit about two hours on two cores"
+            .to_string(),
+        Budget::Full => {
+            "`--full`: the presets' paper-size models and the paper's epochs".to_string()
         }
-        Budget::Full => "`--full`: the presets' paper-size models and the paper's epochs",
-        Budget::Converge => {
-            "`--budget converge`: the presets' paper-size models, each trained until 20 epochs \
-             brought no better validation NLL, at most the paper's epochs"
-        }
+        Budget::Converge => format!(
+            "`--budget converge`: the presets' paper-size models, each trained until {} epochs \
+             brought no better validation NLL, at most the paper's epochs",
+            plan::CONVERGE_PATIENCE
+        ),
     };
     let mut command = String::from("cargo xtask reproduce");
     match opts.budget {
