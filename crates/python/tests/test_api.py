@@ -282,4 +282,9 @@ def test_a_config_with_its_own_data_trains_as_mts3_train_does(tmp_path, cli):
     with pytest.raises(ValueError, match="obs and act: give both"):
         mts3.train(mts3.Config.load(cfg_file), np.zeros((2, 10, 2), np.float32))
     with pytest.raises(ValueError, match="names a simulator or a path"):
-        mts3.train(mts3.Config(**TINY))
+        mts3.train(mts3.Config(**TINY), out_dir=tmp_path / "none")
+    with pytest.raises(ValueError, match="val: only with obs and act"):
+        pair = (np.zeros((2, 10, 2), np.float32),) * 2
+        mts3.train(mts3.Config.load(cfg_file), val=pair, out_dir=tmp_path / "v")
+    # Refused before anything is written.
+    assert not (tmp_path / "none").exists() and not (tmp_path / "v").exists()

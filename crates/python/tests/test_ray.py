@@ -309,11 +309,18 @@ def test_a_trial_whose_training_diverges_is_a_result_not_an_error(cluster, tmp_p
     assert "diverged" in mt.summary(grid)
 
 
-def test_the_command_line_refuses_a_bad_search_space_in_one_line():
+def test_the_command_line_refuses_a_bad_search_space_in_one_line(tmp_path, capsys):
     from mts3.ray.__main__ import main
 
     assert main(["sweep", "--config", "x.toml", "--search", "lr", "--max-epochs", "2"]) == 1
-    assert main(["reproduce", "--address", "x", "--storage", "y", "--quick", "--budget", "full"]) == 1
+    assert "error: --search lr: give KEY=SPACE" in capsys.readouterr().err
+    storage = tmp_path / "storage"
+    for budgets in (["--quick", "--budget", "full"], ["--full", "--quick"]):
+        assert main(["reproduce", "--address", "x", "--storage", str(storage), *budgets]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith("error: ") and len(err.strip().splitlines()) == 1, err
+    # Refused before the cluster or the storage is touched.
+    assert not storage.exists()
 
 
 def test_search_spaces_and_config_keys_are_read_as_written():

@@ -412,6 +412,31 @@ mod tests {
     }
 
     #[test]
+    fn a_corrupt_manifest_line_is_named_by_file_and_line_and_nothing_is_written() {
+        let dir = folder("corrupt");
+        let specs = specs(Budget::Quick);
+        let runs = planned_runs(&specs, Budget::Quick, true, None).unwrap();
+        write_plan(&dir.0, &header(&runs), &runs, &specs).unwrap();
+        let manifest = dir.0.join(MANIFEST_FILE);
+        let text = std::fs::read_to_string(&manifest).unwrap();
+        let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+        lines[2] = lines[2].replace("\"uses\"", "\"usage\"");
+        let bad = lines.join("\n") + "\n";
+        std::fs::write(&manifest, &bad).unwrap();
+        let e = read_plan(&dir.0).unwrap_err().to_string();
+        assert!(e.contains("manifest.jsonl line 3"), "{e}");
+        let experiment = text.replacen("\"experiment\":\"models\"", "\"experiment\":\"tables\"", 1);
+        std::fs::write(&manifest, &experiment).unwrap();
+        let e = read_plan(&dir.0).unwrap_err().to_string();
+        assert!(
+            e.contains("line 1") && e.contains("\"tables\" is not one of reproduce's"),
+            "{e}"
+        );
+        // Reading refuses; it writes nothing.
+        assert_eq!(std::fs::read_to_string(&manifest).unwrap(), experiment);
+    }
+
+    #[test]
     fn the_convergence_budget_caps_at_the_papers_epochs_with_patience() {
         for s in specs(Budget::Converge) {
             let full =
