@@ -1,6 +1,6 @@
 //! The recurrences of MTS3 as fused tape operations: the whole fast-scale filter of a sequence
 //! ([`FastFilter`], docs/math.md §7, in `fast.rs`) and the whole slow-scale filter of one level
-//! ([`SlowFilter`], docs/math.md §8–§9, in `slow.rs`), each one [`mts3_nn::CustomOp`] whose forward
+//! ([`SlowFilter`], docs/math.md §8–§9, in `slow/`), each one [`mts3_nn::CustomOp`] whose forward
 //! and hand-written backward are sequences of `mts3-belief` operations and their adjoints: no
 //! Gaussian formula is written here. Their inputs and outputs are named in `io.rs`.
 //!
