@@ -1,6 +1,6 @@
 //! The generated section of `docs/RESULTS.md`: per experiment and dataset, mean ± std over seeds
 //! of the test scores, laid out as the paper's Table 1 where it has one. The tables' pieces are
-//! in [`render`].
+//! in `render.rs`.
 
 mod render;
 
