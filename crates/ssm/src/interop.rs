@@ -6,7 +6,7 @@
 //! `.2` = M21, `.3` = M22, row index = output); we keep one `2m × 2m` matrix. Its LayerNorms
 //! `_ln_pre`, `_ln_post`, `_ln_mean`, `_ln_var` are unused by its forward pass and are ignored.
 
-use mts3_nn::TensorFile;
+use mts3_nn::{ParamStore, TensorFile};
 
 use crate::model::Mts3;
 use mts3_kernels::Real;
@@ -117,6 +117,54 @@ impl<T: Real> Mts3<T> {
             )));
         }
         Ok(())
+    }
+
+    /// The values (or, with `grads`, the accumulated gradients) of `store`, this model's
+    /// parameters or a clone of them, under the public code's `state_dict` names, as f64 in the
+    /// public code's element order: the inverse of [`Self::load_public_state_dict`]. The
+    /// public code's unused LayerNorms have no counterpart here and are not included. What the
+    /// training-path parity test compares with the public code's gradients and one-step
+    /// parameters.
+    pub fn public_state_dict_of(
+        &self,
+        store: &ParamStore<T>,
+        grads: bool,
+    ) -> Result<std::collections::BTreeMap<String, Vec<f64>>> {
+        if self.slow.len() != 1 || self.fast.control.norm.is_none() {
+            return Err(ModelError::Weights(
+                "the public code's model has two levels and a control LayerNorm".into(),
+            ));
+        }
+        let read = |name: &str| -> Result<Vec<f64>> {
+            let id = store.id(name)?;
+            let t = if grads {
+                store.grad(id)?
+            } else {
+                store.value(id)?
+            };
+            Ok(t.as_slice().iter().map(|&x| x.to_f64()).collect())
+        };
+        let mut out = std::collections::BTreeMap::new();
+        for &(theirs, ours) in LINEARS {
+            for part in ["weight", "bias"] {
+                out.insert(format!("{theirs}.{part}"), read(&format!("{ours}.{part}"))?);
+            }
+        }
+        for &(theirs, ours) in VECTORS {
+            out.insert(theirs.to_string(), read(ours)?);
+        }
+        let m = self.config().latent;
+        for &(theirs, ours) in TRANSITIONS {
+            let full = read(ours)?;
+            for blk in 0..4 {
+                let (bi, bj) = (blk / 2, blk % 2);
+                let block = (0..m * m)
+                    .map(|k| full[(bi * m + k / m) * 2 * m + bj * m + k % m])
+                    .collect();
+                out.insert(format!("{theirs}.{blk}"), block);
+            }
+        }
+        Ok(out)
     }
 
     fn assign(&mut self, name: &str, values: &[f64]) -> Result<()> {

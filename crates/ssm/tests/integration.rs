@@ -15,6 +15,7 @@ mod model_gradients;
 mod one_basis_rkn;
 mod overflow;
 mod parity;
+mod parity_training;
 mod presets;
 mod slow_filter_proofs;
 mod sparse_encoders;

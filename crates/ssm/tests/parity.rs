@@ -14,13 +14,13 @@ use mts3_nn::{Tape, Tensor, TensorFile};
 use mts3_ssm::{Compat, ModelConfig, Mts3};
 use mts3_train::SeqBatch;
 
-const B: usize = 4;
-const T: usize = 450;
+pub(crate) const B: usize = 4;
+pub(crate) const T: usize = 450;
 const H: usize = 75;
-const D: usize = 6;
+pub(crate) const D: usize = 6;
 const M: usize = 30;
 
-fn parity_dir() -> Option<PathBuf> {
+pub(crate) fn parity_dir() -> Option<PathBuf> {
     let dir = std::env::var_os("MTS3_PARITY_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| {
@@ -47,7 +47,7 @@ fn parity_dir() -> Option<PathBuf> {
     None
 }
 
-fn public_model<T: Real>(dir: &std::path::Path) -> Mts3<T> {
+pub(crate) fn public_model<T: Real>(dir: &std::path::Path) -> Mts3<T> {
     let cfg = ModelConfig {
         obs_dim: D,
         act_dim: D,
@@ -65,7 +65,7 @@ fn public_model<T: Real>(dir: &std::path::Path) -> Mts3<T> {
 }
 
 /// `(B, T, w)` batch-major → time-major `T·B × w`.
-fn time_major(v: &[f64], steps: usize, w: usize) -> Vec<f64> {
+pub(crate) fn time_major(v: &[f64], steps: usize, w: usize) -> Vec<f64> {
     let mut out = vec![0.0; v.len()];
     for b in 0..B {
         for t in 0..steps {

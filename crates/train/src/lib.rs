@@ -43,5 +43,5 @@ pub use predict::{
 pub use presets::{PRESETS, Preset, preset};
 pub use trainer::{
     EpochLog, StopReason, TrainProgress, TrainReport, TrainState, TrainStep, Training,
-    micro_batch_rows, train, train_with,
+    accumulate_gradient, apply_update, micro_batch_rows, train, train_with,
 };

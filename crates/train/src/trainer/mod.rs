@@ -13,4 +13,4 @@ pub mod step;
 
 pub use epochs::{EpochLog, StopReason, TrainReport, Training, train, train_with};
 pub use state::{TrainProgress, TrainState};
-pub use step::{TrainStep, micro_batch_rows};
+pub use step::{TrainStep, accumulate_gradient, apply_update, micro_batch_rows};

@@ -12,6 +12,7 @@ use mts3_data::{Batch, Dataset, MaskSampler};
 use mts3_nn::{Adam, AdamConfig, CacheSizes, ParamStore, Tape, Tensor, clip_grad_norm};
 
 use super::state::copy_values;
+use crate::SeqBatch;
 use crate::config::TrainConfig;
 use crate::error::{ModelError, Result};
 use crate::forecaster::Forecaster;
@@ -65,6 +66,43 @@ pub fn micro_batch_rows(store: &ParamStore<f32>, configured: usize, cache: Cache
         .unwrap_or(1)
         .max(1);
     (cache.l2 / (widest * std::mem::size_of::<f32>())).max(1)
+}
+
+/// The training loss of one micro-batch, `seq` against `targets` with the NLL epsilon `eps`,
+/// recorded on `tape` with the parameter values of `store` (the model's or a worker's clone);
+/// its gradient times `weight` (the micro-batch's share of the step's batch) is added into
+/// `store`'s gradients. Returns the unweighted loss. The gradient half of [`TrainStep::run`];
+/// public so that the training-path parity test checks the code that trains.
+pub fn accumulate_gradient<F: Forecaster + ?Sized>(
+    model: &F,
+    store: &mut ParamStore<f32>,
+    tape: &mut Tape<f32>,
+    seq: &SeqBatch<f32>,
+    targets: &Tensor<f32>,
+    eps: f64,
+    weight: f32,
+) -> Result<f64> {
+    tape.reset();
+    let (mean, var) = model.forward_with(store, tape, seq)?;
+    let loss = gaussian_nll_loss(tape, mean, var, targets, eps)?;
+    let value = f64::from(tape.value(loss)?.as_slice()[0]);
+    tape.backward_with(loss, &[weight])?;
+    tape.accumulate_param_grads(store)?;
+    Ok(value)
+}
+
+/// The update half of [`TrainStep::run`], on the gradients already in `model`'s store: their
+/// global norm clipped to `clip_norm` (docs/math.md §12), one `adam` step, then the model's
+/// constraints. Returns the norm before clipping.
+pub fn apply_update<F: Forecaster + ?Sized>(
+    model: &mut F,
+    adam: &mut Adam<f32>,
+    clip_norm: f64,
+) -> Result<f64> {
+    let norm = clip_grad_norm(model.store_mut(), clip_norm)?;
+    adam.step(model.store_mut())?;
+    model.constrain()?;
+    Ok(norm)
 }
 
 /// One optimisation step, taken again and again: the workers, their tapes and parameter copies,
@@ -175,15 +213,17 @@ impl TrainStep {
                                 wk.batch.obs_dim(),
                                 wk.batch.targets(),
                             )?;
-                            wk.tape.reset();
-                            let (mean, var) =
-                                model_ref.forward_with(&wk.store, &mut wk.tape, &seq)?;
-                            let loss = gaussian_nll_loss(&mut wk.tape, mean, var, &targets, eps)?;
-                            let share = micro.len() as f64 / n as f64;
-                            wk.loss += f64::from(wk.tape.value(loss)?.as_slice()[0]) * share;
                             let weight = micro.len() as f32 / total as f32;
-                            wk.tape.backward_with(loss, &[weight])?;
-                            wk.tape.accumulate_param_grads(&mut wk.store)?;
+                            let loss = accumulate_gradient(
+                                model_ref,
+                                &mut wk.store,
+                                &mut wk.tape,
+                                &seq,
+                                &targets,
+                                eps,
+                                weight,
+                            )?;
+                            wk.loss += loss * micro.len() as f64 / n as f64;
                         }
                         Ok(())
                     })
@@ -205,9 +245,7 @@ impl TrainStep {
             loss += wk.loss * chunk.len() as f64 / total as f64;
         }
         if loss.is_finite() {
-            clip_grad_norm(store, self.cfg.clip_norm)?;
-            self.adam.step(store)?;
-            model.constrain()?;
+            apply_update(model, &mut self.adam, self.cfg.clip_norm)?;
         }
         Ok(loss)
     }
