@@ -33,6 +33,11 @@ pub struct Overrides {
     /// (for job schedulers with time limits).
     #[arg(long)]
     pub stop_after: Option<usize>,
+    /// A learning curve: at these training minutes (comma-separated, e.g. 1,5,25), score the
+    /// best model so far on the test split into the run's curve.csv, as a run with that
+    /// budget would be scored; the scoring's time is not counted as training.
+    #[arg(long, value_name = "MINUTES", value_delimiter = ',')]
+    pub curve: Vec<f64>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -68,6 +73,29 @@ impl Overrides {
             cfg.train.threads = t;
         }
         Ok(())
+    }
+
+    /// The `--curve` points in training seconds, sorted; refuses a point that is not a
+    /// positive number of minutes, and more than 1 000 points.
+    pub fn curve_s(&self) -> Result<Vec<f64>> {
+        if self.curve.len() > 1000 {
+            return Err(Error::Usage(format!(
+                "--curve: {} points, at most 1000",
+                self.curve.len()
+            )));
+        }
+        let mut s = Vec::with_capacity(self.curve.len());
+        for &m in &self.curve {
+            if !(m.is_finite() && m > 0.0) {
+                return Err(Error::Usage(format!(
+                    "--curve {m}: every point must be a positive number of minutes"
+                )));
+            }
+            s.push(m * 60.0);
+        }
+        s.sort_by(f64::total_cmp);
+        s.dedup();
+        Ok(s)
     }
 }
 
@@ -152,6 +180,7 @@ pub fn train(
         progress: terminal_progress(o.quiet),
         stop_after: o.stop_after,
         config_file: config.map(Path::to_path_buf),
+        curve_s: o.curve_s()?,
         ..RunOptions::default()
     };
     let mode = if force {
@@ -532,4 +561,48 @@ impl Progress for Bar {
     fn finish(&self) {
         self.0.finish_and_clear();
     }
+}
+
+/// `mts3 curves`: the learning curves of `models` (`LABEL=RUN,RUN,…`), the table at `at`
+/// minutes into `OUT.md` (and standard output) and the figure into `OUT.png` / `OUT.svg`.
+pub fn curves(models: &[String], out: &Path, title: &str, at: &[f64], unit: &str) -> Result<()> {
+    use mts3_reproduce::curves::{CurveGroup, curve_table, plot_learning_curves};
+    if let Some(m) = at.iter().find(|m| !(m.is_finite() && **m > 0.0)) {
+        return Err(Error::Usage(format!(
+            "--at {m}: every point must be a positive number of minutes"
+        )));
+    }
+    let groups = models
+        .iter()
+        .map(|m| {
+            let (label, runs) = m.split_once('=').ok_or_else(|| {
+                Error::Usage(format!(
+                    "`{m}`: give a model as LABEL=RUN,RUN,… (its run folders)"
+                ))
+            })?;
+            CurveGroup::read(
+                label,
+                runs.split(',')
+                    .filter(|r| !r.is_empty())
+                    .map(PathBuf::from)
+                    .collect(),
+            )
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let (unit_cell, axis) = if unit.is_empty() {
+        (String::new(), "test RMSE".to_string())
+    } else {
+        (format!(" [{unit}]"), format!("test RMSE [{unit}]"))
+    };
+    let table = curve_table(&groups, at, &unit_cell);
+    let md = PathBuf::from(format!("{}.md", out.display()));
+    write_atomic(&md, table.as_bytes())?;
+    let [png, svg] = plot_learning_curves(title, &groups, &axis, out)?;
+    println!(
+        "{table}\nwritten to {}, {} and {}",
+        md.display(),
+        png.display(),
+        svg.display()
+    );
+    Ok(())
 }

@@ -33,6 +33,9 @@ enum Command {
     /// Score several trained runs (MTS3 and baselines) on the same data in one table, and draw
     /// prediction figures that overlay every model.
     Compare(CompareArgs),
+    /// Learning curves of runs trained with `mts3 train --curve`: one table (mean ± std over
+    /// seeds at chosen training minutes) and one figure against minutes and epochs.
+    Curves(CurvesArgs),
     /// Train MTS3 and the one-level model on a built-in simulator, compare them with "hold the
     /// last observation", and write plots, checkpoints and metrics.
     Demo(DemoArgs),
@@ -137,6 +140,26 @@ struct CompareArgs {
     /// No figures, only the tables.
     #[arg(long)]
     no_plots: bool,
+}
+
+#[derive(Debug, Args)]
+struct CurvesArgs {
+    /// One model each: `LABEL=RUN,RUN,…`, its run folders (one per seed) trained with
+    /// `mts3 train --curve`.
+    #[arg(required = true, value_name = "LABEL=RUNS")]
+    models: Vec<String>,
+    /// Output stem: writes STEM.md, STEM.png and STEM.svg.
+    #[arg(long, default_value = "curves")]
+    out: PathBuf,
+    /// The figure's title.
+    #[arg(long, default_value = "Learning curves")]
+    title: String,
+    /// The training minutes of the table (comma-separated).
+    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 5.0, 25.0])]
+    at: Vec<f64>,
+    /// The RMSE's unit, for the table and the axis (e.g. rad).
+    #[arg(long, default_value = "")]
+    unit: String,
 }
 
 #[derive(Debug, Args)]
@@ -263,6 +286,7 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
             println!("{md}\nwritten to {}", a.out.display());
             Ok(())
         }
+        Command::Curves(a) => cli::curves(&a.models, &a.out, &a.title, &a.at, &a.unit),
         Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet, a.force),
         Command::Reproduce(a) => {
             use mts3_reproduce::{Budget, ReproduceOptions};

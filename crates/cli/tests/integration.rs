@@ -6,6 +6,7 @@
 mod calibration;
 mod channels;
 mod cli;
+mod curves;
 mod diverged;
 mod foreign_layout;
 mod implausible;

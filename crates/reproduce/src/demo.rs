@@ -165,6 +165,7 @@ pub fn run(
         stop_after: None,
         no_plots: true,
         config_file: None,
+        curve_s: Vec::new(),
     };
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     progress.note(&format!(

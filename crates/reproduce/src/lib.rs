@@ -11,6 +11,7 @@
 //! as the paper marks "very high/nan values".
 
 pub mod compare;
+pub mod curves;
 pub mod demo;
 pub mod figures;
 pub mod manifest;
@@ -463,6 +464,7 @@ fn train_or_load(
         stop_after: None,
         no_plots: true,
         config_file: None,
+        curve_s: Vec::new(),
     };
     let finished = checkpoint.is_file() && eval_json.is_file();
     let (model, test_data, test) = if finished {

@@ -37,7 +37,7 @@ use crate::splits::Splits;
 
 pub use crate::run_folder::RunMode;
 
-pub use crate::run_folder::{CHECKPOINT_FILE, CONFIG_FILE, METRICS_FILE, STATE_FILE};
+pub use crate::run_folder::{CHECKPOINT_FILE, CONFIG_FILE, CURVE_FILE, METRICS_FILE, STATE_FILE};
 
 /// How a run reports and when it stops early.
 #[derive(Debug, Clone, Default)]
@@ -52,6 +52,12 @@ pub struct RunOptions {
     /// The user's config file, named in errors about its keys (`None` for a preset or a config
     /// built in code; a resumed run's is its folder's `config.toml`).
     pub config_file: Option<PathBuf>,
+    /// A learning curve: the training seconds at which the best model so far is scored on the
+    /// test split, as a run with that time budget would select and score it (calibrated where
+    /// `[eval] calibrate` is on), one line each in `curve.csv`. The scoring's time is taken
+    /// off the training clock, so the budget and `metrics.csv` count training only. Empty: no
+    /// curve.
+    pub curve_s: Vec<f64>,
 }
 
 /// What a finished run produced.
@@ -228,6 +234,8 @@ pub fn run_training_on(
         normalizer: &normalizer,
         description: &description,
         cfg: &cfg,
+        validation: &va,
+        test: test.as_ref(),
     };
     let (mut net, stopped) = run_epochs(&mut training, net, &saved, opts)?;
     if let Some(epochs) = stopped {
@@ -360,6 +368,101 @@ struct Saved<'a> {
     normalizer: &'a Normalizer,
     description: &'a DataDescription,
     cfg: &'a RunConfig,
+    /// The normalized validation split (a curve point's calibration).
+    validation: &'a Dataset,
+    /// The raw test split (a curve point's scores).
+    test: Option<&'a Dataset>,
+}
+
+/// The header of `curve.csv` ([`RunOptions::curve_s`]).
+pub const CURVE_HEADER: &str = "training_s,epoch,selected_epoch,test_rmse,test_rmse_normalized,\
+test_nll,test_coverage_90,diverged_at_horizon_step";
+
+/// One line of `curve.csv`: the test scores of the best model so far (the run folder's
+/// checkpoint), `point` seconds into training, after epoch `epoch` (numbered from 0, as
+/// metrics.csv) with `selected` the best so far.
+fn curve_line(
+    saved: &Saved<'_>,
+    test: &Dataset,
+    point: f64,
+    epoch: usize,
+    selected: usize,
+) -> Result<String> {
+    let cfg = saved.cfg;
+    let mut model = Model::load(&saved.dir.join(CHECKPOINT_FILE))?;
+    if cfg.eval.calibrate {
+        calibrate(&mut model, saved.validation, cfg)?;
+    }
+    // A forecast that leaves the bounds is this point's result (its column), not a warning.
+    let (e, _) = crate::warnings::collect(|| {
+        evaluate_model(
+            model.forecaster(),
+            model.normalizer(),
+            test,
+            model.context_steps(test.seq_len()),
+            &cfg.eval,
+            cfg.train.threads,
+            model.calibration(),
+        )
+    });
+    let r = e?.model;
+    let p = &r.pooled;
+    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
+    let cov90 = cfg
+        .eval
+        .coverage_levels
+        .iter()
+        .position(|&l| (l - 0.9).abs() < 1e-12)
+        .and_then(|i| p.coverage.as_ref().map(|c| c[i]));
+    Ok(format!(
+        "{point},{epoch},{selected},{},{},{},{},{}\n",
+        p.rmse,
+        opt(p.rmse_normalized),
+        opt(p.nll),
+        opt(cov90),
+        r.diverged
+            .as_ref()
+            .map_or(String::new(), |d| d.horizon_step.to_string()),
+    ))
+}
+
+/// Scores the curve points that the last epoch crossed (after the previous epoch's training
+/// seconds, up to this one's), appends them to `curve.csv`, and takes the time it took off the
+/// training clock.
+fn score_curve_points(training: &mut Training, saved: &Saved<'_>, opts: &RunOptions) -> Result<()> {
+    let Some(test) = saved.test else {
+        return Ok(());
+    };
+    let logs = training.logs();
+    let Some(last) = logs.last() else {
+        return Ok(());
+    };
+    let before = logs.iter().rev().nth(1).map_or(0.0, |l| l.elapsed_s);
+    let points: Vec<f64> = opts
+        .curve_s
+        .iter()
+        .copied()
+        .filter(|&p| p > before && p <= last.elapsed_s)
+        .collect();
+    if points.is_empty() {
+        return Ok(());
+    }
+    let start = Instant::now();
+    let (epoch, selected) = (last.epoch, training.best_epoch());
+    let path = saved.dir.join(CURVE_FILE);
+    let mut text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => format!("{CURVE_HEADER}\n"),
+        Err(e) => return Err(Error::io(&path, e)),
+    };
+    let line = curve_line(saved, test, points[0], epoch, selected)?;
+    for &p in &points {
+        let rest = line.split_once(',').map_or("", |(_, r)| r);
+        text.push_str(&format!("{p},{rest}"));
+    }
+    write_text(&path, &text)?;
+    training.exclude_seconds(start.elapsed().as_secs_f64());
+    Ok(())
 }
 
 /// The epoch loop: after each epoch the training state, the metrics and (when the epoch is the
@@ -400,6 +503,9 @@ fn run_epochs(
             );
             ck.save(&dir.join(CHECKPOINT_FILE))?;
             net = ck.model;
+        }
+        if !opts.curve_s.is_empty() {
+            score_curve_points(training, saved, opts)?;
         }
         progress.epoch(&EpochProgress {
             log: &log,

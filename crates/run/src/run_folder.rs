@@ -27,6 +27,8 @@ use crate::error::{Error, Result};
 pub const CONFIG_FILE: &str = "config.toml";
 /// Per-epoch metrics.
 pub const METRICS_FILE: &str = "metrics.csv";
+/// The learning curve of a run given curve points (`mts3 train --curve`).
+pub const CURVE_FILE: &str = "curve.csv";
 /// State for `mts3 resume`.
 pub const STATE_FILE: &str = "train-state.safetensors";
 /// The selected model.
@@ -39,8 +41,9 @@ pub const EVAL_JSON: &str = "eval.json";
 
 /// Files a run writes besides the figures (`prediction*`, `horizon`, `training`, as `.png` and
 /// `.svg`). `diverged.txt` and `long-horizon.json` are `cargo xtask reproduce`'s.
-const RUN_FILES: [&str; 10] = [
+const RUN_FILES: [&str; 11] = [
     CONFIG_FILE,
+    CURVE_FILE,
     crate::data_record::DATA_RECORD_FILE,
     crate::splits::SPLIT_FILE,
     METRICS_FILE,

@@ -358,6 +358,14 @@ impl<'d> Training<'d> {
         self.logs.len()
     }
 
+    /// Takes `seconds` off the training clock: time spent between epochs on work that is not
+    /// training (a learning curve's test scoring), which neither the time budget nor the
+    /// epochs' `elapsed_s` should count. At most the time since the run started is taken.
+    pub fn exclude_seconds(&mut self, seconds: f64) {
+        let s = seconds.clamp(0.0, self.elapsed_s());
+        self.elapsed_before -= s;
+    }
+
     /// The epoch with the best validation NLL so far (the one [`finish`](Self::finish) selects).
     pub fn best_epoch(&self) -> usize {
         self.best_epoch

@@ -1,0 +1,102 @@
+//! Learning curves: `mts3 train --curve` scores the best model so far at the given training
+//! minutes into `curve.csv`, as a run of that budget would be scored; `mts3 curves` tabulates
+//! and draws them; bad points and labels are refused in one line.
+
+use std::path::Path;
+
+use crate::program;
+use program::{TINY, assert_error, bin, run, tmp, train_quiet};
+
+fn curve_lines(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("curve.csv")).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(mts3::run::CURVE_HEADER));
+    lines
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect()
+}
+
+fn pooled(dir: &Path) -> (f64, f64) {
+    let eval: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("eval.json")).unwrap()).unwrap();
+    let p = &eval["test"]["model"]["pooled"];
+    (p["rmse"].as_f64().unwrap(), p["nll"].as_f64().unwrap())
+}
+
+#[test]
+fn a_point_crossed_in_the_only_epoch_scores_what_the_run_scores() {
+    let dir = tmp("curve-one");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY.replace("epochs = 4", "epochs = 1")).unwrap();
+    let out = dir.join("run");
+    // 1e-6 minutes is crossed by the first epoch; 1000 minutes never.
+    let o = train_quiet(&cfg, &out, &["--curve", "1000,0.000001"]);
+    assert!(o.status.success(), "{}", program::stderr(&o));
+    let lines = curve_lines(&out);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    let l = &lines[0];
+    assert!((l[0].parse::<f64>().unwrap() - 6e-5).abs() < 1e-15, "{l:?}");
+    assert_eq!((l[1].as_str(), l[2].as_str()), ("0", "0"));
+    // The one model the run selects and scores (calibrated, as `[eval] calibrate` says).
+    let (rmse, nll) = pooled(&out);
+    assert_eq!(l[3].parse::<f64>().unwrap(), rmse);
+    assert_eq!(l[5].parse::<f64>().unwrap(), nll);
+}
+
+#[test]
+fn every_point_gets_a_line_and_curves_tabulates_and_draws_them() {
+    let dir = tmp("curve-many");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY.replace("epochs = 4", "epochs = 3")).unwrap();
+    let mut runs = Vec::new();
+    for seed in ["0", "1"] {
+        let out = dir.join(format!("run-{seed}"));
+        let o = train_quiet(&cfg, &out, &["--seed", seed, "--curve", "1e-7,2e-7,1e3"]);
+        assert!(o.status.success(), "{}", program::stderr(&o));
+        let lines = curve_lines(&out);
+        // Both small points fall in the first epoch: two lines, the same scores.
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert_eq!(lines[0][1..], lines[1][1..]);
+        // The metrics count training only: the curve's scoring is not in the clock, and the
+        // epochs' seconds still rise.
+        let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+        let secs: Vec<f64> = metrics
+            .lines()
+            .skip(1)
+            .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+            .collect();
+        assert_eq!(secs.len(), 3);
+        assert!(secs.windows(2).all(|w| w[0] <= w[1]), "{secs:?}");
+        runs.push(out.display().to_string());
+    }
+    let stem = dir.join("curves");
+    let o = run(bin()
+        .args([
+            "curves",
+            &format!("tiny={}", runs.join(",")),
+            "--at",
+            "2e-7,1000",
+            "--out",
+        ])
+        .arg(&stem));
+    assert!(o.status.success(), "{}", program::stderr(&o));
+    let md = std::fs::read_to_string(dir.join("curves.md")).unwrap();
+    assert!(md.contains("| tiny | 2.00e-7 | 2 | 1 |"), "{md}");
+    assert!(md.contains("| tiny | 1000 | 0 |"), "{md}");
+    assert!(dir.join("curves.png").is_file() && dir.join("curves.svg").is_file());
+}
+
+#[test]
+fn bad_points_and_models_are_refused_in_one_line() {
+    let dir = tmp("curve-bad");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let out = dir.join("run");
+    let o = train_quiet(&cfg, &out, &["--curve", "1,0"]);
+    assert_error(&o, &["--curve 0", "positive"]);
+    assert!(!out.exists(), "a refused --curve wrote the run folder");
+    let o = run(bin().args(["curves", "no-label"]));
+    assert_error(&o, &["`no-label`", "LABEL=RUN"]);
+    let o = run(bin().args(["curves", "x=/nonexistent/run"]));
+    assert_error(&o, &["curve.csv"]);
+}
