@@ -120,7 +120,7 @@ fn a_wild_cell_is_refused_with_its_file_line_and_column_or_warned_about_when_ask
 }
 
 #[test]
-fn the_schunk_arm_logs_pass_the_default_limit() {
+fn the_schunk_arm_logs_pass_the_default_limit_under_every_split_seed() {
     let Ok(schunk) = mts3::data::schunk_dir(None) else {
         eprintln!("the Schunk arm data is not here (MTS3_SCHUNK_DIR): nothing to check");
         return;
@@ -135,7 +135,15 @@ fn the_schunk_arm_logs_pass_the_default_limit() {
         ),
     )
     .unwrap();
-    let parsed = mts3::RunConfig::load(&cfg).unwrap();
-    mts3::splits::load(&parsed.data, 450).expect("real logs are plausible");
+    let mut parsed = mts3::RunConfig::load(&cfg).unwrap();
+    // Under every split: each seed puts other trajectories in training, whose robust scales
+    // are the reference (a velocity channel at rest in most training steps once made ordinary
+    // motion elsewhere count as implausible, under split_seed = 2).
+    for seed in 0..100 {
+        parsed.data.split_seed = seed;
+        if let Err(e) = mts3::splits::load(&parsed.data, 450) {
+            panic!("split_seed = {seed}: real logs are plausible, but: {e}");
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

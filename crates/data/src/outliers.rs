@@ -7,19 +7,24 @@
 //! Gaussian data, unmoved by a few wild cells) — and a value is implausible when it lies more
 //! than a stated number of spreads from the median.
 //!
-//! Channels that are nearly constant in training (a gripper that is closed in 99.9 % of the
-//! steps) have a MAD of zero; their spread falls back to the range between the 0.1 % and 99.9 %
-//! quantiles (divided by 6.18, the width of that range in standard deviations of a Gaussian),
-//! and where that range is zero too, to `max(1, |median|)`: the rule stays a multiple of
-//! something, and a rare value of a constant channel (the gripper opening once) stays plausible
-//! while a `1e30` does not.
+//! Channels that are nearly constant in most of training (a joint velocity that is zero while
+//! the arm rests, a gripper closed in 99.9 % of the steps) have a tiny or zero MAD, although
+//! their ordinary motion is far wider: the spread is therefore the larger of `1.4826 · MAD` and
+//! the range between the 0.1 % and 99.9 % quantiles divided by 6.18 (the width of that range in
+//! standard deviations of a Gaussian, so both agree on Gaussian data, and a few wild cells move
+//! neither). Where both are zero, it falls back to `max(1, |median|)`: the rule stays a multiple
+//! of something, and a rare value of a constant channel (the gripper opening once) stays
+//! plausible while a `1e30` does not. (With the MAD alone, a velocity channel of the Schunk arm
+//! at rest in most training steps had a spread of 1e-4, and ordinary motion in another split
+//! counted as implausible.)
 
 /// The robust centre and spread of one channel in the training split.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobustScale {
     /// The median.
     pub median: f64,
-    /// `1.4826 · MAD`, or the fallbacks of the module docs; always positive.
+    /// The larger of `1.4826 · MAD` and the 0.1–99.9 % quantile range over 6.18, or the
+    /// fallback of the module docs; always positive.
     pub spread: f64,
 }
 
@@ -67,10 +72,8 @@ fn scale_of(x: &mut [f64]) -> RobustScale {
     let median = quantile(x, 0.5);
     let mut dev: Vec<f64> = x.iter().map(|v| (v - median).abs()).collect();
     let mad = quantile(&mut dev, 0.5);
-    let mut spread = 1.4826 * mad;
-    if spread <= 0.0 {
-        spread = (quantile(x, 0.999) - quantile(x, 0.001)) / 6.18;
-    }
+    let range = (quantile(x, 0.999) - quantile(x, 0.001)) / 6.18;
+    let mut spread = (1.4826 * mad).max(range);
     if spread <= 0.0 {
         spread = median.abs().max(1.0);
     }
@@ -130,10 +133,33 @@ mod tests {
         rows[17] = 1e30;
         let s = robust_scales([rows.as_slice()], 1);
         assert!(s[0].median.abs() < 0.01, "{s:?}");
-        assert!((s[0].spread - 0.92).abs() < 0.1, "{s:?}");
+        // MAD: 0.92; the 0.1–99.9 % range of this logistic sample (tails heavier than a
+        // Gaussian's) over 6.18: 1.23. Either is the scale, and the wild cell moves neither.
+        assert!((0.85..1.3).contains(&s[0].spread), "{s:?}");
         let (first, count) = find_outliers([rows.as_slice()], &s, 1000.0);
         assert_eq!(count, 1);
         assert_eq!(first.unwrap().row, 17);
+    }
+
+    #[test]
+    fn a_channel_at_rest_most_of_the_time_keeps_the_spread_of_its_motion() {
+        // 90 % of the steps at rest (tiny jitter), 10 % in motion of amplitude 1.
+        let rows: Vec<f32> = (0..10_000)
+            .map(|i| {
+                if i % 10 == 0 {
+                    ((i as f32) * 0.37).sin()
+                } else {
+                    1e-5 * ((i as f32) * 1.3).sin()
+                }
+            })
+            .collect();
+        let s = robust_scales([rows.as_slice()], 1);
+        assert!(s[0].spread > 0.1, "the motion sets the spread: {s:?}");
+        // Motion twice as wide in another part is plausible; a 1e30 is not.
+        let other = [2.0f32, -2.0, 0.5];
+        assert_eq!(find_outliers([other.as_slice()], &s, 1000.0).1, 0);
+        let wild = [0.0f32, 1e30];
+        assert_eq!(find_outliers([wild.as_slice()], &s, 1000.0).1, 1);
     }
 
     #[test]

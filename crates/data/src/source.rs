@@ -55,11 +55,21 @@ pub fn load_path(
     }
     let mut names = npz.names();
     names.sort();
+    let others = npz.other_members();
+    let others = if others.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; members without the .npy suffix, not read as arrays: {others:?} (numpy.savez \
+             names them KEY.npy)"
+        )
+    };
     Err(DataError::Npy {
         path: path.to_owned(),
         key: String::new(),
         reason: format!(
-            "neither our layout (`{METADATA_KEY}`, `obs`, …) nor the MTS3 one (`train_obs`, …); keys: {names:?}"
+            "neither our layout (`{METADATA_KEY}`, `obs`, …) nor the MTS3 one (`train_obs`, …); \
+             keys: {names:?}{others}"
         ),
     })
 }

@@ -235,3 +235,44 @@ fn load_path_tells_the_layouts_apart() {
         Err(DataError::Io { .. })
     ));
 }
+
+/// A version-1.0 `.npy` of `descr` (e.g. `<i8`), 1-D, with the little-endian `data` bytes.
+fn raw_npy(descr: &str, n: usize, data: &[u8]) -> Vec<u8> {
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({n},), }}");
+    // Magic (6) + version (2) + length (2) + header + '\n', padded to a multiple of 64.
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out.extend_from_slice(data);
+    out
+}
+
+#[test]
+fn integers_float32_cannot_hold_and_float64_beyond_its_range_are_refused_by_index() {
+    let ints = |v: &[i64]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let ok = tmp("ints-ok.npy");
+    std::fs::write(&ok, raw_npy("<i8", 3, &ints(&[-3, 0, 1 << 24]))).unwrap();
+    assert_eq!(read_npy(&ok).unwrap().data, vec![-3.0, 0.0, 16_777_216.0]);
+    let huge = tmp("ints-huge.npy");
+    std::fs::write(&huge, raw_npy("<i8", 3, &ints(&[1, 1 << 62, 2]))).unwrap();
+    let e = read_npy(&huge).unwrap_err().to_string();
+    assert!(
+        e.contains("value 1") && e.contains("4611686018427387904") && e.contains("2^24"),
+        "{e}"
+    );
+    let floats: Vec<u8> = [1.0f64, 1e300]
+        .iter()
+        .flat_map(|x| x.to_le_bytes())
+        .collect();
+    let wide = tmp("f64-wide.npy");
+    std::fs::write(&wide, raw_npy("<f8", 2, &floats)).unwrap();
+    let e = read_npy(&wide).unwrap_err().to_string();
+    assert!(
+        e.contains("value 1") && e.contains("float32's range"),
+        "{e}"
+    );
+}

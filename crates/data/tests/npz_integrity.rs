@@ -240,3 +240,27 @@ fn an_intact_member_that_claims_a_huge_shape_is_refused_naming_its_key() {
     assert_eq!(key, "train_obs");
     assert!(reason.contains("claims 8000000000000 values"), "{reason}");
 }
+
+#[test]
+fn members_without_the_npy_suffix_are_named_not_reported_as_no_keys() {
+    let mut zip = std::fs::read(fixture("mts3_small_stored.npz")).unwrap();
+    // Rename every `.npy` member to `.bin` in the local headers and the central directory
+    // (names are not under the CRC-32): an archive of arrays numpy would not read.
+    let (from, to) = (b".npy", b".bin");
+    let mut at = 0;
+    while let Some(i) = zip[at..].windows(4).position(|w| w == from) {
+        zip[at + i..at + i + 4].copy_from_slice(to);
+        at += i + 4;
+    }
+    let path = tmp("no-suffix.npz");
+    std::fs::write(&path, &zip).unwrap();
+    let Err(e) = mts3_data::load_path(&path, &mts3_data::CsvLayout::default(), None) else {
+        panic!("an archive without arrays was read");
+    };
+    let e = e.to_string();
+    assert!(e.contains("keys: []"), "{e}");
+    assert!(
+        e.contains("train_obs.bin") && e.contains("without the .npy suffix"),
+        "{e}"
+    );
+}

@@ -178,13 +178,13 @@ fn parse_npy(bytes: &[u8], path: &Path, key: &str) -> Result<Array> {
     let fortran = npy.order() == npyz::Order::Fortran;
     let dtype = npy.dtype();
     let data = match npy.try_data::<f32>() {
-        Ok(r) => collect(r, n, path, key, |x| x),
+        Ok(r) => collect(r, n, path, key, Ok),
         Err(npy) => match npy.try_data::<f64>() {
-            Ok(r) => collect(r, n, path, key, |x| x as f32),
+            Ok(r) => collect(r, n, path, key, f32_of_f64),
             Err(npy) => match npy.try_data::<i64>() {
-                Ok(r) => collect(r, n, path, key, |x| x as f32),
+                Ok(r) => collect(r, n, path, key, f32_of_int),
                 Err(npy) => match npy.try_data::<i32>() {
-                    Ok(r) => collect(r, n, path, key, |x| x as f32),
+                    Ok(r) => collect(r, n, path, key, |x| f32_of_int(i64::from(x))),
                     Err(_) => {
                         return Err(npy_err(
                             path,
@@ -204,20 +204,52 @@ fn parse_npy(bytes: &[u8], path: &Path, key: &str) -> Result<Array> {
     Ok(Array { shape, data })
 }
 
-/// The `n` values of `r` converted by `f`, into a buffer reserved fallibly.
+/// The largest integer magnitude below which every integer is exactly an `f32` (2^24).
+const F32_EXACT_INT: i64 = 1 << 24;
+
+/// An integer as `f32`, refused where `f32` cannot hold it exactly (beyond ±2^24): such a value
+/// in a dataset (an int64 sentinel, a timestamp in ns) would be silently rounded, and is no
+/// plausible observation or action in the units the model learns.
+fn f32_of_int(x: i64) -> std::result::Result<f32, String> {
+    if x.unsigned_abs() > F32_EXACT_INT as u64 {
+        return Err(format!(
+            "integer {x} is beyond ±2^24 = {F32_EXACT_INT}, the range float32 holds exactly: \
+             store the data as floats in its physical units"
+        ));
+    }
+    Ok(x as f32)
+}
+
+/// A float64 as `f32`, refused where it is finite but beyond float32's range (it would become
+/// infinite).
+fn f32_of_f64(x: f64) -> std::result::Result<f32, String> {
+    let y = x as f32;
+    if x.is_finite() && !y.is_finite() {
+        return Err(format!(
+            "float64 {x:e} is beyond float32's range (±{:e})",
+            f32::MAX
+        ));
+    }
+    Ok(y)
+}
+
+/// The `n` values of `r` converted by `f` (which names a value it cannot convert), into a
+/// buffer reserved fallibly; a refused value is an error naming its flat index.
 fn collect<T, R: Read>(
     r: npyz::NpyReader<T, R>,
     n: usize,
     path: &Path,
     key: &str,
-    f: impl Fn(T) -> f32,
+    f: impl Fn(T) -> std::result::Result<f32, String>,
 ) -> Result<Vec<f32>>
 where
     T: npyz::Deserialize,
 {
     let mut out = reserve(n, path, key)?;
-    for v in r {
-        out.push(f(v.map_err(|e| npy_err(path, key, e))?));
+    for (i, v) in r.enumerate() {
+        let v = f(v.map_err(|e| npy_err(path, key, e))?)
+            .map_err(|why| npy_err(path, key, format!("value {i} (flat index): {why}")))?;
+        out.push(v);
     }
     Ok(out)
 }

@@ -228,6 +228,20 @@ impl<R: Read + Seek> Npz<R> {
         Ok(out)
     }
 
+    /// The archive's members that are not arrays (no `.npy` suffix), which [`names`](Self::names)
+    /// leaves out: named in an error, so that an archive of such members is not reported as
+    /// holding nothing.
+    pub fn other_members(&self) -> Vec<String> {
+        let mut v: Vec<String> = self
+            .archive
+            .file_names()
+            .filter(|n| npyz::npz::array_name_from_file_name(n).is_none())
+            .map(str::to_owned)
+            .collect();
+        v.sort();
+        v
+    }
+
     /// Whether the archive has an array called `key`.
     pub fn contains(&self, key: &str) -> bool {
         array_names(&self.archive).any(|n| n == key)
