@@ -36,7 +36,8 @@ fn a_point_crossed_in_the_only_epoch_scores_what_the_run_scores() {
     assert_eq!(lines.len(), 1, "{lines:?}");
     let l = &lines[0];
     assert!((l[0].parse::<f64>().unwrap() - 6e-5).abs() < 1e-15, "{l:?}");
-    assert_eq!((l[1].as_str(), l[2].as_str()), ("0", "0"));
+    // Epochs from 1, as metrics.csv numbers them.
+    assert_eq!((l[1].as_str(), l[2].as_str()), ("1", "1"));
     // The one model the run selects and scores (calibrated, as `[eval] calibrate` says).
     let (rmse, nll) = pooled(&out);
     assert_eq!(l[3].parse::<f64>().unwrap(), rmse);

@@ -176,8 +176,10 @@ fn one_writer_at_a_time_and_a_killed_writer_leaves_no_lock_nor_temp_files() {
 
     first.kill().unwrap();
     first.wait().unwrap();
-    // What a write killed before its rename leaves behind.
-    std::fs::write(out.join(".metrics.csv.tmp4242"), "half a file").unwrap();
+    // What a write killed before its rename leaves behind, and a user's hidden file of a
+    // similar name, which is not the program's to remove.
+    std::fs::write(out.join(".mts3-tmp-4242-metrics.csv"), "half a file").unwrap();
+    std::fs::write(out.join(".notes.tmp42"), "mine").unwrap();
     let short = dir.join("short.toml");
     std::fs::write(&short, tiny(1, 0.003)).unwrap();
     let o = train(&short, &out, &["--force"]);
@@ -187,8 +189,13 @@ fn one_writer_at_a_time_and_a_killed_writer_leaves_no_lock_nor_temp_files() {
         stderr(&o)
     );
     assert!(
-        !out.join(".metrics.csv.tmp4242").exists(),
+        !out.join(".mts3-tmp-4242-metrics.csv").exists(),
         "a stale temporary file was kept"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join(".notes.tmp42")).unwrap(),
+        "mine",
+        "the clean-up removed a user's file"
     );
 
     // In one process too: a second lock of the same folder is refused while the first lives.
@@ -219,5 +226,48 @@ fn a_run_name_cannot_move_the_folder_out_of_runs() {
         !work.join("runs").exists(),
         "a refused name created a folder"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_run_whose_figures_failed_is_not_finished_and_resume_finishes_it() {
+    let dir = tmp("figures-failed");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, tiny(2, 0.003)).unwrap();
+    let out = dir.join("run");
+    // A folder where the training figure must go: its write fails after the scoring, as a
+    // full disk while plotting would.
+    std::fs::create_dir_all(out.join("training.png")).unwrap();
+    let failed_at_the_figure = |o: &Output| {
+        let err = stderr(o);
+        assert_eq!(o.status.code(), Some(1), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        let last = err.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("");
+        assert!(
+            last.starts_with("error: ") && last.contains("training"),
+            "{err}"
+        );
+    };
+    let o = train(&cfg, &out, &[]);
+    failed_at_the_figure(&o);
+    assert!(out.join("checkpoint.safetensors").is_file());
+    assert!(
+        !out.join("eval.json").exists(),
+        "scores were written before the figures: the folder would count as finished"
+    );
+    assert!(matches!(
+        RunState::of(&out).unwrap(),
+        RunState::Stopped { epochs: 2 }
+    ));
+    let o = run(bin().arg("resume").arg(&out).arg("--quiet"));
+    failed_at_the_figure(&o);
+    // The obstacle gone, `resume` scores and draws it without training again.
+    std::fs::remove_dir(out.join("training.png")).unwrap();
+    let metrics = std::fs::read(out.join("metrics.csv")).unwrap();
+    let o = run(bin().arg("resume").arg(&out).arg("--quiet"));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(RunState::of(&out).unwrap(), RunState::Finished);
+    assert!(out.join("training.png").is_file() && out.join("eval.json").is_file());
+    assert_eq!(std::fs::read(out.join("metrics.csv")).unwrap(), metrics);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -3,8 +3,9 @@
 //! never half; the folder is synced after the rename, so that the new name survives a power loss
 //! too.
 //!
-//! The temporary file is `.NAME.tmpPID` beside the target (a run folder's clean-up recognises
-//! it by that name).
+//! The temporary file is `.mts3-tmp-PID-NAME` beside the target ([`temp_name`]): a prefix no
+//! user's file has, with the writer's process id, so that a run folder's clean-up
+//! ([`temp_target`]) removes only what a killed writer of this program left.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -21,9 +22,8 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| std::io::Error::new(std::io::ErrorKind::InvalidInput, "not a file name"))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
+    let mut tmp_name = std::ffi::OsString::from(format!("{TEMP_PREFIX}{}-", std::process::id()));
     tmp_name.push(name);
-    tmp_name.push(format!(".tmp{}", std::process::id()));
     let tmp = dir.join(tmp_name);
     let result = (|| -> std::io::Result<()> {
         let mut f = std::fs::File::create(&tmp)?;
@@ -37,6 +37,23 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         return Err(e);
     }
     sync_dir(&dir)
+}
+
+/// The prefix of [`write_atomic`]'s temporary files.
+pub const TEMP_PREFIX: &str = ".mts3-tmp-";
+
+/// The temporary file name [`write_atomic`] uses for target `name` in process `pid`.
+pub fn temp_name(name: &str, pid: u32) -> String {
+    format!("{TEMP_PREFIX}{pid}-{name}")
+}
+
+/// The target's name if `name` is one of [`write_atomic`]'s temporary files
+/// (`.mts3-tmp-DIGITS-TARGET`), else `None`.
+pub fn temp_target(name: &str) -> Option<&str> {
+    let rest = name.strip_prefix(TEMP_PREFIX)?;
+    let (pid, target) = rest.split_once('-')?;
+    (!pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()) && !target.is_empty())
+        .then_some(target)
 }
 
 /// `fsync` of a folder, so that a rename or removal in it survives a power loss (a no-op where

@@ -18,7 +18,7 @@ pub struct CurvePoint {
     /// Training seconds (the point asked for; the epoch that crossed it ended there or soon
     /// after).
     pub training_s: f64,
-    /// The last epoch trained (from 0, as metrics.csv).
+    /// The last epoch trained (from 1, as metrics.csv).
     pub epoch: usize,
     /// The best epoch so far, whose parameters were scored.
     pub selected_epoch: usize,
@@ -186,7 +186,7 @@ pub fn curve_table(groups: &[CurveGroup], minutes: &[f64], rmse_unit: &str) -> S
             let pick = |f: &dyn Fn(&CurvePoint) -> Option<f64>| -> Vec<f64> {
                 held.iter().filter_map(|p| f(p)).collect()
             };
-            let epochs: Vec<f64> = at.iter().map(|p| (p.epoch + 1) as f64).collect();
+            let epochs: Vec<f64> = at.iter().map(|p| p.epoch as f64).collect();
             let _ = writeln!(
                 s,
                 "| {} | {} | {} | {} | {} | {} | {} | {} of {} |",
@@ -237,7 +237,7 @@ pub fn plot_learning_curves(
             };
             for &m in &minutes {
                 let at = g.at(m);
-                let e: Vec<f64> = at.iter().map(|p| (p.epoch + 1) as f64).collect();
+                let e: Vec<f64> = at.iter().map(|p| p.epoch as f64).collect();
                 s.epochs.push(mean_std(&e).map_or(f64::NAN, |(m, _)| m));
                 let held: Vec<&&CurvePoint> =
                     at.iter().filter(|p| p.diverged_at.is_none()).collect();
@@ -331,10 +331,10 @@ mod tests {
             ],
         );
         let t = curve_table(&[g], &[1.0, 5.0, 25.0], "");
-        // Seeds 0.2 and 0.4: mean 0.3, sample std 0.1414; epochs 10 and 12 → 11.
-        assert!(t.contains("| GRU | 1.00 | 2 | 11 | 0.3000 ± 0.14 |"), "{t}");
+        // Seeds 0.2 and 0.4: mean 0.3, sample std 0.1414; epochs 9 and 11 → 10.
+        assert!(t.contains("| GRU | 1.00 | 2 | 10 | 0.3000 ± 0.14 |"), "{t}");
         // At 5 minutes one seed diverged: the other alone, and "1 of 2".
-        assert!(t.contains("| GRU | 5.00 | 2 | 51 | 0.1000 |"), "{t}");
+        assert!(t.contains("| GRU | 5.00 | 2 | 50 | 0.1000 |"), "{t}");
         assert!(t.contains("| 1 of 2 |"), "{t}");
         assert!(t.contains("| GRU | 25.0 | 0 | – |"), "{t}");
     }

@@ -98,8 +98,20 @@ pub fn plot_sequence(
 /// its stored ones).
 pub fn plot_horizon(dir: &Path, title: &str, models: &[(&str, &Report)]) -> Result<()> {
     let rmse = |s: &Scores| s.rmse_normalized.or(Some(s.rmse));
-    plot_horizon_metric(dir, title, models, ("RMSE", "horizon-rmse"), rmse)?;
-    plot_horizon_metric(dir, title, models, ("NLL", "horizon-nll"), |s| s.nll)
+    plot_horizon_metric(
+        dir,
+        title,
+        models,
+        ("RMSE", crate::run_folder::HORIZON_RMSE_FIGURE),
+        rmse,
+    )?;
+    plot_horizon_metric(
+        dir,
+        title,
+        models,
+        ("NLL", crate::run_folder::HORIZON_NLL_FIGURE),
+        |s| s.nll,
+    )
 }
 
 /// One metric of [`plot_horizon`] (`name`, file `stem`), a curve per model that has a point:
@@ -142,7 +154,8 @@ fn plot_horizon_metric(
 
 /// Training and validation NLL per epoch.
 pub fn plot_training(dir: &Path, title: &str, report: &TrainReport) -> Result<()> {
-    let x: Vec<f64> = report.epochs.iter().map(|e| e.epoch as f64).collect();
+    // Epochs are numbered from 1 wherever a user reads them.
+    let x: Vec<f64> = report.epochs.iter().map(|e| (e.epoch + 1) as f64).collect();
     let train: Vec<f64> = report.epochs.iter().map(|e| e.train_nll).collect();
     let val: Vec<f64> = report.epochs.iter().map(|e| e.val_nll).collect();
     plot_curves(
@@ -164,7 +177,7 @@ pub fn plot_training(dir: &Path, title: &str, report: &TrainReport) -> Result<()
             },
         ],
         false,
-        &dir.join("training"),
+        &dir.join(crate::run_folder::TRAINING_FIGURE),
     )?;
     Ok(())
 }
@@ -185,7 +198,7 @@ pub fn plot_run(
     }];
     for j in 0..cfg.eval.plot_sequences.min(test.n_sequences()) {
         let stem = if j == 0 {
-            dir.join("prediction")
+            dir.join(crate::run_folder::PREDICTION_FIGURE)
         } else {
             dir.join(format!("prediction-{j}"))
         };

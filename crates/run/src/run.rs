@@ -116,7 +116,11 @@ fn metrics_csv(logs: &[EpochLog]) -> String {
     for e in logs {
         s.push_str(&format!(
             "{},{},{},{},{:.3}\n",
-            e.epoch, e.train_nll, e.val_nll, e.val_coverage_90, e.elapsed_s
+            e.epoch + 1,
+            e.train_nll,
+            e.val_nll,
+            e.val_coverage_90,
+            e.elapsed_s
         ));
     }
     s
@@ -222,7 +226,11 @@ pub fn run_training_on(
     };
 
     let progress = &opts.progress;
-    progress.note(&resolved.summary());
+    progress.note(&format!(
+        "{}\n  every part's names: {}",
+        resolved.summary(),
+        dir.join(crate::splits::SPLIT_FILE).display()
+    ));
     progress.note(&protocol_note(
         &cfg,
         net.forecaster().window(va.seq_len()),
@@ -237,7 +245,18 @@ pub fn run_training_on(
         validation: &va,
         test: test.as_ref(),
     };
-    let (mut net, stopped) = run_epochs(&mut training, net, &saved, opts)?;
+    let (mut net, stopped) = match run_epochs(&mut training, net, &saved, opts) {
+        Ok(done) => done,
+        Err(e) => {
+            // A new run that failed in its first epoch (diverged, out of memory) has nothing
+            // worth keeping: its start files go, so the folder is as it was and the same
+            // command, mended, needs no --force. A resumed run keeps what it had.
+            if mode != RunMode::Resume && training.epochs_done() == 0 {
+                let _ = remove_run_files(dir);
+            }
+            return Err(e);
+        }
+    };
     if let Some(epochs) = stopped {
         return Ok(RunOutcome::Stopped { epochs });
     }
@@ -254,7 +273,7 @@ pub fn run_training_on(
     for w in &warnings {
         opts.progress.note(&format!("warning: {w}"));
     }
-    let (test_eval, markdown) = scored?;
+    let (test_eval, markdown, json) = scored?;
     // The figures need the `plots` feature (on in the program); a library build writes none.
     #[cfg(feature = "plots")]
     if !opts.no_plots
@@ -262,6 +281,7 @@ pub fn run_training_on(
     {
         crate::report::plot_run(dir, &cfg.title(), &model, test, test_eval, &report, &cfg)?;
     }
+    write_scores(dir, &markdown, &json)?;
     Ok(RunOutcome::Finished(Box::new(RunSummary {
         model,
         report,
@@ -379,8 +399,8 @@ pub const CURVE_HEADER: &str = "training_s,epoch,selected_epoch,test_rmse,test_r
 test_nll,test_coverage_90,diverged_at_horizon_step";
 
 /// One line of `curve.csv`: the test scores of the best model so far (the run folder's
-/// checkpoint), `point` seconds into training, after epoch `epoch` (numbered from 0, as
-/// metrics.csv) with `selected` the best so far.
+/// checkpoint), `point` seconds into training, after epoch `epoch` with `selected` the best so
+/// far (both numbered from 0 here, from 1 in the file, as in metrics.csv).
 fn curve_line(
     saved: &Saved<'_>,
     test: &Dataset,
@@ -415,7 +435,9 @@ fn curve_line(
         .position(|&l| (l - 0.9).abs() < 1e-12)
         .and_then(|i| p.coverage.as_ref().map(|c| c[i]));
     Ok(format!(
-        "{point},{epoch},{selected},{},{},{},{},{}\n",
+        "{point},{},{},{},{},{},{},{}\n",
+        epoch + 1,
+        selected + 1,
         p.rmse,
         opt(p.rmse_normalized),
         opt(p.nll),
@@ -522,19 +544,19 @@ fn run_epochs(
     Ok((net, None))
 }
 
-/// Scores the selected model on the test part (if there is one) and writes `eval.md` and
-/// `eval.json`; returns the evaluation and the markdown.
+/// Scores the selected model on the test part (if there is one); returns the evaluation, the
+/// markdown of `eval.md` and the text of `eval.json` ([`write_scores`] writes them).
 fn score_test(
     model: &Model,
     test: Option<&Dataset>,
     report: &TrainReport,
     cfg: &RunConfig,
     dir: &Path,
-) -> Result<(Option<Evaluation>, String)> {
+) -> Result<(Option<Evaluation>, String, String)> {
     let title = cfg.title();
     let selected = format!(
         "selected epoch {} of {} (validation NLL {:.4}), {:.1} s of training, ended by {}",
-        report.best_epoch,
+        report.best_epoch + 1,
         report.epochs.len(),
         report.best_val_nll,
         report.seconds,
@@ -566,17 +588,21 @@ fn score_test(
             dir.display()
         ),
     };
-    write_text(&dir.join("eval.md"), &markdown)?;
     let json = serde_json::json!({
         "name": title,
         "training": report,
         "test": &test_eval,
     });
-    write_text(
-        &dir.join("eval.json"),
-        &serde_json::to_string_pretty(&json).map_err(|e| Error::Usage(e.to_string()))?,
-    )?;
-    Ok((test_eval, markdown))
+    let json = serde_json::to_string_pretty(&json).map_err(|e| Error::Usage(e.to_string()))?;
+    Ok((test_eval, markdown, json))
+}
+
+/// Writes `eval.md` and then `eval.json`, which with the checkpoint marks a finished run: the
+/// last write of a run, after its figures, so that a run killed or failed before it (a full
+/// disk while plotting) is still a stopped one that `mts3 resume` scores and draws.
+fn write_scores(dir: &Path, markdown: &str, json: &str) -> Result<()> {
+    write_text(&dir.join("eval.md"), markdown)?;
+    write_text(&dir.join(crate::run_folder::EVAL_JSON), json)
 }
 
 /// The protocol in one line, with the keys that set it: what is observed and predicted of each

@@ -10,8 +10,8 @@
 //!   ([`RunMode::Replace`], `--force`), and then removes only the run's own files
 //!   ([`remove_run_files`]).
 //! - **No leftovers.** A write killed between its temporary file and its rename
-//!   ([`crate::atomic::write_atomic`]) leaves `.NAME.tmpPID`; the next writer, holding the lock,
-//!   removes them ([`remove_stale_temps`]).
+//!   ([`crate::atomic::write_atomic`]) leaves `.mts3-tmp-PID-NAME`; the next writer, holding the lock,
+//!   removes them (only those whose NAME is a run file) ([`remove_stale_temps`]).
 //!
 //! docs/configs.md ("The run folder") states what a folder guarantees after a crash, a kill and
 //! a full disk.
@@ -41,7 +41,8 @@ pub const EVAL_JSON: &str = "eval.json";
 
 /// Files a run writes besides the figures (`prediction*`, `horizon`, `training`, as `.png` and
 /// `.svg`). `diverged.txt` and `long-horizon.json` are `cargo xtask reproduce`'s.
-const RUN_FILES: [&str; 11] = [
+/// The files of a run besides its figures ([`FIGURE_STEMS`]).
+pub const RUN_FILES: [&str; 11] = [
     CONFIG_FILE,
     CURVE_FILE,
     crate::data_record::DATA_RECORD_FILE,
@@ -194,8 +195,8 @@ impl RunLock {
     }
 }
 
-/// Removes `.NAME.tmpPID` files that [`crate::atomic::write_atomic`] leaves when killed between
-/// writing and renaming. Call only while holding the folder's [`RunLock`]: no live writer of this
+/// Removes the temporary files (`.mts3-tmp-PID-NAME`, NAME a run file) that
+/// [`crate::atomic::write_atomic`] leaves when killed between writing and renaming. Call only while holding the folder's [`RunLock`]: no live writer of this
 /// folder can then own one.
 pub fn remove_stale_temps(dir: &Path) -> Result<()> {
     let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
@@ -210,18 +211,11 @@ pub fn remove_stale_temps(dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Whether `name` is a temporary file of [`crate::atomic::write_atomic`]: `.NAME.tmpDIGITS`.
+/// Whether `name` is a temporary file of [`crate::atomic::write_atomic`] for one of a run's own
+/// files ([`is_run_file`]): `.mts3-tmp-DIGITS-NAME`. A user's file of any other name, hidden or
+/// not, is never one.
 pub fn is_temp_name(name: &str) -> bool {
-    let Some(rest) = name.strip_prefix('.') else {
-        return false;
-    };
-    match rest.rfind(".tmp") {
-        Some(i) if i > 0 => {
-            let digits = &rest[i + 4..];
-            !digits.is_empty() && digits.bytes().all(|b| b.is_ascii_digit())
-        }
-        _ => false,
-    }
+    mts3_data::atomic::temp_target(name).is_some_and(is_run_file)
 }
 
 /// Removes the files a run wrote in `dir` (its config, state, checkpoint, metrics, scores and
@@ -239,16 +233,36 @@ pub fn remove_run_files(dir: &Path) -> Result<()> {
     crate::atomic::sync_dir(dir)
 }
 
-fn is_run_file(name: &str) -> bool {
+/// The stems of a run's figures (each `STEM.png` and `STEM.svg`; the prediction of test
+/// sequence `j > 0` is `prediction-j`): what `crate::report` draws, and `horizon` of runs drawn
+/// before it became two figures. The one list of figure names, for the writers and the clean-up.
+pub const FIGURE_STEMS: [&str; 5] = [
+    "horizon",
+    HORIZON_RMSE_FIGURE,
+    HORIZON_NLL_FIGURE,
+    TRAINING_FIGURE,
+    PREDICTION_FIGURE,
+];
+/// RMSE against the horizon step.
+pub const HORIZON_RMSE_FIGURE: &str = "horizon-rmse";
+/// NLL against the horizon step.
+pub const HORIZON_NLL_FIGURE: &str = "horizon-nll";
+/// Training and validation NLL per epoch.
+pub const TRAINING_FIGURE: &str = "training";
+/// The first test sequence's prediction (`prediction-j` for sequence `j > 0`).
+pub const PREDICTION_FIGURE: &str = "prediction";
+
+/// Whether `name` is one of the files a run writes ([`RUN_FILES`], the figures of
+/// [`FIGURE_STEMS`]): what `--force` replaces and the clean-up may remove; every other file
+/// in a run folder is the user's.
+pub fn is_run_file(name: &str) -> bool {
     if RUN_FILES.contains(&name) {
         return true;
     }
     let Some((stem, ext)) = name.rsplit_once('.') else {
         return false;
     };
-    let figure = stem == "horizon"
-        || stem == "training"
-        || stem == "prediction"
+    let figure = FIGURE_STEMS.contains(&stem)
         || stem
             .strip_prefix("prediction-")
             .is_some_and(|j| !j.is_empty() && j.bytes().all(|b| b.is_ascii_digit()));
@@ -297,8 +311,13 @@ mod tests {
 
     #[test]
     fn temp_names_are_recognised_and_nothing_else() {
-        assert!(is_temp_name(".checkpoint.safetensors.tmp1234"));
-        assert!(is_temp_name(".metrics.csv.tmp7"));
+        assert!(is_temp_name(".mts3-tmp-1234-checkpoint.safetensors"));
+        assert!(is_temp_name(".mts3-tmp-7-metrics.csv"));
+        assert!(is_temp_name(".mts3-tmp-7-horizon-nll.svg"));
+        assert_eq!(
+            mts3_data::atomic::temp_name("eval.json", 42),
+            ".mts3-tmp-42-eval.json"
+        );
         for name in [
             "checkpoint.safetensors",
             ".mts3.lock",
@@ -306,6 +325,14 @@ mod tests {
             ".x.tmp",
             ".x.tmp12a",
             "x.tmp12",
+            // What the old clean-up took for its own: a user's hidden file.
+            ".notes.tmp42",
+            ".metrics.csv.tmp4242",
+            // The program's prefix, but not one of a run's files, or no process id.
+            ".mts3-tmp-42-notes.txt",
+            ".mts3-tmp--eval.json",
+            ".mts3-tmp-4x-eval.json",
+            ".mts3-tmp-42-",
         ] {
             assert!(!is_temp_name(name), "{name}");
         }
@@ -317,6 +344,9 @@ mod tests {
             "config.toml",
             "prediction-3.svg",
             "horizon.png",
+            "horizon-nll.svg",
+            "horizon-rmse.png",
+            "curve.csv",
             "eval.json",
         ] {
             assert!(is_run_file(name), "{name}");
