@@ -109,7 +109,7 @@ fn plot_horizon_curves(out: &Path) -> AnyResult<()> {
         .map(|r| r.iter().map(|v| 0.15 * v).collect())
         .collect();
     let nll_std = vec![0.4; horizon.len()];
-    let labels = ["MTS3", "one level (RKN)", "GRU"];
+    let labels = ["MTS3", "MTS3 without the slow scale", "GRU"];
     let rmse_curves: Vec<Curve> = (0..3)
         .map(|i| Curve {
             label: labels[i],

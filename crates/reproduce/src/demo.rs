@@ -184,7 +184,7 @@ pub fn run(
     let (rkn_test, _) = rkn.tested()?;
     let baselines = [
         Baseline {
-            label: "one level (RKN)",
+            label: mts3_run::network::ONE_LEVEL_NAME,
             mean: &rkn_test.forecast.mean,
         },
         Baseline {
@@ -209,7 +209,7 @@ pub fn run(
     }
     let models = [
         ("MTS3", &mts3_test.model),
-        ("one level", &rkn_test.model),
+        (mts3_run::network::ONE_LEVEL_NAME, &rkn_test.model),
         ("hold last", &mts3_test.hold_last),
     ];
     plot_horizon(out, &title, &models)?;
@@ -225,11 +225,12 @@ pub fn run(
     );
     let _ = writeln!(
         md,
-        "- MTS3 (two levels): {} epochs in {:.0} s, selected epoch {}\n- one level: {} epochs in \
-         {:.0} s, selected epoch {}\n",
+        "- MTS3 (two levels): {} epochs in {:.0} s, selected epoch {}\n- {}: {} epochs in {:.0} \
+         s, selected epoch {}\n",
         mts3.report.epochs.len(),
         mts3.report.seconds,
         mts3.report.best_epoch,
+        mts3_run::network::ONE_LEVEL_NAME,
         rkn.report.epochs.len(),
         rkn.report.seconds,
         rkn.report.best_epoch

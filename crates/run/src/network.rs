@@ -72,6 +72,11 @@ pub const KINDS: &[&str] = &[
     "hip-rssm",
 ];
 
+/// The one name of the one-level MTS3 (`strides = []`) in plots, tables and docs. It is not the
+/// RKN of Becker et al. (a locally linear transition, the `rkn` kind): a single linear
+/// transition, MTS3's fast scale alone.
+pub const ONE_LEVEL_NAME: &str = "MTS3 without the slow scale";
+
 /// The name of kind `kind` in tables and legends, as the paper writes it ("MTS3", "LSTM", …);
 /// an unknown kind as it is.
 pub fn display_name(kind: &str) -> &str {

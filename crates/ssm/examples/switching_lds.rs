@@ -77,7 +77,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .check()?;
     let targets = time_major_targets(&te);
     let mut nll = Vec::new();
-    for (name, strides) in [("one level (RKN)", vec![]), ("two levels (MTS3)", vec![H])] {
+    for (name, strides) in [
+        ("MTS3 without the slow scale", vec![]),
+        ("two levels (MTS3)", vec![H]),
+    ] {
         let cfg = ModelConfig {
             obs_dim: tr.obs_dim(),
             act_dim: tr.act_dim(),
