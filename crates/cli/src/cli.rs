@@ -33,6 +33,10 @@ pub struct Overrides {
     /// (for job schedulers with time limits).
     #[arg(long)]
     pub stop_after: Option<usize>,
+    /// Window length T in steps (overrides `[data] seq_len`; a multiple of the model's top
+    /// stride).
+    #[arg(long, value_name = "STEPS")]
+    pub seq_len: Option<usize>,
     /// A learning curve: at these training minutes (comma-separated, e.g. 1,5,25), score the
     /// best model so far on the test split into the run's curve.csv, as a run with that
     /// budget would be scored; the scoring's time is not counted as training.
@@ -72,6 +76,9 @@ impl Overrides {
             }
             cfg.train.threads = t;
         }
+        if let Some(n) = self.seq_len {
+            set_seq_len(cfg, n)?;
+        }
         Ok(())
     }
 
@@ -97,6 +104,37 @@ impl Overrides {
         s.dedup();
         Ok(s)
     }
+}
+
+/// `--seq-len N`: sets `[data] seq_len` and checks the result as the config's keys are checked.
+pub fn set_seq_len(cfg: &mut RunConfig, n: usize) -> Result<()> {
+    if n == 0 {
+        return Err(Error::Usage(
+            "--seq-len 0: must be at least 1 (leave it out for the config's or preset's)".into(),
+        ));
+    }
+    cfg.data.seq_len = n;
+    cfg.validate(Path::new("")).map_err(|e| match e {
+        Error::Config { reason, .. } => Error::Usage(format!("--seq-len {n}: {reason}")),
+        e => e,
+    })
+}
+
+/// `mts3 config`: the configuration `mts3 train` would use for the preset (with `kind`, `data`
+/// and `seq_len`), printed as TOML, without training; a file to edit and give to
+/// `mts3 train --config`.
+pub fn print_config(
+    preset: &str,
+    data: Option<PathBuf>,
+    kind: Option<&str>,
+    seq_len: Option<usize>,
+) -> Result<()> {
+    let mut cfg = load_config(None, Some(preset), data, kind)?;
+    if let Some(n) = seq_len {
+        set_seq_len(&mut cfg, n)?;
+    }
+    say!("{}", cfg.to_toml()?);
+    Ok(())
 }
 
 /// Command-line choices of how `mts3 train` splits its data (override `[data]`'s keys).
@@ -125,6 +163,11 @@ impl SplitOptions {
         if let Some(f) = &self.split {
             d.split = Some(f.clone());
             d.schunk_split = None;
+            // The split file gives every part: the config's sizes no longer apply (clap
+            // refuses --validation and --test beside --split).
+            let defaults = mts3_run::config::DataConfig::default();
+            d.validation = defaults.validation;
+            d.test = defaults.test;
         }
         if let Some(v) = self.validation {
             d.validation = v;
@@ -224,13 +267,13 @@ pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> 
 
 fn report(outcome: RunOutcome, dir: &Path) {
     match outcome {
-        RunOutcome::Stopped { epochs } => println!(
+        RunOutcome::Stopped { epochs } => say!(
             "stopped after epoch {epochs}; continue with `mts3 resume {}`",
             dir.display()
         ),
         RunOutcome::Finished(s) => {
-            println!("{}", s.markdown);
-            println!("run folder: {}", dir.display());
+            say!("{}", s.markdown);
+            say!("run folder: {}", dir.display());
         }
     }
 }
@@ -245,6 +288,9 @@ pub fn eval(
     bin_width: usize,
     json: Option<&Path>,
 ) -> Result<()> {
+    positive_option("--context-windows", context_windows)?;
+    positive_option("--context-steps", context_steps)?;
+    positive_option("--bin-width", Some(bin_width))?;
     let checkpoint = &checkpoint_of(checkpoint)?;
     let model = Model::load(checkpoint)?;
     let (raw, run_cfg) = scoring_data(checkpoint, &model, data)?;
@@ -267,10 +313,19 @@ pub fn eval(
         threads,
         model.calibration().filter(|_| eval_cfg.calibrate),
     )?;
-    println!("{}", e.to_markdown(&checkpoint.display().to_string()));
+    say!("{}", e.to_markdown(&checkpoint.display().to_string()));
     if let Some(path) = json {
         let text = serde_json::to_string_pretty(&e).map_err(|err| Error::Usage(err.to_string()))?;
         write_atomic(path, text.as_bytes())?;
+    }
+    Ok(())
+}
+
+/// Refuses an option given as 0, by the option's name as the user typed it (the check inside
+/// would name an internal field).
+fn positive_option(flag: &str, value: Option<usize>) -> Result<()> {
+    if value == Some(0) {
+        return Err(Error::Usage(format!("{flag} 0: must be at least 1")));
     }
     Ok(())
 }
@@ -285,6 +340,8 @@ pub fn eval_long_horizon(
     json: Option<&Path>,
 ) -> Result<()> {
     use mts3_run::long_horizon::{LongHorizon, diagnose, evaluate_long_horizon, simulator_of};
+    positive_option("--context-windows", context_windows)?;
+    positive_option("--windows", Some(windows))?;
     let checkpoint = &checkpoint_of(checkpoint)?;
     let model = Model::load(checkpoint)?;
     let sim = simulator_of(&model).ok_or_else(|| {
@@ -302,7 +359,7 @@ pub fn eval_long_horizon(
     };
     let e = evaluate_long_horizon(&model, &sim, &setting)?;
     let d = diagnose(&model, &e)?;
-    println!(
+    say!(
         "{}\ndiagnostics\n\n{}",
         e.to_markdown(&format!(
             "{} on {sim}, long open loop",
@@ -395,6 +452,48 @@ fn read_matrix(path: &Path) -> Result<Array> {
     }
 }
 
+/// Refuses a value of `buf` (`N × steps × channels`) that is not finite or lies beyond the
+/// plausible range of the model's training data: more than
+/// [`ROLLOUT_MEAN_BOUND`](mts3_train::rollout::ROLLOUT_MEAN_BOUND) training standard deviations
+/// from its channel's mean, the bound an open-loop prediction is held to. Such a value is a
+/// unit or file mistake, and the model would only "diverge at step 0" on it.
+fn check_plausible(
+    buf: &[f32],
+    stats: &mts3_data::ChannelStats,
+    file: &Path,
+    steps: usize,
+) -> Result<()> {
+    let d = stats.mean.len().max(1);
+    let bound = mts3_train::rollout::ROLLOUT_MEAN_BOUND;
+    for (i, &x) in buf.iter().enumerate() {
+        let (ch, row) = (i % d, i / d);
+        let z = (f64::from(x) - f64::from(stats.mean[ch])) / f64::from(stats.std[ch]);
+        let (seq, step) = (row / steps.max(1), row % steps.max(1));
+        if !x.is_finite() {
+            return Err(Error::Usage(format!(
+                "{}: value {x} (sequence {seq}, step {step}, channel {ch}) is not a finite number",
+                file.display()
+            )));
+        }
+        if !(z.is_finite() && z.abs() <= bound) {
+            return Err(Error::Usage(format!(
+                "{}: value {x} (sequence {seq}, step {step}, channel {ch}) is {} training \
+                 standard deviations from the channel's mean (mean {}, std {}); beyond ±{bound:e} \
+                 is no plausible input: check the file's units",
+                file.display(),
+                if z.is_finite() {
+                    format!("{z:.3e}")
+                } else {
+                    "infinitely many".into()
+                },
+                stats.mean[ch],
+                stats.std[ch]
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// `(N, steps, channels)` of a 2-D (one sequence) or 3-D array.
 fn seq_shape(a: &Array, path: &Path, what: &str, channels: usize) -> Result<(usize, usize)> {
     let (n, t, c) = match a.shape[..] {
@@ -420,11 +519,21 @@ fn seq_shape(a: &Array, path: &Path, what: &str, channels: usize) -> Result<(usi
 /// `mts3 predict`.
 pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) -> Result<()> {
     let checkpoint = &checkpoint_of(checkpoint)?;
+    check_predict_out(
+        out,
+        &[
+            ("--checkpoint", checkpoint),
+            ("--context", context),
+            ("--actions", actions),
+        ],
+    )?;
     let model = Model::load(checkpoint)?;
     let ctx = read_matrix(context)?;
     let act = read_matrix(actions)?;
     let (n, c) = seq_shape(&ctx, context, "observations", model.obs_dim())?;
     let (na, t) = seq_shape(&act, actions, "actions", model.act_dim())?;
+    check_plausible(&ctx.data, &model.normalizer().obs, context, c)?;
+    check_plausible(&act.data, &model.normalizer().act, actions, t)?;
     if n != na {
         return Err(Error::Usage(format!(
             "{} has {n} sequences but {} has {na}",
@@ -459,12 +568,40 @@ pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) ->
         &[("mean", &mean), ("var", &var), ("first_step", &first)],
     )?;
     write_atomic(out, &bytes)?;
-    println!(
+    say!(
         "predicted o_{} … o_{t} for {n} sequence(s) ({} channels) → {}",
         c,
         model.obs_dim(),
         out.display()
     );
+    Ok(())
+}
+
+/// `predict`'s output: an `.npz` name (the format it writes), and never one of its inputs.
+fn check_predict_out(out: &Path, inputs: &[(&str, &Path)]) -> Result<()> {
+    let npz = out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("npz"));
+    if !npz {
+        return Err(Error::Usage(format!(
+            "--out {}: predict writes an NPZ archive (mean, var, first_step); give a name \
+             ending in .npz",
+            out.display()
+        )));
+    }
+    let Ok(target) = out.canonicalize() else {
+        // No such file yet: it cannot be an input.
+        return Ok(());
+    };
+    for (flag, input) in inputs {
+        if input.canonicalize().is_ok_and(|i| i == target) {
+            return Err(Error::Usage(format!(
+                "--out {} is the {flag} file: predict never overwrites its inputs; give \
+                 another --out",
+                out.display()
+            )));
+        }
+    }
     Ok(())
 }
 
@@ -490,7 +627,7 @@ pub fn demo(
         terminal_progress(quiet),
         mode,
     )?;
-    println!("{summary}");
+    say!("{summary}");
     Ok(())
 }
 
@@ -598,7 +735,7 @@ pub fn curves(models: &[String], out: &Path, title: &str, at: &[f64], unit: &str
     let md = PathBuf::from(format!("{}.md", out.display()));
     write_atomic(&md, table.as_bytes())?;
     let [png, svg] = plot_learning_curves(title, &groups, &axis, out)?;
-    println!(
+    say!(
         "{table}\nwritten to {}, {} and {}",
         md.display(),
         png.display(),

@@ -8,7 +8,29 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
+/// `println!` that does not panic on a closed standard output: `mts3 eval … | head` ends
+/// quietly with exit 0 when `head` has read its lines, as Unix tools do ([`stdout_closed`]).
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let mut out = std::io::stdout().lock();
+        if let Err(e) = writeln!(out, $($arg)*).and_then(|()| out.flush()) {
+            $crate::stdout_closed(e);
+        }
+    }};
+}
+
 mod cli;
+
+/// Ends the program after a failed write to standard output: quietly with exit 0 for a closed
+/// pipe (the reader has what it wanted), else with one `error:` line and exit 1.
+fn stdout_closed(e: std::io::Error) -> ! {
+    if e.kind() == std::io::ErrorKind::BrokenPipe {
+        std::process::exit(0);
+    }
+    eprintln!("error: writing to standard output: {e}");
+    std::process::exit(1);
+}
 
 /// MTS3: a multi time scale world model that predicts a robot's future observations under
 /// planned actions, with calibrated uncertainty (Shaj et al., NeurIPS 2023).
@@ -33,6 +55,9 @@ enum Command {
     /// Score several trained runs (MTS3 and baselines) on the same data in one table, and draw
     /// prediction figures that overlay every model.
     Compare(CompareArgs),
+    /// Print the configuration `mts3 train --preset` would use, as TOML, without training (a
+    /// file to edit and give to `mts3 train --config`).
+    Config(ConfigArgs),
     /// Learning curves of runs trained with `mts3 train --curve`: one table (mean ± std over
     /// seeds at chosen training minutes) and one figure against minutes and epochs.
     Curves(CurvesArgs),
@@ -55,11 +80,11 @@ struct TrainArgs {
     preset: Option<String>,
     /// Data for a preset: a folder of CSV trajectories or an `.npz` (built-in simulators need
     /// none).
-    #[arg(long, requires = "preset")]
+    #[arg(long, requires = "preset", conflicts_with = "config")]
     data: Option<PathBuf>,
     /// The kind of model for a preset: mts3 (default), multi-transformer, ar-transformer,
     /// lstm, gru, rkn, hip-rssm (with the paper's settings for the preset's dataset).
-    #[arg(long, requires = "preset")]
+    #[arg(long, requires = "preset", conflicts_with = "config")]
     kind: Option<String>,
     /// Run folder (created; default the config's `[run] out`, else `runs/<name>`). A folder that holds a run is refused.
     #[arg(long)]
@@ -140,6 +165,23 @@ struct CompareArgs {
     /// No figures, only the tables.
     #[arg(long)]
     no_plots: bool,
+}
+
+#[derive(Debug, Args)]
+struct ConfigArgs {
+    /// A named preset (docs/math.md §16: half-cheetah, maze2d, schunk, switching-lds, …).
+    #[arg(long)]
+    preset: String,
+    /// Data for the preset: a folder of CSV trajectories or an `.npz`.
+    #[arg(long)]
+    data: Option<PathBuf>,
+    /// The kind of model: mts3 (default), multi-transformer, ar-transformer, lstm, gru, rkn,
+    /// hip-rssm.
+    #[arg(long)]
+    kind: Option<String>,
+    /// Window length T in steps (overrides `[data] seq_len`).
+    #[arg(long, value_name = "STEPS")]
+    seq_len: Option<usize>,
 }
 
 #[derive(Debug, Args)]
@@ -273,6 +315,10 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
         ),
         Command::Predict(a) => cli::predict(&a.checkpoint, &a.context, &a.actions, &a.out),
         Command::Compare(a) => {
+            // Each run as `eval` reads it: an unfinished one is scored with the same note.
+            for run in &a.runs {
+                cli::checkpoint_of(run)?;
+            }
             let (md, _) =
                 mts3_reproduce::compare::compare(&mts3_reproduce::compare::CompareOptions {
                     runs: a.runs,
@@ -283,9 +329,10 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
                     plot_sequences: a.plot_sequences,
                     plots: !a.no_plots,
                 })?;
-            println!("{md}\nwritten to {}", a.out.display());
+            say!("{md}\nwritten to {}", a.out.display());
             Ok(())
         }
+        Command::Config(a) => cli::print_config(&a.preset, a.data, a.kind.as_deref(), a.seq_len),
         Command::Curves(a) => cli::curves(&a.models, &a.out, &a.title, &a.at, &a.unit),
         Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet, a.force),
         Command::Reproduce(a) => {
@@ -312,7 +359,7 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
             };
             if let Some(dir) = &a.plan_only {
                 let h = mts3_reproduce::write_plan_only(&opts, dir)?;
-                println!(
+                say!(
                     "wrote a plan of {} runs ({} budget, {} seeds) to {}: about {:.2} hours of \
                      training in all, each run on its own threads (manifest.jsonl has each run's)",
                     h.runs,
@@ -324,7 +371,7 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
                 return Ok(());
             }
             let md = mts3_reproduce::run(&opts)?;
-            println!("{md}");
+            say!("{md}");
             Ok(())
         }
     }

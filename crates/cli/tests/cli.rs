@@ -169,6 +169,49 @@ fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
         .arg("--out")
         .arg(&npz));
     assert_error(&o, &["ctx3.csv", "3 channels", "expects 2"]);
+
+    // The output never overwrites an input, and its name says its format: NPZ only.
+    let predict_to = |out: &std::path::Path| {
+        run(bin()
+            .args(["predict", "--checkpoint"])
+            .arg(&ckpt)
+            .arg("--context")
+            .arg(dir.join("ctx.csv"))
+            .arg("--actions")
+            .arg(dir.join("act.csv"))
+            .arg("--out")
+            .arg(out))
+    };
+    let o = predict_to(&dir.join("ctx.csv"));
+    assert_error(&o, &["--out", "ctx.csv", ".npz"]);
+    assert_eq!(std::fs::read_to_string(dir.join("ctx.csv")).unwrap(), ctx);
+    let o = predict_to(&dir.join("pred.csv"));
+    assert_error(&o, &["--out", "pred.csv", ".npz"]);
+    assert!(!dir.join("pred.csv").exists());
+    // An input value far beyond the training data is refused at the input, by file and value.
+    let huge: String = (0..15)
+        .map(|t| {
+            if t == 7 {
+                "1e30,0.5\n".to_string()
+            } else {
+                format!("{},0.5\n", t as f32 * 0.01)
+            }
+        })
+        .collect();
+    write(&dir.join("ctx-huge.csv"), &huge);
+    let o = run(bin()
+        .args(["predict", "--checkpoint"])
+        .arg(&ckpt)
+        .arg("--context")
+        .arg(dir.join("ctx-huge.csv"))
+        .arg("--actions")
+        .arg(dir.join("act.csv"))
+        .arg("--out")
+        .arg(&npz));
+    assert_error(
+        &o,
+        &["ctx-huge.csv", "step 7", "channel 0", "standard deviations"],
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

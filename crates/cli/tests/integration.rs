@@ -8,6 +8,7 @@ mod channels;
 mod cli;
 mod curves;
 mod diverged;
+mod flags;
 mod foreign_layout;
 mod implausible;
 mod kinds;

@@ -96,7 +96,11 @@ fn a_split_file_of_names_trains_and_its_resolved_split_is_kept_and_given_back() 
     assert!(
         err.contains("split: the split file")
             && err.contains("train         4: log_1, log_2, log_3, log_4")
-            && err.contains("test          1: log_6"),
+            && err.contains("test          1: log_6")
+            && err.contains(&format!(
+                "every part's names: {}",
+                dir.join("run").join("split.json").display()
+            )),
         "the split is shown at the start (with the other notes, on stderr): {err}"
     );
     let kept = dir.join("run").join("split.json");
@@ -129,6 +133,16 @@ fn a_split_file_of_names_trains_and_its_resolved_split_is_kept_and_given_back() 
     assert_eq!(p["validation"].as_array().unwrap().len(), 1, "1/7 of 7");
     assert_eq!(p["test"].as_array().unwrap().len(), 2, "a count");
     assert_eq!(p, parts(&dir.join("again").join("split.json")));
+
+    // --split overrides the config's sizes, as its help says: the split file gives every part.
+    let split_arg = first.display().to_string();
+    let o = train(
+        &seeded,
+        &dir.join("overridden"),
+        &["--quiet", "--split", &split_arg],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(p, parts(&dir.join("overridden").join("split.json")));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

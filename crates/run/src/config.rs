@@ -364,6 +364,13 @@ impl RunConfig {
                 .unwrap_or_default();
             bad(path, format!("{msg}{at}"))
         })?;
+        // Before the paths are resolved: "" would become the config's own folder.
+        if let Some(key) = cfg.empty_path_key() {
+            return Err(bad(
+                path,
+                format!("{key} = \"\": an empty path; give a file or folder, or leave the key out"),
+            ));
+        }
         if let Some(dir) = path.parent()
             && !dir.as_os_str().is_empty()
         {
@@ -405,6 +412,24 @@ impl RunConfig {
         ]
         .into_iter()
         .flatten()
+    }
+
+    /// The first path key set to an empty string, which resolved against the config's folder
+    /// would silently mean that folder (`[run] out = ""` wrote the run beside the config).
+    fn empty_path_key(&self) -> Option<&'static str> {
+        let d = &self.data;
+        [
+            ("[data] path", &d.path),
+            ("[data] schunk_split", &d.schunk_split),
+            ("[data] split", &d.split),
+            ("[data] train_path", &d.train_path),
+            ("[data] validation_path", &d.validation_path),
+            ("[data] test_path", &d.test_path),
+            ("[run] out", &self.run.out),
+        ]
+        .into_iter()
+        .find(|(_, p)| p.as_ref().is_some_and(|p| p.as_os_str().is_empty()))
+        .map(|(key, _)| key)
     }
 
     /// Reads and parses the TOML file at `path`.

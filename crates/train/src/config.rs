@@ -121,11 +121,19 @@ impl TrainConfig {
             ("batch_size", self.batch_size),
             ("threads", self.threads),
             ("curriculum_every", self.curriculum_every),
-            ("context_windows", self.context_windows),
         ] {
             if v == 0 {
                 return Err(bad(field, "must be positive"));
             }
+        }
+        // Unlike the keys whose 0 means "the program's default" (context_steps, mask_window,
+        // micro_batch_rows), 0 windows would be a protocol that observes nothing.
+        if self.context_windows == 0 {
+            return Err(bad(
+                "context_windows",
+                "must be at least 1: 0 would observe nothing before the prediction (leave \
+                 the key out for the default, 2; context_steps sets the context in steps)",
+            ));
         }
         if self.threads > MAX_THREADS {
             return Err(bad("threads", format!("must be at most {MAX_THREADS}")));

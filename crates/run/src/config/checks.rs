@@ -196,7 +196,26 @@ impl RunConfig {
         let param_bytes = params.and_then(|p| p.checked_mul(4 * copies));
         // One micro-batch per thread through the model's layers, in f32.
         let rows = t.micro_batch_rows.max(d.seq_len);
-        let act_bytes = width.and_then(|w| product(&[rows, 4, t.threads])?.checked_mul(w));
+        let act_bytes =
+            |rows: usize| width.and_then(|w| product(&[rows, 4, t.threads])?.checked_mul(w));
+        // Name the key that makes the size: the rows of a micro-batch (a sequence at least)
+        // where the same model would fit with rows of an ordinary micro-batch, else the
+        // model's key that sizes it most.
+        const ORDINARY_ROWS: usize = 2048;
+        let rows_at_fault = rows > ORDINARY_ROWS
+            && check_bytes(
+                field,
+                value,
+                "",
+                sum(&[param_bytes, act_bytes(ORDINARY_ROWS)]),
+                available,
+            )
+            .is_ok();
+        let (section, field, value) = match rows_at_fault {
+            false => ("model", field, value),
+            true if d.seq_len >= t.micro_batch_rows => ("data", "seq_len", d.seq_len),
+            true => ("train", "micro_batch_rows", t.micro_batch_rows),
+        };
         check_bytes(
             field,
             value,
@@ -205,10 +224,10 @@ impl RunConfig {
                 params.map_or_else(|| "more than 2^64".into(), |p| p.to_string()),
                 t.threads
             ),
-            sum(&[param_bytes, act_bytes]),
+            sum(&[param_bytes, act_bytes(rows)]),
             available,
         )
-        .map_err(|e| too_large(e, "model"))?;
+        .map_err(|e| too_large(e, section))?;
         Ok(())
     }
 }

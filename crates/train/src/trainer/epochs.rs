@@ -78,6 +78,16 @@ impl std::fmt::Display for StopReason {
     }
 }
 
+/// The divergence of training at `epoch` (numbered from 0 here, from 1 in the message, as the
+/// progress lines count), with what it met and its likely causes in the user's keys.
+fn diverged(what: &str, epoch: usize, lr: f64) -> ModelError {
+    ModelError::Diverged(format!(
+        "{what} in epoch {}; the likely causes: a learning rate too large ([train] lr = {lr}; \
+         try a tenth) or data far from unit scale (check the data's units and outliers)",
+        epoch + 1
+    ))
+}
+
 /// Trains `model` on `train`, selecting the parameters with the best validation NLL; both
 /// datasets must be normalized. `on_epoch` is called after every epoch (progress, logging).
 ///
@@ -298,12 +308,15 @@ impl<'d> Training<'d> {
         let p_task = self.curriculum.p_task(epoch);
         let batches: Vec<Vec<usize>> = self.sampler.epoch().map(<[usize]>::to_vec).collect();
         let (mut loss_sum, mut n_batches) = (0.0, 0usize);
+        let lr = self.cfg.lr;
         for indices in &batches {
-            let loss = self.step.run(model, self.train, indices, p_task)?;
+            let loss = match self.step.run(model, self.train, indices, p_task) {
+                Ok(loss) => loss,
+                Err(e) if e.is_overflow() => return Err(diverged(&e.to_string(), epoch, lr)),
+                Err(e) => return Err(e),
+            };
             if !loss.is_finite() {
-                return Err(ModelError::Diverged(format!(
-                    "loss {loss} at epoch {epoch}"
-                )));
+                return Err(diverged(&format!("loss {loss}"), epoch, lr));
             }
             loss_sum += loss;
             n_batches += 1;

@@ -1,0 +1,200 @@
+//! Every flag either applies or is refused naming the conflict, an empty path is no path, and a
+//! closed standard output ends the program quietly (issue 28's probes that failed before).
+
+use std::io::Read as _;
+use std::process::Stdio;
+
+use crate::program;
+use program::{TINY, assert_error, bin, run, tmp};
+
+#[test]
+fn kind_and_data_beside_a_config_are_refused_not_ignored() {
+    let dir = tmp("flags-config");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    for extra in [["--kind", "lstm"], ["--data", "elsewhere"]] {
+        let out = dir.join("run");
+        let o = run(bin()
+            .args(["train", "--quiet", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out)
+            .args(extra));
+        let err = program::stderr(&o);
+        // clap's usage error: exit 2, naming both flags.
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        assert!(err.contains(extra[0]) && err.contains("--config"), "{err}");
+        assert!(!out.exists(), "{extra:?}: a refused command wrote the run");
+    }
+}
+
+#[test]
+fn an_empty_path_is_refused_by_its_key() {
+    let dir = tmp("flags-empty");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, format!("{TINY}\n[run]\nout = \"\"\n")).unwrap();
+    let o = run(bin().args(["train", "--quiet", "--config"]).arg(&cfg));
+    assert_error(&o, &["[run] out = \"\"", "empty path"]);
+    // Nothing but the config in its folder: the run did not land beside it.
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names, ["tiny.toml"], "{names:?}");
+    let with_split = TINY.replace("[data]\n", "[data]\nsplit = \"\"\n");
+    std::fs::write(&cfg, with_split).unwrap();
+    let o = run(bin().args(["train", "--quiet", "--config"]).arg(&cfg));
+    assert_error(&o, &["[data] split = \"\"", "empty path"]);
+}
+
+#[test]
+fn a_closed_standard_output_ends_quietly() {
+    let dir = tmp("flags-pipe");
+    let plan = dir.join("plan");
+    let mut child = bin()
+        .args(["reproduce", "--only", "switching-lds", "--only", "mts3"])
+        .args(["--only", "models", "--plan-only"])
+        .arg(&plan)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader goes away before the program prints, as `head` does after its lines.
+    drop(child.stdout.take());
+    let mut err = String::new();
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    let status = child.wait().unwrap();
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(status.code(), Some(0), "{err}");
+    assert!(
+        plan.join("plan.json").is_file(),
+        "the work was done before the print"
+    );
+}
+
+#[test]
+fn a_diverging_first_epoch_names_the_learning_rate_and_leaves_no_run() {
+    let dir = tmp("flags-lr");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY.replace("epochs = 4\n", "epochs = 4\nlr = 1e6\n")).unwrap();
+    let out = dir.join("run");
+    let o = program::train_quiet(&cfg, &out, &[]);
+    let err = program::stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let last = err.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("");
+    assert!(last.starts_with("error: training diverged"), "{err}");
+    assert!(
+        last.contains("in epoch 1") && last.contains("[train] lr = 1000000"),
+        "{err}"
+    );
+    assert!(
+        !last.contains("custom operation"),
+        "an internal name: {err}"
+    );
+    // Nothing of the failed run is left: the same command, mended, needs no --force.
+    assert_eq!(
+        mts3::run_folder::RunState::of(&out).unwrap(),
+        mts3::run_folder::RunState::Empty
+    );
+}
+
+#[test]
+fn zero_context_windows_is_refused_and_says_what_zero_would_mean() {
+    let dir = tmp("flags-zero");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(
+        &cfg,
+        TINY.replace("epochs = 4\n", "epochs = 4\ncontext_windows = 0\n"),
+    )
+    .unwrap();
+    let o = program::train_quiet(&cfg, &dir.join("run"), &[]);
+    assert_error(
+        &o,
+        &["context_windows", "observe nothing", "leave the key out"],
+    );
+}
+
+#[test]
+fn a_size_error_names_the_key_that_makes_the_size() {
+    let dir = tmp("flags-size");
+    let cfg = dir.join("tiny.toml");
+    // A multiple of the stride 15, so that only its size is wrong.
+    std::fs::write(&cfg, TINY.replace("seq_len = 60", "seq_len = 999999999990")).unwrap();
+    let o = program::train_quiet(&cfg, &dir.join("run"), &[]);
+    assert_error(&o, &["[data] seq_len = 999999999990", "would need"]);
+    assert!(!program::stderr(&o).contains("abstract_hidden"));
+}
+
+#[test]
+fn eval_options_of_zero_are_refused_by_the_option_as_typed() {
+    // Refused before the checkpoint is read: no trained run needed.
+    for (flags, named) in [
+        (&["--context-windows", "0"][..], "--context-windows 0"),
+        (&["--context-steps", "0"][..], "--context-steps 0"),
+        (&["--bin-width", "0"][..], "--bin-width 0"),
+        (&["--long-horizon", "--windows", "0"][..], "--windows 0"),
+    ] {
+        let o = run(bin()
+            .args(["eval", "--checkpoint", "/nonexistent/run"])
+            .args(flags));
+        assert_error(&o, &[named, "at least 1"]);
+    }
+}
+
+#[test]
+fn compare_notes_an_unfinished_run_as_eval_does() {
+    let dir = tmp("flags-compare");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let out = dir.join("run");
+    let o = program::train_quiet(&cfg, &out, &["--stop-after", "1"]);
+    assert!(o.status.success(), "{}", program::stderr(&o));
+    let o = run(bin()
+        .arg("compare")
+        .arg(&out)
+        .arg("--out")
+        .arg(dir.join("cmp"))
+        .arg("--no-plots"));
+    let err = program::stderr(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("unfinished (1 epoch(s) so far)"), "{err}");
+}
+
+#[test]
+fn config_prints_what_train_would_use_and_seq_len_overrides_it() {
+    let o = run(bin().args([
+        "config",
+        "--preset",
+        "switching-lds",
+        "--kind",
+        "gru",
+        "--seq-len",
+        "120",
+    ]));
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{}", program::stderr(&o));
+    let cfg: mts3::RunConfig = mts3::RunConfig::from_toml(&text, std::path::Path::new("")).unwrap();
+    assert_eq!(cfg.data.seq_len, 120);
+    assert!(text.contains("kind = \"gru\""), "{text}");
+    // A window length the model cannot take is refused by the flag, before anything runs.
+    let o = run(bin().args(["config", "--preset", "switching-lds", "--seq-len", "7"]));
+    assert_error(&o, &["--seq-len 7"]);
+    let dir = tmp("flags-seq-len");
+    let o = run(bin()
+        .args([
+            "train",
+            "--quiet",
+            "--preset",
+            "switching-lds",
+            "--seq-len",
+            "0",
+            "--out",
+        ])
+        .arg(dir.join("run")));
+    assert_error(&o, &["--seq-len 0", "at least 1"]);
+}
