@@ -171,17 +171,18 @@ fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
     assert_error(&o, &["ctx3.csv", "3 channels", "expects 2"]);
 
     // The output never overwrites an input, and its name says its format: NPZ only.
-    let predict_to = |out: &std::path::Path| {
+    let predict_from = |context: &std::path::Path, out: &std::path::Path| {
         run(bin()
             .args(["predict", "--checkpoint"])
             .arg(&ckpt)
             .arg("--context")
-            .arg(dir.join("ctx.csv"))
+            .arg(context)
             .arg("--actions")
             .arg(dir.join("act.csv"))
             .arg("--out")
             .arg(out))
     };
+    let predict_to = |out: &std::path::Path| predict_from(&dir.join("ctx.csv"), out);
     let o = predict_to(&dir.join("ctx.csv"));
     assert_error(&o, &["--out", "ctx.csv", ".npz"]);
     assert_eq!(std::fs::read_to_string(dir.join("ctx.csv")).unwrap(), ctx);
@@ -199,15 +200,7 @@ fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
         })
         .collect();
     write(&dir.join("ctx-huge.csv"), &huge);
-    let o = run(bin()
-        .args(["predict", "--checkpoint"])
-        .arg(&ckpt)
-        .arg("--context")
-        .arg(dir.join("ctx-huge.csv"))
-        .arg("--actions")
-        .arg(dir.join("act.csv"))
-        .arg("--out")
-        .arg(&npz));
+    let o = predict_from(&dir.join("ctx-huge.csv"), &npz);
     assert_error(
         &o,
         &["ctx-huge.csv", "step 7", "channel 0", "standard deviations"],

@@ -414,17 +414,7 @@ fn curve_line(
         calibrate(&mut model, saved.validation, cfg)?;
     }
     // A forecast that leaves the bounds is this point's result (its column), not a warning.
-    let (e, _) = crate::warnings::collect(|| {
-        evaluate_model(
-            model.forecaster(),
-            model.normalizer(),
-            test,
-            model.context_steps(test.seq_len()),
-            &cfg.eval,
-            cfg.train.threads,
-            model.calibration(),
-        )
-    });
+    let (e, _) = crate::warnings::collect(|| score_on(&model, test, cfg));
     let r = e?.model;
     let p = &r.pooled;
     let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
@@ -544,6 +534,20 @@ fn run_epochs(
     Ok((net, None))
 }
 
+/// The scores of `model` on the raw `test` split under the run's protocol and `[eval]` settings:
+/// what the end of a run and each of its curve points report.
+fn score_on(model: &Model, test: &Dataset, cfg: &RunConfig) -> Result<Evaluation> {
+    evaluate_model(
+        model.forecaster(),
+        model.normalizer(),
+        test,
+        model.context_steps(test.seq_len()),
+        &cfg.eval,
+        cfg.train.threads,
+        model.calibration(),
+    )
+}
+
 /// Scores the selected model on the test part (if there is one); returns the evaluation, the
 /// markdown of `eval.md` and the text of `eval.json` ([`write_scores`] writes them).
 fn score_test(
@@ -563,19 +567,7 @@ fn score_test(
         report.stopped_by,
     );
     // Without a test part (`[data] test = 0`) nothing is scored: said once, in eval.md too.
-    let test_eval = test
-        .map(|test| {
-            evaluate_model(
-                model.forecaster(),
-                model.normalizer(),
-                test,
-                model.context_steps(test.seq_len()),
-                &cfg.eval,
-                cfg.train.threads,
-                model.calibration(),
-            )
-        })
-        .transpose()?;
+    let test_eval = test.map(|test| score_on(model, test, cfg)).transpose()?;
     let markdown = match &test_eval {
         Some(e) => format!(
             "## {title}: test split\n\n{selected}\n\n{}",

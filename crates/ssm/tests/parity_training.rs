@@ -31,6 +31,18 @@ use crate::parity::{B, D, T, parity_dir, public_model, time_major};
 const LR: f64 = 0.003;
 const CLIP: f64 = 5.0;
 
+/// A fresh Adam as the public code makes it: lr 0.003 and PyTorch's defaults.
+fn public_adam<R: Real>() -> Adam<R> {
+    Adam::new(
+        AdamConfig {
+            lr: LR,
+            ..AdamConfig::default()
+        }
+        .check()
+        .unwrap(),
+    )
+}
+
 /// One parity batch (time-major), its targets, and the given sequences of it.
 struct Case {
     obs: Vec<f64>,
@@ -242,14 +254,7 @@ fn f32_case(io_file: &str, case: &str) {
     );
     model.store = micro;
 
-    let mut adam = Adam::new(
-        AdamConfig {
-            lr: LR,
-            ..AdamConfig::default()
-        }
-        .check()
-        .unwrap(),
-    );
+    let mut adam = public_adam();
     let norm = mts3_train::apply_update(&mut model, &mut adam, CLIP).unwrap();
     assert_close("grad_norm", norm, scalar(&grads, "grad_norm"), tol);
     let ours = model.public_state_dict_of(&model.store, false).unwrap();
@@ -310,14 +315,7 @@ fn update_on_public_gradients<R: Real>(dir: &Path, case: &str, dtype: &str, tol:
     }
     let norm = clip_grad_norm(&mut store, CLIP).unwrap();
     assert_close("grad_norm", norm, scalar(&grads, "grad_norm"), tol);
-    let mut adam = Adam::new(
-        AdamConfig {
-            lr: LR,
-            ..AdamConfig::default()
-        }
-        .check()
-        .unwrap(),
-    );
+    let mut adam = public_adam();
     adam.step(&mut store).unwrap();
     let ours: BTreeMap<String, Vec<f64>> = store
         .ids()
@@ -369,14 +367,7 @@ fn f64_case(io_file: &str, case: &str) {
 
     let norm = clip_grad_norm(&mut store, CLIP).unwrap();
     assert_close("grad_norm", norm, scalar(&grads, "grad_norm"), tol);
-    let mut adam = Adam::new(
-        AdamConfig {
-            lr: LR,
-            ..AdamConfig::default()
-        }
-        .check()
-        .unwrap(),
-    );
+    let mut adam = public_adam();
     adam.step(&mut store).unwrap();
     let ours = model.public_state_dict_of(&store, false).unwrap();
     compare(
