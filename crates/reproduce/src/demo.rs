@@ -229,11 +229,12 @@ pub fn run(
          s, selected epoch {}\n",
         mts3.report.epochs.len(),
         mts3.report.seconds,
-        mts3.report.best_epoch,
+        // Epochs from 1, as in the progress lines, eval.md and metrics.csv.
+        mts3.report.best_epoch + 1,
         mts3_run::network::ONE_LEVEL_NAME,
         rkn.report.epochs.len(),
         rkn.report.seconds,
-        rkn.report.best_epoch
+        rkn.report.best_epoch + 1
     );
     md.push_str(&bin_table(&models));
     let _ = writeln!(
