@@ -21,6 +21,7 @@ macro_rules! say {
 }
 
 mod cli;
+mod predict;
 
 /// Ends the program after a failed write to standard output: quietly with exit 0 for a closed
 /// pipe (the reader has what it wanted), else with one `error:` line and exit 1.
@@ -313,7 +314,7 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
             a.bin_width,
             a.json.as_deref(),
         ),
-        Command::Predict(a) => cli::predict(&a.checkpoint, &a.context, &a.actions, &a.out),
+        Command::Predict(a) => predict::predict(&a.checkpoint, &a.context, &a.actions, &a.out),
         Command::Compare(a) => {
             // Each run as `eval` reads it: an unfinished one is scored with the same note.
             for run in &a.runs {

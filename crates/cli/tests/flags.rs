@@ -1,5 +1,5 @@
 //! Every flag either applies or is refused naming the conflict, an empty path is no path, and a
-//! closed standard output ends the program quietly (issue 28's probes that failed before).
+//! closed standard output ends the program quietly.
 
 use std::io::Read as _;
 use std::process::Stdio;

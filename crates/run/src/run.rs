@@ -37,6 +37,7 @@ use crate::splits::Splits;
 
 pub use crate::run_folder::RunMode;
 
+pub use crate::curve::CURVE_HEADER;
 pub use crate::run_folder::{CHECKPOINT_FILE, CONFIG_FILE, CURVE_FILE, METRICS_FILE, STATE_FILE};
 
 /// How a run reports and when it stops early.
@@ -294,7 +295,7 @@ pub fn run_training_on(
 /// Fits the variance calibration of the selected `model` on the validation split `va`
 /// (normalized), under the protocol it is scored with, and keeps it in the model
 /// (`[eval] calibrate`, docs/math.md (M55a)).
-fn calibrate(model: &mut Model, va: &Dataset, cfg: &RunConfig) -> Result<()> {
+pub(crate) fn calibrate(model: &mut Model, va: &Dataset, cfg: &RunConfig) -> Result<()> {
     let context = model.context_steps(va.seq_len());
     let fitted = crate::eval::fit_calibration(
         model.forecaster(),
@@ -383,98 +384,15 @@ fn check_resumable(dir: &Path) -> Result<()> {
 }
 
 /// What every epoch's checkpoint is written with.
-struct Saved<'a> {
-    dir: &'a Path,
+pub(crate) struct Saved<'a> {
+    pub(crate) dir: &'a Path,
     normalizer: &'a Normalizer,
     description: &'a DataDescription,
-    cfg: &'a RunConfig,
+    pub(crate) cfg: &'a RunConfig,
     /// The normalized validation split (a curve point's calibration).
-    validation: &'a Dataset,
+    pub(crate) validation: &'a Dataset,
     /// The raw test split (a curve point's scores).
-    test: Option<&'a Dataset>,
-}
-
-/// The header of `curve.csv` ([`RunOptions::curve_s`]).
-pub const CURVE_HEADER: &str = "training_s,epoch,selected_epoch,test_rmse,test_rmse_normalized,\
-test_nll,test_coverage_90,diverged_at_horizon_step";
-
-/// One line of `curve.csv`: the test scores of the best model so far (the run folder's
-/// checkpoint), `point` seconds into training, after epoch `epoch` with `selected` the best so
-/// far (both numbered from 0 here, from 1 in the file, as in metrics.csv).
-fn curve_line(
-    saved: &Saved<'_>,
-    test: &Dataset,
-    point: f64,
-    epoch: usize,
-    selected: usize,
-) -> Result<String> {
-    let cfg = saved.cfg;
-    let mut model = Model::load(&saved.dir.join(CHECKPOINT_FILE))?;
-    if cfg.eval.calibrate {
-        calibrate(&mut model, saved.validation, cfg)?;
-    }
-    // A forecast that leaves the bounds is this point's result (its column), not a warning.
-    let (e, _) = crate::warnings::collect(|| score_on(&model, test, cfg));
-    let r = e?.model;
-    let p = &r.pooled;
-    let opt = |v: Option<f64>| v.map_or(String::new(), |v| v.to_string());
-    let cov90 = cfg
-        .eval
-        .coverage_levels
-        .iter()
-        .position(|&l| (l - 0.9).abs() < 1e-12)
-        .and_then(|i| p.coverage.as_ref().map(|c| c[i]));
-    Ok(format!(
-        "{point},{},{},{},{},{},{},{}\n",
-        epoch + 1,
-        selected + 1,
-        p.rmse,
-        opt(p.rmse_normalized),
-        opt(p.nll),
-        opt(cov90),
-        r.diverged
-            .as_ref()
-            .map_or(String::new(), |d| d.horizon_step.to_string()),
-    ))
-}
-
-/// Scores the curve points that the last epoch crossed (after the previous epoch's training
-/// seconds, up to this one's), appends them to `curve.csv`, and takes the time it took off the
-/// training clock.
-fn score_curve_points(training: &mut Training, saved: &Saved<'_>, opts: &RunOptions) -> Result<()> {
-    let Some(test) = saved.test else {
-        return Ok(());
-    };
-    let logs = training.logs();
-    let Some(last) = logs.last() else {
-        return Ok(());
-    };
-    let before = logs.iter().rev().nth(1).map_or(0.0, |l| l.elapsed_s);
-    let points: Vec<f64> = opts
-        .curve_s
-        .iter()
-        .copied()
-        .filter(|&p| p > before && p <= last.elapsed_s)
-        .collect();
-    if points.is_empty() {
-        return Ok(());
-    }
-    let start = Instant::now();
-    let (epoch, selected) = (last.epoch, training.best_epoch());
-    let path = saved.dir.join(CURVE_FILE);
-    let mut text = match std::fs::read_to_string(&path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => format!("{CURVE_HEADER}\n"),
-        Err(e) => return Err(Error::io(&path, e)),
-    };
-    let line = curve_line(saved, test, points[0], epoch, selected)?;
-    for &p in &points {
-        let rest = line.split_once(',').map_or("", |(_, r)| r);
-        text.push_str(&format!("{p},{rest}"));
-    }
-    write_text(&path, &text)?;
-    training.exclude_seconds(start.elapsed().as_secs_f64());
-    Ok(())
+    pub(crate) test: Option<&'a Dataset>,
 }
 
 /// The epoch loop: after each epoch the training state, the metrics and (when the epoch is the
@@ -517,7 +435,7 @@ fn run_epochs(
             net = ck.model;
         }
         if !opts.curve_s.is_empty() {
-            score_curve_points(training, saved, opts)?;
+            crate::curve::score_curve_points(training, saved, &opts.curve_s)?;
         }
         progress.epoch(&EpochProgress {
             log: &log,
@@ -536,7 +454,7 @@ fn run_epochs(
 
 /// The scores of `model` on the raw `test` split under the run's protocol and `[eval]` settings:
 /// what the end of a run and each of its curve points report.
-fn score_on(model: &Model, test: &Dataset, cfg: &RunConfig) -> Result<Evaluation> {
+pub(crate) fn score_on(model: &Model, test: &Dataset, cfg: &RunConfig) -> Result<Evaluation> {
     evaluate_model(
         model.forecaster(),
         model.normalizer(),
