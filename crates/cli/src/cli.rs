@@ -253,6 +253,8 @@ fn refuse_config_inside(config: &Path, dir: &Path) -> Result<()> {
 
 /// `mts3 resume`.
 pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> {
+    // An interrupted replacement first: its config is the run's.
+    mts3_run::run_folder::recover(dir)?;
     let cfg = RunConfig::load_run_folder(&dir.join(mts3_run::run::CONFIG_FILE))?;
     let opts = RunOptions {
         progress: terminal_progress(quiet),
@@ -265,6 +267,12 @@ pub fn resume(dir: &Path, stop_after: Option<usize>, quiet: bool) -> Result<()> 
 
 fn report(outcome: RunOutcome, dir: &Path) {
     match outcome {
+        // Stopped before its first epoch ended: a new run leaves nothing of itself behind.
+        RunOutcome::Stopped { epochs: 0 } => say!(
+            "stopped before the first epoch ended: nothing of the run was kept in {} (start \
+             it again with the same command)",
+            dir.display()
+        ),
         RunOutcome::Stopped { epochs } => say!(
             "stopped after epoch {epochs}; continue with `mts3 resume {}`",
             dir.display()
@@ -389,6 +397,11 @@ pub fn checkpoint_of(path: &Path) -> Result<PathBuf> {
         (path.to_path_buf(), dir)
     };
     let in_run = file.file_name().is_some_and(|n| n == CHECKPOINT_FILE);
+    if in_run {
+        // A replacement that crashed while swapping the new run in is completed first, as the
+        // next writer would (docs/run-folders.md).
+        mts3_run::run_folder::recover(&dir)?;
+    }
     let state = if in_run {
         RunState::of(&dir).unwrap_or(RunState::Empty)
     } else {
@@ -403,11 +416,19 @@ pub fn checkpoint_of(path: &Path) -> Result<PathBuf> {
             dir.display()
         ))),
         (false, RunState::Partial) => Err(Error::Usage(format!(
-            "{} does not exist: the run in {} ended before its first epoch; train it again \
-             (with --force)",
+            "{} does not exist: {} holds files of a run without its training state; train \
+             it again (with --force)",
             file.display(),
             dir.display()
         ))),
+        (false, RunState::Empty) if mts3_run::run_folder::staging::is_starting(&dir) => {
+            Err(Error::Usage(format!(
+                "{} does not exist yet: the run in {} has not finished its first epoch (still \
+                 training, or killed in it: then train it again)",
+                file.display(),
+                dir.display()
+            )))
+        }
         (false, _) if path.is_dir() => Err(Error::Usage(format!(
             "{} is not a run folder of `mts3 train`: it has no {CHECKPOINT_FILE}",
             path.display()

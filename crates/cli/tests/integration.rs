@@ -8,6 +8,7 @@ mod channels;
 mod cli;
 mod curves;
 mod diverged;
+mod faults;
 mod flags;
 mod foreign_layout;
 mod implausible;

@@ -15,7 +15,7 @@ use program::{TINY, assert_error, bin, run, stderr, tmp};
 
 /// Every file in `dir` with its bytes, but the lock file (whose content is the last holder's
 /// process id).
-fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+pub(crate) fn snapshot(dir: &Path) -> BTreeMap<String, Vec<u8>> {
     let mut out = BTreeMap::new();
     for e in std::fs::read_dir(dir).unwrap() {
         let p = e.unwrap().path();
@@ -39,7 +39,7 @@ fn assert_unchanged(dir: &Path, before: &BTreeMap<String, Vec<u8>>, what: &str) 
 }
 
 /// [`TINY`] with `epochs` and `lr`, on one thread, without prediction figures.
-fn tiny(epochs: usize, lr: f64) -> String {
+pub(crate) fn tiny(epochs: usize, lr: f64) -> String {
     TINY.replace("epochs = 4\n", &format!("epochs = {epochs}\nlr = {lr}\n"))
         .replace("threads = 2", "threads = 1")
         .replace("bin_width = 10\n", "bin_width = 10\nplot_sequences = 0\n")

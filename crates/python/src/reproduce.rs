@@ -139,6 +139,8 @@ pub fn train_config(
     callback: Option<Py<PyAny>>,
 ) -> PyResult<String> {
     let cfg = mts3::RunConfig::from_toml(config_toml, &config_file).py()?;
+    // An interrupted replacement first, so that the files below are one run's.
+    mts3::run_folder::recover(&run_dir).py()?;
     if run_dir.join(CHECKPOINT_FILE).is_file() && run_dir.join("eval.json").is_file() {
         return json(&serde_json::json!({"finished": true, "epochs": null}));
     }

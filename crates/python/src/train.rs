@@ -301,6 +301,14 @@ fn trained_model(
             let err = progress
                 .take_error()
                 .unwrap_or_else(|| PyKeyboardInterrupt::new_err(""));
+            if err.is_instance_of::<PyKeyboardInterrupt>(py) && epochs == 0 {
+                // A new run stopped before its first checkpoint leaves nothing of itself.
+                return Err(PyKeyboardInterrupt::new_err(format!(
+                    "training stopped before its first epoch ended; nothing of the run was kept \
+                     in {} (start it again)",
+                    dir.display()
+                )));
+            }
             if err.is_instance_of::<PyKeyboardInterrupt>(py) {
                 return Err(PyKeyboardInterrupt::new_err(format!(
                     "training stopped after {epochs} epochs; the run in {} continues with \
@@ -461,6 +469,8 @@ pub fn resume(
     val: Option<&Bound<'_, PyAny>>,
     callback: Option<Py<PyAny>>,
 ) -> PyResult<Model> {
+    // An interrupted replacement first: its config is the run's.
+    mts3::run_folder::recover(&run_dir).py()?;
     let file = run_dir.join(mts3::run::CONFIG_FILE);
     let text = std::fs::read_to_string(&file)
         .map_err(|e| crate::error::to_py(mts3::Error::io(&file, e)))?;

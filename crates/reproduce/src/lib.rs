@@ -457,6 +457,8 @@ fn train_or_load(
     long: bool,
     progress: &ProgressHandle,
 ) -> Result<Trained> {
+    // An interrupted replacement first, so that the files below are one run's.
+    mts3_run::run_folder::recover(dir)?;
     let checkpoint = dir.join(CHECKPOINT_FILE);
     let eval_json = dir.join("eval.json");
     let quiet = RunOptions {

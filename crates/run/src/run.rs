@@ -32,7 +32,7 @@ use crate::eval::{Evaluation, evaluate_model};
 use crate::model::Model;
 use crate::network::Network;
 use crate::progress::{EpochProgress, ProgressHandle};
-use crate::run_folder::{RunLock, RunState, remove_run_files};
+use crate::run_folder::{RunFiles, RunLock, RunState};
 use crate::splits::Splits;
 
 pub use crate::run_folder::RunMode;
@@ -213,10 +213,17 @@ pub fn run_training_on(
         saved.check_same(&data_record, dir)?;
     }
     let _lock = RunLock::acquire(dir)?;
+    // A new run is staged beside what the folder holds until its first checkpoint
+    // (`run_folder::staging`), so that a failure or a kill before then leaves the folder as it
+    // was; a resumed run writes the folder's own files.
+    let files = match mode {
+        RunMode::Resume => RunFiles::direct(dir),
+        RunMode::New | RunMode::Replace => RunFiles::staged(dir),
+    };
     // `fresh` is built exactly when the mode starts a run.
     let mut training = match fresh {
         Some(fresh) => {
-            start_folder(dir, mode, &cfg, &data_record, &resolved)?;
+            start_folder(&files, mode, &cfg, &data_record, &resolved)?;
             fresh
         }
         None => {
@@ -240,6 +247,7 @@ pub fn run_training_on(
     progress.note(&format!("training until {}", cfg.train.stop_rule()));
     let saved = Saved {
         dir,
+        files: &files,
         normalizer: &normalizer,
         description: &description,
         cfg: &cfg,
@@ -249,18 +257,25 @@ pub fn run_training_on(
     let (mut net, stopped) = match run_epochs(&mut training, net, &saved, opts) {
         Ok(done) => done,
         Err(e) => {
-            // A new run that failed in its first epoch (diverged, out of memory) has nothing
-            // worth keeping: its start files go, so the folder is as it was and the same
-            // command, mended, needs no --force. A resumed run keeps what it had.
-            if mode != RunMode::Resume && training.epochs_done() == 0 {
-                let _ = remove_run_files(dir);
-            }
+            // A new run that failed before its first checkpoint (diverged, out of memory) has
+            // nothing worth keeping: its staged files go, so the folder is as it was (the old
+            // run, under --force) and the same command, mended, needs no --force. A run past
+            // it keeps what it had.
+            let _ = files.discard();
             return Err(e);
         }
     };
     if let Some(epochs) = stopped {
+        // Stopped before its first checkpoint: a run with epochs is resumable from its state,
+        // one without any is nothing.
+        if epochs > 0 {
+            files.commit()?;
+        } else {
+            files.discard()?;
+        }
         return Ok(RunOutcome::Stopped { epochs });
     }
+    files.commit()?;
     let report = training.finish(net.forecaster_mut())?;
     let mut model = Model::new(net, normalizer, description, Some(cfg.train.clone()));
     if cfg.eval.calibrate {
@@ -339,28 +354,25 @@ fn fit_dims(
 }
 
 /// A new or replacing run's first writes, under the lock: refuses a folder that holds a run
-/// (unless replacing), clears the old run's files, then writes the config, the data record and
-/// the split.
+/// (unless replacing), then writes the config, the data record and the split, staged beside
+/// the old run's files (which the commit after the first checkpoint replaces).
 fn start_folder(
-    dir: &Path,
+    files: &RunFiles,
     mode: RunMode,
     cfg: &RunConfig,
     data_record: &DataRecord,
     resolved: &crate::splits::ResolvedSplit,
 ) -> Result<()> {
-    let state = RunState::of(dir)?;
+    let dir = files.dir();
     if mode == RunMode::New
-        && let Some(why) = state.refusal(dir)
+        && let Some(why) = RunState::of(dir)?.refusal(dir)
     {
         return Err(run_folder_error(dir, why));
     }
-    if state != RunState::Empty {
-        remove_run_files(dir)?;
-    }
-    write_text(&dir.join(CONFIG_FILE), &cfg.to_toml()?)?;
-    write_text(&dir.join(DATA_RECORD_FILE), &data_record.to_json())?;
+    write_text(&files.path(CONFIG_FILE), &cfg.to_toml()?)?;
+    write_text(&files.path(DATA_RECORD_FILE), &data_record.to_json())?;
     write_text(
-        &dir.join(crate::splits::SPLIT_FILE),
+        &files.path(crate::splits::SPLIT_FILE),
         &resolved.to_split_file().to_json(),
     )
 }
@@ -373,11 +385,11 @@ fn check_resumable(dir: &Path) -> Result<()> {
             dir,
             "holds a finished run: nothing to resume (its scores are in eval.md)",
         )),
-        RunState::Empty | RunState::Partial => Err(run_folder_error(
+        RunState::Empty | RunState::Partial | RunState::Replacing => Err(run_folder_error(
             dir,
             format!(
                 "has no {STATE_FILE}: not a run folder of `mts3 train`, or one killed before its \
-                 first epoch ended (train it again, with --force)"
+                 first epoch ended: train it again"
             ),
         )),
     }
@@ -386,6 +398,8 @@ fn check_resumable(dir: &Path) -> Result<()> {
 /// What every epoch's checkpoint is written with.
 pub(crate) struct Saved<'a> {
     pub(crate) dir: &'a Path,
+    /// Where the epochs write (staged until the first checkpoint).
+    files: &'a RunFiles,
     normalizer: &'a Normalizer,
     description: &'a DataDescription,
     pub(crate) cfg: &'a RunConfig,
@@ -404,7 +418,7 @@ fn run_epochs(
     saved: &Saved<'_>,
     opts: &RunOptions,
 ) -> Result<(Network, Option<usize>)> {
-    let (dir, cfg, progress) = (saved.dir, saved.cfg, &opts.progress);
+    let (cfg, progress) = (saved.cfg, &opts.progress);
     let epoch_limit = (cfg.train.epochs > 0).then_some(cfg.train.epochs);
     let time_budget_s = (cfg.train.time_budget_s > 0.0).then_some(cfg.train.time_budget_s);
     progress.start(training.epochs_done(), epoch_limit);
@@ -419,8 +433,9 @@ fn run_epochs(
         session_epochs += 1;
         // The state first: a crash between the two writes leaves metrics one epoch behind the
         // state, which resume rewrites.
-        save_train_state(&dir.join(STATE_FILE), &training.state(net.forecaster())?)?;
-        write_text(&dir.join(METRICS_FILE), &metrics_csv(training.logs()))?;
+        let files = saved.files;
+        save_train_state(&files.path(STATE_FILE), &training.state(net.forecaster())?)?;
+        write_text(&files.path(METRICS_FILE), &metrics_csv(training.logs()))?;
         let is_best = training.best_epoch() == log.epoch;
         if is_best {
             // The best model so far, so that a kill leaves a loadable checkpoint; the bytes
@@ -431,8 +446,12 @@ fn run_epochs(
                 saved.description.clone(),
                 Some(cfg.train.clone()),
             );
-            ck.save(&dir.join(CHECKPOINT_FILE))?;
+            ck.save(&files.path(CHECKPOINT_FILE))?;
             net = ck.model;
+        }
+        // The new run has its first checkpoint: it replaces what the folder held.
+        if files.is_staged() && files.path(CHECKPOINT_FILE).is_file() {
+            files.commit()?;
         }
         if !opts.curve_s.is_empty() {
             crate::curve::score_curve_points(training, saved, &opts.curve_s)?;
@@ -625,6 +644,8 @@ impl Trainer {
     /// Continues the stopped run in `dir` (its `config.toml` and `train-state.safetensors`).
     pub fn resume(dir: impl AsRef<Path>) -> Result<RunSummary> {
         let dir = dir.as_ref();
+        // An interrupted replacement first: its config is the run's.
+        crate::run_folder::recover(dir)?;
         let cfg = RunConfig::load_run_folder(&dir.join(CONFIG_FILE))?;
         match run_training(cfg, dir, RunMode::Resume, &RunOptions::default())? {
             RunOutcome::Finished(s) => Ok(*s),

@@ -1,5 +1,6 @@
 //! A run folder as a transaction: what it holds, who may write it, and what `mts3 train` may do
-//! to one that already holds a run.
+//! to one that already holds a run. docs/run-folders.md states it once, as states and the
+//! command that finishes each.
 //!
 //! - **One writer.** [`RunLock`] holds an advisory lock on `.mts3.lock` in the folder for as long
 //!   as a `train` or `resume` writes there. The operating system releases it when the process
@@ -7,21 +8,27 @@
 //!   with the first one's process id.
 //! - **No clobbering.** [`RunState::of`] tells an empty folder from a stopped, a finished or a
 //!   foreign one; `train` refuses every folder that holds a run unless told to replace it
-//!   ([`RunMode::Replace`], `--force`), and then removes only the run's own files
-//!   ([`remove_run_files`]).
+//!   ([`RunMode::Replace`], `--force`).
+//! - **Replaced only by a run that has begun.** A new run is staged beside the old one and
+//!   swapped in once it has its first checkpoint ([`staging`]); the swap removes only the old
+//!   run's own files ([`is_run_file`]).
 //! - **No leftovers.** A write killed between its temporary file and its rename
-//!   ([`crate::atomic::write_atomic`]) leaves `.mts3-tmp-PID-NAME`; the next writer, holding the lock,
-//!   removes them (only those whose NAME is a run file) ([`remove_stale_temps`]).
-//!
-//! docs/configs.md ("The run folder") states what a folder guarantees after a crash, a kill and
-//! a full disk.
+//!   ([`crate::atomic::write_atomic`]) leaves `.mts3-tmp-PID-NAME`, a run killed before it
+//!   committed leaves `.mts3-new-PID-NAME`; the next writer, holding the lock, removes them
+//!   ([`remove_stale_temps`]), and only those.
 
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, Write};
 use std::path::{Component, Path, PathBuf};
 
+use mts3_data::atomic::fault::FileOp;
+
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
+
+pub mod staging;
+
+pub use staging::{JOURNAL_FILE, RunFiles, recover};
 
 /// The run's configuration file.
 pub const CONFIG_FILE: &str = "config.toml";
@@ -80,9 +87,13 @@ pub enum RunState {
     },
     /// A run that trained to the end and was scored.
     Finished,
-    /// Some of a run's files without its training state or its scores: a run killed before its
-    /// first epoch ended, or files of something else.
+    /// Some of a run's files without its training state or its scores: files of something
+    /// else, or of a run of a program older than the staging of new runs.
     Partial,
+    /// A replacement (`--force`) that crashed while swapping the new run in: the journal
+    /// [`JOURNAL_FILE`] is there, and the next command that takes the lock completes it
+    /// ([`staging::recover`]).
+    Replacing,
 }
 
 impl RunState {
@@ -95,6 +106,9 @@ impl RunState {
             return Err(run_folder(dir, "exists and is not a folder"));
         }
         let has = |name: &str| dir.join(name).is_file();
+        if has(JOURNAL_FILE) {
+            return Ok(Self::Replacing);
+        }
         if has(CHECKPOINT_FILE) && has(EVAL_JSON) {
             return Ok(Self::Finished);
         }
@@ -127,6 +141,11 @@ impl RunState {
                  them, or another --out"
                     .into(),
             ),
+            Self::Replacing => Some(format!(
+                "holds a run whose replacement (--force) was interrupted: `mts3 resume {}` \
+                 completes it",
+                dir.display()
+            )),
         }
     }
 }
@@ -153,11 +172,13 @@ pub struct RunLock {
 }
 
 impl RunLock {
-    /// Locks `dir` (created if missing) for writing, or says which process holds it. Stale
-    /// temporary files of a killed earlier writer are removed once the lock is held.
+    /// Locks `dir` (created if missing) for writing, or says which process holds it. Once the
+    /// lock is held, an interrupted replacement is completed ([`staging`]) and what a killed
+    /// earlier writer left is removed ([`remove_stale_temps`]).
     pub fn acquire(dir: &Path) -> Result<Self> {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        mts3_data::atomic::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let path = dir.join(LOCK_FILE);
+        fault_point(FileOp::Create, &path)?;
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
@@ -185,52 +206,55 @@ impl RunLock {
         }
         // The holder's process id, for the message of a refused second writer.
         let pid = std::process::id().to_string();
+        fault_point(FileOp::Write, &path)?;
         let written = file
             .set_len(0)
             .and_then(|()| file.rewind())
             .and_then(|()| file.write_all(pid.as_bytes()));
         written.map_err(|e| Error::io(&path, e))?;
+        let lock = Self { _file: file };
+        // A replacement's journal first: its staged files are the run, not leftovers.
+        staging::roll_forward(dir)?;
         remove_stale_temps(dir)?;
-        Ok(Self { _file: file })
+        Ok(lock)
     }
 }
 
-/// Removes the temporary files (`.mts3-tmp-PID-NAME`, NAME a run file) that
-/// [`crate::atomic::write_atomic`] leaves when killed between writing and renaming. Call only while holding the folder's [`RunLock`]: no live writer of this
-/// folder can then own one.
+/// Removes what a killed earlier writer left: the temporary files of
+/// [`crate::atomic::write_atomic`] (`.mts3-tmp-PID-NAME`, [`is_temp_name`]) and the staged files
+/// of a run that never committed (`.mts3-new-PID-NAME`, [`staging`]). Call only while holding
+/// the folder's [`RunLock`], and after rolling a journal forward: no live writer of this folder
+/// can then own one.
 pub fn remove_stale_temps(dir: &Path) -> Result<()> {
     let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut removed = false;
     for entry in entries {
         let entry = entry.map_err(|e| Error::io(dir, e))?;
-        let name = entry.file_name();
-        if is_temp_name(&name.to_string_lossy()) && entry.path().is_file() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let stale = is_temp_name(&name) || staging::staged_target(&name).is_some();
+        if stale && entry.path().is_file() {
             let p = entry.path();
-            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+            mts3_data::atomic::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+            removed = true;
         }
     }
+    if removed {
+        crate::atomic::sync_dir(dir)?;
+    }
     Ok(())
+}
+
+fn fault_point(op: FileOp, path: &Path) -> Result<()> {
+    mts3_data::atomic::fault::point(op, path).map_err(|e| Error::io(path, e))
 }
 
 /// Whether `name` is a temporary file of [`crate::atomic::write_atomic`] for one of a run's own
 /// files ([`is_run_file`]): `.mts3-tmp-DIGITS-NAME`. A user's file of any other name, hidden or
 /// not, is never one.
 pub fn is_temp_name(name: &str) -> bool {
-    mts3_data::atomic::temp_target(name).is_some_and(is_run_file)
-}
-
-/// Removes the files a run wrote in `dir` (its config, state, checkpoint, metrics, scores and
-/// figures), and nothing else. Call only while holding the folder's [`RunLock`].
-pub fn remove_run_files(dir: &Path) -> Result<()> {
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    for entry in entries {
-        let entry = entry.map_err(|e| Error::io(dir, e))?;
-        let name = entry.file_name().to_string_lossy().into_owned();
-        if is_run_file(&name) && entry.path().is_file() {
-            let p = entry.path();
-            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
-        }
-    }
-    crate::atomic::sync_dir(dir)
+    mts3_data::atomic::temp_target(name).is_some_and(|target| {
+        is_run_file(target) || target == JOURNAL_FILE || staging::staged_target(target).is_some()
+    })
 }
 
 /// The stems of a run's figures (each `STEM.png` and `STEM.svg`; the prediction of test
@@ -314,6 +338,9 @@ mod tests {
         assert!(is_temp_name(".mts3-tmp-1234-checkpoint.safetensors"));
         assert!(is_temp_name(".mts3-tmp-7-metrics.csv"));
         assert!(is_temp_name(".mts3-tmp-7-horizon-nll.svg"));
+        // Of a staged file, and of the journal.
+        assert!(is_temp_name(".mts3-tmp-7-.mts3-new-7-config.toml"));
+        assert!(is_temp_name(".mts3-tmp-7-.mts3-commit"));
         assert_eq!(
             mts3_data::atomic::temp_name("eval.json", 42),
             ".mts3-tmp-42-eval.json"
@@ -333,6 +360,7 @@ mod tests {
             ".mts3-tmp--eval.json",
             ".mts3-tmp-4x-eval.json",
             ".mts3-tmp-42-",
+            ".mts3-tmp-42-.mts3-new-42-notes.txt",
         ] {
             assert!(!is_temp_name(name), "{name}");
         }
