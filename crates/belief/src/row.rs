@@ -112,6 +112,13 @@ pub struct SetSums<T> {
 }
 
 impl<T: Real> SetSums<T> {
+    /// Copies `other`'s sums into these, reusing their storage (a branch of a filter's state:
+    /// no allocation when both have the same latent size).
+    pub fn copy_from(&mut self, other: &Self) {
+        self.s.clone_from(&other.s);
+        self.p.clone_from(&other.p);
+    }
+
     /// Empty sums (the empty set) for latent size `m`.
     pub fn new(m: usize) -> Self {
         Self {
@@ -174,6 +181,15 @@ pub struct AggregationSums<T> {
 }
 
 impl<T: Real> AggregationSums<T> {
+    /// Copies `other`'s prior and sums into these, reusing their storage (no allocation when
+    /// both have the same size).
+    pub fn copy_from(&mut self, other: &Self) {
+        self.prior_mean.clone_from(&other.prior_mean);
+        self.prior_var.clone_from(&other.prior_var);
+        self.s.clone_from(&other.s);
+        self.p.clone_from(&other.p);
+    }
+
     /// Empty sums over the prior `N(prior_mean, diag prior_var)` (the paper's is `N(0, 1)`).
     pub fn new(prior_mean: &[T], prior_var: &[T]) -> crate::Result<Self> {
         crate::error::check_len(
@@ -242,6 +258,13 @@ pub struct FastPredictTerm<T> {
 }
 
 impl<T: Real> FastPredictTerm<T> {
+    /// Copies `other`'s term into this one, reusing its storage (no allocation when both have
+    /// the same size).
+    pub fn copy_from(&mut self, other: &Self) {
+        self.mean.clone_from(&other.mean);
+        self.cov.clone_from(&other.cov);
+    }
+
     /// The term without a task: `0`, `diag(noise)` (`noise` is `[Q_u | Q_l]`, `2m`).
     pub fn without_task(noise: &[T]) -> Self {
         let m = noise.len() / 2;

@@ -55,8 +55,8 @@
 
 pub use mts3_metrics::Forecast;
 pub use mts3_run::{
-    Checkpoint, DataDescription, Error, Filter, Model, ModelSpec, Network, Result, RunConfig,
-    RunSummary, StepOutput, Trainer,
+    Checkpoint, DataDescription, Error, Filter, Model, ModelSpec, Network, Result, Rollouts,
+    RunConfig, RunSummary, StepOutput, Trainer,
 };
 
 // The rooms of a run, at the paths users and the program know them by (`mts3::config`, …).
@@ -64,7 +64,7 @@ pub use mts3_run::{
 pub use mts3_run::report;
 pub use mts3_run::{
     atomic, channels, checkpoint, config, data_record, error, eval, filter, long_horizon, model,
-    network, progress, run, run_folder, splits, warnings,
+    network, progress, rollouts, run, run_folder, splits, warnings,
 };
 
 // Figures and experiments.

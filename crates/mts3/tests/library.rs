@@ -109,9 +109,99 @@ fn train_load_predict_and_filter() {
         }
     }
 
+    rollouts_equal_batch_prediction(&model, obs, act, t);
+
     // Bad input: clear errors.
     assert!(model.predict(&obs[..c * d], &act[..17 * a], 1).is_err());
     assert!(filter.step(Some(&[f32::NAN, 0.0])).is_err());
     assert!(filter.step(Some(&[0.0])).is_err());
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Candidate plans branched off a filter equal `Model::predict` of the same context and actions:
+/// 20 steps observed (inside window 1 of H = 15, whose actions to step 29 are queued), then 4
+/// candidates of 30 steps each (two windows: boundaries at steps 30 and 45 inside the rollout),
+/// on 1 and 2 threads; the filter is unchanged, and a warmed-up rollout on one thread
+/// allocates nothing.
+fn rollouts_equal_batch_prediction(model: &Model, obs: &[f32], act: &[f32], t: usize) {
+    use mts3::Rollouts;
+    let (d, a, c, h, k) = (model.obs_dim(), model.act_dim(), 20, 30, 4);
+    assert_eq!(t, 60);
+    let mut filter = model.filter().unwrap();
+    filter.push_actions(&act[..30 * a]).unwrap();
+    let mut last = Vec::new();
+    for s in 0..c {
+        last = filter
+            .step(Some(&obs[s * d..(s + 1) * d]))
+            .unwrap()
+            .mean
+            .to_vec();
+    }
+    // Candidates: the sequence's own actions from step 30, shifted and scaled per candidate.
+    let plans: Vec<f32> = (0..k)
+        .flat_map(|j| {
+            act[30 * a..60 * a]
+                .iter()
+                .map(move |v| v * (1.0 - 0.3 * j as f32) + 0.1 * j as f32)
+        })
+        .collect();
+    for threads in [1, 2] {
+        let mut out = Rollouts::new(&filter, threads).unwrap();
+        filter.rollout(&plans, h, &mut out).unwrap();
+        assert_eq!((out.candidates(), out.steps()), (k, 40));
+        for j in 0..k {
+            let mut acts = act[..30 * a].to_vec();
+            acts.extend_from_slice(&plans[j * h * a..(j + 1) * h * a]);
+            let want = model.predict(&obs[..c * d], &acts, 1).unwrap();
+            assert_eq!(out.diverged_at(j), None);
+            // Rollout step s predicts o_{c+1+s}: the forecast's row s + 1.
+            for s in 0..out.steps() {
+                for ch in 0..d {
+                    let (m, v) = (want.mean[(s + 1) * d + ch], want.var[(s + 1) * d + ch]);
+                    let (gm, gv) = (out.mean(j)[s * d + ch], out.var(j)[s * d + ch]);
+                    assert!(
+                        (gm - m).abs() <= 1e-4 * (1.0 + m.abs()),
+                        "{threads} threads, candidate {j}, step {s}, channel {ch}: mean {gm} vs {m}"
+                    );
+                    assert!(
+                        (gv - v).abs() <= 1e-4 * v.abs().max(1e-3),
+                        "{threads} threads, candidate {j}, step {s}, channel {ch}: var {gv} vs {v}"
+                    );
+                }
+            }
+        }
+    }
+    // Warmed up, a rollout on one thread allocates nothing.
+    let mut out = Rollouts::new(&filter, 1).unwrap();
+    filter.rollout(&plans, h, &mut out).unwrap();
+    let n = crate::counting::allocations_during(|| filter.rollout(&plans, h, &mut out).unwrap());
+    assert_eq!(n, 0, "allocations in a warmed-up rollout");
+
+    // The filter is where it was: its next step is the one it would have taken.
+    assert_eq!((filter.inner().steps(), filter.inner().queued()), (c, 10));
+    let mut fresh = model.filter().unwrap();
+    fresh.push_actions(&act[..30 * a]).unwrap();
+    for s in 0..c {
+        let p = fresh.step(Some(&obs[s * d..(s + 1) * d])).unwrap();
+        if s + 1 == c {
+            assert_eq!(p.mean, &last[..]);
+        }
+    }
+    let next = filter.step(None).unwrap().mean.to_vec();
+    assert_eq!(fresh.step(None).unwrap().mean, &next[..]);
+
+    // A plan that ends inside a window is refused with the horizon that would fit.
+    let mut out = Rollouts::new(&filter, 1).unwrap();
+    let err = filter
+        .rollout(&plans[..k * 20 * a], 20, &mut out)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("plan whole windows"), "{err}");
+    let mut bad = plans.clone();
+    bad[7] = f32::NAN;
+    let err = filter.rollout(&bad, h, &mut out).unwrap_err().to_string();
+    assert!(
+        err.contains("not finite") && err.contains("candidate 0"),
+        "{err}"
+    );
 }

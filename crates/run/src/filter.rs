@@ -98,16 +98,38 @@ impl Filter {
         let step = p.step;
         self.mean.copy_from_slice(p.mean);
         self.var.copy_from_slice(p.var);
-        for (v, s) in self.var.iter_mut().zip(&self.variance_scale) {
-            *v *= s;
-        }
-        self.normalizer.targets.invert(&mut self.mean);
-        self.normalizer.targets.invert_variance(&mut self.var);
+        data_units(
+            &self.variance_scale,
+            &self.normalizer,
+            &mut self.mean,
+            &mut self.var,
+        );
         Ok(StepOutput {
             step,
             mean: &self.mean,
             var: &self.var,
         })
+    }
+
+    /// Observation channels `D`.
+    pub fn obs_dim(&self) -> usize {
+        self.obs.len()
+    }
+
+    /// Action channels `A`.
+    pub fn act_dim(&self) -> usize {
+        self.normalizer.act.mean.len()
+    }
+
+    /// Actions in the data's units to the model's (in place).
+    pub(crate) fn normalize_actions(&self, act: &mut [f32]) {
+        self.normalizer.act.apply(act);
+    }
+
+    /// One step's prediction in the model's units to the data's (in place): the variance
+    /// calibration, then the normalizer's inverse.
+    pub(crate) fn to_data_units(&self, mean: &mut [f32], var: &mut [f32]) {
+        data_units(&self.variance_scale, &self.normalizer, mean, var);
     }
 
     /// Starts a new sequence: initial beliefs, empty queue.
@@ -119,6 +141,16 @@ impl Filter {
     pub fn inner(&self) -> &mts3_ssm::StreamingFilter {
         &self.inner
     }
+}
+
+/// A prediction in the model's units to the data's (in place): the variance calibration
+/// `scale`, then the normalizer's inverse.
+fn data_units(scale: &[f32], normalizer: &Normalizer, mean: &mut [f32], var: &mut [f32]) {
+    for (v, s) in var.iter_mut().zip(scale) {
+        *v *= s;
+    }
+    normalizer.targets.invert(mean);
+    normalizer.targets.invert_variance(var);
 }
 
 impl Model {

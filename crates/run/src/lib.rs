@@ -32,6 +32,7 @@ pub mod network;
 pub mod progress;
 #[cfg(feature = "plots")]
 pub mod report;
+pub mod rollouts;
 pub mod run;
 pub mod run_folder;
 pub mod splits;
@@ -43,4 +44,5 @@ pub use error::{Error, Result};
 pub use filter::{Filter, StepOutput};
 pub use model::Model;
 pub use network::{ModelSpec, Network};
+pub use rollouts::Rollouts;
 pub use run::{RunSummary, Trainer};

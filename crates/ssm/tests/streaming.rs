@@ -505,3 +505,34 @@ fn cost_counts_the_papers_sizes() {
     assert_eq!(c.per_action, 38_400);
     assert_eq!(c.boundary, 32_400);
 }
+
+#[test]
+fn a_state_copy_reproduces_the_run_and_refuses_another_models_filter() {
+    let model = model(&[6], options(), 11);
+    let s = mixed(12);
+    let mut f = StreamingFilter::new(&model).unwrap();
+    let mut pushed = 0;
+    for t in 0..15 {
+        push_for_step(&mut f, &s, t, &mut pushed, 6, Plan::JustEnough);
+        f.step(s.observed[t].then(|| &s.obs[t * D..(t + 1) * D]))
+            .unwrap();
+    }
+    // A clone that ran elsewhere takes the state and continues exactly as the original.
+    let mut branch = f.clone();
+    branch.reset();
+    branch.push_actions(&s.act[..A]).unwrap();
+    branch.step(None).unwrap();
+    let n = allocations_during(|| branch.copy_state_from(&f).unwrap());
+    assert_eq!(n, 0, "allocations in a state copy");
+    for t in 15..T {
+        let before = pushed;
+        push_for_step(&mut f, &s, t, &mut pushed, 6, Plan::JustEnough);
+        branch.push_actions(&s.act[before * A..pushed * A]).unwrap();
+        let o = s.observed[t].then(|| &s.obs[t * D..(t + 1) * D]);
+        let want = f.step(o).unwrap().mean.to_vec();
+        assert_eq!(branch.step(o).unwrap().mean, &want[..], "step {t}");
+    }
+    let other = StreamingFilter::new(&self::model(&[4], options(), 11)).unwrap();
+    let err = branch.copy_state_from(&other).unwrap_err().to_string();
+    assert!(err.contains("strides"), "{err}");
+}

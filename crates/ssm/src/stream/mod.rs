@@ -427,6 +427,76 @@ impl StreamingFilter {
         self.pushed = 0;
     }
 
+    /// Makes this filter's state — every level's beliefs, the queued actions, the position in
+    /// the current windows — a copy of `other`'s, without touching the weights and without
+    /// allocating: how a planner branches candidate rollouts off a filter that has seen real
+    /// observations, each worker a clone of the filter made once.
+    ///
+    /// # Errors
+    /// [`ModelError::Shape`] when `other` is a filter of another model shape (latent size,
+    /// channels, levels and strides, queue capacity); this filter is then unchanged.
+    pub fn copy_state_from(&mut self, other: &Self) -> Result<()> {
+        let strides = |f: &Self| f.slow.iter().map(|l| l.stride).collect::<Vec<_>>();
+        let same = self.m == other.m
+            && self.obs_dim == other.obs_dim
+            && self.act_dim == other.act_dim
+            && self.capacity == other.capacity
+            && self.slow.len() == other.slow.len()
+            && self
+                .slow
+                .iter()
+                .zip(&other.slow)
+                .all(|(a, b)| a.stride == b.stride);
+        if !same {
+            return Err(ModelError::Shape {
+                what: "filter state",
+                detail: format!(
+                    "a filter of latent {}, {} channels, strides {:?} and a queue of {} cannot \
+                     take the state of one of latent {}, {} channels, strides {:?} and a queue \
+                     of {}",
+                    self.m,
+                    self.obs_dim,
+                    strides(self),
+                    self.capacity,
+                    other.m,
+                    other.obs_dim,
+                    strides(other),
+                    other.capacity
+                ),
+            });
+        }
+        self.t = other.t;
+        self.pushed = other.pushed;
+        self.control.copy_from_slice(&other.control);
+        self.prior_mean.copy_from_slice(&other.prior_mean);
+        self.prior_cov.copy_from_slice(&other.prior_cov);
+        self.post_mean.copy_from_slice(&other.post_mean);
+        self.post_cov.copy_from_slice(&other.post_cov);
+        self.term.copy_from(&other.term);
+        self.pred_mean.copy_from_slice(&other.pred_mean);
+        self.pred_var.copy_from_slice(&other.pred_var);
+        for (l, o) in self.slow.iter_mut().zip(&other.slow) {
+            l.prior_mean.copy_from_slice(&o.prior_mean);
+            l.prior_cov.copy_from_slice(&o.prior_cov);
+            l.next_mean.copy_from_slice(&o.next_mean);
+            l.next_cov.copy_from_slice(&o.next_cov);
+            l.post_mean.copy_from_slice(&o.post_mean);
+            l.post_cov.copy_from_slice(&o.post_cov);
+            l.has_post = o.has_post;
+            l.sums.copy_from(&o.sums);
+            l.act_sums.copy_from(&o.act_sums);
+            l.act_mean.copy_from_slice(&o.act_mean);
+            l.act_var.copy_from_slice(&o.act_var);
+        }
+        Ok(())
+    }
+
+    /// The top level's window `H` in steps (1 for a one-level model): a step at a multiple of
+    /// it needs the whole window's actions queued.
+    pub fn top_window(&self) -> usize {
+        self.slow.last().map_or(1, |l| l.stride)
+    }
+
     /// Latent size `m`.
     pub fn latent(&self) -> usize {
         self.m
