@@ -82,6 +82,15 @@ fn to_toml(v: &Bound<'_, PyAny>, key: &str) -> PyResult<toml::Value> {
     )))
 }
 
+/// `reason` without the parser's trailing ` (line N)`: a line of the text that keyword arguments
+/// became, which the caller never saw.
+fn without_line(reason: &str) -> &str {
+    match reason.rfind(" (line ") {
+        Some(i) if reason.ends_with(')') => &reason[..i],
+        _ => reason,
+    }
+}
+
 impl Config {
     fn from_text(text: &str, path: &Path) -> PyResult<Self> {
         let cfg = RunConfig::from_toml_given_data(text, path).py()?;
@@ -97,11 +106,20 @@ impl Config {
         toml::to_string(&root).map_err(|e| value_error(format!("config: {e}")))
     }
 
-    /// A refusal of keyword arguments names the key: the text of the keys one at a time finds
-    /// the first the parser refuses (its message has only a line of text the caller never saw).
-    fn kwargs_error(kwargs: &Bound<'_, PyDict>, e: PyErr) -> PyErr {
+    /// A refusal of keyword arguments names the key. A check's message already does
+    /// (`[train] lr = NaN: …`, it starts with the section) and is the answer. Otherwise (a value
+    /// of the wrong type: the parser's message has only a line of text the caller never saw) the
+    /// text of the keys one at a time finds the first the parser refuses. Only such a parse
+    /// error counts there: one key alone meets the other keys' defaults, and a check that fails
+    /// on that mix (`seq_len = 60` beside the default strides) is not the caller's error.
+    fn kwargs_error(kwargs: &Bound<'_, PyDict>, e: mts3::Error) -> PyErr {
+        if let mts3::Error::Config { reason, .. } = &e
+            && reason.starts_with('[')
+        {
+            return value_error(format!("config: {}", one_line(without_line(reason))));
+        }
         let Ok(root) = Self::kwargs_table(kwargs) else {
-            return e;
+            return crate::error::to_py(e);
         };
         for (section, value) in &root {
             let entries: Vec<(String, toml::Value)> = match value {
@@ -131,24 +149,20 @@ impl Config {
                 if let Err(mts3::Error::Config { reason, .. }) =
                     RunConfig::from_toml_given_data(&text, Path::new(""))
                 {
-                    let reason = match reason.rfind(" (line ") {
-                        Some(i) if reason.ends_with(')') => reason[..i].to_string(),
-                        _ => reason,
-                    };
+                    let reason = without_line(&reason);
                     let place = if key.is_empty() {
                         format!("{section} = {v}")
                     } else {
                         format!("[{section}] {key} = {v}")
                     };
-                    // The checks' own messages already name the key.
                     if reason.starts_with('[') {
-                        return value_error(format!("config: {reason}"));
+                        continue;
                     }
-                    return value_error(format!("config: {place}: {reason}"));
+                    return value_error(format!("config: {place}: {}", one_line(reason)));
                 }
             }
         }
-        e
+        crate::error::to_py(e)
     }
 
     fn kwargs_table(kwargs: &Bound<'_, PyDict>) -> PyResult<toml::Table> {
@@ -235,7 +249,13 @@ impl Config {
             return Self::from_text("", Path::new(""));
         };
         let text = Self::kwargs_text(kwargs)?;
-        Self::from_text(&text, Path::new("")).map_err(|e| Self::kwargs_error(kwargs, e))
+        match RunConfig::from_toml_given_data(&text, Path::new("")) {
+            Ok(cfg) => Ok(Self {
+                cfg,
+                path: PathBuf::new(),
+            }),
+            Err(e) => Err(Self::kwargs_error(kwargs, e)),
+        }
     }
 
     /// Reads a TOML run config (the CLI's format; relative paths are relative to its folder).
