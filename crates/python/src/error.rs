@@ -1,6 +1,7 @@
 //! `mts3::Error` as Python exceptions, with the one-line message the `mts3` program prints after
 //! `error: `: `OSError` (or its `FileNotFoundError` / `PermissionError` / `FileExistsError`) for
-//! files and folders, `ValueError` for everything the caller can fix in their input or config.
+//! files and folders, `ValueError` for everything the caller can fix in their input or config
+//! (a file's content included: text that is not UTF-8, a corrupt checkpoint).
 
 use std::io::ErrorKind;
 
@@ -16,6 +17,10 @@ pub fn one_line(s: &str) -> String {
 
 fn os_error(kind: ErrorKind, msg: String) -> PyErr {
     match kind {
+        // The file was read but what it holds is not what was asked for (a binary file given as
+        // a TOML config), or the path itself is malformed (a NUL byte): the caller's input, as
+        // Python's own `read_text` (`UnicodeDecodeError`) and `open` say with a `ValueError`.
+        ErrorKind::InvalidData | ErrorKind::InvalidInput => PyValueError::new_err(msg),
         ErrorKind::NotFound => PyFileNotFoundError::new_err(msg),
         ErrorKind::PermissionDenied => PyPermissionError::new_err(msg),
         ErrorKind::AlreadyExists => PyFileExistsError::new_err(msg),
