@@ -1,5 +1,7 @@
 //! NumPy arrays in and out: `float32` C-contiguous arrays are read in place; any other array
-//! (`float64`, another order, a nested list) is converted once by `numpy.ascontiguousarray`.
+//! of numbers (`float64`, integers, another order, a nested list) is converted once by
+//! `numpy.ascontiguousarray`. Complex numbers, strings and dates are refused, not cast, and so is
+//! a value beyond float32's range.
 //! Shapes are `(batch, time, channels)`; every message names the argument and the index.
 
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods};
@@ -22,17 +24,51 @@ pub fn f32_array<'py>(
     }
     let py = obj.py();
     let np = py.import("numpy")?;
+    let not_numbers = |e: PyErr| {
+        value_error(format!(
+            "{name}: not an array of numbers ({})",
+            crate::error::one_line(&e.to_string())
+        ))
+    };
+    // NumPy's cast would take the real part of complex numbers, parse strings ("1.5") and count
+    // dates: a value the caller did not mean, used silently. Only numbers are read (booleans,
+    // integers, floats, and objects NumPy turns into floats).
+    let source = if obj.cast::<numpy::PyUntypedArray>().is_ok() {
+        obj.clone()
+    } else {
+        np.getattr("asarray")?.call1((obj,)).map_err(not_numbers)?
+    };
+    let dtype = source.getattr("dtype")?;
+    let kind: String = dtype.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "b" | "i" | "u" | "f" | "O") {
+        return Err(value_error(format!(
+            "{name}: an array of {}: expected real numbers (float32, float64, integers)",
+            dtype.str()?
+        )));
+    }
     let kwargs = PyDict::new(py);
     kwargs.set_item("dtype", np.getattr("float32")?)?;
+    // A float64 beyond float32's range would become ±inf with only a RuntimeWarning, and then
+    // be refused as "non-finite", a value the caller never gave: refused as out of range.
+    let errstate = PyDict::new(py);
+    errstate.set_item("over", "raise")?;
+    let guard = np.getattr("errstate")?.call((), Some(&errstate))?;
+    guard.call_method0("__enter__")?;
     let converted = np
         .getattr("ascontiguousarray")?
-        .call((obj,), Some(&kwargs))
-        .map_err(|e| {
+        .call((&source,), Some(&kwargs));
+    let none = py.None();
+    guard.call_method1("__exit__", (&none, &none, &none))?;
+    let converted = converted.map_err(|e| {
+        if e.is_instance_of::<pyo3::exceptions::PyFloatingPointError>(py) {
             value_error(format!(
-                "{name}: not an array of numbers ({})",
-                crate::error::one_line(&e.to_string())
+                "{name}: a value beyond the range of float32 (±{:e}), which the model computes in",
+                f32::MAX
             ))
-        })?;
+        } else {
+            not_numbers(e)
+        }
+    })?;
     let a = converted
         .cast_into::<PyArrayDyn<f32>>()
         .map_err(|e| value_error(format!("{name}: {e}")))?;
@@ -74,7 +110,8 @@ pub fn shape3(
     if s.len() != 3 {
         return Err(bad());
     }
-    if channels.is_some_and(|c| c != s[2]) || s[0] == 0 || s[1] == 0 {
+    // No axis may be empty: a model has at least one channel of each kind.
+    if channels.is_some_and(|c| c != s[2]) || s.contains(&0) {
         return Err(bad());
     }
     Ok((s[0], s[1], s[2]))
@@ -93,6 +130,48 @@ pub fn shape_seq(
         return Ok((1, s[0], s[1]));
     }
     shape3(a, name, channels, what)
+}
+
+/// A count argument (`trajectories`, `epochs`, `context_steps`): a Python int from 0 to
+/// `usize::MAX`. PyO3's own conversion raises `OverflowError` without the argument's name for a
+/// negative or too large int; here that is a `ValueError` naming it. A non-int stays a
+/// `TypeError`.
+pub fn count(v: &Bound<'_, PyAny>, name: &str) -> PyResult<usize> {
+    let n = whole(v, name)?;
+    n.extract::<usize>().map_err(|_| {
+        value_error(format!(
+            "{name} = {n}: must be a whole number from 0 to {}",
+            usize::MAX
+        ))
+    })
+}
+
+/// A `u64` argument (a seed), as [`count`].
+pub fn count_u64(v: &Bound<'_, PyAny>, name: &str) -> PyResult<u64> {
+    let n = whole(v, name)?;
+    n.extract::<u64>().map_err(|_| {
+        value_error(format!(
+            "{name} = {n}: must be a whole number from 0 to {}",
+            u64::MAX
+        ))
+    })
+}
+
+/// `v` as a Python int (`operator.index`), or the `TypeError` naming `name`.
+fn whole<'py>(v: &Bound<'py, PyAny>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+    let py = v.py();
+    py.import("operator")?
+        .getattr("index")?
+        .call1((v,))
+        .map_err(|_| {
+            let ty = v
+                .get_type()
+                .name()
+                .map_or_else(|_| "?".to_string(), |n| n.to_string());
+            pyo3::exceptions::PyTypeError::new_err(format!(
+                "argument '{name}': expected an int, got {ty}"
+            ))
+        })
 }
 
 /// Refuses NaN and infinity, naming the first one's index `[b, t, c]` (or `[t, c]`, `[c]`).

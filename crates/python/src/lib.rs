@@ -19,23 +19,64 @@ mod train;
 
 use error::IntoPy;
 
+/// Refuses a draw whose buffers would not fit (the machine's memory, or the 1 TiB hard cap):
+/// the simulator's observations, hidden conditions and actions, the trajectory set's copy, and
+/// the two arrays returned, counted as `mts3 train` counts a `[data] simulator`'s draw. Without
+/// it, `simulate("switching-lds", 10**6, 10**7)` aborts the interpreter in the allocator, and a
+/// count that overflows panics.
+fn check_simulated_size(
+    spec: &mts3::sim::Spec,
+    trajectories: usize,
+    steps: usize,
+) -> mts3::Result<()> {
+    use mts3::train::bounds::{check_bytes, product};
+    let (d, a, c) = (spec.obs_dim(), spec.act_dim(), spec.cond_dim());
+    // Per state: the simulator's observation and condition, the set's and the array's copy of
+    // the observation; per step the same for the action (three copies), 4 bytes each.
+    let per_step = (3 * d + c + 3 * a) * 4;
+    let bytes = steps
+        .checked_add(1)
+        .and_then(|states| product(&[trajectories, states, per_step]));
+    let (field, value) = if trajectories >= steps {
+        ("trajectories", trajectories)
+    } else {
+        ("steps", steps)
+    };
+    check_bytes(
+        field,
+        value,
+        &format!(
+            "simulate: {trajectories} trajectories of {steps} steps of {d} observation and {a} \
+             action channels"
+        ),
+        bytes,
+        mts3::train::bounds::available_memory(),
+    )?;
+    Ok(())
+}
+
 /// Simulates `trajectories` trajectories of `steps` steps of a built-in simulator; returns
 /// `(obs, act)`: `(trajectories, steps + 1, D)` states and `(trajectories, steps, A)` actions.
 #[pyfunction]
-#[pyo3(signature = (name, trajectories, steps, seed=0))]
+#[pyo3(signature = (name, trajectories, steps, seed=None))]
 fn simulate<'py>(
     py: Python<'py>,
     name: &str,
-    trajectories: usize,
-    steps: usize,
-    seed: u64,
+    trajectories: &Bound<'py, PyAny>,
+    steps: &Bound<'py, PyAny>,
+    seed: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<arrays::Pair<'py>> {
+    let trajectories = arrays::count(trajectories, "trajectories")?;
+    let steps = arrays::count(steps, "steps")?;
+    // `None`: seed 0 (as the stubs say).
+    let seed = seed.map_or(Ok(0), |s| arrays::count_u64(s, "seed"))?;
     if trajectories == 0 || steps < 2 {
         return Err(error::value_error(format!(
             "simulate: {trajectories} trajectories of {steps} states: need at least 1 of 2"
         )));
     }
     let preset = mts3::sim::preset(name).map_err(mts3::Error::from).py()?;
+    check_simulated_size(preset.simulator.spec(), trajectories, steps).py()?;
     let set = preset
         .simulator
         .simulate(trajectories, steps, seed)

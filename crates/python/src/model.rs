@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use numpy::PyUntypedArrayMethods;
 use pyo3::prelude::*;
 
-use crate::arrays::{Pair, check_finite, f32_array, output, shape_seq, shape3, slice};
+use crate::arrays::{Pair, check_finite, count, f32_array, output, shape_seq, shape3, slice};
 use crate::error::{IntoPy, value_error};
 
 /// Worker threads of a batch prediction or an evaluation: the machine's, at most 8 (the
@@ -137,8 +137,8 @@ impl Model {
     }
 
     /// Observed steps of the protocol for sequences of `steps` steps, as in training.
-    fn context_steps(&self, steps: usize) -> usize {
-        self.inner.context_steps(steps)
+    fn context_steps(&self, steps: &Bound<'_, PyAny>) -> PyResult<usize> {
+        Ok(self.inner.context_steps(count(steps, "steps")?))
     }
 
     /// Predicts the observations after a context under planned actions; returns `(mean, var)`.
@@ -196,15 +196,20 @@ impl Model {
 
     /// Scores the long-horizon protocol on trajectories `obs` `(N, T + 1, D)` under `act`
     /// `(N, T, A)`; returns the scores as a dict (its "table" the tables of `mts3 eval`).
-    #[pyo3(signature = (obs, act, *, context_steps=None, bin_width=50))]
+    #[pyo3(signature = (obs, act, *, context_steps=None, bin_width=None))]
     fn evaluate<'py>(
         &self,
         py: Python<'py>,
         obs: &Bound<'py, PyAny>,
         act: &Bound<'py, PyAny>,
-        context_steps: Option<usize>,
-        bin_width: usize,
+        context_steps: Option<&Bound<'py, PyAny>>,
+        bin_width: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
+        let context_steps = context_steps
+            .map(|c| count(c, "context_steps"))
+            .transpose()?;
+        // `None`: the default of 50 steps (as the stubs say).
+        let bin_width = bin_width.map_or(Ok(50), |b| count(b, "bin_width"))?;
         let (d, a) = (self.inner.obs_dim(), self.inner.act_dim());
         let o = f32_array(obs, "obs")?;
         let (n, l, _) = shape3(

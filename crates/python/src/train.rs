@@ -17,7 +17,7 @@ use pyo3::exceptions::PyKeyboardInterrupt;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use crate::arrays::{check_finite, f32_array, shape3, slice};
+use crate::arrays::{check_finite, count, f32_array, shape3, slice};
 use crate::config::Config;
 use crate::error::{IntoPy, value_error};
 use crate::model::Model;
@@ -364,10 +364,11 @@ pub fn train(
     val: Option<&Bound<'_, PyAny>>,
     out_dir: Option<PathBuf>,
     replace: bool,
-    epochs: Option<usize>,
+    epochs: Option<&Bound<'_, PyAny>>,
     time_budget_s: Option<f64>,
     callback: Option<Py<PyAny>>,
 ) -> PyResult<Model> {
+    let epochs = epochs.map(|e| count(e, "epochs")).transpose()?;
     let mut cfg = config.cfg.clone();
     // As `mts3 train --epochs / --minutes`: a budget alone trains until it is spent.
     if let Some(e) = epochs {
