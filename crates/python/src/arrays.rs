@@ -174,11 +174,8 @@ fn whole<'py>(v: &Bound<'py, PyAny>, name: &str) -> PyResult<Bound<'py, PyAny>> 
         })
 }
 
-/// Refuses NaN and infinity, naming the first one's index `[b, t, c]` (or `[t, c]`, `[c]`).
-pub fn check_finite(values: &[f32], shape: &[usize], name: &str) -> PyResult<()> {
-    let Some(pos) = values.iter().position(|v| !v.is_finite()) else {
-        return Ok(());
-    };
+/// The index `[b, t, c]` (or `[t, c]`, `[c]`) of position `pos` of an array of `shape`.
+fn index_words(pos: usize, shape: &[usize]) -> String {
     let mut index = vec![0usize; shape.len()];
     let mut rest = pos;
     for (k, dim) in shape.iter().enumerate().rev() {
@@ -186,11 +183,50 @@ pub fn check_finite(values: &[f32], shape: &[usize], name: &str) -> PyResult<()>
         rest /= dim.max(&1);
     }
     let at: Vec<String> = index.iter().map(usize::to_string).collect();
+    format!("[{}]", at.join(", "))
+}
+
+/// Refuses NaN and infinity, naming the first one's index `[b, t, c]` (or `[t, c]`, `[c]`).
+pub fn check_finite(values: &[f32], shape: &[usize], name: &str) -> PyResult<()> {
+    let Some(pos) = values.iter().position(|v| !v.is_finite()) else {
+        return Ok(());
+    };
     Err(value_error(format!(
-        "{name}: non-finite value {} at index [{}]",
+        "{name}: non-finite value {} at index {}",
         values[pos],
-        at.join(", ")
+        index_words(pos, shape)
     )))
+}
+
+/// Refuses a value (the last axis: channels of `stats`) beyond the plausible range of the
+/// model's training data, as `mts3 predict` refuses it: more than
+/// [`ROLLOUT_MEAN_BOUND`](mts3::train::rollout::ROLLOUT_MEAN_BOUND) training standard deviations
+/// from its channel's mean. Such a value is a unit mistake; `predict` would only "diverge at step
+/// 0" on it, and the filter would answer it with means of 1e28 and carry them on, silently.
+pub fn check_plausible(
+    values: &[f32],
+    stats: &mts3::data::ChannelStats,
+    shape: &[usize],
+    name: &str,
+) -> PyResult<()> {
+    let d = stats.mean.len().max(1);
+    let bound = mts3::train::rollout::ROLLOUT_MEAN_BOUND;
+    for (pos, &x) in values.iter().enumerate() {
+        let ch = pos % d;
+        let (mean, std) = (f64::from(stats.mean[ch]), f64::from(stats.std[ch]));
+        let z = (f64::from(x) - mean) / std;
+        if !(z.is_finite() && z.abs() <= bound) {
+            return Err(value_error(format!(
+                "{name}: value {x:e} at index {} is {z:.3e} training standard deviations from \
+                 the channel's mean (mean {}, std {}); beyond ±{bound:e} is no plausible input: \
+                 check the units",
+                index_words(pos, shape),
+                stats.mean[ch],
+                stats.std[ch]
+            )));
+        }
+    }
+    Ok(())
 }
 
 /// Two arrays returned together: `(mean, var)`, `(obs, act)`.

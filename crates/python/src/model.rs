@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use numpy::PyUntypedArrayMethods;
 use pyo3::prelude::*;
 
-use crate::arrays::{Pair, check_finite, count, f32_array, output, shape_seq, shape3, slice};
+use crate::arrays::{
+    Pair, check_finite, check_plausible, count, f32_array, output, shape_seq, shape3, slice,
+};
 use crate::error::{IntoPy, value_error};
 
 /// Worker threads of a batch prediction or an evaluation: the machine's, at most 8 (the
@@ -169,6 +171,9 @@ impl Model {
         let (cv, av) = (slice(&c_arr, "context_obs")?, slice(&a_arr, "actions")?);
         check_finite(cv, &[n, c, d], "context_obs")?;
         check_finite(av, &[n, t, a], "actions")?;
+        let norm = self.inner.normalizer();
+        check_plausible(cv, &norm.obs, &[n, c, d], "context_obs")?;
+        check_plausible(av, &norm.act, &[n, t, a], "actions")?;
         let inner = &self.inner;
         let f = py.detach(|| inner.predict(cv, av, n)).py()?;
         let steps = f.layout.steps();
@@ -305,6 +310,8 @@ impl Model {
             inner: self.inner.filter().py()?,
             obs_dim: self.inner.obs_dim(),
             act_dim: self.inner.act_dim(),
+            obs_stats: self.inner.normalizer().obs.clone(),
+            act_stats: self.inner.normalizer().act.clone(),
         })
     }
 
@@ -328,6 +335,9 @@ pub struct Filter {
     inner: mts3::Filter,
     obs_dim: usize,
     act_dim: usize,
+    /// The training data's statistics, which bound a plausible observation and action.
+    obs_stats: mts3::data::ChannelStats,
+    act_stats: mts3::data::ChannelStats,
 }
 
 #[pymethods]
@@ -349,6 +359,7 @@ impl Filter {
         }
         let v = slice(&arr, "actions")?;
         check_finite(v, &shape, "actions")?;
+        check_plausible(v, &self.act_stats, &shape, "actions")?;
         self.inner.push_actions(v).py()
     }
 
@@ -372,6 +383,7 @@ impl Filter {
                 }
                 let v = slice(a, "obs")?;
                 check_finite(v, &[d], "obs")?;
+                check_plausible(v, &self.obs_stats, &[d], "obs")?;
                 Some(v)
             }
             None => None,

@@ -229,6 +229,31 @@ def test_non_finite_values_are_refused_by_index(model, data, bad, tmp_path):
     assert np.all(np.isfinite(m)) and np.all(v > 0)
 
 
+def test_implausible_values_are_refused_as_mts3_predict_refuses_them(model, data):
+    """A value a million training standard deviations off is a unit mistake: refused by index,
+    as ``mts3 predict`` refuses it, before the model runs. Without the check the filter answered
+    1e30 with means of 1e28 and carried them into every later step."""
+    obs, act = data
+    far = "training standard deviations from the channel's mean"
+    c = obs[:2, :30].copy()
+    c[1, 2, 0] = 1e30
+    with refused(ValueError, "context_obs: value 1e30 at index [1, 2, 0]", far):
+        model.predict(c, act[:2, :60])
+    a = act[:2, :60].copy()
+    a[0, 50, 1] = -1e12
+    with refused(ValueError, "actions: value -1e12 at index [0, 50, 1]", far):
+        model.predict(obs[:2, :30], a)
+    f = model.filter()
+    with refused(ValueError, "actions: value 1e30 at index [2, 1]", far):
+        f.push_actions(np.where(np.arange(15)[:, None] == 2, [0.0, 1e30], act[0, :15]))
+    assert f.queued == 0
+    f.push_actions(act[0, :15])
+    with refused(ValueError, "obs: value 1e30 at index [0]", far):
+        f.step(np.array([1e30, 0.0]))
+    m, _ = f.step(obs[0, 0])
+    assert f.queued == 14 and np.all(np.abs(m) < 1e3), m
+
+
 @pytest.mark.parametrize(
     "kwargs, words",
     [

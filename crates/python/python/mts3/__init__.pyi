@@ -98,7 +98,9 @@ class Model:
         ``(batch, T, A)`` actions ``a_0 … a_{T−1}`` covering the context and the horizon
         (``T = C + horizon``, a multiple of :attr:`window`; ``a_t`` acts after ``o_t``).
         Returns ``(mean, var)`` of shape ``(batch, T − C + 1, D)``: row ``k`` predicts
-        ``o_{C+k}``, as ``mts3 predict`` writes them. 2-D inputs are one sequence.
+        ``o_{C+k}``, as ``mts3 predict`` writes them. 2-D inputs are one sequence. A value more
+        than 1e6 training standard deviations from its channel's mean is refused (``ValueError``),
+        as ``mts3 predict`` refuses it; so are the filter's.
         """
     def evaluate(
         self,
