@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use numpy::PyUntypedArrayMethods;
 use pyo3::prelude::*;
 
-use crate::arrays::{Pair, check_finite, f32_array, output, shape_seq, shape3, slice};
+use crate::arrays::{
+    Pair, check_finite, check_plausible, count, f32_array, output, shape_seq, shape3, slice,
+};
 use crate::error::{IntoPy, value_error};
 
 /// Worker threads of a batch prediction or an evaluation: the machine's, at most 8 (the
@@ -137,8 +139,8 @@ impl Model {
     }
 
     /// Observed steps of the protocol for sequences of `steps` steps, as in training.
-    fn context_steps(&self, steps: usize) -> usize {
-        self.inner.context_steps(steps)
+    fn context_steps(&self, steps: &Bound<'_, PyAny>) -> PyResult<usize> {
+        Ok(self.inner.context_steps(count(steps, "steps")?))
     }
 
     /// Predicts the observations after a context under planned actions; returns `(mean, var)`.
@@ -169,6 +171,9 @@ impl Model {
         let (cv, av) = (slice(&c_arr, "context_obs")?, slice(&a_arr, "actions")?);
         check_finite(cv, &[n, c, d], "context_obs")?;
         check_finite(av, &[n, t, a], "actions")?;
+        let norm = self.inner.normalizer();
+        check_plausible(cv, &norm.obs, &[n, c, d], "context_obs")?;
+        check_plausible(av, &norm.act, &[n, t, a], "actions")?;
         let inner = &self.inner;
         let f = py.detach(|| inner.predict(cv, av, n)).py()?;
         let steps = f.layout.steps();
@@ -196,15 +201,20 @@ impl Model {
 
     /// Scores the long-horizon protocol on trajectories `obs` `(N, T + 1, D)` under `act`
     /// `(N, T, A)`; returns the scores as a dict (its "table" the tables of `mts3 eval`).
-    #[pyo3(signature = (obs, act, *, context_steps=None, bin_width=50))]
+    #[pyo3(signature = (obs, act, *, context_steps=None, bin_width=None))]
     fn evaluate<'py>(
         &self,
         py: Python<'py>,
         obs: &Bound<'py, PyAny>,
         act: &Bound<'py, PyAny>,
-        context_steps: Option<usize>,
-        bin_width: usize,
+        context_steps: Option<&Bound<'py, PyAny>>,
+        bin_width: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
+        let context_steps = context_steps
+            .map(|c| count(c, "context_steps"))
+            .transpose()?;
+        // `None`: the default of 50 steps (as the stubs say).
+        let bin_width = bin_width.map_or(Ok(50), |b| count(b, "bin_width"))?;
         let (d, a) = (self.inner.obs_dim(), self.inner.act_dim());
         let o = f32_array(obs, "obs")?;
         let (n, l, _) = shape3(
@@ -300,6 +310,8 @@ impl Model {
             inner: self.inner.filter().py()?,
             obs_dim: self.inner.obs_dim(),
             act_dim: self.inner.act_dim(),
+            obs_stats: self.inner.normalizer().obs.clone(),
+            act_stats: self.inner.normalizer().act.clone(),
         })
     }
 
@@ -323,6 +335,9 @@ pub struct Filter {
     inner: mts3::Filter,
     obs_dim: usize,
     act_dim: usize,
+    /// The training data's statistics, which bound a plausible observation and action.
+    obs_stats: mts3::data::ChannelStats,
+    act_stats: mts3::data::ChannelStats,
 }
 
 #[pymethods]
@@ -344,6 +359,7 @@ impl Filter {
         }
         let v = slice(&arr, "actions")?;
         check_finite(v, &shape, "actions")?;
+        check_plausible(v, &self.act_stats, &shape, "actions")?;
         self.inner.push_actions(v).py()
     }
 
@@ -367,6 +383,7 @@ impl Filter {
                 }
                 let v = slice(a, "obs")?;
                 check_finite(v, &[d], "obs")?;
+                check_plausible(v, &self.obs_stats, &[d], "obs")?;
                 Some(v)
             }
             None => None,
