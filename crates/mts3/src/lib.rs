@@ -55,8 +55,8 @@
 
 pub use mts3_metrics::Forecast;
 pub use mts3_run::{
-    Checkpoint, DataDescription, Error, Filter, Model, ModelSpec, Network, Result, Rollouts,
-    RunConfig, RunSummary, StepOutput, Trainer,
+    Checkpoint, DataDescription, Error, Filter, FilterRollout, Model, ModelSpec, Network, Result,
+    Rollouts, RunConfig, RunSummary, StepOutput, Trainer,
 };
 
 // The rooms of a run, at the paths users and the program know them by (`mts3::config`, …).
@@ -82,6 +82,7 @@ pub use mts3_data as data;
 pub use mts3_kernels as kernels;
 pub use mts3_metrics as metrics;
 pub use mts3_nn as nn;
+pub use mts3_plan as plan;
 pub use mts3_sim as sim;
 pub use mts3_ssm as ssm;
 pub use mts3_train as train;

@@ -177,6 +177,38 @@ fn rollouts_equal_batch_prediction(model: &Model, obs: &[f32], act: &[f32], t: u
     let n = crate::counting::allocations_during(|| filter.rollout(&plans, h, &mut out).unwrap());
     assert_eq!(n, 0, "allocations in a warmed-up rollout");
 
+    // A planner on the filter: CEM over the next two windows drives channel 0 towards 0 and
+    // never does worse than its first plan, the middle of the bounds.
+    {
+        use mts3::plan::{Bounds, Budget, Cem, CemConfig, StepView};
+        let bounds = Bounds::symmetric(&vec![1.0; a]).unwrap();
+        let cfg = CemConfig {
+            horizon: h,
+            candidates: 32,
+            elites: 4,
+            ..CemConfig::default()
+        };
+        let mut cem = Cem::new(cfg, bounds).unwrap();
+        let cost = |s: &StepView<'_>| s.mean[0] * s.mean[0];
+        let mut model = mts3::FilterRollout {
+            filter: &filter,
+            rollouts: &mut out,
+        };
+        let zero = vec![0.0; h * a];
+        let p = mts3::plan::Rollout::rollout(&mut model, &zero, h).unwrap();
+        let base: f32 = (0..p.steps).map(|s| p.mean[s * d] * p.mean[s * d]).sum();
+        let plan = cem.plan(&mut model, &cost, Budget::iterations(3)).unwrap();
+        assert_eq!(
+            (plan.actions.len(), plan.iterations, plan.diverged),
+            (h * a, 3, 0)
+        );
+        assert!(
+            plan.cost.is_finite() && plan.cost <= base * 1.0001,
+            "{} vs {base}",
+            plan.cost
+        );
+    }
+
     // The filter is where it was: its next step is the one it would have taken.
     assert_eq!((filter.inner().steps(), filter.inner().queued()), (c, 10));
     let mut fresh = model.filter().unwrap();

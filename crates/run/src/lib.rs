@@ -44,5 +44,5 @@ pub use error::{Error, Result};
 pub use filter::{Filter, StepOutput};
 pub use model::Model;
 pub use network::{ModelSpec, Network};
-pub use rollouts::Rollouts;
+pub use rollouts::{FilterRollout, Rollouts};
 pub use run::{RunSummary, Trainer};

@@ -251,3 +251,40 @@ impl Filter {
         Ok(())
     }
 }
+
+/// A filter and its rollout buffers as the model a planner plans on ([`mts3_plan::Rollout`]):
+/// `Cem::plan(&mut FilterRollout { filter: &f, rollouts: &mut r }, …)`.
+#[derive(Debug)]
+pub struct FilterRollout<'a> {
+    /// The filter whose belief the candidates branch off.
+    pub filter: &'a Filter,
+    /// The buffers the candidates are rolled out into.
+    pub rollouts: &'a mut Rollouts,
+}
+
+impl mts3_plan::Rollout for FilterRollout<'_> {
+    fn act_dim(&self) -> usize {
+        self.filter.act_dim()
+    }
+
+    fn obs_dim(&self) -> usize {
+        self.filter.obs_dim()
+    }
+
+    fn rollout(
+        &mut self,
+        plans: &[f32],
+        horizon: usize,
+    ) -> mts3_plan::Result<mts3_plan::Predictions<'_>> {
+        self.filter
+            .rollout(plans, horizon, self.rollouts)
+            .map_err(|e| mts3_plan::Error::Model(e.to_string()))?;
+        let r = &*self.rollouts;
+        Ok(mts3_plan::Predictions {
+            steps: r.steps,
+            mean: &r.mean,
+            var: &r.var,
+            diverged: Some(&r.diverged),
+        })
+    }
+}
