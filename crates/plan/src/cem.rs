@@ -42,7 +42,8 @@ impl Default for CemConfig {
     }
 }
 
-/// The cross-entropy method (see the [module docs](self)); its buffers are allocated once.
+/// The cross-entropy method: sample around a diagonal Gaussian over the plan, refit it to the
+/// lowest-cost elites, repeat; its buffers are allocated once.
 #[derive(Debug)]
 pub struct Cem {
     cfg: CemConfig,

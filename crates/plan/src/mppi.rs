@@ -37,7 +37,8 @@ impl Default for MppiConfig {
     }
 }
 
-/// MPPI (see the [module docs](self)); its buffers are allocated once.
+/// MPPI: sample around the nominal plan, move it to the candidates' mean weighted by
+/// `exp(−(S − min S)/λ)`; its buffers are allocated once.
 #[derive(Debug)]
 pub struct Mppi {
     cfg: MppiConfig,
