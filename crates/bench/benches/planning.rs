@@ -68,8 +68,12 @@ fn model() -> Model {
 fn bench_planning(c: &mut Criterion) {
     let model = model();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let obs: Vec<f32> = (0..CONTEXT * D).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let act: Vec<f32> = (0..CONTEXT * A).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let obs: Vec<f32> = (0..CONTEXT * D)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let act: Vec<f32> = (0..CONTEXT * A)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
     let plans: Vec<f32> = (0..K * HORIZON * A)
         .map(|_| rng.random_range(-1.0..1.0))
         .collect();
@@ -88,10 +92,12 @@ fn bench_planning(c: &mut Criterion) {
     group.sample_size(20);
     for threads in [1, 2] {
         let mut out = Rollouts::new(&filter, threads).unwrap();
-        filter.rollout(&plans, HORIZON, &mut out).unwrap();
+        filter.rollout(None, &plans, HORIZON, &mut out).unwrap();
         group.bench_function(format!("rollout 500x30, {threads} thread(s)"), |b| {
             b.iter(|| {
-                filter.rollout(black_box(&plans), HORIZON, &mut out).unwrap();
+                filter
+                    .rollout(None, black_box(&plans), HORIZON, &mut out)
+                    .unwrap();
                 black_box(out.means()[0])
             })
         });
@@ -109,6 +115,7 @@ fn bench_planning(c: &mut Criterion) {
                 let mut m = FilterRollout {
                     filter: &filter,
                     rollouts: &mut out,
+                    observed: None,
                 };
                 black_box(cem.plan(&mut m, &cost, Budget::iterations(1)).unwrap().cost)
             })

@@ -147,7 +147,7 @@ fn rollouts_equal_batch_prediction(model: &Model, obs: &[f32], act: &[f32], t: u
         .collect();
     for threads in [1, 2] {
         let mut out = Rollouts::new(&filter, threads).unwrap();
-        filter.rollout(&plans, h, &mut out).unwrap();
+        filter.rollout(None, &plans, h, &mut out).unwrap();
         assert_eq!((out.candidates(), out.steps()), (k, 40));
         for j in 0..k {
             let mut acts = act[..30 * a].to_vec();
@@ -171,10 +171,31 @@ fn rollouts_equal_batch_prediction(model: &Model, obs: &[f32], act: &[f32], t: u
             }
         }
     }
+    // With the current observation o_20 (not stepped yet) the first rollout step takes it: the
+    // rollout is then `Model::predict` of 21 observed steps, from its row 0.
+    {
+        let mut out = Rollouts::new(&filter, 1).unwrap();
+        let current = &obs[c * d..(c + 1) * d];
+        filter.rollout(Some(current), &plans, h, &mut out).unwrap();
+        let mut acts = act[..30 * a].to_vec();
+        acts.extend_from_slice(&plans[..h * a]);
+        let want = model.predict(&obs[..(c + 1) * d], &acts, 1).unwrap();
+        for s in 0..out.steps() {
+            for ch in 0..d {
+                let (m, got) = (want.mean[s * d + ch], out.mean(0)[s * d + ch]);
+                assert!(
+                    (got - m).abs() <= 1e-4 * (1.0 + m.abs()),
+                    "with the current observation, step {s}, channel {ch}: {got} vs {m}"
+                );
+            }
+        }
+    }
+
     // Warmed up, a rollout on one thread allocates nothing.
     let mut out = Rollouts::new(&filter, 1).unwrap();
-    filter.rollout(&plans, h, &mut out).unwrap();
-    let n = crate::counting::allocations_during(|| filter.rollout(&plans, h, &mut out).unwrap());
+    filter.rollout(None, &plans, h, &mut out).unwrap();
+    let n =
+        crate::counting::allocations_during(|| filter.rollout(None, &plans, h, &mut out).unwrap());
     assert_eq!(n, 0, "allocations in a warmed-up rollout");
 
     // A planner on the filter: CEM over the next two windows drives channel 0 towards 0 and
@@ -193,6 +214,7 @@ fn rollouts_equal_batch_prediction(model: &Model, obs: &[f32], act: &[f32], t: u
         let mut model = mts3::FilterRollout {
             filter: &filter,
             rollouts: &mut out,
+            observed: None,
         };
         let zero = vec![0.0; h * a];
         let p = mts3::plan::Rollout::rollout(&mut model, &zero, h).unwrap();
@@ -225,13 +247,16 @@ fn rollouts_equal_batch_prediction(model: &Model, obs: &[f32], act: &[f32], t: u
     // A plan that ends inside a window is refused with the horizon that would fit.
     let mut out = Rollouts::new(&filter, 1).unwrap();
     let err = filter
-        .rollout(&plans[..k * 20 * a], 20, &mut out)
+        .rollout(None, &plans[..k * 20 * a], 20, &mut out)
         .unwrap_err()
         .to_string();
     assert!(err.contains("plan whole windows"), "{err}");
     let mut bad = plans.clone();
     bad[7] = f32::NAN;
-    let err = filter.rollout(&bad, h, &mut out).unwrap_err().to_string();
+    let err = filter
+        .rollout(None, &bad, h, &mut out)
+        .unwrap_err()
+        .to_string();
     assert!(
         err.contains("not finite") && err.contains("candidate 0"),
         "{err}"

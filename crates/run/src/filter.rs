@@ -126,6 +126,11 @@ impl Filter {
         self.normalizer.act.apply(act);
     }
 
+    /// An observation in the data's units to the model's (in place).
+    pub(crate) fn normalize_observation(&self, obs: &mut [f32]) {
+        self.normalizer.obs.apply(obs);
+    }
+
     /// One step's prediction in the model's units to the data's (in place): the variance
     /// calibration, then the normalizer's inverse.
     pub(crate) fn to_data_units(&self, mean: &mut [f32], var: &mut [f32]) {

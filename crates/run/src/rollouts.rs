@@ -4,15 +4,18 @@
 //! After real observations, the filter holds both levels' beliefs, the queued (committed)
 //! actions and its place in the current windows. [`Filter::rollout`] branches `K` candidate
 //! plans off that state — each continues the queue with its own `horizon` actions — and
-//! predicts every step open loop: the queued actions first, then the candidate's. The filter
-//! itself is not touched. Each worker is a clone of the streaming filter made once
+//! predicts every step open loop: the queued actions first, then the candidate's. The first
+//! step may take the current observation, one the filter has not stepped yet because the action
+//! after it is the planner's to choose (in a closed loop: the observation at a window's start).
+//! The filter itself is not touched. Each worker is a clone of the streaming filter made once
 //! ([`Rollouts::new`]); a rollout copies the filter's state into it
 //! ([`mts3_ssm::StreamingFilter::copy_state_from`]), so after the first call of a given size
 //! nothing is allocated (with one thread; more threads spawn scoped threads per call).
 //!
 //! The numbers are the batch path's: candidate `k`'s rollout equals [`crate::Model::predict`]
 //! of the same context and actions (the context, the queued actions, then the candidate's),
-//! rows 1 onwards, to f32 rounding (`crates/mts3/tests/library.rs`).
+//! rows 1 onwards (rows 0 onwards when the current observation is the context's last), to f32
+//! rounding (`crates/mts3/tests/library.rs`).
 //!
 //! Why candidates begin after the queue: a window's abstract action summarises all of its
 //! actions, so the current window's task prior was fixed when the window began, from the
@@ -27,6 +30,8 @@ use crate::filter::Filter;
 #[derive(Debug)]
 pub struct Rollouts {
     workers: Vec<Worker>,
+    /// The current observation, normalized.
+    observed: Vec<f32>,
     candidates: usize,
     steps: usize,
     obs_dim: usize,
@@ -60,6 +65,7 @@ impl Rollouts {
             .collect();
         Ok(Self {
             workers,
+            observed: vec![0.0; filter.obs_dim()],
             candidates: 0,
             steps: 0,
             obs_dim: filter.obs_dim(),
@@ -123,14 +129,21 @@ impl Rollouts {
 
 impl Filter {
     /// Rolls out the candidate plans `plans` (`K × horizon × A` row-major, the data's units)
-    /// from this filter's state into `out` (see the [module docs](crate::rollouts)); this filter
-    /// is unchanged.
+    /// from this filter's state into `out` (see the [module docs](crate::rollouts)), the first
+    /// step with the current observation `observed` (`D` values, the data's units) where given;
+    /// this filter is unchanged.
     ///
     /// # Errors
     /// [`Error::Usage`] when `plans` is not whole candidates of `horizon` actions, holds a
-    /// non-finite value, or does not end at a top-level window boundary, or when `out` was made
-    /// for another model.
-    pub fn rollout(&self, plans: &[f32], horizon: usize, out: &mut Rollouts) -> Result<()> {
+    /// non-finite value, or does not end at a top-level window boundary, when `observed` is not
+    /// `D` finite values, or when `out` was made for another model.
+    pub fn rollout(
+        &self,
+        observed: Option<&[f32]>,
+        plans: &[f32],
+        horizon: usize,
+        out: &mut Rollouts,
+    ) -> Result<()> {
         let a = self.act_dim();
         let f = self.inner();
         let per = horizon.checked_mul(a).filter(|&n| n > 0).ok_or_else(|| {
@@ -167,6 +180,21 @@ impl Filter {
                 "rollout: the buffers were made for another model".into(),
             ));
         }
+        let observed = match observed {
+            Some(o) => {
+                if o.len() != self.obs_dim() || o.iter().any(|v| !v.is_finite()) {
+                    return Err(Error::Usage(format!(
+                        "rollout: the current observation must be {} finite values, got {:?}",
+                        self.obs_dim(),
+                        o
+                    )));
+                }
+                out.observed.copy_from_slice(o);
+                self.normalize_observation(&mut out.observed);
+                true
+            }
+            None => false,
+        };
         let k = plans.len() / per;
         out.resize(k, queued + horizon);
         let threads = out.workers.len().min(k);
@@ -174,11 +202,13 @@ impl Filter {
         let n = out.steps * out.obs_dim;
         let Rollouts {
             workers,
+            observed: first,
             mean,
             var,
             diverged,
             ..
         } = out;
+        let first = observed.then_some(&first[..]);
         let jobs = workers
             .iter_mut()
             .zip(plans.chunks(chunk * per))
@@ -187,13 +217,15 @@ impl Filter {
             .zip(diverged.chunks_mut(chunk));
         if threads == 1 {
             for ((((w, p), m), v), d) in jobs {
-                self.roll(w, p, per, m, v, d)?;
+                self.roll(w, first, p, per, m, v, d)?;
             }
             return Ok(());
         }
         std::thread::scope(|scope| {
             let handles: Vec<_> = jobs
-                .map(|((((w, p), m), v), d)| scope.spawn(move || self.roll(w, p, per, m, v, d)))
+                .map(|((((w, p), m), v), d)| {
+                    scope.spawn(move || self.roll(w, first, p, per, m, v, d))
+                })
                 .collect();
             handles
                 .into_iter()
@@ -205,6 +237,7 @@ impl Filter {
     fn roll(
         &self,
         w: &mut Worker,
+        first: Option<&[f32]>,
         plans: &[f32],
         per: usize,
         mean: &mut [f32],
@@ -232,7 +265,7 @@ impl Filter {
                     pushed += 1;
                 }
                 let row = s * d..(s + 1) * d;
-                match f.step(None) {
+                match f.step(if s == 0 { first } else { None }) {
                     Ok(p) => {
                         m[row.clone()].copy_from_slice(p.mean);
                         v[row.clone()].copy_from_slice(p.var);
@@ -260,6 +293,8 @@ pub struct FilterRollout<'a> {
     pub filter: &'a Filter,
     /// The buffers the candidates are rolled out into.
     pub rollouts: &'a mut Rollouts,
+    /// The current observation, not stepped yet (see [`Filter::rollout`]).
+    pub observed: Option<&'a [f32]>,
 }
 
 impl mts3_plan::Rollout for FilterRollout<'_> {
@@ -277,7 +312,7 @@ impl mts3_plan::Rollout for FilterRollout<'_> {
         horizon: usize,
     ) -> mts3_plan::Result<mts3_plan::Predictions<'_>> {
         self.filter
-            .rollout(plans, horizon, self.rollouts)
+            .rollout(self.observed, plans, horizon, self.rollouts)
             .map_err(|e| mts3_plan::Error::Model(e.to_string()))?;
         let r = &*self.rollouts;
         Ok(mts3_plan::Predictions {
