@@ -8,7 +8,10 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::sampling::sample_around;
-use crate::{Bounds, Budget, Cost, Error, Plan, Result, Rollout, candidate_costs, shift_plan};
+use crate::{
+    BatchCost, Bounds, Budget, Cost, Error, PerStep, Plan, Result, Rollout, candidate_costs,
+    shift_plan,
+};
 
 /// The cross-entropy method's settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -139,6 +142,27 @@ impl Cem {
         cost: &dyn Cost,
         budget: Budget,
     ) -> Result<Plan<'_>> {
+        let obs_dim = model.obs_dim();
+        let act_dim = self.bounds.channels();
+        let mut per_step = PerStep {
+            cost,
+            act_dim,
+            obs_dim,
+        };
+        self.plan_batch(model, &mut per_step, budget)
+    }
+
+    /// As [`plan`](Self::plan), with the candidates' costs computed in one call
+    /// ([`BatchCost`]).
+    ///
+    /// # Errors
+    /// As [`plan`](Self::plan), and the cost's own errors.
+    pub fn plan_batch<R: Rollout + ?Sized>(
+        &mut self,
+        model: &mut R,
+        cost: &mut dyn BatchCost,
+        budget: Budget,
+    ) -> Result<Plan<'_>> {
         let a = self.bounds.channels();
         if model.act_dim() != a {
             return Err(Error::Config(format!(
@@ -160,7 +184,7 @@ impl Cem {
                 &mut self.plans,
             );
             let p = model.rollout(&self.plans, h)?;
-            diverged += candidate_costs(&p, &self.plans, h, a, d, cost, &mut self.costs)?;
+            diverged += candidate_costs(&p, &self.plans, h, d, cost, &mut self.costs)?;
             let n = h * a;
             if let Some(i) = elite_update(
                 &self.plans,

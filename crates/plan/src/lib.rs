@@ -113,6 +113,52 @@ impl<F: Fn(&StepView<'_>) -> f32> Cost for F {
     }
 }
 
+/// The cost of every candidate at once, for a cost computed in a batch (a NumPy function over
+/// all candidates, a GPU kernel): [`Cem::plan_batch`], [`Mppi::plan_batch`].
+pub trait BatchCost {
+    /// Writes each candidate's total cost into `costs` (`K`); `plans` are the candidates
+    /// (`K × horizon × A`). Non-finite costs count as `+∞`, and a diverged candidate costs
+    /// `+∞` whatever is written for it.
+    ///
+    /// # Errors
+    /// Whatever the cost's own computation reports.
+    fn costs(
+        &mut self,
+        predictions: &Predictions<'_>,
+        plans: &[f32],
+        horizon: usize,
+        costs: &mut [f32],
+    ) -> Result<()>;
+}
+
+/// A per-step [`Cost`] summed over the steps, as a [`BatchCost`].
+struct PerStep<'c> {
+    cost: &'c dyn Cost,
+    act_dim: usize,
+    obs_dim: usize,
+}
+
+impl BatchCost for PerStep<'_> {
+    fn costs(
+        &mut self,
+        p: &Predictions<'_>,
+        plans: &[f32],
+        horizon: usize,
+        costs: &mut [f32],
+    ) -> Result<()> {
+        step_costs(
+            p,
+            plans,
+            horizon,
+            self.act_dim,
+            self.obs_dim,
+            self.cost,
+            costs,
+        );
+        Ok(())
+    }
+}
+
 /// Per-channel action bounds `low ≤ a ≤ high`: every sampled action is clipped into them.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Bounds {
@@ -231,15 +277,14 @@ pub struct Plan<'a> {
     pub diverged: usize,
 }
 
-/// Sums each candidate's step costs into `costs` (`+∞` for a diverged candidate or a
-/// non-finite cost); returns the number of diverged candidates.
+/// Checks the rollout's shape, has `cost` fill `costs`, and sets `+∞` for diverged candidates
+/// and non-finite costs; returns the number of diverged candidates.
 fn candidate_costs(
     p: &Predictions<'_>,
     plans: &[f32],
     horizon: usize,
-    act_dim: usize,
     obs_dim: usize,
-    cost: &dyn Cost,
+    cost: &mut dyn BatchCost,
     costs: &mut [f32],
 ) -> Result<usize> {
     let (k, s, d) = (costs.len(), p.steps, obs_dim);
@@ -251,7 +296,7 @@ fn candidate_costs(
             p.var.len()
         )));
     }
-    let first = s - horizon;
+    cost.costs(p, plans, horizon, costs)?;
     let mut diverged = 0;
     for (c, total) in costs.iter_mut().enumerate() {
         if p.diverged
@@ -259,6 +304,30 @@ fn candidate_costs(
         {
             *total = f32::INFINITY;
             diverged += 1;
+        } else if !total.is_finite() {
+            *total = f32::INFINITY;
+        }
+    }
+    Ok(diverged)
+}
+
+/// Sums each candidate's step costs into `costs` (diverged candidates are skipped: the caller
+/// sets them to `+∞`).
+fn step_costs(
+    p: &Predictions<'_>,
+    plans: &[f32],
+    horizon: usize,
+    act_dim: usize,
+    d: usize,
+    cost: &dyn Cost,
+    costs: &mut [f32],
+) {
+    let s = p.steps;
+    let first = s - horizon;
+    for (c, total) in costs.iter_mut().enumerate() {
+        if p.diverged
+            .is_some_and(|dv| dv.get(c).copied().flatten().is_some())
+        {
             continue;
         }
         let mut sum = 0.0f32;
@@ -276,9 +345,8 @@ fn candidate_costs(
                 action,
             });
         }
-        *total = if sum.is_finite() { sum } else { f32::INFINITY };
+        *total = sum;
     }
-    Ok(diverged)
 }
 
 /// Shifts a plan (`horizon × A`) left by `n` actions, filling the tail with its last action:

@@ -282,3 +282,53 @@ fn bad_settings_are_refused_by_name() {
         .to_string();
     assert!(err.contains("action channels"), "{err}");
 }
+
+/// The quadratic cost computed for all candidates at once.
+struct Batched;
+
+impl mts3_plan::BatchCost for Batched {
+    fn costs(
+        &mut self,
+        p: &Predictions<'_>,
+        plans: &[f32],
+        horizon: usize,
+        costs: &mut [f32],
+    ) -> mts3_plan::Result<()> {
+        for (c, total) in costs.iter_mut().enumerate() {
+            *total = (0..horizon)
+                .map(|s| {
+                    let m = &p.mean[(c * horizon + s) * 2..(c * horizon + s + 1) * 2];
+                    let u = plans[c * horizon + s];
+                    m[0] * m[0] + m[1] * m[1] + R as f32 * u * u
+                })
+                .sum();
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_batch_cost_plans_as_the_same_per_step_cost_does() {
+    let per_step = cem(3)
+        .plan(&mut model(), &quadratic as &dyn Cost, Budget::iterations(4))
+        .unwrap()
+        .actions
+        .to_vec();
+    let batched = cem(3)
+        .plan_batch(&mut model(), &mut Batched, Budget::iterations(4))
+        .unwrap()
+        .actions
+        .to_vec();
+    assert_eq!(per_step, batched);
+    let per_step = mppi(3)
+        .plan(&mut model(), &quadratic as &dyn Cost, Budget::iterations(4))
+        .unwrap()
+        .actions
+        .to_vec();
+    let batched = mppi(3)
+        .plan_batch(&mut model(), &mut Batched, Budget::iterations(4))
+        .unwrap()
+        .actions
+        .to_vec();
+    assert_eq!(per_step, batched);
+}
