@@ -125,6 +125,11 @@ impl Cem {
         &self.mean
     }
 
+    /// Action channels.
+    pub fn act_dim(&self) -> usize {
+        self.bounds.channels()
+    }
+
     /// Shifts the plan's mean by the `n` actions just committed (the warm start).
     pub fn shift(&mut self, n: usize) {
         shift_plan(&mut self.mean, n, self.bounds.channels());

@@ -109,6 +109,11 @@ impl Mppi {
         &self.nominal
     }
 
+    /// Action channels.
+    pub fn act_dim(&self) -> usize {
+        self.bounds.channels()
+    }
+
     /// Shifts the nominal plan by the `n` actions just committed (the warm start).
     pub fn shift(&mut self, n: usize) {
         shift_plan(&mut self.nominal, n, self.bounds.channels());

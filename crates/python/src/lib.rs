@@ -14,6 +14,7 @@ mod arrays;
 mod config;
 mod error;
 mod model;
+mod plan;
 mod reproduce;
 mod train;
 
@@ -112,6 +113,8 @@ fn _mts3(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<config::Config>()?;
     m.add_class::<model::Model>()?;
     m.add_class::<model::Filter>()?;
+    m.add_class::<plan::Cem>()?;
+    m.add_class::<plan::Mppi>()?;
     m.add_function(wrap_pyfunction!(train::train, m)?)?;
     m.add_function(wrap_pyfunction!(train::resume, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;

@@ -312,6 +312,7 @@ impl Model {
             act_dim: self.inner.act_dim(),
             obs_stats: self.inner.normalizer().obs.clone(),
             act_stats: self.inner.normalizer().act.clone(),
+            rollouts: None,
         })
     }
 
@@ -327,17 +328,27 @@ impl Model {
     }
 }
 
+/// A rollout's `(mean, var, diverged)`.
+type Rollout<'py> = (
+    Bound<'py, numpy::PyArrayDyn<f32>>,
+    Bound<'py, numpy::PyArrayDyn<f32>>,
+    Bound<'py, numpy::PyArray1<i64>>,
+);
+
 /// The model online, one step at a time: queue planned actions with `push_actions`, then call
 /// `step` with each new observation (or `None` when it is missing).
 #[pyclass(module = "mts3", name = "Filter")]
 #[derive(Debug)]
 pub struct Filter {
-    inner: mts3::Filter,
+    pub(crate) inner: mts3::Filter,
     obs_dim: usize,
     act_dim: usize,
     /// The training data's statistics, which bound a plausible observation and action.
     obs_stats: mts3::data::ChannelStats,
     act_stats: mts3::data::ChannelStats,
+    /// The buffers of `rollout` and the planners, made at the first call (and again when the
+    /// thread count changes).
+    pub(crate) rollouts: Option<mts3::Rollouts>,
 }
 
 #[pymethods]
@@ -395,6 +406,51 @@ impl Filter {
         ))
     }
 
+    /// Rolls out candidate plans `(K, H, A)` from the filter's belief (the queued actions, then
+    /// each candidate's; the first step with the current observation `observed`, `(D,)`, where
+    /// given), the GIL released; the filter is unchanged. Returns `(mean, var, diverged)`: means
+    /// and variances `(K, S, D)` of the `S` predicted steps, and per candidate the first step
+    /// that diverged (`-1`: none). A plan must end at a window boundary.
+    #[pyo3(signature = (plans, *, observed=None, threads=None))]
+    fn rollout<'py>(
+        &mut self,
+        py: Python<'py>,
+        plans: &Bound<'py, PyAny>,
+        observed: Option<&Bound<'py, PyAny>>,
+        threads: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Rollout<'py>> {
+        let arr = f32_array(plans, "plans")?;
+        let shape = arr.shape().to_vec();
+        let [k, h, a] = shape[..] else {
+            return Err(value_error(format!(
+                "plans: expected shape (K, H, {}), got {shape:?}",
+                self.act_dim
+            )));
+        };
+        if a != self.act_dim || k == 0 || h == 0 {
+            return Err(value_error(format!(
+                "plans: expected shape (K, H, {}) with K, H ≥ 1, got {shape:?}",
+                self.act_dim
+            )));
+        }
+        let v = slice(&arr, "plans")?;
+        check_finite(v, &shape, "plans")?;
+        let obs = self.observed(observed)?;
+        let threads = crate::plan::threads_of(threads)?;
+        let (inner, out) = self.rollouts(threads)?;
+        py.detach(|| inner.rollout(obs.as_deref(), v, h, out))
+            .py()?;
+        let (s, d) = (out.steps(), out.means().len() / (k * out.steps()));
+        let diverged: Vec<i64> = (0..k)
+            .map(|j| out.diverged_at(j).map_or(-1, |t| t as i64))
+            .collect();
+        Ok((
+            output(py, out.means().to_vec(), &[k, s, d])?,
+            output(py, out.vars().to_vec(), &[k, s, d])?,
+            numpy::PyArray1::from_vec(py, diverged),
+        ))
+    }
+
     /// Starts a new sequence: initial beliefs, empty action queue.
     fn reset(&mut self) {
         self.inner.reset();
@@ -404,5 +460,60 @@ impl Filter {
     #[getter]
     fn queued(&self) -> usize {
         self.inner.inner().queued()
+    }
+
+    /// Steps taken since the start or the last `reset`.
+    #[getter]
+    fn steps(&self) -> usize {
+        self.inner.inner().steps()
+    }
+
+    /// The top level's window `H` in steps (1 for a one-level model): a plan ends at a
+    /// multiple of it.
+    #[getter]
+    fn window(&self) -> usize {
+        self.inner.inner().top_window()
+    }
+}
+
+impl Filter {
+    /// The current observation of a rollout, checked as `step`'s is.
+    pub(crate) fn observed(&self, obs: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Vec<f32>>> {
+        let Some(o) = obs else {
+            return Ok(None);
+        };
+        let d = self.obs_dim;
+        let a = f32_array(o, "observed")?;
+        if a.shape() != [d] {
+            return Err(value_error(format!(
+                "observed: expected shape ({d},), got {:?}",
+                a.shape()
+            )));
+        }
+        let v = slice(&a, "observed")?;
+        check_finite(v, &[d], "observed")?;
+        check_plausible(v, &self.obs_stats, &[d], "observed")?;
+        Ok(Some(v.to_vec()))
+    }
+
+    /// The filter and its rollout buffers for `threads` workers.
+    pub(crate) fn rollouts(
+        &mut self,
+        threads: usize,
+    ) -> PyResult<(&mts3::Filter, &mut mts3::Rollouts)> {
+        if self
+            .rollouts
+            .as_ref()
+            .is_none_or(|r| r.threads() != threads)
+        {
+            self.rollouts = Some(mts3::Rollouts::new(&self.inner, threads).py()?);
+        }
+        let out = self.rollouts.as_mut().expect("made above");
+        Ok((&self.inner, out))
+    }
+
+    /// Action channels.
+    pub(crate) fn act_dim(&self) -> usize {
+        self.act_dim
     }
 }

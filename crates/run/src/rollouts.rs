@@ -75,6 +75,11 @@ impl Rollouts {
         })
     }
 
+    /// Worker threads.
+    pub fn threads(&self) -> usize {
+        self.workers.len()
+    }
+
     /// Candidates of the last rollout.
     pub fn candidates(&self) -> usize {
         self.candidates

@@ -54,6 +54,24 @@ class Filter:
     @property
     def queued(self) -> int:
         """Actions queued and not yet applied."""
+    @property
+    def steps(self) -> int:
+        """Steps taken since the start or the last :meth:`reset`."""
+    @property
+    def window(self) -> int:
+        """The top window ``H`` (1 for a one-level model): a plan ends at a multiple of it."""
+    def rollout(
+        self,
+        plans: ArrayLike,
+        *,
+        observed: Optional[ArrayLike] = None,
+        threads: Optional[int] = None,
+    ) -> Tuple[F32, F32, "np.ndarray"]:
+        """Rolls out candidate plans ``(K, H, A)`` from the filter's belief (the queued actions,
+        then each candidate's; the first step with the current observation ``observed``
+        ``(D,)`` where given), the GIL released; the filter is unchanged. Returns ``(mean, var,
+        diverged)``: ``(K, S, D)`` each for the ``S`` predicted steps, and per candidate the
+        first step that diverged (``-1``: none). A plan must end at a window boundary."""
 
 class Model:
     """A trained model (MTS3 or a baseline) in the data's units."""
