@@ -24,6 +24,15 @@ const K: usize = 500;
 const HORIZON: usize = 30;
 const CONTEXT: usize = 30;
 
+fn channels(prefix: &str, n: usize) -> Vec<mts3_data::Channel> {
+    (0..n)
+        .map(|i| mts3_data::Channel {
+            name: format!("{prefix}{i}"),
+            unit: String::new(),
+        })
+        .collect()
+}
+
 fn model() -> Model {
     let cfg = ModelConfig {
         obs_dim: D,
@@ -55,8 +64,8 @@ fn model() -> Model {
     };
     let data = DataDescription {
         source: "bench".into(),
-        obs_channels: Vec::new(),
-        act_channels: Vec::new(),
+        obs_channels: channels("o", D),
+        act_channels: channels("a", A),
         rate_hz: 100.0,
         seq_len: CONTEXT + HORIZON,
         n_train: 0,

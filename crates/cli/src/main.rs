@@ -21,6 +21,7 @@ macro_rules! say {
 }
 
 mod cli;
+mod control;
 mod predict;
 
 /// Ends the program after a failed write to standard output: quietly with exit 0 for a closed
@@ -68,6 +69,53 @@ enum Command {
     /// Run the experiments behind docs/RESULTS.md: MTS3 and the one-level model on every built-in
     /// simulator (and the Schunk arm where MTS3_SCHUNK_DIR is set), seeds repeated.
     Reproduce(ReproduceArgs),
+    /// Model-predictive control with a trained checkpoint on a built-in task (maze2d-goal,
+    /// payload-arm-reach): episodes in closed loop, against the same planner on the true
+    /// simulator, doing nothing and random actions; success rate, cost, control-step latency.
+    Control(ControlArgs),
+}
+
+#[derive(Debug, Args)]
+struct ControlArgs {
+    /// A checkpoint trained on the task's simulator (`RUN/checkpoint.safetensors`, or the run
+    /// folder RUN)
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The task: maze2d-goal (the maze2d simulator) or payload-arm-reach (payload-arm)
+    #[arg(long)]
+    task: String,
+    /// More checkpoints to compare with the same planner (e.g. the one-level model, the GRU),
+    /// comma-separated
+    #[arg(long, value_delimiter = ',')]
+    compare: Vec<PathBuf>,
+    /// Episodes per controller
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
+    /// The planner: cem or mppi
+    #[arg(long, default_value = "cem")]
+    planner: String,
+    /// Candidate plans per planner iteration
+    #[arg(long, default_value_t = 200)]
+    candidates: usize,
+    /// Planner iterations per control step
+    #[arg(long, default_value_t = 4)]
+    iterations: usize,
+    /// Planned windows per control step
+    #[arg(long, default_value_t = 2)]
+    horizon_windows: usize,
+    /// Steps per window, replanned at each window's start (default: the checkpoint's top
+    /// window, else 15)
+    #[arg(long)]
+    window: Option<usize>,
+    /// The seed of the episodes and the planner's draws
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Rollout threads of an MTS3 model
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Also write control.md and control.json (every episode's observations) to this folder
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -335,6 +383,20 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
         }
         Command::Config(a) => cli::print_config(&a.preset, a.data, a.kind.as_deref(), a.seq_len),
         Command::Curves(a) => cli::curves(&a.models, &a.out, &a.title, &a.at, &a.unit),
+        Command::Control(a) => control::control(&control::ControlOptions {
+            checkpoint: a.checkpoint,
+            compare: a.compare,
+            task: a.task,
+            episodes: a.episodes,
+            planner: a.planner,
+            candidates: a.candidates,
+            iterations: a.iterations,
+            horizon_windows: a.horizon_windows,
+            window: a.window,
+            seed: a.seed,
+            threads: a.threads,
+            out: a.out,
+        }),
         Command::Demo(a) => cli::demo(&a.out, a.minutes, &a.simulator, a.seed, a.quiet, a.force),
         Command::Reproduce(a) => {
             use mts3_reproduce::{Budget, ReproduceOptions};

@@ -6,6 +6,7 @@
 mod calibration;
 mod channels;
 mod cli;
+mod control;
 mod curves;
 mod diverged;
 mod faults;

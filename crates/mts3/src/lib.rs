@@ -63,8 +63,8 @@ pub use mts3_run::{
 #[cfg(feature = "plots")]
 pub use mts3_run::report;
 pub use mts3_run::{
-    atomic, channels, checkpoint, config, data_record, error, eval, filter, long_horizon, model,
-    network, progress, rollouts, run, run_folder, splits, warnings,
+    atomic, channels, checkpoint, config, control, data_record, error, eval, filter, long_horizon,
+    model, network, progress, rollouts, run, run_folder, splits, warnings,
 };
 
 // Figures and experiments.

@@ -7,6 +7,7 @@ mod checkpoint;
 mod checkpoint_integrity;
 mod config;
 mod config_bounds;
+mod control;
 mod fuzz_corpus;
 mod fuzz_replay;
 mod library;

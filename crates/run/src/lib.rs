@@ -21,6 +21,7 @@ pub mod atomic;
 pub mod channels;
 pub mod checkpoint;
 pub mod config;
+pub mod control;
 pub mod curve;
 pub mod data_record;
 pub mod error;

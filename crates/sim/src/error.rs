@@ -54,6 +54,14 @@ pub enum SimError {
         /// Names that exist.
         available: Vec<&'static str>,
     },
+    /// `Task::by_name` got a name that is not a built-in task.
+    #[error("unknown task `{name}`; available: {}", available.join(", "))]
+    UnknownTask {
+        /// Name asked for.
+        name: String,
+        /// Names that exist.
+        available: Vec<&'static str>,
+    },
 }
 
 /// `Result` with [`SimError`].

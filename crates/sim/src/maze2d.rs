@@ -162,6 +162,26 @@ pub struct Maze {
 }
 
 impl Maze {
+    /// Rows.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Columns.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Whether cell `c` lies inside the grid.
+    pub fn contains(&self, c: (isize, isize)) -> bool {
+        c.0 >= 0 && c.1 >= 0 && (c.0 as usize) < self.rows && (c.1 as usize) < self.cols
+    }
+
+    /// The row-major index of cell `c` (inside the grid).
+    pub fn index(&self, c: (isize, isize)) -> usize {
+        c.0 as usize * self.cols + c.1 as usize
+    }
+
     /// Parses rows of `#` (wall) and anything else (open).
     ///
     /// # Errors
@@ -354,7 +374,7 @@ impl Maze2d {
     }
 
     /// One output step: `substeps` integrator steps under constant normalised action `a`.
-    fn step(&self, p: &mut [f64; 2], v: &mut [f64; 2], a: [f64; 2], friction: f64) {
+    pub(crate) fn step(&self, p: &mut [f64; 2], v: &mut [f64; 2], a: [f64; 2], friction: f64) {
         let s = &self.params;
         let h = 1.0 / (s.rate_hz * s.substeps as f64);
         let damp = 1.0 / (1.0 + h * friction / s.mass);
