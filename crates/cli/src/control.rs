@@ -156,6 +156,7 @@ pub fn control(o: &ControlOptions) -> Result<()> {
         let json = serde_json::to_string_pretty(&reports)
             .map_err(|e| Error::Usage(format!("control.json: {e}")))?;
         write_atomic(&out.join("control.json"), json.as_bytes())?;
+        mts3_run::report::plot_control(&task, &reports, &out.join("control-trajectories"))?;
         say!("written to {}", out.display());
     }
     Ok(())

@@ -113,7 +113,8 @@ struct ControlArgs {
     /// Rollout threads of an MTS3 model
     #[arg(long, default_value_t = 2)]
     threads: usize,
-    /// Also write control.md and control.json (every episode's observations) to this folder
+    /// Also write control.md, control.json (every episode's observations) and the figure
+    /// control-trajectories.png/svg (the first episodes' trajectories) to this folder
     #[arg(long)]
     out: Option<PathBuf>,
 }

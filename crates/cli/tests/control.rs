@@ -46,7 +46,14 @@ fn control_runs_episodes_and_compares_with_the_baselines() {
     ] {
         assert!(table.contains(row), "`{row}` missing: {table}");
     }
-    assert!(out.join("control.md").is_file() && out.join("control.json").is_file());
+    for f in [
+        "control.md",
+        "control.json",
+        "control-trajectories.png",
+        "control-trajectories.svg",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("control.json")).unwrap()).unwrap();
     assert_eq!(json.as_array().unwrap().len(), 4);

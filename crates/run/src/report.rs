@@ -224,3 +224,97 @@ pub fn plot_run(
     )?;
     plot_training(dir, title, report)
 }
+
+/// The figure of `mts3 control`: the first (up to 3) episodes, one chart each, every
+/// controller's closed-loop trajectory — the path in the maze, or the joints' distance to
+/// their target over time for the arm — and the goal, to `STEM.png` and `STEM.svg`.
+///
+/// # Errors
+/// The plotter's, e.g. a file that cannot be written.
+pub fn plot_control(
+    task: &mts3_sim::Task,
+    reports: &[crate::control::ControlReport],
+    stem: &Path,
+) -> Result<()> {
+    let d = task.spec().obs_dim();
+    let dt = 1.0 / task.spec().rate_hz;
+    let episodes = reports
+        .iter()
+        .map(|r| r.episodes.len())
+        .min()
+        .unwrap_or(0)
+        .min(3);
+    let maze = task.name() == mts3_sim::tasks::maze_goal::NAME;
+    let mut series: Vec<Vec<(String, Series)>> = Vec::new();
+    for e in 0..episodes {
+        let mut lines = Vec::new();
+        for r in reports {
+            let ep = &r.episodes[e];
+            let rows = ep.observations.chunks_exact(d);
+            let line: Series = if maze {
+                rows.map(|o| (f64::from(o[0]), f64::from(o[1]))).unzip()
+            } else {
+                rows.enumerate()
+                    .map(|(t, o)| {
+                        let err = (o[0] - ep.goal[0]).hypot(o[1] - ep.goal[1]);
+                        (t as f64 * dt, f64::from(err))
+                    })
+                    .unzip()
+            };
+            lines.push((r.label.clone(), line));
+        }
+        if let Some(r) = reports.first() {
+            let g = r.episodes[e].goal;
+            let goal: Series = if maze {
+                (vec![f64::from(g[0])], vec![f64::from(g[1])])
+            } else {
+                let end = task.steps() as f64 * dt;
+                (vec![0.0, end], vec![0.1, 0.1])
+            };
+            let name = if maze {
+                "goal"
+            } else {
+                "success bound (0.1 rad)"
+            };
+            lines.push((name.to_string(), goal));
+        }
+        series.push(lines);
+    }
+    let titles: Vec<String> = (0..episodes).map(|e| format!("episode {e}")).collect();
+    let curves: Vec<Vec<Curve<'_>>> = series
+        .iter()
+        .map(|lines| {
+            lines
+                .iter()
+                .map(|(label, (x, y))| Curve {
+                    label,
+                    x,
+                    y,
+                    band: None,
+                })
+                .collect()
+        })
+        .collect();
+    let (x_label, y_label) = if maze {
+        ("x [m]", "y [m]")
+    } else {
+        ("time [s]", "|q − q*| [rad]")
+    };
+    let charts: Vec<mts3_plots::Chart<'_>> = curves
+        .iter()
+        .zip(&titles)
+        .map(|(c, title)| mts3_plots::Chart {
+            title,
+            x_label,
+            y_label,
+            curves: c,
+            log_y: false,
+        })
+        .collect();
+    mts3_plots::plot_charts(
+        &format!("{}: closed-loop trajectories", task.name()),
+        &charts,
+        stem,
+    )?;
+    Ok(())
+}
