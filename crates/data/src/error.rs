@@ -119,6 +119,17 @@ pub enum DataError {
         /// The environment variable that could have given it.
         env: String,
     },
+    /// The system refused the allocation of a buffer sized by the data (a copy of a dataset, its
+    /// windows) under a memory or address-space limit.
+    #[error(
+        "out of memory allocating {what} ({bytes} bytes): the data does not fit this process's memory limit"
+    )]
+    OutOfMemory {
+        /// The buffer.
+        what: String,
+        /// Its size in bytes (saturated at `u64::MAX`).
+        bytes: u64,
+    },
 }
 
 /// `Result` with [`DataError`].
@@ -128,5 +139,38 @@ pub(crate) fn invalid(name: &'static str, reason: impl Into<String>) -> DataErro
     DataError::InvalidParam {
         name,
         reason: reason.into(),
+    }
+}
+
+/// An empty buffer with room for `len` values, reserved fallibly: sizes that come from the data
+/// fail as [`DataError::OutOfMemory`] naming `what` instead of aborting the process.
+pub(crate) fn try_with_capacity<T>(len: usize, what: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    v.try_reserve_exact(len)
+        .map_err(|_| DataError::OutOfMemory {
+            what: what.to_string(),
+            bytes: (len as u64).saturating_mul(std::mem::size_of::<T>() as u64),
+        })?;
+    Ok(v)
+}
+
+/// A copy of `buf`, allocated as [`try_with_capacity`].
+pub(crate) fn try_copy<T: Copy>(buf: &[T], what: &str) -> Result<Vec<T>> {
+    let mut v = try_with_capacity(buf.len(), what)?;
+    v.extend_from_slice(buf);
+    Ok(v)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_buffer_the_system_refuses_is_an_error_naming_it() {
+        // Half the address space: no allocator grants it, and `Vec::with_capacity` would abort.
+        let e = try_with_capacity::<f32>(usize::MAX / 8, "the windows' observations").unwrap_err();
+        assert!(matches!(e, DataError::OutOfMemory { .. }), "{e}");
+        assert!(e.to_string().contains("the windows' observations"), "{e}");
+        assert_eq!(try_copy(&[1.0f32, 2.0], "x").unwrap(), vec![1.0, 2.0]);
     }
 }

@@ -228,7 +228,14 @@ impl Normalizer {
     fn transform(&self, data: &Dataset, forward: bool) -> Result<Dataset> {
         self.check_dims(data)?;
         let (n, t) = (data.n_sequences(), data.seq_len());
-        let (mut obs, mut act, mut targets, meta) = data.clone().into_parts();
+        // A copy as large as the data: fallible, as the data's size comes from the user.
+        let copy = |buf: &[f32], what: &str| crate::error::try_copy(buf, what);
+        let (mut obs, mut act, mut targets, meta) = (
+            copy(data.obs(), "a normalized copy of the observations")?,
+            copy(data.act(), "a normalized copy of the actions")?,
+            copy(data.targets(), "a normalized copy of the targets")?,
+            data.metadata().clone(),
+        );
         for (stats, buf) in [
             (&self.obs, &mut obs),
             (&self.act, &mut act),

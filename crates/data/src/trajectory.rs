@@ -319,9 +319,13 @@ impl TrajectorySet {
         }
         let (ds, da) = (self.meta.obs_dim(), self.meta.act_dim());
         let n = origins.len();
-        let mut obs = Vec::with_capacity(n * seq_len * ds);
-        let mut act = Vec::with_capacity(n * seq_len * da);
-        let mut targets = Vec::with_capacity(n * seq_len * ds);
+        // Overlapping windows copy the data many times over: reserved fallibly.
+        let reserve = |values: usize, what: &str| {
+            crate::error::try_with_capacity(n.saturating_mul(seq_len).saturating_mul(values), what)
+        };
+        let mut obs = reserve(ds, "the windows' observations")?;
+        let mut act = reserve(da, "the windows' actions")?;
+        let mut targets = reserve(ds, "the windows' targets")?;
         for o in &origins {
             let tr = &self.trajectories[o.trajectory];
             let s = o.start;

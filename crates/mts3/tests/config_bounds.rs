@@ -99,7 +99,7 @@ fn the_memory_bound_compares_with_what_the_machine_has() {
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("4194304 bytes) this machine has available"),
+        e.contains("4194304 bytes) this process has available"),
         "{e}"
     );
     assert!(e.contains("[model] ") && e.contains("training ("), "{e}");

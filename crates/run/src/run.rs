@@ -188,6 +188,8 @@ pub fn run_training_on(
         normalizer.normalize(&train)?,
         normalizer.normalize(&validation)?,
     );
+    // Training's own buffers against the memory the loaded data has left.
+    cfg.check_training_sizes(Path::new(""), mts3_train::bounds::available_memory())?;
     let description = DataDescription {
         source,
         obs_channels: train.obs_channels().to_vec(),

@@ -116,7 +116,7 @@ fn the_machine_s_memory_is_the_limit_where_it_is_known() {
     cfg.check_memory(Some(bytes)).unwrap();
     let e = cfg.check_memory(Some(bytes - 1)).unwrap_err().to_string();
     assert!(e.contains(&format!("({bytes} bytes)")), "{e}");
-    assert!(e.contains("this machine has available"), "{e}");
+    assert!(e.contains("this process has available"), "{e}");
     // Elsewhere the hard cap: 1 TiB.
     cfg.check_memory(None).unwrap();
 }

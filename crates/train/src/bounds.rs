@@ -8,8 +8,11 @@
 //! one line naming the key and the bytes.
 //!
 //! The counts are lower bounds (only what is surely allocated), so a run that fits is never
-//! refused; the machine's memory is Linux's `MemAvailable` (`/proc/meminfo`), and elsewhere only
-//! the hard cap [`HARD_CAP_BYTES`] applies.
+//! refused. The memory they are compared with ([`available_memory`]) is the least of what the
+//! process may still take: Linux's `MemAvailable` (`/proc/meminfo`), the room left under its
+//! cgroup's memory limit (v2 `memory.max`, or v1 `memory.limit_in_bytes`, of every ancestor) and
+//! under its address-space limit (`RLIMIT_AS`, `ulimit -v`); elsewhere only the hard cap
+//! [`HARD_CAP_BYTES`] applies.
 
 use crate::error::{ModelError, Result};
 
@@ -17,18 +20,104 @@ use crate::error::{ModelError, Result};
 /// a size is a typo, not a model, on every machine this project targets.
 pub const HARD_CAP_BYTES: u64 = 1 << 40;
 
-/// Bytes of memory this machine has available now: `MemAvailable` of `/proc/meminfo` on Linux,
-/// `None` elsewhere or when it cannot be read.
+/// Bytes this process may still allocate now: the least of the machine's `MemAvailable`, the
+/// room under its cgroup's memory limit and the room under its address-space limit
+/// (`RLIMIT_AS`), each where it is set and readable (Linux); `None` when none is known.
+///
+/// Why all three: a job under a container's or a scheduler's limit (a cgroup) or under
+/// `ulimit -v` is killed or refused at its limit, not at the machine's free memory, so a size
+/// checked against `MemAvailable` alone would pass and then abort on its allocation.
 pub fn available_memory() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    parse_mem_available(&text)
+    let read = |p: &str| std::fs::read_to_string(p).ok();
+    let meminfo = read("/proc/meminfo").and_then(|t| parse_mem_available(&t));
+    let cgroup = read("/proc/self/cgroup").and_then(|t| cgroup_room(&t, |p| read(p)));
+    let address_space = read("/proc/self/limits").and_then(|limits| {
+        let used = read("/proc/self/status").and_then(|s| parse_vm_size(&s));
+        address_space_room(&limits, used)
+    });
+    [meminfo, cgroup, address_space].into_iter().flatten().min()
+}
+
+/// The room left under the memory limits of the cgroups in `proc_self_cgroup` (the text of
+/// `/proc/self/cgroup`), each file read by `read` from `/sys/fs/cgroup`: v2 (`0::/path`)
+/// `memory.max − memory.current`, v1 (`N:memory:/path`, under `memory/`)
+/// `memory.limit_in_bytes − memory.usage_in_bytes`, of the process's own cgroup and of every
+/// ancestor (a parent's limit binds its children too), the least; `None` when no limit is set
+/// (`max`, or v1's "unlimited" of nearly 2⁶³) or readable.
+fn cgroup_room(proc_self_cgroup: &str, read: impl Fn(&str) -> Option<String>) -> Option<u64> {
+    // v1 writes "no limit" as the largest page multiple below 2^63; nothing real is that large.
+    const V1_UNLIMITED: u64 = 1 << 62;
+    let mut room: Option<u64> = None;
+    for line in proc_self_cgroup.lines() {
+        let mut parts = line.splitn(3, ':');
+        let (Some(_), Some(controllers), Some(path)) = (parts.next(), parts.next(), parts.next())
+        else {
+            continue;
+        };
+        let (dir, limit_file, usage_file) = if controllers.is_empty() {
+            ("/sys/fs/cgroup", "memory.max", "memory.current")
+        } else if controllers.split(',').any(|c| c == "memory") {
+            (
+                "/sys/fs/cgroup/memory",
+                "memory.limit_in_bytes",
+                "memory.usage_in_bytes",
+            )
+        } else {
+            continue;
+        };
+        // The cgroup and its ancestors up to the root of the mount.
+        let mut rel = path.trim_end_matches('/');
+        loop {
+            let base = format!("{dir}{rel}");
+            let limit = read(&format!("{base}/{limit_file}"))
+                .and_then(|t| t.trim().parse::<u64>().ok())
+                .filter(|&l| l < V1_UNLIMITED);
+            if let Some(limit) = limit {
+                let used = read(&format!("{base}/{usage_file}"))
+                    .and_then(|t| t.trim().parse::<u64>().ok())
+                    .unwrap_or(0);
+                let left = limit.saturating_sub(used);
+                room = Some(room.map_or(left, |r| r.min(left)));
+            }
+            match rel.rfind('/') {
+                Some(i) => rel = &rel[..i],
+                None => break,
+            }
+        }
+    }
+    room
+}
+
+/// The room left under the soft address-space limit of `/proc/self/limits` ("Max address
+/// space", bytes; "unlimited" is none) given `used` bytes of address space already mapped
+/// (`VmSize`); `None` without a limit.
+fn address_space_room(limits: &str, used: Option<u64>) -> Option<u64> {
+    let line = limits
+        .lines()
+        .find(|l| l.starts_with("Max address space"))?;
+    let soft = line
+        .trim_start_matches("Max address space")
+        .split_whitespace()
+        .next()?;
+    let limit: u64 = soft.parse().ok()?;
+    Some(limit.saturating_sub(used.unwrap_or(0)))
+}
+
+/// `VmSize` of a `/proc/self/status` text (the address space mapped now), in bytes.
+fn parse_vm_size(text: &str) -> Option<u64> {
+    kib_field(text, "VmSize:")
 }
 
 /// `MemAvailable` of a `/proc/meminfo` text, in bytes.
 fn parse_mem_available(text: &str) -> Option<u64> {
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    kib_field(text, "MemAvailable:")
+}
+
+/// The value of the `key` line (`"MemAvailable:"`) of a `/proc` text in kB, in bytes.
+fn kib_field(text: &str, key: &str) -> Option<u64> {
+    let line = text.lines().find(|l| l.starts_with(key))?;
     let kib: u64 = line
-        .trim_start_matches("MemAvailable:")
+        .trim_start_matches(key)
         .trim()
         .trim_end_matches("kB")
         .trim()
@@ -85,7 +174,7 @@ pub fn check_bytes(
         && b > a
     {
         return Err(too_large(format!(
-            "the {} ({a} bytes) this machine has available",
+            "the {} ({a} bytes) this process has available",
             human_bytes(a)
         )));
     }
@@ -136,6 +225,57 @@ mod tests {
         let text = "MemTotal:       131072000 kB\nMemFree:   1 kB\nMemAvailable:    2048 kB\n";
         assert_eq!(parse_mem_available(text), Some(2048 * 1024));
         assert_eq!(parse_mem_available("MemTotal: 5 kB\n"), None);
+    }
+
+    #[test]
+    fn the_address_space_limit_leaves_the_limit_less_what_is_mapped() {
+        let limits = "Limit                     Soft Limit           Hard Limit           Units     \n\
+                      Max stack size            8388608              unlimited            bytes     \n\
+                      Max address space         2048000000           unlimited            bytes     \n";
+        assert_eq!(
+            address_space_room(limits, Some(48_000_000)),
+            Some(2_000_000_000)
+        );
+        // More mapped than the limit (a limit set after the mappings): no room, not an overflow.
+        assert_eq!(address_space_room(limits, Some(u64::MAX)), Some(0));
+        let unlimited =
+            "Max address space         unlimited            unlimited            bytes     \n";
+        assert_eq!(address_space_room(unlimited, Some(1)), None);
+        assert_eq!(
+            address_space_room("Max open files 1024 1024 files\n", None),
+            None
+        );
+        assert_eq!(
+            parse_vm_size("Name:\tmts3\nVmPeak:\t  9 kB\nVmSize:\t  4 kB\n"),
+            Some(4096)
+        );
+    }
+
+    #[test]
+    fn the_tightest_cgroup_limit_of_the_group_and_its_ancestors_counts() {
+        let files = std::collections::HashMap::from([
+            ("/sys/fs/cgroup/job/step/memory.max", "max\n"),
+            ("/sys/fs/cgroup/job/step/memory.current", "100\n"),
+            ("/sys/fs/cgroup/job/memory.max", "1000\n"),
+            ("/sys/fs/cgroup/job/memory.current", "400\n"),
+            ("/sys/fs/cgroup/memory.max", "max\n"),
+        ]);
+        let read = |p: &str| files.get(p).map(|s| s.to_string());
+        // The step has no limit of its own; its parent's 1000 bytes, 400 used, bind it.
+        assert_eq!(cgroup_room("0::/job/step\n", read), Some(600));
+        assert_eq!(cgroup_room("0::/\n", read), None);
+        // v1: the memory controller's line; "unlimited" is 2^63 less a page.
+        let v1 = std::collections::HashMap::from([
+            (
+                "/sys/fs/cgroup/memory/a/memory.limit_in_bytes",
+                "9223372036854771712\n",
+            ),
+            ("/sys/fs/cgroup/memory/memory.limit_in_bytes", "5000\n"),
+            ("/sys/fs/cgroup/memory/memory.usage_in_bytes", "6000\n"),
+        ]);
+        let read = |p: &str| v1.get(p).map(|s| s.to_string());
+        assert_eq!(cgroup_room("9:pids:/a\n4:memory:/a\n", read), Some(0));
+        assert_eq!(cgroup_room("4:cpu:/a\n", read), None);
     }
 
     #[test]

@@ -49,8 +49,9 @@ pub enum ModelError {
     /// Training diverged.
     #[error("training diverged: {0}")]
     Diverged(String),
-    /// A size whose buffers would not fit: more bytes than the machine has available or than
-    /// the hard cap ([`crate::bounds`]), counted before anything is allocated.
+    /// A size whose buffers would not fit: more bytes than the process has available (free
+    /// memory, cgroup and address-space limits) or than the hard cap ([`crate::bounds`]),
+    /// counted before anything is allocated.
     #[error(
         "{field} = {value}: {what} would need {}, more than {limit}",
         bytes.map_or_else(|| "more than 2^64 bytes".to_string(), |b| format!("{} ({b} bytes)", human_bytes(b)))
@@ -64,7 +65,7 @@ pub enum ModelError {
         what: String,
         /// The bytes it would need; `None` when the count overflows a `u64`.
         bytes: Option<u64>,
-        /// What it was compared with, in words (`"the 12 GB (…) this machine has available"`).
+        /// What it was compared with, in words (`"the 12 GB (…) this process has available"`).
         limit: String,
     },
     /// The system refused an allocation of a large buffer.

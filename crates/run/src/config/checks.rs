@@ -151,7 +151,7 @@ impl RunConfig {
     /// [`Error::Config`] naming the key as written (`[data] trajectories = 100000000`) and the
     /// bytes.
     pub fn check_sizes(&self, path: &Path, available: Option<u64>) -> Result<()> {
-        use mts3_train::bounds::{check_bytes, product, sum};
+        use mts3_train::bounds::{check_bytes, product};
         let d = &self.data;
         let (obs_dim, act_dim) = match d.simulator.as_deref().map(mts3_sim::preset) {
             Some(Ok(p)) => (p.simulator.spec().obs_dim(), p.simulator.spec().act_dim()),
@@ -163,9 +163,10 @@ impl RunConfig {
         let too_large =
             |e: mts3_train::ModelError, section: &str| bad(path, format!("[{section}] {e}"));
         if d.simulator.is_some() {
-            // Observations and targets (D each) and actions (A), 4 bytes each, per step.
+            // Observations and targets (D each) and actions (A), 4 bytes each, per step; twice:
+            // the simulation and its copy as trajectories (`to_trajectory_set`) are held at once.
             let per_step = (2 * obs_dim + act_dim) * 4;
-            let bytes = product(&[d.trajectories, d.trajectory_steps, per_step]);
+            let bytes = product(&[2, d.trajectories, d.trajectory_steps, per_step]);
             let (field, value) = if d.trajectories >= d.trajectory_steps {
                 ("trajectories", d.trajectories)
             } else {
@@ -175,7 +176,7 @@ impl RunConfig {
                 field,
                 value,
                 &format!(
-                    "the simulated data ({} × {} steps of {obs_dim} observation and {act_dim} action channels)",
+                    "the simulated data and its copy as trajectories ({} × {} steps of {obs_dim} observation and {act_dim} action channels)",
                     d.trajectories, d.trajectory_steps
                 ),
                 bytes,
@@ -183,6 +184,29 @@ impl RunConfig {
             )
             .map_err(|e| too_large(e, "data"))?;
         }
+        self.check_training_sizes(path, available)
+    }
+
+    /// The training part of [`check_sizes`](Self::check_sizes): the parameters in their copies
+    /// and each thread's micro-batch, against `available`. A run checks it a second time once its
+    /// data is loaded and normalized, against what is left then: the data's copies
+    /// (its windows, their normalized copies) are known only then, and taking the last of the
+    /// memory with them would leave training to abort on its first allocations.
+    ///
+    /// # Errors
+    /// As [`check_sizes`](Self::check_sizes).
+    pub fn check_training_sizes(&self, path: &Path, available: Option<u64>) -> Result<()> {
+        use mts3_train::bounds::{check_bytes, product, sum};
+        let d = &self.data;
+        let (obs_dim, act_dim) = match d.simulator.as_deref().map(mts3_sim::preset) {
+            Some(Ok(p)) => (p.simulator.spec().obs_dim(), p.simulator.spec().act_dim()),
+            _ => {
+                let (o, a) = self.model.dims();
+                (o.max(1), a.max(1))
+            }
+        };
+        let too_large =
+            |e: mts3_train::ModelError, section: &str| bad(path, format!("[{section}] {e}"));
         let mut spec = self.model.clone();
         spec.set_dims(obs_dim, act_dim);
         let Footprint {
