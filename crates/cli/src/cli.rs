@@ -292,6 +292,16 @@ pub fn eval(
     let checkpoint = &checkpoint_of(checkpoint)?;
     let model = Model::load(checkpoint)?;
     let (raw, run_cfg) = scoring_data(checkpoint, &model, data)?;
+    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(8));
+    // The scored windows' length makes the prediction's size (quadratic for a Transformer).
+    mts3_train::check_prediction_memory(
+        model.forecaster(),
+        raw.n_sequences(),
+        raw.seq_len(),
+        threads,
+        "[data] seq_len",
+        raw.seq_len(),
+    )?;
     let context = match (context_steps, context_windows) {
         (Some(c), _) => c,
         (None, Some(w)) => w * model.forecaster().window(raw.seq_len()),
@@ -301,7 +311,6 @@ pub fn eval(
         bin_width,
         ..run_cfg.map(|c| c.eval).unwrap_or_default()
     };
-    let threads = std::thread::available_parallelism().map_or(2, |n| n.get().min(8));
     let e = evaluate_model(
         model.forecaster(),
         model.normalizer(),
@@ -355,6 +364,16 @@ pub fn eval_long_horizon(
         threads: std::thread::available_parallelism().map_or(2, |n| n.get().min(8)),
         ..LongHorizon::default()
     };
+    // `--windows` makes the length, and the length the prediction's size.
+    let shape = setting.check(&model, &sim)?;
+    mts3_train::check_prediction_memory(
+        model.forecaster(),
+        setting.sequences,
+        shape.steps(),
+        setting.threads,
+        "--windows",
+        windows,
+    )?;
     let e = evaluate_long_horizon(&model, &sim, &setting)?;
     let d = diagnose(&model, &e)?;
     say!(

@@ -123,6 +123,15 @@ pub fn predict(checkpoint: &Path, context: &Path, actions: &Path, out: &Path) ->
             actions.display()
         )));
     }
+    // The planned steps make the prediction's size (quadratic for a Transformer).
+    mts3_train::check_prediction_memory(
+        model.forecaster(),
+        n,
+        t,
+        std::thread::available_parallelism().map_or(1, |k| k.get().min(8)),
+        "--actions steps",
+        t,
+    )?;
     let f = model.predict(&ctx.data, &act.data, n)?;
     let (steps, d) = (f.layout.steps(), f.layout.channels());
     // The file keeps its layout, sequence-major `N × steps × D`; the forecast is time-major.

@@ -13,6 +13,9 @@ mod foreign_layout;
 mod implausible;
 mod kinds;
 mod long_horizon;
+// `ulimit -v` through bash: Linux only.
+#[cfg(target_os = "linux")]
+mod memory_limits;
 mod messages;
 mod old_checkpoint;
 mod own_logs;

@@ -38,7 +38,8 @@ pub use forecaster::Forecaster;
 pub use loss::{GaussianNll, gaussian_nll_loss};
 pub use mts3_metrics::Forecast;
 pub use predict::{
-    evaluate_nll, evaluate_validation, predict, predict_for_scoring, predict_horizon, predict_steps,
+    check_prediction_memory, evaluate_nll, evaluate_validation, predict, predict_for_scoring,
+    predict_horizon, predict_steps, prediction_bytes,
 };
 pub use presets::{PRESETS, Preset, preset};
 pub use trainer::{

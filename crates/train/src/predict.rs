@@ -134,18 +134,20 @@ fn predict_checked<F: Forecaster + ?Sized>(
 ) -> Result<Forecast> {
     let (n, steps, dim) = (data.n_sequences(), data.seq_len(), data.obs_dim());
     model.check_steps(steps)?;
+    // A caller that knows which of its options makes the length checks first, naming it; this
+    // is the check of every other caller (a library's), before anything of this size exists.
+    check_prediction_memory(model, n, steps, threads, "steps", steps)?;
     let context = context.min(steps);
     let len = steps.saturating_mul(n).saturating_mul(dim);
     let mut mean = crate::bounds::try_zeroed::<f32>(len, "the forecast's means")?;
     let mut var = crate::bounds::try_zeroed::<f32>(len, "the forecast's variances")?;
-    let threads = threads.max(1);
-    // Micro-batches as in training (see `micro_batch_rows`), at least two per thread.
-    let rows = micro_batch_rows(model.store(), 0, mts3_nn::CacheSizes::detect());
-    let chunk = (rows / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
+    let Plan {
+        chunk, per_thread, ..
+    } = plan(model, n, steps, threads);
     let starts: Vec<usize> = (0..n).step_by(chunk).collect();
     let results: Vec<Result<Chunk>> = std::thread::scope(|scope| {
         let handles: Vec<_> = starts
-            .chunks(starts.len().div_ceil(threads))
+            .chunks(per_thread)
             .map(|group| {
                 let group = group.to_vec();
                 scope.spawn(move || {
@@ -196,6 +198,96 @@ fn predict_checked<F: Forecaster + ?Sized>(
     }
     let layout = Layout::new(steps, n, dim)?;
     Ok(Forecast::new(layout, context, mean, var)?.with_divergences(diverged)?)
+}
+
+/// How a prediction splits its sequences: `chunk` sequences per call of the model, `per_thread`
+/// calls per worker thread, `threads` workers.
+struct Plan {
+    threads: usize,
+    chunk: usize,
+    per_thread: usize,
+}
+
+/// The split of [`predict_checked`]: micro-batches as in training (see `micro_batch_rows`), at
+/// least two per thread.
+fn plan<F: Forecaster + ?Sized>(model: &F, n: usize, steps: usize, threads: usize) -> Plan {
+    let threads = threads.max(1);
+    let rows = micro_batch_rows(model.store(), 0, mts3_nn::CacheSizes::detect());
+    let chunk = (rows / steps.max(1)).clamp(1, n.div_ceil(2 * threads).max(1));
+    let per_thread = n.div_ceil(chunk).div_ceil(threads).max(1);
+    Plan {
+        threads: n.div_ceil(chunk).div_ceil(per_thread).max(1),
+        chunk,
+        per_thread,
+    }
+}
+
+/// Bytes a prediction of `sequences` sequences of `steps` steps on `threads` threads surely holds
+/// at once, a lower bound (saturating): the forecast's means and variances twice (the
+/// assembled forecast and the chunks' own), and for each sequence predicted at the same time
+/// the model's attention weights over its steps ([`Forecaster::attention_bytes`]: quadratic in
+/// `steps`) and one recorded row of its widest layer per step (a recurrent model's per-step
+/// states, at least). `sequences` at once are `threads` chunks of the split the prediction uses.
+pub fn prediction_bytes<F: Forecaster + ?Sized>(
+    model: &F,
+    sequences: usize,
+    steps: usize,
+    threads: usize,
+) -> u64 {
+    let Plan { threads, chunk, .. } = plan(model, sequences, steps, threads);
+    let at_once = (chunk.saturating_mul(threads)).min(sequences) as u64;
+    let store = model.store();
+    let widest = store
+        .ids()
+        .filter_map(|id| store.value(id).ok())
+        .map(|t| t.rows().max(t.cols()))
+        .max()
+        .unwrap_or(1) as u64;
+    let (steps, n, d) = (steps as u64, sequences as u64, model.obs_dim() as u64);
+    let forecast = steps.saturating_mul(n).saturating_mul(d).saturating_mul(16);
+    let per_sequence = model
+        .attention_bytes(steps as usize)
+        .unwrap_or(0)
+        .saturating_add(steps.saturating_mul(widest).saturating_mul(4));
+    forecast.saturating_add(at_once.saturating_mul(per_sequence))
+}
+
+/// Refuses a prediction whose [`prediction_bytes`] exceed the memory this process may still take
+/// ([`crate::bounds::available_memory`]) or the hard cap, naming `field = value`, the option or
+/// key that makes the length (`[data] seq_len`, `--windows`), and the bytes. Why before the
+/// prediction: a Transformer's attention over 30 000 steps needs tens of gigabytes, allocated
+/// a buffer at a time by the layers (an abort, or the kernel's OOM kill, half-way through).
+///
+/// # Errors
+/// [`ModelError::TooLarge`].
+pub fn check_prediction_memory<F: Forecaster + ?Sized>(
+    model: &F,
+    sequences: usize,
+    steps: usize,
+    threads: usize,
+    field: &'static str,
+    value: impl std::fmt::Display,
+) -> Result<()> {
+    let bytes = prediction_bytes(model, sequences, steps, threads);
+    let Plan { threads, chunk, .. } = plan(model, sequences, steps, threads);
+    let at_once = chunk.saturating_mul(threads).min(sequences);
+    let attention = model.attention_bytes(steps).map_or_else(String::new, |b| {
+        format!(
+            ", each with {} of attention weights over its steps",
+            crate::bounds::human_bytes(b)
+        )
+    });
+    crate::bounds::check_bytes(
+        field,
+        value,
+        &format!(
+            "the {} model's prediction of {sequences} sequence(s) of {steps} steps ({at_once} at \
+             once{attention})",
+            model.kind()
+        ),
+        (bytes < u64::MAX).then_some(bytes),
+        crate::bounds::available_memory(),
+    )
 }
 
 /// What every chunk of one prediction shares.
