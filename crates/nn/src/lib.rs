@@ -79,7 +79,7 @@ pub use optim::{Adam, AdamConfig, Sgd, SgdConfig, clip_grad_norm};
 
 pub use cache::CacheSizes;
 pub use custom::{BackwardCtx, CustomOp, InGrads, Inputs, Outputs};
-pub use error::{NnError, Result};
+pub use error::{FORWARD_NON_FINITE, NnError, Result};
 // The workspace's one product entry point, named here too because the tape's public API has
 // always offered it (and the benchmarks call it as `mts3_nn::gemm`).
 pub use mts3_kernels::{Trans, gemm};

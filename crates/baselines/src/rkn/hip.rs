@@ -404,6 +404,31 @@ impl<T: Real> HipRssm<T> {
         tape: &mut Tape<T>,
         batch: &SeqBatch<T>,
     ) -> Result<(RknTrace, (Var, Var))> {
+        self.trace(store, tape, batch, false)
+    }
+
+    /// [`trace_with`](Self::trace_with) of an open-loop prediction: every step's belief held to
+    /// the rollout bounds (`mts3_train::rollout`), the first step beyond them an error naming it.
+    ///
+    /// # Errors
+    /// [`ModelError::RolloutDiverged`](mts3_train::ModelError::RolloutDiverged) naming the step
+    /// and sequence; those of `trace_with`.
+    pub fn trace_prediction_with(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+    ) -> Result<(RknTrace, (Var, Var))> {
+        self.trace(store, tape, batch, true)
+    }
+
+    fn trace(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+        rollout: bool,
+    ) -> Result<(RknTrace, (Var, Var))> {
         check_steps(batch.steps)?;
         batch.check_dims(self.config.obs_dim, self.config.act_dim)?;
         check_store(store, &self.store)?;
@@ -428,6 +453,7 @@ impl<T: Real> HipRssm<T> {
             tape,
             batch,
             Some((window, [task_m, task_c, c])),
+            rollout,
         )?;
         Ok((trace, (task_m, task_c)))
     }
@@ -471,6 +497,17 @@ impl Forecaster for HipRssm<f32> {
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
         Ok(HipRssm::trace_with(self, store, tape, batch)?.0.pred)
+    }
+
+    fn predict_with(
+        &self,
+        store: &ParamStore<f32>,
+        tape: &mut Tape<f32>,
+        batch: &SeqBatch<f32>,
+    ) -> Result<(Var, Var)> {
+        let pred = self.trace_prediction_with(store, tape, batch)?.0.pred;
+        mts3_train::rollout::check_rollout(tape, pred, batch.batch, batch.steps, "the decoder")?;
+        Ok(pred)
     }
 
     fn config_value(&self) -> Result<serde_json::Value> {

@@ -35,6 +35,7 @@ use std::sync::Arc;
 use mts3_kernels::Real;
 use mts3_nn::{ControlModel, Decoder, GaussianEncoder};
 use mts3_nn::{CustomOp, Linear, ParamId, ParamStore, Tape, Tensor, Var};
+use mts3_train::rollout::{Divergence, ROLLOUT_MEAN_BOUND, ROLLOUT_VAR_BOUND, check_rollout};
 use mts3_train::{Forecaster, ModelError, Result, SeqBatch};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -354,6 +355,7 @@ impl RknParts {
         tape: &mut Tape<T>,
         batch: &SeqBatch<T>,
         task: Option<(usize, [Var; 3])>,
+        rollout: bool,
     ) -> Result<RknTrace> {
         let (b, steps, m) = (batch.batch, batch.steps, cfg.latent);
         let obs = tape.input(&batch.obs)?;
@@ -380,6 +382,12 @@ impl RknParts {
             }
             None => steps,
         };
+        // A prediction is held to the rollout bounds step by step; training to finiteness.
+        let divergence = if rollout {
+            Divergence::within(ROLLOUT_MEAN_BOUND, ROLLOUT_VAR_BOUND)
+        } else {
+            Divergence::default()
+        };
         let op: Arc<dyn CustomOp<T>> = Arc::new(RknFilter {
             batch: b,
             steps,
@@ -389,8 +397,24 @@ impl RknParts {
             observed: batch.observed.clone(),
             init: (cfg.initial_variance, 0.0),
             has_task: task.is_some(),
+            divergence: divergence.clone(),
         });
-        let o = tape.custom(&op, &inputs)?;
+        let o = match tape.custom(&op, &inputs) {
+            Ok(o) => o,
+            // A prediction names the step, as MTS3's does (docs/math.md (M50)), not the op.
+            Err(e) => {
+                return Err(match (rollout, divergence.get()) {
+                    (true, Some((t, row, value))) => ModelError::RolloutDiverged {
+                        level: "the latent state".into(),
+                        step: t,
+                        steps,
+                        sequence: row,
+                        value: format!("latent {value}"),
+                    },
+                    _ => e.into(),
+                });
+            }
+        };
         let get = |j: RknOut| o.get(j.at());
         let prior = (get(RknOut::PriorMean), get(RknOut::PriorCov));
         let post = (get(RknOut::PostMean), get(RknOut::PostCov));
@@ -465,10 +489,35 @@ impl<T: Real> Rkn<T> {
         tape: &mut Tape<T>,
         batch: &SeqBatch<T>,
     ) -> Result<RknTrace> {
+        self.trace(store, tape, batch, false)
+    }
+
+    /// [`trace_with`](Self::trace_with) of an open-loop prediction: every step's belief held to
+    /// the rollout bounds (`mts3_train::rollout`), the first step beyond them an error naming it.
+    ///
+    /// # Errors
+    /// [`ModelError::RolloutDiverged`] naming the step and sequence; those of `trace_with`.
+    pub fn trace_prediction_with(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+    ) -> Result<RknTrace> {
+        self.trace(store, tape, batch, true)
+    }
+
+    fn trace(
+        &self,
+        store: &ParamStore<T>,
+        tape: &mut Tape<T>,
+        batch: &SeqBatch<T>,
+        rollout: bool,
+    ) -> Result<RknTrace> {
         check_steps(batch.steps)?;
         batch.check_dims(self.config.obs_dim, self.config.act_dim)?;
         check_store(store, &self.store)?;
-        self.parts.forward(&self.config, store, tape, batch, None)
+        self.parts
+            .forward(&self.config, store, tape, batch, None, rollout)
     }
 }
 
@@ -521,6 +570,17 @@ impl Forecaster for Rkn<f32> {
         batch: &SeqBatch<f32>,
     ) -> Result<(Var, Var)> {
         Ok(Rkn::trace_with(self, store, tape, batch)?.pred)
+    }
+
+    fn predict_with(
+        &self,
+        store: &ParamStore<f32>,
+        tape: &mut Tape<f32>,
+        batch: &SeqBatch<f32>,
+    ) -> Result<(Var, Var)> {
+        let pred = self.trace_prediction_with(store, tape, batch)?.pred;
+        check_rollout(tape, pred, batch.batch, batch.steps, "the decoder")?;
+        Ok(pred)
     }
 
     fn config_value(&self) -> Result<serde_json::Value> {

@@ -24,74 +24,13 @@ pub use io::{
 };
 pub use slow::SlowFilter;
 
-use std::sync::{Arc, OnceLock};
-
 use mts3_nn::{InGrads, NnError};
 
 use mts3_kernels::Real;
 
-/// Where a filter op's recurrence first produced a NaN or infinity — or, for a prediction, a
-/// belief beyond the rollout bounds ([`Divergence::within`]) — and stopped: the window (slow op)
-/// or step (fast op), the batch row and the value in words; read by the model to name the step
-/// and level in its error ([`ModelError::RolloutDiverged`](mts3_train::ModelError::RolloutDiverged)). The tape's own check would
-/// only say which op, and only at the end of the recurrence. Clones share the record.
-#[derive(Debug, Clone, Default)]
-pub struct Divergence {
-    /// `(mean, variance)` bounds; `None`: finiteness only (training).
-    bounds: Option<(f64, f64)>,
-    first: Arc<OnceLock<(usize, usize, String)>>,
-}
-
-impl Divergence {
-    /// A record that also stops at a belief beyond `|mean| > mean_bound` or
-    /// `|covariance| > var_bound` (an open-loop prediction: [`crate::Mts3::trace_prediction_with`]).
-    pub fn within(mean_bound: f64, var_bound: f64) -> Self {
-        Self {
-            bounds: Some((mean_bound, var_bound)),
-            first: Arc::default(),
-        }
-    }
-
-    /// The first window or step out of range, its batch row and the value, if the op stopped.
-    pub fn get(&self) -> Option<(usize, usize, String)> {
-        self.first.get().cloned()
-    }
-
-    /// Checks window or step `at`'s beliefs (`means` and `covs`, each `B × width` with its
-    /// width); at the first row out of range records it and returns the tape's non-finite
-    /// error, so that callers that score predictions still see an overflow
-    /// (`NnError::is_non_finite`).
-    fn check<T: Real>(
-        &self,
-        op: &'static str,
-        at: usize,
-        means: &[(&[T], usize)],
-        covs: &[(&[T], usize)],
-    ) -> Result<(), NnError> {
-        let (bm, bv) = self.bounds.unwrap_or((f64::MAX, f64::MAX));
-        let found = means
-            .iter()
-            .filter_map(|&(b, w)| mts3_train::predict::first_beyond(b, w, bm, "mean"))
-            .chain(
-                covs.iter()
-                    .filter_map(|&(b, w)| mts3_train::predict::first_beyond(b, w, bv, "variance")),
-            )
-            .min_by_key(|f| f.0);
-        match found {
-            None => Ok(()),
-            Some((row, value)) => Err(self.stop(op, at, row, value)),
-        }
-    }
-
-    fn stop(&self, op: &'static str, at: usize, row: usize, value: String) -> NnError {
-        let _ = self.first.set((at, row, value));
-        // `mts3_nn`'s FORWARD_NON_FINITE (not exported): the test below holds them together.
-        NnError::CustomOp {
-            op,
-            detail: "forward produced NaN or infinity".into(),
-        }
-    }
-}
+// The record of where a filter op's recurrence left the range: shared with the baselines' filter
+// ops (RKN, HiP-RSSM), so it lives beside the bounds it checks.
+pub use mts3_train::rollout::Divergence;
 
 fn op_err(op: &'static str) -> impl Fn(mts3_belief::BeliefError) -> NnError {
     move |e| NnError::CustomOp {
@@ -131,25 +70,4 @@ fn check_shape<T: Real>(
         });
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn a_recorded_divergence_is_an_overflow_of_the_tape() {
-        let d = super::Divergence::default();
-        let ok: [(&[f32], usize); 1] = [(&[1e30, 2.0], 2)];
-        assert!(d.check("fast filter", 3, &ok, &ok).is_ok());
-        let bad: [(&[f32], usize); 1] = [(&[0.0, 1.0, 2.0, f32::NAN], 2)];
-        let e = d.check("fast filter", 7, &ok, &bad).unwrap_err();
-        assert!(e.is_non_finite(), "{e}");
-        let _ = d.check("fast filter", 9, &bad, &ok);
-        let (at, row, value) = d.clone().get().unwrap();
-        assert_eq!((at, row), (7, 1));
-        assert!(value.contains("NaN"), "{value}");
-        // Bounded (a prediction), 1e30 is out of range.
-        let d = super::Divergence::within(1e6, 1e12);
-        assert!(d.check("fast filter", 3, &ok, &ok).is_err());
-        assert!(d.get().unwrap().2.contains("beyond"));
-    }
 }

@@ -12,6 +12,7 @@ use mts3_belief::{
 };
 use mts3_kernels::{Real, Trans, gemm};
 use mts3_nn::{BackwardCtx, CustomOp, InGrads, Inputs, NnError, Outputs, Pool, TensorRef};
+use mts3_train::rollout::Divergence;
 
 const OP: &str = "rkn filter";
 
@@ -114,6 +115,9 @@ pub struct RknFilter {
     pub init: (f64, f64),
     /// Whether the predict adds a task term (HiP-RSSM).
     pub has_task: bool,
+    /// Where the recurrence first left the finite range (training) or the rollout bounds (a
+    /// prediction), recorded so that the model can name the step; the op stops there.
+    pub divergence: Divergence,
 }
 
 fn err(e: mts3_belief::BeliefError) -> NnError {
@@ -344,6 +348,17 @@ impl<T: Real> CustomOp<T> for RknFilter {
                 BeliefMut::new(&mut rest_m[..n2], &mut rest_c[..n3], m).map_err(err)?,
             )
             .map_err(err)?;
+            // An overflowed belief poisons every later step: stop at the first, where the
+            // model can still say which step it was (as MTS3's filters do).
+            if let Err(e) = self.divergence.check(
+                OP,
+                t,
+                &[(&rest_m[..n2], 2 * m), (&qm[t * n2..(t + 1) * n2], 2 * m)],
+                &[(&rest_c[..n3], 3 * m), (&qc[t * n3..(t + 1) * n3], 3 * m)],
+            ) {
+                out.pool().give(scratch);
+                return Err(e);
+            }
         }
         out.pool().give(scratch);
         Ok(())
