@@ -722,7 +722,7 @@ fn configs_round_trip_through_serde_and_default_to_the_paper() {
 }
 
 /// The attention memory the long-horizon check sizes a prediction with comes from the typed
-/// config: `2·T²` values of 4 bytes per head and attention (the Multi-Transformer's decoder
+/// config: `heads · T²` softmax weights of 4 bytes per attention in the pool's size class (the Multi-Transformer's decoder
 /// layers attend twice), saturating.
 #[test]
 fn attention_bytes_follow_the_config() {
@@ -734,7 +734,9 @@ fn attention_bytes_follow_the_config() {
         ..ArTransformerConfig::default()
     };
     let ar = ArTransformer::<f32>::new(ar.check().unwrap(), 0).unwrap();
-    assert_eq!(ar.attention_bytes(100), Some(100 * 100 * 8 * 2 * 3));
+    // 2 · 100² = 20 000 weights: the pool's class of 20 000 is 20 480 (steps of 2048 in the
+    // octave 16 384..32 768).
+    assert_eq!(ar.attention_bytes(100), Some(20_480 * 4 * 3));
     let mt = MultiTransformerConfig {
         obs_dim: 2,
         act_dim: 1,
@@ -744,9 +746,6 @@ fn attention_bytes_follow_the_config() {
         ..MultiTransformerConfig::default()
     };
     let mt = MultiTransformer::<f32>::new(mt.check().unwrap(), 0).unwrap();
-    assert_eq!(
-        mt.attention_bytes(100),
-        Some(100 * 100 * 8 * 2 * (1 + 2 * 2))
-    );
+    assert_eq!(mt.attention_bytes(100), Some(20_480 * 4 * (1 + 2 * 2)));
     assert_eq!(ar.attention_bytes(usize::MAX), Some(u64::MAX));
 }

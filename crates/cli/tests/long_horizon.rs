@@ -305,22 +305,22 @@ fn untrained(mut spec: ModelSpec) -> Model {
 
 #[test]
 fn lengths_a_model_cannot_take_are_typed_errors() {
-    // A Transformer's attention is quadratic in the length: 1002 windows (30 060 steps) would
-    // need about 14 GiB of attention weights even at 2 heads and one layer.
+    // A Transformer's attention is quadratic in the length: 1502 windows (45 060 steps) would
+    // need about 15 GiB of attention weights even at 2 heads and one layer.
     let mut cfg = RunConfig::from_preset_kind(SIM, None, "ar-transformer").unwrap();
     if let ModelSpec::ArTransformer(t) = &mut cfg.model {
         (t.window, t.embed, t.layers, t.heads, t.ff_hidden) = (30, 8, 1, 2, 16);
     }
     let ar = untrained(cfg.model);
     let s = LongHorizon {
-        horizon_windows: 1000,
+        horizon_windows: 1500,
         ..setting()
     };
     let e = long_error(s.check(&ar, SIM).unwrap_err());
     assert!(
         matches!(
             &e,
-            LongHorizonError::ModelLimit { kind: "ar-transformer", steps: 30060, reason }
+            LongHorizonError::ModelLimit { kind: "ar-transformer", steps: 45060, reason }
                 if reason.contains("attention")
         ),
         "{e}"

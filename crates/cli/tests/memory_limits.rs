@@ -91,8 +91,8 @@ fn a_long_transformer_forecast_is_refused_by_its_option_and_bytes() {
              ff_hidden = 16\nhead_hidden = 8\n",
         ),
     ];
-    // 30 000 planned steps: attention weights of 30 000² pairs per head and attention, some
-    // 14 GB a sequence, more than 4 GB of address space (before: the layers' allocations
+    // 30 000 planned steps: attention weights of 30 000² pairs per head and attention, 7.2 GB
+    // a sequence at 2 heads and 1 layer, more than 4 GB of address space (before: the layers' allocations
     // aborted, or without a limit the kernel killed the process at the machine's memory).
     let ctx: String = (0..30).map(|_| "0.1,0.2\n").collect();
     let act: String = (0..30_000).map(|_| "0.0,0.0\n").collect();
@@ -123,20 +123,20 @@ fn a_long_transformer_forecast_is_refused_by_its_option_and_bytes() {
         );
         assert!(!dir.join("p.npz").exists());
     }
-    // The long open loop: 542 windows of 15 steps, each sequence's attention 1.06 GB, beyond
-    // 1 GB of address space on any number of threads (and under the 8 GiB cap of
+    // The long open loop: 624 windows of 15 steps, each sequence's attention weights 701 MB,
+    // beyond 600 MB of address space on any number of threads (and under the 8 GiB cap of
     // `MAX_ATTENTION_BYTES` on up to 8).
     let o = under_limit(
-        1_000_000,
+        600_000,
         [
             OsStr::new("eval"),
             OsStr::new("--checkpoint"),
             runs[0].as_os_str(),
             OsStr::new("--long-horizon"),
             OsStr::new("--windows"),
-            OsStr::new("540"),
+            OsStr::new("622"),
         ],
     );
-    assert_error(&o, &["--windows = 540", "8130 steps", "bytes), more than"]);
+    assert_error(&o, &["--windows = 622", "9360 steps", "bytes), more than"]);
     let _ = std::fs::remove_dir_all(&dir);
 }

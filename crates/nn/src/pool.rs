@@ -52,6 +52,13 @@ impl<T: Real> Pool<T> {
         }
     }
 
+    /// The capacity a fresh buffer of `len` elements is allocated with (its size class, at most
+    /// 1/8 above `len`): what a memory check must count for a large buffer, since an
+    /// address-space limit counts the capacity, not the length.
+    pub fn capacity_for(len: usize) -> usize {
+        class_for_request(len)
+    }
+
     /// A buffer of length `len` with unspecified (stale but initialised) contents.
     pub fn take(&mut self, len: usize) -> Vec<T> {
         let class = class_for_request(len);

@@ -38,7 +38,7 @@ pub const DEFAULT_SEED: u64 = 0x4c6f_6e67; // "Long"
 pub const MAX_VALUES: usize = 1 << 27;
 
 /// Most bytes of attention weights a Transformer baseline may hold over one predicted sequence
-/// (all heads and attention layers, scores and their softmax, every prediction thread): 8 GiB.
+/// (all heads and attention layers, the softmax weights saved, every prediction thread): 8 GiB.
 /// Attention is quadratic in the sequence length, so a horizon a recurrent model predicts in
 /// megabytes needs gigabytes there.
 pub const MAX_ATTENTION_BYTES: u64 = 8 << 30;

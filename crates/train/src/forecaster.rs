@@ -124,9 +124,9 @@ pub trait Forecaster: Send + Sync {
     /// as JSON (never a silent `null`: it is compared on resume).
     fn config_value(&self) -> Result<serde_json::Value>;
 
-    /// Bytes of attention weights (scores and their softmax) the model records predicting one
-    /// sequence of `steps` steps, for the memory checks before a long prediction; `None` for a
-    /// model without attention. Saturates instead of overflowing.
+    /// Bytes of attention weights (the softmax weights its attention saves) the model records
+    /// predicting one sequence of `steps` steps, for the memory checks before a long prediction;
+    /// `None` for a model without attention. Saturates instead of overflowing.
     fn attention_bytes(&self, steps: usize) -> Option<u64> {
         let _ = steps;
         None

@@ -507,12 +507,18 @@ pub(crate) fn embed<T: Real>(
     Ok(tape.add(e, p)?)
 }
 
-/// Bytes of attention weights recorded for one sequence of `steps` steps: scores and softmax
-/// (`2 · T²` values of 4 bytes) per head and per attention, saturating.
+/// Bytes of attention weights recorded for one sequence of `steps` steps: the softmax weights
+/// `P` the attention op saves for its backward (`heads · T²` values of 4 bytes per attention;
+/// the scores are computed in place), in the capacity the tape's pool allocates them with (up to
+/// 1/8 more, [`Pool::capacity_for`]), saturating. Measured: a 2-head, 1-layer AR-Transformer
+/// predicting 30 000 steps peaked at 7.24 GB resident and asked the allocator for 7.5 GB at
+/// once; this count is 7.5 GB.
 pub(crate) fn attention_bytes(steps: usize, heads: usize, attentions: usize) -> u64 {
-    let t = steps as u64;
-    t.saturating_mul(t)
-        .saturating_mul(2 * 4)
-        .saturating_mul(heads as u64)
+    let per_attention = steps
+        .checked_mul(steps)
+        .and_then(|t2| t2.checked_mul(heads))
+        .map_or(u64::MAX, |len| Pool::<f32>::capacity_for(len) as u64);
+    per_attention
+        .saturating_mul(4)
         .saturating_mul(attentions as u64)
 }
