@@ -177,6 +177,15 @@ impl<T: Real> Tape<T> {
     pub fn is_empty(&self) -> bool {
         self.vals.is_empty()
     }
+    /// Bytes of the values recorded now (each value and each buffer an op saved for its
+    /// backward, by length): what a recording of this size holds, for memory checks that
+    /// extrapolate a short recording to a long one.
+    pub fn recorded_bytes(&self) -> u64 {
+        let values: usize = self.vals.iter().map(|t| t.as_slice().len()).sum();
+        let saved: usize = self.saved.iter().map(|t| t.as_slice().len()).sum();
+        ((values + saved) * std::mem::size_of::<T>()) as u64
+    }
+
     /// Number of buffers waiting in the pool (for diagnostics).
     pub fn pooled_buffers(&self) -> usize {
         self.pool.held()

@@ -226,8 +226,8 @@ fn plan<F: Forecaster + ?Sized>(model: &F, n: usize, steps: usize, threads: usiz
 /// at once, a lower bound (saturating): the forecast's means and variances twice (the
 /// assembled forecast and the chunks' own), and for each sequence predicted at the same time
 /// the model's attention weights over its steps ([`Forecaster::attention_bytes`]: quadratic in
-/// `steps`) and one recorded row of its widest layer per step (a recurrent model's per-step
-/// states, at least). `sequences` at once are `threads` chunks of the split the prediction uses.
+/// `steps`) and what its tape records per step (measured on a short prediction,
+/// `recorded_bytes_per_step`). `sequences` at once are `threads` chunks of the split the prediction uses.
 pub fn prediction_bytes<F: Forecaster + ?Sized>(
     model: &F,
     sequences: usize,
@@ -236,6 +236,23 @@ pub fn prediction_bytes<F: Forecaster + ?Sized>(
 ) -> u64 {
     let Plan { threads, chunk, .. } = plan(model, sequences, steps, threads);
     let at_once = (chunk.saturating_mul(threads)).min(sequences) as u64;
+    let per_step = recorded_bytes_per_step(model, steps);
+    let (steps, n, d) = (steps as u64, sequences as u64, model.obs_dim() as u64);
+    let forecast = steps.saturating_mul(n).saturating_mul(d).saturating_mul(16);
+    let per_sequence = model
+        .attention_bytes(steps as usize)
+        .unwrap_or(0)
+        .saturating_add(steps.saturating_mul(per_step));
+    forecast.saturating_add(at_once.saturating_mul(per_sequence))
+}
+
+/// Bytes the model's tape records per predicted step of one sequence, measured: the growth of
+/// the recording from `k` to `2k` steps of a short prediction of zeros (the first half
+/// observed, the last row read), over `k` — a recurrent model's recording is affine in the steps, so this slope
+/// times the steps is at most what a long one records. Without a short length the model takes
+/// (or should the short prediction fail), one value of its widest layer per step instead.
+/// Attention's quadratic part is counted apart ([`Forecaster::attention_bytes`]).
+fn recorded_bytes_per_step<F: Forecaster + ?Sized>(model: &F, steps: usize) -> u64 {
     let store = model.store();
     let widest = store
         .ids()
@@ -243,13 +260,38 @@ pub fn prediction_bytes<F: Forecaster + ?Sized>(
         .map(|t| t.rows().max(t.cols()))
         .max()
         .unwrap_or(1) as u64;
-    let (steps, n, d) = (steps as u64, sequences as u64, model.obs_dim() as u64);
-    let forecast = steps.saturating_mul(n).saturating_mul(d).saturating_mul(16);
-    let per_sequence = model
-        .attention_bytes(steps as usize)
-        .unwrap_or(0)
-        .saturating_add(steps.saturating_mul(widest).saturating_mul(4));
-    forecast.saturating_add(at_once.saturating_mul(per_sequence))
+    let fallback = widest.saturating_mul(4);
+    // The shortest length from 8 steps on that the model takes (MTS3: a multiple of its top
+    // stride), and twice it; both far below the length checked, else nothing is gained.
+    let Some(k) =
+        (8..=4096).find(|&k| model.check_steps(k).is_ok() && model.check_steps(2 * k).is_ok())
+    else {
+        return fallback;
+    };
+    if steps < 4 * k {
+        return fallback;
+    }
+    let recorded = |len: usize| -> Option<u64> {
+        let (d, a) = (model.obs_dim(), model.act_dim());
+        let batch = SeqBatch {
+            batch: 1,
+            steps: len,
+            obs: Tensor::zeros(len, d),
+            act: Tensor::zeros(len, a),
+            observed: (0..len).map(|t| t < len / 2).collect(),
+        };
+        let mut tape = Tape::new();
+        // Only the last row read, as the least any caller reads (MTS3 then skips decoding
+        // the others): the slope stays below every prediction's.
+        model
+            .forecast_from(store, &mut tape, &batch, true, len - 1)
+            .ok()?;
+        Some(tape.recorded_bytes())
+    };
+    match (recorded(k), recorded(2 * k)) {
+        (Some(a), Some(b)) if b > a => ((b - a) / k as u64).max(fallback),
+        _ => fallback,
+    }
 }
 
 /// Refuses a prediction whose [`prediction_bytes`] exceed the memory this process may still take
