@@ -80,8 +80,14 @@ struct ControlArgs {
     /// A checkpoint trained on the task's simulator (`RUN/checkpoint.safetensors`, or the run
     /// folder RUN)
     #[arg(long)]
-    checkpoint: PathBuf,
-    /// The task: maze2d-goal (the maze2d simulator) or payload-arm-reach (payload-arm)
+    checkpoint: Option<PathBuf>,
+    /// Instead of --checkpoint: first train MTS3, the one-level model and the GRU on each
+    /// task's simulator for this many minutes each (into OUT/TASK/…; finished runs there are
+    /// reused), then compare them
+    #[arg(long, value_name = "MINUTES")]
+    train: Option<f64>,
+    /// The task: maze2d-goal (the maze2d simulator) or payload-arm-reach (payload-arm); with
+    /// --train, several comma-separated
     #[arg(long)]
     task: String,
     /// More checkpoints to compare with the same planner (e.g. the one-level model, the GRU),
@@ -114,7 +120,8 @@ struct ControlArgs {
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Also write control.md, control.json (every episode's observations) and the figure
-    /// control-trajectories.png/svg (the first episodes' trajectories) to this folder
+    /// control-trajectories.png/svg (the first episodes' trajectories) to this folder (with
+    /// --train: the runs and OUT/TASK/control.*, default `control`)
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -386,6 +393,7 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
         Command::Curves(a) => cli::curves(&a.models, &a.out, &a.title, &a.at, &a.unit),
         Command::Control(a) => control::control(&control::ControlOptions {
             checkpoint: a.checkpoint,
+            train: a.train,
             compare: a.compare,
             task: a.task,
             episodes: a.episodes,

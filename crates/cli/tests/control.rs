@@ -95,3 +95,74 @@ fn control_runs_episodes_and_compares_with_the_baselines() {
     assert_error(&o, &["--episodes 0"]);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// One command from nothing to the tables of both tasks: `--train` trains MTS3, the one-level
+/// model and the GRU on each task's simulator (one epoch each here), compares them, and reuses
+/// the finished runs when run again.
+#[test]
+fn control_train_goes_from_nothing_to_both_tasks_tables() {
+    let dir = tmp("control-train");
+    let out = dir.join("control");
+    let cmd = || {
+        let mut c = bin();
+        c.args([
+            "control",
+            "--train",
+            "0.005",
+            "--task",
+            "maze2d-goal,payload-arm-reach",
+            "--episodes",
+            "1",
+            "--candidates",
+            "8",
+            "--iterations",
+            "1",
+            "--threads",
+            "1",
+            "--out",
+        ])
+        .arg(&out);
+        c
+    };
+    let o = run(&mut cmd());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout).into_owned();
+    for task in ["maze2d-goal", "payload-arm-reach"] {
+        assert!(table.contains(&format!("## {task}:")), "{table}");
+        for f in ["control.md", "control.json", "control-trajectories.png"] {
+            assert!(out.join(task).join(f).is_file(), "{task}/{f}");
+        }
+        for run in ["mts3", "one-level", "gru"] {
+            assert!(
+                out.join(task).join(run).join("eval.json").is_file(),
+                "{task}/{run}"
+            );
+        }
+    }
+    for row in ["| MTS3 (", "| MTS3 without the slow scale (", "| GRU ("] {
+        assert!(table.contains(row), "`{row}` missing: {table}");
+    }
+    // Again: the runs are reused, not trained again.
+    let o = run(&mut cmd());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        stderr(&o).matches("finished, reused").count(),
+        6,
+        "{}",
+        stderr(&o)
+    );
+    // Refusals: both or neither of --checkpoint and --train, --compare with --train.
+    let o = run(bin().args(["control", "--task", "maze2d-goal"]));
+    assert_error(&o, &["--checkpoint", "--train"]);
+    let o = run(bin().args([
+        "control",
+        "--task",
+        "maze2d-goal",
+        "--train",
+        "1",
+        "--compare",
+        "x",
+    ]));
+    assert_error(&o, &["--compare", "--train"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
