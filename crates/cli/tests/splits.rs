@@ -391,7 +391,9 @@ fn a_preset_on_a_small_folder_is_split_from_the_command_line() {
             .args(["train", "--quiet", "--preset", "switching-lds", "--data"])
             .arg(&data)
             .args(extra)
-            .args(["--stop-after", "0", "--out"])
+            // One epoch: a run stopped before its first checkpoint keeps nothing, split.json
+            // included (docs/run-folders.md).
+            .args(["--stop-after", "1", "--out"])
             .arg(dir.join(out)))
     };
     // The preset's own sizes give each part one of three trajectories (none rounds to empty).
