@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::sampling::sample_around;
 use crate::{
     BatchCost, Bounds, Budget, Cost, Error, PerStep, Plan, Result, Rollout, candidate_costs,
-    shift_plan,
+    check_channels, shift_plan,
 };
 
 /// The cross-entropy method's settings.
@@ -147,13 +147,7 @@ impl Cem {
         cost: &dyn Cost,
         budget: Budget,
     ) -> Result<Plan<'_>> {
-        let obs_dim = model.obs_dim();
-        let act_dim = self.bounds.channels();
-        let mut per_step = PerStep {
-            cost,
-            act_dim,
-            obs_dim,
-        };
+        let mut per_step = PerStep::new(cost, &self.bounds, model.obs_dim());
         self.plan_batch(model, &mut per_step, budget)
     }
 
@@ -168,13 +162,7 @@ impl Cem {
         cost: &mut dyn BatchCost,
         budget: Budget,
     ) -> Result<Plan<'_>> {
-        let a = self.bounds.channels();
-        if model.act_dim() != a {
-            return Err(Error::Config(format!(
-                "cem: bounds for {a} action channels, the model has {}",
-                model.act_dim()
-            )));
-        }
+        let a = check_channels("cem", &self.bounds, model.act_dim())?;
         let (h, d) = (self.cfg.horizon, model.obs_dim());
         let start = Instant::now();
         self.std.copy_from_slice(&self.init_std);

@@ -138,6 +138,27 @@ struct PerStep<'c> {
     obs_dim: usize,
 }
 
+impl<'c> PerStep<'c> {
+    fn new(cost: &'c dyn Cost, bounds: &Bounds, obs_dim: usize) -> Self {
+        Self {
+            cost,
+            act_dim: bounds.channels(),
+            obs_dim,
+        }
+    }
+}
+
+/// The action channels of `bounds`, refused by the planner `name` when the model has others.
+fn check_channels(name: &str, bounds: &Bounds, model_act_dim: usize) -> Result<usize> {
+    let a = bounds.channels();
+    if model_act_dim != a {
+        return Err(Error::Config(format!(
+            "{name}: bounds for {a} action channels, the model has {model_act_dim}"
+        )));
+    }
+    Ok(a)
+}
+
 impl BatchCost for PerStep<'_> {
     fn costs(
         &mut self,

@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::sampling::sample_around;
 use crate::{
     BatchCost, Bounds, Budget, Cost, Error, PerStep, Plan, Result, Rollout, candidate_costs,
-    shift_plan,
+    check_channels, shift_plan,
 };
 
 /// MPPI's settings.
@@ -131,13 +131,7 @@ impl Mppi {
         cost: &dyn Cost,
         budget: Budget,
     ) -> Result<Plan<'_>> {
-        let obs_dim = model.obs_dim();
-        let act_dim = self.bounds.channels();
-        let mut per_step = PerStep {
-            cost,
-            act_dim,
-            obs_dim,
-        };
+        let mut per_step = PerStep::new(cost, &self.bounds, model.obs_dim());
         self.plan_batch(model, &mut per_step, budget)
     }
 
@@ -152,13 +146,7 @@ impl Mppi {
         cost: &mut dyn BatchCost,
         budget: Budget,
     ) -> Result<Plan<'_>> {
-        let a = self.bounds.channels();
-        if model.act_dim() != a {
-            return Err(Error::Config(format!(
-                "mppi: bounds for {a} action channels, the model has {}",
-                model.act_dim()
-            )));
-        }
+        let a = check_channels("mppi", &self.bounds, model.act_dim())?;
         let (h, d) = (self.cfg.horizon, model.obs_dim());
         let n = h * a;
         let start = Instant::now();

@@ -509,16 +509,16 @@ fn episode(
                 f.push_actions(&plan[..s.window * a])?;
             }
         }
-        let act = plan[(t % s.window) * a..(t % s.window + 1) * a].to_vec();
+        let act = &plan[(t % s.window) * a..(t % s.window + 1) * a];
         if let Some((f, _)) = filter.as_mut() {
             f.step(Some(&obs))?;
         }
         history_obs.extend_from_slice(&obs);
-        history_act.extend_from_slice(&act);
-        env.step(&act);
+        history_act.extend_from_slice(act);
+        env.step(act);
         env.observe(&mut obs);
         observations.extend_from_slice(&obs);
-        cost += f64::from(env.cost(&obs, Some(&act)));
+        cost += f64::from(env.cost(&obs, Some(act)));
         if success_step.is_none() && env.success(&obs) {
             success_step = Some(t + 1);
         }
