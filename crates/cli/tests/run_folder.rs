@@ -271,3 +271,22 @@ fn a_run_whose_figures_failed_is_not_finished_and_resume_finishes_it() {
     assert_eq!(std::fs::read(out.join("metrics.csv")).unwrap(), metrics);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_journal_that_is_not_the_programs_is_refused_and_nothing_changes() {
+    let dir = tmp("foreign-journal");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, tiny(2, 0.003)).unwrap();
+    let out = dir.join("run");
+    let o = train(&cfg, &out, &["--stop-after", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    std::fs::write(out.join(".mts3-commit"), "something of the user's\n").unwrap();
+    let before = snapshot(&out);
+    let o = run(bin().arg("resume").arg(&out).arg("--quiet"));
+    assert_error(&o, &[".mts3-commit", "not a journal of this program's"]);
+    assert_unchanged(&out, &before, "a refused resume");
+    let o = run(bin().args(["eval", "--checkpoint"]).arg(&out));
+    assert_error(&o, &[".mts3-commit"]);
+    assert_unchanged(&out, &before, "a refused eval");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -244,6 +244,13 @@ fn rollouts_equal_batch_prediction(model: &Model, obs: &[f32], act: &[f32], t: u
     let next = filter.step(None).unwrap().mean.to_vec();
     assert_eq!(fresh.step(None).unwrap().mean, &next[..]);
 
+    assert!(
+        Rollouts::new(&filter, 0)
+            .unwrap_err()
+            .to_string()
+            .contains("threads")
+    );
+
     // A plan that ends inside a window is refused with the horizon that would fit.
     let mut out = Rollouts::new(&filter, 1).unwrap();
     let err = filter
