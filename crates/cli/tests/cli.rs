@@ -78,9 +78,14 @@ fn train_eval_predict_and_resume_equals_an_uninterrupted_run() {
             == std::fs::read(part.join("checkpoint.safetensors")).unwrap(),
         "the same model gives the same checkpoint bytes"
     );
+    // Every column but the seconds (`elapsed_s`, the fifth).
     let strip = |s: String| -> Vec<String> {
         s.lines()
-            .map(|l| l.rsplit_once(',').map_or(l, |(head, _)| head).to_string())
+            .map(|l| {
+                let mut f: Vec<&str> = l.split(',').collect();
+                f.remove(4);
+                f.join(",")
+            })
             .collect()
     };
     assert_eq!(

@@ -163,8 +163,8 @@ fn a_time_budget_alone_trains_until_it_is_spent() {
         .lines()
         .last()
         .unwrap()
-        .rsplit(',')
-        .next()
+        .split(',')
+        .nth(4)
         .unwrap()
         .parse()
         .unwrap();

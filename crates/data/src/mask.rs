@@ -198,6 +198,22 @@ impl Curriculum {
     pub fn p_task(&self, epoch: usize) -> f64 {
         (self.start + self.increment * (epoch / self.every) as f64).min(self.max)
     }
+
+    /// The first epoch (0-based) of the curriculum's last stage, from which `p_task` stays at
+    /// `max` (0 when it starts there or never rises). A patience counted before it would judge
+    /// a model while its training task is still getting harder.
+    pub fn last_stage_epoch(&self) -> usize {
+        if self.p_task(0) >= self.max || self.increment <= 0.0 {
+            return 0;
+        }
+        // At most ⌈(max − start) / increment⌉ + 1 stages; the loop agrees with `p_task`'s
+        // rounding, which a closed form would not at every rate.
+        let stages = ((self.max - self.start) / self.increment).ceil() as usize + 1;
+        (1..=stages)
+            .map(|k| k * self.every)
+            .find(|&e| self.p_task(e) >= self.max)
+            .unwrap_or(stages * self.every)
+    }
 }
 
 /// Seeded sampler of training masks; one per training run, [`sample`](Self::sample) per batch.
@@ -329,6 +345,34 @@ mod tests {
             ..Curriculum::default()
         };
         assert!(bad.check().is_err());
+    }
+
+    #[test]
+    fn the_last_stage_begins_where_p_task_reaches_its_cap() {
+        assert_eq!(Curriculum::default().last_stage_epoch(), 70);
+        for (start, increment, every, max) in [
+            (0.05, 0.1, 10, 0.75),
+            (0.0, 0.3, 4, 0.75),
+            (0.1, 0.05, 3, 0.7),
+            (0.2, 0.2, 1, 0.2),
+            (0.0, 0.0, 10, 0.5),
+        ] {
+            let c = Curriculum {
+                start,
+                increment,
+                every,
+                max,
+            };
+            let e = c.last_stage_epoch();
+            // From `e` on the rate is the cap (or never rises), and not before.
+            assert!(
+                (e..e + 3 * every).all(|k| c.p_task(k) == c.p_task(e)),
+                "{c:?}"
+            );
+            if e > 0 {
+                assert!(c.p_task(e - 1) < c.p_task(e), "{c:?}");
+            }
+        }
     }
 
     #[test]

@@ -216,21 +216,24 @@ fn the_callback_variant_stops_twice_and_finishes_the_same_run() {
 }
 
 /// A run records which rule ended it: the epoch limit, or patience (the convergence budget of
-/// `reproduce`), whichever held first; patience counts epochs without a better validation NLL.
+/// `reproduce`), whichever held first; patience counts epochs without a better validation NLL,
+/// from the curriculum's last stage on (epoch 14 here: a stage every 2 epochs).
 #[test]
 fn the_report_says_which_stop_rule_ended_training() {
     use mts3::train::StopReason;
     let (tr, va, _) = data();
     let by_limit = straight(&tr, &va).0;
     assert_eq!(by_limit.stopped_by, StopReason::EpochLimit);
-    // Patience 1 with a learning rate too large to keep improving: ends before the cap, one
-    // epoch after the best.
+    // Patience 1 with a learning rate too large to keep improving, and a curriculum that holds
+    // its rate from epoch 0 (its last stage): ends before the cap, one epoch after the best.
     let cfg = TrainConfig {
         epochs: 40,
         patience: 1,
         lr: 0.3,
+        curriculum_increment: 0.0,
         ..train_config()
     };
+    assert_eq!(cfg.curriculum().unwrap().last_stage_epoch(), 0);
     let mut m = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
     let r = train(&mut m, &tr, &va, &cfg, |_| {}).unwrap();
     assert_eq!(
@@ -241,4 +244,26 @@ fn the_report_says_which_stop_rule_ended_training() {
     );
     assert!(r.epochs.len() < 40);
     assert_eq!(r.epochs.len(), r.best_epoch + 2);
+    // Under a rising curriculum (a stage every 2 epochs: the last from epoch 14) patience waits
+    // for the last stage: no stop before epoch 15, then one epoch after the best.
+    let cfg = TrainConfig {
+        epochs: 40,
+        patience: 1,
+        ..train_config()
+    };
+    let last_stage = cfg.curriculum().unwrap().last_stage_epoch();
+    assert_eq!(last_stage, 14);
+    let mut m = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
+    let r = train(&mut m, &tr, &va, &cfg, |_| {}).unwrap();
+    let a_worse_epoch_before = r.epochs[..last_stage]
+        .windows(2)
+        .any(|w| w[1].val_nll >= w[0].val_nll);
+    assert!(
+        a_worse_epoch_before,
+        "every epoch improved: the test proves nothing"
+    );
+    assert!(r.epochs.len() > last_stage, "{} epochs", r.epochs.len());
+    if r.stopped_by == StopReason::Patience {
+        assert_eq!(r.epochs.len(), (r.best_epoch + 2).max(last_stage + 1));
+    }
 }

@@ -247,7 +247,10 @@ def test_a_killed_worker_is_retried_and_resumes_to_the_same_bytes(cluster, tmp_p
     assert (folder / "checkpoint.safetensors").read_bytes() == (
         ref / run.dir / "checkpoint.safetensors"
     ).read_bytes()
-    strip = lambda p: [line.rsplit(",", 1)[0] for line in p.read_text().splitlines()]  # noqa: E731
+    # Every column but the seconds (elapsed_s, the fifth).
+    strip = lambda p: [  # noqa: E731
+        line.split(",")[:4] + line.split(",")[5:] for line in p.read_text().splitlines()
+    ]
     assert strip(metrics) == strip(ref / run.dir / "metrics.csv")
     training = json.loads((folder / "eval.json").read_text())["training"]
     assert len(training["epochs"]) == 10 and training["stopped_by"] == "epoch_limit"

@@ -1,6 +1,7 @@
-//! The trainer of `mts3-train` on MTS3: micro-batches give the whole slice's gradient, a
-//! resumed run is bit-identical to a straight one, a changed run is refused, and the
-//! no-imputation settings give all-observed masks.
+//! The trainer of `mts3-train` on MTS3: micro-batches give the whole slice's gradient, the
+//! gradient norm it records is the gradient's before the clip, a resumed run is bit-identical
+//! to a straight one, a changed run is refused, and the no-imputation settings give
+//! all-observed masks.
 
 use std::ops::ControlFlow;
 
@@ -50,10 +51,20 @@ fn bits(m: &Mts3<f32>) -> Vec<u32> {
         .collect()
 }
 
-fn losses(r: &TrainReport) -> Vec<(u64, u64)> {
+/// Each epoch's losses and gradient norms, to the bit.
+fn losses(r: &TrainReport) -> Vec<[u64; 5]> {
     r.epochs
         .iter()
-        .map(|e| (e.train_nll.to_bits(), e.val_nll.to_bits()))
+        .map(|e| {
+            [
+                e.train_nll,
+                e.val_nll,
+                e.grad_norm_mean,
+                e.grad_norm_max,
+                e.clipped,
+            ]
+            .map(f64::to_bits)
+        })
         .collect()
 }
 
@@ -98,6 +109,57 @@ fn micro_batches_give_the_whole_slice_gradient() {
     );
     for (a, b) in g_1.concat().iter().zip(g_all.concat().iter()) {
         assert!((a - b).abs() <= 1e-5 * norm as f32, "{a} vs {b}");
+    }
+}
+
+/// The norm a step records is the global norm of the gradient before the clip (f64 over every
+/// parameter), and the epoch's log counts the clipped steps: all under a clip below every
+/// norm, none under one above.
+#[test]
+fn the_recorded_gradient_norm_is_the_one_before_the_clip() {
+    let d = data();
+    let norm_of = |m: &Mts3<f32>| -> f64 {
+        m.store
+            .ids()
+            .flat_map(|id| m.store.grad(id).unwrap().as_slice().to_vec())
+            .map(|g| f64::from(g).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    for clip_norm in [1e9, 1e-3] {
+        let cfg = TrainConfig { clip_norm, ..cfg() };
+        let mut m = model(&d, 3, 1);
+        let mut step = TrainStep::new(&m, &cfg).unwrap();
+        assert_eq!(step.grad_norm(), 0.0);
+        step.run(&mut m, &d, &[0, 3, 1], 0.5).unwrap();
+        let recorded = step.grad_norm();
+        assert!(
+            recorded > 1e-3,
+            "a vanishing gradient proves nothing ({recorded})"
+        );
+        // The store keeps the clipped gradient: the same one under the large clip, one of norm
+        // `clip_norm` under the small.
+        let kept = norm_of(&m);
+        if clip_norm > recorded {
+            assert!(
+                (kept - recorded).abs() <= 1e-9 * recorded,
+                "{kept} vs {recorded}"
+            );
+        } else {
+            assert!(
+                (kept - clip_norm).abs() <= 1e-6 * clip_norm,
+                "{kept} vs {clip_norm}"
+            );
+        }
+        let mut m = model(&d, 3, 1);
+        let r = train(&mut m, &d, &d, &cfg, |_| {}).unwrap();
+        for e in &r.epochs {
+            assert!(
+                e.grad_norm_max >= e.grad_norm_mean && e.grad_norm_mean > 0.0,
+                "{e:?}"
+            );
+            assert_eq!(e.clipped, if clip_norm > 1.0 { 0.0 } else { 1.0 }, "{e:?}");
+        }
     }
 }
 

@@ -53,7 +53,9 @@ pub struct TrainConfig {
     /// window `H`, as for `context_windows`). Written to config files only when set.
     #[serde(skip_serializing_if = "is_zero")]
     pub mask_window: usize,
-    /// Stop after this many epochs without a better validation NLL (0 = never).
+    /// Stop after this many epochs without a better validation NLL (0 = never), counted from
+    /// the first epoch of the curriculum's last stage (epoch 70 under the paper's curriculum):
+    /// before it the masked share still rises, and the validation NLL with it.
     pub patience: usize,
     /// Worker threads splitting each batch.
     pub threads: usize,
@@ -211,7 +213,8 @@ impl TrainConfig {
 
     /// What ends training under these settings, in words for a progress line: `"100 epochs"`,
     /// `"a time budget of 10 min"`, `"100 epochs or 10 min, whichever ends first"`, each
-    /// followed by `", or 20 epochs without a better validation NLL"` under `patience`.
+    /// followed by `", or 20 epochs without a better validation NLL (not before epoch 90: …)"`
+    /// under `patience`.
     pub fn stop_rule(&self) -> String {
         let time = (self.time_budget_s > 0.0).then(|| duration_words(self.time_budget_s));
         let mut s = match (self.epochs, time) {
@@ -225,8 +228,11 @@ impl TrainConfig {
         };
         if self.patience > 0 {
             s.push_str(&format!(
-                ", or {} epochs without a better validation NLL",
-                self.patience
+                ", or {} epochs without a better validation NLL (not before epoch {}: counted \
+                 from the curriculum's last stage)",
+                self.patience,
+                self.curriculum()
+                    .map_or(0, |c| c.last_stage_epoch() + self.patience)
             ));
         }
         s

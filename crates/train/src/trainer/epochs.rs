@@ -33,6 +33,16 @@ pub struct EpochLog {
     pub val_coverage_90: f64,
     /// Seconds since training started.
     pub elapsed_s: f64,
+    /// Mean over the epoch's steps of the gradient's global norm before the clip. Absent (0)
+    /// in logs of versions before it.
+    #[serde(default)]
+    pub grad_norm_mean: f64,
+    /// The largest of those norms.
+    #[serde(default)]
+    pub grad_norm_max: f64,
+    /// Share of the epoch's steps whose norm the clip (`[train] clip_norm`) cut.
+    #[serde(default)]
+    pub clipped: f64,
 }
 
 /// What training did.
@@ -308,6 +318,7 @@ impl<'d> Training<'d> {
         let p_task = self.curriculum.p_task(epoch);
         let batches: Vec<Vec<usize>> = self.sampler.epoch().map(<[usize]>::to_vec).collect();
         let (mut loss_sum, mut n_batches) = (0.0, 0usize);
+        let (mut norm_sum, mut norm_max, mut n_clipped) = (0.0, 0.0f64, 0usize);
         let lr = self.cfg.lr;
         for indices in &batches {
             let loss = match self.step.run(model, self.train, indices, p_task) {
@@ -318,6 +329,10 @@ impl<'d> Training<'d> {
             if !loss.is_finite() {
                 return Err(diverged(&format!("loss {loss}"), epoch, lr));
             }
+            let norm = self.step.grad_norm();
+            norm_sum += norm;
+            norm_max = norm_max.max(norm);
+            n_clipped += usize::from(norm > self.cfg.clip_norm);
             loss_sum += loss;
             n_batches += 1;
             self.steps += 1;
@@ -331,6 +346,9 @@ impl<'d> Training<'d> {
             val_nll,
             val_coverage_90,
             elapsed_s: self.elapsed_s(),
+            grad_norm_mean: norm_sum / n_batches.max(1) as f64,
+            grad_norm_max: norm_max,
+            clipped: n_clipped as f64 / n_batches.max(1) as f64,
         };
         if val_nll < self.best_val_nll {
             self.best_val_nll = val_nll;
@@ -355,7 +373,11 @@ impl<'d> Training<'d> {
     /// ([`StopReason::Stopped`] while none does).
     pub fn stop_reason(&self) -> StopReason {
         let (cfg, done) = (&self.cfg, self.logs.len());
-        if cfg.patience > 0 && self.since_best >= cfg.patience {
+        // Patience counts from the curriculum's last stage: while the masked share still rises,
+        // a validation NLL that stops improving says the task got harder, not that the model
+        // converged (it ended the convergence budget's GRU at epoch 22 with epoch 1 selected).
+        let since_last_stage = done.saturating_sub(self.curriculum.last_stage_epoch());
+        if cfg.patience > 0 && self.since_best >= cfg.patience && since_last_stage >= cfg.patience {
             StopReason::Patience
         } else if cfg.epochs > 0 && done >= cfg.epochs {
             StopReason::EpochLimit

@@ -378,6 +378,13 @@ mod exact_logs {
         val_coverage_90: f64,
         #[serde(with = "super::exact_f64")]
         elapsed_s: f64,
+        // Absent from the states of versions before them: 0.
+        #[serde(default, with = "super::exact_f64")]
+        grad_norm_mean: f64,
+        #[serde(default, with = "super::exact_f64")]
+        grad_norm_max: f64,
+        #[serde(default, with = "super::exact_f64")]
+        clipped: f64,
     }
 
     pub(super) fn serialize<S: Serializer>(logs: &[EpochLog], s: S) -> Result<S::Ok, S::Error> {
@@ -387,6 +394,9 @@ mod exact_logs {
             val_nll: l.val_nll,
             val_coverage_90: l.val_coverage_90,
             elapsed_s: l.elapsed_s,
+            grad_norm_mean: l.grad_norm_mean,
+            grad_norm_max: l.grad_norm_max,
+            clipped: l.clipped,
         }))
     }
 
@@ -399,6 +409,9 @@ mod exact_logs {
                 val_nll: e.val_nll,
                 val_coverage_90: e.val_coverage_90,
                 elapsed_s: e.elapsed_s,
+                grad_norm_mean: e.grad_norm_mean,
+                grad_norm_max: e.grad_norm_max,
+                clipped: e.clipped,
             })
             .collect())
     }

@@ -116,6 +116,8 @@ pub struct TrainStep {
     eps: f64,
     /// Rows per micro-batch, [`micro_batch_rows`].
     micro_rows: usize,
+    /// The global gradient norm of the last step, before the clip.
+    grad_norm: f64,
 }
 
 impl std::fmt::Debug for TrainStep {
@@ -160,6 +162,7 @@ impl TrainStep {
             workers,
             eps: model.train_nll_eps(),
             micro_rows: micro_batch_rows(model.store(), cfg.micro_batch_rows, CacheSizes::detect()),
+            grad_norm: 0.0,
         })
     }
 
@@ -244,10 +247,18 @@ impl TrainStep {
             add_grads(store, &wk.store)?;
             loss += wk.loss * chunk.len() as f64 / total as f64;
         }
-        if loss.is_finite() {
-            apply_update(model, &mut self.adam, self.cfg.clip_norm)?;
-        }
+        self.grad_norm = if loss.is_finite() {
+            apply_update(model, &mut self.adam, self.cfg.clip_norm)?
+        } else {
+            f64::NAN
+        };
         Ok(loss)
+    }
+
+    /// The global norm of the last step's gradient before the clip (NaN after a non-finite
+    /// loss, 0 before the first step).
+    pub fn grad_norm(&self) -> f64 {
+        self.grad_norm
     }
 
     /// Adam's moments and step count.

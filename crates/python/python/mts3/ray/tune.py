@@ -3,7 +3,8 @@
 :func:`trainable` is a Tune function trainable. It trains a base config with the trial's keys
 set (any config keys: ``"train.lr"``, ``"model.latent"``, or a key that names its section by
 itself, ``"lr"``), reports after every epoch (``val_nll``, ``val_coverage_90``, ``train_nll``,
-``epoch_s``, ``epochs``) and checkpoints through the run folder (its training state and best
+``epoch_s``, ``epochs``, the gradient norm's ``grad_norm_mean`` and ``grad_norm_max`` before the
+clip and the share of steps ``clipped``) and checkpoints through the run folder (its training state and best
 checkpoint), so that a scheduler such as ASHA stops bad trials early and a restored trial
 continues with the numbers it would have had::
 
@@ -96,6 +97,9 @@ def trainable(config: Dict[str, Any], *, base: str, config_file: str, checkpoint
             "epoch_s": now - last["t"],
             "epochs": e["epochs_done"],
             "is_best": e["is_best"],
+            "grad_norm_mean": e["grad_norm_mean"],
+            "grad_norm_max": e["grad_norm_max"],
+            "clipped": e["clipped"],
         }
         last["t"] = now
         if e["epochs_done"] % checkpoint_every == 0 or e["is_last"]:
