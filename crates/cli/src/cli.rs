@@ -564,12 +564,29 @@ impl Progress for Bar {
 }
 
 /// `mts3 curves`: the learning curves of `models` (`LABEL=RUN,RUN,…`), the table at `at`
-/// minutes into `OUT.md` (and standard output) and the figure into `OUT.png` / `OUT.svg`.
-pub fn curves(models: &[String], out: &Path, title: &str, at: &[f64], unit: &str) -> Result<()> {
+/// minutes into `OUT.md` (and standard output) and the figure, up to `until` minutes when
+/// given, into `OUT.png` / `OUT.svg`.
+pub fn curves(
+    models: &[String],
+    out: &Path,
+    title: &str,
+    at: &[f64],
+    unit: &str,
+    until: Option<f64>,
+) -> Result<()> {
+    use mts3_reproduce::curves::END;
     use mts3_reproduce::curves::{CurveGroup, curve_table, plot_learning_curves};
-    if let Some(m) = at.iter().find(|m| !(m.is_finite() && **m > 0.0)) {
+    if let Some(m) = at
+        .iter()
+        .find(|m| !(**m == END || (m.is_finite() && **m > 0.0)))
+    {
         return Err(Error::Usage(format!(
             "--at {m}: every point must be a positive number of minutes"
+        )));
+    }
+    if let Some(u) = until.filter(|u| !(u.is_finite() && *u > 0.0)) {
+        return Err(Error::Usage(format!(
+            "--until {u}: must be a positive number of minutes"
         )));
     }
     let groups = models
@@ -597,7 +614,15 @@ pub fn curves(models: &[String], out: &Path, title: &str, at: &[f64], unit: &str
     let table = curve_table(&groups, at, &unit_cell);
     let md = PathBuf::from(format!("{}.md", out.display()));
     write_atomic(&md, table.as_bytes())?;
-    let [png, svg] = plot_learning_curves(title, &groups, &axis, out)?;
+    let mut drawn = groups;
+    if let Some(u) = until {
+        for g in &mut drawn {
+            for c in &mut g.curves {
+                c.retain(|p| p.training_s <= u * 60.0 + 1e-6);
+            }
+        }
+    }
+    let [png, svg] = plot_learning_curves(title, &drawn, &axis, out)?;
     say!(
         "{table}\nwritten to {}, {} and {}",
         md.display(),

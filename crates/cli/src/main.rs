@@ -241,6 +241,15 @@ struct ConfigArgs {
     seq_len: Option<usize>,
 }
 
+/// A point of `mts3 curves --at`: minutes, or `end`.
+fn curve_minutes(s: &str) -> std::result::Result<f64, String> {
+    if s == "end" {
+        return Ok(mts3_reproduce::curves::END);
+    }
+    s.parse::<f64>()
+        .map_err(|_| format!("`{s}` is neither a number of minutes nor `end`"))
+}
+
 #[derive(Debug, Args)]
 struct CurvesArgs {
     /// One model each: `LABEL=RUN,RUN,…`, its run folders (one per seed) trained with
@@ -253,12 +262,19 @@ struct CurvesArgs {
     /// The figure's title.
     #[arg(long, default_value = "Learning curves")]
     title: String,
-    /// The training minutes of the table (comma-separated).
-    #[arg(long, value_delimiter = ',', default_values_t = [1.0, 5.0, 25.0])]
+    /// The training minutes of the table (comma-separated); `end`: where each run's training
+    /// ended (its converged model where it converged: a run that converged writes its final
+    /// model at every later `--curve` point).
+    #[arg(long, value_delimiter = ',', default_values = ["1", "5", "25"], value_parser = curve_minutes)]
     at: Vec<f64>,
     /// The RMSE's unit, for the table and the axis (e.g. rad).
     #[arg(long, default_value = "")]
     unit: String,
+    /// Draw the figure up to this training minute only (the table keeps every point): runs
+    /// that converged early write their final model at later `--curve` points, which would
+    /// stretch the time axis.
+    #[arg(long, value_name = "MINUTES")]
+    until: Option<f64>,
 }
 
 #[derive(Debug, Args)]
@@ -390,7 +406,7 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
             Ok(())
         }
         Command::Config(a) => cli::print_config(&a.preset, a.data, a.kind.as_deref(), a.seq_len),
-        Command::Curves(a) => cli::curves(&a.models, &a.out, &a.title, &a.at, &a.unit),
+        Command::Curves(a) => cli::curves(&a.models, &a.out, &a.title, &a.at, &a.unit, a.until),
         Command::Control(a) => control::control(&control::ControlOptions {
             checkpoint: a.checkpoint,
             train: a.train,

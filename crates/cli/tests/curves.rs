@@ -29,19 +29,41 @@ fn a_point_crossed_in_the_only_epoch_scores_what_the_run_scores() {
     let cfg = dir.join("tiny.toml");
     std::fs::write(&cfg, TINY.replace("epochs = 4", "epochs = 1")).unwrap();
     let out = dir.join("run");
-    // 1e-6 minutes is crossed by the first epoch; 1000 minutes never.
+    // 1e-6 minutes is crossed by the first epoch; 1000 minutes never, but the run has trained
+    // all its epochs by then, so a 1000-minute budget would select and score the same model.
     let o = train_quiet(&cfg, &out, &["--curve", "1000,0.000001"]);
     assert!(o.status.success(), "{}", program::stderr(&o));
     let lines = curve_lines(&out);
-    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert_eq!(lines.len(), 2, "{lines:?}");
     let l = &lines[0];
     assert!((l[0].parse::<f64>().unwrap() - 6e-5).abs() < 1e-15, "{l:?}");
+    assert_eq!(lines[1][0], "60000", "{lines:?}");
+    assert_eq!(lines[1][1..], l[1..]);
     // Epochs from 1, as metrics.csv numbers them.
     assert_eq!((l[1].as_str(), l[2].as_str()), ("1", "1"));
     // The one model the run selects and scores (calibrated, as `[eval] calibrate` says).
     let (rmse, nll) = pooled(&out);
     assert_eq!(l[3].parse::<f64>().unwrap(), rmse);
     assert_eq!(l[5].parse::<f64>().unwrap(), nll);
+}
+
+#[test]
+fn a_run_its_time_budget_ended_writes_no_point_past_the_budget() {
+    let dir = tmp("curve-budget");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let out = dir.join("run");
+    // The budget ends the 4-epoch run after its first epoch: what a longer budget would have
+    // trained is not known, so the 1000-minute point stays unwritten.
+    let o = train_quiet(
+        &cfg,
+        &out,
+        &["--minutes", "0.000001", "--curve", "1000,0.000001"],
+    );
+    assert!(o.status.success(), "{}", program::stderr(&o));
+    let lines = curve_lines(&out);
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert_eq!(lines[0][1], "1", "{lines:?}");
 }
 
 #[test]
@@ -55,16 +77,18 @@ fn every_point_gets_a_line_and_curves_tabulates_and_draws_them() {
         let o = train_quiet(&cfg, &out, &["--seed", seed, "--curve", "1e-7,2e-7,1e3"]);
         assert!(o.status.success(), "{}", program::stderr(&o));
         let lines = curve_lines(&out);
-        // Both small points fall in the first epoch: two lines, the same scores.
-        assert_eq!(lines.len(), 2, "{lines:?}");
+        // Both small points fall in the first epoch: two lines, the same scores; the run ends
+        // with its epochs, so its final model is the 1000-minute point.
+        assert_eq!(lines.len(), 3, "{lines:?}");
         assert_eq!(lines[0][1..], lines[1][1..]);
+        assert_eq!((lines[2][0].as_str(), lines[2][1].as_str()), ("60000", "3"));
         // The metrics count training only: the curve's scoring is not in the clock, and the
         // epochs' seconds still rise.
         let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
         let secs: Vec<f64> = metrics
             .lines()
             .skip(1)
-            .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+            .map(|l| l.split(',').nth(4).unwrap().parse().unwrap())
             .collect();
         assert_eq!(secs.len(), 3);
         assert!(secs.windows(2).all(|w| w[0] <= w[1]), "{secs:?}");
@@ -76,14 +100,17 @@ fn every_point_gets_a_line_and_curves_tabulates_and_draws_them() {
             "curves",
             &format!("tiny={}", runs.join(",")),
             "--at",
-            "2e-7,1000",
+            "2e-7,1000,end",
+            "--until",
+            "1",
             "--out",
         ])
         .arg(&stem));
     assert!(o.status.success(), "{}", program::stderr(&o));
     let md = std::fs::read_to_string(dir.join("curves.md")).unwrap();
     assert!(md.contains("| tiny | 2.00e-7 | 2 | 1 |"), "{md}");
-    assert!(md.contains("| tiny | 1000 | 0 |"), "{md}");
+    assert!(md.contains("| tiny | 1000 | 2 | 3 |"), "{md}");
+    assert!(md.contains("| tiny | end | 2 | 3 |"), "{md}");
     assert!(dir.join("curves.png").is_file() && dir.join("curves.svg").is_file());
 }
 
@@ -100,4 +127,11 @@ fn bad_points_and_models_are_refused_in_one_line() {
     assert_error(&o, &["`no-label`", "LABEL=RUN"]);
     let o = run(bin().args(["curves", "x=/nonexistent/run"]));
     assert_error(&o, &["curve.csv"]);
+    // A value the parser refuses: clap's usage error (exit 2), naming the value and `end`.
+    let o = run(bin().args(["curves", "x=/nonexistent/run", "--at", "5,later"]));
+    let err = program::stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("`later`") && err.contains("`end`"), "{err}");
+    let o = run(bin().args(["curves", "x=/nonexistent/run", "--until", "0"]));
+    assert_error(&o, &["--until 0", "positive"]);
 }

@@ -12,6 +12,11 @@ use mts3_run::run::{CURVE_FILE, CURVE_HEADER};
 
 use crate::tables::{sig, sig_n};
 
+/// The table's point "end" (`mts3 curves --at 1,5,end`): each run's last curve point. A run that
+/// converged (patience) or trained all its epochs writes its final model at every later point
+/// it was asked for, so with points past its end this is its converged model.
+pub const END: f64 = f64::INFINITY;
+
 /// One line of `curve.csv`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CurvePoint {
@@ -115,11 +120,14 @@ impl CurveGroup {
     }
 
     /// The points at `minutes` of every seed that reached it (a seed whose run ended before
-    /// has none there).
+    /// has none there), or at [`END`] each seed's last point: where its training ended.
     fn at(&self, minutes: f64) -> Vec<&CurvePoint> {
         self.curves
             .iter()
             .filter_map(|c| {
+                if minutes == END {
+                    return c.last();
+                }
                 c.iter()
                     .find(|p| (p.training_s - minutes * 60.0).abs() < 1e-6)
             })
@@ -162,10 +170,17 @@ fn cell(v: &[f64]) -> String {
     }
 }
 
-/// The table: one row per model and point of `minutes`, with the test RMSE, NLL and 90 %
-/// coverage as mean ± std over the seeds that reached the point and whose forecast held, the
-/// epochs trained by then, and how many seeds diverged.
+/// The table: one row per model and point of `minutes` ([`END`]: each run's last point, "end"),
+/// with the test RMSE, NLL and 90 % coverage as mean ± std over the seeds that reached the point
+/// and whose forecast held, the epochs trained by then, and how many seeds diverged.
 pub fn curve_table(groups: &[CurveGroup], minutes: &[f64], rmse_unit: &str) -> String {
+    let minutes_cell = |m: f64| {
+        if m == END {
+            "end".to_string()
+        } else {
+            sig_n(m, 3)
+        }
+    };
     let mut s = format!(
         "| model | minutes | seeds | epochs | RMSE{rmse_unit} | NLL | cov 90 % | diverged |\n\
          |---|---:|---:|---:|---:|---:|---:|---:|\n"
@@ -178,7 +193,7 @@ pub fn curve_table(groups: &[CurveGroup], minutes: &[f64], rmse_unit: &str) -> S
                     s,
                     "| {} | {} | 0 | – | – | – | – | – |",
                     g.label,
-                    sig_n(m, 3)
+                    minutes_cell(m)
                 );
                 continue;
             }
@@ -191,7 +206,7 @@ pub fn curve_table(groups: &[CurveGroup], minutes: &[f64], rmse_unit: &str) -> S
                 s,
                 "| {} | {} | {} | {} | {} | {} | {} | {} of {} |",
                 g.label,
-                sig_n(m, 3),
+                minutes_cell(m),
                 at.len(),
                 mean_std(&epochs).map_or("–".into(), |(e, _)| format!("{e:.0}")),
                 cell(&pick(&|p| Some(p.rmse))),

@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use mts3_data::Dataset;
-use mts3_train::Training;
+use mts3_train::{StopReason, Training};
 
 use crate::atomic::write_atomic;
 use crate::error::{Error, Result};
@@ -74,10 +74,18 @@ pub(crate) fn score_curve_points(
         return Ok(());
     };
     let before = logs.iter().rev().nth(1).map_or(0.0, |l| l.elapsed_s);
+    // A run that converged (patience) or trained all its epochs has its final model: a run with
+    // any later budget would select the same one, so the points beyond its end are this one.
+    // A time budget's end says nothing of the model a longer budget would train.
+    let converged = training.is_done()
+        && matches!(
+            training.stop_reason(),
+            StopReason::Patience | StopReason::EpochLimit
+        );
     let points: Vec<f64> = curve_s
         .iter()
         .copied()
-        .filter(|&p| p > before && p <= last.elapsed_s)
+        .filter(|&p| p > before && (p <= last.elapsed_s || converged))
         .collect();
     if points.is_empty() {
         return Ok(());
