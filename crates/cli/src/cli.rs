@@ -563,6 +563,43 @@ impl Progress for Bar {
     }
 }
 
+/// One model of `mts3 curves` or `mts3 training-curves`: `LABEL=RUN,RUN,…`.
+fn model_runs(m: &str) -> Result<(&str, Vec<PathBuf>)> {
+    let (label, runs) = m.split_once('=').ok_or_else(|| {
+        Error::Usage(format!(
+            "`{m}`: give a model as LABEL=RUN,RUN,… (its run folders)"
+        ))
+    })?;
+    let runs = runs
+        .split(',')
+        .filter(|r| !r.is_empty())
+        .map(PathBuf::from)
+        .collect();
+    Ok((label, runs))
+}
+
+/// `mts3 training-curves`: the training loss, validation NLL, gradient norm and share of
+/// steps clipped of `models` (`LABEL=RUN,RUN,…`) against epochs, up to `epochs` when given,
+/// into `OUT.png` / `OUT.svg`.
+pub fn training_curves(
+    models: &[String],
+    out: &Path,
+    title: &str,
+    epochs: Option<usize>,
+) -> Result<()> {
+    use mts3_reproduce::training_curves::{TrainingGroup, plot_training_curves};
+    let groups = models
+        .iter()
+        .map(|m| {
+            let (label, runs) = model_runs(m)?;
+            TrainingGroup::read(label, &runs)
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let [png, svg] = plot_training_curves(title, &groups, epochs, out)?;
+    say!("written to {} and {}", png.display(), svg.display());
+    Ok(())
+}
+
 /// `mts3 curves`: the learning curves of `models` (`LABEL=RUN,RUN,…`), the table at `at`
 /// minutes into `OUT.md` (and standard output) and the figure, up to `until` minutes when
 /// given, into `OUT.png` / `OUT.svg`.
@@ -592,18 +629,8 @@ pub fn curves(
     let groups = models
         .iter()
         .map(|m| {
-            let (label, runs) = m.split_once('=').ok_or_else(|| {
-                Error::Usage(format!(
-                    "`{m}`: give a model as LABEL=RUN,RUN,… (its run folders)"
-                ))
-            })?;
-            CurveGroup::read(
-                label,
-                runs.split(',')
-                    .filter(|r| !r.is_empty())
-                    .map(PathBuf::from)
-                    .collect(),
-            )
+            let (label, runs) = model_runs(m)?;
+            CurveGroup::read(label, runs)
         })
         .collect::<Result<Vec<_>>>()?;
     let (unit_cell, axis) = if unit.is_empty() {

@@ -63,6 +63,10 @@ enum Command {
     /// Learning curves of runs trained with `mts3 train --curve`: one table (mean ± std over
     /// seeds at chosen training minutes) and one figure against minutes and epochs.
     Curves(CurvesArgs),
+    /// Training curves of runs against epochs, from their metrics.csv: the training loss, the
+    /// validation NLL, the gradient norm before the clip and the share of steps clipped (mean ±
+    /// std over seeds), in one figure.
+    TrainingCurves(TrainingCurvesArgs),
     /// Train MTS3 and the one-level model on a built-in simulator, compare them with "hold the
     /// last observation", and write plots, checkpoints and metrics.
     Demo(DemoArgs),
@@ -278,6 +282,22 @@ struct CurvesArgs {
 }
 
 #[derive(Debug, Args)]
+struct TrainingCurvesArgs {
+    /// One model each: `LABEL=RUN,RUN,…`, its run folders (one per seed).
+    #[arg(required = true, value_name = "LABEL=RUNS")]
+    models: Vec<String>,
+    /// Output stem: writes STEM.png and STEM.svg.
+    #[arg(long, default_value = "training-curves")]
+    out: PathBuf,
+    /// The figure's title.
+    #[arg(long, default_value = "Training")]
+    title: String,
+    /// Draw epochs 1 to this one only (default: as far as every seed of a model trained).
+    #[arg(long, value_name = "EPOCHS")]
+    epochs: Option<usize>,
+}
+
+#[derive(Debug, Args)]
 struct PredictArgs {
     /// A checkpoint written by `mts3 train` (or its run folder).
     #[arg(long)]
@@ -407,6 +427,7 @@ fn run(cli: Cli) -> mts3_run::Result<()> {
         }
         Command::Config(a) => cli::print_config(&a.preset, a.data, a.kind.as_deref(), a.seq_len),
         Command::Curves(a) => cli::curves(&a.models, &a.out, &a.title, &a.at, &a.unit, a.until),
+        Command::TrainingCurves(a) => cli::training_curves(&a.models, &a.out, &a.title, a.epochs),
         Command::Control(a) => control::control(&control::ControlOptions {
             checkpoint: a.checkpoint,
             train: a.train,

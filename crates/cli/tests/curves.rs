@@ -135,3 +135,56 @@ fn bad_points_and_models_are_refused_in_one_line() {
     let o = run(bin().args(["curves", "x=/nonexistent/run", "--until", "0"]));
     assert_error(&o, &["--until 0", "positive"]);
 }
+
+#[test]
+fn training_curves_draw_the_runs_metrics_and_refuse_bad_input_in_one_line() {
+    let dir = tmp("training-curves");
+    let cfg = dir.join("tiny.toml");
+    std::fs::write(&cfg, TINY).unwrap();
+    let mut runs = Vec::new();
+    for seed in ["0", "1"] {
+        let out = dir.join(format!("run-{seed}"));
+        let o = train_quiet(&cfg, &out, &["--seed", seed]);
+        assert!(o.status.success(), "{}", program::stderr(&o));
+        runs.push(out.display().to_string());
+    }
+    let stem = dir.join("training");
+    let o = run(bin()
+        .args([
+            "training-curves",
+            &format!("tiny={}", runs.join(",")),
+            "--epochs",
+            "3",
+            "--out",
+        ])
+        .arg(&stem));
+    assert!(o.status.success(), "{}", program::stderr(&o));
+    let svg = std::fs::read_to_string(dir.join("training.svg")).unwrap();
+    assert!(dir.join("training.png").is_file());
+    // The four charts and the config's clip (the paper's 5).
+    for words in [
+        "validation NLL",
+        "gradient norm",
+        "share of steps clipped",
+        "clip (5)",
+    ] {
+        assert!(svg.contains(words), "{words}");
+    }
+    let o = run(bin().args(["training-curves", "no-label"]));
+    assert_error(&o, &["`no-label`", "LABEL=RUN"]);
+    let o = run(bin().args(["training-curves", "x=/nonexistent/run"]));
+    assert_error(&o, &["metrics.csv"]);
+    let o = run(bin().args([
+        "training-curves",
+        &format!("x={}", runs[0]),
+        "--epochs",
+        "0",
+    ]));
+    assert_error(&o, &["--epochs 0"]);
+    // A metrics.csv that is not `mts3 train`'s: the file and line.
+    let bad = dir.join("run-1").join("metrics.csv");
+    let text = std::fs::read_to_string(&bad).unwrap();
+    std::fs::write(&bad, text.replacen("\n1,", "\n1,oops,", 1)).unwrap();
+    let o = run(bin().args(["training-curves", &format!("x={}", runs[1])]));
+    assert_error(&o, &["metrics.csv", "line 2"]);
+}

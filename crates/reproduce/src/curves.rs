@@ -148,7 +148,7 @@ impl CurveGroup {
 }
 
 /// Mean and sample standard deviation (0 for one value); `None` for none.
-fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
+pub(crate) fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
     if v.is_empty() {
         return None;
     }

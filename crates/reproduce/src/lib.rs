@@ -17,6 +17,7 @@ pub mod figures;
 pub mod manifest;
 pub mod plan;
 pub mod tables;
+pub mod training_curves;
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -1,0 +1,89 @@
+"""The analysis scripts of examples/python against the runs they read: `patience_stops.py`
+says where a patience would have ended a longer run, and a run trained with that patience by
+`mts3 train` ends there, with the same epochs (training does not depend on the patience)."""
+
+import csv
+import importlib.util
+import subprocess
+import sys
+
+from conftest import ROOT, TINY_TOML
+
+SCRIPT = ROOT / "examples" / "python" / "patience_stops.py"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("patience_stops", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _train(cli, tmp_path, name, patience):
+    # A curriculum whose last stage starts at epoch 6 (0.05, 0.15, 0.25, 0.35 every 2 epochs).
+    train = (
+        "[train]\nepochs = 40\nbatch_size = 8\n"
+        f"patience = {patience}\ncurriculum_start = 0.05\ncurriculum_increment = 0.1\n"
+        "curriculum_every = 2\ncurriculum_max = 0.35\n"
+    )
+    text = TINY_TOML.replace("[train]\nepochs = 2\nbatch_size = 8\n", train)
+    assert train in text
+    cfg = tmp_path / f"{name}.toml"
+    cfg.write_text(text)
+    out = tmp_path / name
+    subprocess.run(
+        [cli, "train", "--config", str(cfg), "--out", str(out), "--quiet"],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    with open(out / "metrics.csv") as f:
+        val = [float(r["val_nll"]) for r in csv.DictReader(f)]
+    return out, val
+
+
+def test_last_stage_epoch_is_the_trainers():
+    s = _script()
+    # The values crates/data/src/mask.rs's tests pin, and the property they check.
+    assert s.last_stage_epoch(0.05, 0.1, 10, 0.75) == 70
+    assert s.last_stage_epoch(0.2, 0.2, 1, 0.2) == 0
+    assert s.last_stage_epoch(0.0, 0.0, 10, 0.5) == 0
+    for start, inc, every, cap in [(0.0, 0.3, 4, 0.75), (0.1, 0.05, 3, 0.7), (0.05, 0.1, 2, 0.35)]:
+        e = s.last_stage_epoch(start, inc, every, cap)
+        assert e > 0 and min(start + inc * (e // every), cap) == cap
+        assert min(start + inc * ((e - 1) // every), cap) < cap
+
+
+def test_a_patience_run_stops_where_the_script_says(cli, tmp_path):
+    s = _script()
+    long_run, long_val = _train(cli, tmp_path, "long", 0)
+    assert len(long_val) == 40
+    stage, val, _, _ = s.read_run(long_run)
+    assert stage == 6 and val == long_val
+    patience = 3
+    predicted = s.stop(val, stage, patience, None)
+    _, short_val = _train(cli, tmp_path, "short", patience)
+    if predicted is None:
+        assert len(short_val) == 40
+        return
+    done, selected = predicted
+    assert done >= stage + patience and done - selected >= patience
+    assert len(short_val) == done, (predicted, short_val)
+    assert short_val == long_val[:done]
+    # The epoch limit stops a run that patience would not.
+    assert s.stop(val, stage, 10**6, 12) == (12, 1 + min(range(12), key=val.__getitem__))
+
+
+def test_the_table_names_every_run(cli, tmp_path):
+    run, val = _train(cli, tmp_path, "table", 0)
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), str(run), "--patience", "3,1000", "--max-epochs", "40"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    row = [line for line in out.splitlines() if line.startswith(f"| {run} |")]
+    assert len(row) == 1, out
+    assert f"| {len(val)} |" in row[0]
+    # Patience 1000 never stops it; the limit of 40 epochs does.
+    assert row[0].rstrip(" |").split(" | ")[-1].startswith("40 (")
