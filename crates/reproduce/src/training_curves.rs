@@ -163,10 +163,64 @@ impl TrainingGroup {
     }
 }
 
+/// One model's curves of the four charts: mean and std over its seeds per epoch.
+struct Series {
+    label: String,
+    x: Vec<f64>,
+    y: [Vec<f64>; 4],
+    band: [Vec<f64>; 4],
+}
+
+/// How far beyond the spread of a chart's middle 80 % of values its axis reaches, in units of
+/// that spread.
+const OUTLIER_SPANS: f64 = 3.0;
+
+/// Leaves out, as gaps, the values of chart `k` more than [`OUTLIER_SPANS`] times the spread of
+/// its middle 80 % beyond that range, and narrows the bands to it: one diverging epoch's loss
+/// of 10⁷ would otherwise flatten every other curve to a line. Returns how many were left out.
+fn leave_out_outliers(series: &mut [Series], k: usize) -> usize {
+    let mut v: Vec<f64> = series
+        .iter()
+        .flat_map(|s| s.y[k].iter().copied())
+        .filter(|y| y.is_finite())
+        .collect();
+    if v.len() < 10 {
+        return 0;
+    }
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    let (lo, hi) = (q(0.1), q(0.9));
+    if hi <= lo {
+        return 0;
+    }
+    let (min, max) = (
+        lo - OUTLIER_SPANS * (hi - lo),
+        hi + OUTLIER_SPANS * (hi - lo),
+    );
+    let mut left_out = 0;
+    for s in series.iter_mut() {
+        for (y, b) in s.y[k].iter_mut().zip(s.band[k].iter_mut()) {
+            if !y.is_finite() {
+                continue;
+            }
+            if *y < min || *y > max {
+                (*y, *b) = (f64::NAN, f64::NAN);
+                left_out += 1;
+            } else if b.is_finite() {
+                *b = b.min(max - *y).min(*y - min);
+            }
+        }
+    }
+    left_out
+}
+
 /// The figure `STEM.png` / `STEM.svg`: training loss, validation NLL, the gradient norm before
 /// the clip (log axis, with each model's clip as a flat line) and the share of steps clipped,
 /// against epochs 1 to `until` (or as far as every seed of a model trained), mean over the seeds
 /// with a ±std band. Runs written before the gradient norms leave those two charts without them.
+/// On the loss and validation charts, means far outside the rest (a diverging epoch) are left
+/// out as gaps, and the chart's caption says how many ([`leave_out_outliers`]); the gradient
+/// norm's log axis shows them.
 ///
 /// # Errors
 /// [`Error::Usage`] for `until` 0; [`Error::Plot`] where no model has an epoch, no model has
@@ -180,13 +234,7 @@ pub fn plot_training_curves(
     if until == Some(0) {
         return Err(Error::Usage("--epochs 0: give at least one epoch".into()));
     }
-    struct Series {
-        label: String,
-        x: Vec<f64>,
-        y: [Vec<f64>; 4],
-        band: [Vec<f64>; 4],
-    }
-    let series: Vec<Series> = groups
+    let mut series: Vec<Series> = groups
         .iter()
         .map(|g| {
             let n = g.shared_epochs(until);
@@ -213,6 +261,12 @@ pub fn plot_training_curves(
     if series.is_empty() {
         return Err(plot_error("no run has a finished epoch"));
     }
+    let left_out: Vec<String> = (0..2)
+        .map(|k| match leave_out_outliers(&mut series, k) {
+            0 => String::new(),
+            n => format!("{n} mean values far beyond the axis left out"),
+        })
+        .collect();
     // A chart needs one finite point per curve: a model without gradient norms (metrics.csv
     // of an older version) is left out of the last two charts, not drawn as a gap.
     let has = |s: &Series, k: usize| s.y[k].iter().any(|v| v.is_finite());
@@ -269,7 +323,7 @@ pub fn plot_training_curves(
         .enumerate()
         .filter(|(_, c)| !c.is_empty())
         .map(|(k, c)| mts3_plots::Chart {
-            title: "",
+            title: left_out.get(k).map_or("", String::as_str),
             x_label: "epoch",
             y_label: names[k],
             curves: c,
@@ -371,6 +425,33 @@ mod tests {
                 clipped: Some(if g > 5.0 { 1.0 } else { 0.0 }),
             })
             .collect()
+    }
+
+    #[test]
+    fn a_diverging_epoch_is_left_out_and_the_rest_kept() {
+        let y: Vec<f64> = (0..20).map(|e| 10.0 - e as f64 * 0.5).collect();
+        let mut spiked = y.clone();
+        spiked[3] = 1e7;
+        // Chart 0 has the spike, chart 1 none.
+        let s = |y0: Vec<f64>| Series {
+            label: String::new(),
+            x: (1..=20).map(f64::from).collect(),
+            band: [vec![1e9; 20], vec![0.1; 20], vec![], vec![]],
+            y: [y0, y.clone(), vec![], vec![]],
+        };
+        let mut series = vec![s(spiked), s(y.clone())];
+        assert_eq!(leave_out_outliers(&mut series, 0), 1);
+        assert!(series[0].y[0][3].is_nan() && series[0].band[0][3].is_nan());
+        for e in (0..20).filter(|&e| e != 3) {
+            assert_eq!(series[0].y[0][e], y[e]);
+            assert_eq!(series[1].y[0][e], y[e]);
+            // The bands of 10⁹ end inside the axis (the values' spread of about 8, seven times).
+            let b = series[1].band[0][e];
+            assert!((0.0..60.0).contains(&b), "{b}");
+        }
+        // Nothing far out: nothing left out, the bands as they were.
+        assert_eq!(leave_out_outliers(&mut series, 1), 0);
+        assert!(series[1].band[1].iter().all(|&b| b == 0.1));
     }
 
     #[test]
