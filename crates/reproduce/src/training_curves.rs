@@ -219,7 +219,7 @@ fn leave_out_outliers(series: &mut [Series], k: usize) -> usize {
 /// against epochs 1 to `until` (or as far as every seed of a model trained), mean over the seeds
 /// with a ±std band. Runs written before the gradient norms leave those two charts without them.
 /// On the loss and validation charts, means far outside the rest (a diverging epoch) are left
-/// out as gaps, and the chart's caption says how many ([`leave_out_outliers`]); the gradient
+/// out as gaps, and the chart's caption says how many; the gradient
 /// norm's log axis shows them.
 ///
 /// # Errors
