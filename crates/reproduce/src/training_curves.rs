@@ -8,22 +8,15 @@
 use std::path::{Path, PathBuf};
 
 use mts3_run::error::{Error, Result};
-use mts3_run::run::{CONFIG_FILE, METRICS_FILE};
+use mts3_run::run::{CONFIG_FILE, METRICS_FILE, METRICS_HEADER};
 
 use crate::curves::mean_std;
 
-/// `metrics.csv`'s columns, in order; a file written before the gradient norms has the first
-/// five only.
-const COLUMNS: [&str; 8] = [
-    "epoch",
-    "train_nll",
-    "val_nll",
-    "val_coverage_90",
-    "elapsed_s",
-    "grad_norm_mean",
-    "grad_norm_max",
-    "clipped",
-];
+/// `metrics.csv`'s columns, in order (`METRICS_HEADER`); a file written before the gradient
+/// norms has the first five only.
+fn columns() -> Vec<&'static str> {
+    METRICS_HEADER.split(',').collect()
+}
 
 /// One row of `metrics.csv`.
 #[derive(Debug, Clone, PartialEq)]
@@ -55,8 +48,9 @@ pub fn read_metrics(dir: &Path) -> Result<Vec<EpochRow>> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let width = header.len();
-    if !(width == 5 || width == 8) || header[..] != COLUMNS[..width] {
-        return Err(bad(1, format!("the header is not `{}`", COLUMNS.join(","))));
+    let columns = columns();
+    if !(width == 5 || width == 8) || header[..] != columns[..width] {
+        return Err(bad(1, format!("the header is not `{METRICS_HEADER}`")));
     }
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate() {
@@ -67,7 +61,7 @@ pub fn read_metrics(dir: &Path) -> Result<Vec<EpochRow>> {
         }
         let num = |k: usize| -> Result<f64> {
             f[k].parse::<f64>()
-                .map_err(|_| bad(n, format!("{}: `{}` is not a number", COLUMNS[k], f[k])))
+                .map_err(|_| bad(n, format!("{}: `{}` is not a number", columns[k], f[k])))
         };
         let epoch = f[0]
             .parse::<usize>()
@@ -354,7 +348,7 @@ mod tests {
             &path,
             format!(
                 "{}\n1,7.5,6.2,0.98,2.600,49.9,124.8,1\n2,5.5,4,0.9,5.1,23.6,59.2,0.5\n",
-                COLUMNS.join(",")
+                METRICS_HEADER
             ),
         )
         .unwrap();
@@ -366,19 +360,23 @@ mod tests {
         // Before the gradient norms: five columns, no norms.
         std::fs::write(
             &path,
-            format!("{}\n0,7.5,6.2,0.98,2.600\n", COLUMNS[..5].join(",")),
+            format!("{}\n0,7.5,6.2,0.98,2.600\n", columns()[..5].join(",")),
         )
         .unwrap();
         let rows = read_metrics(&dir).unwrap();
         assert_eq!((rows[0].epoch, rows[0].grad_norm_mean), (0, None));
         std::fs::write(
             &path,
-            format!("{}\n1,7.5,x,0.98,2.6\n", COLUMNS[..5].join(",")),
+            format!("{}\n1,7.5,x,0.98,2.6\n", columns()[..5].join(",")),
         )
         .unwrap();
         let e = read_metrics(&dir).unwrap_err().to_string();
         assert!(e.contains("line 2") && e.contains("val_nll: `x`"), "{e}");
-        std::fs::write(&path, format!("{}\n1,7.5,6,0.98\n", COLUMNS[..5].join(","))).unwrap();
+        std::fs::write(
+            &path,
+            format!("{}\n1,7.5,6,0.98\n", columns()[..5].join(",")),
+        )
+        .unwrap();
         let e = read_metrics(&dir).unwrap_err().to_string();
         assert!(
             e.contains("line 2") && e.contains("4 fields, expected 5"),

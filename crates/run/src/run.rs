@@ -112,10 +112,12 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
     write_atomic(path, text.as_bytes())
 }
 
+/// The header of `metrics.csv` (the module docs' table says what each column holds).
+pub const METRICS_HEADER: &str =
+    "epoch,train_nll,val_nll,val_coverage_90,elapsed_s,grad_norm_mean,grad_norm_max,clipped";
+
 fn metrics_csv(logs: &[EpochLog]) -> String {
-    let mut s = String::from(
-        "epoch,train_nll,val_nll,val_coverage_90,elapsed_s,grad_norm_mean,grad_norm_max,clipped\n",
-    );
+    let mut s = format!("{METRICS_HEADER}\n");
     for e in logs {
         s.push_str(&format!(
             "{},{},{},{},{:.3},{},{},{}\n",
