@@ -23,7 +23,7 @@
 //! | slow predict, optional abstract action (ablation §6.3) | §4–5 | [`task_predict_general`] | [`task_predict_general_backward`] |
 //! | memoryless ablation (§6.3): `H = I`, diagonal covariance | §6.3 | [`diagonal_observation_update`], [`diagonal_set_update`], [`diagonal_projection`] | [`diagonal_observation_update_backward`], [`diagonal_set_update_backward`], [`diagonal_projection_backward`] |
 //! | locally linear (RKN) predict | RKN §3.2, HiP-RSSM | [`mixed_transition_predict`] | [`mixed_transition_predict_backward`] |
-//! | spectral radius of a transition, and the projection onto `ρ ≤ r` | `stable_transitions` | [`spectral_radius`], [`limit_spectral_radius`] | — |
+//! | spectral radius of a transition, and the projections onto `ρ ≤ r` | `stable_transitions` | [`spectral_radius`], [`limit_spectral_radius`], [`clip_eigenvalues`] | — |
 //! | batch-1 rows (streaming) | §2–5 | [`observation_update_row`], [`SetSums`], [`AggregationSums`], [`FastPredictTerm`], [`fast_predict_row`], [`task_predict_row`] (in two parts: [`task_predict_row_posterior`], [`task_predict_row_rest`]) over [`RowTransition`]s; the packed product [`RowProduct`] | — |
 //!
 //! Key equations (element-wise per latent dimension):
@@ -118,8 +118,9 @@ pub use row::{
 pub use row_product::RowProduct;
 pub use set_update::{set_update, set_update_backward, set_update_precision_form};
 pub use stability::{
-    STABLE_RADIUS, covariance_map_radius, limit_factorized_transition, limit_spectral_norm,
-    limit_spectral_radius, spectral_norm, spectral_radius,
+    STABLE_RADIUS, clip_eigenvalues, clip_factorized_transition, covariance_map_radius,
+    limit_factorized_transition, limit_spectral_norm, limit_spectral_radius, spectral_norm,
+    spectral_radius,
 };
 pub use task_term::{TaskTerm, task_term_backward_input, task_term_backward_params};
 pub use transition::{FactorizedTransition, TransitionGrad};

@@ -98,6 +98,85 @@ pub fn limit_spectral_radius<T: Real>(m: &mut [T], n: usize, max_radius: f64) ->
     Ok(rho)
 }
 
+/// Pulls every eigenvalue of the row-major `n × n` matrix `m` with `|λ| > max_radius` onto the
+/// circle `|λ| = max_radius` (its argument kept), in place, and leaves the other eigenvalues and
+/// every eigenvector as they are. Returns the radius before.
+///
+/// With `M = V Λ V⁻¹` (faer's eigendecomposition, in `f64`), the result is
+/// `M' = M + Σ_{|λᵢ| > r} (λᵢ·r/|λᵢ| − λᵢ) vᵢ wᵢᵀ` (`vᵢ` a column of `V`, `wᵢᵀ` a row of `V⁻¹`):
+/// the modes inside the circle are not touched, where [`limit_spectral_radius`] shrinks all of
+/// them by the same factor (a transition with many modes just above `r` loses every slower mode
+/// to the one that crossed). Conjugate pairs move together, so `M'` is real (its imaginary
+/// rounding is dropped). Where `V` is too ill-conditioned for the correction to land inside the
+/// circle after rounding (a nearly defective `M`), the result is rescaled by `r / ρ(M')` as
+/// [`limit_spectral_radius`] would, so `ρ(M') ≤ max_radius` holds for every input.
+///
+/// # Errors
+/// Those of [`spectral_radius`]; [`BeliefError::NotPositive`] unless `max_radius > 0` and finite.
+///
+/// # Example
+/// ```
+/// use mts3_belief::{clip_eigenvalues, spectral_radius};
+/// // Eigenvalues 1.2 and 0.5: the first is pulled to 0.9, the second stays.
+/// let mut m = [1.2f64, 1.0, 0.0, 0.5];
+/// let before = clip_eigenvalues(&mut m, 2, 0.9).unwrap();
+/// assert!((before - 1.2).abs() < 1e-9);
+/// assert!((spectral_radius(&m, 2).unwrap() - 0.9).abs() < 1e-9);
+/// assert!((m[0] * m[3] - m[1] * m[2] - 0.45).abs() < 1e-9); // det = 0.9 · 0.5
+/// ```
+pub fn clip_eigenvalues<T: Real>(m: &mut [T], n: usize, max_radius: f64) -> Result<f64> {
+    if !(max_radius > 0.0 && max_radius.is_finite()) {
+        return Err(BeliefError::NotPositive {
+            what: "max_radius",
+            value: max_radius,
+        });
+    }
+    let rho = spectral_radius(m, n)?;
+    if rho <= max_radius {
+        return Ok(rho);
+    }
+    let b: Vec<f64> = m.iter().map(|v| v.to_f64()).collect();
+    let clipped = clipped_eigenvalues(&b, n, max_radius);
+    match clipped {
+        Some(out) => m
+            .iter_mut()
+            .zip(&out)
+            .for_each(|(v, &o)| *v = T::from_f64(o)),
+        // The decomposition failed or gave no finite correction: the rescale alone.
+        None => {
+            limit_spectral_radius(m, n, max_radius)?;
+            return Ok(rho);
+        }
+    }
+    limit_spectral_radius(m, n, max_radius)?;
+    Ok(rho)
+}
+
+/// `M'` of [`clip_eigenvalues`] for the finite row-major `b`, or `None` where faer's
+/// eigendecomposition does not converge or the correction is not finite.
+fn clipped_eigenvalues(b: &[f64], n: usize, r: f64) -> Option<Vec<f64>> {
+    use faer::linalg::solvers::DenseSolveCore;
+    let evd = faer::MatRef::from_row_major_slice(b, n, n).eigen().ok()?;
+    let (v, s) = (evd.U(), evd.S());
+    let v_inv = v.partial_piv_lu().inverse();
+    let mut out = b.to_vec();
+    for k in 0..n {
+        let lambda = s[k];
+        let modulus = lambda.norm();
+        if modulus <= r {
+            continue;
+        }
+        let d = lambda * (r / modulus - 1.0);
+        for i in 0..n {
+            let vd = v[(i, k)] * d;
+            for j in 0..n {
+                out[i * n + j] += (vd * v_inv[(k, j)]).re;
+            }
+        }
+    }
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
 /// The radius below which a run's stable transitions hold every transition (MTS3's `A` and `X`,
 /// the RKN's and HiP-RSSM's bases): strictly below 1, so that an open loop under bounded inputs
 /// stays bounded for any horizon. At exactly 1 a constant input is integrated (the mean grows
@@ -185,7 +264,7 @@ pub fn covariance_map_radius<T: Real>(m: &[T], latent: usize, diagonal: bool) ->
 /// Rescales the factorized transition `m` (row-major `2·latent × 2·latent`) in place so that
 /// both its mean map and its covariance map contract: `ρ(M) ≤ max_radius` and
 /// [`covariance_map_radius`] `≤ max_radius²`, by one factor (`W(sM) = s² W(M)`). Returns the two
-/// radii before.
+/// radii: `ρ(M)` before and `ρ(W)` after the mean map's rescale.
 ///
 /// # Errors
 /// Those of [`limit_spectral_radius`] and [`covariance_map_radius`].
@@ -196,12 +275,44 @@ pub fn limit_factorized_transition<T: Real>(
     max_radius: f64,
 ) -> Result<(f64, f64)> {
     let rho = limit_spectral_radius(m, 2 * latent, max_radius)?;
+    let rho_w = limit_covariance_map(m, latent, diagonal, max_radius)?;
+    Ok((rho, rho_w))
+}
+
+/// [`limit_factorized_transition`] with the mean map's eigenvalues outside the circle clipped
+/// ([`clip_eigenvalues`]) instead of the whole matrix rescaled: `ρ(M) ≤ max_radius` with the
+/// modes inside the circle kept. Where the covariance map still exceeds `max_radius²` (clipping
+/// can raise it: the factorization's `W` does not follow `M`'s eigenvalues), `M` is then
+/// rescaled by `max_radius / √ρ(W)` as there, since only a common factor scales `W` exactly
+/// (`W(sM) = s² W(M)`). Returns `ρ(M)` before and `ρ(W)` after the clip.
+///
+/// # Errors
+/// Those of [`clip_eigenvalues`] and [`covariance_map_radius`].
+pub fn clip_factorized_transition<T: Real>(
+    m: &mut [T],
+    latent: usize,
+    diagonal: bool,
+    max_radius: f64,
+) -> Result<(f64, f64)> {
+    let rho = clip_eigenvalues(m, 2 * latent, max_radius)?;
+    let rho_w = limit_covariance_map(m, latent, diagonal, max_radius)?;
+    Ok((rho, rho_w))
+}
+
+/// Rescales `m` so that [`covariance_map_radius`] `≤ max_radius²` (which also shrinks `ρ(M)`);
+/// returns the radius before.
+fn limit_covariance_map<T: Real>(
+    m: &mut [T],
+    latent: usize,
+    diagonal: bool,
+    max_radius: f64,
+) -> Result<f64> {
     let rho_w = covariance_map_radius(m, latent, diagonal)?;
     if rho_w > max_radius * max_radius {
         let s = T::from_f64(max_radius / rho_w.sqrt());
         m.iter_mut().for_each(|v| *v *= s);
     }
-    Ok((rho, rho_w))
+    Ok(rho_w)
 }
 
 #[cfg(test)]

@@ -3,7 +3,10 @@
 //! and scaled rotations `r·[[cos θ, −sin θ], [sin θ, cos θ]]` on its diagonal, arbitrary entries
 //! above) and `L` a random unit lower triangular matrix, inverted densely here in `f64`.
 
-use mts3_belief::{limit_spectral_radius, spectral_radius};
+use mts3_belief::{
+    clip_eigenvalues, clip_factorized_transition, covariance_map_radius, limit_spectral_radius,
+    spectral_radius,
+};
 use proptest::prelude::*;
 
 /// `(A, ρ)`: an `n × n` matrix (`n = 2·pairs + singles`) and its spectral radius.
@@ -119,6 +122,128 @@ proptest! {
             prop_assert_eq!(&a, &b);
         }
     }
+}
+
+/// The known eigenvalues of `known`'s matrix, as `(re, im)`.
+fn eigenvalues(pairs: &[(f64, f64)], singles: &[f64]) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for &(r, th) in pairs {
+        out.push((r * th.cos(), r * th.sin()));
+        out.push((r * th.cos(), -r * th.sin()));
+    }
+    out.extend(singles.iter().map(|&v| (v, 0.0)));
+    out
+}
+
+fn matmul(a: &[f64], b: &[f64], n: usize) -> Vec<f64> {
+    let mut o = vec![0.0; n * n];
+    for i in 0..n {
+        for k in 0..n {
+            for j in 0..n {
+                o[i * n + j] += a[i * n + k] * b[k * n + j];
+            }
+        }
+    }
+    o
+}
+
+/// `Σᵢ λᵢᵏ` (real: the eigenvalues come in conjugate pairs).
+fn power_sum(eig: &[(f64, f64)], k: usize) -> f64 {
+    eig.iter()
+        .map(|&(re, im)| {
+            let (mut pr, mut pi) = (1.0, 0.0);
+            for _ in 0..k {
+                (pr, pi) = (pr * re - pi * im, pr * im + pi * re);
+            }
+            pr
+        })
+        .sum()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Against the eigenvalues known by construction: `tr(M'ᵏ) = Σ λ'ᵢᵏ` for `k = 1 … n` (the
+    /// power sums fix the whole multiset, Newton's identities) with `λ' = λ·r/|λ|` outside the
+    /// circle and `λ` inside, and `M M' = M' M` (for distinct eigenvalues: the same
+    /// eigenvectors).
+    #[test]
+    fn clip_moves_only_the_eigenvalues_outside_the_circle(
+        pairs in prop::collection::vec((0.05f64..1.5, 0.3f64..2.8), 0..3),
+        singles in prop::collection::vec(-1.5f64..1.5, 1..4),
+        upper in prop::collection::vec(-0.5f64..0.5, 1..8),
+        lower in prop::collection::vec(-0.5f64..0.5, 1..8),
+        bound in 0.5f64..1.2,
+    ) {
+        let eig = eigenvalues(&pairs, &singles);
+        // Distinct eigenvalues, apart from the circle: a well-conditioned eigenbasis.
+        for (i, a) in eig.iter().enumerate() {
+            prop_assume!(((a.0 * a.0 + a.1 * a.1).sqrt() - bound).abs() > 1e-3);
+            for b in &eig[i + 1..] {
+                prop_assume!(((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt() > 0.05);
+            }
+        }
+        let (a, n, rho) = known(&pairs, &singles, &upper, &lower);
+        let mut b = a.clone();
+        let before = clip_eigenvalues(&mut b, n, bound).unwrap();
+        prop_assert!((before - rho).abs() <= 1e-6 * rho.max(1e-3));
+        let after = spectral_radius(&b, n).unwrap();
+        prop_assert!(after <= bound * (1.0 + 1e-9), "after {after}, bound {bound}");
+        let want: Vec<(f64, f64)> = eig
+            .iter()
+            .map(|&(re, im)| {
+                let r = (re * re + im * im).sqrt();
+                if r > bound { (re * bound / r, im * bound / r) } else { (re, im) }
+            })
+            .collect();
+        let mut p = b.clone();
+        for k in 1..=n {
+            let tr: f64 = (0..n).map(|i| p[i * n + i]).sum();
+            let expected = power_sum(&want, k);
+            prop_assert!(
+                (tr - expected).abs() <= 1e-6 * (1.0 + power_sum(&eig.iter().map(|&(re, im)| ((re * re + im * im).sqrt(), 0.0)).collect::<Vec<_>>(), k)),
+                "tr(M'^{k}) = {tr}, expected {expected}"
+            );
+            p = matmul(&p, &b, n);
+        }
+        let (ab, ba) = (matmul(&a, &b, n), matmul(&b, &a, n));
+        for (x, y) in ab.iter().zip(&ba) {
+            prop_assert!((x - y).abs() <= 1e-8 * (1.0 + x.abs()), "M M' ≠ M' M");
+        }
+        if rho <= bound {
+            prop_assert_eq!(&a, &b);
+        }
+    }
+
+    /// The bound holds for every input, the `f32` matrices a model holds and nearly defective
+    /// ones among them (the rescale behind the clip catches what rounding leaves outside), and
+    /// the factorized form bounds the covariance map too.
+    #[test]
+    fn clip_holds_the_bound_for_any_matrix(
+        entries in prop::collection::vec(-1.5f32..1.5, 16),
+        bound in 0.5f64..1.2,
+        diagonal in any::<bool>(),
+    ) {
+        let mut m = entries.clone();
+        clip_eigenvalues(&mut m, 4, bound).unwrap();
+        prop_assert!(spectral_radius(&m, 4).unwrap() <= bound * (1.0 + 1e-6));
+        let mut f = entries;
+        clip_factorized_transition(&mut f, 2, diagonal, bound).unwrap();
+        prop_assert!(spectral_radius(&f, 4).unwrap() <= bound * (1.0 + 1e-6));
+        prop_assert!(covariance_map_radius(&f, 2, diagonal).unwrap() <= bound * bound * (1.0 + 1e-6));
+    }
+}
+
+#[test]
+fn clip_of_a_jordan_block_holds_the_bound() {
+    // Defective: one eigenvalue 1.2 of multiplicity 3, one eigenvector.
+    let mut m = [1.2f64, 1.0, 0.0, 0.0, 1.2, 1.0, 0.0, 0.0, 1.2];
+    let before = clip_eigenvalues(&mut m, 3, 0.9).unwrap();
+    assert!((before - 1.2).abs() < 1e-6, "{before}");
+    let after = spectral_radius(&m, 3).unwrap();
+    assert!(after <= 0.9 * (1.0 + 1e-9), "{after}");
+    assert!(clip_eigenvalues(&mut [1.0f64], 1, -1.0).is_err());
+    assert!(clip_eigenvalues(&mut [f64::NAN], 1, 0.9).is_err());
 }
 
 #[test]

@@ -87,3 +87,48 @@ def test_the_table_names_every_run(cli, tmp_path):
     assert f"| {len(val)} |" in row[0]
     # Patience 1000 never stops it; the limit of 40 epochs does.
     assert row[0].rstrip(" |").split(" | ")[-1].startswith("40 (")
+
+
+SPECTRA = ROOT / "examples" / "python" / "transition_spectra.py"
+
+
+def _spectra(*args):
+    return subprocess.run(
+        [sys.executable, str(SPECTRA), *map(str, args)], capture_output=True, text=True
+    )
+
+
+def _rho(out, run, name):
+    rows = [line for line in out.splitlines() if line.startswith(f"| {run} | {name} |")]
+    assert len(rows) == 1, out
+    return float(rows[0].split(" | ")[2])
+
+
+def test_transition_spectra_reads_the_bound_a_config_asks_for(cli, tmp_path):
+    """A stable run's transitions (either projection) are inside 0.9999; the paper's initial
+    `A` has radius √1.04 per step, and two epochs do not bring it inside 1."""
+    runs = {}
+    for name, keys in [
+        ("rescale", ""),
+        ("clip", 'stable_projection = "clip_eigenvalues"\n'),
+        ("paper", "stable_transitions = false\n"),
+    ]:
+        text = TINY_TOML.replace("[model]\n", f"[model]\n{keys}")
+        cfg = tmp_path / f"{name}.toml"
+        cfg.write_text(text)
+        runs[name] = tmp_path / name
+        subprocess.run(
+            [cli, "train", "--config", str(cfg), "--out", str(runs[name]), "--quiet"],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+    done = _spectra(*runs.values(), "--above", "0.5")
+    assert done.returncode == 0, done.stderr
+    for name in ["rescale", "clip"]:
+        for t in ["fast.A", "level1.X"]:
+            assert _rho(done.stdout, runs[name], t) <= 0.9999 + 1e-6
+    assert _rho(done.stdout, runs["paper"], "fast.A") > 1.0
+    # Not a run folder: one line on stderr, exit 1.
+    bad = _spectra(tmp_path / "missing")
+    assert bad.returncode == 1 and bad.stderr.count("\n") == 1, bad.stderr

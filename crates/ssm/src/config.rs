@@ -24,6 +24,21 @@ pub enum CouplingInit {
     SameAsTransition,
 }
 
+/// How `stable_transitions` brings a transition whose spectral radius crossed
+/// [`STABLE_RADIUS`](crate::stable::STABLE_RADIUS) back inside it (docs/math.md §11). Not the
+/// paper's (it has no bound).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StableProjection {
+    /// Every entry times `r / ρ` ([`mts3_belief::limit_factorized_transition`]): all
+    /// eigenvalues shrink by one factor (default).
+    #[default]
+    Rescale,
+    /// Only the eigenvalues outside the circle are pulled onto it, the others and every
+    /// eigenvector kept ([`mts3_belief::clip_factorized_transition`]).
+    ClipEigenvalues,
+}
+
 /// Behaviours of the authors' public PyTorch code that differ from the paper (docs/math.md §17).
 /// Every field defaults to `false` (= the paper); [`Compat::public_code`] turns all on.
 ///
@@ -109,6 +124,10 @@ fn is_true(b: &bool) -> bool {
     *b
 }
 
+fn is_rescale(p: &StableProjection) -> bool {
+    *p == StableProjection::Rescale
+}
+
 /// The model's shape and hyperparameters.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -154,6 +173,11 @@ pub struct ModelConfig {
     /// steps). Always written, so that every file records the choice; a file of an older
     /// version without it (written only when on) means `false`, the serde default.
     pub stable_transitions: bool,
+    /// How `stable_transitions` projects a transition back inside the bound (default
+    /// [`StableProjection::Rescale`]; written to config files only when another). Refused
+    /// without `stable_transitions`, where it would do nothing.
+    #[serde(skip_serializing_if = "is_rescale")]
+    pub stable_projection: StableProjection,
     /// Public-code behaviours.
     pub compat: Compat,
     /// Action abstraction (paper §4.2, default `true`). `false` is the paper's ablation (§6.3,
@@ -228,6 +252,7 @@ impl Default for ModelConfig {
             truncate_gradients: true,
             tbptt: 0,
             stable_transitions: false,
+            stable_projection: StableProjection::Rescale,
             compat: Compat::default(),
             action_abstraction: true,
             memory: true,
@@ -308,6 +333,12 @@ impl ModelConfig {
             return Err(bad(
                 "initial_variance",
                 "must exceed 1 with compat.initial_cov_ul_one (σu·σl > σs² = 1)",
+            ));
+        }
+        if !self.stable_transitions && self.stable_projection != StableProjection::Rescale {
+            return Err(bad(
+                "stable_projection",
+                "needs stable_transitions = true: without it no transition is projected",
             ));
         }
         if !self.action_abstraction {

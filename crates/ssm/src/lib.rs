@@ -56,7 +56,7 @@ pub mod model;
 pub mod stable;
 pub mod stream;
 
-pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig};
+pub use config::{CheckedModelConfig, Compat, CouplingInit, ModelConfig, StableProjection};
 pub use filter::{
     ActionInputs, Divergence, FastFilter, FastFilterInputs, FastFilterOutputs, SlowFilter,
     SlowFilterInputs, SlowFilterOutputs, TaskInputs,

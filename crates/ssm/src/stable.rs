@@ -2,6 +2,7 @@
 //! bounded for any horizon, applied to the fast `A` and every slow `X` after initialisation and
 //! after every optimiser step ([`crate::Mts3::limit_transitions`]).
 
+use crate::StableProjection;
 use mts3_kernels::Real;
 use mts3_train::Result;
 
@@ -23,9 +24,26 @@ pub use mts3_belief::STABLE_RADIUS;
 /// 20 000 random 4 × 4 matrices rescaled to `ρ(M) = 1`, `ρ(W)` reached 18. `W(sM) = s² W(M)`,
 /// so one factor `s = min(r / ρ(M), r / √ρ(W))` bounds both.
 ///
+/// `projection` says how the mean map is brought inside the bound: by that factor too
+/// ([`StableProjection::Rescale`]), or by moving only its eigenvalues outside the circle
+/// ([`StableProjection::ClipEigenvalues`]); the covariance map, where it still exceeds `r²`,
+/// by the common factor in both.
+///
 /// # Errors
 /// [`ModelError::Belief`](mts3_train::ModelError::Belief) for a non-finite entry or a matrix of another size.
-pub fn limit_transition<T: Real>(matrix: &mut [T], m: usize, memory: bool) -> Result<()> {
-    mts3_belief::limit_factorized_transition(matrix, m, !memory, STABLE_RADIUS)?;
+pub fn limit_transition<T: Real>(
+    matrix: &mut [T],
+    m: usize,
+    memory: bool,
+    projection: StableProjection,
+) -> Result<()> {
+    match projection {
+        StableProjection::Rescale => {
+            mts3_belief::limit_factorized_transition(matrix, m, !memory, STABLE_RADIUS)?;
+        }
+        StableProjection::ClipEigenvalues => {
+            mts3_belief::clip_factorized_transition(matrix, m, !memory, STABLE_RADIUS)?;
+        }
+    }
     Ok(())
 }

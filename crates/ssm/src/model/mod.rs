@@ -221,9 +221,9 @@ impl<T: Real> Mts3<T> {
         Ok(model)
     }
 
-    /// With `stable_transitions`, rescales the fast `A` and every slow level's `X` in place so
-    /// that each is stable by construction ([`crate::stable::limit_transition`]); without it,
-    /// does nothing.
+    /// With `stable_transitions`, projects the fast `A` and every slow level's `X` in place (by
+    /// the config's [`StableProjection`](crate::StableProjection)) so that each is stable by
+    /// construction ([`crate::stable::limit_transition`]); without it, does nothing.
     /// [`Mts3::new`] calls it on the initial parameters and training after every optimiser
     /// step (see [`ModelConfig::stable_transitions`](crate::ModelConfig::stable_transitions)).
     ///
@@ -233,13 +233,17 @@ impl<T: Real> Mts3<T> {
         if !self.config.stable_transitions {
             return Ok(());
         }
-        let (m, memory) = (self.config.latent, self.config.memory);
+        let (m, memory, projection) = (
+            self.config.latent,
+            self.config.memory,
+            self.config.stable_projection,
+        );
         let ids: Vec<ParamId> = std::iter::once(self.fast.a)
             .chain(self.slow.iter().map(|l| l.x))
             .collect();
         for id in ids {
             let t = self.store.value_mut(id)?;
-            crate::stable::limit_transition(t.as_mut_slice(), m, memory)?;
+            crate::stable::limit_transition(t.as_mut_slice(), m, memory, projection)?;
         }
         Ok(())
     }
