@@ -136,18 +136,13 @@ pub fn clip_eigenvalues<T: Real>(m: &mut [T], n: usize, max_radius: f64) -> Resu
         return Ok(rho);
     }
     let b: Vec<f64> = m.iter().map(|v| v.to_f64()).collect();
-    let clipped = clipped_eigenvalues(&b, n, max_radius);
-    match clipped {
-        Some(out) => m
-            .iter_mut()
+    if let Some(out) = clipped_eigenvalues(&b, n, max_radius) {
+        m.iter_mut()
             .zip(&out)
-            .for_each(|(v, &o)| *v = T::from_f64(o)),
-        // The decomposition failed or gave no finite correction: the rescale alone.
-        None => {
-            limit_spectral_radius(m, n, max_radius)?;
-            return Ok(rho);
-        }
+            .for_each(|(v, &o)| *v = T::from_f64(o));
     }
+    // Catches what rounding left outside the circle; where the decomposition failed (`m`
+    // unchanged), it is the whole projection.
     limit_spectral_radius(m, n, max_radius)?;
     Ok(rho)
 }
