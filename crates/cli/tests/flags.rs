@@ -198,3 +198,29 @@ fn config_prints_what_train_would_use_and_seq_len_overrides_it() {
         .arg(dir.join("run")));
     assert_error(&o, &["--seq-len 0", "at least 1"]);
 }
+
+#[test]
+fn a_stable_projection_without_stable_transitions_or_of_no_kind_is_refused_by_its_key() {
+    let dir = tmp("flags-projection");
+    let cfg = dir.join("tiny.toml");
+    for (keys, needles) in [
+        (
+            "stable_transitions = false\nstable_projection = \"clip_eigenvalues\"\n",
+            &["stable_projection", "needs stable_transitions = true"][..],
+        ),
+        (
+            "stable_projection = \"clip\"\n",
+            &["unknown variant `clip`", "stable_projection"][..],
+        ),
+    ] {
+        std::fs::write(&cfg, TINY.replace("[model]\n", &format!("[model]\n{keys}"))).unwrap();
+        let out = dir.join("run");
+        let o = run(bin()
+            .args(["train", "--quiet", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out));
+        assert_error(&o, needles);
+        assert!(!out.exists(), "{keys}: a refused config wrote the run");
+    }
+}
