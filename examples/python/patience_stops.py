@@ -6,6 +6,9 @@ last_stage_epoch` in crates/data/src/mask.rs). Training does not depend on the p
 run trained longer (with `--minutes`, or `patience = 0`) shows where each patience would have
 stopped it, which epoch it would have selected, and how much better the validation NLL became
 afterwards: whether the rule found convergence or a plateau of a noisy validation split.
+`--fraction F` grows each patience with the epochs trained, as `[train] patience_fraction`
+does (`TrainConfig::patience_at`): a stop needs `max(patience, ceil(F * epochs trained))` epochs
+without a better validation NLL.
 Where the run's curve.csv (`mts3 train --curve`) scored the selected model, its test RMSE and
 NLL are printed too: the scores the run with that patience would have reported. `--max-epochs`
 adds the convergence budget's cap (the preset's epochs). Standard library only (Python 3.11:
@@ -13,12 +16,14 @@ tomllib).
 
     python examples/python/patience_stops.py runs/mts3-seed0 runs/gru-seed0 --patience 20,50,100 \
         --max-epochs 500
+    python examples/python/patience_stops.py runs/mts3-seed0 --patience 20 --fraction 0.5
 
 `--zero-based` reads metrics.csv files written before epochs were numbered from 1 there (the
 stop epochs are printed numbered from 1 either way).
 """
 import argparse
 import csv
+import math
 import os
 import tomllib
 
@@ -61,14 +66,20 @@ def read_run(run):
     return stage, val, seconds, curve
 
 
-def stop(val, stage, patience, max_epochs):
+def patience_at(patience, fraction, done):
+    """`TrainConfig::patience_at`: the patience after `done` epochs, grown by `fraction` (the
+    tolerance keeps 0.1 * 30 at 3, as the Rust code does)."""
+    return max(patience, math.ceil(fraction * done - 1e-9))
+
+
+def stop(val, stage, patience, max_epochs, fraction=0.0):
     """(epochs done at the stop, the selected epoch), both from 1; None if the run never stops."""
     best, best_done = None, 0
     for i, v in enumerate(val):
         done = i + 1
         if best is None or v < best:
             best, best_done = v, done
-        if done - best_done >= patience and done - stage >= patience:
+        if done - best_done >= patience_at(patience, fraction, done) and done - stage >= patience:
             return done, best_done
         if max_epochs is not None and done >= max_epochs:
             return done, best_done
@@ -80,11 +91,17 @@ def main():
     p.add_argument("runs", nargs="+", help="run folders with config.toml and metrics.csv")
     p.add_argument("--patience", default="20,50,100,200")
     p.add_argument("--max-epochs", type=int, help="the epoch limit (none by default)")
+    p.add_argument("--fraction", type=float, default=0.0,
+                   help="grow each patience to this share of the epochs trained (0: fixed)")
     p.add_argument("--zero-based", action="store_true")
     a = p.parse_args()
     patiences = [int(x) for x in a.patience.split(",")]
+    if not 0.0 <= a.fraction < 1.0:
+        p.error(f"--fraction {a.fraction}: must be in [0, 1) (1 would never stop)")
+    grown = f" grown to {a.fraction} x epochs" if a.fraction > 0 else ""
     print("| run | epochs trained | best val NLL (epoch) | "
-          + " | ".join(f"patience {q}: stop (min), selected, val NLL; test RMSE, NLL" for q in patiences)
+          + " | ".join(f"patience {q}{grown}: stop (min), selected, val NLL; test RMSE, NLL"
+                       for q in patiences)
           + " |")
     print("|---|---:|---:|" + "---:|" * len(patiences))
     for run in a.runs:
@@ -94,7 +111,7 @@ def main():
         best = min(range(len(val)), key=val.__getitem__)
         cells = []
         for q in patiences:
-            s = stop(val, stage, q, a.max_epochs)
+            s = stop(val, stage, q, a.max_epochs, a.fraction)
             if s is None:
                 cells.append(f"not within {len(val)}")
                 continue

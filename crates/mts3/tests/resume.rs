@@ -267,3 +267,69 @@ fn the_report_says_which_stop_rule_ended_training() {
         assert_eq!(r.epochs.len(), (r.best_epoch + 2).max(last_stage + 1));
     }
 }
+
+/// The epochs trained when `cfg`'s patience (grown by `patience_fraction`) first holds on the
+/// validation NLLs `val` (the curriculum's last stage at epoch 0), or `None` before their end.
+fn patience_stop(val: &[f64], cfg: &TrainConfig) -> Option<usize> {
+    let (mut best, mut best_done) = (f64::INFINITY, 0);
+    for (i, &v) in val.iter().enumerate() {
+        let done = i + 1;
+        if v < best {
+            (best, best_done) = (v, done);
+        }
+        let grown = (cfg.patience_fraction * done as f64 - 1e-9).ceil() as usize;
+        if done - best_done >= cfg.patience.max(grown) {
+            return Some(done);
+        }
+    }
+    None
+}
+
+/// `patience_fraction` grows the patience with the epochs trained: the run ends at the first
+/// epoch with `max(patience, ⌈f · epochs⌉)` epochs since the best, later than the fixed
+/// patience alone would have ended the same epochs.
+#[test]
+fn a_growing_patience_ends_training_where_the_rule_says() {
+    use mts3::train::StopReason;
+    let (tr, va, _) = data();
+    let cfg = TrainConfig {
+        epochs: 40,
+        patience: 1,
+        patience_fraction: 0.75,
+        lr: 0.1,
+        curriculum_increment: 0.0,
+        ..train_config()
+    };
+    assert!(
+        cfg.stop_rule()
+            .contains("max(1, 0.75 × the epochs trained)")
+    );
+    let mut m = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
+    let r = train(&mut m, &tr, &va, &cfg, |_| {}).unwrap();
+    let val: Vec<f64> = r.epochs.iter().map(|e| e.val_nll).collect();
+    // Training does not depend on the patience: the fixed patience's stop lies in these epochs.
+    let fixed = patience_stop(
+        &val,
+        &TrainConfig {
+            patience_fraction: 0.0,
+            ..cfg.clone()
+        },
+    )
+    .expect("the fixed patience stops within the run: the test proves nothing");
+    match patience_stop(&val, &cfg) {
+        Some(done) => {
+            assert_eq!(r.stopped_by, StopReason::Patience);
+            assert_eq!(r.epochs.len(), done);
+        }
+        None => assert_eq!((r.stopped_by, r.epochs.len()), (StopReason::EpochLimit, 40)),
+    }
+    assert!(
+        r.epochs.len() > fixed,
+        "the grown patience ended at {} epochs, the fixed one at {fixed}",
+        r.epochs.len()
+    );
+    // The best epoch lies in the first quarter of the epochs trained (the rule at 0.75).
+    if r.stopped_by == StopReason::Patience {
+        assert!(4 * (r.best_epoch + 1) <= r.epochs.len(), "{r:?}");
+    }
+}

@@ -4,6 +4,7 @@ says where a patience would have ended a longer run, and a run trained with that
 
 import csv
 import importlib.util
+import math
 import subprocess
 import sys
 
@@ -19,11 +20,12 @@ def _script():
     return module
 
 
-def _train(cli, tmp_path, name, patience):
+def _train(cli, tmp_path, name, patience, fraction=0.0):
     # A curriculum whose last stage starts at epoch 6 (0.05, 0.15, 0.25, 0.35 every 2 epochs).
+    grown = f"patience_fraction = {fraction}\n" if fraction else ""
     train = (
         "[train]\nepochs = 40\nbatch_size = 8\n"
-        f"patience = {patience}\ncurriculum_start = 0.05\ncurriculum_increment = 0.1\n"
+        f"patience = {patience}\n{grown}curriculum_start = 0.05\ncurriculum_increment = 0.1\n"
         "curriculum_every = 2\ncurriculum_max = 0.35\n"
     )
     text = TINY_TOML.replace("[train]\nepochs = 2\nbatch_size = 8\n", train)
@@ -72,6 +74,25 @@ def test_a_patience_run_stops_where_the_script_says(cli, tmp_path):
     assert short_val == long_val[:done]
     # The epoch limit stops a run that patience would not.
     assert s.stop(val, stage, 10**6, 12) == (12, 1 + min(range(12), key=val.__getitem__))
+
+
+def test_a_growing_patience_run_stops_where_the_script_says(cli, tmp_path):
+    s = _script()
+    long_run, long_val = _train(cli, tmp_path, "long", 0)
+    stage, val, _, _ = s.read_run(long_run)
+    patience, fraction = 2, 0.9
+    fixed = s.stop(val, stage, patience, None)
+    grown = s.stop(val, stage, patience, None, fraction)
+    assert fixed is not None, "the fixed patience never stops: the test proves nothing"
+    _, short_val = _train(cli, tmp_path, "grown", patience, fraction)
+    if grown is None:
+        assert len(short_val) == 40
+        return
+    done, selected = grown
+    assert done > fixed[0], (fixed, grown)
+    assert done - selected >= max(patience, math.ceil(fraction * done))
+    assert len(short_val) == done, (grown, short_val)
+    assert short_val == long_val[:done]
 
 
 def test_the_table_names_every_run(cli, tmp_path):

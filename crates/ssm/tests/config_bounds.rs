@@ -160,6 +160,30 @@ fn training_settings_are_checked_once_with_the_config_s_names() {
             },
             "curriculum_start",
         ),
+        // A fraction of 1 would never stop; one without a least patience would stop at once.
+        (
+            TrainConfig {
+                patience: 20,
+                patience_fraction: 1.0,
+                ..TrainConfig::default()
+            },
+            "patience_fraction",
+        ),
+        (
+            TrainConfig {
+                patience: 20,
+                patience_fraction: f64::NAN,
+                ..TrainConfig::default()
+            },
+            "patience_fraction",
+        ),
+        (
+            TrainConfig {
+                patience_fraction: 0.5,
+                ..TrainConfig::default()
+            },
+            "patience_fraction",
+        ),
     ] {
         match cfg.check() {
             Err(ModelError::Config { field, .. }) => assert_eq!(field, key),

@@ -57,6 +57,14 @@ pub struct TrainConfig {
     /// the first epoch of the curriculum's last stage (epoch 70 under the paper's curriculum):
     /// before it the masked share still rises, and the validation NLL with it.
     pub patience: usize,
+    /// A patience that grows with training (0 = `patience` alone): stop only after
+    /// `max(patience, ⌈patience_fraction · epochs trained⌉)` epochs without a better
+    /// validation NLL ([`patience_at`](Self::patience_at)), so that a plateau must last a share
+    /// of the run before it ends it. With 0.5 a run ends once its best epoch lies in the first
+    /// half of its epochs. In `[0, 1)`, and needs `patience ≥ 1` (the least patience). Written
+    /// to config files only when set.
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub patience_fraction: f64,
     /// Worker threads splitting each batch.
     pub threads: usize,
     /// Rows (steps × sequences) of each worker's micro-batches; 0 = from the L2 cache detected
@@ -87,6 +95,7 @@ impl Default for TrainConfig {
             context_steps: 0,
             mask_window: 0,
             patience: 0,
+            patience_fraction: 0.0,
             threads: 2,
             micro_batch_rows: 0,
             time_budget_s: 0.0,
@@ -169,6 +178,19 @@ impl TrainConfig {
                 "must be finite and ≥ 0 (0 = no limit)",
             ));
         }
+        if !(self.patience_fraction.is_finite() && (0.0..1.0).contains(&self.patience_fraction)) {
+            return Err(bad(
+                "patience_fraction",
+                "must be in [0, 1) (0 = the fixed patience alone; 1 would never stop)",
+            ));
+        }
+        if self.patience_fraction > 0.0 && self.patience == 0 {
+            return Err(bad(
+                "patience_fraction",
+                "needs patience ≥ 1, the least number of epochs without a better validation \
+                 NLL (patience = 0 turns early stopping off)",
+            ));
+        }
         if self.epochs == 0 && self.time_budget_s == 0.0 && self.patience == 0 {
             return Err(bad(
                 "epochs",
@@ -177,6 +199,20 @@ impl TrainConfig {
             ));
         }
         Ok(())
+    }
+
+    /// The epochs without a better validation NLL that end a run after `epochs_trained` epochs:
+    /// `max(patience, ⌈patience_fraction · epochs_trained⌉)`; 0 when `patience` is 0 (no early
+    /// stopping).
+    pub fn patience_at(&self, epochs_trained: usize) -> usize {
+        if self.patience == 0 {
+            return 0;
+        }
+        // The product is below `epochs_trained` (the fraction is below 1), so it fits; the
+        // tolerance keeps a product that rounding puts just above a whole number (0.1 · 30 is
+        // 3.0000000000000004 in f64) at that number.
+        let grown = (self.patience_fraction * epochs_trained as f64 - 1e-9).ceil() as usize;
+        self.patience.max(grown)
     }
 
     /// Observed steps of the protocol for a model whose window is `window`: `context_steps`, or
@@ -227,10 +263,17 @@ impl TrainConfig {
             ),
         };
         if self.patience > 0 {
+            let epochs = if self.patience_fraction > 0.0 {
+                format!(
+                    "max({}, {} × the epochs trained)",
+                    self.patience, self.patience_fraction
+                )
+            } else {
+                self.patience.to_string()
+            };
             s.push_str(&format!(
-                ", or {} epochs without a better validation NLL (not before epoch {}: counted \
-                 from the curriculum's last stage)",
-                self.patience,
+                ", or {epochs} epochs without a better validation NLL (not before epoch {}: \
+                 counted from the curriculum's last stage)",
                 self.curriculum()
                     .map_or(0, |c| c.last_stage_epoch() + self.patience)
             ));
@@ -269,6 +312,10 @@ impl TrainConfig {
 
 fn is_zero(x: &usize) -> bool {
     *x == 0
+}
+
+fn is_zero_f64(x: &f64) -> bool {
+    *x == 0.0
 }
 
 /// Seconds as a person writes a duration: `45 s`, `10 min`, `1 h 30 min`.

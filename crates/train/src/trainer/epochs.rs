@@ -250,10 +250,10 @@ impl<'d> Training<'d> {
     /// another process) and writes its current parameters into `model`, which must have the
     /// architecture the state was taken with.
     ///
-    /// `cfg` may differ from the saved run's only in `epochs`, `patience` and `time_budget_s`
-    /// (to train longer or stop sooner); any other difference would make a different run and
-    /// is an error, as is a state of another architecture or training set size, or one whose
-    /// parts do not fit together.
+    /// `cfg` may differ from the saved run's only in `epochs`, `patience`, `patience_fraction`
+    /// and `time_budget_s` (to train longer or stop sooner); any other difference would make a
+    /// different run and is an error, as is a state of another architecture or training set
+    /// size, or one whose parts do not fit together.
     pub fn resume<F: Forecaster + ?Sized>(
         model: &mut F,
         train: &'d Dataset,
@@ -362,8 +362,8 @@ impl<'d> Training<'d> {
         Ok(log)
     }
 
-    /// Whether the run has ended: all `epochs` done (unless 0, no limit), `patience` epochs without a better
-    /// validation NLL, the time budget spent (checked after at least one epoch, so a fresh run
+    /// Whether the run has ended: all `epochs` done (unless 0, no limit), `patience` epochs
+    /// (grown by `patience_fraction`: [`TrainConfig::patience_at`]) without a better validation NLL, the time budget spent (checked after at least one epoch, so a fresh run
     /// trains at least one), or an epoch failed.
     pub fn is_done(&self) -> bool {
         self.failed || self.stop_reason() != StopReason::Stopped
@@ -377,7 +377,11 @@ impl<'d> Training<'d> {
         // a validation NLL that stops improving says the task got harder, not that the model
         // converged (it ended the convergence budget's GRU at epoch 22 with epoch 1 selected).
         let since_last_stage = done.saturating_sub(self.curriculum.last_stage_epoch());
-        if cfg.patience > 0 && self.since_best >= cfg.patience && since_last_stage >= cfg.patience {
+        // `patience_at` grows with the epochs trained under `patience_fraction`.
+        if cfg.patience > 0
+            && self.since_best >= cfg.patience_at(done)
+            && since_last_stage >= cfg.patience
+        {
             StopReason::Patience
         } else if cfg.epochs > 0 && done >= cfg.epochs {
             StopReason::EpochLimit

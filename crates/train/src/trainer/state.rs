@@ -301,7 +301,7 @@ pub(super) fn check_same_run(saved: &TrainConfig, cfg: &TrainConfig) -> Result<(
             field,
             reason: format!(
                 "the saved run used {a}, resuming with {b}; a resumed run continues the same \
-                 run, so only epochs, patience and time_budget_s may change"
+                 run, so only epochs, patience, patience_fraction and time_budget_s may change"
             ),
         }),
     }
