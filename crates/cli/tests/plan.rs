@@ -104,6 +104,7 @@ fn the_convergence_budget_plans_patience_and_the_papers_cap() {
         let cfg = std::fs::read_to_string(dir.join(r["dir"].as_str().unwrap()).join("config.toml"))
             .unwrap();
         assert!(cfg.contains("patience = 20"), "{cfg}");
+        assert!(cfg.contains("patience_fraction = 0.5"), "{cfg}");
     }
     let o = run(bin()
         .args(["reproduce", "--budget", "forever", "--plan-only"])

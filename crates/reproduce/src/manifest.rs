@@ -442,10 +442,15 @@ mod tests {
             let full =
                 crate::plan::base_config(&s.dataset, &s.kind, 0, Budget::Full, None).unwrap();
             assert_eq!(s.cfg.train.patience, CONVERGE_PATIENCE);
+            assert_eq!(
+                s.cfg.train.patience_fraction,
+                crate::plan::CONVERGE_PATIENCE_FRACTION
+            );
             assert_eq!(s.cfg.train.epochs, full.train.epochs);
         }
         for s in specs(Budget::Default) {
             assert_eq!(s.cfg.train.patience, 0);
+            assert_eq!(s.cfg.train.patience_fraction, 0.0);
         }
         assert_eq!(Budget::parse("converge").unwrap(), Budget::Converge);
         let e = Budget::parse("forever").unwrap_err().to_string();

@@ -34,7 +34,8 @@ pub enum Budget {
     /// `epochs`), for a bigger machine.
     Full,
     /// The presets' paper-size models, each trained until its validation NLL has not improved
-    /// for [`CONVERGE_PATIENCE`] epochs, at most the paper's epochs (the preset table's): the
+    /// for [`CONVERGE_PATIENCE`] epochs and [`CONVERGE_PATIENCE_FRACTION`] of the epochs
+    /// trained, at most the paper's epochs (the preset table's): the
     /// budget the paper's claims are about, for a cluster. Each run records which rule ended it
     /// (`eval.json`, `training.stopped_by`).
     Converge,
@@ -80,6 +81,13 @@ impl Budget {
 /// Twice the curriculum's stage (`curriculum_every`, 10 epochs), so that a run is not ended by
 /// the plateau before the next masking stage.
 pub const CONVERGE_PATIENCE: usize = 20;
+
+/// The convergence budget's patience grows to this share of the epochs trained
+/// (`[train] patience_fraction`): a run ends once its best epoch lies in the first half of its
+/// epochs. The fixed 20 alone stopped all 24 runs trained longer on the Schunk arm and the
+/// simulators, 23 before the best epoch the run reached later; this rule stops 2 of them
+/// (docs/RESULTS.md, "A patience that grows with training").
+pub const CONVERGE_PATIENCE_FRACTION: f64 = 0.5;
 
 /// Rows per micro-batch of every planned run (`[train] micro_batch_rows`), fixed so that a run
 /// gives the same numbers on machines whose L2 caches differ (the default is sized from the
@@ -316,10 +324,10 @@ pub fn base_config(
     if let Some(stable) = cfg.model.stable_transitions_mut() {
         *stable = false;
     }
-    cfg.train.patience = if budget == Budget::Converge {
-        CONVERGE_PATIENCE
+    (cfg.train.patience, cfg.train.patience_fraction) = if budget == Budget::Converge {
+        (CONVERGE_PATIENCE, CONVERGE_PATIENCE_FRACTION)
     } else {
-        0
+        (0, 0.0)
     };
     cfg.train.micro_batch_rows = PLAN_MICRO_BATCH_ROWS;
     cfg.name = dataset.to_string();

@@ -31,9 +31,11 @@ fn budget_and_command(opts: &ReproduceOptions) -> (String, String) {
             "`--full`: the presets' paper-size models and the paper's epochs".to_string()
         }
         Budget::Converge => format!(
-            "`--budget converge`: the presets' paper-size models, each trained until {} epochs \
-             brought no better validation NLL, at most the paper's epochs",
-            plan::CONVERGE_PATIENCE
+            "`--budget converge`: the presets' paper-size models, each trained until max({}, \
+             {} × the epochs trained) epochs brought no better validation NLL, at most the \
+             paper's epochs",
+            plan::CONVERGE_PATIENCE,
+            plan::CONVERGE_PATIENCE_FRACTION
         ),
     };
     let mut command = String::from("cargo xtask reproduce");
