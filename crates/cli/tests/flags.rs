@@ -224,3 +224,31 @@ fn a_stable_projection_without_stable_transitions_or_of_no_kind_is_refused_by_it
         assert!(!out.exists(), "{keys}: a refused config wrote the run");
     }
 }
+
+/// `patience_fraction` outside `[0, 1)`, or without a patience to grow, is refused in one line
+/// naming the key, before the run folder is written.
+#[test]
+fn a_patience_fraction_out_of_range_or_without_patience_is_refused_by_its_key() {
+    let dir = tmp("flags-patience-fraction");
+    let cfg = dir.join("tiny.toml");
+    for (keys, needles) in [
+        (
+            "patience = 20\npatience_fraction = 1.0\n",
+            &["patience_fraction", "must be in [0, 1)"][..],
+        ),
+        (
+            "patience_fraction = 0.5\n",
+            &["patience_fraction", "needs patience ≥ 1"][..],
+        ),
+    ] {
+        std::fs::write(&cfg, TINY.replace("[train]\n", &format!("[train]\n{keys}"))).unwrap();
+        let out = dir.join("run");
+        let o = run(bin()
+            .args(["train", "--quiet", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out));
+        assert_error(&o, needles);
+        assert!(!out.exists(), "{keys}: a refused config wrote the run");
+    }
+}

@@ -95,6 +95,17 @@ def test_a_growing_patience_run_stops_where_the_script_says(cli, tmp_path):
     assert short_val == long_val[:done]
 
 
+def test_a_fraction_that_would_never_stop_is_refused(cli, tmp_path):
+    run, _ = _train(cli, tmp_path, "refused", 0)
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), str(run), "--fraction", "1"],
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 2 and out.stdout == ""
+    assert "--fraction 1.0: must be in [0, 1)" in out.stderr.strip().splitlines()[-1]
+
+
 def test_the_table_names_every_run(cli, tmp_path):
     run, val = _train(cli, tmp_path, "table", 0)
     out = subprocess.run(
