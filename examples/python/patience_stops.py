@@ -19,7 +19,8 @@ tomllib).
     python examples/python/patience_stops.py runs/mts3-seed0 --patience 20 --fraction 0.5
 
 `--zero-based` reads metrics.csv files written before epochs were numbered from 1 there (the
-stop epochs are printed numbered from 1 either way).
+stop epochs are printed numbered from 1 either way). A run trained with a learning-rate decay
+(`[train] lr_decay`) is refused: its epochs after a plateau depend on the rule.
 """
 import argparse
 import csv
@@ -54,6 +55,13 @@ def read_run(run):
     )
     with open(os.path.join(run, "metrics.csv")) as f:
         rows = list(csv.DictReader(f))
+    # Under `[train] lr_decay` the epochs after a plateau depend on the rule that ended it, so
+    # a replay of another patience would describe epochs this run never trained.
+    if train.get("lr_decay", 0.0) > 0.0 or len({r.get("lr") for r in rows} - {None}) > 1:
+        raise SystemExit(
+            f"error: {run} was trained with a learning-rate decay ([train] lr_decay): its "
+            "epochs depend on its plateaus, so no other patience can be replayed on them"
+        )
     val = [float(r["val_nll"]) for r in rows]
     seconds = [float(r["elapsed_s"]) for r in rows]
     curve = {}
@@ -98,14 +106,15 @@ def main():
     patiences = [int(x) for x in a.patience.split(",")]
     if not 0.0 <= a.fraction < 1.0:
         p.error(f"--fraction {a.fraction}: must be in [0, 1) (1 would never stop)")
+    # Every run read (and refused) before the table starts.
+    runs = [(run, read_run(run)) for run in a.runs]
     grown = f" grown to {a.fraction} x epochs" if a.fraction > 0 else ""
     print("| run | epochs trained | best val NLL (epoch) | "
           + " | ".join(f"patience {q}{grown}: stop (min), selected, val NLL; test RMSE, NLL"
                        for q in patiences)
           + " |")
     print("|---|---:|---:|" + "---:|" * len(patiences))
-    for run in a.runs:
-        stage, val, seconds, curve = read_run(run)
+    for run, (stage, val, seconds, curve) in runs:
         if a.zero_based:
             curve = {e + 1: v for e, v in curve.items()}
         best = min(range(len(val)), key=val.__getitem__)

@@ -252,3 +252,58 @@ fn a_patience_fraction_out_of_range_or_without_patience_is_refused_by_its_key() 
         assert!(!out.exists(), "{keys}: a refused config wrote the run");
     }
 }
+
+/// The learning-rate decay's keys come together or not at all, each refusal in one line naming
+/// the key before the run folder is written; a run with them logs each epoch's rate in
+/// `metrics.csv`, `[train] lr` first and never below `lr_min`.
+#[test]
+fn a_learning_rate_decay_is_refused_by_its_key_unless_whole_and_logged_per_epoch() {
+    let dir = tmp("flags-lr-decay");
+    let cfg = dir.join("tiny.toml");
+    for (keys, needles) in [
+        (
+            "lr_decay = 1.0\nlr_decay_patience = 5\nlr_min = 1e-4\n",
+            &["lr_decay", "must be in [0, 1)"][..],
+        ),
+        (
+            "lr_decay = 0.5\nlr_min = 1e-4\n",
+            &["lr_decay_patience", "must be at least 1"][..],
+        ),
+        (
+            "lr_decay = 0.5\nlr_decay_patience = 5\n",
+            &["lr_min", "below lr = 0.003"][..],
+        ),
+        ("lr_min = 1e-4\n", &["lr_min", "needs lr_decay"][..]),
+    ] {
+        std::fs::write(&cfg, TINY.replace("[train]\n", &format!("[train]\n{keys}"))).unwrap();
+        let out = dir.join("run");
+        let o = run(bin()
+            .args(["train", "--quiet", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&out));
+        assert_error(&o, needles);
+        assert!(!out.exists(), "{keys}: a refused config wrote the run");
+    }
+    let keys = "lr = 0.01\nlr_decay = 0.5\nlr_decay_patience = 1\nlr_min = 0.0025\n";
+    std::fs::write(&cfg, TINY.replace("[train]\n", &format!("[train]\n{keys}"))).unwrap();
+    let out = dir.join("run");
+    let o = run(bin()
+        .args(["train", "--quiet", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&out));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
+    let mut lines = metrics.lines();
+    assert!(lines.next().unwrap().ends_with(",clipped,lr"), "{metrics}");
+    let lrs: Vec<f64> = lines
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(lrs.len(), 4, "{metrics}");
+    assert_eq!(lrs[0], 0.01);
+    assert!(
+        lrs.windows(2).all(|w| w[1] <= w[0]) && lrs.iter().all(|&v| v >= 0.0025),
+        "{lrs:?}"
+    );
+}

@@ -333,3 +333,129 @@ fn a_growing_patience_ends_training_where_the_rule_says() {
         assert!(4 * (r.best_epoch + 1) <= r.epochs.len(), "{r:?}");
     }
 }
+
+/// What `cfg`'s learning-rate decay does on the validation NLLs `val` (the curriculum's last
+/// stage at epoch 0), replayed apart from the trainer: each epoch's learning rate, and the
+/// epochs trained when patience first holds at the floor (`None` before their end).
+fn decay_replay(val: &[f64], cfg: &TrainConfig) -> (Vec<f64>, Option<usize>) {
+    let rate = |k: i32| (cfg.lr * cfg.lr_decay.powi(k)).max(cfg.lr_min);
+    let (mut best, mut since_change, mut decays) = (f64::INFINITY, 0, 0);
+    let mut lrs = Vec::new();
+    for (i, &v) in val.iter().enumerate() {
+        lrs.push(rate(decays));
+        if v < best {
+            (best, since_change) = (v, 0);
+        } else {
+            since_change += 1;
+        }
+        if rate(decays) > cfg.lr_min && since_change >= cfg.lr_decay_patience {
+            (decays, since_change) = (decays + 1, 0);
+        }
+        if rate(decays) <= cfg.lr_min && since_change >= cfg.patience {
+            return (lrs, Some(i + 1));
+        }
+    }
+    (lrs, None)
+}
+
+/// `lr_decay` multiplies the learning rate after each plateau of `lr_decay_patience` epochs
+/// down to `lr_min`, and patience then ends the run at that floor: every epoch's rate and the
+/// stop are what a replay of the run's own validation NLLs says; Adam steps with the lowered
+/// rate (the epochs before the first decay equal a constant-rate run's to the bit, the one
+/// after it does not); and a run stopped after a decay and resumed from the files is the run
+/// trained straight.
+#[test]
+fn a_learning_rate_decay_lowers_the_rate_on_plateaus_and_stops_at_its_floor() {
+    use mts3::train::StopReason;
+    let (tr, va, _) = data();
+    let dir = Folder::new("decay");
+    let state_file = dir.0.join("train-state.safetensors");
+    let cfg = TrainConfig {
+        epochs: 40,
+        patience: 2,
+        lr: 0.1,
+        lr_decay: 0.5,
+        lr_decay_patience: 1,
+        lr_min: 0.1 / 8.0,
+        curriculum_increment: 0.0,
+        ..train_config()
+    };
+    assert!(
+        cfg.stop_rule().contains("at lr_min = 0.0125"),
+        "{}",
+        cfg.stop_rule()
+    );
+    let mut m = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
+    let r = train(&mut m, &tr, &va, &cfg, |_| {}).unwrap();
+    let val: Vec<f64> = r.epochs.iter().map(|e| e.val_nll).collect();
+    let (lrs, stop) = decay_replay(&val, &cfg);
+    let logged: Vec<u64> = r.epochs.iter().map(|e| e.lr.to_bits()).collect();
+    assert_eq!(logged, lrs.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    match stop {
+        Some(done) => assert_eq!((r.stopped_by, r.epochs.len()), (StopReason::Patience, done)),
+        None => assert_eq!((r.stopped_by, r.epochs.len()), (StopReason::EpochLimit, 40)),
+    }
+    // The test proves something only if the rate fell, and reached its floor.
+    let first = lrs
+        .iter()
+        .position(|&v| v < cfg.lr)
+        .expect("no decay in 40 epochs: the test proves nothing");
+    assert_eq!(*lrs.last().unwrap(), cfg.lr_min, "{lrs:?}");
+
+    // The same run at the constant rate agrees up to the first decayed epoch, then differs.
+    let constant = TrainConfig {
+        epochs: first + 1,
+        patience: 0,
+        lr_decay: 0.0,
+        lr_decay_patience: 0,
+        lr_min: 0.0,
+        ..cfg.clone()
+    };
+    let mut c = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
+    let rc = train(&mut c, &tr, &va, &constant, |_| {}).unwrap();
+    let bits = |e: &mts3::train::EpochLog| (e.train_nll.to_bits(), e.val_nll.to_bits());
+    for (a, b) in r.epochs.iter().zip(&rc.epochs).take(first) {
+        assert_eq!(bits(a), bits(b), "epoch {}", a.epoch);
+    }
+    assert_ne!(bits(&r.epochs[first]), bits(&rc.epochs[first]));
+
+    // Stopped after the first decayed epoch, resumed from the files: the same run.
+    let mut m2 = Mts3::new(config(&tr).check().unwrap(), 13).unwrap();
+    let mut run = Training::new(&m2, &tr, &va, &cfg).unwrap();
+    for _ in 0..=first {
+        run.run_epoch(&mut m2).unwrap();
+    }
+    save_train_state(&state_file, &run.state(&m2).unwrap()).unwrap();
+    drop((run, m2));
+    let mut m3 = fresh_model(&tr);
+    let state = load_train_state(&state_file, &m3).unwrap();
+    assert!(
+        state.progress.lr_decays >= 1,
+        "{}",
+        state.progress.lr_decays
+    );
+    let mut run = Training::resume(&mut m3, &tr, &va, &cfg, state).unwrap();
+    while !run.is_done() {
+        run.run_epoch(&mut m3).unwrap();
+    }
+    let resumed = run.finish(&mut m3).unwrap();
+    assert_eq!(
+        resumed
+            .epochs
+            .iter()
+            .map(|e| e.lr.to_bits())
+            .collect::<Vec<_>>(),
+        logged
+    );
+    assert_same(&(r, m), &(resumed, m3));
+
+    // A resumed run keeps its schedule: another decay is refused by its key.
+    let mut m4 = fresh_model(&tr);
+    let state = load_train_state(&state_file, &m4).unwrap();
+    let other = TrainConfig {
+        lr_decay: 0.25,
+        ..cfg.clone()
+    };
+    let err = Training::resume(&mut m4, &tr, &va, &other, state).unwrap_err();
+    assert!(err.to_string().contains("lr_decay"), "{err}");
+}

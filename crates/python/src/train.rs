@@ -76,6 +76,7 @@ fn epoch_dict<'py>(py: Python<'py>, e: &EpochProgress<'_>) -> PyResult<Bound<'py
     d.set_item("grad_norm_mean", e.log.grad_norm_mean)?;
     d.set_item("grad_norm_max", e.log.grad_norm_max)?;
     d.set_item("clipped", e.log.clipped)?;
+    d.set_item("lr", e.log.lr)?;
     d.set_item("budget_left_s", e.budget_left_s())?;
     d.set_item("is_best", e.is_best)?;
     d.set_item("is_last", e.is_last)?;

@@ -175,6 +175,7 @@ def test_progress_to_callback_and_logging(data, tmp_path, caplog):
     assert {"train_nll", "val_nll", "val_coverage_90", "elapsed_s", "line"} <= set(seen[0])
     assert all(e["grad_norm_max"] >= e["grad_norm_mean"] > 0.0 for e in seen)
     assert all(0.0 <= e["clipped"] <= 1.0 for e in seen)
+    assert all(e["lr"] == 3e-3 for e in seen)
     assert all(0.0 <= e["val_coverage_90"] <= 1.0 for e in seen)
     with caplog.at_level(logging.INFO, logger="mts3"):
         mts3.train(mts3.Config(**TINY), obs, act, out_dir=tmp_path / "b")

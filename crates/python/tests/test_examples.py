@@ -20,12 +20,12 @@ def _script():
     return module
 
 
-def _train(cli, tmp_path, name, patience, fraction=0.0):
+def _train(cli, tmp_path, name, patience, fraction=0.0, extra=""):
     # A curriculum whose last stage starts at epoch 6 (0.05, 0.15, 0.25, 0.35 every 2 epochs).
     grown = f"patience_fraction = {fraction}\n" if fraction else ""
     train = (
         "[train]\nepochs = 40\nbatch_size = 8\n"
-        f"patience = {patience}\n{grown}curriculum_start = 0.05\ncurriculum_increment = 0.1\n"
+        f"patience = {patience}\n{grown}{extra}curriculum_start = 0.05\ncurriculum_increment = 0.1\n"
         "curriculum_every = 2\ncurriculum_max = 0.35\n"
     )
     text = TINY_TOML.replace("[train]\nepochs = 2\nbatch_size = 8\n", train)
@@ -104,6 +104,20 @@ def test_a_fraction_that_would_never_stop_is_refused(cli, tmp_path):
     )
     assert out.returncode == 2 and out.stdout == ""
     assert "--fraction 1.0: must be in [0, 1)" in out.stderr.strip().splitlines()[-1]
+
+
+def test_a_run_with_a_learning_rate_decay_is_refused(cli, tmp_path):
+    decay = "lr = 0.01\nlr_decay = 0.5\nlr_decay_patience = 2\nlr_min = 0.001\n"
+    run, _ = _train(cli, tmp_path, "decayed", 3, extra=decay)
+    with open(run / "metrics.csv") as f:
+        lrs = [float(r["lr"]) for r in csv.DictReader(f)]
+    assert lrs[0] == 0.01 and all(0.001 <= b <= a for a, b in zip(lrs, lrs[1:])), lrs
+    out = subprocess.run(
+        [sys.executable, str(SCRIPT), str(run)], capture_output=True, text=True
+    )
+    assert out.returncode == 1 and out.stdout == "", out
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "lr_decay" in lines[0], out.stderr
 
 
 def test_the_table_names_every_run(cli, tmp_path):

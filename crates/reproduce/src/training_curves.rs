@@ -13,7 +13,7 @@ use mts3_run::run::{CONFIG_FILE, METRICS_FILE, METRICS_HEADER};
 use crate::curves::mean_std;
 
 /// `metrics.csv`'s columns, in order (`METRICS_HEADER`); a file written before the gradient
-/// norms has the first five only.
+/// norms has the first five only, one written before the learning rate the first eight.
 fn columns() -> Vec<&'static str> {
     METRICS_HEADER.split(',').collect()
 }
@@ -49,7 +49,7 @@ pub fn read_metrics(dir: &Path) -> Result<Vec<EpochRow>> {
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let width = header.len();
     let columns = columns();
-    if !(width == 5 || width == 8) || header[..] != columns[..width] {
+    if !matches!(width, 5 | 8 | 9) || header[..] != columns[..width] {
         return Err(bad(1, format!("the header is not `{METRICS_HEADER}`")));
     }
     let mut rows = Vec::new();
@@ -70,8 +70,8 @@ pub fn read_metrics(dir: &Path) -> Result<Vec<EpochRow>> {
             epoch,
             train_nll: num(1)?,
             val_nll: num(2)?,
-            grad_norm_mean: if width == 8 { Some(num(5)?) } else { None },
-            clipped: if width == 8 { Some(num(7)?) } else { None },
+            grad_norm_mean: if width >= 8 { Some(num(5)?) } else { None },
+            clipped: if width >= 8 { Some(num(7)?) } else { None },
         });
     }
     Ok(rows)
@@ -347,7 +347,7 @@ mod tests {
         std::fs::write(
             &path,
             format!(
-                "{}\n1,7.5,6.2,0.98,2.600,49.9,124.8,1\n2,5.5,4,0.9,5.1,23.6,59.2,0.5\n",
+                "{}\n1,7.5,6.2,0.98,2.600,49.9,124.8,1,0.003\n2,5.5,4,0.9,5.1,23.6,59.2,0.5,0.0015\n",
                 METRICS_HEADER
             ),
         )
@@ -357,6 +357,20 @@ mod tests {
         assert_eq!(rows[1].epoch, 2);
         assert_eq!(rows[1].grad_norm_mean, Some(23.6));
         assert_eq!(rows[1].clipped, Some(0.5));
+        // Before the learning rate: eight columns.
+        std::fs::write(
+            &path,
+            format!(
+                "{}\n1,7.5,6.2,0.98,2.600,49.9,124.8,1\n",
+                columns()[..8].join(",")
+            ),
+        )
+        .unwrap();
+        let rows = read_metrics(&dir).unwrap();
+        assert_eq!(
+            (rows[0].grad_norm_mean, rows[0].clipped),
+            (Some(49.9), Some(1.0))
+        );
         // Before the gradient norms: five columns, no norms.
         std::fs::write(
             &path,

@@ -31,6 +31,9 @@ pub struct EpochProgress<'a> {
     pub is_best: bool,
     /// Whether training ends after this epoch.
     pub is_last: bool,
+    /// Whether the run lowers its learning rate on plateaus (`[train] lr_decay`): then the
+    /// line shows the epoch's rate.
+    pub lr_decays: bool,
 }
 
 impl EpochProgress<'_> {
@@ -55,7 +58,8 @@ impl EpochProgress<'_> {
     }
 
     /// One line: `epoch 12/100  loss … val NLL …  35.2 s`, with the budget left under a time
-    /// budget (`epoch 12  … 4 min left of 10 min`).
+    /// budget (`epoch 12  … 4 min left of 10 min`) and the learning rate under a decay
+    /// (`… lr 7.5e-4  35.2 s`).
     pub fn line(&self) -> String {
         let of = match self.epoch_limit {
             Some(e) => format!("/{e}"),
@@ -67,8 +71,13 @@ impl EpochProgress<'_> {
             }
             _ => String::new(),
         };
+        let lr = if self.lr_decays {
+            format!("  lr {:.2e}", self.log.lr)
+        } else {
+            String::new()
+        };
         format!(
-            "epoch {}{of}  loss {:.4}  val NLL {:.4}  {:.1} s{budget}{}",
+            "epoch {}{of}  loss {:.4}  val NLL {:.4}{lr}  {:.1} s{budget}{}",
             self.log.epoch + 1,
             self.log.train_nll,
             self.log.val_nll,

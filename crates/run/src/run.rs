@@ -4,7 +4,7 @@
 //! |---|---|
 //! | `config.toml` | the run's configuration, with the data's channel counts filled in and its paths canonical |
 //! | `data.json` | the data's canonical paths and SHA-256 ([`crate::data_record`]): `resume` and `eval` refuse changed data |
-//! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,val_coverage_90,elapsed_s,grad_norm_mean,grad_norm_max,clipped` (the gradient's global norm before the clip, mean and largest over the epoch's steps, and the share of steps clipped; rewritten atomically every epoch) |
+//! | `metrics.csv` | one row per epoch: `epoch,train_nll,val_nll,val_coverage_90,elapsed_s,grad_norm_mean,grad_norm_max,clipped,lr` (the gradient's global norm before the clip, mean and largest over the epoch's steps, the share of steps clipped, and the epoch's learning rate; rewritten atomically every epoch) |
 //! | `train-state.safetensors` | everything `mts3 resume` needs, after the last finished epoch |
 //! | `checkpoint.safetensors` | the best model so far (best validation NLL), written at each improvement; the selected one when training ends |
 //! | `.mts3.lock` | the lock of the folder's one writer ([`crate::run_folder`]) |
@@ -114,13 +114,13 @@ fn write_text(path: &Path, text: &str) -> Result<()> {
 
 /// The header of `metrics.csv` (the module docs' table says what each column holds).
 pub const METRICS_HEADER: &str =
-    "epoch,train_nll,val_nll,val_coverage_90,elapsed_s,grad_norm_mean,grad_norm_max,clipped";
+    "epoch,train_nll,val_nll,val_coverage_90,elapsed_s,grad_norm_mean,grad_norm_max,clipped,lr";
 
 fn metrics_csv(logs: &[EpochLog]) -> String {
     let mut s = format!("{METRICS_HEADER}\n");
     for e in logs {
         s.push_str(&format!(
-            "{},{},{},{},{:.3},{},{},{}\n",
+            "{},{},{},{},{:.3},{},{},{},{}\n",
             e.epoch + 1,
             e.train_nll,
             e.val_nll,
@@ -128,7 +128,8 @@ fn metrics_csv(logs: &[EpochLog]) -> String {
             e.elapsed_s,
             e.grad_norm_mean,
             e.grad_norm_max,
-            e.clipped
+            e.clipped,
+            e.lr
         ));
     }
     s
@@ -474,6 +475,7 @@ fn run_epochs(
             session_epochs,
             is_best,
             is_last: training.is_done(),
+            lr_decays: cfg.train.lr_decay > 0.0,
         });
     }
     progress.finish();

@@ -65,6 +65,23 @@ pub struct TrainConfig {
     /// to config files only when set.
     #[serde(skip_serializing_if = "is_zero_f64")]
     pub patience_fraction: f64,
+    /// Learning-rate decay on a plateau (0 = the paper's constant `lr`; docs/math.md (M44a)): after
+    /// `lr_decay_patience` epochs without a better validation NLL (counted from the
+    /// curriculum's last stage and from the last decay), the learning rate is multiplied by
+    /// this factor, down to `lr_min` ([`lr_after`](Self::lr_after)). With a decay, `patience`
+    /// counts only at `lr_min`, from the epoch the rate reached it: a run stops once the
+    /// smallest rate brings no better validation NLL. In `[0, 1)`; written to config files
+    /// only when set.
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub lr_decay: f64,
+    /// Epochs without a better validation NLL before each decay (needs `lr_decay`; ≥ 1 with
+    /// it). Written to config files only when set.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub lr_decay_patience: usize,
+    /// The learning rate's floor under `lr_decay` (needs it; in `(0, lr)` with it). Written to
+    /// config files only when set.
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub lr_min: f64,
     /// Worker threads splitting each batch.
     pub threads: usize,
     /// Rows (steps × sequences) of each worker's micro-batches; 0 = from the L2 cache detected
@@ -96,6 +113,9 @@ impl Default for TrainConfig {
             mask_window: 0,
             patience: 0,
             patience_fraction: 0.0,
+            lr_decay: 0.0,
+            lr_decay_patience: 0,
+            lr_min: 0.0,
             threads: 2,
             micro_batch_rows: 0,
             time_budget_s: 0.0,
@@ -191,6 +211,7 @@ impl TrainConfig {
                  NLL (patience = 0 turns early stopping off)",
             ));
         }
+        self.check_lr_decay()?;
         if self.epochs == 0 && self.time_budget_s == 0.0 && self.patience == 0 {
             return Err(bad(
                 "epochs",
@@ -199,6 +220,67 @@ impl TrainConfig {
             ));
         }
         Ok(())
+    }
+
+    /// The learning-rate decay's keys: all three set (a factor in `(0, 1)`, a patience ≥ 1, a
+    /// floor in `(0, lr)`) or none, so that no key a user wrote is silently ignored.
+    fn check_lr_decay(&self) -> Result<()> {
+        if !(self.lr_decay.is_finite() && (0.0..1.0).contains(&self.lr_decay)) {
+            return Err(bad(
+                "lr_decay",
+                "must be in [0, 1) (the factor on the learning rate after a plateau; 0 = a \
+                 constant learning rate)",
+            ));
+        }
+        if self.lr_decay == 0.0 {
+            for (field, set) in [
+                ("lr_decay_patience", self.lr_decay_patience > 0),
+                ("lr_min", self.lr_min != 0.0),
+            ] {
+                if set {
+                    return Err(bad(
+                        field,
+                        "needs lr_decay, the factor on the learning rate after a plateau \
+                         (without it the learning rate is constant)",
+                    ));
+                }
+            }
+            return Ok(());
+        }
+        if self.lr_decay_patience == 0 {
+            return Err(bad(
+                "lr_decay_patience",
+                "must be at least 1 with lr_decay: the epochs without a better validation \
+                 NLL before each decay",
+            ));
+        }
+        if !(self.lr_min.is_finite() && self.lr_min > 0.0 && self.lr_min < self.lr) {
+            return Err(bad(
+                "lr_min",
+                format!(
+                    "must be positive and below lr = {} with lr_decay: the floor the decay \
+                     stops at, where patience counts",
+                    self.lr
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The learning rate after `decays` decays: `max(lr · lr_decay^decays, lr_min)`, or `lr`
+    /// without a decay (`lr_decay = 0`).
+    pub fn lr_after(&self, decays: u32) -> f64 {
+        if self.lr_decay == 0.0 {
+            return self.lr;
+        }
+        let k = i32::try_from(decays).unwrap_or(i32::MAX);
+        (self.lr * self.lr_decay.powi(k)).max(self.lr_min)
+    }
+
+    /// Whether the learning rate after `decays` decays is the last one: always without a decay,
+    /// else once it has reached `lr_min`.
+    pub fn lr_at_floor(&self, decays: u32) -> bool {
+        self.lr_decay == 0.0 || self.lr_after(decays) <= self.lr_min
     }
 
     /// The epochs without a better validation NLL that end a run after `epochs_trained` epochs:
@@ -271,11 +353,23 @@ impl TrainConfig {
             } else {
                 self.patience.to_string()
             };
+            let at_floor = if self.lr_decay > 0.0 {
+                format!(" at lr_min = {}", self.lr_min)
+            } else {
+                String::new()
+            };
             s.push_str(&format!(
-                ", or {epochs} epochs without a better validation NLL (not before epoch {}: \
-                 counted from the curriculum's last stage)",
+                ", or {epochs} epochs without a better validation NLL{at_floor} (not before \
+                 epoch {}: counted from the curriculum's last stage)",
                 self.curriculum()
                     .map_or(0, |c| c.last_stage_epoch() + self.patience)
+            ));
+        }
+        if self.lr_decay > 0.0 {
+            s.push_str(&format!(
+                "; the learning rate × {} after each {} epochs without a better validation \
+                 NLL, from {} down to {}",
+                self.lr_decay, self.lr_decay_patience, self.lr, self.lr_min
             ));
         }
         s

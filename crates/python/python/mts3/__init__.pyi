@@ -167,7 +167,7 @@ def train(
     receives a dict per epoch (``epoch``, ``epochs_done``, ``epoch_limit``, ``train_nll``,
     ``val_nll``, ``val_coverage_90``, ``elapsed_s``, ``grad_norm_mean``, ``grad_norm_max``,
     ``clipped`` (the gradient norm before the clip over the epoch's steps, and the share of steps
-    clipped), ``budget_left_s``, ``is_best``, ``is_last``, ``line``); without one, epochs go to the ``logging`` logger ``"mts3"``.
+    clipped), ``lr`` (the epoch's learning rate), ``budget_left_s``, ``is_best``, ``is_last``, ``line``); without one, epochs go to the ``logging`` logger ``"mts3"``.
     Ctrl-C stops after the current epoch with ``KeyboardInterrupt``, leaving a run that
     :func:`resume` continues (after the last epoch, the finished run is kept and the
     ``KeyboardInterrupt`` still raised; so is an exception of ``callback``). The GIL is released

@@ -43,6 +43,10 @@ pub struct EpochLog {
     /// Share of the epoch's steps whose norm the clip (`[train] clip_norm`) cut.
     #[serde(default)]
     pub clipped: f64,
+    /// The learning rate of the epoch's steps (`[train] lr`, or lower under `lr_decay`).
+    /// Absent (0) in logs of versions before it.
+    #[serde(default)]
+    pub lr: f64,
 }
 
 /// What training did.
@@ -69,7 +73,8 @@ pub struct TrainReport {
 pub enum StopReason {
     /// All `epochs` were trained (the cap of a convergence budget).
     EpochLimit,
-    /// `patience` epochs in a row without a better validation NLL: converged by that rule.
+    /// `patience` epochs in a row without a better validation NLL (under `lr_decay`, at its
+    /// floor `lr_min`): converged by that rule.
     Patience,
     /// The time budget was spent.
     TimeBudget,
@@ -147,8 +152,8 @@ pub fn train_with<F: Forecaster + ?Sized>(
 ///
 /// Everything random or stateful of a run lives here or in the model's parameters: the batch
 /// shuffling and each worker's mask stream (ChaCha8, continued from their exact word
-/// position), Adam's moments and step count, the best parameters so far, the patience counter
-/// and the epoch logs. So `k` epochs, [`state`](Self::state), a fresh model,
+/// position), Adam's moments and step count, the best parameters so far, the patience counter,
+/// the learning-rate decays and the epoch logs. So `k` epochs, [`state`](Self::state), a fresh model,
 /// [`resume`](Self::resume) and `E − k` epochs give the same parameters, losses and best epoch
 /// as `E` epochs straight (tested in `crates/mts3/tests/resume.rs`, through the files on disk).
 ///
@@ -167,6 +172,10 @@ pub struct Training<'d> {
     best_epoch: usize,
     best_val_nll: f64,
     since_best: usize,
+    // The learning-rate decays so far and the epochs since the better validation NLL or the
+    // decay that came last (`since_best` until the first decay).
+    lr_decays: u32,
+    since_change: usize,
     steps: usize,
     elapsed_before: f64,
     start: Instant,
@@ -239,6 +248,8 @@ impl<'d> Training<'d> {
             best_epoch: 0,
             best_val_nll: f64::INFINITY,
             since_best: 0,
+            lr_decays: 0,
+            since_change: 0,
             steps: 0,
             elapsed_before: 0.0,
             start: Instant::now(),
@@ -292,6 +303,8 @@ impl<'d> Training<'d> {
         run.best_epoch = p.best_epoch;
         run.best_val_nll = p.best_val_nll;
         run.since_best = p.since_best;
+        run.lr_decays = p.lr_decays;
+        run.since_change = p.since_change.unwrap_or(p.since_best);
         run.steps = p.steps;
         run.elapsed_before = p.elapsed_s;
         Ok(run)
@@ -319,7 +332,8 @@ impl<'d> Training<'d> {
         let batches: Vec<Vec<usize>> = self.sampler.epoch().map(<[usize]>::to_vec).collect();
         let (mut loss_sum, mut n_batches) = (0.0, 0usize);
         let (mut norm_sum, mut norm_max, mut n_clipped) = (0.0, 0.0f64, 0usize);
-        let lr = self.cfg.lr;
+        let lr = self.cfg.lr_after(self.lr_decays);
+        self.step.set_lr(lr)?;
         for indices in &batches {
             let loss = match self.step.run(model, self.train, indices, p_task) {
                 Ok(loss) => loss,
@@ -349,17 +363,45 @@ impl<'d> Training<'d> {
             grad_norm_mean: norm_sum / n_batches.max(1) as f64,
             grad_norm_max: norm_max,
             clipped: n_clipped as f64 / n_batches.max(1) as f64,
+            lr,
         };
         if val_nll < self.best_val_nll {
             self.best_val_nll = val_nll;
             self.best_epoch = epoch;
             copy_values(&mut self.best, model.store())?;
             self.since_best = 0;
+            self.since_change = 0;
         } else {
             self.since_best += 1;
+            self.since_change += 1;
         }
         self.logs.push(log.clone());
+        self.decay_on_plateau();
         Ok(log)
+    }
+
+    /// Under `lr_decay`, lowers the next epochs' learning rate after `lr_decay_patience` epochs
+    /// without a better validation NLL, counted from the curriculum's last stage (as patience
+    /// is: a validation NLL that rises with the masked share is no plateau) and from the last
+    /// decay, until the rate is at `lr_min`.
+    fn decay_on_plateau(&mut self) {
+        let cfg = &self.cfg;
+        let since_last_stage = self
+            .logs
+            .len()
+            .saturating_sub(self.curriculum.last_stage_epoch());
+        if !cfg.lr_at_floor(self.lr_decays)
+            && self.since_change >= cfg.lr_decay_patience
+            && since_last_stage >= cfg.lr_decay_patience
+        {
+            self.lr_decays += 1;
+            self.since_change = 0;
+        }
+    }
+
+    /// The learning rate of the next epoch.
+    pub fn lr(&self) -> f64 {
+        self.cfg.lr_after(self.lr_decays)
     }
 
     /// Whether the run has ended: all `epochs` done (unless 0, no limit), `patience` epochs
@@ -377,11 +419,19 @@ impl<'d> Training<'d> {
         // a validation NLL that stops improving says the task got harder, not that the model
         // converged (it ended the convergence budget's GRU at epoch 22 with epoch 1 selected).
         let since_last_stage = done.saturating_sub(self.curriculum.last_stage_epoch());
-        // `patience_at` grows with the epochs trained under `patience_fraction`.
-        if cfg.patience > 0
-            && self.since_best >= cfg.patience_at(done)
-            && since_last_stage >= cfg.patience
-        {
+        // `patience_at` grows with the epochs trained under `patience_fraction`. Under a
+        // learning-rate decay it counts at the floor only, from the decay that reached it: a
+        // plateau at a larger rate lowers the rate instead.
+        let waited = if cfg.lr_decay > 0.0 {
+            if cfg.lr_at_floor(self.lr_decays) {
+                self.since_change
+            } else {
+                0
+            }
+        } else {
+            self.since_best
+        };
+        if cfg.patience > 0 && waited >= cfg.patience_at(done) && since_last_stage >= cfg.patience {
             StopReason::Patience
         } else if cfg.epochs > 0 && done >= cfg.epochs {
             StopReason::EpochLimit
@@ -454,6 +504,8 @@ impl<'d> Training<'d> {
                 best_epoch: self.best_epoch,
                 best_val_nll: self.best_val_nll,
                 since_best: self.since_best,
+                lr_decays: self.lr_decays,
+                since_change: Some(self.since_change),
                 epochs: self.logs.clone(),
                 batch_order: self.sampler.order().to_vec(),
                 batch_rng: self.sampler.rng_state(),

@@ -78,6 +78,14 @@ pub struct TrainProgress {
     pub best_val_nll: f64,
     /// Epochs since the best one.
     pub since_best: usize,
+    /// Learning-rate decays so far (`[train] lr_decay`); absent (0) in states of versions
+    /// before it.
+    #[serde(default)]
+    pub lr_decays: u32,
+    /// Epochs since the better validation NLL or the learning-rate decay that came last;
+    /// absent in states of versions before it, where it is `since_best`.
+    #[serde(default)]
+    pub since_change: Option<usize>,
     /// The log of every epoch completed.
     #[serde(with = "exact_logs")]
     pub epochs: Vec<EpochLog>,
@@ -109,6 +117,18 @@ impl TrainState {
             return Err(bad(format!(
                 "best epoch {} / {} since best, of {} epochs",
                 p.best_epoch, p.since_best, p.epoch
+            )));
+        }
+        if p.since_change.is_some_and(|n| n > p.since_best) {
+            return Err(bad(format!(
+                "{:?} epochs since the last change, more than the {} since the best",
+                p.since_change, p.since_best
+            )));
+        }
+        if p.lr_decays > 0 && p.config.lr_decay == 0.0 {
+            return Err(bad(format!(
+                "{} learning-rate decays in a run without lr_decay",
+                p.lr_decays
             )));
         }
         if p.mask_rngs.len() != p.config.threads {
@@ -260,6 +280,8 @@ pub(super) fn check_same_run(saved: &TrainConfig, cfg: &TrainConfig) -> Result<(
             cfg.curriculum_increment,
         ),
         ("curriculum_max", saved.curriculum_max, cfg.curriculum_max),
+        ("lr_decay", saved.lr_decay, cfg.lr_decay),
+        ("lr_min", saved.lr_min, cfg.lr_min),
     ];
     let ints = [
         ("batch_size", saved.batch_size as u64, cfg.batch_size as u64),
@@ -285,6 +307,11 @@ pub(super) fn check_same_run(saved: &TrainConfig, cfg: &TrainConfig) -> Result<(
             cfg.mask_window as u64,
         ),
         ("threads", saved.threads as u64, cfg.threads as u64),
+        (
+            "lr_decay_patience",
+            saved.lr_decay_patience as u64,
+            cfg.lr_decay_patience as u64,
+        ),
     ];
     let differs = floats
         .iter()
@@ -385,6 +412,8 @@ mod exact_logs {
         grad_norm_max: f64,
         #[serde(default, with = "super::exact_f64")]
         clipped: f64,
+        #[serde(default, with = "super::exact_f64")]
+        lr: f64,
     }
 
     pub(super) fn serialize<S: Serializer>(logs: &[EpochLog], s: S) -> Result<S::Ok, S::Error> {
@@ -397,6 +426,7 @@ mod exact_logs {
             grad_norm_mean: l.grad_norm_mean,
             grad_norm_max: l.grad_norm_max,
             clipped: l.clipped,
+            lr: l.lr,
         }))
     }
 
@@ -412,6 +442,7 @@ mod exact_logs {
                 grad_norm_mean: e.grad_norm_mean,
                 grad_norm_max: e.grad_norm_max,
                 clipped: e.clipped,
+                lr: e.lr,
             })
             .collect())
     }

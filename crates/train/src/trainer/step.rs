@@ -262,6 +262,11 @@ impl TrainStep {
     }
 
     /// Adam's moments and step count.
+    /// Sets the learning rate of the next steps (a schedule's, `[train] lr_decay`).
+    pub(super) fn set_lr(&mut self, lr: f64) -> Result<()> {
+        Ok(self.adam.set_lr(lr)?)
+    }
+
     pub(super) fn adam_state(&self) -> (Vec<Vec<f32>>, Vec<Vec<f32>>, u64) {
         (
             self.adam.first_moments().to_vec(),

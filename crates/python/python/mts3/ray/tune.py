@@ -4,7 +4,7 @@
 set (any config keys: ``"train.lr"``, ``"model.latent"``, or a key that names its section by
 itself, ``"lr"``), reports after every epoch (``val_nll``, ``val_coverage_90``, ``train_nll``,
 ``epoch_s``, ``epochs``, the gradient norm's ``grad_norm_mean`` and ``grad_norm_max`` before the
-clip and the share of steps ``clipped``) and checkpoints through the run folder (its training state and best
+clip, the share of steps ``clipped`` and the epoch's learning rate ``lr``) and checkpoints through the run folder (its training state and best
 checkpoint), so that a scheduler such as ASHA stops bad trials early and a restored trial
 continues with the numbers it would have had::
 
@@ -100,6 +100,7 @@ def trainable(config: Dict[str, Any], *, base: str, config_file: str, checkpoint
             "grad_norm_mean": e["grad_norm_mean"],
             "grad_norm_max": e["grad_norm_max"],
             "clipped": e["clipped"],
+            "lr": e["lr"],
         }
         last["t"] = now
         if e["epochs_done"] % checkpoint_every == 0 or e["is_last"]:
