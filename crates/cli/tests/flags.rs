@@ -199,58 +199,64 @@ fn config_prints_what_train_would_use_and_seq_len_overrides_it() {
     assert_error(&o, &["--seq-len 0", "at least 1"]);
 }
 
-#[test]
-fn a_stable_projection_without_stable_transitions_or_of_no_kind_is_refused_by_its_key() {
-    let dir = tmp("flags-projection");
+/// `mts3 train --quiet --config CFG --out OUT`.
+fn train(cfg: &std::path::Path, out: &std::path::Path) -> std::process::Output {
+    run(bin()
+        .args(["train", "--quiet", "--config"])
+        .arg(cfg)
+        .arg("--out")
+        .arg(out))
+}
+
+/// Each `(keys, needles)` of `cases`, written into section `section` of the tiny config, is
+/// refused in one line holding every needle, and the refused run writes no folder.
+fn refused_by_key(name: &str, section: &str, cases: &[(&str, &[&str])]) {
+    let dir = tmp(name);
     let cfg = dir.join("tiny.toml");
-    for (keys, needles) in [
-        (
-            "stable_transitions = false\nstable_projection = \"clip_eigenvalues\"\n",
-            &["stable_projection", "needs stable_transitions = true"][..],
-        ),
-        (
-            "stable_projection = \"clip\"\n",
-            &["unknown variant `clip`", "stable_projection"][..],
-        ),
-    ] {
-        std::fs::write(&cfg, TINY.replace("[model]\n", &format!("[model]\n{keys}"))).unwrap();
+    for (keys, needles) in cases {
+        std::fs::write(&cfg, TINY.replace(section, &format!("{section}{keys}"))).unwrap();
         let out = dir.join("run");
-        let o = run(bin()
-            .args(["train", "--quiet", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&out));
-        assert_error(&o, needles);
+        assert_error(&train(&cfg, &out), needles);
         assert!(!out.exists(), "{keys}: a refused config wrote the run");
     }
+}
+
+#[test]
+fn a_stable_projection_without_stable_transitions_or_of_no_kind_is_refused_by_its_key() {
+    refused_by_key(
+        "flags-projection",
+        "[model]\n",
+        &[
+            (
+                "stable_transitions = false\nstable_projection = \"clip_eigenvalues\"\n",
+                &["stable_projection", "needs stable_transitions = true"],
+            ),
+            (
+                "stable_projection = \"clip\"\n",
+                &["unknown variant `clip`", "stable_projection"],
+            ),
+        ],
+    );
 }
 
 /// `patience_fraction` outside `[0, 1)`, or without a patience to grow, is refused in one line
 /// naming the key, before the run folder is written.
 #[test]
 fn a_patience_fraction_out_of_range_or_without_patience_is_refused_by_its_key() {
-    let dir = tmp("flags-patience-fraction");
-    let cfg = dir.join("tiny.toml");
-    for (keys, needles) in [
-        (
-            "patience = 20\npatience_fraction = 1.0\n",
-            &["patience_fraction", "must be in [0, 1)"][..],
-        ),
-        (
-            "patience_fraction = 0.5\n",
-            &["patience_fraction", "needs patience ≥ 1"][..],
-        ),
-    ] {
-        std::fs::write(&cfg, TINY.replace("[train]\n", &format!("[train]\n{keys}"))).unwrap();
-        let out = dir.join("run");
-        let o = run(bin()
-            .args(["train", "--quiet", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&out));
-        assert_error(&o, needles);
-        assert!(!out.exists(), "{keys}: a refused config wrote the run");
-    }
+    refused_by_key(
+        "flags-patience-fraction",
+        "[train]\n",
+        &[
+            (
+                "patience = 20\npatience_fraction = 1.0\n",
+                &["patience_fraction", "must be in [0, 1)"],
+            ),
+            (
+                "patience_fraction = 0.5\n",
+                &["patience_fraction", "needs patience ≥ 1"],
+            ),
+        ],
+    );
 }
 
 /// The learning-rate decay's keys come together or not at all, each refusal in one line naming
@@ -258,41 +264,31 @@ fn a_patience_fraction_out_of_range_or_without_patience_is_refused_by_its_key() 
 /// `metrics.csv`, `[train] lr` first and never below `lr_min`.
 #[test]
 fn a_learning_rate_decay_is_refused_by_its_key_unless_whole_and_logged_per_epoch() {
-    let dir = tmp("flags-lr-decay");
+    refused_by_key(
+        "flags-lr-decay",
+        "[train]\n",
+        &[
+            (
+                "lr_decay = 1.0\nlr_decay_patience = 5\nlr_min = 1e-4\n",
+                &["lr_decay", "must be in [0, 1)"],
+            ),
+            (
+                "lr_decay = 0.5\nlr_min = 1e-4\n",
+                &["lr_decay_patience", "must be at least 1"],
+            ),
+            (
+                "lr_decay = 0.5\nlr_decay_patience = 5\n",
+                &["lr_min", "below lr = 0.003"],
+            ),
+            ("lr_min = 1e-4\n", &["lr_min", "needs lr_decay"]),
+        ],
+    );
+    let dir = tmp("flags-lr-decay-run");
     let cfg = dir.join("tiny.toml");
-    for (keys, needles) in [
-        (
-            "lr_decay = 1.0\nlr_decay_patience = 5\nlr_min = 1e-4\n",
-            &["lr_decay", "must be in [0, 1)"][..],
-        ),
-        (
-            "lr_decay = 0.5\nlr_min = 1e-4\n",
-            &["lr_decay_patience", "must be at least 1"][..],
-        ),
-        (
-            "lr_decay = 0.5\nlr_decay_patience = 5\n",
-            &["lr_min", "below lr = 0.003"][..],
-        ),
-        ("lr_min = 1e-4\n", &["lr_min", "needs lr_decay"][..]),
-    ] {
-        std::fs::write(&cfg, TINY.replace("[train]\n", &format!("[train]\n{keys}"))).unwrap();
-        let out = dir.join("run");
-        let o = run(bin()
-            .args(["train", "--quiet", "--config"])
-            .arg(&cfg)
-            .arg("--out")
-            .arg(&out));
-        assert_error(&o, needles);
-        assert!(!out.exists(), "{keys}: a refused config wrote the run");
-    }
     let keys = "lr = 0.01\nlr_decay = 0.5\nlr_decay_patience = 1\nlr_min = 0.0025\n";
     std::fs::write(&cfg, TINY.replace("[train]\n", &format!("[train]\n{keys}"))).unwrap();
     let out = dir.join("run");
-    let o = run(bin()
-        .args(["train", "--quiet", "--config"])
-        .arg(&cfg)
-        .arg("--out")
-        .arg(&out));
+    let o = train(&cfg, &out);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let metrics = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let mut lines = metrics.lines();
