@@ -184,3 +184,44 @@ impl std::ops::Deref for ProgressHandle {
         &*self.0
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The line shows the epoch's learning rate under a decay only.
+    #[test]
+    fn the_line_shows_the_learning_rate_under_a_decay_only() {
+        let log = EpochLog {
+            epoch: 11,
+            train_nll: -1.5,
+            val_nll: -2.25,
+            val_coverage_90: 0.9,
+            elapsed_s: 35.2,
+            grad_norm_mean: 1.0,
+            grad_norm_max: 2.0,
+            clipped: 0.0,
+            lr: 7.5e-4,
+        };
+        let mut p = EpochProgress {
+            log: &log,
+            epochs_done: 12,
+            epoch_limit: Some(100),
+            time_budget_s: None,
+            session_s: 35.2,
+            session_epochs: 12,
+            is_best: true,
+            is_last: false,
+            lr_decays: false,
+        };
+        assert_eq!(
+            p.line(),
+            "epoch 12/100  loss -1.5000  val NLL -2.2500  35.2 s  (best)"
+        );
+        p.lr_decays = true;
+        assert_eq!(
+            p.line(),
+            "epoch 12/100  loss -1.5000  val NLL -2.2500  lr 7.50e-4  35.2 s  (best)"
+        );
+    }
+}
