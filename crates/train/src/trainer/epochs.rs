@@ -332,7 +332,7 @@ impl<'d> Training<'d> {
         let batches: Vec<Vec<usize>> = self.sampler.epoch().map(<[usize]>::to_vec).collect();
         let (mut loss_sum, mut n_batches) = (0.0, 0usize);
         let (mut norm_sum, mut norm_max, mut n_clipped) = (0.0, 0.0f64, 0usize);
-        let lr = self.cfg.lr_after(self.lr_decays);
+        let lr = self.lr();
         self.step.set_lr(lr)?;
         for indices in &batches {
             let loss = match self.step.run(model, self.train, indices, p_task) {
@@ -386,17 +386,20 @@ impl<'d> Training<'d> {
     /// decay, until the rate is at `lr_min`.
     fn decay_on_plateau(&mut self) {
         let cfg = &self.cfg;
-        let since_last_stage = self
-            .logs
-            .len()
-            .saturating_sub(self.curriculum.last_stage_epoch());
         if !cfg.lr_at_floor(self.lr_decays)
             && self.since_change >= cfg.lr_decay_patience
-            && since_last_stage >= cfg.lr_decay_patience
+            && self.since_last_stage() >= cfg.lr_decay_patience
         {
             self.lr_decays += 1;
             self.since_change = 0;
         }
+    }
+
+    /// Epochs completed since the curriculum's last stage began (0 before it).
+    fn since_last_stage(&self) -> usize {
+        self.logs
+            .len()
+            .saturating_sub(self.curriculum.last_stage_epoch())
     }
 
     /// The learning rate of the next epoch.
@@ -418,18 +421,15 @@ impl<'d> Training<'d> {
         // Patience counts from the curriculum's last stage: while the masked share still rises,
         // a validation NLL that stops improving says the task got harder, not that the model
         // converged (it ended the convergence budget's GRU at epoch 22 with epoch 1 selected).
-        let since_last_stage = done.saturating_sub(self.curriculum.last_stage_epoch());
+        let since_last_stage = self.since_last_stage();
         // `patience_at` grows with the epochs trained under `patience_fraction`. Under a
         // learning-rate decay it counts at the floor only, from the decay that reached it: a
         // plateau at a larger rate lowers the rate instead.
-        let waited = if cfg.lr_decay > 0.0 {
-            if cfg.lr_at_floor(self.lr_decays) {
-                self.since_change
-            } else {
-                0
-            }
+        // Without a decay the rate is always at its floor and `since_change` is `since_best`.
+        let waited = if cfg.lr_at_floor(self.lr_decays) {
+            self.since_change
         } else {
-            self.since_best
+            0
         };
         if cfg.patience > 0 && waited >= cfg.patience_at(done) && since_last_stage >= cfg.patience {
             StopReason::Patience
